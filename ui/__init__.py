@@ -1,0 +1,14 @@
+"""Panels (3D viewport sidebar tab "Wrinkles"), menus and lists."""
+
+from ..cwf_addon.registry import register_classes, unregister_classes
+from . import panels
+
+CLASSES = (*panels.CLASSES,)
+
+
+def register() -> None:
+    register_classes(CLASSES)
+
+
+def unregister() -> None:
+    unregister_classes(CLASSES)
