@@ -1,0 +1,212 @@
+"""The CWF interpolation energy (algorithm.md §3.3) with gradient and sparse Hessian.
+
+Unknowns are the unit phases ``x^n_v`` of the interior guide frames ``n = 1..N-1``, stored as a
+complex array ``X (M, nV)`` with ``M = N - 1``, or as the real vector of §3.2
+(index ``(n-1)*2nV + 2v + {0: Re, 1: Im}``).  The keyframes ``x^0`` and ``x^N`` are fixed.
+
+E(x) = sum_{n=0}^{N-1} K_n + sum_{n=1}^{N-1} (U_n + C_n)
+
+- K_n = sum_v 1/2 kappa_v |x^{n+1}_v - x^n_v|^2 / dt          (kinetic, constant Hessian)
+- U_n = sum_v lam_u A_v dt (|x^n_v|^2 - 1)^2                    (unit, 2x2 block per vertex)
+- C_n = sum_e 1/2 lam_c A_e dt |x^n_i exp(i w^n_e) - x^n_j|^2   (compatibility, constant Hessian)
+
+Everything is vectorised over frames, vertices and edges.  The Hessian's sparsity pattern is
+fixed; only the unit term's 2x2 blocks change between Newton iterations, so the constant part
+is assembled once and the CSC data of the full matrix is refreshed with one ``bincount``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["CWFEnergy", "to_real", "to_complex"]
+
+
+def to_real(X: np.ndarray) -> np.ndarray:
+    """Complex ``(M, nV)`` -> real ``(2 M nV,)`` in the layout of §3.2."""
+    return np.stack([X.real, X.imag], axis=-1).ravel()
+
+
+def to_complex(x: np.ndarray, nV: int) -> np.ndarray:
+    """Real ``(2 M nV,)`` -> complex ``(M, nV)``."""
+    y = x.reshape(-1, nV, 2)
+    return y[..., 0] + 1j * y[..., 1]
+
+
+@dataclass(eq=False)
+class CWFEnergy:
+    """Energy of one interpolation problem.
+
+    Args:
+        E: ``(nE, 2)`` edges (i < j).
+        omega: ``(M, nE)`` the interpolated adjusted 1-form of the unknown frames (radians).
+        kappa: ``(nV,)`` kinetic weights kappa_v (§3.3).
+        vert_area, edge_area: ``(nV,)``, ``(nE,)``.
+        x0, x1: ``(nV,)`` complex keyframe unit phases.
+        dt: 1/N.
+        lam_u, lam_c: unit and compatibility ratios (1000 in every example).
+    """
+
+    E: np.ndarray
+    omega: np.ndarray
+    kappa: np.ndarray
+    vert_area: np.ndarray
+    edge_area: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+    dt: float
+    lam_u: float = 1000.0
+    lam_c: float = 1000.0
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self.M, self.nE = self.omega.shape
+        self.nV = self.vert_area.shape[0]
+        self.w = np.exp(1j * self.omega)  # (M, nE)
+        self.ce = 0.5 * self.lam_c * self.dt * self.edge_area  # (nE,) = 1/2 lam_c A_e dt
+        self.cu = self.lam_u * self.dt * self.vert_area  # (nV,)
+        self.kdt = self.kappa / self.dt  # (nV,)
+        fr = np.arange(self.M)[:, None] * self.nV
+        self._flat_i = (fr + self.E[:, 0][None, :]).ravel()
+        self._flat_j = (fr + self.E[:, 1][None, :]).ravel()
+
+    @property
+    def n_unknowns(self) -> int:
+        return 2 * self.M * self.nV
+
+    # ------------------------------------------------------------------ values
+    def _full(self, X: np.ndarray) -> np.ndarray:
+        return np.concatenate([self.x0[None], X, self.x1[None]], axis=0)
+
+    def terms(self, X: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-frame energy terms: ``kinetic (M+1,)`` per interval, ``unit (M,)``,
+        ``compat (M,)`` per unknown frame."""
+        Xf = self._full(X)
+        d = np.diff(Xf, axis=0)
+        kin = 0.5 * (np.abs(d) ** 2 @ self.kdt)
+        unit = ((np.abs(X) ** 2 - 1.0) ** 2) @ self.cu
+        i, j = self.E[:, 0], self.E[:, 1]
+        r = X[:, i] * self.w - X[:, j]
+        comp = (np.abs(r) ** 2) @ self.ce
+        return {"kinetic": kin, "unit": unit, "compat": comp}
+
+    def value(self, X: np.ndarray) -> float:
+        t = self.terms(X)
+        return float(t["kinetic"].sum() + t["unit"].sum() + t["compat"].sum())
+
+    def gradient(self, X: np.ndarray) -> np.ndarray:
+        """Complex ``(M, nV)`` holding (dE/dRe, dE/dIm) as real + 1j*imag."""
+        Xf = self._full(X)
+        g = self.kdt * (2.0 * X - Xf[:-2] - Xf[2:])
+        g += 4.0 * self.cu * (np.abs(X) ** 2 - 1.0) * X
+        i, j = self.E[:, 0], self.E[:, 1]
+        r = X[:, i] * self.w - X[:, j]
+        cr = 2.0 * self.ce * r  # d/dx of c|r|^2 with c = ce
+        gi = cr * np.conj(self.w)
+        n = self.M * self.nV
+        for flat, vals in ((self._flat_i, gi), (self._flat_j, -cr)):
+            g += (
+                np.bincount(flat, weights=vals.real.ravel(), minlength=n)
+                + 1j * np.bincount(flat, weights=vals.imag.ravel(), minlength=n)
+            ).reshape(self.M, self.nV)
+        return g
+
+    def value_and_gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        X = to_complex(x, self.nV)
+        return self.value(X), to_real(self.gradient(X))
+
+    # ------------------------------------------------------------------ Hessian
+    def _pattern(self) -> dict:
+        """Lower-triangular COO pattern, constant data and the COO -> CSC scatter map."""
+        if "pattern" in self._cache:
+            return self._cache["pattern"]
+        M, nV = self.M, self.nV
+        base = (np.arange(M) * 2 * nV)[:, None]  # (M, 1)
+        v = np.arange(nV)[None, :]
+        # unit/diagonal 2x2 blocks: (0,0), (1,0), (1,1)
+        r_d = np.stack([base + 2 * v, base + 2 * v + 1, base + 2 * v + 1], axis=-1)
+        c_d = np.stack([base + 2 * v, base + 2 * v, base + 2 * v + 1], axis=-1)
+        # compatibility off-diagonal block (j, i), j > i: -ce * R(w), R(a) = [[Re,-Im],[Im,Re]]
+        i, j = self.E[:, 0][None, :], self.E[:, 1][None, :]
+        r_c = np.stack([base + 2 * j, base + 2 * j, base + 2 * j + 1, base + 2 * j + 1], axis=-1)
+        c_c = np.stack([base + 2 * i, base + 2 * i + 1, base + 2 * i, base + 2 * i + 1], axis=-1)
+        wr, wi = self.w.real, self.w.imag
+        ce2 = 2.0 * self.ce[None, :]
+        v_c = np.stack([-ce2 * wr, ce2 * wi, -ce2 * wi, -ce2 * wr], axis=-1)
+        # diagonal constant part: kinetic 2 kappa/dt + compat 2 ce per incident edge
+        deg = np.bincount(self.E.ravel(), weights=np.repeat(2.0 * self.ce, 2), minlength=nV)
+        dconst = 2.0 * self.kdt + deg
+        v_d = np.zeros((M, nV, 3))
+        v_d[..., 0] = dconst
+        v_d[..., 2] = dconst
+        # kinetic coupling between frames m+1 (row) and m (col), per component
+        if M > 1:
+            bk = (np.arange(M - 1) * 2 * nV)[:, None]
+            r_k = np.stack([bk + 2 * nV + 2 * v, bk + 2 * nV + 2 * v + 1], axis=-1)
+            c_k = np.stack([bk + 2 * v, bk + 2 * v + 1], axis=-1)
+            v_k = np.broadcast_to(-self.kdt[None, :, None], (M - 1, nV, 2))
+        else:
+            r_k = c_k = np.zeros((0, 2), dtype=np.int64)
+            v_k = np.zeros((0, 2))
+        rows = np.concatenate([r_d.ravel(), r_c.ravel(), r_k.ravel()])
+        cols = np.concatenate([c_d.ravel(), c_c.ravel(), c_k.ravel()])
+        vals = np.concatenate([v_d.ravel(), v_c.ravel(), np.asarray(v_k).ravel()])
+        n = self.n_unknowns
+        # CSC (lower) with sorted indices; map every COO entry to its slot.
+        key = cols.astype(np.int64) * n + rows
+        ukey, slot = np.unique(key, return_inverse=True)
+        ucol = ukey // n
+        urow = ukey % n
+        indptr = np.searchsorted(ucol, np.arange(n + 1))
+        const = np.bincount(slot, weights=vals, minlength=ukey.size)
+        n_unit = r_d.size
+        diag_slot = slot[:n_unit].reshape(M, nV, 3)
+        pat = {
+            "indptr": indptr.astype(np.int64),
+            "indices": urow.astype(np.int64),
+            "const": const,
+            "unit_slot": diag_slot,
+            "shape": (n, n),
+        }
+        self._cache["pattern"] = pat
+        return pat
+
+    def unit_blocks(self, X: np.ndarray, project: bool) -> np.ndarray:
+        """``(M, nV, 3)`` lower entries (00, 10, 11) of the unit term's 2x2 Hessian blocks.
+
+        H = 8c y y^T + 4c(|y|^2 - 1) I; with ``project`` its eigenvalues
+        4c(|y|^2-1) (across y) and 4c(3|y|^2-1) (along y) are clamped at 0.
+        """
+        c = self.cu[None, :]
+        yr, yi = X.real, X.imag
+        s = yr * yr + yi * yi
+        if not project:
+            return np.stack([8 * c * yr * yr + 4 * c * (s - 1), 8 * c * yr * yi, 8 * c * yi * yi + 4 * c * (s - 1)], -1)
+        lam_perp = np.maximum(4 * c * (s - 1), 0.0)
+        lam_par = np.maximum(4 * c * (3 * s - 1), 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inv = np.where(s > 0, 1.0 / s, 0.0)
+        # H = lam_par * P + lam_perp * (I - P), P = y y^T/|y|^2 (P := 0 at y = 0 -> lam_perp I)
+        dpar = (lam_par - lam_perp) * inv
+        return np.stack([lam_perp + dpar * yr * yr, dpar * yr * yi, lam_perp + dpar * yi * yi], -1)
+
+    def hessian(self, X: np.ndarray, project: bool = False) -> sp.csc_matrix:
+        """Lower triangle of the real Hessian as CSC ``(n, n)`` (sorted indices, fixed pattern)."""
+        pat = self._pattern()
+        return sp.csc_matrix((self.hessian_data(X, project), pat["indices"], pat["indptr"]), shape=pat["shape"])
+
+    def hessian_data(self, X: np.ndarray, project: bool = False) -> np.ndarray:
+        """CSC data of ``hessian`` (same pattern every call) without building a matrix."""
+        pat = self._pattern()
+        data = pat["const"].copy()
+        # unit slots are distinct (one per diagonal-block entry), so fancy add is exact
+        data[pat["unit_slot"].ravel()] += self.unit_blocks(X, project).ravel()
+        return data
+
+
+def full_from_lower(L: sp.csc_matrix) -> sp.csc_matrix:
+    """Symmetric matrix from its lower triangle (for tests and scipy fallbacks)."""
+    return (L + sp.tril(L, -1).T).tocsc()

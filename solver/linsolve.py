@@ -1,0 +1,129 @@
+"""Sparse symmetric positive-definite solves with a reused symbolic analysis.
+
+The Newton systems of the CWF solve all share one sparsity pattern (algorithm.md §3.3), so
+the fill-reducing ordering and symbolic factorisation are computed once per problem and only
+the numeric factorisation is repeated.
+
+Backends, best first:
+
+- ``cholmod``: CHOLMOD (supernodal LL^T) from the ``cvxopt`` wheels, which bundle their own
+  SuiteSparse and OpenBLAS and exist for Linux, Windows and macOS arm64, so the extension can
+  ship them.  scikit-sparse is faster on a system OpenBLAS but links system libraries and
+  cannot be bundled.
+- ``scipy``: SuperLU in symmetric mode with no pivoting, which detects indefiniteness from the
+  signs of U's diagonal.  Much slower (algorithm.md §0b C6) but always available.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["NotPositiveDefiniteError", "SPDSolver", "available_backends"]
+
+
+class NotPositiveDefiniteError(ArithmeticError):
+    """The (shifted) matrix is not numerically positive definite."""
+
+
+def available_backends() -> list[str]:
+    out = []
+    try:
+        import cvxopt.cholmod  # noqa: F401
+
+        out.append("cholmod")
+    except Exception:  # pragma: no cover - depends on the install
+        pass
+    out.append("scipy")
+    return out
+
+
+class SPDSolver:
+    """Factor and solve ``A x = b`` for SPD matrices with a fixed lower-triangular pattern.
+
+    Args:
+        indptr, indices: CSC pattern of the lower triangle (sorted row indices per column).
+        n: matrix size.
+        backend: ``"cholmod"``, ``"scipy"`` or ``"auto"``.
+    """
+
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, n: int, backend: str = "auto") -> None:
+        self.indptr = np.asarray(indptr, dtype=np.int64)
+        self.indices = np.asarray(indices, dtype=np.int64)
+        self.n = n
+        if backend == "auto":
+            backend = available_backends()[0]
+        if backend not in ("cholmod", "scipy"):
+            raise ValueError(f"unknown linear solver backend {backend!r}")
+        self.backend = backend
+        cols = np.repeat(np.arange(n), np.diff(self.indptr))
+        self._diag_slot = np.flatnonzero(cols == self.indices)
+        if self._diag_slot.size != n:
+            raise ValueError("pattern must contain the whole diagonal")
+        self._symbolic = None
+        self._factor = None
+        self.n_factorizations = 0
+        if backend == "cholmod":
+            import cvxopt
+
+            self._cvx = cvxopt
+            from cvxopt import cholmod
+
+            self._ch = cholmod
+            self._I = cvxopt.matrix(self.indices, tc="i")
+            self._J = cvxopt.matrix(cols, tc="i")
+
+    def _cvx_matrix(self, data: np.ndarray):
+        return self._cvx.spmatrix(self._cvx.matrix(np.ascontiguousarray(data, dtype=np.float64)), self._I, self._J, (self.n, self.n))
+
+    def factor(self, data: np.ndarray, shift: float = 0.0) -> None:
+        """Numeric factorisation of ``A + shift*I`` given A's CSC ``data`` (lower triangle).
+
+        Raises ``NotPositiveDefiniteError`` if it fails.
+        """
+        if shift:
+            data = data.copy()
+            data[self._diag_slot] += shift
+        self.n_factorizations += 1
+        if self.backend == "cholmod":
+            ch = self._ch
+            A = self._cvx_matrix(data)
+            if self._symbolic is None:
+                ch.options["supernodal"] = 2
+                ch.options["postorder"] = True
+                self._symbolic = ch.symbolic(A, uplo="L")
+            try:
+                ch.numeric(A, self._symbolic)
+            except ArithmeticError as exc:
+                self._factor = None
+                raise NotPositiveDefiniteError(str(exc)) from exc
+            self._factor = self._symbolic
+            return
+        L = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        A = (L + sp.tril(L, -1).T).tocsc()
+        try:
+            lu = spla.splu(
+                A,
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
+        except RuntimeError as exc:
+            self._factor = None
+            raise NotPositiveDefiniteError(str(exc)) from exc
+        d = lu.U.diagonal()
+        if not np.all(d > 0) or not np.all(np.isfinite(d)):
+            self._factor = None
+            raise NotPositiveDefiniteError("matrix is not positive definite (non-positive pivot)")
+        self._factor = lu
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve with the current factor; ``b`` is ``(n,)``."""
+        if self._factor is None:
+            raise RuntimeError("no valid factorisation")
+        if self.backend == "cholmod":
+            B = self._cvx.matrix(np.array(b, dtype=np.float64))
+            self._ch.solve(self._factor, B)
+            return np.asarray(B).ravel()
+        return self._factor.solve(np.asarray(b, dtype=np.float64))

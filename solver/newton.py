@@ -1,0 +1,194 @@
+"""Newton's method for the CWF energy (algorithm.md §5.1, §0b C3/C7).
+
+Projected (PSD) Hessian first, switching permanently to the exact Hessian once progress
+stalls, with diagonal regularisation on failed factorisations and a backtracking Armijo line
+search.  The sparsity pattern is fixed, so one ``SPDSolver`` (symbolic analysis) serves every
+iteration.
+
+The callback ``progress(iteration, energy, grad_norm)`` runs after each iteration, and
+``cancel()`` is polled between iterations (``SolveCancelled`` is raised when it returns True).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .linsolve import NotPositiveDefiniteError, SPDSolver
+
+__all__ = ["NewtonOptions", "NewtonResult", "SolveCancelled", "newton"]
+
+
+class SolveCancelled(RuntimeError):  # noqa: N818 - public name in the API contract
+    """The caller's ``cancel()`` asked the solve to stop."""
+
+
+@dataclass
+class NewtonOptions:
+    """Stopping and schedule settings (defaults: the authors' §5.1 values)."""
+
+    max_iter: int = 1000
+    grad_tol: float = 1e-6
+    #: switch to the exact Hessian when the relative decrease falls below this
+    switch_rel_decrease: float = 1e-5
+    switch_step: float = 1e-5
+    switch_grad: float = 1e-4
+    #: stop when the relative decrease of one iteration falls below this (0: off, as the authors)
+    rel_decrease_tol: float = 0.0
+    min_alpha: float = 1e-8
+    armijo_c: float = 0.2
+    #: exact mode: try the unshifted Hessian first each iteration (the authors' code) or start
+    #: from the last successful shift, halved (§0b C7: same result, ~40% fewer factorisations)
+    exact_try_unshifted: bool = True
+    start_exact: bool = False
+
+
+@dataclass
+class NewtonResult:
+    x: np.ndarray
+    energy: float
+    grad_norm: float
+    iterations: int
+    factorizations: int
+    stop_reason: str
+    converged: bool
+    seconds: float
+    history: list = field(default_factory=list)
+
+
+def newton(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    hess_data: Callable[[np.ndarray, bool], np.ndarray],
+    solver: SPDSolver,
+    x0: np.ndarray,
+    opts: NewtonOptions | None = None,
+    progress: Callable[[int, float, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+    value: Callable[[np.ndarray], float] | None = None,
+) -> NewtonResult:
+    """Minimise ``fun`` from ``x0``.
+
+    Args:
+        fun: ``x (n,) -> (energy, gradient (n,))``.
+        hess_data: ``(x, project) -> CSC data`` of the lower-triangular Hessian in the
+            solver's pattern.
+        solver: factorises/solves in that pattern.
+        value: energy only (for the line search); defaults to ``fun(x)[0]``.
+    """
+    opts = opts or NewtonOptions()
+    value = value or (lambda y: fun(y)[0])
+    t_start = time.perf_counter()
+    nfac0 = solver.n_factorizations
+    x = np.array(x0, dtype=np.float64)
+    f, g = fun(x)
+    project = not opts.start_exact
+    reg = 1e-8
+    perturbed_projected = False
+    history = []
+    stop = "max_iter"
+    it = 0
+    gnorm = float(np.linalg.norm(g))
+    for it in range(1, opts.max_iter + 1):
+        if cancel is not None and cancel():
+            raise SolveCancelled(f"cancelled at iteration {it - 1}")
+        if gnorm < opts.grad_tol:
+            stop, it = "grad_tol", it - 1
+            break
+        H = hess_data(x, project)
+        # --- factorisation with regularisation (§5.1)
+        while True:
+            if project:
+                shift = 1e-8 if perturbed_projected else 0.0
+                try:
+                    solver.factor(H, shift)
+                    break
+                except NotPositiveDefiniteError:
+                    perturbed_projected = True
+                    reg = 1e-8
+                    while True:
+                        try:
+                            solver.factor(H, reg)
+                            break
+                        except NotPositiveDefiniteError:
+                            reg *= 2.0
+                    break
+            else:
+                if opts.exact_try_unshifted:
+                    try:
+                        solver.factor(H, 0.0)
+                        break
+                    except NotPositiveDefiniteError:
+                        pass
+                ok = False
+                while reg <= 1e4:
+                    try:
+                        solver.factor(H, reg)
+                        ok = True
+                        break
+                    except NotPositiveDefiniteError:
+                        reg *= 2.0
+                if ok:
+                    reg = max(reg * 0.5, 1e-16)
+                    break
+                # give up on the exact Hessian for this iteration
+                reg = 1e-6
+                project = True
+                H = hess_data(x, project)
+        dx = -solver.solve(g)
+        dnorm = float(np.linalg.norm(dx))
+        slope = float(g @ dx)
+        if slope >= 0:  # not a descent direction (round-off): steepest descent step
+            dx = -g
+            slope = -float(g @ g)
+        # --- backtracking Armijo line search
+        alpha = 1.0
+        while True:
+            x_new = x + alpha * dx
+            f_new = value(x_new)
+            if np.isfinite(f_new) and f_new <= f + opts.armijo_c * alpha * slope:
+                break
+            alpha *= 0.5
+            if alpha < opts.min_alpha:
+                break
+        if alpha < opts.min_alpha:
+            stop = "line_search"
+            history.append((it, f, gnorm, alpha, project))
+            break
+        f_old = f
+        x = x_new
+        f, g = fun(x)
+        gnorm = float(np.linalg.norm(g))
+        history.append((it, f, gnorm, alpha, project))
+        if progress is not None:
+            progress(it, f, gnorm)
+        rel = (f_old - f) / abs(f_old) if f_old != 0 else 0.0
+        if project and (rel < opts.switch_rel_decrease or dnorm < opts.switch_step or gnorm < opts.switch_grad):
+            project = False
+        if gnorm < opts.grad_tol:
+            stop = "grad_tol"
+            break
+        if float(np.linalg.norm(alpha * dx)) < 1e-16:
+            stop = "step_tol"
+            break
+        if f_old - f < 1e-16:
+            stop = "no_decrease"
+            break
+        if opts.rel_decrease_tol and not project and rel < opts.rel_decrease_tol:
+            stop = "rel_decrease"
+            break
+    else:
+        stop = "max_iter"
+    return NewtonResult(
+        x=x,
+        energy=float(f),
+        grad_norm=gnorm,
+        iterations=it,
+        factorizations=solver.n_factorizations - nfac0,
+        stop_reason=stop,
+        converged=stop in ("grad_tol", "rel_decrease"),
+        seconds=time.perf_counter() - t_start,
+        history=history,
+    )
