@@ -1,0 +1,103 @@
+"""A CWF keyframe ``(omega, a, z)`` (algorithm.md §1.1).
+
+- ``omega (nE,) float64``: the frequency 1-form, radians per edge, edge ``(i, j)`` with ``i < j``
+  oriented low -> high (``TriMesh.E`` order).
+- ``amp (nV,) float64``: the amplitude ``a >= 0``.
+- ``z (nV,) complex128``: the complex phase including the amplitude, ``z = a * z~``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Keyframe", "unit_phase"]
+
+
+def unit_phase(z: np.ndarray) -> np.ndarray:
+    """``z / |z|`` where ``|z| > 0``, else ``z`` (algorithm.md §4.3); complex128, same shape."""
+    z = np.asarray(z, dtype=np.complex128)
+    r = np.abs(z)
+    out = z.copy()
+    nz = r > 0
+    out[nz] = z[nz] / r[nz]
+    return out
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise ValueError(f"{name} has {idx.size} NaN or infinite values (first at index {idx[0]})")
+
+
+@dataclass(eq=False)
+class Keyframe:
+    """One keyframe of a complex wrinkle field.
+
+    Attributes:
+        omega: ``(nE,) float64`` radians per edge, low -> high.
+        amp: ``(nV,) float64`` amplitude (same length unit as the mesh), ``>= 0``.
+        z: ``(nV,) complex128``, ``z = amp * unit phase``.
+
+    The constructor normalises dtypes and rejects NaN/inf, negative amplitudes and length
+    mismatches between ``amp`` and ``z``; :meth:`check` also checks the sizes against a mesh.
+    """
+
+    omega: np.ndarray
+    amp: np.ndarray
+    z: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.omega = np.ascontiguousarray(self.omega, dtype=np.float64)
+        self.amp = np.ascontiguousarray(self.amp, dtype=np.float64)
+        self.z = np.ascontiguousarray(self.z, dtype=np.complex128)
+        for name, arr in (("omega", self.omega), ("amp", self.amp), ("z", self.z)):
+            if arr.ndim != 1:
+                raise ValueError(f"keyframe {name} must be 1-D, got shape {arr.shape}")
+            _check_finite(f"keyframe {name}", arr)
+        if self.amp.shape != self.z.shape:
+            raise ValueError(
+                f"keyframe amp has {self.amp.size} values but z has {self.z.size}: both are per vertex"
+            )
+        neg = self.amp < 0
+        if neg.any():
+            idx = np.flatnonzero(neg)
+            raise ValueError(
+                f"keyframe amp has {idx.size} negative values (first: vertex {idx[0]} = {self.amp[idx[0]]:.3g})"
+            )
+
+    @classmethod
+    def from_z(cls, omega: np.ndarray, z: np.ndarray) -> Keyframe:
+        """Keyframe with ``amp = |z|`` (how the authors' loader treats a file with z)."""
+        z = np.asarray(z, dtype=np.complex128)
+        return cls(omega=omega, amp=np.abs(z), z=z)
+
+    @property
+    def nV(self) -> int:
+        return self.amp.size
+
+    @property
+    def nE(self) -> int:
+        return self.omega.size
+
+    @property
+    def unit_z(self) -> np.ndarray:
+        """``(nV,) complex128`` ``z~ = z/|z|`` where ``|z| > 0``, else ``z``."""
+        return unit_phase(self.z)
+
+    def check(self, mesh) -> Keyframe:
+        """Raise ``ValueError`` unless the sizes match ``mesh`` (a ``TriMesh``); returns self."""
+        if self.omega.size != mesh.nE:
+            raise ValueError(
+                f"keyframe omega has {self.omega.size} values but the mesh has {mesh.nE} edges"
+            )
+        if self.amp.size != mesh.nV:
+            raise ValueError(
+                f"keyframe amp/z have {self.amp.size} values but the mesh has {mesh.nV} vertices"
+            )
+        return self
+
+    def copy(self) -> Keyframe:
+        return Keyframe(self.omega.copy(), self.amp.copy(), self.z.copy())
