@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse import csgraph
 
 __all__ = [
     "knoppel_hermitian",
@@ -161,16 +162,45 @@ def round_phase_global(
       a reference it falls back to ``"authors"`` (still deterministic).
     """
     amp = np.asarray(amp, dtype=np.float64)
-    H = knoppel_hermitian(mesh, omega, amp)
-    mA = mesh.vertex_area
-    v0 = park_miller_start(2 * mesh.nV)
-    _, q = smallest_eigvec_hermitian(H, mA, v0)
+    if amp.shape != (mesh.nV,):
+        raise ValueError(f"amp must have shape ({mesh.nV},), got {amp.shape}")
     if phase_convention not in ("authors", "align"):
         raise ValueError(f"phase_convention must be 'authors' or 'align', got {phase_convention!r}")
+    H = knoppel_hermitian(mesh, omega, amp)
+    mA = mesh.vertex_area
+    active = amp > 0
+    if not active.any():
+        raise ValueError("cannot round a phase: the amplitude is zero everywhere")
+    # Zero-amplitude vertices decouple (their rows of H vanish) and would attract the smallest
+    # eigenvector, so the problem is solved on the amplitude's support, per connected piece
+    # (each piece has its own free phase).  With a > 0 on a connected mesh this is one solve.
+    sub = H[active][:, active]
+    ncomp, label = csgraph.connected_components(abs(sub), directed=False)
+    if ncomp == 1 and active.all():
+        v0 = park_miller_start(2 * mesh.nV)
+        q = _round_piece(H, mA, v0, amp, phase_convention, reference)
+        return amp * np.exp(1j * np.angle(q))
+    z = np.zeros(mesh.nV, dtype=np.complex128)
+    act_idx = np.flatnonzero(active)
+    for c in range(ncomp):  # loop over connected pieces of the support, not over elements
+        idx = act_idx[label == c]
+        Hc = H[idx][:, idx]
+        ref = None if reference is None else np.asarray(reference, dtype=np.complex128)[idx]
+        q = _round_piece(Hc, mA[idx], park_miller_start(2 * idx.size), amp[idx], phase_convention, ref)
+        z[idx] = amp[idx] * np.exp(1j * np.angle(q))
+    return z
+
+
+def _round_piece(H, mA, v0, amp, phase_convention, reference):
+    """Eigenvector of one connected piece with its global phase fixed (see round_phase_global)."""
+    if H.shape[0] == 1:
+        q = np.ones(1, dtype=np.complex128)
+    else:
+        _, q = smallest_eigvec_hermitian(H, mA, v0)
     if phase_convention == "align" and reference is not None:
         ref = np.asarray(reference, dtype=np.complex128)
-        if ref.shape != (mesh.nV,):
-            raise ValueError(f"reference must have shape ({mesh.nV},), got {ref.shape}")
+        if ref.shape != q.shape:
+            raise ValueError(f"reference must have shape {q.shape}, got {ref.shape}")
         ur = np.where(np.abs(ref) > 0, ref / np.where(np.abs(ref) > 0, np.abs(ref), 1), 0)
         uq = np.exp(1j * np.angle(q))
         c = np.sum(mA * np.conj(uq) * ur)
@@ -179,7 +209,7 @@ def round_phase_global(
         v0c = v0[0::2] + 1j * v0[1::2]
         c = np.sum(mA * np.conj(q) * v0c)  # <q, v0>_M
         q = q * c
-    return amp * np.exp(1j * np.angle(q))
+    return q
 
 
 def round_phase_local(
@@ -206,11 +236,18 @@ def round_phase_local(
     z_fixed = np.asarray(z_fixed, dtype=np.complex128)
     amp = np.asarray(amp, dtype=np.float64)
     n = mesh.nV
+    if fixed.shape != (n,) or z_fixed.shape != (n,) or amp.shape != (n,):
+        raise ValueError(f"fixed, z_fixed and amp must all have shape ({n},)")
+    if fixed.all():
+        return z_fixed.copy()
+    if not fixed.any():
+        raise ValueError("local phase solve needs at least one fixed vertex")
+    # Free vertices of zero target amplitude decouple from Q; they get z = 0 and leave the solve.
+    z_fixed = np.where(~fixed & (amp <= 0), 0.0, z_fixed)
+    fixed = fixed | (amp <= 0)
     free = np.flatnonzero(~fixed)
     if free.size == 0:
         return z_fixed.copy()
-    if free.size == n:
-        raise ValueError("local phase solve needs at least one fixed vertex")
     S = real_form(knoppel_hermitian(mesh, omega, amp))
     m2 = np.repeat(mesh.vertex_area, 2)
     fi = np.stack([2 * free, 2 * free + 1], axis=1).ravel()
