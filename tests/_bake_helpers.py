@@ -1,0 +1,91 @@
+"""Shared scene/data builders for the bake, CLI and bench tests (not a test module)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def grid(n: int, size: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """An ``n x n``-vertex triangulated square in the XY plane: ``V (n*n, 3)``, ``F (2(n-1)^2, 3)``."""
+    t = np.linspace(-size / 2, size / 2, n)
+    X, Y = np.meshgrid(t, t, indexing="xy")
+    V = np.stack([X.ravel(), Y.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="xy")
+    a = (j * n + i).ravel()
+    b, c, d = a + 1, a + n, a + n + 1
+    F = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
+    return V, F.astype(np.int64)
+
+
+def plane_wave_segments(V, F, key_frames, *, amp=0.05, wavelength=0.5, n_per_segment=None):
+    """Guide frames of a plane wave whose direction turns 90 degrees over the keyframes.
+
+    Returns ``[(frame_a, frame_b, z (n, nV) complex, omega (n, nE))]`` in solver edge order; each
+    segment has ``frame_b - frame_a + 1`` frames unless ``n_per_segment`` is given.
+    """
+    from solver.mesh import TriMesh
+
+    tm = TriMesh(V, F)
+    out = []
+    n_seg = len(key_frames) - 1
+    for s in range(n_seg):
+        fa, fb = key_frames[s], key_frames[s + 1]
+        n = n_per_segment or fb - fa + 1
+        t = (s + np.linspace(0.0, 1.0, n)) / n_seg
+        ang = 0.5 * np.pi * t
+        k = (2 * np.pi / wavelength) * np.stack([np.cos(ang), np.sin(ang), np.zeros(n)], 1)  # (n, 3)
+        phase = k @ V.T  # (n, nV)
+        z = amp * np.exp(1j * phase)
+        E = tm.E
+        omega = (V[E[:, 1]] - V[E[:, 0]]) @ k.T  # (nE, n)
+        out.append((fa, fb, z, omega.T.copy()))
+    return out
+
+
+class LoopStandIn:
+    """Linear Loop subdivision of positions and z with normal displacement Re(z) n.
+
+    Only used where ``solver.upsample`` is not importable: the bake tests check that what is
+    baked equals what the upsampler gives, whichever upsampler that is.
+    """
+
+    def __init__(self, V, F, levels, boundary="free"):
+        import igl
+
+        self.V = np.asarray(V, dtype=np.float64)
+        S, Ff = igl.loop_matrix(np.asarray(F, dtype=np.int64), self.V.shape[0])
+        S = S.tocsr()
+        for _ in range(levels - 1):
+            S2, Ff = igl.loop_matrix(Ff, S.shape[0])
+            S = (S2 @ S).tocsr()
+        self.S = S if levels > 0 else None
+        self.faces = np.asarray(Ff if levels > 0 else F, dtype=np.int64)
+        self.n_vertices = S.shape[0] if levels > 0 else self.V.shape[0]
+
+    def frame(self, omega, z, V=None):
+        import igl
+
+        V = self.V if V is None else V
+        P = self.S @ V if self.S is not None else V
+        zf = self.S @ z if self.S is not None else z
+        N = igl.per_vertex_normals(P, self.faces)
+
+        class _Frame:
+            positions = P
+            normals = N
+
+            def displaced(self_inner, scale=1.0):  # noqa: N805
+                return P + scale * np.real(zf)[:, None] * N
+
+        fr = _Frame()
+        fr.z = zf
+        return fr
+
+
+def upsampler_class():
+    try:
+        from solver.upsample import Upsampler
+
+        return Upsampler
+    except ImportError:
+        return LoopStandIn
