@@ -352,7 +352,7 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
     nV, nE = mesh.nV, mesh.nE
     nVf = nV + nE
     keys = fine_edge_keys(mesh)
-    F, FE, FS, EF = mesh.F, mesh.FE, mesh.FE_sign, mesh.EF
+    FE, FS, EF = mesh.FE, mesh.FE_sign, mesh.EF
     be = mesh.boundary_edges
     rows, cols, vals = [], [], []
 

@@ -1,0 +1,366 @@
+"""CWF upsampling and the wrinkled surface (algorithm.md §6, §1.2; §0b: "§6 verified in full").
+
+One level maps (mesh, omega, z) to (mesh', omega', z'):
+
+- positions by Loop, ``x' = S0 x`` (§6.2); the 1-form by ``omega' = S1 omega`` (§6.3);
+- z by sample-and-transport (§6.4): each fine vertex t is the mean of K samples P_k in coarse
+  faces, ``z'_t = (1/K) sum_k z_f(P_k) exp(i gbar . (P - P_k))`` with the corner-wise phase
+  extension ``z_f(P) = sum_c b_c z_c exp(i (b_{c+1} w(c->c+1) + b_{c+2} w(c->c+2)))`` and the
+  sample-averaged cotangent vector ``gbar = (1/K) sum_k sum_c b_{k,c} u_{f_k,c}``.
+
+:class:`Upsampler` does all topology work once (fine faces, S0, S1, the sample layout) and, for a
+static base mesh, all geometry too (fine positions and normals, the per-corner Gram-inverse
+coefficients that make the corner vectors linear in omega, the offsets P - P_k).  A frame is then
+a handful of gathers, one sparse product per level for gbar, one cos/sin over the sample terms and
+a segmented sum; ``omega_{l+1} = S1 omega_l`` is skipped at the last level (not needed for z).
+A deforming base mesh passes ``V`` per frame: positions are pushed through S0 and the geometry
+dependent arrays are recomputed for that frame (still vectorised).
+
+The fine topology (vertex order §6.1, 4 children per face, lexicographic edges at every level) is
+deterministic and the same for every frame.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .loop_stencils import (
+    BOUNDARY_MODES,
+    fine_faces,
+    loop_S0,
+    loop_S1,
+    vertex_rings,
+    z_samples,
+)
+from .mesh import TriMesh
+
+__all__ = [
+    "Upsampler",
+    "UpsampledFrame",
+    "estimate_memory",
+    "MAX_LEVELS",
+    "DEFAULT_MEMORY_BUDGET",
+    "vertex_normals",
+]
+
+MAX_LEVELS = 6
+DEFAULT_MEMORY_BUDGET = 8 * 1024**3  # bytes
+# Peak bytes per fine vertex (precomputation + one frame, static geometry), measured with
+# bench/upsample.py on the bunny (level 5: see the module's report) and rounded up.
+BYTES_PER_FINE_VERTEX = 2000
+
+
+def estimate_memory(n_vertices: int, levels: int) -> int:
+    """Rough peak memory in bytes for ``levels`` levels on a base mesh of ``n_vertices``.
+
+    Uses the fine vertex count ``nV * 4**levels`` (slightly over the true ``nV'``)."""
+    return int(n_vertices) * 4 ** int(levels) * BYTES_PER_FINE_VERTEX
+
+
+def vertex_normals(X: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(nV, 3)`` area-weighted unit vertex normals (libigl's default weighting, §1.2)."""
+    x = X[F]
+    n = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # length = twice the face area
+    acc = np.empty((X.shape[0], 3))
+    idx = F.ravel()
+    for d in range(3):
+        acc[:, d] = np.bincount(idx, weights=np.repeat(n[:, d], 3), minlength=X.shape[0])
+    nrm = np.linalg.norm(acc, axis=1, keepdims=True)
+    return acc / np.where(nrm > 0, nrm, 1.0)
+
+
+@dataclass(eq=False)
+class UpsampledFrame:
+    """One upsampled frame on the fine mesh (faces: :attr:`Upsampler.faces`).
+
+    ``positions (nV', 3) float64``: the Loop surface (undisplaced); ``normals (nV', 3) float64``:
+    its area-weighted unit vertex normals; ``z (nV',) complex128``: the complex phase (amplitude
+    included).  For a static base mesh ``positions``/``normals`` are the Upsampler's shared
+    read-only arrays.
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    z: np.ndarray
+
+    @property
+    def amplitude(self) -> np.ndarray:
+        """``(nV',)`` |z|, the wrinkle amplitude (same length unit as the positions)."""
+        return np.abs(self.z)
+
+    @property
+    def phase(self) -> np.ndarray:
+        """``(nV',)`` arg z in radians, in (-pi, pi]."""
+        return np.angle(self.z)
+
+    def displaced(self, scale: float = 1.0) -> np.ndarray:
+        """``(nV', 3)`` the wrinkled surface ``x + scale * Re(z) * n`` (§1.2)."""
+        return self.positions + (float(scale) * self.z.real)[:, None] * self.normals
+
+
+class _Level:
+    """Precomputed data of one subdivision step (coarse mesh ``mesh`` -> next level)."""
+
+    def __init__(self, mesh: TriMesh, boundary: str, need_S1: bool) -> None:
+        self.mesh = mesh
+        rings = vertex_rings(mesh)
+        self.S0 = loop_S0(mesh, boundary)
+        self.S1 = loop_S1(mesh, boundary, rings) if need_S1 else None
+        self.faces_fine = fine_faces(mesh)
+        smp = z_samples(mesh, boundary, rings)
+        fs = smp["face"]
+        b = smp["bary"]
+        self.fs = fs
+        self.target = smp["target"]
+        self.start3 = 3 * smp["start"]
+        K = smp["count"][self.target].astype(np.float64)
+        self.Fv = mesh.F[fs]  # (nS, 3) vertex of each sample corner
+        self.bw = b / K[:, None]  # b_c / K
+        self.bn1 = b[:, [1, 2, 0]]  # b_{c+1}: weight of w(c -> c+1)
+        self.bn2 = b[:, [2, 0, 1]]  # b_{c+2}: weight of w(c -> c+2)
+        self.bary = b
+        nS = fs.size
+        nNew = mesh.nV + mesh.nE
+        # gbar_t = sum_{k in t} sum_c (b_{k,c} / K) u_{f_k, c}: one (nNew, 3 nF) sparse product.
+        self.Gavg = sp.csr_matrix(
+            (self.bw.ravel(), (np.repeat(self.target, 3), (3 * fs[:, None] + np.arange(3)).ravel())),
+            shape=(nNew, 3 * mesh.nF),
+        )
+        self.nS = nS
+
+    def geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Position-dependent arrays for coarse positions ``X (nV, 3)``.
+
+        Returns ``(Aco, Bco, D, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] + w(c->c+2) Bco[f,c]``
+        (``(nF, 3, 3)`` each, the Gram-inverse of supplement eq. 52 folded with the edge
+        vectors), ``D (nS, 3) = P - P_k`` and the fine positions ``X_next = S0 X``.
+        """
+        F = self.mesh.F
+        x = X[F]
+        e1 = np.roll(x, -1, axis=1) - x
+        e2 = np.roll(x, -2, axis=1) - x
+        g11 = np.einsum("fcd,fcd->fc", e1, e1)
+        g12 = np.einsum("fcd,fcd->fc", e1, e2)
+        g22 = np.einsum("fcd,fcd->fc", e2, e2)
+        det = (g11 * g22 - g12 * g12)[..., None]
+        Aco = (g22[..., None] * e1 - g12[..., None] * e2) / det
+        Bco = (g11[..., None] * e2 - g12[..., None] * e1) / det
+        X_next = self.S0 @ X
+        Pk = np.einsum("sc,scd->sd", self.bary, X[self.Fv])
+        D = X_next[self.target] - Pk
+        return Aco, Bco, D, X_next
+
+    def upsample_z(
+        self, omega: np.ndarray, z: np.ndarray, Aco: np.ndarray, Bco: np.ndarray, D: np.ndarray
+    ) -> np.ndarray:
+        """§6.4 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
+        oij, oik = self.mesh.corner_edge_omega(omega)  # (nF, 3): w(c->c+1), w(c->c+2)
+        u = oij[..., None] * Aco + oik[..., None] * Bco  # corner vectors (nF, 3, 3)
+        gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3)
+        t = np.einsum("sd,sd->s", gbar[self.target], D)  # transport phase gbar . (P - P_k)
+        theta = self.bn1 * oij[self.fs]
+        theta += self.bn2 * oik[self.fs]
+        theta += t[:, None]
+        # exp(i theta) through cos/sin (about 2x faster than complex np.exp here).
+        w = self.bw * z[self.Fv]
+        c = np.cos(theta)
+        s = np.sin(theta, out=theta)
+        re = w.real * c - w.imag * s
+        im = w.real * s
+        im += w.imag * c
+        zr = np.add.reduceat(re.ravel(), self.start3)
+        zi = np.add.reduceat(im.ravel(), self.start3)
+        return zr + 1j * zi
+
+
+def _as_int_levels(levels: int) -> int:
+    if isinstance(levels, bool) or not isinstance(levels, int | np.integer):
+        raise ValueError(f"levels must be an integer in 0..{MAX_LEVELS}, got {levels!r}")
+    levels = int(levels)
+    if not 0 <= levels <= MAX_LEVELS:
+        raise ValueError(f"levels must be in 0..{MAX_LEVELS}, got {levels}")
+    return levels
+
+
+class Upsampler:
+    """CWF upsampling of one base-mesh topology to ``levels`` Loop levels (§6).
+
+    Args:
+        V: ``(nV, 3) float64`` rest positions (used for the static precomputation).
+        F: ``(nF, 3) int`` CCW triangles (manifold, consistently oriented; boundaries allowed).
+        levels: subdivision levels, 0..6.
+        boundary: ``"free"`` (standard Loop; the authors' CLI default) or ``"fixed"``
+            (boundary vertices stay put; the supplement's modified 1-form rules).
+        memory_budget: bytes; a request whose estimate (:func:`estimate_memory`) exceeds it
+            raises ``ValueError`` before anything is allocated.
+
+    Attributes:
+        faces: ``(nF * 4**levels, 3) int64`` fine faces.  n_vertices: fine vertex count.
+        positions, normals: ``(nV', 3)`` fine rest positions and area-weighted unit normals.
+    """
+
+    def __init__(
+        self,
+        V: np.ndarray,
+        F: np.ndarray,
+        levels: int,
+        boundary: str = "free",
+        *,
+        memory_budget: float = DEFAULT_MEMORY_BUDGET,
+    ) -> None:
+        levels = _as_int_levels(levels)
+        if boundary not in BOUNDARY_MODES:
+            raise ValueError(f"boundary mode must be one of {BOUNDARY_MODES}, got {boundary!r}")
+        V = np.asarray(V, dtype=np.float64)
+        if V.ndim != 2 or V.shape[1] != 3:
+            raise ValueError(f"vertex array must have shape (nV, 3), got {V.shape}")
+        est = estimate_memory(V.shape[0], levels)
+        if est > memory_budget:
+            raise ValueError(
+                f"upsampling {V.shape[0]} vertices by {levels} levels needs about "
+                f"{est / 1024**3:.2f} GB (~{V.shape[0] * 4**levels:,} fine vertices), over the "
+                f"memory budget of {memory_budget / 1024**3:.2f} GB; use fewer levels or raise "
+                "the budget"
+            )
+        self.levels = levels
+        self.boundary = boundary
+        self.base = TriMesh(V, F)
+        self._levels: list[_Level] = []
+        self._geom: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        mesh = self.base
+        X = mesh.V
+        faces = mesh.F
+        for lv in range(levels):
+            L = _Level(mesh, boundary, need_S1=lv < levels - 1)
+            Aco, Bco, D, X = L.geometry(mesh.V)
+            self._levels.append(L)
+            self._geom.append((Aco, Bco, D))
+            faces = L.faces_fine
+            if lv < levels - 1:
+                mesh = TriMesh(X, faces)
+        self.faces = faces
+        self.n_vertices = X.shape[0]
+        self.positions = X
+        self.normals = vertex_normals(X, faces) if levels else self.base.vertex_normals.copy()
+        self.positions.setflags(write=False)
+        self.normals.setflags(write=False)
+
+    # --- per frame --------------------------------------------------------------------------
+    @property
+    def n_base_vertices(self) -> int:
+        return self.base.nV
+
+    @property
+    def n_base_edges(self) -> int:
+        return self.base.nE
+
+    def _check(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
+        omega = np.asarray(omega, dtype=np.float64)
+        z = np.asarray(z, dtype=np.complex128)
+        if omega.shape != (self.base.nE,):
+            raise ValueError(f"omega must have shape ({self.base.nE},) (one value per edge), got {omega.shape}")
+        if z.shape != (self.base.nV,):
+            raise ValueError(f"z must have shape ({self.base.nV},) (one value per vertex), got {z.shape}")
+        if not np.isfinite(omega).all():
+            raise ValueError(f"omega has NaN or infinite values (first: edge {int(np.flatnonzero(~np.isfinite(omega))[0])})")
+        if not np.isfinite(z).all():
+            raise ValueError(f"z has NaN or infinite values (first: vertex {int(np.flatnonzero(~np.isfinite(z))[0])})")
+        if V is not None:
+            V = np.asarray(V, dtype=np.float64)
+            if V.shape != (self.base.nV, 3):
+                raise ValueError(f"V must have shape ({self.base.nV}, 3), got {V.shape}")
+            if not np.isfinite(V).all():
+                raise ValueError("V has NaN or infinite coordinates")
+        return omega, z, V
+
+    def upsample_z(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None) -> np.ndarray:
+        """Fine ``z (nV',) complex128`` only (positions/normals not computed when ``V`` is None)."""
+        omega, z, V = self._check(omega, z, V)
+        return self._run(omega, z, V)[0]
+
+    def _run(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
+        X = V
+        for lv, L in enumerate(self._levels):
+            if V is None:
+                Aco, Bco, D = self._geom[lv]
+            else:
+                Aco, Bco, D, X = L.geometry(X)
+            z = L.upsample_z(omega, z, Aco, Bco, D)
+            if L.S1 is not None:
+                omega = L.S1 @ omega
+        return z, X
+
+    def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None) -> UpsampledFrame:
+        """Upsample one frame.
+
+        Args:
+            omega: ``(nE,) float64`` radians per base edge (low -> high, lexicographic edges).
+            z: ``(nV,) complex128`` base complex phase (amplitude included).
+            V: optional ``(nV, 3)`` base positions of this frame (deforming base mesh); default
+                the rest positions given to the constructor.
+        """
+        omega, z, V = self._check(omega, z, V)
+        zf, X = self._run(omega, z, V)
+        if V is None:
+            return UpsampledFrame(self.positions, self.normals, zf)
+        return UpsampledFrame(X, vertex_normals(X, self.faces), zf)
+
+    def iter_frames(
+        self,
+        omegas: Iterable[np.ndarray],
+        zs: Iterable[np.ndarray],
+        Vs: Iterable[np.ndarray] | None = None,
+        *,
+        processes: int = 1,
+        chunksize: int = 1,
+    ) -> Iterator[UpsampledFrame]:
+        """Yield :class:`UpsampledFrame` s one at a time, in input order.
+
+        ``omegas``/``zs`` (and ``Vs`` for a deforming base mesh) are iterables of per-frame arrays
+        (e.g. ``(n_frames, nE)`` arrays).  With ``processes > 1`` frames are computed by a
+        process pool that inherits this precomputation (fork where available, else it is
+        pickled once per worker); results come back in order.  Inside Blender prefer
+        ``processes=1`` (forking Blender is not safe).
+        """
+        Vs_it = iter(Vs) if Vs is not None else None
+
+        def args() -> Iterator[tuple]:
+            for om, zz in zip(omegas, zs, strict=True):
+                Vf = next(Vs_it) if Vs_it is not None else None
+                yield self._check(om, zz, Vf)
+
+        if processes <= 1:
+            for om, zz, Vf in args():
+                zf, X = self._run(om, zz, Vf)
+                yield self._wrap(zf, X, Vf is None)
+            return
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        with ctx.Pool(int(processes), initializer=_worker_init, initargs=(self,)) as pool:
+            for zf, X, static in pool.imap(_worker_frame, args(), chunksize=max(1, int(chunksize))):
+                yield self._wrap(zf, X, static)
+
+    def _wrap(self, zf: np.ndarray, X: np.ndarray | None, static: bool) -> UpsampledFrame:
+        if static:
+            return UpsampledFrame(self.positions, self.normals, zf)
+        return UpsampledFrame(X, vertex_normals(X, self.faces), zf)
+
+
+_WORKER: Upsampler | None = None
+
+
+def _worker_init(up: Upsampler) -> None:
+    global _WORKER
+    _WORKER = up
+
+
+def _worker_frame(a: tuple) -> tuple:
+    om, zz, Vf = a
+    zf, X = _WORKER._run(om, zz, Vf)
+    # Static frames send back only z: the fine positions/normals are already in the parent.
+    return zf, (None if Vf is None else X), Vf is None
