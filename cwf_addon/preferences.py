@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
@@ -36,17 +38,39 @@ class CWF_AddonPreferences(bpy.types.AddonPreferences):
         layout.prop(self, "worker_mode")
 
 
-class _DefaultPreferences:
-    """Stand-in with the declared defaults when ``context.preferences.addons`` lacks us."""
+# What Blender uses when a property declares no ``default``.
+_IMPLICIT_DEFAULTS = {"BoolProperty": False, "IntProperty": 0, "FloatProperty": 0.0, "StringProperty": ""}
 
-    preview_levels = 2
-    worker_mode = "PROCESS"
+
+def _declared_default(kind: str, keywords: dict) -> object:
+    if "default" in keywords:
+        return keywords["default"]
+    if kind == "EnumProperty" and isinstance(keywords.get("items"), (list, tuple)) and keywords["items"]:
+        return keywords["items"][0][0]
+    return _IMPLICIT_DEFAULTS.get(kind)
+
+
+class _DefaultPreferences:
+    """Read-only stand-in when ``context.preferences.addons`` lacks us (imported as a plain package,
+    e.g. tests or ``blender -b --python``): each property's declared ``default``, read from the
+    class annotations so a new preference cannot be forgotten here."""
+
+    def __init__(self) -> None:
+        # eval_str: this module uses postponed (string) annotations, which Blender evaluates too.
+        for name, prop in inspect.get_annotations(CWF_AddonPreferences, eval_str=True).items():
+            keywords = getattr(prop, "keywords", None)
+            if keywords is not None:  # a bpy.props deferred property
+                object.__setattr__(self, name, _declared_default(prop.function.__name__, keywords))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("add-on preferences are read-only when the add-on is not installed")
 
 
 def get_preferences(context: bpy.types.Context | None = None) -> CWF_AddonPreferences | _DefaultPreferences:
-    """The add-on preferences, or defaults when not installed as an add-on/extension."""
+    """The add-on preferences, or their defaults when not installed as an add-on/extension."""
     context = context or bpy.context
-    addon = context.preferences.addons.get(ADDON_ID)
+    prefs = getattr(context, "preferences", None)
+    addon = prefs.addons.get(ADDON_ID) if prefs is not None else None
     if addon is None or addon.preferences is None:
         return _DefaultPreferences()
     return addon.preferences

@@ -439,6 +439,7 @@ def main(argv: list[str] | None = None) -> int:
 
     platforms = [p for p in PLATFORMS if p in (args.platform or PLATFORMS)]
     variants = [VARIANTS[v] for v in VARIANTS if v in (args.python or VARIANTS)]
+    lock = build_lock()
     try:
         tool = extension_tool(args.blender)
         for variant in variants:
@@ -454,7 +455,23 @@ def main(argv: list[str] | None = None) -> int:
     except BuildError as ex:
         print(f"build_extension: error: {ex}", file=sys.stderr)
         return 2
+    finally:
+        lock.close()
     return 0
+
+
+def build_lock():
+    """Serialise builds: several developers (and their test runs) share one working tree, and a
+    build re-creates build/stage/ that another build may be zipping."""
+    path = REPO / "build" / ".build.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fh = open(path, "w")  # held (and locked) until main() returns
+    try:
+        import fcntl
+    except ImportError:  # Windows: no locking, builds there are one developer's own
+        return fh
+    fcntl.flock(fh, fcntl.LOCK_EX)
+    return fh
 
 
 if __name__ == "__main__":

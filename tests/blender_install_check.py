@@ -1,0 +1,168 @@
+"""Run inside a fresh bpy (or ``blender -b --python``) process: install, enable, inspect, disable.
+
+Usage: ``python blender_install_check.py ZIP [PACKAGE_ID]`` with ``BLENDER_USER_RESOURCES`` (and
+friends) pointing at a throw-away folder. Prints one JSON line prefixed ``CWF_RESULT `` that
+``tests/test_extension_install.py`` asserts on; this script itself only records facts.
+
+The bundled packages (scipy, igl, cvxopt) may only be imported from the extension's own
+site-packages: a ``sys.meta_path`` finder refuses any other copy (e.g. the test venv's), so an
+import succeeding here proves the wheels in the zip were installed and work.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import importlib.machinery
+import json
+import os
+import sys
+import traceback
+
+import bpy  # isort: skip  (bpy first: it puts Blender's script modules on sys.path)
+import addon_utils  # isort: skip
+
+BUNDLED = ("scipy", "igl", "cvxopt")
+
+
+class OnlyFrom(importlib.abc.MetaPathFinder):
+    """Find the top-level ``names`` only in ``folder``; submodules follow their package."""
+
+    def __init__(self, names: tuple[str, ...], folder: str) -> None:
+        self.names = names
+        self.folder = folder
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname not in self.names:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, [self.folder])
+        if spec is None:
+            raise ModuleNotFoundError(f"{fullname} is not in the extension's site-packages {self.folder}")
+        return spec
+
+
+def cwf_leftovers(package: str) -> dict[str, list[str]]:
+    """Everything of ours still visible in Blender: types, RNA properties, handlers."""
+    types_left = [n for n in dir(bpy.types) if n.startswith("CWF_")]
+    props_left = []
+    for name in dir(bpy.types):
+        rna = getattr(getattr(bpy.types, name, None), "bl_rna", None)
+        if rna is None:
+            continue
+        for prop in rna.properties:
+            if prop.identifier.lower().startswith("cwf"):
+                props_left.append(f"{name}.{prop.identifier}")
+    handlers_left = []
+    for hname in dir(bpy.app.handlers):
+        handlers = getattr(bpy.app.handlers, hname)
+        if isinstance(handlers, list):
+            handlers_left += [f"{hname}:{h.__name__}" for h in handlers if getattr(h, "__module__", "").startswith(package)]
+    return {"types": types_left, "props": sorted(set(props_left)), "handlers": handlers_left}
+
+
+def bpy_types_name(cls: type) -> str | None:
+    """The name under which Blender lists a registered class in ``bpy.types``, if it does.
+
+    Property groups and add-on preferences are not listed there (only ``is_registered`` tells).
+    """
+    if issubclass(cls, bpy.types.Operator):
+        module, _, name = cls.bl_idname.partition(".")
+        return f"{module.upper()}_OT_{name}"
+    if issubclass(cls, (bpy.types.Panel, bpy.types.Menu, bpy.types.UIList, bpy.types.Header)):
+        return getattr(cls, "bl_idname", cls.__name__)
+    if issubclass(cls, (bpy.types.PropertyGroup, bpy.types.AddonPreferences)):
+        return None
+    return cls.__name__
+
+
+def class_state(pkg) -> dict[str, dict]:
+    """Every class in the ``CLASSES`` tuple of each sub-package, and whether Blender has it."""
+    out = {}
+    for sub_name, sub in sorted(vars(pkg).items()):
+        classes = getattr(sub, "CLASSES", None)
+        if not isinstance(classes, tuple) or not hasattr(sub, "__path__"):
+            continue
+        for cls in classes:
+            rna_name = bpy_types_name(cls)
+            out[f"{sub_name}.{cls.__name__}"] = {
+                "is_registered": bool(getattr(cls, "is_registered", False)),
+                "in_bpy_types": None if rna_name is None else hasattr(bpy.types, rna_name),
+            }
+    return out
+
+
+def main() -> dict:
+    zip_path = os.path.abspath(sys.argv[1])
+    package_id = sys.argv[2] if len(sys.argv) > 2 else "complex_wrinkle_fields"
+    module = f"bl_ext.user_default.{package_id}"
+    res: dict = {"python": list(sys.version_info[:2]), "blender": list(bpy.app.version), "module": module}
+    res["user_extensions"] = bpy.utils.user_resource("EXTENSIONS")
+    site = bpy.utils.user_resource(
+        "EXTENSIONS", path=os.path.join(".local", "lib", f"python{sys.version_info[0]}.{sys.version_info[1]}", "site-packages")
+    )
+    res["site_packages"] = site
+    sys.meta_path.insert(0, OnlyFrom(BUNDLED, site))
+    res["before"] = cwf_leftovers(module)
+
+    try:
+        res["install_result"] = sorted(
+            bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+        )
+    except RuntimeError as ex:  # e.g. Blender refusing an extension for another Python
+        res["install_result"] = ["RuntimeError"]
+        res["install_error"] = str(ex)
+    res["enabled_after_install"] = module in bpy.context.preferences.addons
+    pkg = sys.modules.get(module)
+    res["imported"] = pkg is not None
+    if pkg is None:
+        return res
+    res["package_file"] = pkg.__file__
+    res["classes"] = class_state(pkg)
+    res["site_on_sys_path"] = site in sys.path
+    prefs = pkg.cwf_addon.preferences.get_preferences(bpy.context)
+    res["preferences_type"] = type(prefs).__name__
+
+    wheels = {}
+    for name in BUNDLED:
+        try:
+            mod = __import__(name)
+            wheels[name] = {"file": mod.__file__, "version": getattr(mod, "__version__", None)}
+        except Exception as ex:  # record, the test reports it
+            wheels[name] = {"error": f"{type(ex).__name__}: {ex}"}
+    try:
+        import numpy as np
+        import scipy.sparse.linalg as sla
+
+        V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
+        F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], dtype=np.int64)
+        L = __import__("igl").cotmatrix(V, F)
+        x = sla.spsolve((-L + __import__("scipy").sparse.identity(4)).tocsc(), np.ones(4))
+        cv = __import__("cvxopt")
+        res["compute"] = {"cot_rowsum": float(abs(L.sum(axis=1)).max()), "solve": x.tolist(),
+                          "cvxopt_sum": float(sum(cv.matrix([1.0, 2.0, 3.0])))}
+    except Exception:
+        res["compute"] = {"error": traceback.format_exc(limit=3)}
+    res["wheels"] = wheels
+
+    addon_utils.disable(module, default_set=True)
+    res["disabled"] = {
+        "in_addons": module in bpy.context.preferences.addons,
+        "classes": class_state(pkg),
+        "leftovers": cwf_leftovers(module),
+    }
+    addon_utils.enable(module, default_set=True)
+    pkg = sys.modules.get(module, pkg)
+    res["reenabled"] = {"in_addons": module in bpy.context.preferences.addons, "classes": class_state(pkg)}
+    addon_utils.disable(module, default_set=True)
+    res["disabled_again"] = {"leftovers": cwf_leftovers(module)}
+    return res
+
+
+if __name__ == "__main__":
+    # Blender passes its own argv; our arguments follow "--" there, or come directly under bpy.
+    if "--" in sys.argv:
+        sys.argv = [sys.argv[0], *sys.argv[sys.argv.index("--") + 1 :]]
+    try:
+        result = main()
+    except Exception:
+        result = {"fatal": traceback.format_exc()}
+    print("CWF_RESULT " + json.dumps(result), flush=True)
