@@ -1,8 +1,17 @@
 """Thin bpy operators over ``cwf_addon`` and ``solver``; one module per operator group."""
 
 from ..cwf_addon.registry import register_classes, unregister_classes
+from . import edit, generate, keyframes, patches, solve
+from . import preview as preview_ops
 
-CLASSES: tuple[type, ...] = ()
+CLASSES: tuple[type, ...] = (
+    *keyframes.CLASSES,
+    *generate.CLASSES,
+    *patches.CLASSES,
+    *edit.CLASSES,
+    *solve.CLASSES,
+    *preview_ops.CLASSES,
+)
 
 
 def register() -> None:

@@ -1,9 +1,9 @@
 """Panels (3D viewport sidebar tab "Wrinkles"), menus and lists."""
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import panels
+from . import lists, panels
 
-CLASSES = (*panels.CLASSES,)
+CLASSES = (*lists.CLASSES, *panels.CLASSES)
 
 
 def register() -> None:

@@ -1,0 +1,289 @@
+"""Background solves: a worker process (default) or a numpy-only thread, with no bpy.
+
+Pattern (``blender-notes.md`` §3): the main thread snapshots the arrays, the worker runs
+``solver.worker.solve_segments`` and reports progress; the main thread polls (modal timer,
+or a blocking loop in background mode) and applies the result itself.  Nothing here touches
+bpy, so :class:`JobRunner` is testable in plain Python.
+
+Process mode runs ``python -c <boot> solver_dir in.npz out.npz``: the boot code loads the
+``solver`` folder as a stand-alone package so the child never imports the add-on (nor bpy).
+The child's ``PYTHONPATH`` is the parent's ``sys.path`` so it finds the same numpy, scipy and
+libigl (inside Blender: the extension's bundled wheels).  Cancel terminates the process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
+
+_BOOT = (
+    "import sys, importlib.util as u\n"
+    "d = sys.argv[1]\n"
+    "s = u.spec_from_file_location('cwf_solver', d + '/__init__.py', submodule_search_locations=[d])\n"
+    "m = u.module_from_spec(s); sys.modules['cwf_solver'] = m; s.loader.exec_module(m)\n"
+    "import cwf_solver.worker as w\n"
+    "sys.exit(w.main(sys.argv[2:]))\n"
+)
+
+
+class JobBusyError(RuntimeError):
+    """A solve is already running."""
+
+
+class JobFailedError(RuntimeError):
+    """The worker reported an error or died."""
+
+
+@dataclass
+class Progress:
+    """Latest progress of a job.  ``fraction`` in [0, 1]."""
+
+    seg: int = 0
+    n_seg: int = 1
+    iteration: int = 0
+    energy: float = float("nan")
+    gnorm: float = float("nan")
+    fraction: float = 0.0
+    lines: int = 0
+
+
+@dataclass
+class Job:
+    """One running solve.  Poll with :meth:`poll`; read :attr:`state` and :meth:`result`."""
+
+    mode: str
+    expected_iters: int = 100
+    progress: Progress = field(default_factory=Progress)
+    state: str = "running"  # running | done | error | cancelled
+    error: str = ""
+    _queue: queue.Queue = field(default_factory=queue.Queue)
+    _proc: subprocess.Popen | None = None
+    _thread: threading.Thread | None = None
+    _cancel: threading.Event = field(default_factory=threading.Event)
+    _tmp: str = ""
+    _result: dict | None = None
+    _out_path: str = ""
+    started: float = field(default_factory=time.perf_counter)
+    finished: float = 0.0
+
+    @property
+    def running(self) -> bool:
+        return self.state == "running"
+
+    def _on_progress(self, msg: dict) -> None:
+        p = self.progress
+        p.seg, p.n_seg = int(msg["seg"]), max(int(msg["n_seg"]), 1)
+        p.iteration, p.energy, p.gnorm = int(msg["it"]), float(msg["energy"]), float(msg["gnorm"])
+        within = min(p.iteration / max(self.expected_iters, 1), 0.95)
+        p.fraction = max(p.fraction, min((p.seg + within) / p.n_seg, 0.99))
+        p.lines += 1
+
+    def poll(self) -> str:
+        """Drain pending messages; returns :attr:`state`.  Call from the main thread only."""
+        while True:
+            try:
+                msg = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            kind = msg.get("type")
+            if kind == "progress":
+                self._on_progress(msg)
+            elif kind == "done" and self.state == "running":
+                self._out_path = msg.get("path", "")
+                self._result = msg.get("result")
+                self.progress.fraction = 1.0
+                self._finish("done")
+            elif kind == "error" and self.state == "running":
+                self.error = msg.get("message", "worker failed")
+                self._finish("error")
+            elif kind == "eof" and self.state == "running":
+                code = self._proc.wait() if self._proc is not None else -1
+                self.error = f"the solver process exited with code {code} without a result"
+                self._finish("error")
+        return self.state
+
+    def _finish(self, state: str) -> None:
+        self.state = state
+        self.finished = time.perf_counter()
+
+    def wait(self, timeout: float | None = None, interval: float = 0.05, on_progress: Callable[[Progress], None] | None = None) -> str:
+        """Block until the job ends (background mode); ``on_progress`` after each poll with news."""
+        t_end = None if timeout is None else time.perf_counter() + timeout
+        seen = -1
+        while self.poll() == "running":
+            if on_progress is not None and self.progress.lines != seen:
+                seen = self.progress.lines
+                on_progress(self.progress)
+            if t_end is not None and time.perf_counter() > t_end:
+                self.cancel()
+                self.error = f"timed out after {timeout} s"
+                break
+            time.sleep(interval)
+        return self.state
+
+    def result(self) -> dict:
+        """The solver's output arrays (see ``solver.worker.solve_segments``)."""
+        if self.state != "done":
+            raise JobFailedError(self.error or f"job is {self.state}, not done")
+        if self._result is None:
+            with np.load(self._out_path, allow_pickle=False) as data:
+                self._result = {k: data[k] for k in data.files}
+        return self._result
+
+    def cancel(self) -> None:
+        """Stop the solve now; its result is discarded."""
+        if self.state != "running":
+            return
+        self._cancel.set()
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        self._finish("cancelled")
+
+    def cleanup(self) -> None:
+        if self._tmp:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = ""
+
+    @property
+    def elapsed(self) -> float:
+        return (self.finished or time.perf_counter()) - self.started
+
+
+def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        line = line.strip()
+        if not line.startswith("{"):
+            continue  # stray prints from libraries
+        try:
+            q.put(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    q.put({"type": "eof"})
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    paths = [p for p in sys.path if p and os.path.isdir(p)]
+    env["PYTHONPATH"] = os.pathsep.join(paths)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def python_executable() -> str:
+    """The Python that runs the worker: Blender's own (``sys.executable``) when usable."""
+    exe = sys.executable
+    if exe and os.path.basename(exe).lower().startswith("python") and os.path.exists(exe):
+        return exe
+    # Some builds report the Blender binary: find the bundled interpreter next to the stdlib.
+    cand = Path(sys.prefix) / "bin" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    if cand.exists():
+        return str(cand)
+    found = shutil.which(f"python{sys.version_info.major}.{sys.version_info.minor}")
+    if found:
+        return found
+    raise JobFailedError("no Python interpreter found for the solver process; use the Thread worker")
+
+
+class JobRunner:
+    """Starts at most one job at a time.  ``start`` raises :class:`JobBusyError` if busy."""
+
+    def __init__(self) -> None:
+        self.active: Job | None = None
+
+    @property
+    def busy(self) -> bool:
+        if self.active is None:
+            return False
+        self.active.poll()
+        return self.active.running
+
+    def start(self, payload: dict, mode: str = "PROCESS", expected_iters: int = 100) -> Job:
+        if self.busy:
+            raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+        if self.active is not None:
+            self.active.cleanup()
+        job = Job(mode=mode, expected_iters=expected_iters)
+        if mode == "PROCESS":
+            self._start_process(job, payload)
+        elif mode == "THREAD":
+            self._start_thread(job, payload)
+        else:
+            raise ValueError(f"unknown worker mode {mode!r} (PROCESS or THREAD)")
+        self.active = job
+        return job
+
+    def _start_process(self, job: Job, payload: dict) -> None:
+        job._tmp = tempfile.mkdtemp(prefix="cwf_job_")
+        in_path = os.path.join(job._tmp, "in.npz")
+        out_path = os.path.join(job._tmp, "out.npz")
+        np.savez(in_path, **payload)
+        job._proc = subprocess.Popen(
+            [python_executable(), "-c", _BOOT, str(SOLVER_DIR), in_path, out_path],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            env=_child_env(),
+        )
+        threading.Thread(target=_reader, args=(job._proc, job._queue), daemon=True).start()
+
+    def _start_thread(self, job: Job, payload: dict) -> None:
+        from ..solver.worker import solve_segments
+
+        def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
+            job._queue.put({"type": "progress", "seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
+
+        def run() -> None:
+            try:
+                res = solve_segments(payload, progress, job._cancel.is_set)
+                job._queue.put({"type": "done", "result": res})
+            except Exception as exc:
+                if job._cancel.is_set():
+                    job._queue.put({"type": "cancelled"})
+                else:
+                    job._queue.put({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+
+        job._thread = threading.Thread(target=run, daemon=True)
+        job._thread.start()
+
+    def run_blocking(self, payload: dict, on_progress: Callable[[Progress], None] | None = None, expected_iters: int = 100) -> dict:
+        """Solve in this thread (background mode): same code path as the worker, no process."""
+        if self.busy:
+            raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+        from ..solver.worker import solve_segments
+
+        job = Job(mode="BLOCKING", expected_iters=expected_iters)
+
+        def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
+            job._on_progress({"seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
+            if on_progress is not None:
+                on_progress(job.progress)
+
+        res = solve_segments(payload, progress)
+        job.progress.fraction = 1.0
+        return res
+
+
+RUNNER = JobRunner()

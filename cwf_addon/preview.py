@@ -1,0 +1,262 @@
+"""Viewport preview: a low-level upsampled copy of the coarse object showing the wrinkles.
+
+The preview object ``<name>_CWF_Preview`` (parented to the coarse object) is rebuilt from the
+solver's ``Upsampler`` at the add-on's preview level.  A ``frame_change_post`` handler updates
+its vertex positions for the current frame: the solved guide frames resampled to one state per
+timeline frame between consecutive keyframes, or, before a solve, the keyframe at or before the
+frame.  In ``EDIT`` mode it shows the active keyframe with its patches' edits applied.
+
+Colour attributes on the preview (float colours, point/corner domain):
+``cwf_amplitude`` (|z| / max |z|, dark blue -> yellow), ``cwf_phase`` (hue = arg z), and
+``cwf_singularities`` (red corners on faces around which the phase winds by a nonzero
+multiple of 2 pi, grey elsewhere).
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+
+from . import bridge, state
+
+PREVIEW_SUFFIX = "_CWF_Preview"
+_UPSAMPLERS: dict[tuple, object] = {}
+_RESAMPLED: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+class _Level0:
+    """Level-0 stand-in with the ``Upsampler`` interface (used when levels == 0)."""
+
+    def __init__(self, V: np.ndarray, F: np.ndarray) -> None:
+        from ..solver.mesh import TriMesh
+
+        self._tm = TriMesh(V, F)
+        self.faces = self._tm.F
+        self.n_vertices = self._tm.nV
+
+    def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None):
+        tm = self._tm if V is None else self._tm.with_positions(V)
+
+        class _Frame:
+            positions = tm.V
+            normals = tm.vertex_normals
+
+            def __init__(self, zz: np.ndarray) -> None:
+                self.z = zz
+
+            def displaced(self, scale: float) -> np.ndarray:
+                return self.positions + scale * self.z.real[:, None] * self.normals
+
+        return _Frame(np.asarray(z))
+
+
+def upsampler(snap: bridge.MeshSnapshot, levels: int):
+    """Cached ``solver.upsample.Upsampler`` for this topology and level."""
+    key = (snap.fingerprint, int(levels))
+    up = _UPSAMPLERS.get(key)
+    if up is None:
+        if levels <= 0:
+            up = _Level0(snap.mesh.V, snap.mesh.F)
+        else:
+            from ..solver.upsample import Upsampler
+
+            up = Upsampler(snap.mesh.V, snap.mesh.F, levels)
+        if len(_UPSAMPLERS) > 8:
+            _UPSAMPLERS.clear()
+        _UPSAMPLERS[key] = up
+    return up
+
+
+def preview_levels(context: bpy.types.Context | None = None) -> int:
+    from .preferences import get_preferences
+
+    return int(get_preferences(context).preview_levels)
+
+
+def _segment_states(sol: state.Solution, seg: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(z (n_out, nV), omega (n_out, nE))``: one state per timeline frame of segment ``seg``."""
+    f0, f1 = sol.key_frames[seg], sol.key_frames[seg + 1]
+    n_out = f1 - f0 + 1
+    key = (sol.digest, seg, n_out)
+    hit = _RESAMPLED.get(key)
+    if hit is not None:
+        return hit
+    z, om = sol.z[seg], sol.omega[seg]
+    n_in = z.shape[0]
+    if n_out == n_in and np.allclose(sol.times[seg], np.linspace(0.0, 1.0, n_in)):
+        out = (z, om)
+    else:
+        from ..solver.interpolate import GuideFrames, resample
+
+        gf = GuideFrames(times=sol.times[seg], z=z, omega=om, amp=np.abs(z))
+        r = resample(gf, n_out)
+        out = (np.asarray(r.z), np.asarray(r.omega))
+    if len(_RESAMPLED) > 16:
+        _RESAMPLED.clear()
+    _RESAMPLED[key] = out
+    return out
+
+
+def state_at_frame(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """``(omega (nE,), z (nV,), label)`` to show at timeline ``frame`` (solver edge order)."""
+    sol = state.read_solution(obj)
+    if sol is not None and state.solution_is_current(obj, sol):
+        frames = sol.key_frames
+        fc = min(max(frame, frames[0]), frames[-1])
+        seg = min(int(np.searchsorted(frames, fc, side="right")) - 1, sol.n_segments - 1)
+        zs, oms = _segment_states(sol, seg)
+        i = fc - frames[seg]
+        return oms[i], zs[i], f"solved frame {fc}"
+    kfs = state.sorted_keyframes(obj)
+    if not kfs:
+        raise ValueError("no keyframes")
+    before = [k for k in kfs if k.frame <= frame]
+    kf = before[-1] if before else kfs[0]
+    key = state.read_keyframe(obj, snap, kf.uid)
+    return key.omega, key.z, f"keyframe '{kf.name}'" + (" (not solved)" if sol is None else " (solve out of date)")
+
+
+def _ramp(t: np.ndarray) -> np.ndarray:
+    """Dark blue -> teal -> yellow ramp, ``(n, 4)`` RGBA from ``t`` in [0, 1]."""
+    t = np.clip(t, 0.0, 1.0)[:, None]
+    lo = np.array([0.05, 0.03, 0.35])
+    mid = np.array([0.1, 0.55, 0.55])
+    hi = np.array([0.98, 0.9, 0.15])
+    rgb = np.where(t < 0.5, lo + (mid - lo) * (t / 0.5), mid + (hi - mid) * ((t - 0.5) / 0.5))
+    return np.concatenate([rgb, np.ones_like(t)], axis=1)
+
+
+def _hue(phase: np.ndarray) -> np.ndarray:
+    """Hue wheel (full saturation) of ``phase`` radians, ``(n, 4)`` RGBA."""
+    h = (phase / (2 * np.pi)) % 1.0
+    k = (np.array([5.0, 3.0, 1.0])[None, :] + h[:, None] * 6.0) % 6.0
+    rgb = 1.0 - np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0)
+    return np.concatenate([rgb, np.ones((h.size, 1))], axis=1)
+
+
+def face_winding(F: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``(nF,) int`` phase winding number of ``z`` around each triangle (0: no singularity)."""
+    a = np.angle(z[np.roll(F, -1, axis=1)] * np.conj(z[F]))  # wrapped phase steps, (nF, 3)
+    return np.rint(a.sum(axis=1) / (2 * np.pi)).astype(np.int64)
+
+
+def colour_arrays(F: np.ndarray, z: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-point amplitude/phase colours and per-corner singularity colours (float32, flattened)."""
+    r = np.abs(z)
+    amp = _ramp(r / max(float(r.max()), 1e-30))
+    ph = _hue(np.angle(z))
+    w = face_winding(F, z)
+    corner = np.tile(np.array([0.35, 0.35, 0.35, 1.0]), (F.size, 1))
+    hot = np.repeat(w != 0, 3)
+    corner[hot] = np.array([1.0, 0.05, 0.05, 1.0])
+    return {
+        "cwf_amplitude": amp.astype(np.float32).ravel(),
+        "cwf_phase": ph.astype(np.float32).ravel(),
+        "cwf_singularities": corner.astype(np.float32).ravel(),
+        "_n_singular": np.array([int(np.count_nonzero(w))]),
+    }
+
+
+def _build_mesh(me: bpy.types.Mesh, positions: np.ndarray, faces: np.ndarray) -> None:
+    me.clear_geometry()
+    nV, nF = positions.shape[0], faces.shape[0]
+    me.vertices.add(nV)
+    me.loops.add(3 * nF)
+    me.polygons.add(nF)
+    me.vertices.foreach_set("co", positions.astype(np.float32).ravel())
+    me.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
+    me.polygons.foreach_set("loop_start", np.arange(0, 3 * nF, 3, dtype=np.int32))
+    me.update(calc_edges=True)
+    me.validate(clean_customdata=False)
+
+
+def ensure_preview_object(context_scene: bpy.types.Scene, obj: bpy.types.Object) -> bpy.types.Object:
+    prev = obj.cwf.preview_object
+    if prev is not None and prev.name in bpy.data.objects and prev.type == "MESH":
+        return prev
+    me = bpy.data.meshes.new(obj.name + PREVIEW_SUFFIX)
+    prev = bpy.data.objects.new(obj.name + PREVIEW_SUFFIX, me)
+    colls = obj.users_collection or (context_scene.collection,)
+    for c in colls:
+        c.objects.link(prev)
+    prev.parent = obj
+    prev.matrix_parent_inverse.identity()
+    prev.hide_select = True  # editing happens on the coarse object
+    obj.cwf.preview_object = prev
+    return prev
+
+
+def update_preview(obj: bpy.types.Object, scene: bpy.types.Scene, *, mode: str | None = None, edit=None) -> dict:
+    """Show ``obj``'s wrinkles for ``scene.frame_current`` (or an edit) on its preview object.
+
+    ``edit``: an ``EditResult`` to show instead (live edit preview).  Returns a small report
+    ``{"label", "n_vertices", "n_singular"}``.  Raises ``bridge.MeshError``/``ValueError`` with
+    a readable message.
+    """
+    snap = bridge.snapshot(obj)
+    state.check_fingerprint(obj, snap)
+    mode = mode or obj.cwf.preview_mode
+    if edit is None and mode == "EDIT" and len(obj.cwf.keyframes):
+        from .workflow import compute_edit
+
+        kf = obj.cwf.keyframes[obj.cwf.active_keyframe]
+        edit = compute_edit(obj, snap, kf)
+    if edit is not None:
+        omega, z, label = edit.key.omega, edit.key.z, "edit preview"
+    else:
+        omega, z, label = state_at_frame(obj, snap, scene.frame_current)
+    up = upsampler(snap, preview_levels())
+    fr = up.frame(omega, z)
+    pos = fr.displaced(obj.cwf.preview_scale)
+    prev = ensure_preview_object(scene, obj)
+    me = prev.data
+    faces = np.asarray(up.faces)
+    if len(me.vertices) != pos.shape[0] or len(me.polygons) != faces.shape[0]:
+        _build_mesh(me, pos, faces)
+    else:
+        me.vertices.foreach_set("co", pos.astype(np.float32).ravel())
+    cols = colour_arrays(faces, np.asarray(fr.z))
+    for name, domain in (("cwf_amplitude", "POINT"), ("cwf_phase", "POINT"), ("cwf_singularities", "CORNER")):
+        a = me.color_attributes.get(name)
+        if a is None:
+            a = me.color_attributes.new(name, "FLOAT_COLOR", domain)
+        a.data.foreach_set("color", cols[name])
+    active = me.color_attributes.get(obj.cwf.preview_color)
+    if active is not None:
+        me.color_attributes.active_color = active
+    me.update()
+    return {"label": label, "n_vertices": int(pos.shape[0]), "n_singular": int(cols["_n_singular"][0])}
+
+
+def refresh_safely(obj: bpy.types.Object, scene: bpy.types.Scene) -> None:
+    """Update the preview if the object has one; swallow errors (called from UI callbacks)."""
+    if obj.cwf.preview_object is None or not len(obj.cwf.keyframes):
+        return
+    try:
+        update_preview(obj, scene)
+    except Exception as exc:  # a half-edited setting must not break the UI; the panel shows state
+        print(f"CWF preview: {exc}")
+
+
+@persistent
+def _on_frame_change(scene: bpy.types.Scene, depsgraph=None) -> None:
+    for obj in scene.objects:
+        if obj.type != "MESH" or not hasattr(obj, "cwf"):
+            continue
+        cwf = obj.cwf
+        if cwf.preview_object is None or cwf.preview_mode != "TIMELINE" or not len(cwf.keyframes):
+            continue
+        refresh_safely(obj, scene)
+
+
+def register() -> None:
+    if _on_frame_change not in bpy.app.handlers.frame_change_post:
+        bpy.app.handlers.frame_change_post.append(_on_frame_change)
+
+
+def unregister() -> None:
+    if _on_frame_change in bpy.app.handlers.frame_change_post:
+        bpy.app.handlers.frame_change_post.remove(_on_frame_change)
+    _UPSAMPLERS.clear()
+    _RESAMPLED.clear()

@@ -1,0 +1,204 @@
+"""Property groups of the CWF workflow.
+
+``Object.cwf`` (:class:`CWF_PG_object`) holds the keyframe list, each keyframe's patches and
+the generate/edit/solve settings.  The heavy arrays live as mesh attributes (see ``state``);
+these groups only hold names, frames and settings, so everything is saved with the .blend and
+restored by undo.  ``WindowManager.cwf_job`` (:class:`CWF_PG_job`) is the progress of a
+running solve: window-manager data is never saved in the .blend.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+
+def _jump_to_keyframe(self: CWF_PG_object, context: bpy.types.Context) -> None:
+    """Selecting a keyframe in the list moves the playhead to its frame (as Blender's markers do)."""
+    if not self.jump_on_select:
+        return
+    if 0 <= self.active_keyframe < len(self.keyframes) and context.scene is not None:
+        context.scene.frame_set(self.keyframes[self.active_keyframe].frame)
+
+
+def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) -> None:
+    """Live preview: re-show the preview after a setting changed (never raises into the UI)."""
+    from . import preview
+
+    obj = self.id_data if isinstance(self.id_data, bpy.types.Object) else None
+    if obj is not None:
+        preview.refresh_safely(obj, context.scene)
+
+
+class CWF_PG_patch(bpy.types.PropertyGroup):
+    """One edited region of a keyframe, with its own edit operation.
+
+    ``source == 'VERTEX_GROUP'``: the patch is the vertex group's support, its weights are
+    the falloff.  ``source == 'FACES'``: the seed faces (stored in the hidden FACE attribute
+    ``face_attribute``) grown by ``radius`` edge-rings, plus ``interface`` rings of blending.
+    """
+
+    source: EnumProperty(  # type: ignore[valid-type]
+        name="Source",
+        items=[
+            ("VERTEX_GROUP", "Vertex Group", "Weights painted in Weight Paint mode; weights are the falloff"),
+            ("FACES", "Selected Faces", "Faces selected in Edit Mode, grown by a radius"),
+        ],
+        default="FACES",
+    )
+    vertex_group: StringProperty(name="Vertex Group", description="Vertex group whose weights define the patch")  # type: ignore[valid-type]
+    face_attribute: StringProperty(name="Face Attribute", description="Hidden FACE attribute with the seed faces")  # type: ignore[valid-type]
+    n_seed_faces: IntProperty(name="Seed Faces", min=0)  # type: ignore[valid-type]
+    radius: IntProperty(  # type: ignore[valid-type]
+        name="Radius", description="Edge-neighbour rings added to the seed faces", default=0, min=0, max=64,
+        update=_refresh_preview,
+    )
+    interface: IntProperty(  # type: ignore[valid-type]
+        name="Interface Width",
+        description="Rings of faces around the patch where the edit blends into the surroundings",
+        default=2,
+        min=0,
+        max=64,
+        update=_refresh_preview,
+    )
+    rotate_deg: FloatProperty(  # type: ignore[valid-type]
+        name="Rotate", description="Rotate the wrinkle direction about the normal (degrees)", default=0.0,
+        min=-360.0, max=360.0,
+        update=_refresh_preview,
+    )
+    freq_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Frequency Scale", description="Multiply the wrinkle frequency (1/wavelength)", default=1.0,
+        min=0.05, max=20.0,
+        update=_refresh_preview,
+    )
+    amp_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Amplitude Scale", description="Multiply the wrinkle amplitude", default=1.0, min=0.0, max=20.0,
+        update=_refresh_preview,
+    )
+    keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
+        name="Keep Amplitude x Frequency",
+        description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
+        default=False,
+        update=_refresh_preview,
+    )
+
+
+class CWF_PG_keyframe(bpy.types.PropertyGroup):
+    """A CWF keyframe: (omega, a, z) in mesh attributes ``cwf_k<uid>_*`` at a timeline frame."""
+
+    name: StringProperty(name="Name", default="Keyframe")  # type: ignore[valid-type]
+    uid: IntProperty(name="Id", description="Stable id used in attribute names", min=0)  # type: ignore[valid-type]
+    frame: IntProperty(name="Frame", description="Timeline frame of this keyframe", default=1)  # type: ignore[valid-type]
+    source_uid: IntProperty(  # type: ignore[valid-type]
+        name="Edited From", description="Id of the keyframe this one was edited from (-1: generated)", default=-1
+    )
+    is_global: BoolProperty(name="Global Edit", default=True)  # type: ignore[valid-type]
+    patches: CollectionProperty(type=CWF_PG_patch)  # type: ignore[valid-type]
+    active_patch: IntProperty(name="Active Patch", default=0)  # type: ignore[valid-type]
+
+
+class CWF_PG_object(bpy.types.PropertyGroup):
+    """Per-object CWF state (``bpy.types.Object.cwf``)."""
+
+    keyframes: CollectionProperty(type=CWF_PG_keyframe)  # type: ignore[valid-type]
+    active_keyframe: IntProperty(name="Active Keyframe", default=0, update=_jump_to_keyframe)  # type: ignore[valid-type]
+    jump_on_select: BoolProperty(  # type: ignore[valid-type]
+        name="Jump to Frame", description="Selecting a keyframe moves the playhead to its frame", default=True
+    )
+    next_uid: IntProperty(name="Next Id", default=0, min=0)  # type: ignore[valid-type]
+    fingerprint: StringProperty(name="Topology", description="Topology fingerprint of the stored CWF data")  # type: ignore[valid-type]
+    # edit settings used when a keyframe has no patches (global edit)
+    global_rotate_deg: FloatProperty(name="Rotate", default=0.0, min=-360.0, max=360.0)  # type: ignore[valid-type]
+    global_freq_scale: FloatProperty(name="Frequency Scale", default=1.0, min=0.05, max=20.0)  # type: ignore[valid-type]
+    global_amp_scale: FloatProperty(name="Amplitude Scale", default=1.0, min=0.0, max=20.0)  # type: ignore[valid-type]
+    global_keep_amp_freq: BoolProperty(name="Keep Amplitude x Frequency", default=False)  # type: ignore[valid-type]
+    edit_frame_offset: IntProperty(  # type: ignore[valid-type]
+        name="Frame Offset", description="New edited keyframes go this many frames after the source", default=10
+    )
+    # solve settings
+    frames_per_segment: IntProperty(  # type: ignore[valid-type]
+        name="Guide Frames", description="Solver frames per keyframe pair (including both ends)",
+        default=9, min=3, max=400,
+    )
+    preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
+    preview_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Wrinkle Scale", description="Displacement scale of the preview", default=1.0, min=0.0, soft_max=5.0
+    )
+    preview_color: EnumProperty(  # type: ignore[valid-type]
+        name="Colour",
+        items=[
+            ("cwf_amplitude", "Amplitude", "Colour by wrinkle amplitude |z|"),
+            ("cwf_phase", "Phase", "Colour by wrinkle phase arg z"),
+            ("cwf_singularities", "Singularities", "Red on faces around which the phase winds"),
+        ],
+        default="cwf_phase",
+    )
+    solved_digest: StringProperty(name="Solved Inputs")  # type: ignore[valid-type]
+    preview_mode: EnumProperty(  # type: ignore[valid-type]
+        name="Preview Shows",
+        items=[
+            ("TIMELINE", "Timeline", "The solved wrinkles of the current frame (keyframes before a solve)"),
+            ("EDIT", "Edit", "The active keyframe with its patches' edits applied (not yet a keyframe)"),
+        ],
+        default="TIMELINE",
+        update=lambda self, context: _refresh_preview(self, context),
+    )
+
+
+class CWF_PG_job(bpy.types.PropertyGroup):
+    """Progress of the running solve (``WindowManager.cwf_job``; never saved)."""
+
+    running: BoolProperty(name="Running", default=False)  # type: ignore[valid-type]
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")  # type: ignore[valid-type]
+    iteration: IntProperty(name="Iteration", default=0)  # type: ignore[valid-type]
+    gnorm: FloatProperty(name="Gradient Norm", default=0.0)  # type: ignore[valid-type]
+    energy: FloatProperty(name="Energy", default=0.0)  # type: ignore[valid-type]
+    segment: IntProperty(name="Segment", default=0)  # type: ignore[valid-type]
+    n_segments: IntProperty(name="Segments", default=0)  # type: ignore[valid-type]
+    object_name: StringProperty(name="Object")  # type: ignore[valid-type]
+    message: StringProperty(name="Message")  # type: ignore[valid-type]
+    cancel_requested: BoolProperty(name="Cancel Requested", default=False)  # type: ignore[valid-type]
+
+
+class CWF_PG_generate(bpy.types.PropertyGroup):
+    """Remembered settings of Generate Wrinkles (``Scene.cwf_generate``), shown in the panel."""
+
+    direction: EnumProperty(  # type: ignore[valid-type]
+        name="Direction",
+        items=[
+            ("AXIS", "World Axis", "Wrinkle crests across a world axis"),
+            ("VIEW", "View", "Across the current view direction's up vector"),
+            ("CURVATURE", "Principal Curvature", "Across the maximal principal curvature direction"),
+            ("PICKED", "Picked Directions", "Smooth field from directions at the selected vertices"),
+        ],
+        default="AXIS",
+    )
+    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
+    wavelength: FloatProperty(name="Wavelength", default=0.25, min=1e-4, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
+    amplitude: FloatProperty(name="Amplitude", default=0.02, min=0.0, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
+    mask_group: StringProperty(name="Mask", description="Optional vertex group limiting the wrinkles")  # type: ignore[valid-type]
+
+
+CLASSES = (CWF_PG_patch, CWF_PG_keyframe, CWF_PG_object, CWF_PG_job, CWF_PG_generate)
+
+
+def register() -> None:
+    """Attach the pointers (called after ``CLASSES`` are registered)."""
+    bpy.types.Object.cwf = PointerProperty(type=CWF_PG_object)
+    bpy.types.WindowManager.cwf_job = PointerProperty(type=CWF_PG_job)
+    bpy.types.Scene.cwf_generate = PointerProperty(type=CWF_PG_generate)
+
+
+def unregister() -> None:
+    for owner, attr in ((bpy.types.Object, "cwf"), (bpy.types.WindowManager, "cwf_job"), (bpy.types.Scene, "cwf_generate")):
+        if hasattr(owner, attr):
+            delattr(owner, attr)

@@ -1,0 +1,290 @@
+"""CWF state stored on the coarse mesh, so it is saved with the .blend and restored by undo.
+
+Keyframe ``uid`` (see ``properties.CWF_PG_keyframe``) owns these mesh attributes:
+
+- ``cwf_k<uid>_omega``  FLOAT  / EDGE : omega in radians along Blender's edge direction
+  (``MeshEdge.vertices[0] -> [1]``), converted to and from the solver's low->high order by
+  ``bridge.EdgeMap``;
+- ``cwf_k<uid>_amp``    FLOAT  / POINT: amplitude a (scene units);
+- ``cwf_k<uid>_z``      FLOAT2 / POINT: (Re z, Im z), z = a * unit phase;
+- ``.cwf_k<uid>_flag``  INT8   / FACE : the edit's face flags (1 patch, -1 interface, 0 untouched),
+  only on edited keyframes with patches.
+
+Attributes are float32: the stored keyframe is what the solver reads, so results are
+reproducible after save/reload.
+
+The solve result (guide frames of every consecutive keyframe pair) is one hidden float64
+ID-property group ``mesh["_cwf_solve"]`` (names starting with "_" are hidden from the
+Custom Properties panel): ``z`` ``(n_seg, n_frames, nV, 2)``, ``omega`` ``(n_seg, n_frames, nE)``
+in solver edge order, plus the keyframe uids/frames and a digest of the keyframe data it was
+solved from, so stale results are detected; ``times`` ``(n_seg, n_frames)`` the guide times.
+
+``mesh["_cwf_fingerprint"]`` is the topology fingerprint (``bridge.topology_fingerprint``) of
+the mesh the data was written for; readers refuse data whose fingerprint no longer matches.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..solver.keyframe import Keyframe
+from .bridge import MeshSnapshot, topology_fingerprint
+
+FP_KEY = "_cwf_fingerprint"
+SOLVE_KEY = "_cwf_solve"
+
+
+class StaleDataError(ValueError):
+    """The stored CWF data was made for a different topology."""
+
+
+def attr_names(uid: int) -> dict[str, str]:
+    return {
+        "omega": f"cwf_k{uid}_omega",
+        "amp": f"cwf_k{uid}_amp",
+        "z": f"cwf_k{uid}_z",
+        "flag": f".cwf_k{uid}_flag",
+    }
+
+
+def _ensure_attr(me: bpy.types.Mesh, name: str, dtype: str, domain: str) -> bpy.types.Attribute:
+    a = me.attributes.get(name)
+    if a is not None and (a.data_type != dtype or a.domain != domain):
+        me.attributes.remove(a)
+        a = None
+    if a is None:
+        a = me.attributes.new(name, dtype, domain)
+    return a
+
+
+def _write(me: bpy.types.Mesh, name: str, dtype: str, domain: str, values: np.ndarray) -> None:
+    a = _ensure_attr(me, name, dtype, domain)
+    field = "vector" if dtype == "FLOAT2" else "value"
+    np_dtype = np.int8 if dtype == "INT8" else np.float32
+    a.data.foreach_set(field, np.ascontiguousarray(values, dtype=np_dtype).ravel())
+
+
+def _read(me: bpy.types.Mesh, name: str, n: int, width: int = 1, dtype: type = np.float32) -> np.ndarray:
+    a = me.attributes.get(name)
+    if a is None:
+        raise KeyError(name)
+    field = "vector" if a.data_type == "FLOAT2" else "value"
+    out = np.empty(n * width, dtype=dtype)
+    a.data.foreach_get(field, out)
+    return out.reshape(n, width) if width > 1 else out
+
+
+def stored_fingerprint(me: bpy.types.Mesh) -> str:
+    return str(me.get(FP_KEY, ""))
+
+
+def has_data(obj: bpy.types.Object) -> bool:
+    return len(obj.cwf.keyframes) > 0 or SOLVE_KEY in obj.data
+
+
+def check_fingerprint(obj: bpy.types.Object, snap: MeshSnapshot | None = None) -> None:
+    """Raise :class:`StaleDataError` if CWF data exists for a different topology."""
+    me = obj.data
+    if not has_data(obj):
+        return
+    stored = stored_fingerprint(me)
+    current = snap.fingerprint if snap is not None else topology_fingerprint(me)
+    if stored and stored != current:
+        raise StaleDataError(
+            f"The mesh '{me.name}' was edited (vertices, edges or faces added, removed or reordered) "
+            "since its wrinkle keyframes were made: the stored CWF data no longer fits. "
+            "Undo the mesh edit, or remove the keyframes and generate new ones"
+        )
+
+
+def _stamp(obj: bpy.types.Object, snap: MeshSnapshot) -> None:
+    obj.data[FP_KEY] = snap.fingerprint
+    obj.cwf.fingerprint = snap.fingerprint
+
+
+def write_keyframe_data(
+    obj: bpy.types.Object, snap: MeshSnapshot, uid: int, key: Keyframe, face_flag: np.ndarray | None = None
+) -> None:
+    """Store ``key`` (solver order) in the attributes of keyframe ``uid``."""
+    me = obj.data
+    tm = snap.mesh
+    omega = np.asarray(key.omega, dtype=np.float64)
+    if omega.shape != (tm.nE,) or np.shape(key.amp) != (tm.nV,) or np.shape(key.z) != (tm.nV,):
+        raise ValueError(
+            f"keyframe arrays have shapes omega {omega.shape}, amp {np.shape(key.amp)}, z {np.shape(key.z)}; "
+            f"the mesh has {tm.nE} edges and {tm.nV} vertices"
+        )
+    names = attr_names(uid)
+    _write(me, names["omega"], "FLOAT", "EDGE", snap.edges.to_blender(omega))
+    _write(me, names["amp"], "FLOAT", "POINT", key.amp)
+    z = np.asarray(key.z, dtype=np.complex128)
+    _write(me, names["z"], "FLOAT2", "POINT", np.stack([z.real, z.imag], axis=1))
+    if face_flag is not None:
+        _write(me, names["flag"], "INT8", "FACE", face_flag)
+    elif me.attributes.get(names["flag"]) is not None:
+        me.attributes.remove(me.attributes[names["flag"]])
+    _stamp(obj, snap)
+
+
+def read_keyframe(obj: bpy.types.Object, snap: MeshSnapshot, uid: int) -> Keyframe:
+    """Keyframe ``uid`` in solver order (float64 arrays); refuses stale data."""
+    check_fingerprint(obj, snap)
+    me = obj.data
+    tm = snap.mesh
+    names = attr_names(uid)
+    try:
+        om_b = _read(me, names["omega"], tm.nE).astype(np.float64)
+        amp = _read(me, names["amp"], tm.nV).astype(np.float64)
+        zz = _read(me, names["z"], tm.nV, 2).astype(np.float64)
+    except KeyError as exc:
+        raise StaleDataError(
+            f"Keyframe data attribute {exc} is missing on mesh '{me.name}' (deleted in the Attributes panel?)"
+        ) from None
+    return Keyframe(omega=snap.edges.from_blender(om_b), amp=amp, z=zz[:, 0] + 1j * zz[:, 1])
+
+
+def read_face_flag(obj: bpy.types.Object, uid: int) -> np.ndarray | None:
+    me = obj.data
+    name = attr_names(uid)["flag"]
+    if me.attributes.get(name) is None:
+        return None
+    return _read(me, name, len(me.polygons), dtype=np.int8)
+
+
+def remove_keyframe_data(me: bpy.types.Mesh, uid: int) -> None:
+    for name in attr_names(uid).values():
+        a = me.attributes.get(name)
+        if a is not None:
+            me.attributes.remove(a)
+
+
+def clear_all(me: bpy.types.Mesh) -> None:
+    """Remove every CWF attribute and property from ``me`` (e.g. on a copied mesh)."""
+    for name in [a.name for a in me.attributes if a.name.startswith(("cwf_k", ".cwf_"))]:
+        me.attributes.remove(me.attributes[name])
+    for key in (FP_KEY, SOLVE_KEY):
+        if key in me:
+            del me[key]
+
+
+def add_keyframe(
+    obj: bpy.types.Object,
+    snap: MeshSnapshot,
+    key: Keyframe,
+    *,
+    frame: int,
+    name: str | None = None,
+    source_uid: int = -1,
+    face_flag: np.ndarray | None = None,
+    is_global: bool = True,
+) -> bpy.types.PropertyGroup:
+    """Append a keyframe to ``obj.cwf.keyframes`` with its data; make it active."""
+    check_fingerprint(obj, snap)
+    cwf = obj.cwf
+    uid = cwf.next_uid
+    write_keyframe_data(obj, snap, uid, key, face_flag)
+    cwf.next_uid = uid + 1
+    kf = cwf.keyframes.add()
+    kf.uid = uid
+    kf.frame = frame
+    kf.name = name or f"Key {uid}"
+    kf.source_uid = source_uid
+    kf.is_global = is_global
+    cwf.jump_on_select, jump = False, cwf.jump_on_select
+    cwf.active_keyframe = len(cwf.keyframes) - 1
+    cwf.jump_on_select = jump
+    return kf
+
+
+def sorted_keyframes(obj: bpy.types.Object) -> list:
+    """Keyframes in timeline order; raise ``ValueError`` on two keyframes at one frame."""
+    kfs = sorted(obj.cwf.keyframes, key=lambda k: k.frame)
+    frames = [k.frame for k in kfs]
+    dup = {f for f in frames if frames.count(f) > 1}
+    if dup:
+        raise ValueError(f"Two keyframes share frame {min(dup)}: move one of them")
+    return kfs
+
+
+def keyframes_digest(obj: bpy.types.Object, kfs: list | None = None) -> str:
+    """Hash of the keyframes' frames and data: a solve result is current iff this matches."""
+    me = obj.data
+    kfs = kfs if kfs is not None else sorted(obj.cwf.keyframes, key=lambda k: k.frame)
+    h = hashlib.sha1(stored_fingerprint(me).encode())
+    for k in kfs:
+        h.update(np.array([k.uid, k.frame], dtype=np.int64).tobytes())
+        for nm in attr_names(k.uid).values():
+            a = me.attributes.get(nm)
+            if a is None:
+                continue
+            width = 2 if a.data_type == "FLOAT2" else 1
+            n = len(a.data)
+            dt = np.int8 if a.data_type == "INT8" else np.float32
+            h.update(_read(me, nm, n, width, dt).tobytes())
+    return h.hexdigest()[:20]
+
+
+@dataclass
+class Solution:
+    """Guide frames of each keyframe pair (solver edge order)."""
+
+    key_uids: list[int]
+    key_frames: list[int]
+    z: np.ndarray  # (n_seg, n_frames, nV) complex128
+    omega: np.ndarray  # (n_seg, n_frames, nE) float64
+    times: np.ndarray  # (n_seg, n_frames) float64 in [0, 1]
+    digest: str
+    fingerprint: str
+
+    @property
+    def n_segments(self) -> int:
+        return self.z.shape[0]
+
+
+def write_solution(obj: bpy.types.Object, sol: Solution) -> None:
+    me = obj.data
+    z = np.asarray(sol.z, dtype=np.complex128)
+    me[SOLVE_KEY] = {
+        "key_uids": [int(u) for u in sol.key_uids],
+        "key_frames": [int(f) for f in sol.key_frames],
+        "shape": [int(s) for s in z.shape] + [int(sol.omega.shape[-1])],
+        "z": np.ascontiguousarray(np.stack([z.real, z.imag], axis=-1), dtype=np.float64).ravel(),
+        "omega": np.ascontiguousarray(sol.omega, dtype=np.float64).ravel(),
+        "times": np.ascontiguousarray(sol.times, dtype=np.float64).ravel(),
+        "digest": sol.digest,
+        "fingerprint": sol.fingerprint,
+    }
+    obj.cwf.solved_digest = sol.digest
+
+
+def read_solution(obj: bpy.types.Object) -> Solution | None:
+    me = obj.data
+    g = me.get(SOLVE_KEY)
+    if g is None:
+        return None
+    n_seg, n_fr, nV, nE = (int(s) for s in g["shape"])
+    zz = np.asarray(g["z"], dtype=np.float64).reshape(n_seg, n_fr, nV, 2)
+    return Solution(
+        key_uids=[int(u) for u in g["key_uids"]],
+        key_frames=[int(f) for f in g["key_frames"]],
+        z=zz[..., 0] + 1j * zz[..., 1],
+        omega=np.asarray(g["omega"], dtype=np.float64).reshape(n_seg, n_fr, nE),
+        times=np.asarray(g["times"], dtype=np.float64).reshape(n_seg, n_fr),
+        digest=str(g["digest"]),
+        fingerprint=str(g["fingerprint"]),
+    )
+
+
+def clear_solution(obj: bpy.types.Object) -> None:
+    if SOLVE_KEY in obj.data:
+        del obj.data[SOLVE_KEY]
+    obj.cwf.solved_digest = ""
+
+
+def solution_is_current(obj: bpy.types.Object, sol: Solution | None = None) -> bool:
+    sol = sol if sol is not None else read_solution(obj)
+    return sol is not None and sol.digest == keyframes_digest(obj) and sol.fingerprint == topology_fingerprint(obj.data)

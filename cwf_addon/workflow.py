@@ -1,0 +1,216 @@
+"""The workflow steps as functions of (object, arrays): what the operators call.
+
+Generate (first keyframe), build the edit of a keyframe from its patches, assemble the solve
+payload, apply a solve result.  bpy is used only to read the object's settings and data;
+the numerics are ``solver``'s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..solver.keyframe import Keyframe
+from ..solver.mesh import TriMesh
+from . import bridge, state
+
+GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED")
+
+
+# --- generate ---------------------------------------------------------------------------------
+def _tangent_unit(mesh: TriMesh, d: np.ndarray) -> np.ndarray:
+    """Project per-vertex vectors ``(nV, 3)`` onto the tangent planes and normalise (0 stays 0)."""
+    n = mesh.vertex_normals
+    t = d - np.sum(d * n, axis=1, keepdims=True) * n
+    ln = np.linalg.norm(t, axis=1, keepdims=True)
+    return np.where(ln > 1e-12, t / np.maximum(ln, 1e-300), 0.0)
+
+
+def omega_from_line_field(mesh: TriMesh, d: np.ndarray, k: float) -> np.ndarray:
+    """``(nE,)`` 1-form ``k * mean(d_i, +-d_j) . (x_j - x_i)`` of a per-vertex unit field.
+
+    The field may be a line field (curvature directions have no sign): ``d_j`` is flipped to
+    agree with ``d_i`` on each edge; the phase rounding absorbs the resulting singularities.
+    """
+    E = mesh.E
+    di, dj = d[E[:, 0]], d[E[:, 1]]
+    s = np.where(np.sum(di * dj, axis=1) < 0, -1.0, 1.0)
+    mid = 0.5 * (di + s[:, None] * dj)
+    return k * np.sum(mid * (mesh.V[E[:, 1]] - mesh.V[E[:, 0]]), axis=1)
+
+
+def curvature_directions(mesh: TriMesh) -> np.ndarray:
+    """``(nV, 3)`` maximal principal curvature directions (libigl ``principal_curvature``).
+
+    Wrinkles whose crests follow the minimal-curvature lines have their wave vector along the
+    maximal direction (folds across a cylinder's bend).
+    """
+    import igl
+
+    out = igl.principal_curvature(mesh.V, mesh.F)
+    pd1 = np.asarray(out[0], dtype=np.float64)  # max direction (libigl: PD1 = maximal)
+    return pd1
+
+
+def generate_keyframe(
+    mesh: TriMesh,
+    direction: str,
+    wavelength: float,
+    amplitude: float,
+    *,
+    axis: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    picks: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Keyframe:
+    """First keyframe: a wave field of ``wavelength`` (object units) and ``amplitude``.
+
+    ``direction``: ``AXIS``/``VIEW`` (``solver.design.plane_wave_keyframe`` along ``axis``),
+    ``CURVATURE`` (max principal direction, libigl) or ``PICKED`` (``design`` smooth field,
+    (``picks = (vertex ids, (n, 3) directions)``).  ``mask (nV,)`` in [0, 1] multiplies the
+    amplitude.  The phase z is the Knoeppel eigenvector of (omega, a) (algorithm.md §7.4), so
+    the keyframe is compatible.
+    """
+    from ..solver import design, knoppel
+
+    if not wavelength > 0:
+        raise ValueError(f"wavelength must be positive, got {wavelength}")
+    if not amplitude >= 0:
+        raise ValueError(f"amplitude must be >= 0, got {amplitude}")
+    if mask is not None:
+        mask = np.clip(np.asarray(mask, dtype=np.float64), 0.0, 1.0)
+        if not (mask > 0).any():
+            raise ValueError("the mask vertex group has no weights above 0: nothing to generate")
+    if direction in ("AXIS", "VIEW"):
+        return design.plane_wave_keyframe(mesh, np.asarray(axis, dtype=np.float64), wavelength, amplitude, mask)
+    if direction == "PICKED":
+        if picks is None:
+            raise ValueError("PICKED needs picked directions")
+        cons = list(zip(picks[0].tolist(), picks[1], strict=True))
+        return design.constrained_direction_keyframe(mesh, cons, wavelength, amplitude, mask)
+    if direction != "CURVATURE":
+        raise ValueError(f"unknown direction {direction!r}, expected one of {GENERATE_DIRECTIONS}")
+    # Principal directions are a line field (no sign): design's vector-field formula would
+    # cancel across sign flips, so the edge 1-form aligns signs per edge here.
+    omega = omega_from_line_field(mesh, _tangent_unit(mesh, curvature_directions(mesh)), 2.0 * np.pi / wavelength)
+    amp = np.full(mesh.nV, float(amplitude)) * (mask if mask is not None else 1.0)
+    z = knoppel.round_phase_global(mesh, omega, amp)
+    return Keyframe(omega=omega, amp=amp, z=z)
+
+
+# --- edit -------------------------------------------------------------------------------------
+def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
+    """The keyframe's patches as ``solver.editing.Region`` (one global region if none)."""
+    from ..solver.editing import Region
+
+    cwf = obj.cwf
+    if len(kf.patches) == 0:
+        return [
+            Region(
+                select_all=True,
+                rotate_deg=cwf.global_rotate_deg,
+                freq_scale=cwf.global_freq_scale,
+                amp_scale=cwf.global_amp_scale,
+                couple_amp_freq=cwf.global_keep_amp_freq,
+            )
+        ]
+    regions = []
+    nF = snap.mesh.nF
+    for i, p in enumerate(kf.patches):
+        op = dict(rotate_deg=p.rotate_deg, freq_scale=p.freq_scale, amp_scale=p.amp_scale, couple_amp_freq=p.keep_amp_freq)
+        if p.source == "VERTEX_GROUP":
+            w = bridge.vertex_group_weights(obj, p.vertex_group)
+            if not (w > 0).any():
+                raise ValueError(f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' has no weights above 0")
+            if (w >= 1.0 - 1e-6).all():
+                raise ValueError(
+                    f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' covers the whole mesh at full "
+                    "weight: remove the patch and use a global edit instead"
+                )
+            regions.append(Region(weights=w, radius=p.radius, dilation=p.interface, **op))
+        else:
+            a = obj.data.attributes.get(p.face_attribute)
+            if a is None or a.domain != "FACE" or len(a.data) != nF:
+                raise state.StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
+            m = np.zeros(nF, dtype=bool)
+            a.data.foreach_get("value", m)
+            regions.append(Region(faces=m, radius=p.radius, dilation=p.interface, **op))
+    return regions
+
+
+def check_patch_faces(snap: bridge.MeshSnapshot, faces: np.ndarray, radius: int) -> None:
+    """Refuse an empty patch, or one that (after growing by ``radius``) covers the whole mesh."""
+    from ..solver.editing import dilate_faces
+
+    if not faces.any():
+        raise ValueError("No faces are selected: select the faces of the patch in Edit Mode first")
+    grown = dilate_faces(snap.mesh, faces, radius) if radius else faces
+    if grown.all():
+        raise ValueError(
+            "The patch covers the whole mesh (all faces selected): a patch needs untouched faces around it. "
+            "For a whole-mesh edit use no patches (global edit)"
+        )
+
+
+def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
+    """``solver.editing.EditResult`` of keyframe ``kf`` with its patches' operations."""
+    from ..solver.editing import edit_keyframe
+
+    key = state.read_keyframe(obj, snap, kf.uid)
+    return edit_keyframe(snap.mesh, key, patch_regions(obj, snap, kf))
+
+
+# --- solve ------------------------------------------------------------------------------------
+def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int) -> tuple[dict, list]:
+    """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
+
+    Raises ``ValueError`` with fewer than two keyframes and :class:`state.StaleDataError` on
+    stale data.
+    """
+    state.check_fingerprint(obj, snap)
+    kfs = state.sorted_keyframes(obj)
+    if len(kfs) < 2:
+        raise ValueError(
+            f"A solve needs at least two keyframes, '{obj.name}' has {len(kfs)}: generate wrinkles, then add an "
+            "edited keyframe"
+        )
+    keys = [state.read_keyframe(obj, snap, k.uid) for k in kfs]
+    nF = snap.mesh.nF
+    flags = np.zeros((len(kfs) - 1, nF), dtype=np.int8)
+    has = np.zeros(len(kfs) - 1, dtype=bool)
+    for s in range(len(kfs) - 1):
+        k1 = kfs[s + 1]
+        if k1.source_uid == kfs[s].uid and not k1.is_global:
+            f = state.read_face_flag(obj, k1.uid)
+            if f is not None:
+                flags[s], has[s] = f, True
+    payload = {
+        "task": np.array("interpolate"),
+        "V": snap.mesh.V,
+        "F": snap.mesh.F,
+        "omega": np.stack([k.omega for k in keys]),
+        "amp": np.stack([k.amp for k in keys]),
+        "z": np.stack([k.z for k in keys]),
+        "face_flag": flags,
+        "has_flag": has,
+        "n_frames": np.array(int(n_frames)),
+    }
+    return payload, kfs
+
+
+def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict) -> state.Solution:
+    """Store a solve result on ``obj`` (main thread only)."""
+    z = np.asarray(result["z"])
+    om = np.asarray(result["omega"])
+    nseg = len(kfs) - 1
+    if z.shape[0] != nseg or z.shape[2] != snap.mesh.nV or om.shape[2] != snap.mesh.nE:
+        raise ValueError(f"solve result has shape z {z.shape}, omega {om.shape}; expected {nseg} segments")
+    sol = state.Solution(
+        key_uids=[k.uid for k in kfs],
+        key_frames=[k.frame for k in kfs],
+        z=z,
+        omega=om,
+        times=np.asarray(result.get("times", np.tile(np.linspace(0, 1, z.shape[1]), (nseg, 1)))),
+        digest=state.keyframes_digest(obj, kfs),
+        fingerprint=snap.fingerprint,
+    )
+    state.write_solution(obj, sol)
+    return sol

@@ -1,0 +1,67 @@
+"""Shared pieces of the CWF operators: polls that explain themselves, error reporting."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import bpy
+
+from ..cwf_addon import bridge, state
+from ..cwf_addon.jobs import RUNNER
+
+USER_ERRORS = (bridge.MeshError, state.StaleDataError, ValueError, RuntimeError)
+
+
+def poll_mesh(cls, context: bpy.types.Context) -> bool:
+    """Active object is a mesh; sets the disabled-tooltip message otherwise."""
+    obj = context.active_object
+    if obj is None or obj.type != "MESH":
+        cls.poll_message_set("Select a mesh object first")
+        return False
+    if obj.library is not None or obj.data.library is not None:
+        cls.poll_message_set("The object or its mesh is linked from a library: make it local first")
+        return False
+    return True
+
+
+def poll_not_solving(cls, context: bpy.types.Context) -> bool:
+    if RUNNER.busy:
+        cls.poll_message_set("A wrinkle solve is running: wait for it or cancel it")
+        return False
+    return True
+
+
+def poll_keyframe(cls, context: bpy.types.Context) -> bool:
+    if not poll_mesh(cls, context):
+        return False
+    cwf = context.active_object.cwf
+    if not (0 <= cwf.active_keyframe < len(cwf.keyframes)):
+        cls.poll_message_set("No active keyframe: generate wrinkles first")
+        return False
+    return True
+
+
+def active_keyframe(obj: bpy.types.Object):
+    cwf = obj.cwf
+    if not (0 <= cwf.active_keyframe < len(cwf.keyframes)):
+        raise ValueError("No active keyframe: generate wrinkles first")
+    return cwf.keyframes[cwf.active_keyframe]
+
+
+@contextlib.contextmanager
+def object_mode(obj: bpy.types.Object) -> Iterator[None]:
+    """Work in Object Mode (attribute writes in Edit Mode would be lost), then restore the mode."""
+    mode = obj.mode
+    if mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    try:
+        yield
+    finally:
+        if mode != "OBJECT" and bpy.context.active_object is obj:
+            bpy.ops.object.mode_set(mode=mode)
+
+
+def fail(op: bpy.types.Operator, exc: BaseException) -> set[str]:
+    op.report({"ERROR"}, str(exc))
+    return {"CANCELLED"}

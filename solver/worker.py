@@ -1,0 +1,134 @@
+"""Solve entry point for a worker process or thread (no bpy).
+
+``solve_segments(payload, progress, cancel)`` interpolates each consecutive keyframe pair with
+``solver.interpolate.interpolate``.  Run as a process (see ``cwf_addon.jobs``) it reads the
+payload from an ``.npz`` file, writes the result to another one and reports on stdout, one
+JSON object per line:
+
+- ``{"type": "progress", "seg": s, "n_seg": n, "it": i, "energy": e, "gnorm": g, "fraction": f}``
+- ``{"type": "done", "path": out_npz}`` or ``{"type": "error", "message": text}``
+
+Payload arrays (solver edge order):
+
+- ``V (nV, 3) float64``, ``F (nF, 3) int64``;
+- ``omega (K, nE) float64``, ``amp (K, nV) float64``, ``z (K, nV) complex128``: the K >= 2
+  keyframes in timeline order;
+- ``face_flag (K-1, nF) int8`` and ``has_flag (K-1,) bool``: the edit's face flags for the
+  pair ending at keyframe k+1 (``has_flag`` False: a global pair, no flags);
+- ``n_frames () int``: guide frames per pair, both keyframes included;
+- ``task () str``: ``"interpolate"``; ``"selftest"`` only exercises the reporting protocol
+  (fixed number of fake iterations, no solve) for the job runner's tests.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+ProgressFn = Callable[[int, int, int, float, float], None]  # seg, n_seg, it, energy, gnorm
+
+
+def _cancelled_type() -> type[BaseException]:
+    from .newton import SolveCancelled
+
+    return SolveCancelled
+
+
+def solve_segments(payload: dict, progress: ProgressFn | None = None, cancel: Callable[[], bool] | None = None) -> dict:
+    """Interpolate every consecutive keyframe pair.
+
+    Returns ``{"z": (K-1, n_frames, nV) complex128, "omega": (K-1, n_frames, nE) float64,
+    "times": (K-1, n_frames) float64 in [0, 1], "iterations": (K-1,) int64, "energy": (K-1,)
+    float64}``.  Raises ``solver.newton.SolveCancelled`` when ``cancel()`` becomes true.
+    """
+    task = str(payload.get("task", "interpolate"))
+    K = int(np.asarray(payload["omega"]).shape[0]) if task != "selftest" else int(payload.get("K", 2))
+    n_seg = K - 1
+    n_frames = int(payload["n_frames"])
+    cancel = cancel or (lambda: False)
+    if task == "selftest":
+        return _selftest(payload, n_seg, n_frames, progress, cancel)
+    from .interpolate import interpolate
+    from .keyframe import Keyframe
+    from .mesh import TriMesh
+
+    mesh = TriMesh(payload["V"], payload["F"])
+    zs, oms, ts, its, ens = [], [], [], [], []
+    omega, amp, z = payload["omega"], payload["amp"], payload["z"]
+    for s in range(n_seg):
+        k0 = Keyframe(omega=omega[s].copy(), amp=amp[s].copy(), z=z[s].copy())
+        k1 = Keyframe(omega=omega[s + 1].copy(), amp=amp[s + 1].copy(), z=z[s + 1].copy())
+        flag = payload["face_flag"][s] if bool(payload["has_flag"][s]) else None
+
+        def prog(it: int, energy: float, gnorm: float, _s: int = s) -> None:
+            if progress is not None:
+                progress(_s, n_seg, int(it), float(energy), float(gnorm))
+
+        gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel)
+        ts.append(np.asarray(gf.times, dtype=np.float64))
+        zs.append(np.asarray(gf.z))
+        oms.append(np.asarray(gf.omega))
+        info = getattr(gf, "info", {}) or {}
+        its.append(int(info.get("iterations", -1)))
+        ens.append(float(info.get("energy", np.nan)))
+    return {
+        "z": np.stack(zs),
+        "omega": np.stack(oms),
+        "times": np.stack(ts),
+        "iterations": np.array(its, dtype=np.int64),
+        "energy": np.array(ens, dtype=np.float64),
+    }
+
+
+def _selftest(payload: dict, n_seg: int, n_frames: int, progress: ProgressFn | None, cancel: Callable[[], bool]) -> dict:
+    """Protocol exercise: ``iters`` fake iterations of ``delay`` seconds per segment."""
+    iters = int(payload.get("iters", 5))
+    delay = float(payload.get("delay", 0.01))
+    nV = int(payload.get("nV", 4))
+    nE = int(payload.get("nE", 5))
+    for s in range(n_seg):
+        for it in range(1, iters + 1):
+            if cancel():
+                raise _cancelled_type()("cancelled")
+            time.sleep(delay)
+            if progress is not None:
+                progress(s, n_seg, it, 1.0 / it, 10.0 ** -it)
+    return {
+        "z": np.ones((n_seg, n_frames, nV), dtype=np.complex128),
+        "omega": np.zeros((n_seg, n_frames, nE)),
+        "times": np.tile(np.linspace(0.0, 1.0, n_frames), (n_seg, 1)),
+        "iterations": np.full(n_seg, iters, dtype=np.int64),
+        "energy": np.full(n_seg, 1.0 / iters),
+    }
+
+
+def load_payload(path: str) -> dict:
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _emit(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def main(argv: list[str]) -> int:
+    """``worker in.npz out.npz``; returns the exit code."""
+    in_path, out_path = argv[0], argv[1]
+    try:
+        payload = load_payload(in_path)
+
+        def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
+            _emit({"type": "progress", "seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
+
+        result = solve_segments(payload, progress)
+        np.savez(out_path, **result)
+        _emit({"type": "done", "path": out_path})
+        return 0
+    except Exception as exc:  # report, don't crash silently: the UI shows this text
+        _emit({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+        return 1

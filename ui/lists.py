@@ -1,0 +1,38 @@
+"""UI lists of keyframes and patches."""
+
+from __future__ import annotations
+
+import bpy
+
+
+class CWF_UL_keyframes(bpy.types.UIList):
+    """Wrinkle keyframes: name (double-click to rename) and timeline frame."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
+        row = layout.row(align=True)
+        row.prop(item, "name", text="", emboss=False, icon="KEYFRAME_HLT" if item.source_uid < 0 else "KEYFRAME")
+        sub = row.row(align=True)
+        sub.scale_x = 0.55
+        sub.prop(item, "frame", text="")
+        if len(item.patches):
+            row.label(text=str(len(item.patches)), icon="MOD_MASK")
+
+    def filter_items(self, context, data, propname):
+        items = getattr(data, propname)
+        order = sorted(range(len(items)), key=lambda i: items[i].frame)
+        new_order = [0] * len(items)
+        for pos, i in enumerate(order):
+            new_order[i] = pos
+        return [self.bitflag_filter_item] * len(items), new_order
+
+
+class CWF_UL_patches(bpy.types.UIList):
+    """Patches of a keyframe with their edit."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
+        row = layout.row(align=True)
+        row.prop(item, "name", text="", emboss=False, icon="GROUP_VERTEX" if item.source == "VERTEX_GROUP" else "FACESEL")
+        row.label(text=f"{item.rotate_deg:.0f}\u00b0 x{item.freq_scale:.2g}")
+
+
+CLASSES = (CWF_UL_keyframes, CWF_UL_patches)
