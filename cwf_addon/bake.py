@@ -28,11 +28,11 @@ the scene glue (:func:`bake`) reads the solved state from the coarse object.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -156,26 +156,20 @@ def iter_fine_positions(
 ) -> Iterator[np.ndarray]:
     """Upsample and displace each coarse ``(omega, z)``; yield ``(nV', 3) float32`` positions.
 
-    ``workers > 1`` upsamples that many frames concurrently in threads (numpy/scipy release the
-    GIL in their kernels) while keeping order; at most ``workers`` frames are in memory.
+    One frame at a time.  ``workers > 1`` uses the upsampler's process pool
+    (``Upsampler.iter_frames(processes=...)``; frames come back in order, a few in flight).
+    Threads do not help here (measured: 2 threads were 2.4x slower than one, the per-frame work
+    holds the GIL), and forking is unsafe inside an interactive Blender, so keep ``workers=1``
+    there.
     """
-
-    def one(oz: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        fr = upsampler.frame(oz[0], oz[1], V)
-        return np.asarray(fr.displaced(scale), dtype=np.float32)
-
-    if workers <= 1:
-        for oz in coarse_frames:
-            yield one(oz)
+    if workers > 1 and hasattr(upsampler, "iter_frames") and V is None:
+        a, b = itertools.tee(coarse_frames)
+        for fr in upsampler.iter_frames((x[0] for x in a), (x[1] for x in b), processes=int(workers)):
+            yield np.asarray(fr.displaced(scale), dtype=np.float32)
         return
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        pending = []
-        for oz in coarse_frames:
-            pending.append(pool.submit(one, oz))
-            if len(pending) >= workers:
-                yield pending.pop(0).result()
-        for fut in pending:
-            yield fut.result()
+    for omega, z in coarse_frames:
+        fr = upsampler.frame(omega, z, V)
+        yield np.asarray(fr.displaced(scale), dtype=np.float32)
 
 
 def _tick(

@@ -1,7 +1,7 @@
 """Thin bpy operators over ``cwf_addon`` and ``solver``; one module per operator group."""
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import edit, generate, keyframes, patches, solve
+from . import bake, edit, generate, keyframes, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -11,6 +11,7 @@ CLASSES: tuple[type, ...] = (
     *edit.CLASSES,
     *solve.CLASSES,
     *preview_ops.CLASSES,
+    *bake.CLASSES,
 )
 
 

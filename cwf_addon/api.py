@@ -1,0 +1,201 @@
+"""Scriptable Python API: bake, remove a bake, render frames — what a TD writes in three lines.
+
+Inside Blender (extension installed)::
+
+    from bl_ext.user_default.complex_wrinkle_fields.cwf_addon import api as cwf
+    res = cwf.bake("Shirt", mode="PC2", levels=3, frames=(1, 200), out="//cwf_cache")
+    cwf.render(frames=range(1, 201, 20), out="//frames", engine="AUTO")
+
+Objects can be given by name or as ``bpy.types.Object``.  Errors are :class:`BakeError`
+(a ``ValueError``) with a message saying what and where; nothing half-written is left.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import bpy
+
+from . import bake as _bake
+from .bake import BakeCancelled, BakeError, BakeResult
+
+__all__ = [
+    "bake",
+    "remove_bake",
+    "render",
+    "egl_available",
+    "pick_engine",
+    "BakeError",
+    "BakeCancelled",
+    "BakeResult",
+]
+
+ENGINES = {"CYCLES": "CYCLES", "WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": "BLENDER_EEVEE"}
+
+
+def _object(obj: bpy.types.Object | str) -> bpy.types.Object:
+    if isinstance(obj, str):
+        found = bpy.data.objects.get(obj)
+        if found is None:
+            names = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH")[:20]) or "none"
+            raise BakeError(f"No object named '{obj}' in this .blend (mesh objects: {names})")
+        return found
+    if obj is None:
+        raise BakeError("No object given")
+    return obj
+
+
+def bake(
+    obj: bpy.types.Object | str,
+    mode: str = "PC2",
+    levels: int = 2,
+    frames: tuple[int, int] | None = None,
+    out: str = "//cwf_cache",
+    *,
+    scale: float = 1.0,
+    hide_source: bool = True,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> BakeResult:
+    """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake.bake`).
+
+    ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
+    ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` scene frames (default
+    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend.
+    """
+    return _bake.bake(
+        _object(obj), mode=mode, levels=levels, frames=frames, out=out, scale=scale,
+        hide_source=hide_source, workers=workers, progress=progress, cancel=cancel,
+    )
+
+
+def remove_bake(obj: bpy.types.Object | str) -> list[str]:
+    """Delete ``obj``'s bake (object, mesh, modifier, action, files); returns deleted files."""
+    return _bake.remove_bake(_object(obj))
+
+
+# --- rendering --------------------------------------------------------------------------------
+
+_EGL_CACHE: dict[str, bool] = {}
+
+_PROBE = r"""
+import sys
+try:
+    import bpy
+except ImportError:
+    sys.exit(3)
+sc = bpy.context.scene
+sc.render.engine = "BLENDER_WORKBENCH"
+sc.render.resolution_x = sc.render.resolution_y = 8
+sc.render.filepath = sys.argv[-1]
+cam = bpy.data.objects.new("c", bpy.data.cameras.new("c"))
+sc.collection.objects.link(cam)
+sc.camera = cam
+bpy.ops.render.render(write_still=True)
+"""
+
+
+def egl_available(timeout: float = 120.0) -> bool:
+    """Whether GPU engines (Workbench, EEVEE) can render here.
+
+    Without a usable EGL/GL context they abort the whole process (not a Python exception), so the
+    probe renders an 8x8 Workbench image in a child process and checks it exited cleanly.
+    """
+    if "ok" in _EGL_CACHE:
+        return _EGL_CACHE["ok"]
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = os.path.join(tmp, "probe.png")
+        if _is_blender_binary():
+            cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python-exit-code", "1",
+                   "--python-expr", _PROBE, "--", out]
+        else:
+            cmd = [sys.executable, "-c", _PROBE, out]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, timeout=timeout, check=False)
+            ok = proc.returncode == 0 and os.path.isfile(out)
+        except (OSError, subprocess.TimeoutExpired):
+            ok = False
+    _EGL_CACHE["ok"] = ok
+    return ok
+
+
+def _is_blender_binary() -> bool:
+    # In Blender itself ``sys.executable`` is the bundled Python, ``binary_path`` Blender;
+    # under the bpy module ``binary_path`` is empty.
+    return bool(bpy.app.binary_path) and Path(bpy.app.binary_path).name.lower().startswith("blender")
+
+
+def pick_engine(engine: str = "AUTO") -> str:
+    """Blender engine id for ``engine`` in AUTO/CYCLES/WORKBENCH/EEVEE.
+
+    AUTO is Workbench when EGL works here, else Cycles (CPU).  Asking for Workbench or EEVEE
+    without EGL raises :class:`BakeError` instead of letting Blender abort.
+    """
+    engine = engine.upper()
+    if engine == "AUTO":
+        return ENGINES["WORKBENCH"] if egl_available() else ENGINES["CYCLES"]
+    if engine not in ENGINES:
+        raise BakeError(f"Unknown render engine '{engine}': use AUTO, CYCLES, WORKBENCH or EEVEE")
+    if engine in ("WORKBENCH", "EEVEE") and not egl_available():
+        raise BakeError(
+            f"{engine.title()} needs an OpenGL/EGL context, which this machine does not provide "
+            "(headless without Mesa EGL): use --engine CYCLES (or AUTO)"
+        )
+    return ENGINES[engine]
+
+
+def render(
+    frames: Iterable[int] | None = None,
+    out: str = "//frames",
+    *,
+    engine: str = "AUTO",
+    scene: bpy.types.Scene | None = None,
+    resolution: tuple[int, int] | None = None,
+    samples: int = 16,
+    prefix: str = "frame_",
+) -> list[Path]:
+    """Render ``frames`` (default: the scene range) to ``out/<prefix>NNNN.png``; return the files.
+
+    Cycles renders on the CPU with ``samples`` samples and the denoiser off (it may be missing in
+    minimal builds).  Raises :class:`BakeError` on a missing camera, bad folder or engine.
+    """
+    scene = scene or bpy.context.scene
+    if scene.camera is None:
+        raise BakeError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
+    folder, _ = _bake.resolve_output_dir(out)
+    _bake._ensure_folder(folder)
+    frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
+    if not frames:
+        raise BakeError("No frames to render")
+    r = scene.render
+    r.engine = pick_engine(engine)
+    if r.engine == "CYCLES":
+        scene.cycles.device = "CPU"
+        scene.cycles.samples = int(samples)
+        scene.cycles.use_denoising = False
+    if resolution is not None:
+        r.resolution_x, r.resolution_y = (int(v) for v in resolution)
+        r.resolution_percentage = 100
+    r.image_settings.file_format = "PNG"
+    written = []
+    old_path, old_frame = r.filepath, scene.frame_current
+    try:
+        for f in frames:
+            scene.frame_set(int(f))
+            path = folder / f"{prefix}{int(f):04d}.png"
+            r.filepath = str(path)
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+            if not path.is_file():
+                raise BakeError(f"Rendering frame {f} wrote no image at {path}")
+            written.append(path)
+    finally:
+        r.filepath = old_path
+        scene.frame_set(old_frame)
+    return written
