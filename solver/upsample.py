@@ -104,41 +104,77 @@ class UpsampledFrame:
 
 
 class _Level:
-    """Precomputed data of one subdivision step (coarse mesh ``mesh`` -> next level)."""
+    """Precomputed data of one subdivision step (coarse mesh ``mesh`` -> next level).
+
+    The §6.4 samples are split in two groups:
+
+    - *regular*, laid out per coarse face as 6 slots: slot k < 3 is the vertex sample of corner k
+      (an interior vertex; weight 0 when that vertex is on the boundary), slot 3 + k the edge
+      sample of the edge opposite corner k (every face holds exactly one per edge).  Arrays over
+      these are ``(3, nF, 6)`` = (corner of the face, face, slot), so a frame needs no gathers of
+      sample size and the corner sum is three contiguous slab operations;
+    - *irregular*: the boundary-vertex samples (few), kept as a flat list.
+    """
 
     def __init__(self, mesh: TriMesh, boundary: str, need_S1: bool) -> None:
         self.mesh = mesh
+        nV, nE, nF = mesh.nV, mesh.nE, mesh.nF
+        F, FE = mesh.F, mesh.FE
         rings = vertex_rings(mesh)
         self.S0 = loop_S0(mesh, boundary)
         self.S1 = loop_S1(mesh, boundary, rings) if need_S1 else None
         self.faces_fine = fine_faces(mesh)
         smp = z_samples(mesh, boundary, rings)
-        fs = smp["face"]
-        b = smp["bary"]
-        self.fs = fs
-        self.target = smp["target"]
-        self.start3 = 3 * smp["start"]
-        K = smp["count"][self.target].astype(np.float64)
-        self.Fv = mesh.F[fs]  # (nS, 3) vertex of each sample corner
-        self.bw = b / K[:, None]  # b_c / K
-        self.bn1 = b[:, [1, 2, 0]]  # b_{c+1}: weight of w(c -> c+1)
-        self.bn2 = b[:, [2, 0, 1]]  # b_{c+2}: weight of w(c -> c+2)
-        self.bary = b
-        nS = fs.size
-        nNew = mesh.nV + mesh.nE
+        fs, b, tg = smp["face"], smp["bary"], smp["target"]
+        K = smp["count"][tg].astype(np.float64)
+        bw = b / K[:, None]
+        self.n_new = nV + nE
         # gbar_t = sum_{k in t} sum_c (b_{k,c} / K) u_{f_k, c}: one (nNew, 3 nF) sparse product.
         self.Gavg = sp.csr_matrix(
-            (self.bw.ravel(), (np.repeat(self.target, 3), (3 * fs[:, None] + np.arange(3)).ravel())),
-            shape=(nNew, 3 * mesh.nF),
+            (bw.ravel(), (np.repeat(tg, 3), (3 * fs[:, None] + np.arange(3)).ravel())),
+            shape=(self.n_new, 3 * nF),
         )
-        self.nS = nS
+        # Regular slots.
+        is_v = tg < nV
+        irr = is_v & mesh.boundary_vertices[np.minimum(tg, nV - 1)]
+        reg = ~irr
+        slot = np.empty(fs.size, dtype=np.int64)
+        fv = F[fs]
+        vpos = is_v & reg
+        slot[vpos] = np.argmax(fv[vpos] == tg[vpos, None], axis=1)
+        ep = ~is_v
+        slot[ep] = 3 + np.argmax(FE[fs[ep]] == (tg[ep] - nV)[:, None], axis=1)
+        r_f, r_s = fs[reg], slot[reg]
+        if np.unique(r_f * 6 + r_s).size != r_f.size:
+            raise ValueError("internal error: two regular samples share a face slot")
+        self.reg_target = np.empty((nF, 6), dtype=np.int64)
+        self.reg_target[:, :3] = F  # unused vertex slots (boundary corners) add 0 to their vertex
+        self.reg_target[:, 3:] = nV + FE
+        self.reg_target[r_f, r_s] = tg[reg]
+        reg_b = np.zeros((3, nF, 6))
+        reg_b[:, r_f, r_s] = b[reg].T
+        reg_K = np.ones((nF, 6))
+        reg_K[r_f, r_s] = K[reg]
+        self.reg_b = reg_b
+        self.reg_bw = reg_b / reg_K
+        self.reg_B1 = reg_b[[1, 2, 0]]  # b_{c+1}: weight of w(c -> c+1)
+        self.reg_B2 = reg_b[[2, 0, 1]]  # b_{c+2}: weight of w(c -> c+2)
+        self.reg_tflat = self.reg_target.ravel()
+        # Irregular samples (boundary vertices).
+        self.irr_face = fs[irr]
+        self.irr_target = tg[irr]
+        self.irr_b = b[irr]
+        self.irr_bw = bw[irr]
+        self.irr_Fv = fv[irr]
+        self._buf: dict[str, np.ndarray] = {}
 
-    def geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position-dependent arrays for coarse positions ``X (nV, 3)``.
 
-        Returns ``(Aco, Bco, D, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] + w(c->c+2) Bco[f,c]``
-        (``(nF, 3, 3)`` each, the Gram-inverse of supplement eq. 52 folded with the edge
-        vectors), ``D (nS, 3) = P - P_k`` and the fine positions ``X_next = S0 X``.
+        Returns ``(Aco, Bco, D_reg, D_irr, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] +
+        w(c->c+2) Bco[f,c]`` (``(nF, 3, 3)`` each: supplement eq. 52's Gram inverse folded with
+        the edge vectors, so corner vectors are linear in omega), ``D = P - P_k`` for the regular
+        ``(nF, 6, 3)`` and irregular ``(nI, 3)`` samples, and the fine positions ``S0 X``.
         """
         F = self.mesh.F
         x = X[F]
@@ -151,31 +187,71 @@ class _Level:
         Aco = (g22[..., None] * e1 - g12[..., None] * e2) / det
         Bco = (g11[..., None] * e2 - g12[..., None] * e1) / det
         X_next = self.S0 @ X
-        Pk = np.einsum("sc,scd->sd", self.bary, X[self.Fv])
-        D = X_next[self.target] - Pk
-        return Aco, Bco, D, X_next
+        Pk = np.einsum("cfs,fcd->fsd", self.reg_b, x)
+        D_reg = X_next[self.reg_target] - Pk
+        D_irr = X_next[self.irr_target] - np.einsum("sc,scd->sd", self.irr_b, X[self.irr_Fv])
+        return Aco, Bco, D_reg, D_irr, X_next
+
+    def _buffer(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        # Persistent work arrays: first-touch page faults of fresh 10-100 MB temporaries cost
+        # more than the arithmetic at level 5.
+        buf = self._buf.get(name)
+        if buf is None:
+            buf = self._buf[name] = np.empty(shape)
+        return buf
 
     def upsample_z(
-        self, omega: np.ndarray, z: np.ndarray, Aco: np.ndarray, Bco: np.ndarray, D: np.ndarray
+        self,
+        omega: np.ndarray,
+        z: np.ndarray,
+        Aco: np.ndarray,
+        Bco: np.ndarray,
+        D_reg: np.ndarray,
+        D_irr: np.ndarray,
     ) -> np.ndarray:
         """§6.4 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
-        oij, oik = self.mesh.corner_edge_omega(omega)  # (nF, 3): w(c->c+1), w(c->c+2)
+        mesh = self.mesh
+        nF = mesh.nF
+        oij, oik = mesh.corner_edge_omega(omega)  # (nF, 3): w(c->c+1), w(c->c+2)
         u = oij[..., None] * Aco + oik[..., None] * Bco  # corner vectors (nF, 3, 3)
-        gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3)
-        t = np.einsum("sd,sd->s", gbar[self.target], D)  # transport phase gbar . (P - P_k)
-        theta = self.bn1 * oij[self.fs]
-        theta += self.bn2 * oik[self.fs]
-        theta += t[:, None]
-        # exp(i theta) through cos/sin (about 2x faster than complex np.exp here).
-        w = self.bw * z[self.Fv]
-        c = np.cos(theta)
-        s = np.sin(theta, out=theta)
-        re = w.real * c - w.imag * s
-        im = w.real * s
-        im += w.imag * c
-        zr = np.add.reduceat(re.ravel(), self.start3)
-        zi = np.add.reduceat(im.ravel(), self.start3)
-        return zr + 1j * zi
+        gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3) sample-averaged cotangent vectors
+        t = np.einsum("fsd,fsd->fs", gbar[self.reg_target], D_reg)  # gbar . (P - P_k)
+        theta = self._buffer("theta", (3, nF, 6))
+        cosb = self._buffer("cos", (3, nF, 6))
+        tmp = self._buffer("tmp", (nF, 6))
+        tmp2 = self._buffer("tmp2", (nF, 6))
+        oijT, oikT = oij.T, oik.T
+        for c in range(3):
+            th = theta[c]
+            np.multiply(self.reg_B1[c], oijT[c][:, None], out=th)
+            np.multiply(self.reg_B2[c], oikT[c][:, None], out=tmp)
+            th += tmp
+            th += t
+        np.cos(theta, out=cosb)
+        sinb = np.sin(theta, out=theta)
+        zc = z[mesh.F]  # (nF, 3)
+        zr, zi = zc.real.T, zc.imag.T
+        re = np.zeros((nF, 6))
+        im = np.zeros((nF, 6))
+        for c in range(3):
+            bw = self.reg_bw[c]
+            pr = np.multiply(bw, zr[c][:, None], out=tmp)  # b_c/K Re z_c
+            pi = np.multiply(bw, zi[c][:, None], out=tmp2)
+            re += cosb[c] * pr
+            re -= sinb[c] * pi
+            im += sinb[c] * pr
+            im += cosb[c] * pi
+        nn = self.n_new
+        zr_new = np.bincount(self.reg_tflat, weights=re.ravel(), minlength=nn)
+        zi_new = np.bincount(self.reg_tflat, weights=im.ravel(), minlength=nn)
+        if self.irr_target.size:
+            fi = self.irr_face
+            th = self.irr_b[:, [1, 2, 0]] * oij[fi] + self.irr_b[:, [2, 0, 1]] * oik[fi]
+            th += np.einsum("sd,sd->s", gbar[self.irr_target], D_irr)[:, None]
+            val = (self.irr_bw * z[self.irr_Fv] * np.exp(1j * th)).sum(axis=1)
+            zr_new += np.bincount(self.irr_target, weights=val.real, minlength=nn)
+            zi_new += np.bincount(self.irr_target, weights=val.imag, minlength=nn)
+        return zr_new + 1j * zi_new
 
 
 def _as_int_levels(levels: int) -> int:
@@ -231,15 +307,15 @@ class Upsampler:
         self.boundary = boundary
         self.base = TriMesh(V, F)
         self._levels: list[_Level] = []
-        self._geom: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._geom: list[tuple[np.ndarray, ...]] = []
         mesh = self.base
         X = mesh.V
         faces = mesh.F
         for lv in range(levels):
             L = _Level(mesh, boundary, need_S1=lv < levels - 1)
-            Aco, Bco, D, X = L.geometry(mesh.V)
+            *geo, X = L.geometry(mesh.V)
             self._levels.append(L)
-            self._geom.append((Aco, Bco, D))
+            self._geom.append(tuple(geo))
             faces = L.faces_fine
             if lv < levels - 1:
                 mesh = TriMesh(X, faces)
@@ -287,10 +363,10 @@ class Upsampler:
         X = V
         for lv, L in enumerate(self._levels):
             if V is None:
-                Aco, Bco, D = self._geom[lv]
+                geo = self._geom[lv]
             else:
-                Aco, Bco, D, X = L.geometry(X)
-            z = L.upsample_z(omega, z, Aco, Bco, D)
+                *geo, X = L.geometry(X)
+            z = L.upsample_z(omega, z, *geo)
             if L.S1 is not None:
                 omega = L.S1 @ omega
         return z, X
