@@ -1,0 +1,382 @@
+"""CWF upsampling (solver/loop_stencils.py, solver/upsample.py; algorithm.md §6, §1.2).
+
+Meshes are built procedurally; the comparisons with the authors' output use ``shared_dir``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from solver.loop_stencils import (
+    fine_edge_keys,
+    fine_faces,
+    loop_S0,
+    loop_S1,
+    vertex_rings,
+    z_samples,
+)
+from solver.mesh import TriMesh
+from solver.upsample import Upsampler, estimate_memory
+
+# --- procedural meshes -----------------------------------------------------------------------
+
+
+def grid(nx: int, ny: int, jitter: float = 0.0, seed: int = 0, size: float = 1.0):
+    x, y = np.meshgrid(np.linspace(0, size, nx), np.linspace(0, size, ny), indexing="xy")
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    rng = np.random.default_rng(seed)
+    V[:, :2] += jitter * size * rng.uniform(-1, 1, (V.shape[0], 2)) / max(nx, ny)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, F
+
+
+def torus(n: int = 12, m: int = 8, R: float = 1.0, r: float = 0.4):
+    u, v = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(m) * 2 * np.pi / m, indexing="ij")
+    V = np.stack(
+        [(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v)], -1
+    ).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+    a = (i * m + j).ravel()
+    b = (((i + 1) % n) * m + j).ravel()
+    c = (((i + 1) % n) * m + (j + 1) % m).ravel()
+    d = (i * m + (j + 1) % m).ravel()
+    return V, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def icosphere(subdiv: int = 1):
+    p = (1 + 5**0.5) / 2
+    V = np.array(
+        [[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
+         [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    )
+    for _ in range(subdiv):  # midpoint split, projected to the sphere
+        m = TriMesh(V, F)
+        V = np.vstack([V, 0.5 * (V[m.E[:, 0]] + V[m.E[:, 1]])])
+        F = fine_faces(m)
+    return V / np.linalg.norm(V, axis=1, keepdims=True), F
+
+
+def fan(k: int, closed: bool):
+    """A disc fan of k triangles: ``closed`` -> interior centre vertex of valence k (k >= 3);
+    else an open fan whose centre is a boundary vertex with k faces (k >= 1)."""
+    if closed:
+        t = np.arange(k) * 2 * np.pi / k
+        V = np.vstack([[0, 0, 0.3], np.stack([np.cos(t), np.sin(t), np.zeros(k)], 1)])
+        F = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
+    else:
+        t = np.linspace(0, np.pi * min(1.5, 0.4 * k), k + 1)
+        V = np.vstack([[0, 0, 0], np.stack([np.cos(t), np.sin(t), np.zeros(k + 1)], 1)])
+        F = np.array([[0, 1 + i, 2 + i] for i in range(k)])
+    return V, F
+
+
+MESHES = {
+    "icosphere": lambda: icosphere(1),
+    "torus": lambda: torus(),
+    "grid": lambda: grid(6, 5, jitter=0.3),
+    **{f"interior_fan{k}": (lambda k=k: fan(k, True)) for k in range(3, 10)},
+    **{f"boundary_fan{k}": (lambda k=k: fan(k, False)) for k in range(1, 10)},
+}
+
+
+# --- stencils --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("boundary", ["free", "fixed"])
+@pytest.mark.parametrize("name", list(MESHES))
+def test_commutation_d0S0_eq_S1d0(name: str, boundary: str) -> None:
+    """d0_fine S0 = S1 d0_coarse (§6.3 required test), over 3 levels."""
+    mesh = TriMesh(*MESHES[name]())
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _level in range(3 if mesh.nF < 200 else 2):
+        S0 = loop_S0(mesh, boundary)
+        S1 = loop_S1(mesh, boundary)
+        fine = TriMesh(S0 @ mesh.V, fine_faces(mesh))
+        assert S0.shape == (mesh.nV + mesh.nE, mesh.nV)
+        assert S1.shape == (fine.nE, mesh.nE)
+        # S0 is affine (rows sum to 1); our fine edge numbering is TriMesh's lexicographic one.
+        np.testing.assert_allclose(np.asarray(S0.sum(axis=1)).ravel(), 1.0, atol=1e-15)
+        np.testing.assert_array_equal(fine_edge_keys(mesh), fine.E[:, 0] * fine.nV + fine.E[:, 1])
+        theta = rng.standard_normal((mesh.nV, 4))
+        res = np.abs(fine.d0 @ (S0 @ theta) - S1 @ (mesh.d0 @ theta)).max()
+        worst = max(worst, res)
+        mesh = fine
+    print(f"{name} {boundary}: max |d0 S0 - S1 d0| = {worst:.2e}")
+    assert worst < 1e-12
+
+
+def test_fine_counts_and_order() -> None:
+    V, F = torus()
+    m = TriMesh(V, F)
+    S0 = loop_S0(m)
+    Ff = fine_faces(m)
+    assert S0.shape[0] == m.nV + m.nE and Ff.shape == (4 * m.nF, 3)
+    fine = TriMesh(S0 @ V, Ff)  # validates: manifold, consistently oriented, no degenerate faces
+    # old vertices keep their index; m_e = nV + e sits between the endpoints of coarse edge e
+    np.testing.assert_array_equal(Ff[0], [F[0, 0], m.nV + m.FE[0, 2], m.nV + m.FE[0, 1]])
+    assert fine.nE == 2 * m.nE + 3 * m.nF
+    # fine normals point the same way as the coarse ones
+    assert (np.einsum("fd,fd->f", fine.face_normals[::4], m.face_normals) > 0).all()
+
+
+@pytest.mark.parametrize("name", ["grid", "torus", "boundary_fan3", "interior_fan5"])
+def test_free_mode_S0_equals_libigl_loop(name: str) -> None:
+    """libigl's Loop has our 'free' boundary rule but numbers edge vertices by first appearance,
+    so S0 is built by us (solver/loop_stencils.py); the point sets must agree."""
+    igl = pytest.importorskip("igl")
+    from scipy.spatial import cKDTree
+
+    V, F = MESHES[name]()
+    m = TriMesh(V, F)
+    X = loop_S0(m, "free") @ m.V
+    NV, NF = igl.loop(m.V, m.F, 1)
+    d, idx = cKDTree(X).query(NV)
+    assert d.max() < 1e-14 and np.unique(idx).size == X.shape[0]
+    ours = {tuple(sorted(f)) for f in fine_faces(m).tolist()}
+    theirs = {tuple(sorted(f)) for f in idx[NF].tolist()}
+    assert ours == theirs
+
+
+def test_rings_reject_nonmanifold_vertex() -> None:
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
+    F = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles touching at vertex 0 only
+    with pytest.raises(ValueError, match="non-manifold"):
+        vertex_rings(TriMesh(V, F))
+
+
+# --- z upsampling ------------------------------------------------------------------------------
+
+
+def reference_upsample_z(mesh: TriMesh, omega, z, boundary):
+    """A direct, per-sample transcription of §6.4 (slow path, for checking the fast one)."""
+    smp = z_samples(mesh, boundary)
+    fs, b, tg, K = smp["face"], smp["bary"], smp["target"], smp["count"]
+    u = mesh.corner_vectors(omega)  # (nF, 3, 3), via TriMesh (not the Upsampler's coefficients)
+    oij, oik = mesh.corner_edge_omega(omega)
+    X = mesh.V
+    nNew = mesh.nV + mesh.nE
+    Pk = np.einsum("sc,scd->sd", b, X[mesh.F[fs]])
+    P = np.zeros((nNew, 3))
+    g = np.zeros((nNew, 3))
+    np.add.at(P, tg, Pk / K[tg, None])
+    np.add.at(g, tg, np.einsum("sc,scd->sd", b, u[fs]) / K[tg, None])
+    zf = np.zeros(len(fs), complex)
+    for c in range(3):  # z_f(P) = sum_c b_c z_c exp(i (b_{c+1} w(c->c+1) + b_{c+2} w(c->c+2)))
+        ph = b[:, (c + 1) % 3] * oij[fs, c] + b[:, (c + 2) % 3] * oik[fs, c]
+        zf += b[:, c] * z[mesh.F[fs, c]] * np.exp(1j * ph)
+    out = np.zeros(nNew, complex)
+    np.add.at(out, tg, zf * np.exp(1j * np.einsum("sd,sd->s", g[tg], P[tg] - Pk)) / K[tg])
+    return out, P
+
+
+def random_field(mesh: TriMesh, seed: int = 0, scale: float = 3.0):
+    rng = np.random.default_rng(seed)
+    omega = scale * rng.standard_normal(mesh.nE)
+    z = rng.uniform(0.2, 1.0, mesh.nV) * np.exp(1j * rng.uniform(-np.pi, np.pi, mesh.nV))
+    return omega, z
+
+
+@pytest.mark.parametrize("boundary", ["free", "fixed"])
+@pytest.mark.parametrize("name", ["grid", "icosphere", "boundary_fan1", "boundary_fan2", "interior_fan3"])
+def test_fast_z_matches_reference(name: str, boundary: str) -> None:
+    V, F = MESHES[name]()
+    up = Upsampler(V, F, 2, boundary)
+    omega, z = random_field(up.base)
+    got = up.frame(omega, z)
+    mesh, om, zz = up.base, omega, z
+    for lv in range(2):
+        zz, P = reference_upsample_z(mesh, om, zz, boundary)
+        np.testing.assert_allclose(P, loop_S0(mesh, boundary) @ mesh.V, atol=1e-14)
+        if lv == 0:
+            om = loop_S1(mesh, boundary) @ om
+            mesh = TriMesh(P, fine_faces(mesh))
+    np.testing.assert_allclose(got.z, zz, atol=1e-13)
+    np.testing.assert_allclose(got.positions, P, atol=1e-14)
+    if boundary == "fixed":  # boundary vertices keep position and z
+        bv = np.flatnonzero(up.base.boundary_vertices)
+        np.testing.assert_allclose(got.z[bv], z[bv], atol=1e-15)
+        np.testing.assert_allclose(got.positions[bv], V[bv], atol=1e-15)
+
+
+def test_plane_wave_flat_grid() -> None:
+    """e^{i k.x} on a flat grid: vertex values are reproduced exactly at every level (the corner
+    vectors of an exact 1-form on a plane are k, and S0/S1 preserve it); the wave between the
+    vertices (piecewise-linear, as rendered) converges to the analytic one as levels rise."""
+    V, F = grid(9, 9, jitter=0.25, seed=3)
+    kvec = np.array([9.0, -5.0, 0.0])  # about 1.6 rad per coarse edge
+    a = 0.7
+    base = TriMesh(V, F)
+    omega = base.d0 @ (V @ kvec)
+    z = a * np.exp(1j * (V @ kvec))
+    vert_err, pl_err = [], []
+    for L in range(1, 5):
+        up = Upsampler(V, F, L, "free")
+        fr = up.frame(omega, z)
+        X = fr.positions
+        vert_err.append(np.abs(fr.z - a * np.exp(1j * (X @ kvec))).max())
+        cent = X[up.faces].mean(axis=1)
+        pl_err.append(np.abs(fr.z[up.faces].mean(axis=1) - a * np.exp(1j * (cent @ kvec))).max())
+        assert np.abs(fr.z).max() <= a * (1 + 1e-12)
+        assert np.isfinite(fr.z).all()
+    print("plane wave, levels 1-4: vertex errors", [f"{e:.2e}" for e in vert_err])
+    print("plane wave, levels 1-4: piecewise-linear (centroid) errors", [f"{e:.2e}" for e in pl_err])
+    assert max(vert_err) < 1e-12
+    assert all(e1 < 0.5 * e0 for e0, e1 in zip(pl_err, pl_err[1:], strict=False))
+    assert pl_err[-1] < 2e-3 * a
+
+
+def test_plane_wave_curved_surface_converges() -> None:
+    """On a curved (bumpy) grid the transport with the averaged in-plane vector is approximate:
+    the vertex error is nonzero, falls as levels rise (by less each level) and stays small."""
+    V, F = grid(9, 9)
+    V[:, 2] = 0.08 * np.sin(2 * np.pi * V[:, 0]) * np.cos(2 * np.pi * V[:, 1])
+    kvec = np.array([8.0, 4.0, 0.0])
+    base = TriMesh(V, F)
+    omega = base.d0 @ (V @ kvec)
+    z = np.exp(1j * (V @ kvec))
+    errs = []
+    for L in range(1, 5):
+        fr = Upsampler(V, F, L).frame(omega, z)
+        errs.append(np.abs(fr.z - np.exp(1j * (fr.positions @ kvec))).max())
+        assert np.abs(fr.z).max() <= 1 + 1e-12
+    steps = np.diff([0.0] + errs)
+    print("bumpy plane wave, levels 1-4: vertex errors", [f"{e:.2e}" for e in errs])
+    assert errs[0] < 1e-3
+    assert all(e1 < e0 for e0, e1 in zip(errs, errs[1:], strict=False))
+    assert all(abs(s1) < abs(s0) for s0, s1 in zip(steps, steps[1:], strict=False))
+
+
+def test_deforming_base_mesh_matches_fresh_precomputation() -> None:
+    V, F = grid(6, 6, jitter=0.2)
+    up = Upsampler(V, F, 2)
+    omega, z = random_field(up.base, seed=4)
+    V2 = V.copy()
+    V2[:, 2] = 0.2 * np.sin(3 * V[:, 0]) + 0.1 * V[:, 1] ** 2
+    a = up.frame(omega, z, V=V2)
+    b = Upsampler(V2, F, 2).frame(omega, z)
+    np.testing.assert_allclose(a.z, b.z, atol=1e-13)
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-14)
+    np.testing.assert_allclose(a.normals, b.normals, atol=1e-13)
+    c = up.frame(omega, z)  # static path afterwards is unaffected
+    np.testing.assert_allclose(c.positions, up.positions)
+
+
+def test_iter_frames_sequential_and_processes() -> None:
+    V, F = torus(10, 6)
+    up = Upsampler(V, F, 2)
+    rng = np.random.default_rng(5)
+    oms = rng.standard_normal((3, up.base.nE))
+    zs = np.exp(1j * rng.uniform(-3, 3, (3, up.base.nV)))
+    direct = [up.frame(o, z).z for o, z in zip(oms, zs, strict=True)]
+    seq = [f.z for f in up.iter_frames(oms, zs)]
+    par = [f.z for f in up.iter_frames(oms, zs, processes=2)]
+    for d, s, p in zip(direct, seq, par, strict=True):
+        np.testing.assert_array_equal(d, s)
+        np.testing.assert_array_equal(d, p)
+    Vs = [V * (1 + 0.1 * i) for i in range(3)]
+    frames = list(up.iter_frames(oms, zs, Vs, processes=2))
+    np.testing.assert_allclose(frames[2].positions, Upsampler(Vs[2], F, 2).positions, atol=1e-14)
+
+
+def test_displaced_and_outputs() -> None:
+    V, F = icosphere(1)
+    up = Upsampler(V, F, 1)
+    omega, z = random_field(up.base, seed=6)
+    fr = up.frame(omega, z)
+    np.testing.assert_allclose(np.linalg.norm(fr.normals, axis=1), 1.0, atol=1e-14)
+    np.testing.assert_allclose(fr.displaced(0.5), fr.positions + 0.5 * fr.z.real[:, None] * fr.normals)
+    np.testing.assert_allclose(fr.amplitude * np.exp(1j * fr.phase), fr.z, atol=1e-15)
+    assert up.faces.shape == (4 * F.shape[0], 3) and up.n_vertices == fr.z.size
+
+
+def test_bad_input() -> None:
+    V, F = grid(4, 4)
+    for bad in (-1, 7, 2.5, True, "2"):
+        with pytest.raises(ValueError, match="levels"):
+            Upsampler(V, F, bad)
+    with pytest.raises(ValueError, match="boundary mode"):
+        Upsampler(V, F, 1, "clamped")
+    with pytest.raises(ValueError, match=r"needs about .* GB .* memory budget of"):
+        Upsampler(V, F, 6, memory_budget=estimate_memory(V.shape[0], 6) - 1)
+    up = Upsampler(V, F, 1)
+    om, z = random_field(up.base)
+    with pytest.raises(ValueError, match="omega must have shape"):
+        up.frame(om[:-1], z)
+    with pytest.raises(ValueError, match="z must have shape"):
+        up.frame(om, z[:, None])
+    with pytest.raises(ValueError, match="V must have shape"):
+        up.frame(om, z, V=V[:-1])
+    with pytest.raises(ValueError, match="NaN"):
+        up.frame(np.where(np.arange(om.size) == 3, np.nan, om), z)
+
+
+def test_levels_zero_is_identity() -> None:
+    V, F = torus(8, 5)
+    up = Upsampler(V, F, 0)
+    om, z = random_field(up.base)
+    fr = up.frame(om, z)
+    np.testing.assert_array_equal(fr.z, z)
+    np.testing.assert_array_equal(fr.positions, V)
+    np.testing.assert_array_equal(up.faces, F)
+
+
+# --- reference data ------------------------------------------------------------------------------
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("L", [2, 3])
+def test_authors_oracle(shared_dir, L: int) -> None:
+    """The authors' upsampling of one solved bunny frame (free boundary, scale 1)."""
+    from scipy.spatial import cKDTree
+
+    from solver.io import read_obj, read_omega, read_zvals
+
+    d = shared_dir / "data" / "bunny_localRotation_frame25"
+    V, F = read_obj(d / "mesh.obj")
+    omega = read_omega(d / "omega.txt", TriMesh(V, F).nE)
+    z = read_zvals(d / "zvals.txt", V.shape[0])
+    Va, Fa = read_obj(d / f"authors_wrinkled_L{L}.obj")
+    za = np.loadtxt(d / f"authors_z_L{L}.txt")
+    za = za[:, 0] + 1j * za[:, 1]
+    up = Upsampler(V, F, L, "free")
+    fr = up.frame(omega, z)
+    disp = fr.displaced(1.0)
+    assert disp.shape == Va.shape
+    dist, idx = cKDTree(disp).query(Va)  # their vertex order differs (edge order)
+    assert np.unique(idx).size == idx.size
+    zerr = np.abs(fr.z[idx] - za).max()
+    print(f"L{L}: max position error {dist.max():.2e}, max z error {zerr:.2e}")
+    assert dist.max() < 1e-10
+    assert zerr < 1e-10
+    assert {tuple(sorted(f)) for f in idx[Fa].tolist()} == {tuple(sorted(f)) for f in up.faces.tolist()}
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("L", [2, 4])
+def test_bunny_first_keyframe(shared_dir, L: int) -> None:
+    from solver.io import read_obj, read_omega, read_zvals
+
+    d = shared_dir / "data" / "bunny_localRotation"
+    V, F = read_obj(d / "mesh.obj")
+    base = TriMesh(V, F)
+    omega = read_omega(d / "omega.txt", base.nE)
+    z = read_zvals(d / "zvals.txt", base.nV)
+    up = Upsampler(V, F, L)
+    fr = up.frame(omega, z)
+    nV, nE, nF = base.nV, base.nE, base.nF
+    for _ in range(L):  # closed mesh: V' = V + E, F' = 4F, E' = 2E + 3F
+        nV, nE, nF = nV + nE, 2 * nE + 3 * nF, 4 * nF
+    assert up.n_vertices == nV and fr.z.shape == (nV,) and up.faces.shape == (nF, 3)
+    assert np.isfinite(fr.z).all() and np.isfinite(fr.displaced(1.0)).all()
+    assert np.abs(fr.z).max() <= np.abs(z).max() * (1 + 1e-12)
+    assert sp.issparse(up._levels[0].S0)
