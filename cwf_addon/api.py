@@ -199,3 +199,27 @@ def render(
         r.filepath = old_path
         scene.frame_set(old_frame)
     return written
+
+
+def add_camera_and_light(target: bpy.types.Object, scene: bpy.types.Scene | None = None) -> bpy.types.Object:
+    """A camera aimed at ``target`` from above-front (fitting its bounds) plus a sun; returns the camera.
+
+    For headless renders of files that have none; the objects are named ``CWF Camera``/``CWF Sun``.
+    """
+    from mathutils import Vector
+
+    scene = scene or bpy.context.scene
+    corners = [target.matrix_world @ Vector(c) for c in target.bound_box]
+    center = sum(corners, Vector()) / 8.0
+    radius = max((c - center).length for c in corners) or 1.0
+    cam = bpy.data.objects.new("CWF Camera", bpy.data.cameras.new("CWF Camera"))
+    cam.data.lens = 50.0
+    cam.location = center + Vector((0.0, -2.2, 1.6)).normalized() * radius * 3.2
+    cam.rotation_euler = (center - cam.location).to_track_quat("-Z", "Y").to_euler()
+    sun = bpy.data.objects.new("CWF Sun", bpy.data.lights.new("CWF Sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.rotation_euler = (0.7, 0.2, 0.6)
+    for ob in (cam, sun):
+        scene.collection.objects.link(ob)
+    scene.camera = cam
+    return cam

@@ -1,0 +1,290 @@
+"""Headless command line for Complex Wrinkle Fields: (generate, edit, solve,) bake, render.
+
+Inside Blender::
+
+    blender -b shot.blend --python-exit-code 1 --python cwf_cli.py -- --object Shirt \\
+        --frames 1-200 --levels 3 --mode pc2 --out //cwf_cache --render auto --render-every 20
+
+Under the bpy module (plain Python 3.11 with ``pip install bpy``)::
+
+    python cwf_cli.py --blend shot.blend --object Shirt --mode pc2 --save
+
+By default the keyframes and the solve stored in the .blend are used.  ``--generate`` makes a
+first keyframe, ``--edit-rotate`` adds an edited keyframe (in a patch around ``--patch-center``
+or globally), and ``--solve`` (implied by either) solves before baking.
+
+Exit code 0 on success; 1 with a one-line ``cwf: error: ...`` message on stderr on any error
+(2 for bad arguments, as argparse does).  Uses the installed extension when it is enabled, else
+the source tree this file sits in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import os
+import re
+import sys
+import time
+import traceback
+import types
+from pathlib import Path
+
+PACKAGE = "complex_wrinkle_fields"
+HERE = Path(__file__).resolve().parent
+
+
+class CLIError(Exception):
+    """A user-facing error: printed as one line, exit code 1."""
+
+
+def load_extension() -> types.ModuleType:
+    """The CWF package: the enabled extension if there is one, else this source tree (registered)."""
+    import bpy
+
+    for name, mod in list(sys.modules.items()):
+        if name.endswith(PACKAGE) and hasattr(mod, "cwf_addon") and hasattr(bpy.types.Object, "cwf_bake"):
+            return mod
+    if PACKAGE in sys.modules:
+        mod = sys.modules[PACKAGE]
+    else:
+        if not (HERE / "blender_manifest.toml").is_file():
+            raise CLIError(f"cannot find the CWF extension: it is not enabled and {HERE} is not its source tree")
+        spec = importlib.util.spec_from_file_location(
+            PACKAGE, HERE / "__init__.py", submodule_search_locations=[str(HERE)]
+        )
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[PACKAGE] = mod
+        spec.loader.exec_module(mod)
+    if not hasattr(bpy.types.Object, "cwf_bake"):
+        mod.register()
+    return mod
+
+
+def _frames(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*", text)
+    if not m or int(m[2]) < int(m[1]):
+        raise argparse.ArgumentTypeError(f"frame range must look like 1-200 (first <= last), got {text!r}")
+    return int(m[1]), int(m[2])
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y,z, got {text!r}") from None
+    return x, y, z
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"resolution must look like 640x480, got {text!r}") from None
+    return w, h
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cwf_cli.py",
+        description="Bake (and optionally generate, edit, solve and render) CWF wrinkles headless.",
+    )
+    p.add_argument("--blend", help="open this .blend first (under the bpy module; in Blender pass it before --python)")
+    p.add_argument("--object", help="coarse object (default: the active object, else the only one with CWF keyframes)")
+    g = p.add_argument_group("keyframes and solve (default: use those stored in the file)")
+    g.add_argument("--generate", action="store_true", help="generate a first keyframe (replaces existing keyframes)")
+    g.add_argument("--wavelength", type=float, default=0.25, help="generated wrinkle wavelength (object units)")
+    g.add_argument("--amplitude", type=float, default=0.02, help="generated wrinkle amplitude (object units)")
+    g.add_argument("--axis", type=_vec3, default=(0.0, 0.0, 1.0), help="generated wave direction x,y,z")
+    g.add_argument("--key-frame", type=int, help="frame of the generated keyframe (default: start of --frames)")
+    g.add_argument("--edit-rotate", type=float, help="add an edited keyframe rotating the wrinkles by DEG")
+    g.add_argument("--edit-frame", type=int, help="frame of the edited keyframe (default: end of --frames)")
+    g.add_argument("--patch-center", type=_vec3, help="edit only faces within --patch-radius of x,y,z (object space)")
+    g.add_argument("--patch-radius", type=float, default=0.5)
+    g.add_argument("--solve", action="store_true", help="solve before baking (implied by --generate/--edit-rotate)")
+    g.add_argument("--guide-frames", type=int, default=0, help="solver frames per keyframe pair (0: object setting)")
+    b = p.add_argument_group("bake")
+    b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
+    b.add_argument("--levels", type=int, default=2, help="CWF upsampling levels (x4 faces each)")
+    b.add_argument("--frames", type=_frames, help="scene frame range A-B (default: first to last keyframe)")
+    b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
+    b.add_argument("--scale", type=float, default=1.0, help="wrinkle displacement multiplier")
+    b.add_argument("--workers", type=int, default=1, help="upsampling processes (plain Python only)")
+    r = p.add_argument_group("render")
+    r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
+    r.add_argument("--render-out", default="//frames", help="PNG folder")
+    r.add_argument("--render-frames", type=_frames, help="range to render (default: the baked range)")
+    r.add_argument("--render-every", type=int, default=1, help="render every Nth frame")
+    r.add_argument("--resolution", type=_resolution, help="WxH (default: the scene's)")
+    r.add_argument("--samples", type=int, default=16, help="Cycles samples")
+    r.add_argument("--add-camera", action="store_true", help="add a camera and a sun aimed at the object if the scene has no camera")
+    p.add_argument("--save", nargs="?", const="", default=None, help="save the .blend (to PATH, or in place)")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _argv(argv: list[str] | None) -> list[str]:
+    if argv is not None:
+        return argv
+    if "--" in sys.argv:
+        return sys.argv[sys.argv.index("--") + 1 :]
+    import bpy
+
+    # plain Python: ``python cwf_cli.py ARGS``; inside Blender without '--' there are no args for us
+    return [] if bpy.app.binary_path and Path(sys.argv[0]).name.lower().startswith("blender") else sys.argv[1:]
+
+
+def _pick_object(bpy, name: str | None):
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None:
+            meshes = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH")[:20]) or "none"
+            raise CLIError(f"no object named '{name}' (mesh objects: {meshes})")
+        return obj
+    obj = bpy.context.view_layer.objects.active
+    if obj is not None and obj.type == "MESH" and not obj.cwf_bake.is_result:
+        return obj
+    cands = [o for o in bpy.data.objects if o.type == "MESH" and len(o.cwf.keyframes) > 0]
+    if len(cands) == 1:
+        return cands[0]
+    raise CLIError(
+        "no --object given and " + ("no" if not cands else f"{len(cands)}") + " objects with CWF keyframes: pass --object NAME"
+    )
+
+
+def _activate(bpy, obj) -> None:
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+
+
+def _op(fn, **kw) -> None:
+    """Run an operator; its ERROR reports become exceptions with the operator's message."""
+    try:
+        res = fn(**kw)
+    except RuntimeError as exc:
+        msg = str(exc).strip()
+        raise CLIError(msg.removeprefix("Error: ").strip()) from None
+    if "FINISHED" not in res:
+        raise CLIError(f"{fn.idname_py()} did not finish ({', '.join(res)})")
+
+
+def _select_patch(bpy, np, obj, center, radius: float) -> int:
+    me = obj.data
+    nF = len(me.polygons)
+    c = np.empty(nF * 3, dtype=np.float64)
+    me.polygons.foreach_get("center", c)
+    sel = np.linalg.norm(c.reshape(-1, 3) - np.asarray(center), axis=1) <= radius
+    if not sel.any():
+        raise CLIError(f"no face centre within {radius} of {tuple(center)} on '{obj.name}': adjust --patch-center/--patch-radius")
+    me.polygons.foreach_set("select", sel)
+    return int(sel.sum())
+
+
+def run(args: argparse.Namespace, log=print) -> dict:
+    """Do what ``args`` say; return a summary dict.  Raises :class:`CLIError`/``ValueError``."""
+    import bpy
+    import numpy as np
+
+    if args.blend:
+        path = Path(args.blend)
+        if not path.is_file():
+            raise CLIError(f"no such .blend: {path}")
+        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+    ext = load_extension()
+    api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
+    scene = bpy.context.scene
+    obj = _pick_object(bpy, args.object)
+    if obj.type != "MESH":
+        raise CLIError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
+    if obj.cwf_bake.is_result:
+        raise CLIError(f"'{obj.name}' is a bake result; pass its source object")
+    _activate(bpy, obj)
+    if args.render != "none" and scene.camera is None and not args.add_camera:
+        raise CLIError(f"scene '{scene.name}' has no camera to render with: add one or pass --add-camera")
+    summary: dict = {"object": obj.name}
+    first, last = args.frames if args.frames else (None, None)
+    if args.generate:
+        if len(obj.cwf.keyframes):
+            _op(bpy.ops.cwf.clear)
+        frame = args.key_frame if args.key_frame is not None else (first if first is not None else scene.frame_start)
+        _op(bpy.ops.cwf.generate, direction="AXIS", axis=args.axis, wavelength=args.wavelength,
+            amplitude=args.amplitude, frame=frame)
+        log(f"cwf: generated a keyframe at frame {frame}")
+    if args.edit_rotate is not None:
+        if not len(obj.cwf.keyframes):
+            raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
+        obj.cwf.active_keyframe = max(range(len(obj.cwf.keyframes)), key=lambda i: obj.cwf.keyframes[i].frame)
+        if args.patch_center is not None:
+            n = _select_patch(bpy, np, obj, args.patch_center, args.patch_radius)
+            _op(bpy.ops.cwf.patch_from_selection, rotate_deg=args.edit_rotate)
+            log(f"cwf: patch of {n} faces, rotate {args.edit_rotate} deg")
+        else:
+            obj.cwf.global_rotate_deg = args.edit_rotate
+        frame = args.edit_frame if args.edit_frame is not None else (last if last is not None else scene.frame_end)
+        _op(bpy.ops.cwf.edit_keyframe, frame=frame)
+        log(f"cwf: edited keyframe at frame {frame}")
+    if args.solve or args.generate or args.edit_rotate is not None:
+        t = time.perf_counter()
+        kw = {"frames": args.guide_frames} if args.guide_frames else {}
+        _op(bpy.ops.cwf.solve, **kw)
+        summary["solve_s"] = round(time.perf_counter() - t, 2)
+        log(f"cwf: solved in {summary['solve_s']} s")
+    if args.mode != "none":
+        def progress(i: int, n: int) -> None:
+            if not args.quiet and (i == n or i % 25 == 0):
+                log(f"cwf: baked frame {i}/{n}")
+
+        res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
+                       frames=args.frames, out=args.out, scale=args.scale, workers=args.workers, progress=progress)
+        summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
+                       fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
+        log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
+            f"-> {res.object.name} {' '.join(res.files)}")
+        span = (res.frame_start, res.frame_end)
+    else:
+        span = (scene.frame_start, scene.frame_end)
+    if args.render != "none":
+        if scene.camera is None:
+            api.add_camera_and_light(obj.cwf_bake.result or obj, scene)
+        a, b = args.render_frames or span
+        frames = range(a, b + 1, max(1, args.render_every))
+        t = time.perf_counter()
+        files = api.render(frames, out=args.render_out, engine=args.render.upper(), resolution=args.resolution,
+                           samples=args.samples)
+        summary.update(render_engine=scene.render.engine, renders=[str(f) for f in files],
+                       render_s=round(time.perf_counter() - t, 2))
+        log(f"cwf: rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
+    if args.save is not None:
+        target = args.save or bpy.data.filepath
+        if not target:
+            raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
+        bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
+        summary["saved"] = bpy.data.filepath
+        log(f"cwf: saved {bpy.data.filepath}")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(_argv(argv))
+    try:
+        run(args, log=(lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True)))
+    except (CLIError, ValueError, OSError, RuntimeError, KeyError) as exc:
+        print(f"cwf: error: {exc}", file=sys.stderr, flush=True)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - a CLI reports everything, with its type
+        if os.environ.get("CWF_DEBUG"):
+            traceback.print_exc()
+        print(f"cwf: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    # Exit only on error: inside Blender a SystemExit from a --python script ends Blender with
+    # that code (pass --python-exit-code 1 too), and on success later command-line args still run.
+    if code := main():
+        sys.exit(code)
