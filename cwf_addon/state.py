@@ -267,13 +267,14 @@ def read_solution(obj: bpy.types.Object) -> Solution | None:
     if g is None:
         return None
     n_seg, n_fr, nV, nE = (int(s) for s in g["shape"])
-    zz = np.asarray(g["z"], dtype=np.float64).reshape(n_seg, n_fr, nV, 2)
+    # np.array copies: a view of the ID property's buffer would dangle once it is replaced or freed
+    zz = np.array(g["z"], dtype=np.float64).reshape(n_seg, n_fr, nV, 2)
     return Solution(
         key_uids=[int(u) for u in g["key_uids"]],
         key_frames=[int(f) for f in g["key_frames"]],
         z=zz[..., 0] + 1j * zz[..., 1],
-        omega=np.asarray(g["omega"], dtype=np.float64).reshape(n_seg, n_fr, nE),
-        times=np.asarray(g["times"], dtype=np.float64).reshape(n_seg, n_fr),
+        omega=np.array(g["omega"], dtype=np.float64).reshape(n_seg, n_fr, nE),
+        times=np.array(g["times"], dtype=np.float64).reshape(n_seg, n_fr),
         digest=str(g["digest"]),
         fingerprint=str(g["fingerprint"]),
     )

@@ -91,7 +91,7 @@ class CWF_OT_visualize(bpy.types.Operator):
                 shading = area.spaces.active.shading
                 if shading.type in {"SOLID", "WIREFRAME"}:
                     shading.type = "SOLID"
-                    shading.color_type = "ATTRIBUTE"
+                    shading.color_type = "VERTEX"  # labelled "Attribute" in the UI
         if self.kind == "cwf_singularities":
             self.report({"INFO"}, f"{info['n_singular']} faces with a phase singularity")
         return {"FINISHED"}

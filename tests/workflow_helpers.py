@@ -1,0 +1,98 @@
+"""Helpers shared by the workflow tests (test_workflow, test_state, test_jobs, test_undo)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def working_sphere(bpy, segments: int = 12, rings: int = 6):
+    """A UV sphere and its triangulated working copy (made by the add-on's operator); returns the copy."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0)
+    src = bpy.context.active_object
+    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
+    obj = bpy.context.active_object
+    assert obj is not src
+    return obj
+
+
+def select_faces(obj, idx) -> np.ndarray:
+    """Select exactly the faces ``idx`` (Object Mode data)."""
+    sel = np.zeros(len(obj.data.polygons), dtype=bool)
+    sel[np.asarray(idx, dtype=np.int64)] = True
+    obj.data.polygons.foreach_set("select", sel)
+    return sel
+
+
+def faces_near(obj, point, n: int) -> np.ndarray:
+    """Indices of the ``n`` faces whose centres are nearest ``point`` (object space)."""
+    c = np.empty(len(obj.data.polygons) * 3, dtype=np.float64)
+    obj.data.polygons.foreach_get("center", c)
+    d = np.linalg.norm(c.reshape(-1, 3) - np.asarray(point, dtype=np.float64), axis=1)
+    return np.argsort(d)[:n]
+
+
+def cwf_snapshot(bpy, obj_name: str) -> dict:
+    """Everything CWF stores for ``obj_name``, as plain Python/numpy values for comparison."""
+    obj = bpy.data.objects.get(obj_name)
+    if obj is None:
+        return {"object": None}
+    me = obj.data
+    out: dict = {"objects": sorted(o.name for o in bpy.data.objects)}
+    attrs = {}
+    for a in me.attributes:
+        if not a.name.startswith(("cwf_", ".cwf_")):
+            continue
+        width = {"FLOAT2": 2, "FLOAT_COLOR": 4}.get(a.data_type, 1)
+        field = {"FLOAT2": "vector", "FLOAT_COLOR": "color"}.get(a.data_type, "value")
+        dt = {"BOOLEAN": bool, "INT8": np.int8}.get(a.data_type, np.float32)
+        v = np.empty(len(a.data) * width, dtype=dt)
+        a.data.foreach_get(field, v)
+        attrs[(a.name, a.domain, a.data_type)] = v
+    out["attrs"] = attrs
+    props = {}
+    for key in me.keys():
+        if key.startswith("_cwf"):
+            val = me[key]
+            if hasattr(val, "to_dict"):
+                props[key] = {k: (np.asarray(v) if hasattr(v, "__len__") and not isinstance(v, str) else v) for k, v in val.to_dict().items()}
+            else:
+                props[key] = val
+    out["props"] = props
+    cwf = obj.cwf
+    out["keyframes"] = [
+        (
+            k.name, k.uid, k.frame, k.source_uid, k.is_global,
+            [(p.name, p.source, p.vertex_group, p.face_attribute, p.radius, p.interface, p.rotate_deg, p.freq_scale, p.amp_scale, p.keep_amp_freq) for p in k.patches],
+        )
+        for k in cwf.keyframes
+    ]
+    out["object"] = (cwf.active_keyframe, cwf.next_uid, cwf.fingerprint, cwf.solved_digest, cwf.preview_object.name if cwf.preview_object else None)
+    prev = cwf.preview_object
+    out["preview"] = (
+        cwf.preview_color, cwf.preview_mode, cwf.preview_scale,
+        None if prev is None else (len(prev.data.vertices), getattr(prev.data.color_attributes.active_color, "name", None)),
+    )
+    out["n_verts"] = (len(me.vertices), len(me.edges), len(me.polygons))
+    return out
+
+
+def assert_same(a: dict, b: dict) -> None:
+    """Exact equality of two :func:`cwf_snapshot` results."""
+    assert a.keys() == b.keys()
+    for k in a:
+        if k == "attrs":
+            assert a[k].keys() == b[k].keys(), (sorted(a[k]), sorted(b[k]))
+            for n in a[k]:
+                np.testing.assert_array_equal(a[k][n], b[k][n], err_msg=str(n))
+        elif k == "props":
+            assert a[k].keys() == b[k].keys()
+            for n in a[k]:
+                x, y = a[k][n], b[k][n]
+                if isinstance(x, dict):
+                    assert x.keys() == y.keys()
+                    for m in x:
+                        np.testing.assert_array_equal(np.asarray(x[m]), np.asarray(y[m]), err_msg=f"{n}.{m}")
+                else:
+                    assert x == y, n
+        else:
+            assert a[k] == b[k], k
