@@ -43,6 +43,10 @@ class NewtonOptions:
     #: exact mode: try the unshifted Hessian first each iteration (the authors' code) or start
     #: from the last successful shift, halved (§0b C7: same result, ~40% fewer factorisations)
     exact_try_unshifted: bool = True
+    #: exact mode, unshifted Hessian not positive definite: ``"shift"`` (the authors: add r*I,
+    #: doubling r) or ``"projected"`` (take this iteration's step with the projected Hessian:
+    #: one extra factorisation instead of a doubling sequence)
+    exact_fallback: str = "shift"
     start_exact: bool = False
 
 
@@ -116,12 +120,20 @@ def newton(
                             reg *= 2.0
                     break
             else:
-                if opts.exact_try_unshifted:
+                if opts.exact_try_unshifted or opts.exact_fallback == "projected":
                     try:
                         solver.factor(H, 0.0)
                         break
                     except NotPositiveDefiniteError:
                         pass
+                if opts.exact_fallback == "projected":
+                    H = hess_data(x, True)
+                    try:
+                        solver.factor(H, 1e-8 if perturbed_projected else 0.0)
+                    except NotPositiveDefiniteError:
+                        perturbed_projected = True
+                        solver.factor(H, 1e-8)
+                    break
                 ok = False
                 while reg <= 1e4:
                     try:
