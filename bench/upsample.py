@@ -14,6 +14,7 @@ one level per process to isolate a level's peak).  ``--out DIR`` writes ``DIR/wr
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import resource
 import statistics
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             t0 = time.perf_counter()
             frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
-            fr = list(frames)[-1]
+            fr = collections.deque(frames, maxlen=1)[0]  # stream, keep only the last frame
             times.append((time.perf_counter() - t0) / a.frames)
         rec = {
             "example": ex.name,

@@ -23,6 +23,7 @@ deterministic and the same for every frame.
 from __future__ import annotations
 
 import multiprocessing as mp
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -50,16 +51,18 @@ __all__ = [
 
 MAX_LEVELS = 6
 DEFAULT_MEMORY_BUDGET = 8 * 1024**3  # bytes
-# Peak bytes per fine vertex (precomputation + one frame, static geometry), measured with
-# bench/upsample.py on the bunny (level 5: see the module's report) and rounded up.
-BYTES_PER_FINE_VERTEX = 2000
+# Peak process memory per fine vertex (precomputation + frames, static geometry): bench/upsample.py
+# on the bunny measured a peak RSS of 937 MB at level 5 (512K fine vertices, ~1830 B each,
+# interpreter and libraries included) and 287 MB at level 4; rounded up.
+BYTES_PER_FINE_VERTEX = 2048
+BASE_BYTES = 128 * 1024**2
 
 
 def estimate_memory(n_vertices: int, levels: int) -> int:
     """Rough peak memory in bytes for ``levels`` levels on a base mesh of ``n_vertices``.
 
     Uses the fine vertex count ``nV * 4**levels`` (slightly over the true ``nV'``)."""
-    return int(n_vertices) * 4 ** int(levels) * BYTES_PER_FINE_VERTEX
+    return BASE_BYTES + int(n_vertices) * 4 ** int(levels) * BYTES_PER_FINE_VERTEX
 
 
 def vertex_normals(X: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -191,6 +194,11 @@ class _Level:
         D_reg = X_next[self.reg_target] - Pk
         D_irr = X_next[self.irr_target] - np.einsum("sc,scd->sd", self.irr_b, X[self.irr_Fv])
         return Aco, Bco, D_reg, D_irr, X_next
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_buf"] = {}  # work arrays are rebuilt on first use (smaller pickles for workers)
+        return state
 
     def _buffer(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
         # Persistent work arrays: first-touch page faults of fresh 10-100 MB temporaries cost
@@ -325,6 +333,16 @@ class Upsampler:
         self.normals = vertex_normals(X, faces) if levels else self.base.vertex_normals.copy()
         self.positions.setflags(write=False)
         self.normals.setflags(write=False)
+        self._lock = threading.Lock()  # the levels' work buffers are shared between calls
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     # --- per frame --------------------------------------------------------------------------
     @property
@@ -360,6 +378,10 @@ class Upsampler:
         return self._run(omega, z, V)[0]
 
     def _run(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
+        with self._lock:
+            return self._run_unlocked(omega, z, V)
+
+    def _run_unlocked(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
         X = V
         for lv, L in enumerate(self._levels):
             if V is None:

@@ -380,3 +380,14 @@ def test_bunny_first_keyframe(shared_dir, L: int) -> None:
     assert np.isfinite(fr.z).all() and np.isfinite(fr.displaced(1.0)).all()
     assert np.abs(fr.z).max() <= np.abs(z).max() * (1 + 1e-12)
     assert sp.issparse(up._levels[0].S0)
+
+
+def test_pickle_roundtrip_for_spawned_workers() -> None:
+    import pickle
+
+    V, F = grid(5, 5)
+    up = Upsampler(V, F, 2, "fixed")
+    om, z = random_field(up.base, seed=8)
+    ref = up.frame(om, z).z
+    up2 = pickle.loads(pickle.dumps(up))
+    np.testing.assert_array_equal(up2.frame(om, z).z, ref)
