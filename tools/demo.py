@@ -1,180 +1,162 @@
 #!/usr/bin/env python3
-"""The headless main job (``./dev demo``): wrinkles designed, evolved, upsampled and baked.
+"""The headless main job (``./dev demo``): a whole CWF shot, end to end, in headless Blender.
 
-The full job will run inside headless Blender through the add-on (scene, bake, render). Until
-that exists this runs, honestly, the end-to-end part that exists today and says what it skipped:
+1. builds a scene: an icosphere (Blender's primitive via bmesh: a triangle mesh), a camera, a
+   sun and a material;
+2. generates wrinkles (a plane-wave keyframe, ``cwf.generate``);
+3. edits a patch facing the camera: its wrinkles rotate 90 degrees (``cwf.patch_from_selection``
+   + ``cwf.edit_keyframe``), as a second keyframe;
+4. solves the CWF evolution between the two keyframes (``cwf.solve``);
+5. bakes it to a PC2 point cache on an upsampled object (``cwf_addon.bake``);
+6. renders a handful of frames (Workbench when EGL works, else Cycles CPU) and an MP4 preview
+   (Blender's FFmpeg, from the PNGs through the sequencer).
 
-1. a procedural coarse mesh (a curved sheet; no external data needed);
-2. two plane-wave keyframes (``solver.design``) at different directions;
-3. the CWF interpolation between them (``solver.interpolate``), if that module is present;
-4. Loop upsampling of every guide frame and the wrinkled fine surface (``solver.upsample``);
-5. a PC2 point cache plus the fine rest mesh as OBJ (``cwf_addon.pc2``, pure numpy), read back
-   to check its header.
-
-Outputs go to ``out/demo/`` (ignored by git). Exit status: 0 when every available stage ran,
-1 when one failed. The last line says ``PARTIAL`` while stages are missing.
+Writes ``out/demo.blend`` (+ ``out/cwf_cache/``), ``out/frames/*.png`` and ``out/preview.mp4``;
+prints a JSON summary last.  Exit status 0 on success, 1 (with the error) otherwise.
+Runs under the bpy module (``./dev demo``) or inside Blender
+(``blender -b --python tools/demo.py -- [args]``).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
+import json
 import sys
 import time
-import traceback
 from pathlib import Path
-
-import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-NOT_YET = [
-    "inside headless Blender through the add-on: the coarse object, CWF state, bake onto a fine object",
-    "render of the baked animation",
-]
+import cwf_cli  # noqa: E402  (the CLI's pipeline, from the repository root)
 
 
-def sheet(n: int, size: float = 2.0, bend: float = 0.6) -> tuple[np.ndarray, np.ndarray]:
-    """A curved ``n x n``-vertex sheet: ``V (n*n, 3) float64`` metres, ``F (2(n-1)^2, 3) int64`` CCW."""
-    u = np.linspace(-size / 2, size / 2, n)
-    X, Y = np.meshgrid(u, u, indexing="xy")
-    Z = bend * (X**2) / size  # a gentle cylinder-like bend so normals vary
-    V = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
-    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="xy")
-    a = (j * n + i).ravel()
-    b, c, d = a + 1, a + n, a + n + 1
-    F = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])]).astype(np.int64)
-    return V, F
+def build_scene(bpy, subdivisions: int) -> bpy.types.Object:
+    import bmesh
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    me = bpy.data.meshes.new("Ball")
+    bm = bmesh.new()
+    bmesh.ops.create_icosphere(bm, subdivisions=subdivisions, radius=1.0)
+    bm.to_mesh(me)
+    bm.free()
+    obj = bpy.data.objects.new("Ball", me)
+    scene.collection.objects.link(obj)
+    mat = bpy.data.materials.new("Clay")
+    mat.diffuse_color = (0.80, 0.55, 0.42, 1.0)
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes.get("Principled BSDF")
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (0.80, 0.55, 0.42, 1.0)
+        bsdf.inputs["Roughness"].default_value = 0.55
+    me.materials.append(mat)
+    me.shade_smooth()
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+
+    from mathutils import Vector
+
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.location = (0.0, -4.6, 1.4)
+    cam.rotation_euler = (Vector((0, 0, 0)) - cam.location).to_track_quat("-Z", "Y").to_euler()
+    cam.data.lens = 55
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 3.5
+    sun.rotation_euler = (0.9, 0.0, -0.6)
+    for ob in (cam, sun):
+        scene.collection.objects.link(ob)
+    scene.camera = cam
+    world = bpy.data.worlds.new("World")
+    world.color = (0.05, 0.05, 0.06)
+    scene.world = world
+    shading = scene.display.shading
+    shading.light = "STUDIO"
+    shading.color_type = "MATERIAL"
+    shading.show_cavity = True
+    return obj
 
 
-def load_pc2_module():
-    """``cwf_addon/pc2.py`` by path: it is numpy-only, while importing the ``cwf_addon`` package
-    would import bpy."""
-    path = REPO / "cwf_addon" / "pc2.py"
-    spec = importlib.util.spec_from_file_location("cwf_pc2_standalone", path)
-    if spec is None or not path.is_file():
-        raise ModuleNotFoundError(f"{path} not found", name="cwf_addon.pc2")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses look the module up while the class is built
-    spec.loader.exec_module(mod)
-    return mod
-
-
-class Stages:
-    def __init__(self) -> None:
-        self.rows: list[tuple[str, str, float, str]] = []
-
-    def run(self, name: str, fn, *args, **kwargs):
-        t = time.perf_counter()
-        try:
-            out = fn(*args, **kwargs)
-        except ModuleNotFoundError as ex:
-            if not (ex.name or "").startswith(("solver", "cwf_addon")):
-                raise  # a third-party import failing is an error, not a stage still to come
-            self.rows.append((name, "missing", time.perf_counter() - t, f"{ex.name} does not exist yet"))
-            print(f"[demo] {name}: not available yet ({ex.name} does not exist)", flush=True)
-            return None
-        except Exception as ex:
-            self.rows.append((name, "FAILED", time.perf_counter() - t, f"{type(ex).__name__}: {ex}"))
-            traceback.print_exc()
-            return None
-        dt = time.perf_counter() - t
-        note = out[1] if isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], str) else ""
-        self.rows.append((name, "ok", dt, note))
-        print(f"[demo] {name}: ok in {dt:.2f} s {note}", flush=True)
-        return out[0] if note else out
+def make_preview(bpy, frames: list[Path], out: Path, fps: int) -> Path | None:
+    """An MP4 of ``frames`` through the sequencer and Blender's FFmpeg; ``None`` if unsupported."""
+    if not bpy.app.ffmpeg.supported:
+        return None
+    scene = bpy.data.scenes.new("CWF Preview")
+    se = scene.sequence_editor_create()
+    strips = se.strips if hasattr(se, "strips") else se.sequences  # 5.0 renamed sequences -> strips
+    strip = strips.new_image("frames", str(frames[0]), 1, 1)
+    for f in frames[1:]:
+        strip.elements.append(f.name)
+    scene.frame_start, scene.frame_end = 1, len(frames)
+    scene.render.fps = fps
+    img = bpy.data.images.load(str(frames[0]))
+    scene.render.resolution_x, scene.render.resolution_y = img.size
+    scene.render.resolution_percentage = 100
+    bpy.data.images.remove(img)
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "VIDEO"
+    settings.file_format = "FFMPEG"
+    ff = scene.render.ffmpeg
+    ff.format = "MPEG4"
+    ff.codec = "H264"
+    ff.constant_rate_factor = "HIGH"
+    target = out / "preview.mp4"
+    scene.render.filepath = str(target)
+    scene.render.use_file_extension = False
+    bpy.ops.render.render(animation=True, scene=scene.name)
+    bpy.data.scenes.remove(scene)
+    return target if target.is_file() and target.stat().st_size > 0 else None
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="CWF headless main job (partial: see the module docstring)")
-    ap.add_argument("--n", type=int, default=21, help="coarse sheet: n x n vertices (default 21)")
-    ap.add_argument("--frames", type=int, default=12, help="guide frames, keyframes included (default 12)")
-    ap.add_argument("--levels", type=int, default=2, help="Loop upsampling levels (default 2)")
-    ap.add_argument("--wavelength", type=float, default=0.25, help="wrinkle wavelength, metres")
-    ap.add_argument("--amplitude", type=float, default=0.01, help="wrinkle amplitude, metres")
-    ap.add_argument("--out", type=Path, default=REPO / "out" / "demo")
+    ap = argparse.ArgumentParser(description="CWF headless demo: scene, wrinkles, edit, solve, bake, render")
+    ap.add_argument("--out", type=Path, default=REPO / "out")
+    ap.add_argument("--subdivisions", type=int, default=5, help="icosphere subdivisions (bmesh counts the icosahedron as 1; 5: 2562 vertices)")
+    ap.add_argument("--levels", type=int, default=2, help="CWF upsampling levels of the bake")
+    ap.add_argument("--frames", type=int, default=49, help="animation length (frames)")
+    ap.add_argument("--renders", type=int, default=9, help="frames to render")
+    ap.add_argument("--resolution", default="480x360")
+    ap.add_argument("--engine", default="auto", choices=("auto", "cycles", "workbench", "eevee"))
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--guide-frames", type=int, default=9)
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
     args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    st = Stages()
     t0 = time.perf_counter()
+    try:
+        import bpy
 
-    def make_mesh():
-        from solver.mesh import TriMesh
+        out = args.out.resolve()
+        out.mkdir(parents=True, exist_ok=True)
+        obj = build_scene(bpy, args.subdivisions)
+        bpy.context.preferences.filepaths.save_version = 0  # no demo.blend1 backups
+        bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, args.frames
+        blend = out / "demo.blend"
+        bpy.ops.wm.save_as_mainfile(filepath=str(blend))  # '//' paths need a saved file
+        every = max(1, (args.frames - 1) // max(1, args.renders - 1))
+        cli_args = cwf_cli.build_parser().parse_args([
+            "--object", obj.name, "--generate", "--wavelength", "0.25", "--amplitude", "0.012", "--axis", "0,0,1",
+            "--edit-rotate", "90", "--patch-center", "0,-1,0.2", "--patch-radius", "0.65",
+            "--frames", f"1-{args.frames}", "--guide-frames", str(args.guide_frames), "--levels", str(args.levels),
+            "--mode", "pc2", "--out", "//cwf_cache", "--render", args.engine, "--render-out", "//frames",
+            "--render-every", str(every), "--resolution", args.resolution, "--samples", str(args.samples),
+            "--save",
+        ])
+        summary = cwf_cli.run(cli_args)
+        frames = [Path(p) for p in summary.get("renders", [])]
+        preview = make_preview(bpy, frames, out, fps=4) if frames else None
+        bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+        summary.update(blend=str(blend), preview=str(preview) if preview else None,
+                       seconds=round(time.perf_counter() - t0, 1))
+        print(json.dumps(summary, indent=1))
+        print(f"demo: OK in {summary['seconds']} s -> {blend}, {len(frames)} frames, {preview or 'no preview (no FFmpeg)'}")
+    except Exception as exc:  # noqa: BLE001 - the demo reports any failure with its type
+        import traceback
 
-        V, F = sheet(args.n)
-        mesh = TriMesh(V, F)
-        return mesh, f"({mesh.nV} vertices, {mesh.nE} edges, {mesh.nF} faces)"
-
-    mesh = st.run("coarse mesh", make_mesh)
-
-    def make_keys():
-        design = importlib.import_module("solver.design")
-        k0 = design.plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), args.wavelength, args.amplitude)
-        d1 = np.array([np.cos(np.pi / 3), np.sin(np.pi / 3), 0.0])
-        k1 = design.plane_wave_keyframe(mesh, d1, args.wavelength, args.amplitude)
-        return (k0, k1), "(plane waves at 0 and 60 degrees)"
-
-    keys = st.run("keyframes", make_keys) if mesh is not None else None
-
-    def run_interpolation():
-        interp = importlib.import_module("solver.interpolate")
-        frames = interp.interpolate(mesh, keys[0], keys[1], args.frames)
-        info = frames.info
-        return frames, (
-            f"({frames.n_frames} frames, {info.get('iterations', '?')} iterations, "
-            f"energy {info.get('energy', float('nan')):.4g}, stop: {info.get('stop_reason', '?')})"
-        )
-
-    guides = st.run("interpolation", run_interpolation) if keys is not None else None
-    if guides is not None:
-        omegas, zs = guides.omega, guides.z
-    elif keys is not None:
-        # No interpolation yet: upsample the two keyframes only (not an animation).
-        omegas = np.stack([keys[0].omega, keys[1].omega])
-        zs = np.stack([keys[0].z, keys[1].z])
-    else:
-        omegas = zs = None
-
-    def run_upsampling():
-        from solver.upsample import Upsampler
-
-        up = Upsampler(mesh.V, mesh.F, args.levels)
-        fine = [f.displaced(1.0).astype(np.float32) for f in up.iter_frames(omegas, zs)]
-        amp = max(float(np.abs(f.z).max()) for f in up.iter_frames(omegas[:1], zs[:1]))
-        return (up, fine), f"({len(fine)} frames of {up.n_vertices} fine vertices, max |z| {amp:.4g} m)"
-
-    upsampled = st.run("upsampling", run_upsampling) if omegas is not None else None
-
-    def write_outputs():
-        up, fine = upsampled
-        pc2 = load_pc2_module()
-        cache = args.out / "wrinkles.pc2"
-        pc2.write_pc2(cache, fine)
-        header = pc2.read_pc2_header(cache)
-        if (header.n_verts, header.n_frames) != (up.n_vertices, len(fine)):
-            raise RuntimeError(f"PC2 read back {header}, expected {up.n_vertices} verts x {len(fine)} frames")
-        obj = args.out / "fine_rest.obj"
-        with open(obj, "w", encoding="utf-8") as fh:
-            np.savetxt(fh, up.positions, fmt="v %.6f %.6f %.6f")
-            np.savetxt(fh, up.faces + 1, fmt="f %d %d %d")
-        return None, f"({cache.name} {cache.stat().st_size / 1e6:.1f} MB, {obj.name}, in {args.out})"
-
-    if upsampled is not None:
-        st.run("bake files", write_outputs)
-
-    print("\n[demo] stage            status     seconds  notes")
-    for name, status, dt, note in st.rows:
-        print(f"[demo] {name:<16} {status:<9} {dt:8.2f}  {note}")
-    failed = [r for r in st.rows if r[1] == "FAILED"]
-    missing = [r[0] for r in st.rows if r[1] == "missing"]
-    print(f"[demo] total {time.perf_counter() - t0:.2f} s")
-    todo = missing + NOT_YET
-    if failed:
-        print(f"[demo] FAILED: {', '.join(r[0] for r in failed)}")
+        traceback.print_exc()
+        print(f"demo: FAILED: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-    print("[demo] PARTIAL: this is not yet the full main job; not run: " + "; ".join(todo))
     return 0
 
 
