@@ -368,7 +368,7 @@ def extension_tool(blender: str | None) -> list[str]:
 def run_tool(cmd: list[str]) -> str:
     proc = subprocess.run(cmd, capture_output=True, text=True)
     out = (proc.stdout + proc.stderr).strip()
-    if proc.returncode != 0 or "FATAL_ERROR" in out or "Error" in out.split("\n")[-1]:
+    if proc.returncode != 0 or "FATAL_ERROR" in out:  # the tool exits 1 on any build/validate error
         raise BuildError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{out}")
     return out
 
@@ -409,7 +409,7 @@ def build_variant(
         log(f"{variant.tag}: up to date ({', '.join(o.name for o in outputs)})")
     else:
         dist.mkdir(parents=True, exist_ok=True)
-        log(f"{variant.tag}: building {', '.join(platforms)} with {' '.join(tool[:2])}")
+        log(f"{variant.tag}: building {', '.join(platforms)} with {' '.join(tool[:-2] if tool[-1] == 'extension' else tool)}")
         out = run_tool([*tool, "build", "--source-dir", str(stage), "--output-filepath", str(dist / f"{base}.zip"), "--split-platforms"])
         print(out)
         missing = [o for o in outputs if not o.exists()]
