@@ -6,7 +6,7 @@
 EXAMPLE_DIR (default ``../shared/data/bunny_localRotation`` next to the repository) holds
 ``mesh.obj``, ``omega.txt``, ``zvals.txt``.  The keyframe is upsampled N times per level and one
 JSON line per level is printed: levels, fine vertices/faces, precompute seconds, median and min
-seconds per frame, peak RSS of the process so far (MB; ru_maxrss, monotone over the run, so run
+seconds per frame (wall; and CPU seconds of this process), peak RSS of the process so far (MB; ru_maxrss, monotone over the run, so run
 one level per process to isolate a level's peak).  ``--out DIR`` writes ``DIR/wrinkled_L<l>.obj``
 (displaced fine mesh, scale 1) and ``DIR/z_L<l>.txt`` ("re im" per fine vertex).
 """
@@ -52,13 +52,14 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         up = Upsampler(V, F, lv, a.boundary)
         t_pre = time.perf_counter() - t0
-        times = []
+        times, cpu = [], []
         fr = None
         if a.processes <= 1:
             for _ in range(a.frames):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 fr = up.frame(omega, z)
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
         else:
             t0 = time.perf_counter()
             frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
             "precompute_s": round(t_pre, 4),
             "median_frame_s": round(statistics.median(times), 4),
             "min_frame_s": round(min(times), 4),
+            # CPU seconds of this process: less sensitive to other jobs on a shared machine
+            "median_frame_cpu_s": round(statistics.median(cpu), 4) if cpu else None,
             "peak_rss_mb": round(peak_rss_mb(), 1),
         }
         print(json.dumps(rec), flush=True)

@@ -56,6 +56,7 @@ DEFAULT_MEMORY_BUDGET = 8 * 1024**3  # bytes
 # interpreter and libraries included) and 287 MB at level 4; rounded up.
 BYTES_PER_FINE_VERTEX = 2048
 BASE_BYTES = 128 * 1024**2
+_CHUNK = 4096  # faces per block in the per-frame loop (temporaries of ~0.6 MB stay in cache)
 
 
 def estimate_memory(n_vertices: int, levels: int) -> int:
@@ -169,15 +170,21 @@ class _Level:
         self.irr_b = b[irr]
         self.irr_bw = bw[irr]
         self.irr_Fv = fv[irr]
+        idt = np.int32 if 3 * self.n_new < 2**31 else np.int64
+        self._td_indices = (3 * self.reg_target[..., None] + np.arange(3)).ravel().astype(idt)
+        self._td_indptr = np.arange(0, 18 * nF + 1, 3, dtype=idt if 18 * nF < 2**31 else np.int64)
+        self._td_shape = (6 * nF, 3 * self.n_new)
         self._buf: dict[str, np.ndarray] = {}
 
     def geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Position-dependent arrays for coarse positions ``X (nV, 3)``.
 
-        Returns ``(Aco, Bco, D_reg, D_irr, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] +
+        Returns ``(Aco, Bco, TD, D_irr, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] +
         w(c->c+2) Bco[f,c]`` (``(nF, 3, 3)`` each: supplement eq. 52's Gram inverse folded with
-        the edge vectors, so corner vectors are linear in omega), ``D = P - P_k`` for the regular
-        ``(nF, 6, 3)`` and irregular ``(nI, 3)`` samples, and the fine positions ``S0 X``.
+        the edge vectors, so corner vectors are linear in omega); ``D = P - P_k`` of the regular
+        samples as a sparse ``(6 nF, 3 nNew)`` matrix ``TD`` (so ``TD @ gbar.ravel()`` is the
+        transport phase of every regular sample) and of the irregular ones as ``(nI, 3)``; and
+        the fine positions ``S0 X``.
         """
         F = self.mesh.F
         x = X[F]
@@ -193,7 +200,9 @@ class _Level:
         Pk = np.einsum("cfs,fcd->fsd", self.reg_b, x)
         D_reg = X_next[self.reg_target] - Pk
         D_irr = X_next[self.irr_target] - np.einsum("sc,scd->sd", self.irr_b, X[self.irr_Fv])
-        return Aco, Bco, D_reg, D_irr, X_next
+        # t = gbar . D as one sparse product: row (f, s) holds D_reg[f, s] at gbar[target] x/y/z.
+        TD = sp.csr_matrix((D_reg.ravel(), self._td_indices, self._td_indptr), shape=self._td_shape)
+        return Aco, Bco, TD, D_irr, X_next
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -214,7 +223,7 @@ class _Level:
         z: np.ndarray,
         Aco: np.ndarray,
         Bco: np.ndarray,
-        D_reg: np.ndarray,
+        TD: sp.csr_matrix,
         D_irr: np.ndarray,
     ) -> np.ndarray:
         """§6.4 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
@@ -223,32 +232,34 @@ class _Level:
         oij, oik = mesh.corner_edge_omega(omega)  # (nF, 3): w(c->c+1), w(c->c+2)
         u = oij[..., None] * Aco + oik[..., None] * Bco  # corner vectors (nF, 3, 3)
         gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3) sample-averaged cotangent vectors
-        t = np.einsum("fsd,fsd->fs", gbar[self.reg_target], D_reg)  # gbar . (P - P_k)
-        theta = self._buffer("theta", (3, nF, 6))
-        cosb = self._buffer("cos", (3, nF, 6))
-        tmp = self._buffer("tmp", (nF, 6))
-        tmp2 = self._buffer("tmp2", (nF, 6))
-        oijT, oikT = oij.T, oik.T
-        for c in range(3):
-            th = theta[c]
-            np.multiply(self.reg_B1[c], oijT[c][:, None], out=th)
-            np.multiply(self.reg_B2[c], oikT[c][:, None], out=tmp)
-            th += tmp
-            th += t
-        np.cos(theta, out=cosb)
-        sinb = np.sin(theta, out=theta)
+        t = (TD @ gbar.ravel()).reshape(nF, 6)  # transport phases gbar . (P - P_k)
         zc = z[mesh.F]  # (nF, 3)
-        zr, zi = zc.real.T, zc.imag.T
-        re = np.zeros((nF, 6))
-        im = np.zeros((nF, 6))
-        for c in range(3):
-            bw = self.reg_bw[c]
-            pr = np.multiply(bw, zr[c][:, None], out=tmp)  # b_c/K Re z_c
-            pi = np.multiply(bw, zi[c][:, None], out=tmp2)
-            re += cosb[c] * pr
-            re -= sinb[c] * pi
-            im += sinb[c] * pr
-            im += cosb[c] * pi
+        re = np.empty((nF, 6))
+        im = np.empty((nF, 6))
+        # Blocks of faces keep every temporary in cache (a plain whole-array version is
+        # memory-bound at level 5 and about 25% slower).
+        ch = min(_CHUNK, nF)
+        th_b, c_b, p_b, q_b, x_b = (self._buffer(k, (3, ch, 6)) for k in ("th", "cos", "p", "q", "x"))
+        B1, B2, BW = self.reg_B1, self.reg_B2, self.reg_bw
+        for a in range(0, nF, ch):
+            b = min(a + ch, nF)
+            n = b - a
+            T, C, P, Q, X = th_b[:, :n], c_b[:, :n], p_b[:, :n], q_b[:, :n], x_b[:, :n]
+            np.multiply(B1[:, a:b], oij[a:b].T[:, :, None], out=T)
+            np.multiply(B2[:, a:b], oik[a:b].T[:, :, None], out=X)
+            T += X
+            T += t[None, a:b]
+            np.cos(T, out=C)
+            S = np.sin(T, out=T)
+            zz = zc[a:b].T
+            np.multiply(BW[:, a:b], zz.real[:, :, None], out=P)  # b_c / K * Re z_c
+            np.multiply(BW[:, a:b], zz.imag[:, :, None], out=Q)
+            r = re[a:b]
+            i = im[a:b]
+            np.sum(np.multiply(P, C, out=X), axis=0, out=r)
+            r -= np.multiply(Q, S, out=X).sum(axis=0)
+            np.sum(np.multiply(P, S, out=X), axis=0, out=i)
+            i += np.multiply(Q, C, out=X).sum(axis=0)
         nn = self.n_new
         zr_new = np.bincount(self.reg_tflat, weights=re.ravel(), minlength=nn)
         zi_new = np.bincount(self.reg_tflat, weights=im.ravel(), minlength=nn)
