@@ -229,7 +229,10 @@ class _Level:
         """§6.4 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
         mesh = self.mesh
         nF = mesh.nF
-        oij, oik = mesh.corner_edge_omega(omega)  # (nF, 3): w(c->c+1), w(c->c+2)
+        # Same as mesh.corner_edge_omega (tested against it), without np.roll's overhead.
+        w = omega[mesh.FE] * mesh.FE_sign  # CCW value of the edge opposite each corner
+        oij = w[:, [2, 0, 1]]  # w(c -> c+1): the edge opposite c+2
+        oik = -w[:, [1, 2, 0]]  # w(c -> c+2): minus the CCW edge opposite c+1
         u = oij[..., None] * Aco + oik[..., None] * Bco  # corner vectors (nF, 3, 3)
         gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3) sample-averaged cotangent vectors
         t = (TD @ gbar.ravel()).reshape(nF, 6)  # transport phases gbar . (P - P_k)
