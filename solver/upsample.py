@@ -193,7 +193,15 @@ class _Level:
         g11 = np.einsum("fcd,fcd->fc", e1, e1)
         g12 = np.einsum("fcd,fcd->fc", e1, e2)
         g22 = np.einsum("fcd,fcd->fc", e2, e2)
-        det = (g11 * g22 - g12 * g12)[..., None]
+        det = g11 * g22 - g12 * g12  # = |e1 x e2|^2, the same at the three corners
+        bad = ~(det[:, 0] > 1e-30 * g11[:, 0] * g22[:, 0])
+        if bad.any():
+            f = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"{int(bad.sum())} degenerate (zero-area) faces in the given positions "
+                f"(first: face {f} of a mesh with {F.shape[0]} faces)"
+            )
+        det = det[..., None]
         Aco = (g22[..., None] * e1 - g12[..., None] * e2) / det
         Bco = (g11[..., None] * e2 - g12[..., None] * e1) / det
         X_next = self.S0 @ X

@@ -316,6 +316,10 @@ def test_bad_input() -> None:
         up.frame(om, z[:, None])
     with pytest.raises(ValueError, match="V must have shape"):
         up.frame(om, z, V=V[:-1])
+    Vbad = V.copy()
+    Vbad[5] = Vbad[6]  # collapses the faces between vertices 5 and 6
+    with pytest.raises(ValueError, match="degenerate"):
+        up.frame(om, z, V=Vbad)
     with pytest.raises(ValueError, match="NaN"):
         up.frame(np.where(np.arange(om.size) == 3, np.nan, om), z)
 
