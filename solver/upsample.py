@@ -462,8 +462,11 @@ class Upsampler:
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         with ctx.Pool(int(processes), initializer=_worker_init, initargs=(self,)) as pool:
-            for zf, X, static in pool.imap(_worker_frame, args(), chunksize=max(1, int(chunksize))):
-                yield self._wrap(zf, X, static)
+            for zf, X, N in pool.imap(_worker_frame, args(), chunksize=max(1, int(chunksize))):
+                if X is None:
+                    yield UpsampledFrame(self.positions, self.normals, zf)
+                else:
+                    yield UpsampledFrame(X, N, zf)
 
     def _wrap(self, zf: np.ndarray, X: np.ndarray | None, static: bool) -> UpsampledFrame:
         if static:
@@ -482,5 +485,6 @@ def _worker_init(up: Upsampler) -> None:
 def _worker_frame(a: tuple) -> tuple:
     om, zz, Vf = a
     zf, X = _WORKER._run(om, zz, Vf)
-    # Static frames send back only z: the fine positions/normals are already in the parent.
-    return zf, (None if Vf is None else X), Vf is None
+    if Vf is None:  # static: send back only z, the fine positions/normals are in the parent
+        return zf, None, None
+    return zf, X, vertex_normals(X, _WORKER.faces)

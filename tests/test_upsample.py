@@ -285,7 +285,10 @@ def test_iter_frames_sequential_and_processes() -> None:
         np.testing.assert_array_equal(d, p)
     Vs = [V * (1 + 0.1 * i) for i in range(3)]
     frames = list(up.iter_frames(oms, zs, Vs, processes=2))
-    np.testing.assert_allclose(frames[2].positions, Upsampler(Vs[2], F, 2).positions, atol=1e-14)
+    fresh = Upsampler(Vs[2], F, 2)
+    np.testing.assert_allclose(frames[2].positions, fresh.positions, atol=1e-14)
+    np.testing.assert_allclose(frames[2].normals, fresh.normals, atol=1e-13)
+    np.testing.assert_allclose(frames[2].z, fresh.frame(oms[2], zs[2]).z, atol=1e-13)
 
 
 def test_displaced_and_outputs() -> None:
