@@ -46,9 +46,18 @@ class SPDSolver:
         indptr, indices: CSC pattern of the lower triangle (sorted row indices per column).
         n: matrix size.
         backend: ``"cholmod"``, ``"scipy"`` or ``"auto"``.
+        perm: ``(n,)`` fill-reducing elimination order (``solver.ordering``); the backend's own
+            ordering (AMD / MMD) when None.
     """
 
-    def __init__(self, indptr: np.ndarray, indices: np.ndarray, n: int, backend: str = "auto") -> None:
+    def __init__(
+        self,
+        indptr: np.ndarray,
+        indices: np.ndarray,
+        n: int,
+        backend: str = "auto",
+        perm: np.ndarray | None = None,
+    ) -> None:
         self.indptr = np.asarray(indptr, dtype=np.int64)
         self.indices = np.asarray(indices, dtype=np.int64)
         self.n = n
@@ -57,6 +66,7 @@ class SPDSolver:
         if backend not in ("cholmod", "scipy"):
             raise ValueError(f"unknown linear solver backend {backend!r}")
         self.backend = backend
+        self.perm = None if perm is None else np.asarray(perm, dtype=np.int64)
         cols = np.repeat(np.arange(n), np.diff(self.indptr))
         self._diag_slot = np.flatnonzero(cols == self.indices)
         if self._diag_slot.size != n:
@@ -92,7 +102,8 @@ class SPDSolver:
             if self._symbolic is None:
                 ch.options["supernodal"] = 2
                 ch.options["postorder"] = True
-                self._symbolic = ch.symbolic(A, uplo="L")
+                p = None if self.perm is None else self._cvx.matrix(self.perm, tc="i")
+                self._symbolic = ch.symbolic(A, p=p, uplo="L")
             try:
                 ch.numeric(A, self._symbolic)
             except ArithmeticError as exc:

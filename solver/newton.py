@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from .linsolve import NotPositiveDefiniteError, SPDSolver
 
@@ -38,6 +40,12 @@ class NewtonOptions:
     switch_grad: float = 1e-4
     #: stop when the relative decrease of one iteration falls below this (0: off, as the authors)
     rel_decrease_tol: float = 0.0
+    #: ... but only once the gradient norm is below this (a slow stretch near a saddle is not
+    #: convergence)
+    rel_decrease_max_grad: float = float("inf")
+    #: exact mode shift after a successful shifted factorisation: ``"halve"`` (the authors) or
+    #: ``"sticky"`` (halve only when the first try succeeded, keep it when doubling was needed)
+    shift_policy: str = "halve"
     min_alpha: float = 1e-8
     armijo_c: float = 0.2
     #: exact mode: try the unshifted Hessian first each iteration (the authors' code) or start
@@ -48,6 +56,9 @@ class NewtonOptions:
     #: one extra factorisation instead of a doubling sequence)
     exact_fallback: str = "shift"
     start_exact: bool = False
+    #: at a stop for convergence, check that the exact Hessian is positive definite; if not
+    #: (a saddle), step along its most negative eigenvector and continue, at most this often
+    escape_saddles: int = 0
 
 
 @dataclass
@@ -61,9 +72,10 @@ class NewtonResult:
     converged: bool
     seconds: float
     history: list = field(default_factory=list)
+    saddle_escapes: int = 0
 
 
-def newton(
+def _newton_run(
     fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
     hess_data: Callable[[np.ndarray, bool], np.ndarray],
     solver: SPDSolver,
@@ -135,7 +147,9 @@ def newton(
                         solver.factor(H, 1e-8)
                     break
                 ok = False
+                tries = 0
                 while reg <= 1e4:
+                    tries += 1
                     try:
                         solver.factor(H, reg)
                         ok = True
@@ -143,7 +157,8 @@ def newton(
                     except NotPositiveDefiniteError:
                         reg *= 2.0
                 if ok:
-                    reg = max(reg * 0.5, 1e-16)
+                    if opts.shift_policy == "halve" or tries == 1:
+                        reg = max(reg * 0.5, 1e-16)
                     break
                 # give up on the exact Hessian for this iteration
                 reg = 1e-6
@@ -188,7 +203,12 @@ def newton(
         if f_old - f < 1e-16:
             stop = "no_decrease"
             break
-        if opts.rel_decrease_tol and not project and rel < opts.rel_decrease_tol:
+        if (
+            opts.rel_decrease_tol
+            and not project
+            and rel < opts.rel_decrease_tol
+            and gnorm < opts.rel_decrease_max_grad
+        ):
             stop = "rel_decrease"
             break
     else:
@@ -204,3 +224,87 @@ def newton(
         seconds=time.perf_counter() - t_start,
         history=history,
     )
+
+
+def newton(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    hess_data: Callable[[np.ndarray, bool], np.ndarray],
+    solver: SPDSolver,
+    x0: np.ndarray,
+    opts: NewtonOptions | None = None,
+    progress: Callable[[int, float, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+    value: Callable[[np.ndarray], float] | None = None,
+) -> NewtonResult:
+    """Minimise ``fun`` from ``x0`` (see the module docstring).
+
+    Args:
+        fun: ``x (n,) -> (energy, gradient (n,))``.
+        hess_data: ``(x, project) -> CSC data`` of the lower-triangular Hessian in the
+            solver's pattern.
+        solver: factorises/solves in that pattern.
+        value: energy only (for the line search); defaults to ``fun(x)[0]``.
+    """
+    opts = opts or NewtonOptions()
+    value = value or (lambda y: fun(y)[0])
+    t0 = time.perf_counter()
+    nfac0 = solver.n_factorizations
+    res = _newton_run(fun, hess_data, solver, x0, opts, progress, cancel, value)
+    its, history, escapes = res.iterations, list(res.history), 0
+    while res.converged and escapes < opts.escape_saddles:
+        x_esc = _escape_saddle(fun, hess_data, solver, res.x, res.energy, value)
+        if x_esc is None:
+            break
+        escapes += 1
+        rest = replace(opts, max_iter=max(opts.max_iter - its, 1), start_exact=True)
+        res = _newton_run(fun, hess_data, solver, x_esc, rest, progress, cancel, value)
+        its += res.iterations
+        history += res.history
+    res.iterations = its
+    res.history = history
+    res.factorizations = solver.n_factorizations - nfac0
+    res.seconds = time.perf_counter() - t0
+    res.saddle_escapes = escapes
+    return res
+
+
+def _escape_saddle(fun, hess_data, solver: SPDSolver, x: np.ndarray, f: float, value) -> np.ndarray | None:
+    """A point of lower energy along the exact Hessian's most negative eigenvector, or None
+    if the Hessian is positive definite at ``x`` (a local minimum)."""
+    H = hess_data(x, False)
+    try:
+        solver.factor(H, 0.0)
+        return None
+    except NotPositiveDefiniteError:
+        pass
+    shift = 1e-6
+    while True:  # a shift that makes H + shift I positive definite: shift-invert pole
+        try:
+            solver.factor(H, shift)
+            break
+        except NotPositiveDefiniteError:
+            shift *= 4.0
+            if shift > 1e12:
+                return None
+    n = solver.n
+    Hl = sp.csc_matrix((H, solver.indices, solver.indptr), shape=(n, n))
+    Hs = (Hl + sp.tril(Hl, -1).T).tocsr()
+    op = spla.LinearOperator((n, n), matvec=solver.solve, dtype=np.float64)
+    try:
+        lam, vec = spla.eigsh(Hs, k=1, sigma=-shift, which="LM", OPinv=op, tol=1e-6, maxiter=200)
+    except (spla.ArpackNoConvergence, spla.ArpackError):
+        return None
+    if lam[0] >= 0:
+        return None
+    v = vec[:, 0]
+    g = fun(x)[1]
+    if g @ v > 0:
+        v = -v
+    # backtrack from a step that moves the affected unknowns by O(1)
+    alpha = 1.0 / max(np.abs(v).max(), 1e-300)
+    while alpha * np.abs(v).max() > 1e-8:
+        y = x + alpha * v
+        if value(y) < f - 1e-12 * abs(f):
+            return y
+        alpha *= 0.5
+    return None

@@ -1,0 +1,496 @@
+"""CWF geodesic interpolation between two keyframes (algorithm.md §3-5, §8, §9).
+
+``interpolate(mesh, key0, key1, n_frames, face_flag)`` returns ``GuideFrames``: the unit
+phase of the interior frames minimises the energy of ``solver.energy`` with the amplitude and
+1-form of ``solver.geodesic_path``; the baselines of §8 run through the same function
+(``method="linear"`` / ``"knoppel"``).
+
+Methods:
+
+- ``"authors"``: the authors' Newton schedule (§5.1) on all frames at once, for
+  regression against their numbers.
+- ``"fast"`` (default): the same energy, solved coarse-to-fine in time (each level warm-starts
+  the next by linear interpolation in time), vertices frozen by the local-edit kinetic weight
+  removed from the system, a nested-dissection ordering, and an early switch to the exact
+  Hessian.  It reaches the same or a lower energy (the objective is non-convex, §0b C4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .energy import CWFEnergy, to_complex, to_real
+from .geodesic_path import (
+    adjust_omega,
+    initial_guess,
+    interpolate_omega,
+    kinetic_weights,
+    unit_phase,
+    vertex_f,
+)
+from .keyframe import Keyframe
+from .linsolve import SPDSolver
+from .mesh import TriMesh
+from .newton import NewtonOptions, NewtonResult, SolveCancelled, newton
+from .ordering import spacetime_nested_dissection
+
+__all__ = [
+    "GuideFrames",
+    "InterpolationProblem",
+    "interpolate",
+    "resample",
+    "singularity_count",
+    "frame_diagnostics",
+    "SolveCancelled",
+    "prepare",
+]
+
+#: kinetic weights at or above this fraction of the cap (1e10 * A_v g_v/g_ave) are frozen
+FREEZE_WEIGHT = 1e9
+
+
+@dataclass(eq=False)
+class GuideFrames:
+    """Guide frames of an interpolation (keyframes included).
+
+    Attributes:
+        times: ``(T,)`` in [0, 1].
+        z: ``(T, nV) complex128``, amplitude included.
+        omega: ``(T, nE)`` output 1-form (omega_hat + delta, §4.1), radians.
+        amp: ``(T, nV)``.
+        info: solver statistics and per-frame diagnostics.
+    """
+
+    times: np.ndarray
+    z: np.ndarray
+    omega: np.ndarray
+    amp: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.times.shape[0]
+
+
+@dataclass(eq=False)
+class InterpolationProblem:
+    """Everything precomputed for one pair of keyframes (§3.2, §4)."""
+
+    mesh: TriMesh
+    times: np.ndarray  # (T,)
+    omega_hat: np.ndarray  # (T, nE)
+    delta: np.ndarray  # (T, nE)
+    amp: np.ndarray  # (T, nV)
+    kappa: np.ndarray  # (nV,)
+    x0: np.ndarray
+    x1: np.ndarray
+    lam_u: float
+    lam_c: float
+    # closed-form pieces kept to build other time grids (coarse levels, resampling)
+    o0: np.ndarray = None
+    o1: np.ndarray = None
+    a0: np.ndarray = None
+    a1: np.ndarray = None
+    d0: np.ndarray = None
+    d1: np.ndarray = None
+    #: ``(nV,) bool`` vertices whose kinetic weight sits at the cap (frozen in time)
+    frozen: np.ndarray = None
+
+    @property
+    def n_frames(self) -> int:
+        return self.times.shape[0]
+
+    def energy(self, free: np.ndarray | None = None, X_fixed: np.ndarray | None = None) -> CWFEnergy:
+        """The energy of the interior frames (all vertices unknown)."""
+        return CWFEnergy(
+            self.mesh.E,
+            self.omega_hat[1:-1],
+            self.kappa,
+            self.mesh.vertex_area,
+            self.mesh.edge_area,
+            self.x0,
+            self.x1,
+            1.0 / (self.n_frames - 1),
+            self.lam_u,
+            self.lam_c,
+        )
+
+    def on_times(self, times: np.ndarray) -> InterpolationProblem:
+        """Same keyframes and kappa on another time grid (for coarse-to-fine)."""
+        om = interpolate_omega(self.mesh, self.o0, self.o1, self.a0, self.a1, times)
+        tt = times[:, None]
+        return replace(
+            self,
+            times=times,
+            omega_hat=om,
+            delta=(1 - tt) * self.d0[None] + tt * self.d1[None],
+            amp=(1 - tt) * self.a0[None] + tt * self.a1[None],
+        )
+
+
+def prepare(
+    mesh: TriMesh,
+    key0: Keyframe,
+    key1: Keyframe,
+    n_frames: int,
+    face_flag: np.ndarray | None = None,
+    *,
+    lam_u: float = 1000.0,
+    lam_c: float = 1000.0,
+    distance_weight: np.ndarray | None = None,
+) -> InterpolationProblem:
+    """Precompute a(t), omega_hat(t), delta(t) and kappa (§3.2, §3.3, §4.1-4.2).
+
+    Args:
+        key0, key1: keyframes (``omega (nE,)``, ``amp (nV,)``, ``z (nV,)``).
+        n_frames: N+1 guide frames, keyframes included (>= 2).
+        face_flag: ``(nF,) int8`` of a local edit (1 selected, -1 interface, 0 other), or None
+            for a global edit (uniform kinetic weight).
+        distance_weight: ``(nV,)`` w_v; computed by the heat method from ``face_flag`` if None.
+    """
+    if n_frames < 2:
+        raise ValueError(f"need at least 2 guide frames (the two keyframes), got {n_frames}")
+    key0.check(mesh)
+    key1.check(mesh)
+    if face_flag is not None:
+        face_flag = np.asarray(face_flag)
+        if face_flag.shape != (mesh.nF,):
+            raise ValueError(f"face_flag has shape {face_flag.shape}, expected ({mesh.nF},)")
+        if not (face_flag == 0).any() or not (face_flag == 1).any():
+            face_flag = None  # nothing selected or nothing untouched: a global edit
+    a0, a1 = np.abs(key0.z), np.abs(key1.z)
+    o0, d0 = adjust_omega(mesh.E, key0.omega, key0.z)
+    o1, d1 = adjust_omega(mesh.E, key1.omega, key1.z)
+    times = np.linspace(0.0, 1.0, n_frames)
+    f0 = vertex_f(mesh, o0, a0)
+    f1 = vertex_f(mesh, o1, a1)
+    if face_flag is not None and distance_weight is None:
+        from .geodesic import kinetic_distance_weight
+
+        distance_weight = kinetic_distance_weight(mesh, face_flag)
+    kappa = kinetic_weights(mesh, f0, f1, n_frames, face_flag, distance_weight)
+    prob = InterpolationProblem(
+        mesh=mesh,
+        times=times,
+        omega_hat=None,
+        delta=None,
+        amp=None,
+        kappa=kappa,
+        x0=unit_phase(key0.z),
+        x1=unit_phase(key1.z),
+        lam_u=lam_u,
+        lam_c=lam_c,
+        o0=o0,
+        o1=o1,
+        a0=a0,
+        a1=a1,
+        d0=d0,
+        d1=d1,
+        frozen=(
+            distance_weight >= FREEZE_WEIGHT
+            if distance_weight is not None
+            else np.zeros(mesh.nV, dtype=bool)
+        ),
+    )
+    return prob.on_times(times)
+
+
+# ----------------------------------------------------------------------------- solving
+class _Reduced:
+    """The energy restricted to the non-frozen vertices (frozen ones keep x0 = x1).
+
+    Frozen vertices (kinetic weight at the 1e10 cap) move by O(1/kappa) in the full problem;
+    fixing them removes a quarter or more of the unknowns on local edits.
+    """
+
+    def __init__(self, prob: InterpolationProblem, frozen: np.ndarray) -> None:
+        mesh = prob.mesh
+        self.prob = prob
+        self.full = prob.energy()
+        self.free_v = np.flatnonzero(~frozen)
+        self.frozen = frozen
+        M, nV = self.full.M, mesh.nV
+        # free real indices in the full layout
+        base = (np.arange(M) * 2 * nV)[:, None]
+        idx = np.stack([base + 2 * self.free_v[None], base + 2 * self.free_v[None] + 1], axis=-1)
+        self.idx = idx.ravel()
+        self.n = self.idx.size
+        H = self.full.hessian(np.zeros((M, nV), complex) + 1.0, False)
+        Hs = H[self.idx][:, self.idx].tocsc()
+        Hs.sort_indices()
+        self.indptr, self.indices = Hs.indptr, Hs.indices
+        # map reduced CSC slots to full CSC slots
+        full_pat = self.full._pattern()
+        n_full = self.full.n_unknowns
+        col_full = np.repeat(np.arange(n_full), np.diff(full_pat["indptr"]))
+        key_full = col_full * n_full + full_pat["indices"]
+        col_red = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        key_red = self.idx[col_red] * n_full + self.idx[self.indices]
+        self.slot = np.searchsorted(key_full, key_red)
+        self.x_base = None
+
+    def expand(self, y: np.ndarray) -> np.ndarray:
+        x = self.x_base.copy()
+        x[self.idx] = y
+        return x
+
+    def fun(self, y: np.ndarray) -> tuple[float, np.ndarray]:
+        f, g = self.full.value_and_gradient(self.expand(y))
+        return f, g[self.idx]
+
+    def value(self, y: np.ndarray) -> float:
+        return self.full.value(to_complex(self.expand(y), self.full.nV))
+
+    def hess_data(self, y: np.ndarray, project: bool) -> np.ndarray:
+        X = to_complex(self.expand(y), self.full.nV)
+        return self.full.hessian_data(X, project)[self.slot]
+
+
+def _ordering(mesh: TriMesh, free_v: np.ndarray, M: int) -> np.ndarray:
+    return spacetime_nested_dissection(mesh, free_v, M)
+
+
+def _solve_level(
+    prob: InterpolationProblem,
+    X_init: np.ndarray,
+    opts: NewtonOptions,
+    backend: str,
+    freeze: bool,
+    progress,
+    cancel,
+    use_nd: bool = True,
+) -> tuple[np.ndarray, NewtonResult]:
+    frozen = prob.frozen if freeze else np.zeros(prob.mesh.nV, dtype=bool)
+    red = _Reduced(prob, frozen)
+    M, nV = red.full.M, prob.mesh.nV
+    X_init = X_init.copy()
+    # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
+    X_init[:, frozen] = prob.x0[frozen][None]
+    red.x_base = to_real(X_init)
+    perm = _ordering(prob.mesh, red.free_v, M) if use_nd else None
+    solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
+    res = newton(red.fun, red.hess_data, solver, red.x_base[red.idx], opts, progress, cancel, red.value)
+    X = to_complex(red.expand(res.x), nV)
+    return X, res
+
+
+def _time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
+    """Frame counts of the coarse-to-fine schedule, finest last (e.g. 51 -> [7, 13, 26, 51])."""
+    levels = [n_frames]
+    while (levels[-1] - 1) // 2 + 1 >= coarsest and levels[-1] > coarsest:
+        levels.append((levels[-1] - 1) // 2 + 1)
+    return levels[::-1]
+
+
+def _prolong(times_c: np.ndarray, Xc_full: np.ndarray, times_f: np.ndarray) -> np.ndarray:
+    """Linear interpolation in time of ``(Tc, nV)`` complex frames onto ``times_f``."""
+    k = np.clip(np.searchsorted(times_c, times_f, side="right") - 1, 0, times_c.size - 2)
+    s = ((times_f - times_c[k]) / (times_c[k + 1] - times_c[k]))[:, None]
+    return (1 - s) * Xc_full[k] + s * Xc_full[k + 1]
+
+
+def interpolate(
+    mesh: TriMesh,
+    key0: Keyframe,
+    key1: Keyframe,
+    n_frames: int,
+    face_flag: np.ndarray | None = None,
+    *,
+    method: str = "fast",
+    progress: Callable[[int, float, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+    lam_u: float = 1000.0,
+    lam_c: float = 1000.0,
+    max_iter: int = 1000,
+    backend: str = "auto",
+    distance_weight: np.ndarray | None = None,
+    diagnostics: bool = True,
+) -> GuideFrames:
+    """Interpolate two keyframes with the CWF geodesic.
+
+    Args:
+        mesh: base mesh.  key0, key1: keyframes at t = 0 and t = 1.
+        n_frames: guide frames N+1, keyframes included.
+        face_flag: ``(nF,) int8`` from ``solver.editing.EditResult`` for a local edit, or None.
+        method: ``"fast"`` (default), ``"authors"`` (their §5.1 schedule on all frames),
+            ``"exact"`` (exact Hessian from the start), ``"linear"`` (direct linear
+            interpolation of z, §8.1) or ``"knoppel"`` (per-frame Knöppel, §8.2).
+        progress: ``progress(iteration, energy, grad_norm)`` after every Newton iteration.
+        cancel: polled between iterations; True raises ``SolveCancelled``.
+    Returns:
+        ``GuideFrames`` with ``n_frames`` frames; ``info`` has ``energy``, ``grad_norm``,
+        ``iterations``, ``factorizations``, ``stop_reason``, ``seconds`` and per-frame
+        ``diagnostics``.
+    """
+    prob = prepare(mesh, key0, key1, n_frames, face_flag, lam_u=lam_u, lam_c=lam_c, distance_weight=distance_weight)
+    T = prob.times
+    X0 = initial_guess(prob.x0, prob.x1, T)
+    info: dict = {"method": method, "n_frames": n_frames, "n_vertices": mesh.nV}
+    if method in ("linear", "knoppel"):
+        z = _baseline(prob, method)
+        frames = GuideFrames(T, z, prob.omega_hat + prob.delta, prob.amp, info)
+        if diagnostics:
+            info["diagnostics"] = frame_diagnostics(prob, unit_phase_of(z, prob.amp))
+        return frames
+    if n_frames == 2:
+        X = np.stack([prob.x0, prob.x1])
+        info.update(energy=float(prob.energy().terms(np.zeros((0, mesh.nV), complex))["kinetic"].sum()),
+                    iterations=0, factorizations=0, stop_reason="no_unknowns", grad_norm=0.0, seconds=0.0)
+    elif method in ("authors", "exact"):
+        opts = NewtonOptions(max_iter=max_iter, start_exact=method == "exact")
+        Xi, res = _solve_level(prob, X0[1:-1], opts, backend, False, progress, cancel, use_nd=True)
+        X = np.concatenate([prob.x0[None], Xi, prob.x1[None]])
+        info.update(_result_info(res))
+    elif method == "fast":
+        X, stats = _solve_fast(prob, X0, max_iter, backend, progress, cancel)
+        info.update(stats)
+    else:
+        raise ValueError(f"unknown method {method!r}: use fast, authors, exact, linear or knoppel")
+    z = prob.amp * X
+    frames = GuideFrames(T, z, prob.omega_hat + prob.delta, prob.amp, info)
+    info["initial_energy"] = prob.energy().value(X0[1:-1]) if n_frames > 2 else 0.0
+    if diagnostics:
+        info["diagnostics"] = frame_diagnostics(prob, X)
+    return frames
+
+
+def _result_info(res: NewtonResult) -> dict:
+    return {
+        "energy": res.energy,
+        "grad_norm": res.grad_norm,
+        "iterations": res.iterations,
+        "factorizations": res.factorizations,
+        "stop_reason": res.stop_reason,
+        "converged": res.converged,
+        "seconds": res.seconds,
+        "saddle_escapes": res.saddle_escapes,
+    }
+
+
+def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarray, dict]:
+    levels = _time_levels(prob.n_frames)
+    X_full = X0
+    times_prev = None
+    total_it = total_fac = 0
+    secs = 0.0
+    res = None
+    per_level = []
+    for li, nf in enumerate(levels):
+        lp = prob if nf == prob.n_frames else prob.on_times(np.linspace(0.0, 1.0, nf))
+        if times_prev is None:
+            Xi = initial_guess(prob.x0, prob.x1, lp.times)
+        else:
+            Xi = _prolong(times_prev, X_full, lp.times)
+        last = li == len(levels) - 1
+        opts = NewtonOptions(
+            max_iter=max_iter,
+            switch_rel_decrease=1e-3,
+            rel_decrease_tol=1e-9 if last else 1e-6,
+            rel_decrease_max_grad=1e-4 if last else 1e-2,
+            grad_tol=1e-6,
+            exact_try_unshifted=False,
+            shift_policy="sticky",
+            escape_saddles=3 if last else 0,
+        )
+        Xs, res = _solve_level(lp, Xi[1:-1], opts, backend, True, progress if last else None, cancel)
+        X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
+        times_prev = lp.times
+        total_it += res.iterations
+        total_fac += res.factorizations
+        secs += res.seconds
+        per_level.append({"frames": nf, **_result_info(res)})
+    # report the energy and gradient of the full (unfrozen) problem
+    en = prob.energy()
+    f, g = en.value_and_gradient(to_real(X_full[1:-1]))
+    stats = _result_info(res)
+    stats.update(
+        energy=f,
+        grad_norm=float(np.linalg.norm(g)),
+        iterations=total_it,
+        factorizations=total_fac,
+        seconds=secs,
+        levels=per_level,
+        frozen_vertices=int(prob.frozen.sum()),
+    )
+    return X_full, stats
+
+
+def unit_phase_of(z: np.ndarray, amp: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(amp > 0, z / np.where(amp > 0, amp, 1.0), unit_phase(z))
+
+
+def _baseline(prob: InterpolationProblem, method: str) -> np.ndarray:
+    T = prob.times[:, None]
+    if method == "linear":
+        z0 = prob.a0 * prob.x0
+        z1 = prob.a1 * prob.x1
+        return (1 - T) * z0[None] + T * z1[None]
+    from .knoppel import knoppel_baseline_phase
+
+    om = prob.omega_hat + prob.delta
+    z = np.empty((prob.n_frames, prob.mesh.nV), complex)
+    z[0] = prob.a0 * prob.x0
+    z[-1] = prob.a1 * prob.x1
+    for n in range(1, prob.n_frames - 1):  # one eigen-solve per frame: the baseline's nature
+        z[n] = prob.amp[n] * unit_phase(knoppel_baseline_phase(prob.mesh, om[n]))
+    return z
+
+
+# ----------------------------------------------------------------------------- diagnostics
+def singularity_count(mesh: TriMesh, omega: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Face indices of §9: ``n_f = round(1/2pi sum_CCW (w_pq - arg(e^{i w_pq} z_p / z_q)))``.
+
+    Args:
+        omega: ``(T, nE)`` or ``(nE,)``.  z: ``(T, nV)`` or ``(nV,)``.
+    Returns:
+        ``(T, nF)`` (or ``(nF,)``) integer face indices; non-zero faces are singular.
+    """
+    single = np.ndim(z) == 1
+    om = np.atleast_2d(omega)
+    zz = np.atleast_2d(z)
+    E = mesh.E
+    r = np.angle(np.exp(1j * om) * zz[:, E[:, 0]] * np.conj(zz[:, E[:, 1]]))
+    per_edge = om - r  # low -> high
+    circ = per_edge[:, mesh.FE] * mesh.FE_sign[None]
+    idx = np.rint(circ.sum(axis=2) / (2 * np.pi)).astype(np.int64)
+    return idx[0] if single else idx
+
+
+def frame_diagnostics(prob: InterpolationProblem, X: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame K (per interval), U, C, ||z^{n+1} - z^n|| and singularity counts.
+
+    Args:
+        X: ``(T, nV)`` unit phases including the keyframes.
+    """
+    en = prob.energy()
+    terms = en.terms(X[1:-1]) if prob.n_frames > 2 else {"kinetic": np.zeros(1), "unit": np.zeros(0), "compat": np.zeros(0)}
+    z = prob.amp * X
+    sing = singularity_count(prob.mesh, prob.omega_hat + prob.delta, z)
+    return {
+        "kinetic": terms["kinetic"],
+        "unit": terms["unit"],
+        "compat": terms["compat"],
+        "z_step": np.linalg.norm(np.diff(z, axis=0), axis=1),
+        "singularities": (sing != 0).sum(axis=1),
+    }
+
+
+def resample(frames: GuideFrames, n_out: int) -> GuideFrames:
+    """Guide frames -> ``n_out`` output frames by linear blending of z and omega (§5.3).
+
+    Output time tau in [0, 1] falls in guide interval n; z and omega are blended with the
+    local parameter.  Vectorised over output frames.
+    """
+    if n_out < 2:
+        raise ValueError(f"need at least 2 output frames, got {n_out}")
+    tau = np.linspace(0.0, 1.0, n_out)
+    tg = frames.times
+    k = np.clip(np.searchsorted(tg, tau, side="right") - 1, 0, tg.size - 2)
+    s = ((tau - tg[k]) / (tg[k + 1] - tg[k]))[:, None]
+    blend = lambda A: (1 - s) * A[k] + s * A[k + 1]  # noqa: E731
+    return GuideFrames(tau, blend(frames.z), blend(frames.omega), blend(frames.amp), dict(frames.info, resampled_from=tg.size))
+

@@ -1,0 +1,117 @@
+"""CWF interpolation: analytic plane waves, baselines, resampling, progress and cancel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver.design import plane_wave_keyframe
+from solver.editing import Region, edit_keyframe
+from solver.interpolate import (
+    SolveCancelled,
+    interpolate,
+    prepare,
+    resample,
+    singularity_count,
+)
+from solver.mesh import TriMesh
+from tests._procedural import grid
+
+
+@pytest.fixture(scope="module")
+def rotated_plane_wave():
+    # 1.6 wavelengths across: a 90 degree rotation far from the pivot moves the phase too fast
+    # for a vortex-free path to be cheapest on much finer waves (then CWF creates vortices).
+    mesh = grid(n=16, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=1.25, amplitude=1.0)
+    edit = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)])
+    return mesh, key0, edit.key
+
+
+def _interior(mesh: TriMesh, margin: float) -> np.ndarray:
+    x, y = mesh.V[:, 0], mesh.V[:, 1]
+    lo, hi = margin, 2.0 - margin
+    return (x > lo) & (x < hi) & (y > lo) & (y < hi)
+
+
+def test_plane_wave_keyframe_is_compatible(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    prob = prepare(mesh, key0, key1, 3)
+    # C = 0 at both keyframes, with the adjusted 1-forms the energy uses
+    for om, x in ((prob.omega_hat[0], prob.x0), (prob.omega_hat[-1], prob.x1)):
+        r = x[mesh.E[:, 0]] * np.exp(1j * om) - x[mesh.E[:, 1]]
+        assert np.abs(r).max() < 1e-9
+    assert np.abs(prob.delta[0]).max() < 1e-9
+
+
+def test_global_rotation_keeps_unit_amplitude_where_linear_collapses(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    n_frames = 11
+    cwf = interpolate(mesh, key0, key1, n_frames, method="fast")
+    lin = interpolate(mesh, key0, key1, n_frames, method="linear")
+    inner = _interior(mesh, 0.3)
+    dev_cwf = np.abs(np.abs(cwf.z[:, inner]) / cwf.amp[:, inner] - 1.0).max(axis=1)
+    min_lin = np.abs(lin.z[:, inner]).min(axis=1) / lin.amp[:, inner].min(axis=1)
+    print("max | |z~| - 1 | per frame (CWF):", np.round(dev_cwf, 4).tolist())
+    print("min |z~| per frame (linear):", np.round(min_lin, 4).tolist())
+    assert dev_cwf.max() < 0.05
+    assert min_lin[n_frames // 2] < 0.2  # the linear blend's amplitude artefact
+    assert (cwf.info["diagnostics"]["singularities"] == 0).all()
+    assert cwf.info["converged"]
+    assert cwf.info["energy"] < cwf.info["initial_energy"]
+    # keyframes are reproduced exactly, including the user's 1-form
+    assert np.allclose(cwf.z[0], key0.z) and np.allclose(cwf.z[-1], key1.z)
+    assert np.allclose(cwf.omega[0], key0.omega) and np.allclose(cwf.omega[-1], key1.omega)
+
+
+def test_methods_agree_on_a_small_problem(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    e = {m: interpolate(mesh, key0, key1, 5, method=m).info["energy"] for m in ("fast", "authors", "exact")}
+    assert max(e.values()) - min(e.values()) < 1e-4 * max(e.values())
+
+
+def test_progress_and_cancel(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    seen = []
+    interpolate(mesh, key0, key1, 5, method="authors", progress=lambda it, f, g: seen.append((it, f, g)))
+    assert seen and seen[0][0] == 1
+    assert all(b[1] <= a[1] for a, b in zip(seen, seen[1:], strict=False))  # monotone energy
+    calls = []
+
+    def cancel() -> bool:
+        calls.append(1)
+        return len(calls) > 2
+
+    with pytest.raises(SolveCancelled):
+        interpolate(mesh, key0, key1, 5, method="authors", cancel=cancel)
+
+
+def test_resample_hits_guide_frames_and_blends_between(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    g = interpolate(mesh, key0, key1, 5, method="linear")
+    r = resample(g, 9)  # every other output frame is a guide frame
+    assert np.allclose(r.z[::2], g.z) and np.allclose(r.omega[::2], g.omega)
+    assert np.allclose(r.z[1], 0.5 * (g.z[0] + g.z[1]))
+    with pytest.raises(ValueError):
+        resample(g, 1)
+
+
+def test_singularity_count_of_a_vortex() -> None:
+    mesh = grid(n=11, size=2.0)
+    c = mesh.V[:, :2] - 1.0 - 1e-3  # vortex centre inside one face, off the vertices
+    z = (c[:, 0] + 1j * c[:, 1]) / np.abs(c[:, 0] + 1j * c[:, 1])
+    th = np.angle(z)
+    d = th[mesh.E[:, 1]] - th[mesh.E[:, 0]]
+    omega = np.angle(np.exp(1j * d))  # the vortex's own wrapped phase differences
+    idx = singularity_count(mesh, omega, z)
+    assert (idx != 0).sum() == 1 and idx.sum() == 1
+
+
+def test_bad_input(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    with pytest.raises(ValueError, match="at least 2"):
+        interpolate(mesh, key0, key1, 1)
+    with pytest.raises(ValueError, match="method"):
+        interpolate(mesh, key0, key1, 5, method="nope")
+    with pytest.raises(ValueError, match="face_flag"):
+        interpolate(mesh, key0, key1, 5, np.zeros(3, np.int8))
