@@ -1,7 +1,14 @@
 #!/usr/bin/env python3
 """Bake benchmark: end-to-end bake (upsample + write) of a synthetic solved animation.
 
-Prints one JSON object: mode, frames, fine vertices, seconds (total, setup, frames), peak RSS.
+Prints one JSON object: mode, frames, fine vertices, seconds (total, setup, frames), peak memory.
+
+Memory: ``peak_rss_mb`` is this process's own peak (``ru_maxrss``); with ``--workers > 1`` the
+upsampling workers are forked children, so a sampler thread also reads ``/proc`` every 0.1 s and
+reports the peak *sum* over this process and its live children, both as PSS
+(``peak_total_pss_mb``: shared copy-on-write pages split between the processes, i.e. the
+physical memory the bake really holds) and as RSS (``peak_total_rss_mb``: shared pages counted
+once per process, an upper bound).  ``peak_worker_rss_mb`` is the largest finished child.
 
     .venv/bin/python bench/bake.py --mode PC2 --frames 200 --fine 512000
     .venv/bin/python bench/bake.py --mode SHAPE_KEYS --frames 200 --fine 100000
@@ -15,14 +22,71 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as fh:
+                    kids = [int(c) for c in fh.read().split()]
+                out += kids
+                todo += kids
+        except OSError:  # the process ended meanwhile
+            pass
+    return out
+
+
+def _rss_pss_kb(pid: int) -> tuple[int, int]:
+    rss = pss = 0
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Rss:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("Pss:"):
+                    pss = int(line.split()[1])
+    except OSError:
+        pass
+    return rss, pss
+
+
+class MemorySampler(threading.Thread):
+    """Peak summed RSS and PSS (kB) of this process and all its descendants, sampled."""
+
+    def __init__(self, interval: float = 0.1) -> None:
+        super().__init__(daemon=True)
+        self.interval = interval
+        self.peak_rss = self.peak_pss = 0
+        self.max_processes = 1
+        self._halt = threading.Event()
+        self.available = os.path.exists(f"/proc/{os.getpid()}/smaps_rollup")
+
+    def run(self) -> None:
+        me = os.getpid()
+        while not self._halt.is_set():
+            pids = [me, *_descendants(me)]
+            rp = [_rss_pss_kb(p) for p in pids]
+            self.peak_rss = max(self.peak_rss, sum(r for r, _ in rp))
+            self.peak_pss = max(self.peak_pss, sum(p for _, p in rp))
+            self.max_processes = max(self.max_processes, len(pids))
+            self._halt.wait(self.interval)
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join()
 
 
 def main() -> int:
@@ -34,6 +98,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=1, help="upsampling processes")
     ap.add_argument("--out", type=Path, help="cache folder (default: a temporary one, deleted)")
     args = ap.parse_args()
+    load_before = os.getloadavg()  # other jobs on the machine (the bench's own load comes later)
 
     import bpy
     import numpy as np
@@ -57,12 +122,17 @@ def main() -> int:
     src = bake.SolvedSource(V, F, [bake.Segment(a, b, bake.guide_frames(z, om)) for a, b, z, om in segs])
     with tempfile.TemporaryDirectory(prefix="cwf_bench_") as tmp:
         out = args.out or Path(tmp)
+        sampler = MemorySampler()
+        if sampler.available:
+            sampler.start()
         t0 = time.perf_counter()
         res = bake.bake(obj, mode=args.mode, levels=args.levels, out=str(out), source=src, workers=args.workers)
         seconds = time.perf_counter() - t0
+        if sampler.available:
+            sampler.stop()
         size = sum(Path(f).stat().st_size for f in res.files)
-    # RSS of this process and of finished children (the upsampling workers), in MB
-    peak = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux
+    child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     print(json.dumps({
         "mode": args.mode,
         "frames": res.n_frames,
@@ -74,7 +144,12 @@ def main() -> int:
         "setup_seconds": round(res.info["setup_s"], 2),
         "frames_seconds": round(res.info["frames_s"], 2),
         "cache_bytes": size,
-        "peak_rss_mb": round(peak / 1024, 1),
+        "peak_rss_mb": round(own / 1024, 1),
+        "peak_worker_rss_mb": round(child / 1024, 1) if child else None,
+        "peak_total_pss_mb": round(sampler.peak_pss / 1024, 1) if sampler.available else None,
+        "peak_total_rss_mb": round(sampler.peak_rss / 1024, 1) if sampler.available else None,
+        "processes": sampler.max_processes,
+        "load_average_before": [round(x, 2) for x in load_before],
     }))
     return 0
 
