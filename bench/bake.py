@@ -3,6 +3,9 @@
 
 Prints one JSON object: mode, frames, fine vertices, seconds (total, setup, frames), peak memory.
 
+``cpu_seconds`` (this process + the joined workers) is less sensitive than ``seconds`` to other
+jobs on a shared machine; ``load_average_before`` says how busy the machine was.
+
 Memory: ``peak_rss_mb`` is this process's own peak (``ru_maxrss``); with ``--workers > 1`` the
 upsampling workers are forked children, so a sampler thread also reads ``/proc`` every 0.1 s and
 reports the peak *sum* over this process and its live children, both as PSS
@@ -32,6 +35,12 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished (joined) children."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _descendants(pid: int) -> list[int]:
@@ -125,9 +134,11 @@ def main() -> int:
         sampler = MemorySampler()
         if sampler.available:
             sampler.start()
+        cpu0 = _cpu_seconds()
         t0 = time.perf_counter()
         res = bake.bake(obj, mode=args.mode, levels=args.levels, out=str(out), source=src, workers=args.workers)
         seconds = time.perf_counter() - t0
+        cpu = _cpu_seconds() - cpu0
         if sampler.available:
             sampler.stop()
         size = sum(Path(f).stat().st_size for f in res.files)
@@ -141,6 +152,7 @@ def main() -> int:
         "fine_vertices": res.n_vertices,
         "workers": args.workers,
         "seconds": round(seconds, 2),
+        "cpu_seconds": round(cpu, 2),
         "setup_seconds": round(res.info["setup_s"], 2),
         "frames_seconds": round(res.info["frames_s"], 2),
         "cache_bytes": size,
