@@ -10,6 +10,11 @@ E(x) = sum_{n=0}^{N-1} K_n + sum_{n=1}^{N-1} (U_n + C_n)
 - U_n = sum_v lam_u A_v dt (|x^n_v|^2 - 1)^2                    (unit, 2x2 block per vertex)
 - C_n = sum_e 1/2 lam_c A_e dt |x^n_i exp(i w^n_e) - x^n_j|^2   (compatibility, constant Hessian)
 
+On a deforming base mesh (the authors' ``WrinkleEditingBaseMeshSeqCWF``) the areas are per frame,
+``A^n_v``, ``A^n_e``, and the kinetic weight per interval, ``kappa^n_v``; pass them as
+``(M, nV)``, ``(M, nE)`` and ``(M+1, nV)`` arrays (see ``solver.deforming``).  ``(nV,)``/``(nE,)``
+arrays mean the same value in every frame, as before.
+
 Everything is vectorised over frames, vertices and edges.  The Hessian's sparsity pattern is
 fixed; only the unit term's 2x2 blocks change between Newton iterations, so the constant part
 is assembled once and the CSC data of the full matrix is refreshed with one ``bincount``.
@@ -43,8 +48,10 @@ class CWFEnergy:
     Args:
         E: ``(nE, 2)`` edges (i < j).
         omega: ``(M, nE)`` the interpolated adjusted 1-form of the unknown frames (radians).
-        kappa: ``(nV,)`` kinetic weights kappa_v (§3.3).
-        vert_area, edge_area: ``(nV,)``, ``(nE,)``.
+        kappa: ``(nV,)`` kinetic weights kappa_v (§3.3), or ``(M+1, nV)`` one row per time
+            interval ``n -> n+1`` (deforming base mesh).
+        vert_area, edge_area: ``(nV,)``, ``(nE,)``, or per unknown frame ``(M, nV)``, ``(M, nE)``
+            (deforming base mesh).
         x0, x1: ``(nV,)`` complex keyframe unit phases.
         dt: 1/N.
         lam_u, lam_c: unit and compatibility ratios (1000 in every example).
@@ -64,11 +71,13 @@ class CWFEnergy:
 
     def __post_init__(self) -> None:
         self.M, self.nE = self.omega.shape
-        self.nV = self.vert_area.shape[0]
+        self.nV = np.shape(self.vert_area)[-1]
         self.w = np.exp(1j * self.omega)  # (M, nE)
-        self.ce = 0.5 * self.lam_c * self.dt * self.edge_area  # (nE,) = 1/2 lam_c A_e dt
-        self.cu = self.lam_u * self.dt * self.vert_area  # (nV,)
-        self.kdt = self.kappa / self.dt  # (nV,)
+        M, nV, nE = self.M, self.nV, self.nE
+        # Always per frame / per interval internally (a static mesh broadcasts): one code path.
+        self.ce = _per_frame(0.5 * self.lam_c * self.dt * np.asarray(self.edge_area, float), M, nE, "edge_area")
+        self.cu = _per_frame(self.lam_u * self.dt * np.asarray(self.vert_area, float), M, nV, "vert_area")
+        self.kdt = _per_frame(np.asarray(self.kappa, float) / self.dt, M + 1, nV, "kappa")  # (M+1, nV)
         fr = np.arange(self.M)[:, None] * self.nV
         self._flat_i = (fr + self.E[:, 0][None, :]).ravel()
         self._flat_j = (fr + self.E[:, 1][None, :]).ravel()
@@ -86,11 +95,11 @@ class CWFEnergy:
         ``compat (M,)`` per unknown frame."""
         Xf = self._full(X)
         d = np.diff(Xf, axis=0)
-        kin = 0.5 * (np.abs(d) ** 2 @ self.kdt)
-        unit = ((np.abs(X) ** 2 - 1.0) ** 2) @ self.cu
+        kin = 0.5 * np.einsum("nv,nv->n", np.abs(d) ** 2, self.kdt)
+        unit = np.einsum("nv,nv->n", (np.abs(X) ** 2 - 1.0) ** 2, self.cu)
         i, j = self.E[:, 0], self.E[:, 1]
         r = X[:, i] * self.w - X[:, j]
-        comp = (np.abs(r) ** 2) @ self.ce
+        comp = np.einsum("ne,ne->n", np.abs(r) ** 2, self.ce)
         return {"kinetic": kin, "unit": unit, "compat": comp}
 
     def value(self, X: np.ndarray) -> float:
@@ -100,7 +109,8 @@ class CWFEnergy:
     def gradient(self, X: np.ndarray) -> np.ndarray:
         """Complex ``(M, nV)`` holding (dE/dRe, dE/dIm) as real + 1j*imag."""
         Xf = self._full(X)
-        g = self.kdt * (2.0 * X - Xf[:-2] - Xf[2:])
+        k = self.kdt
+        g = k[:-1] * (X - Xf[:-2]) + k[1:] * (X - Xf[2:])
         g += 4.0 * self.cu * (np.abs(X) ** 2 - 1.0) * X
         i, j = self.E[:, 0], self.E[:, 1]
         r = X[:, i] * self.w - X[:, j]
@@ -134,11 +144,12 @@ class CWFEnergy:
         r_c = np.stack([base + 2 * j, base + 2 * j, base + 2 * j + 1, base + 2 * j + 1], axis=-1)
         c_c = np.stack([base + 2 * i, base + 2 * i + 1, base + 2 * i, base + 2 * i + 1], axis=-1)
         wr, wi = self.w.real, self.w.imag
-        ce2 = 2.0 * self.ce[None, :]
+        ce2 = 2.0 * self.ce  # (M, nE)
         v_c = np.stack([-ce2 * wr, ce2 * wi, -ce2 * wi, -ce2 * wr], axis=-1)
-        # diagonal constant part: kinetic 2 kappa/dt + compat 2 ce per incident edge
-        deg = np.bincount(self.E.ravel(), weights=np.repeat(2.0 * self.ce, 2), minlength=nV)
-        dconst = 2.0 * self.kdt + deg
+        # diagonal constant part: kinetic (kappa/dt of both intervals) + compat 2 ce per incident edge
+        fe = (np.arange(M)[:, None] * nV + self.E.ravel()[None, :]).ravel()
+        deg = np.bincount(fe, weights=np.repeat(2.0 * self.ce, 2, axis=1).ravel(), minlength=M * nV).reshape(M, nV)
+        dconst = self.kdt[:-1] + self.kdt[1:] + deg
         v_d = np.zeros((M, nV, 3))
         v_d[..., 0] = dconst
         v_d[..., 2] = dconst
@@ -147,7 +158,8 @@ class CWFEnergy:
             bk = (np.arange(M - 1) * 2 * nV)[:, None]
             r_k = np.stack([bk + 2 * nV + 2 * v, bk + 2 * nV + 2 * v + 1], axis=-1)
             c_k = np.stack([bk + 2 * v, bk + 2 * v + 1], axis=-1)
-            v_k = np.broadcast_to(-self.kdt[None, :, None], (M - 1, nV, 2))
+            # interval m+1 couples unknown frames m and m+1
+            v_k = np.broadcast_to(-self.kdt[1:-1, :, None], (M - 1, nV, 2))
         else:
             r_k = c_k = np.zeros((0, 2), dtype=np.int64)
             v_k = np.zeros((0, 2))
@@ -180,7 +192,7 @@ class CWFEnergy:
         H = 8c y y^T + 4c(|y|^2 - 1) I; with ``project`` its eigenvalues
         4c(|y|^2-1) (across y) and 4c(3|y|^2-1) (along y) are clamped at 0.
         """
-        c = self.cu[None, :]
+        c = self.cu
         yr, yi = X.real, X.imag
         s = yr * yr + yi * yi
         if not project:
@@ -205,6 +217,15 @@ class CWFEnergy:
         # unit slots are distinct (one per diagonal-block entry), so fancy add is exact
         data[pat["unit_slot"].ravel()] += self.unit_blocks(X, project).ravel()
         return data
+
+
+def _per_frame(a: np.ndarray, rows: int, n: int, name: str) -> np.ndarray:
+    """``(n,)`` -> broadcast ``(rows, n)`` view; ``(rows, n)`` passes; anything else is an error."""
+    if a.shape == (n,):
+        return np.broadcast_to(a[None, :], (rows, n))
+    if a.shape == (rows, n):
+        return a
+    raise ValueError(f"{name} has shape {a.shape}, expected ({n},) or ({rows}, {n})")
 
 
 def full_from_lower(L: sp.csc_matrix) -> sp.csc_matrix:

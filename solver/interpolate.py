@@ -22,6 +22,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .deforming import (
+    check_positions,
+    deforming_kinetic_coefficients,
+    frame_areas,
+    interpolate_omega_frames,
+    interval_kappa,
+    lerp_positions,
+)
 from .energy import CWFEnergy, to_complex, to_real
 from .geodesic_path import (
     adjust_omega,
@@ -48,8 +56,9 @@ __all__ = [
     "prepare",
 ]
 
-#: kinetic weights at or above this fraction of the cap (1e10 * A_v g_v/g_ave) are frozen
-FREEZE_WEIGHT = 1e9
+#: vertices whose distance weight w_v (1 .. 1e10, §3.3) is at least this are frozen in time
+#: during the solve (x^n = x^0 = x^N), then polished alone at the end
+FREEZE_WEIGHT = 1e4
 
 
 @dataclass(eq=False)
@@ -98,6 +107,22 @@ class InterpolationProblem:
     d1: np.ndarray = None
     #: ``(nV,) bool`` vertices whose kinetic weight sits at the cap (frozen in time)
     frozen: np.ndarray = None
+    # --- deforming base mesh (``solver.deforming``); all None for a static mesh
+    #: ``(T, nV, 3)`` base positions at ``times``
+    positions: np.ndarray = None
+    #: ``(T, nV)``, ``(T, nE)`` per-frame areas; ``(T-1, nV)`` per-interval kinetic weights
+    vert_area_t: np.ndarray = None
+    edge_area_t: np.ndarray = None
+    kappa_t: np.ndarray = None
+    #: ``(nV,)`` ``w g / gbar`` (kappa per interval = coef * mean area of the interval)
+    kin_coef: np.ndarray = None
+    #: the guide frames' times and positions as given (coarser grids interpolate them)
+    src_times: np.ndarray = None
+    src_positions: np.ndarray = None
+
+    @property
+    def deforming(self) -> bool:
+        return self.positions is not None
 
     @property
     def n_frames(self) -> int:
@@ -105,12 +130,16 @@ class InterpolationProblem:
 
     def energy(self, free: np.ndarray | None = None, X_fixed: np.ndarray | None = None) -> CWFEnergy:
         """The energy of the interior frames (all vertices unknown)."""
+        if self.deforming:
+            kappa, va, ea = self.kappa_t, self.vert_area_t[1:-1], self.edge_area_t[1:-1]
+        else:
+            kappa, va, ea = self.kappa, self.mesh.vertex_area, self.mesh.edge_area
         return CWFEnergy(
             self.mesh.E,
             self.omega_hat[1:-1],
-            self.kappa,
-            self.mesh.vertex_area,
-            self.mesh.edge_area,
+            kappa,
+            va,
+            ea,
             self.x0,
             self.x1,
             1.0 / (self.n_frames - 1),
@@ -119,15 +148,29 @@ class InterpolationProblem:
         )
 
     def on_times(self, times: np.ndarray) -> InterpolationProblem:
-        """Same keyframes and kappa on another time grid (for coarse-to-fine)."""
-        om = interpolate_omega(self.mesh, self.o0, self.o1, self.a0, self.a1, times)
+        """Same keyframes and kappa on another time grid (for coarse-to-fine).
+
+        On a deforming mesh the base positions at ``times`` are the given guide frames' positions
+        interpolated linearly in time (exact at the guide times), and omega_hat(t), the areas and
+        the per-interval kappa are recomputed on them.
+        """
+        times = np.asarray(times, dtype=np.float64)
         tt = times[:, None]
+        geo: dict = {}
+        if self.deforming:
+            P = lerp_positions(self.src_times, self.src_positions, times)
+            om = interpolate_omega_frames(self.mesh, P, self.o0, self.o1, self.a0, self.a1, times)
+            va, ea = frame_areas(self.mesh, P)
+            geo = dict(positions=P, vert_area_t=va, edge_area_t=ea, kappa_t=interval_kappa(self.kin_coef, va))
+        else:
+            om = interpolate_omega(self.mesh, self.o0, self.o1, self.a0, self.a1, times)
         return replace(
             self,
             times=times,
             omega_hat=om,
             delta=(1 - tt) * self.d0[None] + tt * self.d1[None],
             amp=(1 - tt) * self.a0[None] + tt * self.a1[None],
+            **geo,
         )
 
 
@@ -141,6 +184,7 @@ def prepare(
     lam_u: float = 1000.0,
     lam_c: float = 1000.0,
     distance_weight: np.ndarray | None = None,
+    positions: np.ndarray | None = None,
 ) -> InterpolationProblem:
     """Precompute a(t), omega_hat(t), delta(t) and kappa (§3.2, §3.3, §4.1-4.2).
 
@@ -150,6 +194,10 @@ def prepare(
         face_flag: ``(nF,) int8`` of a local edit (1 selected, -1 interface, 0 other), or None
             for a global edit (uniform kinetic weight).
         distance_weight: ``(nV,)`` w_v; computed by the heat method from ``face_flag`` if None.
+        positions: ``(n_frames, nV, 3)`` base positions of a deforming mesh at the guide frames
+            (``solver.deforming``: per-frame areas, keyframe 1-forms transported to each frame);
+            None for a static mesh.  ``mesh`` then gives the topology only, and the problem's
+            ``mesh`` is the mesh at frame 0.
     """
     if n_frames < 2:
         raise ValueError(f"need at least 2 guide frames (the two keyframes), got {n_frames}")
@@ -165,13 +213,25 @@ def prepare(
     o0, d0 = adjust_omega(mesh.E, key0.omega, key0.z)
     o1, d1 = adjust_omega(mesh.E, key1.omega, key1.z)
     times = np.linspace(0.0, 1.0, n_frames)
+    P = None
+    mesh1 = mesh
+    if positions is not None:
+        P = check_positions(mesh, positions, n_frames)
+        mesh, mesh1 = mesh.with_positions(P[0]), mesh.with_positions(P[-1])
     f0 = vertex_f(mesh, o0, a0)
-    f1 = vertex_f(mesh, o1, a1)
+    f1 = vertex_f(mesh1, o1, a1)
     if face_flag is not None and distance_weight is None:
         from .geodesic import kinetic_distance_weight
 
         distance_weight = kinetic_distance_weight(mesh, face_flag)
-    kappa = kinetic_weights(mesh, f0, f1, n_frames, face_flag, distance_weight)
+    deform: dict = {}
+    if P is None:
+        kappa = kinetic_weights(mesh, f0, f1, n_frames, face_flag, distance_weight)
+    else:
+        coef = deforming_kinetic_coefficients(mesh, P, f0, f1, face_flag, distance_weight)
+        kappa = coef * mesh.vertex_area  # frame 0's weights; the energy uses kappa_t
+        # positions is set by on_times below; it marks the problem as deforming
+        deform = dict(kin_coef=coef, src_times=times, src_positions=P, positions=P)
     prob = InterpolationProblem(
         mesh=mesh,
         times=times,
@@ -194,6 +254,7 @@ def prepare(
             if distance_weight is not None
             else np.zeros(mesh.nV, dtype=bool)
         ),
+        **deform,
     )
     return prob.on_times(times)
 
@@ -249,32 +310,24 @@ class _Reduced:
         return self.full.hessian_data(X, project)[self.slot]
 
 
-def _ordering(mesh: TriMesh, free_v: np.ndarray, M: int) -> np.ndarray:
-    return spacetime_nested_dissection(mesh, free_v, M)
-
-
 def _solve_level(
     prob: InterpolationProblem,
     X_init: np.ndarray,
     opts: NewtonOptions,
     backend: str,
-    freeze: bool,
+    fixed: np.ndarray | None,
     progress,
     cancel,
-    use_nd: bool = True,
 ) -> tuple[np.ndarray, NewtonResult]:
-    frozen = prob.frozen if freeze else np.zeros(prob.mesh.nV, dtype=bool)
-    red = _Reduced(prob, frozen)
-    M, nV = red.full.M, prob.mesh.nV
-    X_init = X_init.copy()
-    # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
-    X_init[:, frozen] = prob.x0[frozen][None]
+    """Newton on the interior frames of ``prob`` with the vertices in ``fixed`` held at their
+    values in ``X_init (M, nV)``."""
+    fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
+    red = _Reduced(prob, fixed)
     red.x_base = to_real(X_init)
-    perm = _ordering(prob.mesh, red.free_v, M) if use_nd else None
+    perm = spacetime_nested_dissection(prob.mesh, red.free_v, red.full.M)
     solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
     res = newton(red.fun, red.hess_data, solver, red.x_base[red.idx], opts, progress, cancel, red.value)
-    X = to_complex(red.expand(res.x), nV)
-    return X, res
+    return to_complex(red.expand(res.x), prob.mesh.nV), res
 
 
 def _time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
@@ -308,6 +361,7 @@ def interpolate(
     backend: str = "auto",
     distance_weight: np.ndarray | None = None,
     diagnostics: bool = True,
+    positions: np.ndarray | None = None,
 ) -> GuideFrames:
     """Interpolate two keyframes with the CWF geodesic.
 
@@ -320,15 +374,23 @@ def interpolate(
             interpolation of z, §8.1) or ``"knoppel"`` (per-frame Knöppel, §8.2).
         progress: ``progress(iteration, energy, grad_norm)`` after every Newton iteration.
         cancel: polled between iterations; True raises ``SolveCancelled``.
+        positions: ``(n_frames, nV, 3)`` base positions per guide frame for a deforming base
+            mesh (``solver.deforming``), or None.  The result's ``z``/``omega`` live on those
+            frames (upsample frame n with ``V=positions[n]``).  Not with ``method="knoppel"``.
     Returns:
         ``GuideFrames`` with ``n_frames`` frames; ``info`` has ``energy``, ``grad_norm``,
         ``iterations``, ``factorizations``, ``stop_reason``, ``seconds`` and per-frame
         ``diagnostics``.
     """
-    prob = prepare(mesh, key0, key1, n_frames, face_flag, lam_u=lam_u, lam_c=lam_c, distance_weight=distance_weight)
+    if positions is not None and method == "knoppel":
+        raise ValueError("the Knoppel baseline is defined on a static mesh: use positions=None or another method")
+    prob = prepare(
+        mesh, key0, key1, n_frames, face_flag, lam_u=lam_u, lam_c=lam_c, distance_weight=distance_weight,
+        positions=positions,
+    )
     T = prob.times
     X0 = initial_guess(prob.x0, prob.x1, T)
-    info: dict = {"method": method, "n_frames": n_frames, "n_vertices": mesh.nV}
+    info: dict = {"method": method, "n_frames": n_frames, "n_vertices": mesh.nV, "deforming": prob.deforming}
     if method in ("linear", "knoppel"):
         z = _baseline(prob, method)
         frames = GuideFrames(T, z, prob.omega_hat + prob.delta, prob.amp, info)
@@ -341,7 +403,7 @@ def interpolate(
                     iterations=0, factorizations=0, stop_reason="no_unknowns", grad_norm=0.0, seconds=0.0)
     elif method in ("authors", "exact"):
         opts = NewtonOptions(max_iter=max_iter, start_exact=method == "exact")
-        Xi, res = _solve_level(prob, X0[1:-1], opts, backend, False, progress, cancel, use_nd=True)
+        Xi, res = _solve_level(prob, X0[1:-1], opts, backend, None, progress, cancel)
         X = np.concatenate([prob.x0[None], Xi, prob.x1[None]])
         info.update(_result_info(res))
     elif method == "fast":
@@ -395,13 +457,26 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
             shift_policy="sticky",
             escape_saddles=3 if last else 0,
         )
-        Xs, res = _solve_level(lp, Xi[1:-1], opts, backend, True, progress if last else None, cancel)
+        Xi = Xi[1:-1].copy()
+        # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
+        Xi[:, prob.frozen] = prob.x0[prob.frozen][None]
+        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, progress if last else None, cancel)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
         times_prev = lp.times
         total_it += res.iterations
         total_fac += res.factorizations
         secs += res.seconds
         per_level.append({"frames": nf, **_result_info(res)})
+    if prob.frozen.any() and (~prob.frozen).any():
+        # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
+        # quadratic: a couple of Newton steps on a small system)
+        polish = NewtonOptions(max_iter=5, start_exact=True, grad_tol=1e-6, exact_try_unshifted=False)
+        Xs, pres = _solve_level(prob, X_full[1:-1], polish, backend, ~prob.frozen, None, cancel)
+        X_full = np.concatenate([prob.x0[None], Xs, prob.x1[None]])
+        total_it += pres.iterations
+        total_fac += pres.factorizations
+        secs += pres.seconds
+        per_level.append({"frames": prob.n_frames, "polish_frozen": True, **_result_info(pres)})
     # report the energy and gradient of the full (unfrozen) problem
     en = prob.energy()
     f, g = en.value_and_gradient(to_real(X_full[1:-1]))
