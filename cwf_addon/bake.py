@@ -41,7 +41,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
-from . import pc2
+from . import bake_pool, pc2
 
 MODES = ("PC2", "SHAPE_KEYS")
 RESULT_SUFFIX = "_CWF"
@@ -156,12 +156,16 @@ def iter_fine_positions(
 ) -> Iterator[np.ndarray]:
     """Upsample and displace each coarse ``(omega, z)``; yield ``(nV', 3) float32`` positions.
 
-    One frame at a time.  ``workers > 1`` uses the upsampler's process pool
-    (``Upsampler.iter_frames(processes=...)``; frames come back in order, a few in flight).
-    Threads do not help here (measured: 2 threads were 2.4x slower than one, the per-frame work
-    holds the GIL), and forking is unsafe inside an interactive Blender, so keep ``workers=1``
-    there.
+    One frame at a time.  ``workers > 1`` uses a process pool: on a static base
+    ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it
+    along the fine normals), else the upsampler's own pool (``Upsampler.iter_frames``); frames
+    come back in order.  Threads do not help here (measured: 2 threads were 2.4x slower than one,
+    the per-frame work holds the GIL), and forking is unsafe inside an interactive Blender, so
+    keep ``workers=1`` there.
     """
+    if workers > 1 and V is None and bake_pool.supports(upsampler):
+        yield from bake_pool.iter_positions(upsampler, coarse_frames, scale=scale, processes=int(workers))
+        return
     displace = _Displacer(scale)
     if workers > 1 and hasattr(upsampler, "iter_frames") and V is None:
         a, b = itertools.tee(coarse_frames)

@@ -1,0 +1,69 @@
+"""Bakes with upsampling worker processes give the same bits as one process (static base)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _bake_helpers import grid, plane_wave_segments
+
+KEY_FRAMES = (1, 5, 9)
+
+
+@pytest.fixture
+def env(factory_scene, registered_extension):
+    from complex_wrinkle_fields.cwf_addon import bake, bake_pool, pc2
+    from complex_wrinkle_fields.solver.upsample import Upsampler
+
+    return factory_scene, bake, bake_pool, pc2, Upsampler
+
+
+def _source(bake, n=7):
+    V, F = grid(n)
+    segs = [bake.Segment(a, b, bake.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, KEY_FRAMES, amp=0.03)]
+    return bake.SolvedSource(V, F, segs)
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.5])
+def test_pool_matches_one_process(env, scale):
+    _, bake, bake_pool, _, Upsampler = env
+    src = _source(bake)
+    up = Upsampler(src.V, src.F, 2)
+    assert bake_pool.supports(up)
+    tl = bake.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
+    one = np.asarray(list(bake.iter_fine_positions(up, tl, scale=scale, workers=1)))
+    two = np.asarray(list(bake.iter_fine_positions(up, tl, scale=scale, workers=2)))
+    assert one.shape == (9, up.n_vertices, 3) and one.dtype == np.float32
+    np.testing.assert_array_equal(two, one)
+    # and both are the upsampler's wrinkled surface, rounded to float32
+    om, z = tl.coarse_frame(5)
+    ref = up.frame(om, z).displaced(scale)
+    np.testing.assert_allclose(one[4], ref, rtol=0, atol=1e-6)
+    assert np.abs(ref - up.positions).max() > 0.02 * scale  # the wrinkles are really there
+
+
+def test_pc2_bake_with_workers_is_identical(env, tmp_path):
+    bpy, bake, _, pc2, Upsampler = env
+    src = _source(bake)
+    data = []
+    for workers in (1, 2):
+        name = f"Cloth{workers}"
+        obj = bpy.data.objects.new(name, bake.new_mesh(name, src.V, src.F))
+        bpy.context.scene.collection.objects.link(obj)
+        up = Upsampler(src.V, src.F, 2)
+        res = bake.bake(obj, mode="PC2", levels=2, out=str(tmp_path / name), source=src, upsampler=up, workers=workers)
+        header, frames = pc2.read_pc2(res.files[0], mmap=False)
+        assert header.n_frames == 9 and header.n_verts == up.n_vertices
+        data.append(frames)
+    np.testing.assert_array_equal(data[1], data[0])
+
+
+def test_stand_in_without_static_mesh_is_not_pooled(env):
+    _, _, bake_pool, _, _ = env
+
+    class NoMesh:
+        n_vertices = 4
+
+        def upsample_z(self, omega, z):
+            return z
+
+    assert not bake_pool.supports(NoMesh())
