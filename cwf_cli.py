@@ -104,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--patch-radius", type=float, default=0.5)
     g.add_argument("--solve", action="store_true", help="solve before baking (implied by --generate/--edit-rotate)")
     g.add_argument("--guide-frames", type=int, default=0, help="solver frames per keyframe pair (0: object setting)")
+    g.add_argument("--deforming", action="store_true",
+                   help="the object is animated: solve and bake on its evaluated shape per frame (sets Deforming Base)")
     b = p.add_argument_group("bake")
     b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
     b.add_argument("--levels", type=int, default=2, help="CWF upsampling levels (x4 faces each)")
@@ -111,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
     b.add_argument("--scale", type=float, default=1.0, help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=1, help="upsampling processes (plain Python only)")
+    b.add_argument("--offset-only", action="store_true",
+                   help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     r = p.add_argument_group("render")
     r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
     r.add_argument("--render-out", default="//frames", help="PNG folder")
@@ -205,6 +209,10 @@ def run(args: argparse.Namespace, log=print) -> dict:
     if args.render != "none" and scene.camera is None and not args.add_camera:
         raise CLIError(f"scene '{scene.name}' has no camera to render with: add one or pass --add-camera")
     summary: dict = {"object": obj.name}
+    if args.deforming:
+        obj.cwf.deforming = True
+    if args.offset_only:
+        obj.cwf_bake.offset_only = True
     first, last = args.frames if args.frames else (None, None)
     if args.generate:
         if len(obj.cwf.keyframes):

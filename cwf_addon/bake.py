@@ -24,6 +24,19 @@ the previous bake is only removed once the new one is complete.
 
 The core functions (``iter_*``, :func:`bake_pc2`, :func:`add_shape_keys`) take plain arrays;
 the scene glue (:func:`bake`) reads the solved state from the coarse object.
+
+Deforming base (``Object.cwf.deforming``, issue 7): the coarse object's evaluated shape is
+sampled at every baked frame (``deform.sample_positions``) and each frame is upsampled on its own
+base positions and normals, so the wrinkles ride on the moving surface; the cache holds the final
+displaced positions.  With ``offset_only`` it holds ``rest + (displaced - fine base)`` instead:
+the rest shape of the baked mesh plus only the wrinkle offset of that frame (object space, along
+that frame's normals), and the Mesh Cache is set to INTEGRATE, so it stacks on a deformation
+modifier placed above it on the baked object (e.g. a Surface Deform bound to the coarse cloth).
+Blender's INTEGRATE adds the upstream shape's change from the rest (carried through the
+cache's triangles) but does not turn the offsets with it: the stack is exact without upstream
+motion and good for small upstream changes (shape keys), not for large motion (measured in
+tests/test_cloth.py: a 120 degree twist misplaces 0.03 wrinkles by up to 0.15); bake the full
+positions (the default) for those.
 """
 
 from __future__ import annotations
@@ -153,8 +166,15 @@ def iter_fine_positions(
     scale: float = 1.0,
     V: np.ndarray | None = None,
     workers: int = 1,
+    positions: Iterable[np.ndarray] | None = None,
+    offset_rest: np.ndarray | None = None,
 ) -> Iterator[np.ndarray]:
     """Upsample and displace each coarse ``(omega, z)``; yield ``(nV', 3) float32`` positions.
+
+    ``positions``: per-frame coarse base positions ``(nV, 3)`` of a deforming base, one per coarse
+    frame (each frame is upsampled on its own geometry; ``V`` is then ignored).  ``offset_rest``
+    ``(nV', 3)``: yield ``offset_rest + (displaced - fine base)``, only the wrinkle offset on that
+    shape, instead of the displaced positions.
 
     One frame at a time.  ``workers > 1`` uses a process pool: on a static base
     ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it
@@ -163,17 +183,30 @@ def iter_fine_positions(
     the per-frame work holds the GIL), and forking is unsafe inside an interactive Blender, so
     keep ``workers=1`` there.
     """
-    if workers > 1 and V is None and bake_pool.supports(upsampler):
-        yield from bake_pool.iter_positions(upsampler, coarse_frames, scale=scale, processes=int(workers))
+    if workers > 1 and V is None and positions is None and bake_pool.supports(upsampler):
+        yield from bake_pool.iter_positions(
+            upsampler, coarse_frames, scale=scale, processes=int(workers), base=offset_rest
+        )
         return
     displace = _Displacer(scale)
-    if workers > 1 and hasattr(upsampler, "iter_frames") and V is None:
+    if offset_rest is not None:
+        rest32 = np.asarray(offset_rest, dtype=np.float32)
+
+        def out(fr: Any) -> np.ndarray:
+            return rest32 + (displace(fr) - np.asarray(fr.positions, dtype=np.float32))
+    else:
+        out = displace
+    if workers > 1 and hasattr(upsampler, "iter_frames") and (V is None or positions is not None):
         a, b = itertools.tee(coarse_frames)
-        for fr in upsampler.iter_frames((x[0] for x in a), (x[1] for x in b), processes=int(workers)):
-            yield displace(fr)
+        for fr in upsampler.iter_frames((x[0] for x in a), (x[1] for x in b), positions, processes=int(workers)):
+            yield out(fr)
+        return
+    if positions is not None:
+        for (omega, z), Vf in zip(coarse_frames, positions, strict=True):
+            yield out(upsampler.frame(omega, z, Vf))
         return
     for omega, z in coarse_frames:
-        yield displace(upsampler.frame(omega, z, V))
+        yield out(upsampler.frame(omega, z, V))
 
 
 class _Displacer:
@@ -397,6 +430,14 @@ class CWF_PG_bake(bpy.types.PropertyGroup):
     hide_source: BoolProperty(  # type: ignore[valid-type]
         name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
     )
+    offset_only: BoolProperty(  # type: ignore[valid-type]
+        name="Wrinkle Offset Only",
+        description=(
+            "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
+            "deformation modifier above it instead of the full moving surface"
+        ),
+        default=False,
+    )
     # --- record
     is_result: BoolProperty(name="Is Bake Result", default=False)  # type: ignore[valid-type]
     result: PointerProperty(type=bpy.types.Object, name="Baked Object")  # type: ignore[valid-type]
@@ -440,6 +481,8 @@ class SolvedSource:
     F: np.ndarray
     segments: list[Segment]
     fingerprint: str | None = None
+    #: solved on the per-frame evaluated geometry (``Object.cwf.deforming`` at solve time)
+    deforming: bool = False
 
 
 @dataclass
@@ -511,7 +554,14 @@ def load_solved(obj: bpy.types.Object) -> SolvedSource:
     if len(kf) != sol.n_segments + 1:
         raise BakeError(f"Stored solve of '{obj.name}' is inconsistent: {len(kf)} keyframes, {sol.n_segments} segments")
     segments = [Segment(kf[i], kf[i + 1], guide_frames(sol.z[i], sol.omega[i])) for i in range(sol.n_segments)]
-    return SolvedSource(snap.mesh.V, snap.mesh.F, segments, sol.fingerprint)
+    deforming = bool(obj.data[state.SOLVE_KEY].get("deforming", 0))
+    wanted = bool(getattr(obj.cwf, "deforming", False))
+    if deforming != wanted:
+        raise BakeError(
+            f"'{obj.name}' was solved {'on' if deforming else 'without'} a deforming base, but Deforming Base is now "
+            f"{'on' if wanted else 'off'}: solve again before baking"
+        )
+    return SolvedSource(snap.mesh.V, snap.mesh.F, segments, sol.fingerprint, deforming)
 
 
 def resolve_output_dir(out: str) -> tuple[Path, str]:
@@ -637,6 +687,8 @@ def bake(
     upsampler: UpsamplerLike | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    offset_only: bool | None = None,
+    positions: np.ndarray | None = None,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of the coarse object ``obj``.
 
@@ -645,6 +697,10 @@ def bake(
     to the state stored on ``obj`` and ``solver.upsample.Upsampler(V, F, levels)``.  Replaces a
     previous bake of ``obj``.  Raises :class:`BakeError` (nothing changed, no file left) on bad
     input or I/O failure and :class:`BakeCancelled` when ``cancel()`` returns True.
+
+    Deforming base (``source.deforming``): ``positions (n_frames, nV, 3)`` are the coarse base
+    positions of every baked frame, sampled from ``obj``'s evaluated shape when not given.
+    ``offset_only`` (default ``obj.cwf_bake.offset_only``): see the module doc.
     """
     t0 = time.perf_counter()
     if obj is None or obj.type != "MESH":
@@ -679,6 +735,21 @@ def bake(
     if frames is None:
         frames = (min(s.frame_a for s in source.segments), max(s.frame_b for s in source.segments))
     timeline = Timeline(list(source.segments), int(frames[0]), int(frames[1]))
+    if offset_only is None:
+        offset_only = bool(obj.cwf_bake.offset_only)
+    if source.deforming and positions is None:
+        from . import deform
+
+        try:
+            positions = deform.sample_positions(obj, timeline.scene_frames.astype(np.float64))
+        except ValueError as exc:
+            raise BakeError(str(exc)) from exc
+    if positions is not None:
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.shape != (timeline.n_frames, nV, 3):
+            raise BakeError(
+                f"Base positions for the bake have shape {positions.shape}, expected ({timeline.n_frames}, {nV}, 3)"
+            )
     pc2_abs: Path | None = None
     pc2_stored = ""
     if mode == "PC2":
@@ -697,7 +768,10 @@ def bake(
         omega0, z0 = timeline.coarse_frame(timeline.frame_start)
         rest = upsampler.frame(omega0, z0).positions
     rest = np.asarray(rest, dtype=np.float32)
-    fine_frames = iter_fine_positions(upsampler, timeline, scale=scale, workers=workers)
+    fine_frames = iter_fine_positions(
+        upsampler, timeline, scale=scale, workers=workers, positions=positions,
+        offset_rest=rest if offset_only else None,
+    )
 
     me: bpy.types.Mesh | None = None
     result: bpy.types.Object | None = None
@@ -743,7 +817,7 @@ def bake(
         mod.frame_start = float(timeline.frame_start)
         mod.frame_scale = 1.0
         mod.interpolation = "LINEAR"
-        mod.deform_mode = "OVERWRITE"
+        mod.deform_mode = "INTEGRATE" if offset_only else "OVERWRITE"
     for rec in (result.cwf_bake, obj.cwf_bake):
         rec.baked_mode = mode
         rec.baked_files = json.dumps(files)
@@ -760,5 +834,6 @@ def bake(
         obj.hide_render = True
         obj.cwf_bake.source_hidden = True
     t1 = time.perf_counter()
-    info = {"setup_s": t_setup - t0, "frames_s": t_frames - t_setup, "total_s": t1 - t0}
+    info = {"setup_s": t_setup - t0, "frames_s": t_frames - t_setup, "total_s": t1 - t0,
+            "deforming": positions is not None, "offset_only": bool(offset_only)}
     return BakeResult(result, mode, timeline.frame_start, timeline.frame_end, n_fine, files, t1 - t0, info)

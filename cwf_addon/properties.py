@@ -129,6 +129,14 @@ class CWF_PG_object(bpy.types.PropertyGroup):
         name="Guide Frames", description="Solver frames per keyframe pair (including both ends)",
         default=9, min=3, max=400,
     )
+    deforming: BoolProperty(  # type: ignore[valid-type]
+        name="Deforming Base",
+        description=(
+            "The mesh is animated (cloth, armature, shape keys, Mesh Cache, deform modifiers): solve and bake "
+            "on its evaluated shape at every frame, so the wrinkles ride on the moving surface"
+        ),
+        default=False,
+    )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
     preview_scale: FloatProperty(  # type: ignore[valid-type]
         name="Wrinkle Scale", description="Displacement scale of the preview", default=1.0, min=0.0, soft_max=5.0

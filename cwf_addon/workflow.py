@@ -159,11 +159,14 @@ def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
 
 
 # --- solve ------------------------------------------------------------------------------------
-def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int) -> tuple[dict, list]:
+def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> tuple[dict, list]:
     """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
 
-    Raises ``ValueError`` with fewer than two keyframes and :class:`state.StaleDataError` on
-    stale data.
+    With ``obj.cwf.deforming`` the payload carries the evaluated base positions at every guide
+    frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's).
+
+    Raises ``ValueError`` with fewer than two keyframes, :class:`state.StaleDataError` on
+    stale data and ``deform.DeformError`` when the animated base cannot be sampled.
     """
     state.check_fingerprint(obj, snap)
     kfs = state.sorted_keyframes(obj)
@@ -193,11 +196,18 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int) -> tuple[dict, 
         "has_flag": has,
         "n_frames": np.array(int(n_frames)),
     }
+    if getattr(obj.cwf, "deforming", False):
+        from . import deform
+
+        payload["positions"] = deform.sample_guide_positions(obj, [k.frame for k in kfs], int(n_frames), scene)
     return payload, kfs
 
 
-def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict) -> state.Solution:
-    """Store a solve result on ``obj`` (main thread only)."""
+def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict, *, deforming: bool | None = None) -> state.Solution:
+    """Store a solve result on ``obj`` (main thread only).
+
+    ``deforming``: whether the payload carried per-frame positions (default: the object's setting).
+    """
     z = np.asarray(result["z"])
     om = np.asarray(result["omega"])
     nseg = len(kfs) - 1
@@ -213,4 +223,8 @@ def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict) -> sta
         fingerprint=snap.fingerprint,
     )
     state.write_solution(obj, sol)
+    # the bake must use the geometry the solve used: record whether it was on a deforming base
+    if deforming is None:
+        deforming = bool(getattr(obj.cwf, "deforming", False))
+    obj.data[state.SOLVE_KEY]["deforming"] = int(deforming)
     return sol

@@ -66,7 +66,7 @@ class SolveSession:
         if snap.fingerprint != self.snap.fingerprint or state.keyframes_digest(obj, self._current_kfs(obj)) != self.digest:
             raise state.StaleDataError("The mesh or its keyframes changed during the solve: result discarded, solve again")
         assert self.job is not None
-        return workflow.apply_result(obj, snap, self._current_kfs(obj), self.job.result())
+        return workflow.apply_result(obj, snap, self._current_kfs(obj), self.job.result(), deforming="positions" in self.payload)
 
     def _current_kfs(self, obj: bpy.types.Object) -> list:
         by_uid = {k.uid: k for k in obj.cwf.keyframes}
@@ -140,9 +140,10 @@ class CWF_OT_solve(bpy.types.Operator):
             snap = bridge.snapshot(obj)
             payload, kfs = workflow.build_payload(obj, snap, self._n_frames(obj))
             t0 = time.perf_counter()
-            print(f"CWF solve: '{obj.name}', {len(kfs) - 1} keyframe pair(s), {self._n_frames(obj)} frames each")
+            print(f"CWF solve: '{obj.name}', {len(kfs) - 1} keyframe pair(s), {self._n_frames(obj)} frames each"
+                  + (" on the deforming base" if "positions" in payload else ""))
             result = RUNNER.run_blocking(payload, on_progress=_print_progress, expected_iters=EXPECTED_ITERS)
-            workflow.apply_result(obj, snap, kfs, result)
+            workflow.apply_result(obj, snap, kfs, result, deforming="positions" in payload)
         except (*USER_ERRORS, JobBusyError) as exc:
             return fail(self, exc)
         dt = time.perf_counter() - t0

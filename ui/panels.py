@@ -164,6 +164,7 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
         cwf = obj.cwf
         job = context.window_manager.cwf_job
         layout.prop(cwf, "frames_per_segment")
+        layout.prop(cwf, "deforming")
         if job.running and RUNNER.active is not None and RUNNER.active.running:
             col = layout.column()
             col.progress(factor=job.progress, type="BAR", text=f"{100 * job.progress:.0f}%  it {job.iteration}  |g| {job.gnorm:.1e}")
