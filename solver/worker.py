@@ -16,6 +16,8 @@ Payload arrays (solver edge order):
 - ``face_flag (K-1, nF) int8`` and ``has_flag (K-1,) bool``: the edit's face flags for the
   pair ending at keyframe k+1 (``has_flag`` False: a global pair, no flags);
 - ``n_frames () int``: guide frames per pair, both keyframes included;
+- ``positions (K-1, n_frames, nV, 3) float64`` (optional): the base mesh's positions at every
+  guide frame of every pair, for a deforming base mesh (``solver.deforming``);
 - ``task () str``: ``"interpolate"``; ``"selftest"`` only exercises the reporting protocol
   (fixed number of fake iterations, no solve) for the job runner's tests.
 """
@@ -68,7 +70,8 @@ def solve_segments(payload: dict, progress: ProgressFn | None = None, cancel: Ca
             if progress is not None:
                 progress(_s, n_seg, int(it), float(energy), float(gnorm))
 
-        gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel)
+        pos = payload["positions"][s] if "positions" in payload else None
+        gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel, positions=pos)
         ts.append(np.asarray(gf.times, dtype=np.float64))
         zs.append(np.asarray(gf.z))
         oms.append(np.asarray(gf.omega))
