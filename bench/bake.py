@@ -11,9 +11,10 @@ upsampling workers are forked children, so a sampler thread also reads ``/proc``
 reports the peak *sum* over this process and its live children, both as PSS
 (``peak_total_pss_mb``: shared copy-on-write pages split between the processes, i.e. the
 physical memory the bake really holds) and as RSS (``peak_total_rss_mb``: shared pages counted
-once per process, an upper bound).  ``peak_worker_rss_mb`` is the largest finished child.
+once per process, an upper bound).  ``peak_child_rss_mb`` is the largest finished child
+process (a worker, or a helper process the extension started).
 
-    .venv/bin/python bench/bake.py --mode PC2 --frames 200 --fine 512000
+    .venv/bin/python bench/bake.py --mode PC2 --frames 200 --fine 512000 --workers 2
     .venv/bin/python bench/bake.py --mode SHAPE_KEYS --frames 200 --fine 100000
 
 The coarse mesh is a grid sized so that ``levels`` CWF upsampling levels give about ``--fine``
@@ -157,7 +158,7 @@ def main() -> int:
         "frames_seconds": round(res.info["frames_s"], 2),
         "cache_bytes": size,
         "peak_rss_mb": round(own / 1024, 1),
-        "peak_worker_rss_mb": round(child / 1024, 1) if child else None,
+        "peak_child_rss_mb": round(child / 1024, 1) if child else None,
         "peak_total_pss_mb": round(sampler.peak_pss / 1024, 1) if sampler.available else None,
         "peak_total_rss_mb": round(sampler.peak_rss / 1024, 1) if sampler.available else None,
         "processes": sampler.max_processes,
