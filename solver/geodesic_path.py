@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .keyframe import unit_phase
 from .mesh import TriMesh, rotate_about
 
 __all__ = [
@@ -25,13 +26,6 @@ __all__ = [
 ]
 
 _TINY = 1e-10
-
-
-def unit_phase(z: np.ndarray) -> np.ndarray:
-    """``z/|z|`` where ``|z| > 0``, else ``z`` (shape preserved, complex128)."""
-    z = np.asarray(z, dtype=np.complex128)
-    r = np.abs(z)
-    return np.where(r > 0, z / np.where(r > 0, r, 1.0), z)
 
 
 def adjust_omega(E: np.ndarray, omega: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

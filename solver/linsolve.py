@@ -84,6 +84,16 @@ class SPDSolver:
             self._I = cvxopt.matrix(self.indices, tc="i")
             self._J = cvxopt.matrix(cols, tc="i")
 
+    @property
+    def has_factor(self) -> bool:
+        """A valid numeric factorisation is held (from the last successful ``factor``)."""
+        return self._factor is not None
+
+    @property
+    def diag_slot(self) -> np.ndarray:
+        """``(n,)`` positions of the diagonal entries in the CSC data."""
+        return self._diag_slot
+
     def _cvx_matrix(self, data: np.ndarray):
         return self._cvx.spmatrix(self._cvx.matrix(np.ascontiguousarray(data, dtype=np.float64)), self._I, self._J, (self.n, self.n))
 

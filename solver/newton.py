@@ -59,6 +59,11 @@ class NewtonOptions:
     #: at a stop for convergence, check that the exact Hessian is positive definite; if not
     #: (a saddle), step along its most negative eigenvector and continue, at most this often
     escape_saddles: int = 0
+    #: exact mode: reuse one factorisation for up to this many Newton steps as the
+    #: preconditioner of truncated CG on the exact Newton system (0: factor every step)
+    krylov_reuse: int = 0
+    krylov_maxiter: int = 25
+    #: CG stops at ||r|| <= min(0.5, sqrt(||g||)) ||g|| (an Eisenstat-Walker-type forcing term)
 
 
 @dataclass
@@ -73,6 +78,7 @@ class NewtonResult:
     seconds: float
     history: list = field(default_factory=list)
     saddle_escapes: int = 0
+    cg_iterations: int = 0
 
 
 def _newton_run(
@@ -106,6 +112,8 @@ def _newton_run(
     history = []
     stop = "max_iter"
     it = 0
+    factor_age = 0
+    cg_total = 0
     gnorm = float(np.linalg.norm(g))
     for it in range(1, opts.max_iter + 1):
         if cancel is not None and cancel():
@@ -114,8 +122,17 @@ def _newton_run(
             stop, it = "grad_tol", it - 1
             break
         H = hess_data(x, project)
-        # --- factorisation with regularisation (§5.1)
-        while True:
+        dx = None
+        if opts.krylov_reuse and not project and solver.has_factor and factor_age < opts.krylov_reuse:
+            # inexact Newton: the last factorisation preconditions CG on the exact system
+            dx, status, cg_its = _truncated_pcg(solver, H, g, opts.krylov_maxiter)
+            cg_total += cg_its
+            if status == "converged":
+                factor_age += 1
+            else:
+                dx = None
+        while dx is None:
+            factor_age = 0
             if project:
                 shift = 1e-8 if perturbed_projected else 0.0
                 try:
@@ -132,12 +149,23 @@ def _newton_run(
                             reg *= 2.0
                     break
             else:
-                if opts.exact_try_unshifted or opts.exact_fallback == "projected":
+                if opts.exact_try_unshifted or opts.exact_fallback in ("projected", "blend"):
                     try:
                         solver.factor(H, 0.0)
                         break
                     except NotPositiveDefiniteError:
                         pass
+                if opts.exact_fallback == "blend":
+                    # shrink the negative curvature of the unit term's blocks instead of shifting
+                    # the whole matrix: theta*H_exact + (1-theta)*H_projected, theta = 1/2, 1/8, 0
+                    Hp = hess_data(x, True)
+                    for theta in (0.5, 0.125, 0.0):
+                        try:
+                            solver.factor(theta * H + (1 - theta) * Hp, 1e-8 if theta == 0 else 0.0)
+                            break
+                        except NotPositiveDefiniteError:
+                            continue
+                    break
                 if opts.exact_fallback == "projected":
                     H = hess_data(x, True)
                     try:
@@ -164,7 +192,8 @@ def _newton_run(
                 reg = 1e-6
                 project = True
                 H = hess_data(x, project)
-        dx = -solver.solve(g)
+        if dx is None:
+            dx = -solver.solve(g)
         dnorm = float(np.linalg.norm(dx))
         slope = float(g @ dx)
         if slope >= 0:  # not a descent direction (round-off): steepest descent step
@@ -223,6 +252,7 @@ def _newton_run(
         converged=stop in ("grad_tol", "rel_decrease"),
         seconds=time.perf_counter() - t_start,
         history=history,
+        cg_iterations=cg_total,
     )
 
 
@@ -250,7 +280,7 @@ def newton(
     t0 = time.perf_counter()
     nfac0 = solver.n_factorizations
     res = _newton_run(fun, hess_data, solver, x0, opts, progress, cancel, value)
-    its, history, escapes = res.iterations, list(res.history), 0
+    its, history, escapes, cg = res.iterations, list(res.history), 0, res.cg_iterations
     while res.converged and escapes < opts.escape_saddles:
         x_esc = _escape_saddle(fun, hess_data, solver, res.x, res.energy, value)
         if x_esc is None:
@@ -260,12 +290,53 @@ def newton(
         res = _newton_run(fun, hess_data, solver, x_esc, rest, progress, cancel, value)
         its += res.iterations
         history += res.history
+        cg += res.cg_iterations
     res.iterations = its
     res.history = history
     res.factorizations = solver.n_factorizations - nfac0
     res.seconds = time.perf_counter() - t0
     res.saddle_escapes = escapes
+    res.cg_iterations = cg
     return res
+
+
+def _truncated_pcg(solver: SPDSolver, H: np.ndarray, g: np.ndarray, maxiter: int) -> tuple[np.ndarray, str, int]:
+    """Approximate Newton direction ``H d = -g`` by CG preconditioned with ``solver``'s factor.
+
+    ``H`` is the CSC data of the lower triangle in ``solver``'s pattern.  Stops on the
+    forcing-term tolerance (``"converged"``), on non-positive curvature (``"negative"``,
+    Steihaug) or after ``maxiter`` steps.  Returns ``(d, status, iterations)``.
+    """
+    n = solver.n
+    L = sp.csc_matrix((H, solver.indices, solver.indptr), shape=(n, n))
+    Lt = L.T.tocsr()
+    diag = H[solver.diag_slot]
+
+    def matvec(v: np.ndarray) -> np.ndarray:
+        return L @ v + Lt @ v - diag * v
+
+    gn = float(np.linalg.norm(g))
+    tol = min(0.5, np.sqrt(gn)) * gn
+    d = np.zeros(n)
+    r = -g.copy()
+    zv = solver.solve(r)
+    p = zv.copy()
+    rz = float(r @ zv)
+    for k in range(1, maxiter + 1):
+        Hp = matvec(p)
+        curv = float(p @ Hp)
+        if curv <= 0:
+            return d, "negative", k
+        a = rz / curv
+        d += a * p
+        r -= a * Hp
+        if float(np.linalg.norm(r)) <= tol:
+            return d, "converged", k
+        zv = solver.solve(r)
+        rz_new = float(r @ zv)
+        p = zv + (rz_new / rz) * p
+        rz = rz_new
+    return d, "maxiter", maxiter
 
 
 def _escape_saddle(fun, hess_data, solver: SPDSolver, x: np.ndarray, f: float, value) -> np.ndarray | None:
