@@ -17,6 +17,7 @@ Methods:
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -411,6 +412,13 @@ def interpolate(
         info.update(stats)
     else:
         raise ValueError(f"unknown method {method!r}: use fast, authors, exact, linear or knoppel")
+    if info["stop_reason"] == "max_iter":
+        warnings.warn(
+            f"CWF solve stopped at its iteration limit ({max_iter}) before converging: "
+            f"energy {info['energy']:.6g}, |grad| {info['grad_norm']:.3g}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     z = prob.amp * X
     frames = GuideFrames(T, z, prob.omega_hat + prob.delta, prob.amp, info)
     info["initial_energy"] = prob.energy().value(X0[1:-1]) if n_frames > 2 else 0.0
@@ -447,8 +455,11 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         else:
             Xi = _prolong(times_prev, X_full, lp.times)
         last = li == len(levels) - 1
+        budget = max_iter - total_it
+        if budget <= 0:
+            break
         opts = NewtonOptions(
-            max_iter=max_iter,
+            max_iter=budget,
             switch_rel_decrease=1e-3,
             rel_decrease_tol=1e-9 if last else 1e-6,
             rel_decrease_max_grad=1e-4 if last else 1e-2,
@@ -467,6 +478,10 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         total_fac += res.factorizations
         secs += res.seconds
         per_level.append({"frames": nf, **_result_info(res)})
+        if res.stop_reason == "max_iter":
+            break
+    if lp is not prob:  # the budget ran out on a coarse level: bring it to the full grid
+        X_full = _prolong(lp.times, X_full, prob.times)
     if prob.frozen.any() and (~prob.frozen).any():
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
         # quadratic: a couple of Newton steps on a small system)

@@ -115,3 +115,13 @@ def test_bad_input(rotated_plane_wave) -> None:
         interpolate(mesh, key0, key1, 5, method="nope")
     with pytest.raises(ValueError, match="face_flag"):
         interpolate(mesh, key0, key1, 5, np.zeros(3, np.int8))
+
+
+def test_iteration_limit_is_reported(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    for method in ("fast", "authors"):
+        with pytest.warns(RuntimeWarning, match="iteration limit"):
+            out = interpolate(mesh, key0, key1, 9, method=method, max_iter=3)
+        assert out.info["stop_reason"] == "max_iter" and not out.info["converged"]
+        assert out.info["iterations"] <= 3 + 5  # + the frozen-vertex polish (none here)
+        assert out.z.shape == (9, mesh.nV) and np.isfinite(out.z).all()
