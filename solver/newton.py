@@ -91,15 +91,7 @@ def _newton_run(
     cancel: Callable[[], bool] | None = None,
     value: Callable[[np.ndarray], float] | None = None,
 ) -> NewtonResult:
-    """Minimise ``fun`` from ``x0``.
-
-    Args:
-        fun: ``x (n,) -> (energy, gradient (n,))``.
-        hess_data: ``(x, project) -> CSC data`` of the lower-triangular Hessian in the
-            solver's pattern.
-        solver: factorises/solves in that pattern.
-        value: energy only (for the line search); defaults to ``fun(x)[0]``.
-    """
+    """One run of the §5.1 iteration (``newton`` adds the saddle escapes around it)."""
     opts = opts or NewtonOptions()
     value = value or (lambda y: fun(y)[0])
     t_start = time.perf_counter()
