@@ -16,6 +16,7 @@ process (a worker, or a helper process the extension started).
 
     .venv/bin/python bench/bake.py --mode PC2 --frames 200 --fine 512000 --workers 2
     .venv/bin/python bench/bake.py --mode SHAPE_KEYS --frames 200 --fine 100000
+    .venv/bin/python bench/bake.py --profile 10     # where a frame's time goes (no bake)
 
 The coarse mesh is a grid sized so that ``levels`` CWF upsampling levels give about ``--fine``
 vertices; the guide frames are a turning plane wave (the bake does not depend on how they were
@@ -99,6 +100,46 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
+def profile(bake, src, levels: int, n: int) -> dict:
+    """Median seconds per frame of each stage of the PC2 bake loop, over ``n`` frames: the CWF
+    upsampling (``Upsampler.frame``), the float32 displacement, the writer's finite check and the
+    write itself (into a temporary file)."""
+    import statistics
+
+    import numpy as np
+
+    from solver.upsample import Upsampler
+
+    t0 = time.perf_counter()
+    up = Upsampler(src.V, src.F, levels)
+    setup = time.perf_counter() - t0
+    timeline = bake.Timeline(list(src.segments), src.segments[0].frame_a, src.segments[-1].frame_b)
+    displace = bake._Displacer(1.0)
+    stages: dict[str, list[float]] = {"upsample": [], "displace_float32": [], "finite_check": [], "write": []}
+    with tempfile.TemporaryFile() as fh:
+        for k, (omega, z) in enumerate(timeline):
+            if k == n:
+                break
+            t = [time.perf_counter()]
+            fr = up.frame(omega, z)
+            t.append(time.perf_counter())
+            P = displace(fr)
+            t.append(time.perf_counter())
+            np.isfinite(P).all()
+            t.append(time.perf_counter())
+            fh.write(memoryview(P).cast("B"))
+            t.append(time.perf_counter())
+            for i, name in enumerate(stages):
+                stages[name].append(t[i + 1] - t[i])
+    return {
+        "profile_frames": len(stages["upsample"]),
+        "fine_vertices": up.n_vertices,
+        "upsampler_setup_s": round(setup, 3),
+        **{f"{name}_s": round(statistics.median(v), 4) for name, v in stages.items()},
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mode", choices=("PC2", "SHAPE_KEYS"), default="PC2")
@@ -107,6 +148,8 @@ def main() -> int:
     ap.add_argument("--levels", type=int, default=3)
     ap.add_argument("--workers", type=int, default=1, help="upsampling processes")
     ap.add_argument("--out", type=Path, help="cache folder (default: a temporary one, deleted)")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="instead of baking, time N frames of the bake loop stage by stage (one process)")
     args = ap.parse_args()
     load_before = os.getloadavg()  # other jobs on the machine (the bench's own load comes later)
 
@@ -130,6 +173,9 @@ def main() -> int:
     obj = bpy.data.objects.new("Bench", me)
     bpy.context.scene.collection.objects.link(obj)
     src = bake.SolvedSource(V, F, [bake.Segment(a, b, bake.guide_frames(z, om)) for a, b, z, om in segs])
+    if args.profile > 0:
+        print(json.dumps(profile(bake, src, args.levels, args.profile)))
+        return 0
     with tempfile.TemporaryDirectory(prefix="cwf_bench_") as tmp:
         out = args.out or Path(tmp)
         sampler = MemorySampler()
