@@ -187,7 +187,22 @@ def ensure_preview_object(context_scene: bpy.types.Scene, obj: bpy.types.Object)
     return prev
 
 
-def update_preview(obj: bpy.types.Object, scene: bpy.types.Scene, *, mode: str | None = None, edit=None) -> dict:
+def _evaluated_positions(obj: bpy.types.Object, depsgraph, n_vertices: int) -> np.ndarray | None:
+    """``(nV, 3)`` positions of ``obj`` as evaluated at the current frame (deforming base), or
+    None when the evaluated mesh does not keep the coarse topology."""
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    me = obj.evaluated_get(depsgraph).data
+    if len(me.vertices) != n_vertices:
+        return None
+    co = np.empty(3 * n_vertices, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
+def update_preview(
+    obj: bpy.types.Object, scene: bpy.types.Scene, *, mode: str | None = None, edit=None, depsgraph=None
+) -> dict:
     """Show ``obj``'s wrinkles for ``scene.frame_current`` (or an edit) on its preview object.
 
     ``edit``: an ``EditResult`` to show instead (live edit preview).  Returns a small report
@@ -207,7 +222,9 @@ def update_preview(obj: bpy.types.Object, scene: bpy.types.Scene, *, mode: str |
     else:
         omega, z, label = state_at_frame(obj, snap, scene.frame_current)
     up = upsampler(snap, preview_levels())
-    fr = up.frame(omega, z)
+    # a deforming base: the wrinkles ride on this frame's evaluated surface, as in the bake
+    V_t = _evaluated_positions(obj, depsgraph, snap.mesh.nV) if getattr(obj.cwf, "deforming", False) else None
+    fr = up.frame(omega, z, V=V_t)
     pos = fr.displaced(obj.cwf.preview_scale)
     prev = ensure_preview_object(scene, obj)
     me = prev.data
@@ -229,12 +246,12 @@ def update_preview(obj: bpy.types.Object, scene: bpy.types.Scene, *, mode: str |
     return {"label": label, "n_vertices": int(pos.shape[0]), "n_singular": int(cols["_n_singular"][0])}
 
 
-def refresh_safely(obj: bpy.types.Object, scene: bpy.types.Scene) -> None:
+def refresh_safely(obj: bpy.types.Object, scene: bpy.types.Scene, depsgraph=None) -> None:
     """Update the preview if the object has one; swallow errors (called from UI callbacks)."""
     if obj.cwf.preview_object is None or not len(obj.cwf.keyframes):
         return
     try:
-        update_preview(obj, scene)
+        update_preview(obj, scene, depsgraph=depsgraph)
     except Exception as exc:  # a half-edited setting must not break the UI; the panel shows state
         print(f"CWF preview: {exc}")
 
@@ -247,7 +264,7 @@ def _on_frame_change(scene: bpy.types.Scene, depsgraph=None) -> None:
         cwf = obj.cwf
         if cwf.preview_object is None or cwf.preview_mode != "TIMELINE" or not len(cwf.keyframes):
             continue
-        refresh_safely(obj, scene)
+        refresh_safely(obj, scene, depsgraph)
 
 
 def register() -> None:

@@ -262,3 +262,24 @@ def test_bake_refuses_a_toggled_deforming_setting(env, tmp_path):
     with pytest.raises(bake.BakeError, match="solved without a deforming base"):
         bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "c"))
     assert len(bpy.data.objects) == n_obj and not (tmp_path / "c").exists()
+
+
+def test_preview_rides_on_the_moving_surface(env):
+    """Scrubbing the timeline shows each frame's wrinkles on that frame's evaluated base."""
+    bpy, bake, deform, pc2, state = env
+    obj = _cloth(bpy)
+    _keyframes(bpy, obj)
+    _bend(obj)
+    obj.cwf.deforming = True
+    _solve(bpy, obj)
+    bpy.context.view_layer.objects.active = obj
+    extents = {}
+    for f in ANIM:
+        bpy.context.scene.frame_set(f)
+        assert bpy.ops.cwf.preview_update() == {"FINISHED"}
+        prev = obj.cwf.preview_object
+        co = np.empty(3 * len(prev.data.vertices), dtype=np.float32)
+        prev.data.vertices.foreach_get("co", co)
+        extents[f] = float(np.ptp(co.reshape(-1, 3)[:, 2]))
+    # flat plane with 0.03 wrinkles at the start, twisted by 120 degrees at the end
+    assert extents[ANIM[0]] < 0.1 and extents[ANIM[1]] > 0.3, extents

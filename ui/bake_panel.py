@@ -40,6 +40,9 @@ class CWF_PT_bake(bpy.types.Panel):
         sub.prop(rec, "frame_end")
         if rec.mode == "PC2":
             col.prop(rec, "output_dir")
+            if getattr(obj.cwf, "deforming", False):
+                # only meaningful when the base moves: stack the wrinkles on its deformation
+                col.prop(rec, "offset_only")
         col.prop(rec, "hide_source")
         row = layout.row()
         row.scale_y = 1.3
