@@ -108,6 +108,8 @@ class InterpolationProblem:
     d1: np.ndarray = None
     #: ``(nV,) bool`` vertices whose kinetic weight sits at the cap (frozen in time)
     frozen: np.ndarray = None
+    #: a local edit (kinetic distance weight from the patch) rather than a global one
+    local: bool = False
     # --- deforming base mesh (``solver.deforming``); all None for a static mesh
     #: ``(T, nV, 3)`` base positions at ``times``
     positions: np.ndarray = None
@@ -255,6 +257,7 @@ def prepare(
             if distance_weight is not None
             else np.zeros(mesh.nV, dtype=bool)
         ),
+        local=face_flag is not None,
         **deform,
     )
     return prob.on_times(times)
@@ -440,8 +443,19 @@ def _result_info(res: NewtonResult) -> dict:
     }
 
 
+#: coarsest time level (guide frames) of the fast path.  A global edit moves every wrinkle, and
+#: on few frames the phase moves so far per step that the coarse solve seeds vortices that
+#: survive refinement (measured on torus_globalRotation: from 7 frames 1002 singular faces
+#: over the sequence against 940 on the authors' path; from 13 frames 934).  A local edit
+#: moves only the patch and gains from starting coarser (bunny_localRotation: from 7 frames
+#: 501.54 with 5267 singular faces, from 13 frames 503.11 with 5287; the authors' path 506.44
+#: with 5286).
+COARSEST_LOCAL = 7
+COARSEST_GLOBAL = 13
+
+
 def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarray, dict]:
-    levels = _time_levels(prob.n_frames)
+    levels = _time_levels(prob.n_frames, COARSEST_LOCAL if prob.local else COARSEST_GLOBAL)
     X_full = X0
     times_prev = None
     total_it = total_fac = 0

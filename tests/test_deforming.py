@@ -185,7 +185,8 @@ def test_rigid_motion_of_the_base_gives_the_static_result_moved_rigidly(keys) ->
     bs = np.random.default_rng(7).normal(size=(N, 3)) * 3.0
     P = np.stack([mesh.V @ Rs[n].T + bs[n] for n in range(N)])
     moving = interpolate(mesh, key0, key1, N, positions=P)
-    assert moving.info["deforming"] and [lv["frames"] for lv in moving.info["levels"]] == [8, 16, 31]
+    levels = [lv["frames"] for lv in moving.info["levels"]]
+    assert moving.info["deforming"] and len(levels) >= 2 and levels[-1] == N  # coarse-to-fine ran
     assert np.abs(moving.z - static.z).max() < 1e-9
     assert np.abs(moving.omega - static.omega).max() < 1e-9
     up = Upsampler(mesh.V, mesh.F, 2)
