@@ -125,3 +125,22 @@ def test_iteration_limit_is_reported(rotated_plane_wave) -> None:
         assert out.info["stop_reason"] == "max_iter" and not out.info["converged"]
         assert out.info["iterations"] <= 3 + 5  # + the frozen-vertex polish (none here)
         assert out.z.shape == (9, mesh.nV) and np.isfinite(out.z).all()
+
+
+def test_knoppel_baseline_runs_through_the_same_api(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    out = interpolate(mesh, key0, key1, 5, method="knoppel")
+    assert out.z.shape == (5, mesh.nV) and np.isfinite(out.z).all()
+    assert np.allclose(np.abs(out.z), out.amp)  # per-frame phases, interpolated amplitude
+    assert np.allclose(out.z[0], key0.z) and np.allclose(out.z[-1], key1.z)
+    d = out.info["diagnostics"]
+    assert d["unit"].shape == (3,) and d["singularities"].shape == (5,)
+
+
+def test_mismatched_keyframes_are_refused(rotated_plane_wave) -> None:
+    from solver.keyframe import Keyframe
+
+    mesh, key0, key1 = rotated_plane_wave
+    short = Keyframe(omega=key1.omega[:-1], amp=key1.amp, z=key1.z)
+    with pytest.raises(ValueError, match="omega|edges|nE"):
+        interpolate(mesh, key0, short, 5)
