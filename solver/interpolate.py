@@ -481,6 +481,12 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
             exact_try_unshifted=False,
             shift_policy="sticky",
             escape_saddles=3 if last else 0,
+            # Local edits' last level: fall back from an indefinite exact Hessian to a blend with
+            # the projected one (at most 4 factorisations an iteration) instead of doubling a
+            # shift.  Measured on bunny_localRotation: 18 factorisations instead of 44 on the
+            # last level, same minimum; on the global examples the blended steps need 2-3x more
+            # iterations, so they keep the shift.
+            exact_fallback="blend" if last and prob.local else "shift",
         )
         Xi = Xi[1:-1].copy()
         # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
