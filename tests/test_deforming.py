@@ -15,10 +15,11 @@ from solver.deforming import (
 )
 from solver.design import plane_wave_keyframe
 from solver.editing import Region, edit_keyframe
-from solver.energy import CWFEnergy, full_from_lower, to_complex
+from solver.energy import CWFEnergy, to_complex
 from solver.geodesic_path import interpolate_omega
 from solver.interpolate import interpolate, prepare
 from solver.upsample import Upsampler
+from tests._fd import assert_gradient_and_hessian
 from tests._procedural import grid
 
 
@@ -69,22 +70,7 @@ def _per_frame_energy(seed: int = 1) -> CWFEnergy:
 
 
 def test_per_frame_energy_gradient_and_hessian_match_finite_differences() -> None:
-    en = _per_frame_energy()
-    rng = np.random.default_rng(2)
-    for _ in range(3):
-        x = rng.normal(size=en.n_unknowns)
-        d = rng.normal(size=x.size)
-        f, g = en.value_and_gradient(x)
-        H = full_from_lower(en.hessian(to_complex(x, en.nV)))
-        eg, eh = [], []
-        for h in (1e-3, 1e-4, 1e-5):
-            fp, gp = en.value_and_gradient(x + h * d)
-            fm, gm = en.value_and_gradient(x - h * d)
-            eg.append(abs((fp - fm) / (2 * h) - g @ d) / max(1.0, abs(g @ d)))
-            eh.append(np.abs((gp - gm) / (2 * h) - H @ d).max() / max(1.0, np.abs(H @ d).max()))
-        assert min(eg) < 1e-7, eg
-        assert min(eh) < 1e-7, eh
-        assert np.isfinite(f)
+    assert_gradient_and_hessian(_per_frame_energy())
 
 
 def test_per_frame_energy_terms_use_each_frames_weights() -> None:

@@ -7,6 +7,7 @@ import pytest
 
 from solver.energy import CWFEnergy, full_from_lower, to_complex, to_real
 from solver.mesh import TriMesh
+from tests._fd import assert_gradient_and_hessian
 
 
 def _grid(n: int = 6, jitter: float = 0.15, seed: int = 0) -> TriMesh:
@@ -42,23 +43,7 @@ def _energy(which: str, seed: int = 1) -> CWFEnergy:
 
 @pytest.mark.parametrize("which", ["kinetic", "unit", "compat", "all"])
 def test_gradient_and_hessian_match_finite_differences(which: str) -> None:
-    en = _energy(which)
-    rng = np.random.default_rng(2)
-    for _ in range(3):
-        x = rng.normal(size=en.n_unknowns)
-        d = rng.normal(size=x.size)
-        f, g = en.value_and_gradient(x)
-        H = full_from_lower(en.hessian(to_complex(x, en.nV)))
-        errs_g, errs_h = [], []
-        for h in (1e-3, 1e-4, 1e-5):
-            fp, gp = en.value_and_gradient(x + h * d)
-            fm, gm = en.value_and_gradient(x - h * d)
-            errs_g.append(abs((fp - fm) / (2 * h) - g @ d) / max(1.0, abs(g @ d)))
-            errs_h.append(np.abs((gp - gm) / (2 * h) - H @ d).max() / max(1.0, np.abs(H @ d).max()))
-        # central differences: O(h^2) error, so the best step is far below 1e-6
-        assert min(errs_g) < 1e-7, errs_g
-        assert min(errs_h) < 1e-7, errs_h
-        assert np.isfinite(f)
+    assert_gradient_and_hessian(_energy(which))
 
 
 def test_kinetic_and_compat_hessians_are_constant_and_psd() -> None:
