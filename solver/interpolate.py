@@ -106,7 +106,7 @@ class InterpolationProblem:
     a1: np.ndarray = None
     d0: np.ndarray = None
     d1: np.ndarray = None
-    #: ``(nV,) bool`` vertices whose kinetic weight sits at the cap (frozen in time)
+    #: ``(nV,) bool`` vertices whose distance weight is at least FREEZE_WEIGHT (frozen in time)
     frozen: np.ndarray = None
     #: a local edit (kinetic distance weight from the patch) rather than a global one
     local: bool = False
