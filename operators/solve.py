@@ -21,7 +21,9 @@ from ..cwf_addon.jobs import RUNNER, Job, JobBusyError, Progress
 from ..cwf_addon.preferences import get_preferences
 from ._common import USER_ERRORS, fail, poll_mesh
 
-EXPECTED_ITERS = 60  # progress-bar scale for one pair; the bar never passes 99% before the end
+# progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
+# the bunny local edit, 146-256 on the global examples); the bar never passes 99% before the end
+EXPECTED_ITERS = 150
 
 
 class SolveSession:

@@ -491,7 +491,9 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         Xi = Xi[1:-1].copy()
         # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
         Xi[:, prob.frozen] = prob.x0[prob.frozen][None]
-        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, progress if last else None, cancel)
+        # iterations count on across levels, so a progress bar moves from the first one on
+        prog = None if progress is None else (lambda it, f, g, off=total_it: progress(off + it, f, g))
+        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
         times_prev = lp.times
         total_it += res.iterations

@@ -279,7 +279,8 @@ def newton(
             break
         escapes += 1
         rest = replace(opts, max_iter=max(opts.max_iter - its, 1), start_exact=True)
-        res = _newton_run(fun, hess_data, solver, x_esc, rest, progress, cancel, value)
+        prog = None if progress is None else (lambda i, f, g, off=its: progress(off + i, f, g))
+        res = _newton_run(fun, hess_data, solver, x_esc, rest, prog, cancel, value)
         its += res.iterations
         history += res.history
         cg += res.cg_iterations

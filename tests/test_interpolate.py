@@ -144,3 +144,17 @@ def test_mismatched_keyframes_are_refused(rotated_plane_wave) -> None:
     short = Keyframe(omega=key1.omega[:-1], amp=key1.amp, z=key1.z)
     with pytest.raises(ValueError, match="omega|edges|nE"):
         interpolate(mesh, key0, short, 5)
+
+
+@pytest.mark.parametrize("n_frames", [25, 5])
+def test_fast_path_reports_progress_from_its_first_time_level(rotated_plane_wave, n_frames: int) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    seen = []
+    out = interpolate(mesh, key0, key1, n_frames, progress=lambda it, f, g: seen.append(it))
+    levels = out.info["levels"]
+    if n_frames == 25:
+        assert len(levels) >= 2  # coarse-to-fine ran
+    else:
+        assert out.info["saddle_escapes"] >= 1  # this one passes a saddle point on the way
+    assert seen[0] == 1 and all(b == a + 1 for a, b in zip(seen, seen[1:], strict=False))
+    assert len(seen) == sum(lv["iterations"] for lv in levels if not lv.get("polish_frozen"))
