@@ -11,8 +11,9 @@ Methods:
   regression against their numbers.
 - ``"fast"`` (default): the same energy, solved coarse-to-fine in time (each level warm-starts
   the next by linear interpolation in time), vertices frozen by the local-edit kinetic weight
-  removed from the system, a nested-dissection ordering, and an early switch to the exact
-  Hessian.  It reaches the same or a lower energy (the objective is non-convex, §0b C4).
+  held out of the Newton systems (then polished alone), a nested-dissection ordering, an early
+  switch to the exact Hessian and an escape from saddle points.  On the authors' examples it
+  reaches a lower energy than their schedule (the objective is non-convex, §0b C4).
 """
 
 from __future__ import annotations
@@ -265,10 +266,11 @@ def prepare(
 
 # ----------------------------------------------------------------------------- solving
 class _Reduced:
-    """The energy restricted to the non-frozen vertices (frozen ones keep x0 = x1).
+    """The energy restricted to the vertices not in ``frozen``; those keep their values in
+    ``x_base``.
 
-    Frozen vertices (kinetic weight at the 1e10 cap) move by O(1/kappa) in the full problem;
-    fixing them removes a quarter or more of the unknowns on local edits.
+    Vertices with a large local-edit distance weight move by O(1/kappa) in the full problem;
+    holding them fixed removes over half of the bunny's unknowns (290 of 502 vertices).
     """
 
     def __init__(self, prob: InterpolationProblem, frozen: np.ndarray) -> None:
