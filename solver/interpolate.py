@@ -489,6 +489,9 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
             # last level, same minimum; on the global examples the blended steps need 2-3x more
             # iterations, so they keep the shift.
             exact_fallback="blend" if last and prob.local else "shift",
+            # Global edits' last level: one factorisation preconditions CG for up to 5 Newton
+            # steps (same minima; measured: torus 41 s instead of ~52 s on that level).
+            krylov_reuse=5 if last and not prob.local else 0,
         )
         Xi = Xi[1:-1].copy()
         # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
