@@ -171,24 +171,23 @@ def vertex_group_weights(obj: bpy.types.Object, name: str) -> np.ndarray:
     return w
 
 
-def selected_faces(obj: bpy.types.Object) -> np.ndarray:
-    """``(nF,) bool`` face selection (Edit Mode selection is flushed first)."""
-    if obj.mode == "EDIT":
+def _selection(obj: bpy.types.Object, items: str) -> np.ndarray:
+    if obj.mode == "EDIT":  # flush the Edit Mode selection first
         obj.update_from_editmode()
-    me = obj.data
-    sel = np.zeros(len(me.polygons), dtype=bool)
-    me.polygons.foreach_get("select", sel)
+    coll = getattr(obj.data, items)
+    sel = np.zeros(len(coll), dtype=bool)
+    coll.foreach_get("select", sel)
     return sel
+
+
+def selected_faces(obj: bpy.types.Object) -> np.ndarray:
+    """``(nF,) bool`` face selection."""
+    return _selection(obj, "polygons")
 
 
 def selected_vertices(obj: bpy.types.Object) -> np.ndarray:
     """``(nV,) bool`` vertex selection."""
-    if obj.mode == "EDIT":
-        obj.update_from_editmode()
-    me = obj.data
-    sel = np.zeros(len(me.vertices), dtype=bool)
-    me.vertices.foreach_get("select", sel)
-    return sel
+    return _selection(obj, "vertices")
 
 
 def make_triangulated_copy(context: bpy.types.Context, obj: bpy.types.Object) -> bpy.types.Object:

@@ -93,18 +93,21 @@ def check_positions(mesh: TriMesh, positions: np.ndarray, n_frames: int | None =
 
 
 def lerp_positions(times_src: np.ndarray, P: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Linear interpolation in time of ``P (Ts, nV, 3)`` given at ``times_src`` onto ``times``.
+    """Linear interpolation in time of frames ``P (Ts, ...)`` given at ``times_src`` onto
+    ``times (T,)``; returns ``(T, ...)`` (positions, complex phases, 1-forms alike).
 
-    Exact (bit for bit) at the source times.  Used for the coarse time levels of the solver.
+    Exact (bit for bit) at the source times.  Used for the coarse time levels of the solver,
+    their prolongation, and resampling guide frames to output frames.
     """
     ts = np.asarray(times_src, dtype=np.float64)
     t = np.asarray(times, dtype=np.float64)
     k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
-    s = (t - ts[k]) / (ts[k + 1] - ts[k])
-    out = (1.0 - s)[:, None, None] * P[k] + s[:, None, None] * P[k + 1]
-    exact = np.isclose(s, 0.0, rtol=0, atol=0)
+    s = ((t - ts[k]) / (ts[k + 1] - ts[k])).reshape((-1,) + (1,) * (P.ndim - 1))
+    out = (1.0 - s) * P[k] + s * P[k + 1]
+    flat = s.reshape(-1)
+    exact = flat == 0.0
     out[exact] = P[k[exact]]
-    one = s == 1.0
+    one = flat == 1.0
     out[one] = P[k[one] + 1]
     return out
 

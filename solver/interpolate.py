@@ -344,13 +344,6 @@ def _time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
     return levels[::-1]
 
 
-def _prolong(times_c: np.ndarray, Xc_full: np.ndarray, times_f: np.ndarray) -> np.ndarray:
-    """Linear interpolation in time of ``(Tc, nV)`` complex frames onto ``times_f``."""
-    k = np.clip(np.searchsorted(times_c, times_f, side="right") - 1, 0, times_c.size - 2)
-    s = ((times_f - times_c[k]) / (times_c[k + 1] - times_c[k]))[:, None]
-    return (1 - s) * Xc_full[k] + s * Xc_full[k + 1]
-
-
 def interpolate(
     mesh: TriMesh,
     key0: Keyframe,
@@ -469,7 +462,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         if times_prev is None:
             Xi = initial_guess(prob.x0, prob.x1, lp.times)
         else:
-            Xi = _prolong(times_prev, X_full, lp.times)
+            Xi = lerp_positions(times_prev, X_full, lp.times)
         last = li == len(levels) - 1
         budget = max_iter - total_it
         if budget <= 0:
@@ -508,7 +501,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         if res.stop_reason == "max_iter":
             break
     if lp is not prob:  # the budget ran out on a coarse level: bring it to the full grid
-        X_full = _prolong(lp.times, X_full, prob.times)
+        X_full = lerp_positions(lp.times, X_full, prob.times)
     if prob.frozen.any() and (~prob.frozen).any():
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
         # quadratic: a couple of Newton steps on a small system)
@@ -606,8 +599,11 @@ def resample(frames: GuideFrames, n_out: int) -> GuideFrames:
         raise ValueError(f"need at least 2 output frames, got {n_out}")
     tau = np.linspace(0.0, 1.0, n_out)
     tg = frames.times
-    k = np.clip(np.searchsorted(tg, tau, side="right") - 1, 0, tg.size - 2)
-    s = ((tau - tg[k]) / (tg[k + 1] - tg[k]))[:, None]
-    blend = lambda A: (1 - s) * A[k] + s * A[k + 1]  # noqa: E731
-    return GuideFrames(tau, blend(frames.z), blend(frames.omega), blend(frames.amp), dict(frames.info, resampled_from=tg.size))
+    return GuideFrames(
+        tau,
+        lerp_positions(tg, frames.z, tau),
+        lerp_positions(tg, frames.omega, tau),
+        lerp_positions(tg, frames.amp, tau),
+        dict(frames.info, resampled_from=tg.size),
+    )
 
