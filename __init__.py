@@ -1,7 +1,12 @@
 """Complex Wrinkle Fields for Blender: register/unregister only.
 
-The extension's code lives in ``cwf_addon`` (bpy model, bridge, bakes, jobs), ``operators``
-(thin operators), ``ui`` (panels, lists) and ``solver`` (pure numpy/scipy/libigl core).
+Layers, each importing only the ones before it:
+
+- ``solver``: the method, pure numpy/scipy/libigl (never bpy);
+- ``pipeline``: bpy-free formats, bake core and workers (may import ``solver``; never bpy);
+- ``cwf_addon``: the Blender data layer (properties, bridge, state, preview, bake writers) and
+  ``cwf_addon.api``, the scripting API;
+- ``operators`` (thin ``cwf.*`` operators over the API) and ``ui`` (panels, lists).
 """
 
 from . import cwf_addon, operators, ui

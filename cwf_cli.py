@@ -13,8 +13,9 @@ By default the keyframes and the solve stored in the .blend are used.  ``--gener
 first keyframe, ``--edit-rotate`` adds an edited keyframe (in a patch around ``--patch-center``
 or globally), and ``--solve`` (implied by either) solves before baking.
 
-Exit code 0 on success; 1 with a one-line ``cwf: error: ...`` message on stderr on any error
-(2 for bad arguments, as argparse does).  Uses the installed extension when it is enabled, else
+Exit code 0 on success; 1 with a one-line ``cwf: error: ...`` message on stderr on a user
+error (the extension's ``CWFError``: bad input, nothing changed); 2 for bad arguments, as argparse
+does.  Anything else is a bug and ends with its traceback (exit code 1 too).  Uses the installed extension when it is enabled, else
 the source tree this file sits in.
 """
 
@@ -23,11 +24,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import os
 import re
 import sys
 import time
-import traceback
 import types
 from pathlib import Path
 
@@ -169,8 +168,7 @@ def _op(fn, **kw) -> None:
     try:
         res = fn(**kw)
     except RuntimeError as exc:
-        msg = str(exc).strip()
-        raise CLIError(msg.removeprefix("Error: ").strip()) from None
+        raise CLIError(_one_line(exc)) from None
     if "FINISHED" not in res:
         raise CLIError(f"{fn.idname_py()} did not finish ({', '.join(res)})")
 
@@ -196,7 +194,10 @@ def run(args: argparse.Namespace, log=print) -> dict:
         path = Path(args.blend)
         if not path.is_file():
             raise CLIError(f"no such .blend: {path}")
-        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+        except RuntimeError as exc:
+            raise CLIError(f"cannot open {path}: {_one_line(exc)}") from None
     ext = load_extension()
     api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
     scene = bpy.context.scene
@@ -269,7 +270,10 @@ def run(args: argparse.Namespace, log=print) -> dict:
         target = args.save or bpy.data.filepath
         if not target:
             raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
-        bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
+        except RuntimeError as exc:
+            raise CLIError(f"cannot save {target}: {_one_line(exc)}") from None
         summary["saved"] = bpy.data.filepath
         log(f"cwf: saved {bpy.data.filepath}")
     return summary
@@ -280,15 +284,27 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(_argv(argv))
     try:
         run(args, log=(lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True)))
-    except (CLIError, ValueError, OSError, RuntimeError, KeyError) as exc:
-        print(f"cwf: error: {exc}", file=sys.stderr, flush=True)
-        return 1
-    except Exception as exc:  # noqa: BLE001 - a CLI reports everything, with its type
-        if os.environ.get("CWF_DEBUG"):
-            traceback.print_exc()
-        print(f"cwf: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    except Exception as exc:
+        if not is_user_error(exc):
+            raise  # a bug: keep its traceback (the exit code is still 1)
+        print(f"cwf: error: {_one_line(exc)}", file=sys.stderr, flush=True)
         return 1
     return 0
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """A :class:`CLIError` or the extension's ``CWFError`` (whichever copy of the package raised it:
+    the installed extension's or this source tree's)."""
+    return isinstance(exc, CLIError) or any(
+        c.__name__ == "CWFError" and c.__module__.endswith("pipeline.errors") for c in type(exc).__mro__
+    )
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    while text.startswith("Error: "):  # Blender's operator reports start with it
+        text = text[len("Error: "):]
+    return text
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ process (a worker, or a helper process the extension started).
 
 The coarse mesh is a grid sized so that ``levels`` CWF upsampling levels give about ``--fine``
 vertices; the guide frames are a turning plane wave (the bake does not depend on how they were
-solved).  The bake goes through ``cwf_addon.bake.bake`` on a real object, as the operators do.
+solved).  The bake goes through ``cwf_addon.bake_scene.bake`` on a real object, as the operators do.
 """
 
 from __future__ import annotations
@@ -100,24 +100,25 @@ class MemorySampler(threading.Thread):
         self.join()
 
 
-def profile(bake, src, levels: int, n: int) -> dict:
+def profile(src, levels: int, n: int) -> dict:
     """Median seconds per frame of each stage of the PC2 bake loop, over ``n`` frames: the CWF
     upsampling (``Upsampler.frame``), the float32 displacement, the writer's finite check and the
     write itself (into a temporary file)."""
     import statistics
 
     import numpy as np
+    from complex_wrinkle_fields.pipeline import fine_positions, timeline
 
     from solver.upsample import Upsampler
 
     t0 = time.perf_counter()
     up = Upsampler(src.V, src.F, levels)
     setup = time.perf_counter() - t0
-    timeline = bake.Timeline(list(src.segments), src.segments[0].frame_a, src.segments[-1].frame_b)
-    displace = bake._Displacer(1.0)
+    frames = timeline.Timeline(list(src.segments), src.segments[0].frame_a, src.segments[-1].frame_b)
+    displace = fine_positions._Displacer(1.0)
     stages: dict[str, list[float]] = {"upsample": [], "displace_float32": [], "finite_check": [], "write": []}
     with tempfile.TemporaryFile() as fh:
-        for k, (omega, z) in enumerate(timeline):
+        for k, (omega, z) in enumerate(frames):
             if k == n:
                 break
             t = [time.perf_counter()]
@@ -163,18 +164,19 @@ def main() -> int:
     link = Path(tempfile.mkdtemp(prefix="cwf_bench_link_"))
     ext = load_extension(link)
     ext.register()
-    from complex_wrinkle_fields.cwf_addon import bake
+    from complex_wrinkle_fields.cwf_addon import bake_scene, bake_writers
+    from complex_wrinkle_fields.pipeline import timeline
 
     # n x n grid -> (2^L (n-1) + 1)^2 fine vertices
     side = int(round((np.sqrt(args.fine) - 1) / 2 ** args.levels)) + 1
     V, F = grid(side)
     segs = plane_wave_segments(V, F, [1, args.frames], amp=0.01, wavelength=0.2, n_per_segment=9)
-    me = bake.new_mesh("Bench", V, F)
+    me = bake_writers.new_mesh("Bench", V, F)
     obj = bpy.data.objects.new("Bench", me)
     bpy.context.scene.collection.objects.link(obj)
-    src = bake.SolvedSource(V, F, [bake.Segment(a, b, bake.guide_frames(z, om)) for a, b, z, om in segs])
+    src = timeline.SolvedSource(V, F, [timeline.Segment(a, b, timeline.guide_frames(z, om)) for a, b, z, om in segs])
     if args.profile > 0:
-        print(json.dumps(profile(bake, src, args.levels, args.profile)))
+        print(json.dumps(profile(src, args.levels, args.profile)))
         return 0
     with tempfile.TemporaryDirectory(prefix="cwf_bench_") as tmp:
         out = args.out or Path(tmp)
@@ -183,7 +185,7 @@ def main() -> int:
             sampler.start()
         cpu0 = _cpu_seconds()
         t0 = time.perf_counter()
-        res = bake.bake(obj, mode=args.mode, levels=args.levels, out=str(out), source=src, workers=args.workers)
+        res = bake_scene.bake(obj, mode=args.mode, levels=args.levels, out=str(out), source=src, workers=args.workers)
         seconds = time.perf_counter() - t0
         cpu = _cpu_seconds() - cpu0
         if sampler.available:

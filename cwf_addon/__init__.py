@@ -1,20 +1,23 @@
-"""The bpy side of CWF: properties, mesh <-> array bridge, stored state, bakes, jobs."""
+"""The Blender data layer of CWF: properties, mesh bridge, stored state, preview, bake writers.
 
-from . import bake, preferences, preview, properties
+Everything here reads or writes bpy data on the main thread; the numerics are ``solver``'s and
+the bpy-free pipeline (formats, bake core, workers) is ``pipeline``'s.  ``api`` is the scripting
+API over the whole workflow, which the operators and ``cwf_cli.py`` call.
+"""
+
+from . import preferences, preview, properties
 from .registry import register_classes, unregister_classes
 
-CLASSES = (*preferences.CLASSES, *properties.CLASSES, *bake.CLASSES)
+CLASSES = (*preferences.CLASSES, *properties.CLASSES)
 
 
 def register() -> None:
     register_classes(CLASSES)
-    bake.register()
     properties.register()
     preview.register()
 
 
 def unregister() -> None:
-    bake.unregister()
     preview.unregister()
     properties.unregister()
     unregister_classes(CLASSES)

@@ -20,8 +20,9 @@ from pathlib import Path
 
 import bpy
 
-from . import bake as _bake
-from .bake import BakeCancelled, BakeError, BakeResult
+from ..pipeline.errors import BakeCancelled, BakeError, CWFError, RenderError
+from . import bake_scene
+from .bake_scene import BakeResult
 
 __all__ = [
     "bake",
@@ -29,7 +30,9 @@ __all__ = [
     "render",
     "egl_available",
     "pick_engine",
+    "CWFError",
     "BakeError",
+    "RenderError",
     "BakeCancelled",
     "BakeResult",
 ]
@@ -62,13 +65,13 @@ def bake(
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> BakeResult:
-    """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake.bake`).
+    """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
 
     ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
     ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` scene frames (default
     the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend.
     """
-    return _bake.bake(
+    return bake_scene.bake(
         _object(obj), mode=mode, levels=levels, frames=frames, out=out, scale=scale,
         hide_source=hide_source, workers=workers, progress=progress, cancel=cancel,
     )
@@ -76,7 +79,7 @@ def bake(
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:
     """Delete ``obj``'s bake (object, mesh, modifier, action, files); returns deleted files."""
-    return _bake.remove_bake(_object(obj))
+    return bake_scene.remove_bake(_object(obj))
 
 
 # --- rendering --------------------------------------------------------------------------------
@@ -136,15 +139,15 @@ def pick_engine(engine: str = "AUTO") -> str:
     """Blender engine id for ``engine`` in AUTO/CYCLES/WORKBENCH/EEVEE.
 
     AUTO is Workbench when EGL works here, else Cycles (CPU).  Asking for Workbench or EEVEE
-    without EGL raises :class:`BakeError` instead of letting Blender abort.
+    without EGL raises :class:`RenderError` instead of letting Blender abort.
     """
     engine = engine.upper()
     if engine == "AUTO":
         return ENGINES["WORKBENCH"] if egl_available() else ENGINES["CYCLES"]
     if engine not in ENGINES:
-        raise BakeError(f"Unknown render engine '{engine}': use AUTO, CYCLES, WORKBENCH or EEVEE")
+        raise RenderError(f"Unknown render engine '{engine}': use AUTO, CYCLES, WORKBENCH or EEVEE")
     if engine in ("WORKBENCH", "EEVEE") and not egl_available():
-        raise BakeError(
+        raise RenderError(
             f"{engine.title()} needs an OpenGL/EGL context, which this machine does not provide "
             "(headless without Mesa EGL): use --engine CYCLES (or AUTO)"
         )
@@ -164,16 +167,17 @@ def render(
     """Render ``frames`` (default: the scene range) to ``out/<prefix>NNNN.png``; return the files.
 
     Cycles renders on the CPU with ``samples`` samples and the denoiser off (it may be missing in
-    minimal builds).  Raises :class:`BakeError` on a missing camera, bad folder or engine.
+    minimal builds).  Raises :class:`RenderError` on a missing camera or engine, :class:`BakeError`
+    on a bad folder.
     """
     scene = scene or bpy.context.scene
     if scene.camera is None:
-        raise BakeError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
-    folder, _ = _bake.resolve_output_dir(out)
-    _bake._ensure_folder(folder)
+        raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
+    folder, _ = bake_scene.resolve_output_dir(out)
+    bake_scene.ensure_folder(folder)
     frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
     if not frames:
-        raise BakeError("No frames to render")
+        raise RenderError("No frames to render")
     r = scene.render
     r.engine = pick_engine(engine)
     if r.engine == "CYCLES":
@@ -191,9 +195,12 @@ def render(
             scene.frame_set(int(f))
             path = folder / f"{prefix}{int(f):04d}.png"
             r.filepath = str(path)
-            bpy.ops.render.render(write_still=True, scene=scene.name)
+            try:
+                bpy.ops.render.render(write_still=True, scene=scene.name)
+            except RuntimeError as exc:  # Blender reports a failed render as an operator error
+                raise RenderError(f"Rendering frame {f} failed: {str(exc).removeprefix('Error: ').strip()}") from exc
             if not path.is_file():
-                raise BakeError(f"Rendering frame {f} wrote no image at {path}")
+                raise RenderError(f"Rendering frame {f} wrote no image at {path}")
             written.append(path)
     finally:
         r.filepath = old_path

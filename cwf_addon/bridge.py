@@ -17,11 +17,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..pipeline.errors import MeshError
 from ..solver.mesh import TriMesh
-
-
-class MeshError(ValueError):
-    """The mesh cannot be used by CWF; the message says why and what to do."""
 
 
 @dataclass(frozen=True)

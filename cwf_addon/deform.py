@@ -25,7 +25,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from .bridge import MeshError, read_faces
+from ..pipeline.errors import DeformError
+from .bridge import read_faces
 
 #: modifier types that only move vertices (anything else may change the topology)
 DEFORM_ONLY = frozenset({
@@ -33,10 +34,6 @@ DEFORM_ONLY = frozenset({
     "LAPLACIANDEFORM", "LAPLACIANSMOOTH", "LATTICE", "MESH_CACHE", "MESH_DEFORM", "SHRINKWRAP",
     "SIMPLE_DEFORM", "SMOOTH", "SOFT_BODY", "SURFACE_DEFORM", "WARP", "WAVE",
 })
-
-
-class DeformError(MeshError):
-    """The animated base mesh cannot be sampled; the message says what, where and what to do."""
 
 
 def is_cwf_bake_modifier(mod: bpy.types.Modifier) -> bool:
@@ -70,7 +67,7 @@ def _mdd_frames(path: Path) -> int:
 
 
 def _cache_frames(mod: bpy.types.Modifier) -> int:
-    from . import pc2
+    from ..pipeline import pc2
 
     path = Path(bpy.path.abspath(mod.filepath))
     if not path.is_file():

@@ -18,6 +18,7 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
+from ..pipeline.errors import KeyframeError
 from . import bridge, state
 
 PREVIEW_SUFFIX = "_CWF_Preview"
@@ -110,7 +111,7 @@ def state_at_frame(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: int)
         return oms[i], zs[i], f"solved frame {fc}"
     kfs = state.sorted_keyframes(obj)
     if not kfs:
-        raise ValueError("no keyframes")
+        raise KeyframeError("No keyframes: generate wrinkles first")
     before = [k for k in kfs if k.frame <= frame]
     kf = before[-1] if before else kfs[0]
     key = state.read_keyframe(obj, snap, kf.uid)

@@ -1,7 +1,8 @@
 """Property groups of the CWF workflow.
 
 ``Object.cwf`` (:class:`CWF_PG_object`) holds the keyframe list, each keyframe's patches and
-the generate/edit/solve settings.  The heavy arrays live as mesh attributes (see ``state``);
+the generate/edit/solve settings; ``Object.cwf_bake`` (:class:`CWF_PG_bake`) the bake settings
+and the record of a bake (on the source and on the result).  The heavy arrays live as mesh attributes (see ``state``);
 these groups only hold names, frames and settings, so everything is saved with the .blend and
 restored by undo.  ``WindowManager.cwf_job`` (:class:`CWF_PG_job`) is the progress of a
 running solve: window-manager data is never saved in the .blend.
@@ -196,17 +197,76 @@ class CWF_PG_generate(bpy.types.PropertyGroup):
     mask_group: StringProperty(name="Mask", description="Optional vertex group limiting the wrinkles")  # type: ignore[valid-type]
 
 
-CLASSES = (CWF_PG_patch, CWF_PG_keyframe, CWF_PG_object, CWF_PG_job, CWF_PG_generate)
+class CWF_PG_bake(bpy.types.PropertyGroup):
+    """Bake settings (on the coarse object) and the bake record (on both objects)."""
+
+    mode: EnumProperty(  # type: ignore[valid-type]
+        name="Bake To",
+        items=[
+            ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
+            ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
+        ],
+        default="PC2",
+    )
+    levels: IntProperty(  # type: ignore[valid-type]
+        name="Levels", description="CWF (Loop) upsampling levels of the baked mesh (x4 faces per level)",
+        default=2, min=0, max=6,
+    )
+    use_keyframe_range: BoolProperty(  # type: ignore[valid-type]
+        name="Keyframe Range", description="Bake from the first to the last CWF keyframe", default=True
+    )
+    frame_start: IntProperty(name="Start", description="First baked scene frame", default=1)  # type: ignore[valid-type]
+    frame_end: IntProperty(name="End", description="Last baked scene frame", default=100)  # type: ignore[valid-type]
+    output_dir: StringProperty(  # type: ignore[valid-type]
+        name="Cache Folder", description="Folder of the point cache ('//' = next to the .blend)",
+        default="//cwf_cache", subtype="DIR_PATH",
+    )
+    scale: FloatProperty(  # type: ignore[valid-type]
+        name="Wrinkle Scale", description="Multiplier of the wrinkle displacement", default=1.0, min=0.0, soft_max=5.0
+    )
+    hide_source: BoolProperty(  # type: ignore[valid-type]
+        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
+    )
+    offset_only: BoolProperty(  # type: ignore[valid-type]
+        name="Wrinkle Offset Only",
+        description=(
+            "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
+            "deformation modifier above it instead of the full moving surface"
+        ),
+        default=False,
+    )
+    # --- record
+    is_result: BoolProperty(name="Is Bake Result", default=False)  # type: ignore[valid-type]
+    result: PointerProperty(type=bpy.types.Object, name="Baked Object")  # type: ignore[valid-type]
+    source: PointerProperty(type=bpy.types.Object, name="Source Object")  # type: ignore[valid-type]
+    baked_mode: StringProperty(name="Baked Mode")  # type: ignore[valid-type]
+    baked_files: StringProperty(name="Baked Files", description="JSON list of files written ('//' relative)")  # type: ignore[valid-type]
+    baked_frame_start: IntProperty(name="Baked Start")  # type: ignore[valid-type]
+    baked_frame_end: IntProperty(name="Baked End")  # type: ignore[valid-type]
+    baked_levels: IntProperty(name="Baked Levels")  # type: ignore[valid-type]
+    baked_vertices: IntProperty(name="Baked Vertices")  # type: ignore[valid-type]
+    baked_action: StringProperty(name="Baked Action")  # type: ignore[valid-type]
+    source_hidden: BoolProperty(name="Source Hidden By Bake", default=False)  # type: ignore[valid-type]
+
+
+
+CLASSES = (CWF_PG_patch, CWF_PG_keyframe, CWF_PG_object, CWF_PG_job, CWF_PG_generate, CWF_PG_bake)
+
+_POINTERS = (
+    (bpy.types.Object, "cwf", CWF_PG_object),
+    (bpy.types.Object, "cwf_bake", CWF_PG_bake),
+    (bpy.types.WindowManager, "cwf_job", CWF_PG_job),
+    (bpy.types.Scene, "cwf_generate", CWF_PG_generate),
+)
 
 
 def register() -> None:
     """Attach the pointers (called after ``CLASSES`` are registered)."""
-    bpy.types.Object.cwf = PointerProperty(type=CWF_PG_object)
-    bpy.types.WindowManager.cwf_job = PointerProperty(type=CWF_PG_job)
-    bpy.types.Scene.cwf_generate = PointerProperty(type=CWF_PG_generate)
+    for owner, attr, group in _POINTERS:
+        setattr(owner, attr, PointerProperty(type=group))
 
 
 def unregister() -> None:
-    for owner, attr in ((bpy.types.Object, "cwf"), (bpy.types.WindowManager, "cwf_job"), (bpy.types.Scene, "cwf_generate")):
+    for owner, attr, _ in _POINTERS:
         if hasattr(owner, attr):
             delattr(owner, attr)

@@ -31,15 +31,12 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..pipeline.errors import KeyframeError, StaleDataError
 from ..solver.keyframe import Keyframe
 from .bridge import MeshSnapshot, topology_fingerprint
 
 FP_KEY = "_cwf_fingerprint"
 SOLVE_KEY = "_cwf_solve"
-
-
-class StaleDataError(ValueError):
-    """The stored CWF data was made for a different topology."""
 
 
 def attr_names(uid: int) -> dict[str, str]:
@@ -201,12 +198,12 @@ def add_keyframe(
 
 
 def sorted_keyframes(obj: bpy.types.Object) -> list:
-    """Keyframes in timeline order; raise ``ValueError`` on two keyframes at one frame."""
+    """Keyframes in timeline order; raise :class:`KeyframeError` on two keyframes at one frame."""
     kfs = sorted(obj.cwf.keyframes, key=lambda k: k.frame)
     frames = [k.frame for k in kfs]
     dup = {f for f in frames if frames.count(f) > 1}
     if dup:
-        raise ValueError(f"Two keyframes share frame {min(dup)}: move one of them")
+        raise KeyframeError(f"Two keyframes share frame {min(dup)}: move one of them")
     return kfs
 
 

@@ -9,6 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..pipeline.errors import (
+    SelectionError,
+    SettingError,
+    SolveError,
+    StaleDataError,
+    user_errors,
+)
 from ..solver.keyframe import Keyframe
 from ..solver.mesh import TriMesh
 from . import bridge, state
@@ -66,28 +73,30 @@ def generate_keyframe(
     ``direction``: ``AXIS``/``VIEW`` (``solver.design.plane_wave_keyframe`` along ``axis``),
     ``CURVATURE`` (max principal direction, libigl) or ``PICKED`` (``design`` smooth field,
     (``picks = (vertex ids, (n, 3) directions)``).  ``mask (nV,)`` in [0, 1] multiplies the
-    amplitude.  The phase z is the Knoeppel eigenvector of (omega, a) (algorithm.md §7.4), so
+    amplitude.  The phase z is the Knoeppel eigenvector of (omega, a) (paper §5.2, Knöppel et al. 2015), so
     the keyframe is compatible.
     """
     from ..solver import design, knoppel
 
     if not wavelength > 0:
-        raise ValueError(f"wavelength must be positive, got {wavelength}")
+        raise SettingError(f"wavelength must be positive, got {wavelength}")
     if not amplitude >= 0:
-        raise ValueError(f"amplitude must be >= 0, got {amplitude}")
+        raise SettingError(f"amplitude must be >= 0, got {amplitude}")
     if mask is not None:
         mask = np.clip(np.asarray(mask, dtype=np.float64), 0.0, 1.0)
         if not (mask > 0).any():
-            raise ValueError("the mask vertex group has no weights above 0: nothing to generate")
+            raise SelectionError("the mask vertex group has no weights above 0: nothing to generate")
     if direction in ("AXIS", "VIEW"):
-        return design.plane_wave_keyframe(mesh, np.asarray(axis, dtype=np.float64), wavelength, amplitude, mask)
+        with user_errors(SettingError):
+            return design.plane_wave_keyframe(mesh, np.asarray(axis, dtype=np.float64), wavelength, amplitude, mask)
     if direction == "PICKED":
         if picks is None:
-            raise ValueError("PICKED needs picked directions")
+            raise SelectionError("PICKED needs picked directions")
         cons = list(zip(picks[0].tolist(), picks[1], strict=True))
-        return design.constrained_direction_keyframe(mesh, cons, wavelength, amplitude, mask)
+        with user_errors(SelectionError):
+            return design.constrained_direction_keyframe(mesh, cons, wavelength, amplitude, mask)
     if direction != "CURVATURE":
-        raise ValueError(f"unknown direction {direction!r}, expected one of {GENERATE_DIRECTIONS}")
+        raise SettingError(f"unknown direction {direction!r}, expected one of {GENERATE_DIRECTIONS}")
     # Principal directions are a line field (no sign): design's vector-field formula would
     # cancel across sign flips, so the edge 1-form aligns signs per edge here.
     omega = omega_from_line_field(mesh, _tangent_unit(mesh, curvature_directions(mesh)), 2.0 * np.pi / wavelength)
@@ -119,9 +128,9 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
         if p.source == "VERTEX_GROUP":
             w = bridge.vertex_group_weights(obj, p.vertex_group)
             if not (w > 0).any():
-                raise ValueError(f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' has no weights above 0")
+                raise SelectionError(f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' has no weights above 0")
             if (w >= 1.0 - 1e-6).all():
-                raise ValueError(
+                raise SelectionError(
                     f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' covers the whole mesh at full "
                     "weight: remove the patch and use a global edit instead"
                 )
@@ -129,7 +138,7 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
         else:
             a = obj.data.attributes.get(p.face_attribute)
             if a is None or a.domain != "FACE" or len(a.data) != nF:
-                raise state.StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
+                raise StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
             m = np.zeros(nF, dtype=bool)
             a.data.foreach_get("value", m)
             regions.append(Region(faces=m, radius=p.radius, dilation=p.interface, **op))
@@ -141,10 +150,10 @@ def check_patch_faces(snap: bridge.MeshSnapshot, faces: np.ndarray, radius: int)
     from ..solver.editing import dilate_faces
 
     if not faces.any():
-        raise ValueError("No faces are selected: select the faces of the patch in Edit Mode first")
+        raise SelectionError("No faces are selected: select the faces of the patch in Edit Mode first")
     grown = dilate_faces(snap.mesh, faces, radius) if radius else faces
     if grown.all():
-        raise ValueError(
+        raise SelectionError(
             "The patch covers the whole mesh (all faces selected): a patch needs untouched faces around it. "
             "For a whole-mesh edit use no patches (global edit)"
         )
@@ -155,7 +164,9 @@ def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
     from ..solver.editing import edit_keyframe
 
     key = state.read_keyframe(obj, snap, kf.uid)
-    return edit_keyframe(snap.mesh, key, patch_regions(obj, snap, kf))
+    regions = patch_regions(obj, snap, kf)
+    with user_errors(SettingError, f"Edit of '{kf.name}': "):
+        return edit_keyframe(snap.mesh, key, regions)
 
 
 # --- solve ------------------------------------------------------------------------------------
@@ -165,13 +176,13 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> 
     With ``obj.cwf.deforming`` the payload carries the evaluated base positions at every guide
     frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's).
 
-    Raises ``ValueError`` with fewer than two keyframes, :class:`state.StaleDataError` on
-    stale data and ``deform.DeformError`` when the animated base cannot be sampled.
+    Raises :class:`SolveError` with fewer than two keyframes, :class:`StaleDataError` on stale
+    data and :class:`DeformError` when the animated base cannot be sampled.
     """
     state.check_fingerprint(obj, snap)
     kfs = state.sorted_keyframes(obj)
     if len(kfs) < 2:
-        raise ValueError(
+        raise SolveError(
             f"A solve needs at least two keyframes, '{obj.name}' has {len(kfs)}: generate wrinkles, then add an "
             "edited keyframe"
         )

@@ -7,10 +7,12 @@ from collections.abc import Iterator
 
 import bpy
 
-from ..cwf_addon import bridge, state
-from ..cwf_addon.jobs import RUNNER
+from ..pipeline.errors import CWFError, KeyframeError
+from ..pipeline.solve_jobs import RUNNER
 
-USER_ERRORS = (bridge.MeshError, state.StaleDataError, ValueError, RuntimeError)
+# What an operator reports and cancels on: user errors only; anything else is a bug and keeps its
+# traceback.
+USER_ERRORS = (CWFError,)
 
 
 def poll_mesh(cls, context: bpy.types.Context) -> bool:
@@ -45,7 +47,7 @@ def poll_keyframe(cls, context: bpy.types.Context) -> bool:
 def active_keyframe(obj: bpy.types.Object):
     cwf = obj.cwf
     if not (0 <= cwf.active_keyframe < len(cwf.keyframes)):
-        raise ValueError("No active keyframe: generate wrinkles first")
+        raise KeyframeError("No active keyframe: generate wrinkles first")
     return cwf.keyframes[cwf.active_keyframe]
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..cwf_addon import bake as _bake
-from ._common import poll_mesh, poll_not_solving
+from ..cwf_addon import bake_scene
+from ..pipeline.errors import BakeCancelled
+from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -59,11 +60,11 @@ class _BakeOp:
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            res = _bake.bake(
+            res = bake_scene.bake(
                 obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
                 scale=self.scale, hide_source=self.hide_source, progress=progress,
             )
-        except (ValueError, OSError, _bake.BakeCancelled) as exc:
+        except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         finally:
@@ -122,7 +123,7 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         if not poll_mesh(cls, context):
             return False
         obj = context.active_object
-        if _bake.find_result(obj) is None and not obj.cwf_bake.baked_files:
+        if bake_scene.find_result(obj) is None and not obj.cwf_bake.baked_files:
             cls.poll_message_set("This object has no bake")
             return False
         return True
@@ -131,8 +132,8 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
-            removed = _bake.remove_bake(obj)
-        except (ValueError, OSError) as exc:
+            removed = bake_scene.remove_bake(obj)
+        except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         if source is not None and source.name in context.view_layer.objects:

@@ -6,6 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import bridge, state, workflow
+from ..pipeline.errors import KeyframeError
 from ._common import USER_ERRORS, active_keyframe, fail, object_mode, poll_keyframe, poll_not_solving
 
 
@@ -30,7 +31,7 @@ class CWF_OT_edit_keyframe(bpy.types.Operator):
                 src = active_keyframe(obj)
                 frame = src.frame + obj.cwf.edit_frame_offset if self.frame < 0 else self.frame
                 if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise ValueError(f"There is already a keyframe at frame {frame}: pick another frame")
+                    raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
                 res = workflow.compute_edit(obj, snap, src)
                 state.add_keyframe(
                     obj, snap, res.key, frame=frame, name=f"{src.name} edit @{frame}", source_uid=src.uid,

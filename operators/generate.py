@@ -7,6 +7,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, StringProperty
 
 from ..cwf_addon import bridge, state, workflow
+from ..pipeline.errors import KeyframeError, SelectionError, SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
 
@@ -66,7 +67,7 @@ class CWF_OT_generate(bpy.types.Operator):
                         rv3d = area.spaces.active.region_3d
                         break
             if rv3d is None:
-                raise ValueError("'View' direction needs a 3D viewport; use a world axis instead")
+                raise SettingError("'View' direction needs a 3D viewport; use a world axis instead")
             from mathutils import Vector
 
             world = rv3d.view_rotation @ Vector((1.0, 0.0, 0.0))
@@ -75,7 +76,7 @@ class CWF_OT_generate(bpy.types.Operator):
 
             world = Vector(self.axis)
         if world.length == 0:
-            raise ValueError("The direction axis has zero length")
+            raise SettingError("The direction axis has zero length")
         local = obj.matrix_world.to_3x3().inverted_safe() @ world
         return np.array(local, dtype=np.float64)
 
@@ -84,7 +85,7 @@ class CWF_OT_generate(bpy.types.Operator):
         sel = np.zeros(len(me.edges), dtype=bool)
         me.edges.foreach_get("select", sel)
         if not sel.any():
-            raise ValueError("'Picked Directions': select a few edges in Edit Mode along the wave direction")
+            raise SelectionError("'Picked Directions': select a few edges in Edit Mode along the wave direction")
         E = bridge.read_edges(me)[sel]
         V = snap.mesh.V
         d = V[E[:, 1]] - V[E[:, 0]]
@@ -109,7 +110,7 @@ class CWF_OT_generate(bpy.types.Operator):
                 snap = bridge.snapshot(obj)
                 state.check_fingerprint(obj, snap)
                 if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise ValueError(f"There is already a keyframe at frame {frame}: remove it or pick another frame")
+                    raise KeyframeError(f"There is already a keyframe at frame {frame}: remove it or pick another frame")
                 scale = _object_scale(obj)
                 mask = bridge.vertex_group_weights(obj, self.mask_group) if self.mask_group else None
                 axis = self._axis_object_space(context, obj) if self.direction in ("AXIS", "VIEW") else None

@@ -6,6 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import bridge, state
+from ..pipeline.errors import KeyframeError
 from ._common import (
     USER_ERRORS,
     active_keyframe,
@@ -38,7 +39,7 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
                 snap = bridge.snapshot(obj)
                 src = active_keyframe(obj)
                 if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise ValueError(f"There is already a keyframe at frame {frame}: pick another frame")
+                    raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
                 key = state.read_keyframe(obj, snap, src.uid)
                 state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
         except USER_ERRORS as exc:

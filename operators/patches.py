@@ -7,6 +7,7 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty, StringProperty
 
 from ..cwf_addon import bridge, state, workflow
+from ..pipeline.errors import SelectionError
 from ._common import USER_ERRORS, active_keyframe, fail, object_mode, poll_keyframe, poll_not_solving
 
 
@@ -77,12 +78,12 @@ class CWF_OT_patch_from_vertex_group(_PatchOp, bpy.types.Operator):
             with object_mode(obj):
                 vg_name = self.vertex_group or (obj.vertex_groups.active.name if obj.vertex_groups.active else "")
                 if not vg_name:
-                    raise ValueError("The object has no vertex group: paint one in Weight Paint mode first")
+                    raise SelectionError("The object has no vertex group: paint one in Weight Paint mode first")
                 w = bridge.vertex_group_weights(obj, vg_name)
                 if not (w > 0).any():
-                    raise ValueError(f"Vertex group '{vg_name}' has no weights above 0: paint the patch first")
+                    raise SelectionError(f"Vertex group '{vg_name}' has no weights above 0: paint the patch first")
                 if (w >= 1.0 - 1e-6).all():
-                    raise ValueError(f"Vertex group '{vg_name}' covers the whole mesh at full weight: use a global edit")
+                    raise SelectionError(f"Vertex group '{vg_name}' covers the whole mesh at full weight: use a global edit")
                 kf = active_keyframe(obj)
                 p = kf.patches.add()
                 p.source, p.vertex_group, p.name = "VERTEX_GROUP", vg_name, vg_name

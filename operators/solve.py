@@ -17,8 +17,8 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from ..cwf_addon import bridge, state, workflow
-from ..cwf_addon.jobs import RUNNER, Job, JobBusyError, Progress
 from ..cwf_addon.preferences import get_preferences
+from ..pipeline.solve_jobs import RUNNER, Job, JobBusyError, Progress
 from ._common import USER_ERRORS, fail, poll_mesh
 
 # progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
@@ -63,7 +63,7 @@ class SolveSession:
         """Write the result (main thread).  Refuses if the object changed during the solve."""
         obj = bpy.data.objects.get(self.obj_name)
         if obj is None:
-            raise ValueError(f"Object '{self.obj_name}' was removed during the solve")
+            raise state.StaleDataError(f"Object '{self.obj_name}' was removed during the solve")
         snap = bridge.snapshot(obj)
         if snap.fingerprint != self.snap.fingerprint or state.keyframes_digest(obj, self._current_kfs(obj)) != self.digest:
             raise state.StaleDataError("The mesh or its keyframes changed during the solve: result discarded, solve again")
@@ -146,7 +146,7 @@ class CWF_OT_solve(bpy.types.Operator):
                   + (" on the deforming base" if "positions" in payload else ""))
             result = RUNNER.run_blocking(payload, on_progress=_print_progress, expected_iters=EXPECTED_ITERS)
             workflow.apply_result(obj, snap, kfs, result, deforming="positions" in payload)
-        except (*USER_ERRORS, JobBusyError) as exc:
+        except USER_ERRORS as exc:
             return fail(self, exc)
         dt = time.perf_counter() - t0
         print(f"CWF solve: done in {dt:.2f} s")
@@ -164,7 +164,7 @@ class CWF_OT_solve(bpy.types.Operator):
                 bpy.ops.object.mode_set(mode="OBJECT")
             self._session = SolveSession(obj, self._n_frames(obj), mode)
             self._session.start(context.window_manager)
-        except (*USER_ERRORS, JobBusyError) as exc:
+        except USER_ERRORS as exc:
             return fail(self, exc)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.1, window=context.window)

@@ -89,3 +89,16 @@ def upsampler_class():
         return Upsampler
     except ImportError:
         return LoopStandIn
+
+
+def bake_modules():
+    """The modules a bake goes through, by layer (call after the ``extension`` fixture):
+    ``timeline``/``fine_positions`` (bpy-free pipeline), ``bake_writers``/``bake_scene`` (bpy)."""
+    import types
+
+    from complex_wrinkle_fields.cwf_addon import bake_scene, bake_writers
+    from complex_wrinkle_fields.pipeline import fine_positions, timeline
+
+    return types.SimpleNamespace(
+        timeline=timeline, fine_positions=fine_positions, bake_writers=bake_writers, bake_scene=bake_scene
+    )

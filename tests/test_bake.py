@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import grid, plane_wave_segments, upsampler_class
+from _bake_helpers import bake_modules, grid, plane_wave_segments, upsampler_class
 
 KEY_FRAMES = (3, 6, 10)  # 8 output frames over two segments, starting off frame 1
 LEVELS = 2
@@ -15,46 +15,46 @@ LEVELS = 2
 
 @pytest.fixture
 def env(factory_scene, registered_extension):
-    from complex_wrinkle_fields.cwf_addon import bake, pc2
+    from complex_wrinkle_fields.pipeline import pc2
 
-    return factory_scene, bake, pc2
+    return factory_scene, bake_modules(), pc2
 
 
-def _coarse(bpy, bake, name="Cloth", n=6, fingerprint=True):
+def _coarse(bpy, m, name="Cloth", n=6, fingerprint=True):
     V, F = grid(n)
-    me = bake.new_mesh(name, V, F)
+    me = m.bake_writers.new_mesh(name, V, F)
     obj = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(obj)
     segs = [
-        bake.Segment(fa, fb, bake.guide_frames(z, om)) for fa, fb, z, om in plane_wave_segments(V, F, KEY_FRAMES)
+        m.timeline.Segment(fa, fb, m.timeline.guide_frames(z, om)) for fa, fb, z, om in plane_wave_segments(V, F, KEY_FRAMES)
     ]
     fp = None
     if fingerprint:
         from complex_wrinkle_fields.cwf_addon.bridge import topology_fingerprint
 
         fp = topology_fingerprint(me)
-    return obj, bake.SolvedSource(V, F, segs, fp)
+    return obj, m.timeline.SolvedSource(V, F, segs, fp)
 
 
-def _expected(bake, src, up, scale=1.0):
-    tl = bake.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
-    return np.asarray(list(bake.iter_fine_positions(up, tl, scale=scale)))
+def _expected(m, src, up, scale=1.0):
+    tl = m.timeline.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
+    return np.asarray(list(m.fine_positions.iter_fine_positions(up, tl, scale=scale)))
 
 
-def _played(bpy, bake, obj, frames):
+def _played(bpy, m, obj, frames):
     out = []
     for f in frames:
         bpy.context.scene.frame_set(int(f), subframe=float(f) - int(f))
-        out.append(bake.read_evaluated_positions(obj))
+        out.append(m.bake_writers.read_evaluated_positions(obj))
     return np.asarray(out)
 
 
 def test_pc2_bake_plays_through_mesh_cache(env, tmp_path):
-    bpy, bake, pc2 = env
-    obj, src = _coarse(bpy, bake)
+    bpy, m, pc2 = env
+    obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "cache"), source=src, upsampler=up)
-    expected = _expected(bake, src, up)
+    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "cache"), source=src, upsampler=up)
+    expected = _expected(m, src, up)
     n = KEY_FRAMES[-1] - KEY_FRAMES[0] + 1
     assert expected.shape == (n, up.n_vertices, 3)
     assert (res.frame_start, res.frame_end, res.n_vertices) == (KEY_FRAMES[0], KEY_FRAMES[-1], up.n_vertices)
@@ -70,25 +70,25 @@ def test_pc2_bake_plays_through_mesh_cache(env, tmp_path):
     mod = result.modifiers["CWF Cache"]
     assert (mod.type, mod.cache_format, mod.frame_start) == ("MESH_CACHE", "PC2", KEY_FRAMES[0])
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
-    np.testing.assert_allclose(_played(bpy, bake, result, frames), expected, atol=1e-6)
+    np.testing.assert_allclose(_played(bpy, m, result, frames), expected, atol=1e-6)
     # held outside the range, blended on subframes (motion blur)
-    np.testing.assert_allclose(_played(bpy, bake, result, [1])[0], expected[0], atol=1e-6)
-    np.testing.assert_allclose(_played(bpy, bake, result, [40])[0], expected[-1], atol=1e-6)
-    mid = _played(bpy, bake, result, [KEY_FRAMES[0] + 2.5])[0]
+    np.testing.assert_allclose(_played(bpy, m, result, [1])[0], expected[0], atol=1e-6)
+    np.testing.assert_allclose(_played(bpy, m, result, [40])[0], expected[-1], atol=1e-6)
+    mid = _played(bpy, m, result, [KEY_FRAMES[0] + 2.5])[0]
     np.testing.assert_allclose(mid, 0.5 * (expected[2] + expected[3]), atol=1e-5)
     assert obj.hide_viewport and obj.hide_render
 
 
 def test_shape_keys_match_pc2_and_rebake_replaces(env, tmp_path):
-    bpy, bake, pc2 = env
-    obj, src = _coarse(bpy, bake)
+    bpy, m, pc2 = env
+    obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    first = bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    first = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
     cache = Path(first.files[0])
     _, pc2_data = pc2.read_pc2(cache, mmap=False)
     n_objects = len(bpy.data.objects)
 
-    res = bake.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
     assert not cache.exists()  # the replaced bake's file is gone
     assert len(bpy.data.objects) == n_objects
     assert [o.name for o in bpy.data.objects if o.cwf_bake.is_result] == ["Cloth_CWF"] == [res.object.name]
@@ -101,54 +101,54 @@ def test_shape_keys_match_pc2_and_rebake_replaces(env, tmp_path):
         keys[k + 1].points.foreach_get("co", stored[k])
     np.testing.assert_array_equal(stored.reshape(n, -1, 3), pc2_data)  # both modes bake the same positions
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
-    np.testing.assert_allclose(_played(bpy, bake, result, frames), pc2_data, atol=1e-5)
-    np.testing.assert_allclose(_played(bpy, bake, result, [0])[0], pc2_data[0], atol=1e-5)
-    np.testing.assert_allclose(_played(bpy, bake, result, [99])[0], pc2_data[-1], atol=1e-5)
-    mid = _played(bpy, bake, result, [KEY_FRAMES[0] + 4.5])[0]
+    np.testing.assert_allclose(_played(bpy, m, result, frames), pc2_data, atol=1e-5)
+    np.testing.assert_allclose(_played(bpy, m, result, [0])[0], pc2_data[0], atol=1e-5)
+    np.testing.assert_allclose(_played(bpy, m, result, [99])[0], pc2_data[-1], atol=1e-5)
+    mid = _played(bpy, m, result, [KEY_FRAMES[0] + 4.5])[0]
     np.testing.assert_allclose(mid, 0.5 * (pc2_data[4] + pc2_data[5]), atol=1e-5)
 
 
 def test_save_reload_keeps_bakes_playable(env, tmp_path):
-    bpy, bake, pc2 = env
+    bpy, m, pc2 = env
     blend = tmp_path / "shot.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    a, src_a = _coarse(bpy, bake, "A")
-    b, src_b = _coarse(bpy, bake, "B")
+    a, src_a = _coarse(bpy, m, "A")
+    b, src_b = _coarse(bpy, m, "B")
     up = upsampler_class()(src_a.V, src_a.F, LEVELS)
-    ra = bake.bake(a, mode="PC2", levels=LEVELS, out="//cwf_cache", source=src_a, upsampler=up)
-    rb = bake.bake(b, mode="SHAPE_KEYS", levels=LEVELS, source=src_b, upsampler=up)
+    ra = m.bake_scene.bake(a, mode="PC2", levels=LEVELS, out="//cwf_cache", source=src_a, upsampler=up)
+    rb = m.bake_scene.bake(b, mode="SHAPE_KEYS", levels=LEVELS, source=src_b, upsampler=up)
     assert ra.files == ["//cwf_cache/A.pc2"] and (tmp_path / "cwf_cache" / "A.pc2").is_file()
     names = (ra.object.name, rb.object.name)
-    expected = _expected(bake, src_a, up)
+    expected = _expected(m, src_a, up)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     frames = np.arange(KEY_FRAMES[0], KEY_FRAMES[-1] + 1)
     for name in names:
         obj = bpy.data.objects[name]
-        np.testing.assert_allclose(_played(bpy, bake, obj, frames), expected, atol=1e-5, err_msg=name)
+        np.testing.assert_allclose(_played(bpy, m, obj, frames), expected, atol=1e-5, err_msg=name)
     assert bpy.data.objects[names[0]].modifiers["CWF Cache"].filepath == "//cwf_cache/A.pc2"
     assert json.loads(bpy.data.objects["A"].cwf_bake.baked_files) == ["//cwf_cache/A.pc2"]
 
 
 def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
-    bpy, bake, _ = env
-    obj, src = _coarse(bpy, bake)
+    bpy, m, _ = env
+    obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
     mesh_name = res.object.data.name
-    removed = bake.remove_bake(res.object)  # from the result side
+    removed = m.bake_scene.remove_bake(res.object)  # from the result side
     assert removed == [str(tmp_path / "Cloth.pc2")] and list(tmp_path.iterdir()) == []
     assert f"{obj.name}_CWF" not in bpy.data.objects and mesh_name not in bpy.data.meshes
     assert not obj.hide_viewport and not obj.hide_render and obj.cwf_bake.result is None
 
-    res = bake.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
     action = res.object.cwf_bake.baked_action
     assert action in bpy.data.actions
-    bake.remove_bake(obj)  # from the source side
+    m.bake_scene.remove_bake(obj)  # from the source side
     assert action not in bpy.data.actions and f"{obj.name}_CWF" not in bpy.data.objects
-    with pytest.raises(bake.BakeError, match="has no bake"):
-        bake.remove_bake(obj)
+    with pytest.raises(m.bake_scene.BakeError, match="has no bake"):
+        m.bake_scene.remove_bake(obj)
 
 
 def _snapshot_ids(bpy):
@@ -156,23 +156,23 @@ def _snapshot_ids(bpy):
 
 
 def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
-    bpy, bake, _ = env
-    obj, src = _coarse(bpy, bake)
+    bpy, m, _ = env
+    obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
     before = _snapshot_ids(bpy)
 
-    with pytest.raises(bake.BakeError, match="No solved frames"):
-        bake.bake(obj, mode="PC2", out=str(tmp_path), upsampler=up)
-    with pytest.raises(bake.BakeError, match="No solved frames"):
-        bake.bake(obj, source=bake.SolvedSource(src.V, src.F, []), out=str(tmp_path), upsampler=up)
-    with pytest.raises(bake.BakeError, match="never been saved"):
-        bake.bake(obj, mode="PC2", out="//cwf_cache", source=src, upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="No solved frames"):
+        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path), upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="No solved frames"):
+        m.bake_scene.bake(obj, source=m.timeline.SolvedSource(src.V, src.F, []), out=str(tmp_path), upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="never been saved"):
+        m.bake_scene.bake(obj, mode="PC2", out="//cwf_cache", source=src, upsampler=up)
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("x")  # root ignores permission bits; a path under a file fails for anyone
-    with pytest.raises(bake.BakeError, match="Cannot create the output folder"):
-        bake.bake(obj, mode="PC2", out=str(blocker / "cache"), source=src, upsampler=up)
-    with pytest.raises(bake.BakeError, match="Unknown bake mode"):
-        bake.bake(obj, mode="ALEMBIC", source=src, upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="Cannot create the output folder"):
+        m.bake_scene.bake(obj, mode="PC2", out=str(blocker / "cache"), source=src, upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="Unknown bake mode"):
+        m.bake_scene.bake(obj, mode="ALEMBIC", source=src, upsampler=up)
 
     calls = []
 
@@ -180,18 +180,18 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
         calls.append(1)
         return len(calls) > 3
 
-    with pytest.raises(bake.BakeCancelled):
-        bake.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up, cancel=cancel)
-    with pytest.raises(bake.BakeCancelled):
-        bake.bake(obj, mode="SHAPE_KEYS", source=src, upsampler=up, cancel=cancel)
+    with pytest.raises(m.bake_scene.BakeCancelled):
+        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up, cancel=cancel)
+    with pytest.raises(m.bake_scene.BakeCancelled):
+        m.bake_scene.bake(obj, mode="SHAPE_KEYS", source=src, upsampler=up, cancel=cancel)
     assert list((tmp_path / "c").iterdir()) == []
 
     def exploding():
-        yield from bake.iter_fine_positions(up, bake.Timeline(list(src.segments), 3, 5))
+        yield from m.fine_positions.iter_fine_positions(up, m.timeline.Timeline(list(src.segments), 3, 5))
         raise RuntimeError("boom")
 
     with pytest.raises(RuntimeError, match="boom"):
-        bake.bake_pc2(exploding(), up.n_vertices, tmp_path / "c" / "x.pc2", n_frames=8)
+        m.fine_positions.bake_pc2(exploding(), up.n_vertices, tmp_path / "c" / "x.pc2", n_frames=8)
     assert list((tmp_path / "c").iterdir()) == []
 
     # topology edit after the solve: one more vertex and face
@@ -199,19 +199,19 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
     me.vertices.add(1)
     me.vertices[-1].co = (5.0, 5.0, 0.0)
     me.update()
-    with pytest.raises(bake.BakeError, match="topology of 'Cloth' changed since the solve"):
-        bake.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up)
+    with pytest.raises(m.bake_scene.BakeError, match="topology of 'Cloth' changed since the solve"):
+        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up)
     assert _snapshot_ids(bpy) == before and not obj.hide_viewport
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "not_a_folder"]
 
 
 def test_failed_rebake_keeps_previous_bake(env, tmp_path):
-    bpy, bake, pc2 = env
-    obj, src = _coarse(bpy, bake)
+    bpy, m, pc2 = env
+    obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
     raw = Path(res.files[0]).read_bytes()
-    with pytest.raises(bake.BakeCancelled):
-        bake.bake(obj, mode="PC2", out=str(tmp_path), source=src, upsampler=up, cancel=lambda: True)
+    with pytest.raises(m.bake_scene.BakeCancelled):
+        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path), source=src, upsampler=up, cancel=lambda: True)
     assert Path(res.files[0]).read_bytes() == raw and obj.cwf_bake.result == res.object
     assert sorted(p.name for p in tmp_path.iterdir()) == ["Cloth.pc2"]

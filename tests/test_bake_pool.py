@@ -4,34 +4,34 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _bake_helpers import grid, plane_wave_segments
+from _bake_helpers import bake_modules, grid, plane_wave_segments
 
 KEY_FRAMES = (1, 5, 9)
 
 
 @pytest.fixture
 def env(factory_scene, registered_extension):
-    from complex_wrinkle_fields.cwf_addon import bake, bake_pool, pc2
+    from complex_wrinkle_fields.pipeline import bake_pool, pc2
     from complex_wrinkle_fields.solver.upsample import Upsampler
 
-    return factory_scene, bake, bake_pool, pc2, Upsampler
+    return factory_scene, bake_modules(), bake_pool, pc2, Upsampler
 
 
-def _source(bake, n=7):
+def _source(m, n=7):
     V, F = grid(n)
-    segs = [bake.Segment(a, b, bake.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, KEY_FRAMES, amp=0.03)]
-    return bake.SolvedSource(V, F, segs)
+    segs = [m.timeline.Segment(a, b, m.timeline.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, KEY_FRAMES, amp=0.03)]
+    return m.timeline.SolvedSource(V, F, segs)
 
 
 @pytest.mark.parametrize("scale", [1.0, 2.5])
 def test_pool_matches_one_process(env, scale):
-    _, bake, bake_pool, _, Upsampler = env
-    src = _source(bake)
+    _, m, bake_pool, _, Upsampler = env
+    src = _source(m)
     up = Upsampler(src.V, src.F, 2)
     assert bake_pool.supports(up)
-    tl = bake.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
-    one = np.asarray(list(bake.iter_fine_positions(up, tl, scale=scale, workers=1)))
-    two = np.asarray(list(bake.iter_fine_positions(up, tl, scale=scale, workers=2)))
+    tl = m.timeline.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
+    one = np.asarray(list(m.fine_positions.iter_fine_positions(up, tl, scale=scale, workers=1)))
+    two = np.asarray(list(m.fine_positions.iter_fine_positions(up, tl, scale=scale, workers=2)))
     assert one.shape == (9, up.n_vertices, 3) and one.dtype == np.float32
     np.testing.assert_array_equal(two, one)
     # and both are the upsampler's wrinkled surface, rounded to float32
@@ -42,15 +42,15 @@ def test_pool_matches_one_process(env, scale):
 
 
 def test_pc2_bake_with_workers_is_identical(env, tmp_path):
-    bpy, bake, _, pc2, Upsampler = env
-    src = _source(bake)
+    bpy, m, _, pc2, Upsampler = env
+    src = _source(m)
     data = []
     for workers in (1, 2):
         name = f"Cloth{workers}"
-        obj = bpy.data.objects.new(name, bake.new_mesh(name, src.V, src.F))
+        obj = bpy.data.objects.new(name, m.bake_writers.new_mesh(name, src.V, src.F))
         bpy.context.scene.collection.objects.link(obj)
         up = Upsampler(src.V, src.F, 2)
-        res = bake.bake(obj, mode="PC2", levels=2, out=str(tmp_path / name), source=src, upsampler=up, workers=workers)
+        res = m.bake_scene.bake(obj, mode="PC2", levels=2, out=str(tmp_path / name), source=src, upsampler=up, workers=workers)
         header, frames = pc2.read_pc2(res.files[0], mmap=False)
         assert header.n_frames == 9 and header.n_verts == up.n_vertices
         data.append(frames)

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from _bake_helpers import bake_modules
 
 KEYS = (3, 11)  # keyframes inside the animation 1..15
 ANIM = (1, 15)
@@ -21,9 +22,10 @@ LEVELS = 1
 
 @pytest.fixture
 def env(factory_scene, registered_extension):
-    from complex_wrinkle_fields.cwf_addon import bake, deform, pc2, state
+    from complex_wrinkle_fields.cwf_addon import deform, state
+    from complex_wrinkle_fields.pipeline import pc2
 
-    return factory_scene, bake, deform, pc2, state
+    return factory_scene, bake_modules(), deform, pc2, state
 
 
 def _cloth(bpy, name: str = "Cloth"):
@@ -77,11 +79,11 @@ def _mesh_cache(obj, path, n_frames: int | None = None) -> None:
     mod.interpolation = "LINEAR"
 
 
-def _played(bpy, bake, obj, frames):
+def _played(bpy, m, obj, frames):
     out = []
     for f in frames:
         bpy.context.scene.frame_set(int(f))
-        out.append(bake.read_evaluated_positions(obj))
+        out.append(m.bake_writers.read_evaluated_positions(obj))
     return np.asarray(out, dtype=np.float64)
 
 
@@ -91,7 +93,7 @@ def _solve(bpy, obj) -> None:
 
 
 def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     from complex_wrinkle_fields.solver.upsample import Upsampler
 
     obj = _cloth(bpy)
@@ -105,12 +107,12 @@ def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
     frames = np.arange(ANIM[0], ANIM[1] + 1)
     base = deform.sample_positions(obj, frames.astype(float))
     assert np.ptp(base[:, :, 2]) > 0.3  # it really twists out of its plane
-    res = bake.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache"))
+    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache"))
     assert res.info["deforming"] and res.n_frames == len(frames)
-    played = _played(bpy, bake, res.object, frames)
+    played = _played(bpy, m, res.object, frames)
     # the same frames computed here: each output frame upsampled on its own base
-    src = bake.load_solved(obj)
-    tl = bake.Timeline(src.segments, *ANIM)
+    src = m.bake_scene.load_solved(obj)
+    tl = m.timeline.Timeline(src.segments, *ANIM)
     up = Upsampler(src.V, src.F, LEVELS)
     worst_tan, worst_off, worst_play = 0.0, 0.0, 0.0
     for k, (om, z) in enumerate(tl):
@@ -126,11 +128,11 @@ def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
     assert worst_play < 2e-6
 
     # offset only: rest + offset, Mesh Cache in INTEGRATE mode (exact without upstream motion)
-    res2 = bake.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache2"), offset_only=True)
+    res2 = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache2"), offset_only=True)
     assert res2.object.modifiers["CWF Cache"].deform_mode == "INTEGRATE"
     rest = np.asarray(up.positions)
     got = np.array(pc2.read_pc2(res2.files[0], mmap=False)[1])
-    played2 = _played(bpy, bake, res2.object, frames)
+    played2 = _played(bpy, m, res2.object, frames)
     for k, (om, z) in enumerate(tl):
         fr = up.frame(om, z, V=base[k])
         expect = rest + (fr.displaced(1.0) - fr.positions)
@@ -146,13 +148,13 @@ def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
     _mesh_cache(res2.object, tmp_path / "fine_base.pc2")
     mods = res2.object.modifiers
     mods.move(mods.find("Motion"), 0)
-    stacked = _played(bpy, bake, res2.object, frames)
+    stacked = _played(bpy, m, res2.object, frames)
     err = max(float(np.abs(stacked[k] - played[k]).max()) for k in range(len(frames)))
     print(f"offset-only stacked in INTEGRATE on the moving fine base vs full bake: max {err:.3g} (offset max {worst_off:.3g})")
 
 
 def test_rigid_motion_of_the_cloth_gives_the_static_result_moved_rigidly(env, tmp_path):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     from complex_wrinkle_fields.solver.upsample import Upsampler
 
     static = _cloth(bpy, "Static")
@@ -177,8 +179,8 @@ def test_rigid_motion_of_the_cloth_gives_the_static_result_moved_rigidly(env, tm
     # stored solves on the sampled bases, and the float32 caches the bakes wrote)
     frames = np.arange(ANIM[0], ANIM[1] + 1)
     base = deform.sample_positions(moving, frames.astype(float))
-    src_s, src_m = bake.load_solved(static), bake.load_solved(moving)
-    tl_s, tl_m = bake.Timeline(src_s.segments, *ANIM), bake.Timeline(src_m.segments, *ANIM)
+    src_s, src_m = m.bake_scene.load_solved(static), m.bake_scene.load_solved(moving)
+    tl_s, tl_m = m.timeline.Timeline(src_s.segments, *ANIM), m.timeline.Timeline(src_m.segments, *ANIM)
     up = Upsampler(src_s.V, src_s.F, LEVELS)
     worst = 0.0
     for k, ((om_s, z_s), (om_m, z_m)) in enumerate(zip(tl_s, tl_m, strict=True)):
@@ -189,9 +191,9 @@ def test_rigid_motion_of_the_cloth_gives_the_static_result_moved_rigidly(env, tm
         worst = max(worst, float(np.abs(fm.displaced(1.0) - (fs.displaced(1.0) @ Rk.T + bk)).max()))
     print(f"rigid vs static moved rigidly: max position difference {worst:.2e}")
     assert worst < 1e-6
-    rs = bake.bake(static, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "s"), hide_source=False)
-    rm = bake.bake(moving, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "m"), hide_source=False)
-    ps, pm = _played(bpy, bake, rs.object, frames), _played(bpy, bake, rm.object, frames)
+    rs = m.bake_scene.bake(static, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "s"), hide_source=False)
+    rm = m.bake_scene.bake(moving, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "m"), hide_source=False)
+    ps, pm = _played(bpy, m, rs.object, frames), _played(bpy, m, rm.object, frames)
     diff = max(float(np.abs(pm[k] - (ps[k] @ R[k].T + b[k])).max()) for k in range(n))
     print(f"baked caches: rigid vs static moved rigidly {diff:.2e}")
     assert diff < 1e-6  # float32 caches
@@ -217,7 +219,7 @@ def _refused(bpy, obj, state, match: str) -> None:
 
 
 def test_no_animation_is_refused(env):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
     obj.cwf.deforming = True
@@ -225,7 +227,7 @@ def test_no_animation_is_refused(env):
 
 
 def test_topology_change_is_refused_naming_the_frame(env):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
     _bend(obj)
@@ -240,7 +242,7 @@ def test_topology_change_is_refused_naming_the_frame(env):
 
 
 def test_short_cache_is_refused(env, tmp_path):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
     V0 = np.array([v.co for v in obj.data.vertices], dtype=np.float32)
@@ -253,20 +255,20 @@ def test_short_cache_is_refused(env, tmp_path):
 
 
 def test_bake_refuses_a_toggled_deforming_setting(env, tmp_path):
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
     _solve(bpy, obj)
     obj.cwf.deforming = True
     n_obj = len(bpy.data.objects)
-    with pytest.raises(bake.BakeError, match="solved without a deforming base"):
-        bake.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "c"))
+    with pytest.raises(m.bake_scene.BakeError, match="solved without a deforming base"):
+        m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "c"))
     assert len(bpy.data.objects) == n_obj and not (tmp_path / "c").exists()
 
 
 def test_preview_rides_on_the_moving_surface(env):
     """Scrubbing the timeline shows each frame's wrinkles on that frame's evaluated base."""
-    bpy, bake, deform, pc2, state = env
+    bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
     _bend(obj)

@@ -1,4 +1,4 @@
-"""The package's shape: solver without bpy, the source tree loads and registers cleanly, ruff, the
+"""The package's shape: solver and pipeline without bpy, the source tree loads and registers cleanly, ruff, the
 preferences fallback, and the tooling's own promises (manifest, build paths)."""
 
 from __future__ import annotations
@@ -15,44 +15,64 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 
-# A process in which ``import bpy`` fails, as in a plain Python or a solver worker process.
+# The folders that never import bpy: the solver, and the pipeline (which may import the solver).
+BPY_FREE = ("solver", "pipeline")
+
+# A process in which ``import bpy`` fails, as in a plain Python or a worker process.  The
+# repository is mounted as a bare package (its ``__init__`` registers bpy classes, so it is not
+# run) so that ``pipeline``'s relative imports of ``..solver`` resolve.
 NO_BPY = r"""
-import importlib.abc, pkgutil, sys
+import importlib.abc, pkgutil, sys, types
 
 class NoBpy(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name == "bpy" or name.startswith("bpy.") or name in ("mathutils", "bmesh", "addon_utils"):
-            raise ImportError(f"{name} is blocked in this test: solver must not import it")
+            raise ImportError(f"{name} is blocked in this test: this folder must not import it")
         return None
 
 sys.meta_path.insert(0, NoBpy())
-sys.path.insert(0, sys.argv[1])
-import solver
-names = ["solver"]
-for info in pkgutil.walk_packages(solver.__path__, "solver."):
+root = types.ModuleType("cwf_bare")
+root.__path__ = [sys.argv[1]]
+sys.modules["cwf_bare"] = root
+pkg = __import__("cwf_bare." + sys.argv[2], fromlist=["_"])
+names = [sys.argv[2]]
+for info in pkgutil.walk_packages(pkg.__path__, "cwf_bare." + sys.argv[2] + "."):
     __import__(info.name)
-    names.append(info.name)
+    names.append(info.name.removeprefix("cwf_bare."))
 assert not any(m == "bpy" or m.startswith("bpy.") for m in sys.modules), "bpy got imported"
 print("IMPORTED", " ".join(names))
 """
 
 
-def test_solver_imports_without_bpy():
+@pytest.mark.parametrize("folder", BPY_FREE)
+def test_folder_imports_without_bpy(folder):
     proc = subprocess.run(
-        [sys.executable, "-c", NO_BPY, str(REPO)], capture_output=True, text=True, timeout=120, cwd=REPO
+        [sys.executable, "-c", NO_BPY, str(REPO), folder], capture_output=True, text=True, timeout=120, cwd=REPO
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     imported = proc.stdout.split("IMPORTED", 1)[1].split()
-    expected = {f"solver.{p.stem}" for p in (REPO / "solver").glob("*.py") if p.stem != "__init__"}
+    expected = {f"{folder}.{p.stem}" for p in (REPO / folder).glob("*.py") if p.stem != "__init__"}
+    assert expected, f"{folder}/ has no modules"
     assert expected <= set(imported), f"not imported: {expected - set(imported)}"
 
 
-def test_no_solver_module_mentions_bpy_import():
+@pytest.mark.parametrize("folder", BPY_FREE)
+def test_no_bpy_free_module_mentions_bpy_import(folder):
     pattern = re.compile(r"^\s*(import\s+bpy\b|from\s+bpy\b|import\s+(mathutils|bmesh)\b)|import_module\(\s*['\"]bpy", re.M)
     offenders = [
-        str(p.relative_to(REPO)) for p in (REPO / "solver").rglob("*.py") if pattern.search(p.read_text(encoding="utf-8"))
+        str(p.relative_to(REPO)) for p in (REPO / folder).rglob("*.py") if pattern.search(p.read_text(encoding="utf-8"))
     ]
-    assert not offenders, f"solver/ must stay bpy-free: {offenders}"
+    assert not offenders, f"{folder}/ must stay bpy-free: {offenders}"
+
+
+def test_pipeline_imports_no_blender_layer():
+    """``pipeline`` sits below the Blender layer: it may import ``solver``, never ``cwf_addon``,
+    ``operators`` or ``ui``."""
+    pattern = re.compile(r"^\s*from\s+\.\.(cwf_addon|operators|ui)\b|^\s*from\s+\.\.\s+import\s+(cwf_addon|operators|ui)\b", re.M)
+    offenders = [
+        str(p.relative_to(REPO)) for p in (REPO / "pipeline").rglob("*.py") if pattern.search(p.read_text(encoding="utf-8"))
+    ]
+    assert not offenders, offenders
 
 
 def test_ruff_check_passes():
@@ -137,9 +157,9 @@ def test_manifest_and_build_paths():
 
 def test_every_subpackage_uses_relative_imports_only():
     """``__package__`` differs between source tree and installed extension: no absolute self-imports."""
-    pattern = re.compile(r"^\s*(from|import)\s+(complex_wrinkle_fields|cwf_addon|operators|ui|solver)\b", re.M)
+    pattern = re.compile(r"^\s*(from|import)\s+(complex_wrinkle_fields|cwf_addon|operators|ui|solver|pipeline)\b", re.M)
     offenders = []
-    for folder in ("cwf_addon", "operators", "ui", "solver"):
+    for folder in ("cwf_addon", "operators", "ui", "solver", "pipeline"):
         for p in (REPO / folder).rglob("*.py"):
             if pattern.search(p.read_text(encoding="utf-8")):
                 offenders.append(str(p.relative_to(REPO)))

@@ -10,7 +10,7 @@ import pytest
 
 @pytest.fixture(scope="module")
 def pc2(extension):
-    from complex_wrinkle_fields.cwf_addon import pc2 as mod
+    from complex_wrinkle_fields.pipeline import pc2 as mod
 
     return mod
 

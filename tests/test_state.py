@@ -166,7 +166,7 @@ def test_topology_change_refuses_stale_data(bpy_ext):
 
 def test_second_solve_while_running_refused(bpy_ext):
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.cwf_addon.jobs import RUNNER
+    from complex_wrinkle_fields.pipeline.solve_jobs import RUNNER
 
     obj = working_sphere(bpy)
     assert bpy.ops.cwf.generate(wavelength=0.6, amplitude=0.05, frame=1) == {"FINISHED"}

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bpy
 
 from ..cwf_addon import bridge, state
-from ..cwf_addon.jobs import RUNNER
+from ..pipeline.solve_jobs import RUNNER
 
 
 def _mesh_obj(context: bpy.types.Context) -> bpy.types.Object | None:

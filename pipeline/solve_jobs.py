@@ -1,6 +1,6 @@
 """Background solves: a worker process (default) or a numpy-only thread, with no bpy.
 
-Pattern (``blender-notes.md`` §3): the main thread snapshots the arrays, the worker runs
+Pattern: the main thread snapshots the arrays, the worker runs
 ``solver.worker.solve_segments`` and reports progress; the main thread polls (modal timer,
 or a blocking loop in background mode) and applies the result itself.  Nothing here touches
 bpy, so :class:`JobRunner` is testable in plain Python.
@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import JobBusyError, JobFailedError, SettingError, SolveError, user_errors
+
 SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
 
 _BOOT = (
@@ -38,14 +40,6 @@ _BOOT = (
     "import cwf_solver.worker as w\n"
     "sys.exit(w.main(sys.argv[2:]))\n"
 )
-
-
-class JobBusyError(RuntimeError):
-    """A solve is already running."""
-
-
-class JobFailedError(RuntimeError):
-    """The worker reported an error or died."""
 
 
 @dataclass
@@ -230,7 +224,7 @@ class JobRunner:
         elif mode == "THREAD":
             self._start_thread(job, payload)
         else:
-            raise ValueError(f"unknown worker mode {mode!r} (PROCESS or THREAD)")
+            raise SettingError(f"unknown worker mode {mode!r} (PROCESS or THREAD)")
         self.active = job
         return job
 
@@ -281,7 +275,8 @@ class JobRunner:
             if on_progress is not None:
                 on_progress(job.progress)
 
-        res = solve_segments(payload, progress)
+        with user_errors(SolveError, "The solver refused its input: "):
+            res = solve_segments(payload, progress)
         job.progress.fraction = 1.0
         return res
 

@@ -26,6 +26,8 @@ from types import TracebackType
 
 import numpy as np
 
+from .errors import BakeError
+
 __all__ = ["PC2Header", "PC2Writer", "write_pc2", "read_pc2_header", "read_pc2", "HEADER_SIZE"]
 
 MAGIC = b"POINTCACHE2\0"
@@ -68,7 +70,7 @@ class PC2Writer:
                 w.write_frame(P)
 
     ``expected_frames``, when given, makes ``commit`` refuse a cache with a different count.
-    Raises ``ValueError`` for bad arguments or frames and ``OSError`` (with the path in the
+    Raises :class:`BakeError` (a ``ValueError``) for bad arguments or frames and ``OSError`` (with the path in the
     message) when the folder is missing, not writable, or full.
     """
 
@@ -84,9 +86,9 @@ class PC2Writer:
     ) -> None:
         n_verts = int(n_verts)
         if n_verts <= 0:
-            raise ValueError(f"a PC2 cache needs at least one vertex, got n_verts={n_verts}")
+            raise BakeError(f"a PC2 cache needs at least one vertex, got n_verts={n_verts}")
         if not np.isfinite(start) or not np.isfinite(sampling) or sampling <= 0:
-            raise ValueError(f"PC2 start must be finite and sampling > 0, got {start}, {sampling}")
+            raise BakeError(f"PC2 start must be finite and sampling > 0, got {start}, {sampling}")
         self.path = Path(path)
         self.n_verts = n_verts
         self.start = float(start)
@@ -116,16 +118,16 @@ class PC2Writer:
     def write_frame(self, positions: np.ndarray) -> None:
         """Append one frame: ``(n_verts, 3)`` positions (converted to little-endian float32)."""
         if self._closed:
-            raise ValueError("PC2Writer is closed")
+            raise RuntimeError("PC2Writer is closed")
         P = np.asarray(positions)
         if P.shape != (self.n_verts, 3):
-            raise ValueError(
+            raise BakeError(
                 f"PC2 frame {self.n_frames}: expected positions of shape ({self.n_verts}, 3), got {P.shape}"
             )
         P = np.ascontiguousarray(P, dtype=_FLOAT)
         if not np.isfinite(P).all():
             bad = int(np.flatnonzero(~np.isfinite(P).all(axis=1))[0])
-            raise ValueError(f"PC2 frame {self.n_frames}: non-finite position at vertex {bad}")
+            raise BakeError(f"PC2 frame {self.n_frames}: non-finite position at vertex {bad}")
         try:
             self._fh.write(memoryview(P).cast("B"))
         except OSError as exc:
@@ -135,12 +137,12 @@ class PC2Writer:
     def commit(self) -> Path:
         """Finish the header, close, and rename onto ``path``. Returns ``path``."""
         if self._closed:
-            raise ValueError("PC2Writer is closed")
+            raise RuntimeError("PC2Writer is closed")
         try:
             if self.n_frames == 0:
-                raise ValueError(f"no frames were written to point cache {self.path}")
+                raise BakeError(f"no frames were written to point cache {self.path}")
             if self.expected_frames is not None and self.n_frames != self.expected_frames:
-                raise ValueError(
+                raise BakeError(
                     f"point cache {self.path}: {self.n_frames} frames written, {self.expected_frames} expected"
                 )
             try:
@@ -207,10 +209,10 @@ def write_pc2(
         try:
             first = np.asarray(next(it))
         except StopIteration:
-            raise ValueError(f"no frames to write to point cache {path}") from None
+            raise BakeError(f"no frames to write to point cache {path}") from None
         n_verts = first.shape[0] if first.ndim == 2 else -1
         if n_verts <= 0:
-            raise ValueError(f"PC2 frame 0: expected positions of shape (n, 3), got {first.shape}")
+            raise BakeError(f"PC2 frame 0: expected positions of shape (n, 3), got {first.shape}")
         head: list[np.ndarray] = [first]
     else:
         head = []
@@ -223,19 +225,19 @@ def write_pc2(
 
 
 def read_pc2_header(path: str | os.PathLike[str]) -> PC2Header:
-    """Read and check a PC2 header; ``ValueError`` if it is not a PC2 file or is truncated."""
+    """Read and check a PC2 header; :class:`BakeError` if it is not a PC2 file or is truncated."""
     path = Path(path)
     with open(path, "rb") as fh:
         raw = fh.read(HEADER_SIZE)
     if len(raw) < HEADER_SIZE:
-        raise ValueError(f"{path}: {len(raw)} bytes, too short for a PC2 header ({HEADER_SIZE} bytes)")
+        raise BakeError(f"{path}: {len(raw)} bytes, too short for a PC2 header ({HEADER_SIZE} bytes)")
     magic, version, n_verts, start, sampling, n_frames = _HEADER.unpack(raw)
     if magic != MAGIC:
-        raise ValueError(f"{path}: not a PC2 file (magic {magic!r})")
+        raise BakeError(f"{path}: not a PC2 file (magic {magic!r})")
     header = PC2Header(version, n_verts, start, sampling, n_frames)
     size = path.stat().st_size
     if n_verts <= 0 or n_frames < 0 or size != header.file_size:
-        raise ValueError(
+        raise BakeError(
             f"{path}: header says {n_frames} frames x {n_verts} vertices ({header.file_size} bytes) "
             f"but the file has {size} bytes"
         )

@@ -15,7 +15,7 @@ def _selftest(iters=8, delay=0.01, K=3):
 
 @pytest.fixture
 def jobs(extension):
-    from complex_wrinkle_fields.cwf_addon import jobs
+    from complex_wrinkle_fields.pipeline import solve_jobs as jobs
 
     assert not jobs.RUNNER.busy
     return jobs

@@ -1,0 +1,416 @@
+"""The bake step on scene data: solved object in, a baked result object (and its files) out.
+
+Two modes, both on a *generated* object whose mesh is the CWF upsampler's fine topology (not
+Blender's Catmull-Clark subdivision, whose vertex order and scheme differ):
+
+- ``'PC2'``: a PC2 point cache streamed from numpy one frame at a time (``pc2.PC2Writer``) and
+  a Mesh Cache modifier that plays it; RAM stays at about one frame while baking and playing.
+  The default for large meshes.
+- ``'SHAPE_KEYS'``: one relative shape key per output frame, each driven 0 -> 1 -> 0 around its
+  frame by a linear ``value`` F-curve, so frame ``f`` shows exactly key ``f``.  Everything lives
+  in the .blend (RAM and file grow with frames x vertices), so keep it for small/short bakes.
+
+Timeline (``pipeline.timeline``): one coarse state per scene frame, the keyframes held outside
+the solved span.  PC2 frame ``k`` shows at scene frame ``frame_start + k`` (Mesh Cache, FRAME
+time mode, ``frame_start`` = the bake's first frame).
+
+Every bake is recorded on both objects (``Object.cwf_bake``): the source knows its result
+object, the result knows its source, mode, range and the files it wrote.  Re-baking replaces the
+previous result; :func:`remove_bake` deletes the object, its mesh, shape-key action and files.
+Writes are transactional: everything is validated first, the cache is written atomically, and
+the previous bake is only removed once the new one is complete.
+
+The array core is bpy-free (``pipeline.timeline``, ``pipeline.fine_positions``: upsample,
+displace, stream to PC2); the datablock writers are ``bake_writers``; this module reads the
+solved state from the coarse object, runs the core and installs and records the result.
+
+Deforming base (``Object.cwf.deforming``, issue 7): the coarse object's evaluated shape is
+sampled at every baked frame (``deform.sample_positions``) and each frame is upsampled on its own
+base positions and normals, so the wrinkles ride on the moving surface; the cache holds the final
+displaced positions.  With ``offset_only`` it holds ``rest + (displaced - fine base)`` instead:
+the rest shape of the baked mesh plus only the wrinkle offset of that frame (object space, along
+that frame's normals), and the Mesh Cache is set to INTEGRATE, so it stacks on a deformation
+modifier placed above it on the baked object (e.g. a Surface Deform bound to the coarse cloth).
+Blender's INTEGRATE adds the upstream shape's change from the rest (carried through the
+cache's triangles) but does not turn the offsets with it: the stack is exact without upstream
+motion and good for small upstream changes (shape keys), not for large motion (measured in
+tests/test_cloth.py: a 120 degree twist misplaces 0.03 wrinkles by up to 0.15); bake the full
+positions (the default) for those.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import bpy
+import numpy as np
+
+from ..pipeline.errors import BakeCancelled, BakeError
+from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions
+from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
+from . import bridge, state
+from .bake_writers import add_shape_keys, new_mesh
+
+__all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
+           "load_solved", "resolve_output_dir", "ensure_folder"]
+
+MODES = ("PC2", "SHAPE_KEYS")
+RESULT_SUFFIX = "_CWF"
+
+
+@dataclass
+class BakeResult:
+    """What :func:`bake` made: the result object, mode, frames and files, and timings (s)."""
+
+    object: bpy.types.Object
+    mode: str
+    frame_start: int
+    frame_end: int
+    n_vertices: int
+    files: list[str]
+    seconds: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.frame_end - self.frame_start + 1
+
+
+def _check_topology(obj: bpy.types.Object, fingerprint: str | None) -> None:
+    if fingerprint and fingerprint != bridge.topology_fingerprint(obj.data):
+        raise BakeError(
+            f"The topology of '{obj.name}' changed since the solve (vertices, edges or faces were "
+            "added, removed or reordered): solve again before baking"
+        )
+
+
+def load_solved(obj: bpy.types.Object) -> SolvedSource:
+    """The solved animation stored on ``obj`` by the solve step (``state.read_solution``).
+
+    Raises :class:`BakeError` when there is none, or when the mesh topology or the keyframes
+    changed since the solve.
+    """
+    sol = state.read_solution(obj)
+    if sol is None or sol.n_segments == 0:
+        raise BakeError(f"No solved frames on '{obj.name}': add keyframes and run Solve before baking")
+    _check_topology(obj, sol.fingerprint or "?")
+    if sol.digest != state.keyframes_digest(obj):
+        raise BakeError(f"The keyframes of '{obj.name}' changed since the solve: solve again before baking")
+    try:
+        snap = bridge.snapshot(obj)
+    except ValueError as exc:
+        raise BakeError(str(exc)) from exc
+    kf = [int(f) for f in sol.key_frames]
+    if len(kf) != sol.n_segments + 1:
+        raise BakeError(f"Stored solve of '{obj.name}' is inconsistent: {len(kf)} keyframes, {sol.n_segments} segments")
+    segments = [Segment(kf[i], kf[i + 1], guide_frames(sol.z[i], sol.omega[i])) for i in range(sol.n_segments)]
+    deforming = bool(obj.data[state.SOLVE_KEY].get("deforming", 0))
+    wanted = bool(getattr(obj.cwf, "deforming", False))
+    if deforming != wanted:
+        raise BakeError(
+            f"'{obj.name}' was solved {'on' if deforming else 'without'} a deforming base, but Deforming Base is now "
+            f"{'on' if wanted else 'off'}: solve again before baking"
+        )
+    return SolvedSource(snap.mesh.V, snap.mesh.F, segments, sol.fingerprint, deforming)
+
+
+def resolve_output_dir(out: str) -> tuple[Path, str]:
+    """``(absolute folder, path to store)`` for ``out``; '//' means next to the .blend.
+
+    The stored path is '//'-relative when the .blend is saved (so a moved project keeps working).
+    Raises :class:`BakeError` for a relative path in a never-saved .blend.
+    """
+    if not out:
+        raise BakeError("No output folder given")
+    blend = bpy.data.filepath
+    if out.startswith("//") and not blend:
+        raise BakeError(
+            f"Output folder '{out}' is relative to the .blend, but this .blend has never been saved: "
+            "save it first or give an absolute folder"
+        )
+    absolute = Path(bpy.path.abspath(out)).resolve() if out.startswith("//") else Path(out).expanduser().resolve()
+    return absolute, _stored_path(absolute)
+
+
+def _stored_path(path: Path) -> str:
+    if bpy.data.filepath:
+        try:
+            return bpy.path.relpath(str(path))
+        except ValueError:  # another drive (Windows)
+            pass
+    return str(path)
+
+
+def ensure_folder(folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BakeError(f"Cannot create the output folder {folder}: {exc.strerror or exc}") from exc
+    if not os.access(folder, os.W_OK):
+        raise BakeError(f"The output folder {folder} is not writable")
+
+
+def find_result(obj: bpy.types.Object) -> bpy.types.Object | None:
+    """The baked object of ``obj`` (or ``obj`` itself when it is a bake result)."""
+    rec = obj.cwf_bake
+    if rec.is_result:
+        return obj
+    return rec.result
+
+
+def _source_of(obj: bpy.types.Object) -> bpy.types.Object:
+    return obj.cwf_bake.source if obj.cwf_bake.is_result and obj.cwf_bake.source else obj
+
+
+def remove_bake(obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike[str]] = ()) -> list[str]:
+    """Delete the bake of ``obj`` (a source or a result): object, mesh, action and files.
+
+    Returns the files deleted.  Files in ``keep_files`` (absolute) are not deleted.  Raises
+    :class:`BakeError` if ``obj`` has no bake.
+    """
+    source = _source_of(obj)
+    result = find_result(obj)
+    files: list[str] = []
+    for rec in {id(r): r for r in (source.cwf_bake, result.cwf_bake if result else None) if r}.values():
+        if rec.baked_files:
+            files.extend(json.loads(rec.baked_files))
+    if result is None and not files:
+        raise BakeError(f"'{obj.name}' has no bake to remove")
+    keep = {os.path.normcase(str(Path(p).resolve())) for p in keep_files}
+    removed = []
+    for f in dict.fromkeys(files):
+        p = Path(bpy.path.abspath(f)) if f.startswith("//") else Path(f)
+        if os.path.normcase(str(p.resolve())) in keep:
+            continue
+        try:
+            p.unlink()
+            removed.append(str(p))
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise BakeError(f"Cannot delete baked file {p}: {exc.strerror or exc}") from exc
+    if result is not None and result != source:
+        action_name = result.cwf_bake.baked_action
+        me = result.data
+        bpy.data.objects.remove(result, do_unlink=True)
+        if me is not None and me.users == 0:
+            bpy.data.meshes.remove(me)
+        act = bpy.data.actions.get(action_name) if action_name else None
+        if act is not None and act.users == 0:
+            bpy.data.actions.remove(act)
+    rec = source.cwf_bake
+    if rec.source_hidden:
+        source.hide_viewport = False
+        source.hide_render = False
+        rec.source_hidden = False
+    rec.result = None
+    rec.baked_files = ""
+    rec.baked_mode = ""
+    rec.baked_action = ""
+    return removed
+
+
+def _safe_name(name: str) -> str:
+    return bpy.path.clean_name(name) or "object"
+
+
+def _remove_new(result: bpy.types.Object | None, me: bpy.types.Mesh | None, action: bpy.types.Action | None) -> None:
+    if result is not None:
+        bpy.data.objects.remove(result, do_unlink=True)
+    if me is not None and me.users == 0:
+        bpy.data.meshes.remove(me)
+    if action is not None and action.users == 0:
+        bpy.data.actions.remove(action)
+
+
+def _check_request(obj: bpy.types.Object, mode: str, levels: int) -> str:
+    if obj is None or obj.type != "MESH":
+        raise BakeError("Bake needs a mesh object")
+    if obj.cwf_bake.is_result:
+        raise BakeError(f"'{obj.name}' is a bake result; bake its source '{_source_of(obj).name}' instead")
+    mode = mode.upper()
+    if mode not in MODES:
+        raise BakeError(f"Unknown bake mode '{mode}': use one of {', '.join(MODES)}")
+    if not 0 <= int(levels) <= 6:
+        raise BakeError(f"Upsampling levels must be 0..6, got {levels}")
+    return mode
+
+
+def _base_positions(
+    obj: bpy.types.Object, source: SolvedSource, timeline: Timeline, positions: np.ndarray | None
+) -> np.ndarray | None:
+    """``(n_frames, nV, 3)`` coarse base positions per baked frame of a deforming base, or None."""
+    if source.deforming and positions is None:
+        from . import deform
+
+        try:
+            positions = deform.sample_positions(obj, timeline.scene_frames.astype(np.float64))
+        except ValueError as exc:
+            raise BakeError(str(exc)) from exc
+    if positions is None:
+        return None
+    positions = np.asarray(positions, dtype=np.float64)
+    want = (timeline.n_frames, source.V.shape[0], 3)
+    if positions.shape != want:
+        raise BakeError(f"Base positions for the bake have shape {positions.shape}, expected {want}")
+    return positions
+
+
+def _pc2_target(obj: bpy.types.Object, out: str) -> tuple[Path, str]:
+    """Absolute path of the object's cache in ``out`` and the path stored in the .blend."""
+    folder, _ = resolve_output_dir(out)
+    ensure_folder(folder)
+    path = folder / f"{_safe_name(obj.name)}.pc2"
+    return path, _stored_path(path)
+
+
+def _fine_rest(upsampler: UpsamplerLike, timeline: Timeline) -> np.ndarray:
+    """``(nV', 3) float32`` rest positions of the fine mesh (the result object's mesh)."""
+    rest = getattr(upsampler, "positions", None)  # static fine rest positions: no extra frame
+    if rest is None or np.shape(rest) != (int(upsampler.n_vertices), 3):
+        omega0, z0 = timeline.coarse_frame(timeline.frame_start)
+        rest = upsampler.frame(omega0, z0).positions
+    return np.asarray(rest, dtype=np.float32)
+
+
+def _add_mesh_cache(result: bpy.types.Object, stored: str, frame_start: int, offset_only: bool) -> None:
+    mod = result.modifiers.new("CWF Cache", "MESH_CACHE")
+    mod.cache_format = "PC2"
+    mod.filepath = stored
+    mod.time_mode = "FRAME"
+    mod.play_mode = "SCENE"
+    mod.frame_start = float(frame_start)
+    mod.frame_scale = 1.0
+    mod.interpolation = "LINEAR"
+    mod.deform_mode = "INTEGRATE" if offset_only else "OVERWRITE"
+
+
+def _install(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
+    """Link ``result`` where ``obj`` is, with its parent, transform and materials."""
+    result.name = name  # free again once the old result is gone
+    result.data.name = name
+    for coll in obj.users_collection or (bpy.context.scene.collection,):
+        coll.objects.link(result)
+    result.parent = obj.parent
+    result.matrix_world = obj.matrix_world.copy()
+    for mat in obj.data.materials:
+        result.data.materials.append(mat)
+
+
+def _record(
+    obj: bpy.types.Object, result: bpy.types.Object, mode: str, timeline: Timeline, levels: int,
+    n_fine: int, files: list[str], action: bpy.types.Action | None, hide_source: bool,
+) -> None:
+    """The bake record on both objects (``Object.cwf_bake``), and the source hidden if asked."""
+    for rec in (result.cwf_bake, obj.cwf_bake):
+        rec.baked_mode = mode
+        rec.baked_files = json.dumps(files)
+        rec.baked_frame_start = timeline.frame_start
+        rec.baked_frame_end = timeline.frame_end
+        rec.baked_levels = int(levels)
+        rec.baked_vertices = n_fine
+        rec.baked_action = action.name if action is not None else ""
+    result.cwf_bake.is_result = True
+    result.cwf_bake.source = obj
+    obj.cwf_bake.result = result
+    if hide_source:
+        obj.hide_viewport = True
+        obj.hide_render = True
+        obj.cwf_bake.source_hidden = True
+
+
+def bake(
+    obj: bpy.types.Object,
+    *,
+    mode: str = "PC2",
+    levels: int = 2,
+    frames: tuple[int, int] | None = None,
+    out: str = "//cwf_cache",
+    scale: float = 1.0,
+    hide_source: bool = True,
+    workers: int = 1,
+    source: SolvedSource | None = None,
+    upsampler: UpsamplerLike | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+    offset_only: bool | None = None,
+    positions: np.ndarray | None = None,
+) -> BakeResult:
+    """Bake the solved wrinkle animation of the coarse object ``obj``.
+
+    ``frames=(first, last)`` scene frames (default: first to last keyframe).  ``out`` is the PC2
+    folder ('//' = next to the .blend; unused for shape keys).  ``source``/``upsampler`` default
+    to the state stored on ``obj`` and ``solver.upsample.Upsampler(V, F, levels)``.  Replaces a
+    previous bake of ``obj``.  Raises :class:`BakeError` (nothing changed, no file left) on bad
+    input or I/O failure and :class:`BakeCancelled` when ``cancel()`` returns True.
+
+    Deforming base (``source.deforming``): ``positions (n_frames, nV, 3)`` are the coarse base
+    positions of every baked frame, sampled from ``obj``'s evaluated shape when not given.
+    ``offset_only`` (default ``obj.cwf_bake.offset_only``): see the module doc.
+    """
+    t0 = time.perf_counter()
+    mode = _check_request(obj, mode, levels)
+    if source is None:
+        source = load_solved(obj)
+    else:
+        _check_topology(obj, source.fingerprint)
+    source.check(obj.name)
+    first, last = source.frame_range if frames is None else frames
+    timeline = Timeline(list(source.segments), int(first), int(last))
+    if offset_only is None:
+        offset_only = bool(obj.cwf_bake.offset_only)
+    positions = _base_positions(obj, source, timeline, positions)
+    pc2_abs, pc2_stored = _pc2_target(obj, out) if mode == "PC2" else (None, "")
+    if upsampler is None:
+        from ..solver.upsample import Upsampler
+
+        upsampler = Upsampler(source.V, source.F, int(levels))
+    n_fine = int(upsampler.n_vertices)
+    t_setup = time.perf_counter()
+    rest = _fine_rest(upsampler, timeline)
+    fine_frames = iter_fine_positions(
+        upsampler, timeline, scale=scale, workers=workers, positions=positions,
+        offset_rest=rest if offset_only else None,
+    )
+
+    me: bpy.types.Mesh | None = None
+    result: bpy.types.Object | None = None
+    action: bpy.types.Action | None = None
+    files: list[str] = []
+    try:
+        if mode == "PC2":
+            try:
+                bake_pc2(
+                    fine_frames, n_fine, pc2_abs, n_frames=timeline.n_frames, start=float(timeline.frame_start),
+                    progress=progress, cancel=cancel,
+                )
+            except OSError as exc:
+                raise BakeError(str(exc)) from exc
+            files = [pc2_stored]
+        t_frames = time.perf_counter()
+        name = f"{obj.name}{RESULT_SUFFIX}"
+        me = new_mesh(name, rest, upsampler.faces)
+        result = bpy.data.objects.new(name, me)
+        if mode == "SHAPE_KEYS":
+            action = add_shape_keys(result, fine_frames, timeline.scene_frames, progress=progress, cancel=cancel)
+            t_frames = time.perf_counter()
+    except BaseException:
+        _remove_new(result, me, action)
+        raise
+    # the new bake is complete: replace the old one
+    if find_result(obj) is not None or obj.cwf_bake.baked_files:
+        remove_bake(obj, keep_files=[pc2_abs] if pc2_abs else ())
+    _install(obj, result, name)
+    if mode == "PC2":
+        _add_mesh_cache(result, pc2_stored, timeline.frame_start, offset_only)
+    _record(obj, result, mode, timeline, levels, n_fine, files, action, hide_source)
+    t1 = time.perf_counter()
+    info = {"setup_s": t_setup - t0, "frames_s": t_frames - t_setup, "total_s": t1 - t0,
+            "deforming": positions is not None, "offset_only": bool(offset_only)}
+    return BakeResult(result, mode, timeline.frame_start, timeline.frame_end, n_fine, files, t1 - t0, info)

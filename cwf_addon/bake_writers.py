@@ -1,0 +1,132 @@
+"""Writers into Blender data for a bake: the fine mesh, its shape keys and their F-curves.
+
+Each takes arrays (from ``pipeline.fine_positions``) and makes or fills bpy datablocks with
+``foreach_set`` (no per-vertex Python loops).  Main thread only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import bpy
+import numpy as np
+
+from ..pipeline.errors import BakeError
+from ..pipeline.fine_positions import tick
+
+__all__ = ["new_mesh", "read_evaluated_positions", "add_shape_keys"]
+
+
+def new_mesh(name: str, positions: np.ndarray, faces: np.ndarray) -> bpy.types.Mesh:
+    """A mesh datablock from ``positions (nV, 3)`` and triangles ``faces (nF, 3)`` via
+    ``foreach_set`` (about 1 s at 1M vertices; ``from_pydata`` goes through Python lists)."""
+    P = np.ascontiguousarray(positions, dtype=np.float32)
+    Fc = np.ascontiguousarray(faces, dtype=np.int32)
+    nV, nF = P.shape[0], Fc.shape[0]
+    me = bpy.data.meshes.new(name)
+    me.vertices.add(nV)
+    me.loops.add(3 * nF)
+    me.polygons.add(nF)
+    me.vertices.foreach_set("co", P.ravel())
+    me.loops.foreach_set("vertex_index", Fc.ravel())
+    me.polygons.foreach_set("loop_start", np.arange(0, 3 * nF, 3, dtype=np.int32))
+    me.update(calc_edges=True)
+    if hasattr(me, "shade_smooth"):
+        me.shade_smooth()
+    else:  # Blender < 4.1
+        me.polygons.foreach_set("use_smooth", np.ones(nF, dtype=bool))
+    return me
+
+
+def read_evaluated_positions(obj: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None = None) -> np.ndarray:
+    """``(nV, 3) float32`` object-space positions of ``obj`` after modifiers/shape keys."""
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(depsgraph)
+    me = ev.to_mesh()
+    try:
+        co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+        me.vertices.foreach_get("co", co)
+    finally:
+        ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def _fcurves_for(id_data: bpy.types.ID, action: bpy.types.Action) -> Any:
+    """The F-curve collection of ``action`` for ``id_data``: a slot's channelbag (Blender 4.4+
+    slotted actions; ``Action.fcurves`` is gone in 5.0) or ``action.fcurves`` (4.2-4.3)."""
+    adt = id_data.animation_data
+    slots = getattr(action, "slots", None)
+    if slots is None:
+        return action.fcurves
+    from bpy_extras import anim_utils
+
+    slot = adt.action_slot
+    if slot is None:
+        slot = slots.new(id_type=id_data.id_type, name=id_data.name)
+        adt.action_slot = slot
+    return anim_utils.action_ensure_channelbag_for_slot(action, slot).fcurves
+
+
+def _key_value_points(frames: np.ndarray, k: int) -> np.ndarray:
+    """Flat ``(t, value)`` keyframe coordinates making key ``k`` 1 at ``frames[k]`` and 0 at its
+    neighbours; the first/last key stay at 1 before/after the range (constant extrapolation)."""
+    f = float(frames[k])
+    pts = []
+    if k > 0:
+        pts.append((float(frames[k - 1]), 0.0))
+    pts.append((f, 1.0))
+    if k < len(frames) - 1:
+        pts.append((float(frames[k + 1]), 0.0))
+    return np.asarray(pts, dtype=np.float32).ravel()
+
+
+def add_shape_keys(
+    obj: bpy.types.Object,
+    frames: Iterable[np.ndarray],
+    scene_frames: Sequence[int],
+    *,
+    prefix: str = "cwf_",
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> bpy.types.Action:
+    """Add one relative shape key per frame (``(nV, 3)`` positions) and animate playback.
+
+    Key ``k`` has value 1 at ``scene_frames[k]`` and 0 at the neighbouring frames (linear
+    F-curves built in bulk), so each scene frame shows exactly its key and subframes blend two.
+    Returns the action on the mesh's ``Key``.  ``obj`` must have no shape keys yet.
+    """
+    me = obj.data
+    if me.shape_keys is not None:
+        raise BakeError(f"Object '{obj.name}' already has shape keys")
+    scene_frames = np.asarray(scene_frames, dtype=np.int64)
+    n = len(scene_frames)
+    obj.shape_key_add(name="Basis", from_mix=False)
+    names = []
+    for k, P in enumerate(tick(frames, n, progress, cancel)):
+        if k >= n:
+            raise BakeError(f"more frames than scene frames ({n}) given to add_shape_keys")
+        kb = obj.shape_key_add(name=f"{prefix}{int(scene_frames[k]):05d}", from_mix=False)
+        kb.points.foreach_set("co", np.ascontiguousarray(P, dtype=np.float32).ravel())
+        kb.value = 0.0  # the default differs between versions (0.0 in 4.1, 1.0 in 5.0)
+        kb.slider_max = 1.0
+        names.append(kb.name)
+    if len(names) != n:
+        raise BakeError(f"{len(names)} frames given for {n} scene frames")
+    key = me.shape_keys
+    key.use_relative = True
+    adt = key.animation_data_create()
+    action = bpy.data.actions.new(f"{obj.name}_cwf_keys")
+    adt.action = action
+    fcurves = _fcurves_for(key, action)
+    linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
+    for k, name in enumerate(names):
+        fc = fcurves.new(f'key_blocks["{name}"].value')
+        co = _key_value_points(scene_frames, k)
+        m = co.size // 2
+        fc.keyframe_points.add(m)
+        fc.keyframe_points.foreach_set("co", co)
+        fc.keyframe_points.foreach_set("interpolation", np.full(m, linear, dtype=np.int32))
+        fc.update()
+    return action
+

@@ -1,0 +1,99 @@
+"""The errors a user can cause, as one hierarchy under :class:`CWFError`.
+
+Operators, the command line and :mod:`cwf_addon.api` catch :class:`CWFError` only: it carries a
+message for a person (what, where, what to do) and means "nothing was changed".  Any other
+exception is a bug and keeps its traceback.  ``CWFError`` is a ``ValueError`` so callers that
+already catch ``ValueError`` keep working, and so the solver's own ``ValueError`` for bad input can
+be re-raised as a subclass at the API boundary (``raise MeshError(str(exc)) from exc``).
+
+Cancellation is not an error: :class:`BakeCancelled` (and ``solver.SolveCancelled``) derive from
+``Exception`` and are caught where a caller asked for it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+__all__ = [
+    "CWFError",
+    "MeshError",
+    "DeformError",
+    "StaleDataError",
+    "SettingError",
+    "SelectionError",
+    "KeyframeError",
+    "SolveError",
+    "JobBusyError",
+    "JobFailedError",
+    "BakeError",
+    "RenderError",
+    "BakeCancelled",
+    "user_errors",
+]
+
+
+class CWFError(ValueError):
+    """Base of every user-facing CWF error; the message says what, where and what to do."""
+
+
+class MeshError(CWFError):
+    """The mesh cannot be used by CWF (not triangles, non-manifold, loose parts, degenerate faces)."""
+
+
+class DeformError(MeshError):
+    """The animated (deforming) base cannot be sampled at the frames a solve or bake needs."""
+
+
+class StaleDataError(CWFError):
+    """Stored CWF data no longer fits the mesh or its keyframes (edited since it was made)."""
+
+
+class SettingError(CWFError):
+    """A setting is outside its domain; the message names the setting, the value and the range."""
+
+
+class SelectionError(CWFError):
+    """A selection, vertex group or patch cannot be used (empty, or the whole mesh)."""
+
+
+class KeyframeError(CWFError):
+    """The keyframe list does not allow the step (no keyframe, two on one frame)."""
+
+
+class SolveError(CWFError):
+    """A solve cannot start or did not finish (too few keyframes, worker failure)."""
+
+
+class JobBusyError(SolveError):
+    """A solve is already running."""
+
+
+class JobFailedError(SolveError):
+    """The solve worker reported an error or died."""
+
+
+class BakeError(CWFError):
+    """A bake cannot run or failed (no solve, bad folder, bad frames); nothing is left behind."""
+
+
+class RenderError(CWFError):
+    """Rendering cannot run (no camera, no GPU context for the engine, no image written)."""
+
+
+class BakeCancelled(Exception):  # noqa: N818 (as solver.SolveCancelled)
+    """The caller's ``cancel()`` returned True; nothing of the new bake is left behind."""
+
+
+@contextlib.contextmanager
+def user_errors(kind: type[CWFError], prefix: str = "") -> Iterator[None]:
+    """Re-raise a ``ValueError`` from the solver (bad input) as ``kind``, chained to it.
+
+    A :class:`CWFError` passes through unchanged; any other exception is a bug and passes too.
+    """
+    try:
+        yield
+    except CWFError:
+        raise
+    except ValueError as exc:
+        raise kind(f"{prefix}{exc}") from exc
