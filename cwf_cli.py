@@ -84,7 +84,20 @@ def _resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+def setting_defaults() -> dict[str, float | int]:
+    """The defaults of ``pipeline/settings.py`` beside this file (the one source the panels and the
+    API use too).  It is bpy-free, so it is loaded as a bare package: ``--help`` needs no .blend."""
+    name = "_cwf_cli_tree"
+    if name not in sys.modules:
+        root = types.ModuleType(name)
+        root.__path__ = [str(HERE)]
+        sys.modules[name] = root
+    mod = importlib.import_module(f"{name}.pipeline.settings")
+    return {n: s.default for n, s in mod.SETTINGS.items()}
+
+
 def build_parser() -> argparse.ArgumentParser:
+    d = setting_defaults()
     p = argparse.ArgumentParser(
         prog="cwf_cli.py",
         description="Bake (and optionally generate, edit, solve and render) CWF wrinkles headless.",
@@ -93,8 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", help="coarse object (default: the active object, else the only one with CWF keyframes)")
     g = p.add_argument_group("keyframes and solve (default: use those stored in the file)")
     g.add_argument("--generate", action="store_true", help="generate a first keyframe (replaces existing keyframes)")
-    g.add_argument("--wavelength", type=float, default=0.25, help="generated wrinkle wavelength (object units)")
-    g.add_argument("--amplitude", type=float, default=0.02, help="generated wrinkle amplitude (object units)")
+    g.add_argument("--wavelength", type=float, default=d["wavelength"], help="generated wrinkle wavelength (scene units)")
+    g.add_argument("--amplitude", type=float, default=d["amplitude"], help="generated wrinkle amplitude (scene units)")
     g.add_argument("--axis", type=_vec3, default=(0.0, 0.0, 1.0), help="generated wave direction x,y,z")
     g.add_argument("--key-frame", type=int, help="frame of the generated keyframe (default: start of --frames)")
     g.add_argument("--edit-rotate", type=float, help="add an edited keyframe rotating the wrinkles by DEG")
@@ -102,28 +115,28 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--patch-center", type=_vec3, help="edit only faces within --patch-radius of x,y,z (object space)")
     g.add_argument("--patch-radius", type=float, default=0.5)
     g.add_argument("--solve", action="store_true", help="solve before baking (implied by --generate/--edit-rotate)")
-    g.add_argument("--guide-frames", type=int, default=0, help="solver frames per keyframe pair (0: object setting)")
+    g.add_argument("--guide-frames", type=int, help="solver frames per keyframe pair (default: the object's setting)")
     g.add_argument("--deforming", action="store_true",
                    help="the object is animated: solve and bake on its evaluated shape per frame (sets Deforming Base)")
     b = p.add_argument_group("bake")
     b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
-    b.add_argument("--levels", type=int, default=2, help="CWF upsampling levels (x4 faces each)")
+    b.add_argument("--levels", type=int, default=d["levels"], help="CWF upsampling levels (x4 faces each)")
     b.add_argument("--frames", type=_frames, help="scene frame range A-B (default: first to last keyframe)")
     b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
-    b.add_argument("--scale", type=float, default=1.0, help="wrinkle displacement multiplier")
-    b.add_argument("--workers", type=int, default=1, help="upsampling processes (plain Python only)")
+    b.add_argument("--scale", type=float, default=d["scale"], help="wrinkle displacement multiplier")
+    b.add_argument("--workers", type=int, default=d["workers"], help="upsampling processes (plain Python only)")
     b.add_argument("--offset-only", action="store_true",
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     r = p.add_argument_group("render")
     r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
     r.add_argument("--render-out", default="//frames", help="PNG folder")
     r.add_argument("--render-frames", type=_frames, help="range to render (default: the baked range)")
-    r.add_argument("--render-every", type=int, default=1, help="render every Nth frame")
+    r.add_argument("--render-every", type=int, default=d["render_every"], help="render every Nth frame")
     r.add_argument("--resolution", type=_resolution, help="WxH (default: the scene's)")
-    r.add_argument("--samples", type=int, default=16, help="Cycles samples")
+    r.add_argument("--samples", type=int, default=d["samples"], help="Cycles samples")
     r.add_argument("--add-camera", action="store_true", help="add a camera and a sun aimed at the object if the scene has no camera")
     p.add_argument("--save", nargs="?", const="", default=None, help="save the .blend (to PATH, or in place)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors (no step or solver progress lines)")
     return p
 
 
@@ -156,57 +169,118 @@ def _pick_object(bpy, name: str | None):
     )
 
 
-def _activate(bpy, obj) -> None:
-    for o in bpy.context.view_layer.objects:
-        o.select_set(False)
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-
-
-def _op(fn, **kw) -> None:
-    """Run an operator; its ERROR reports become exceptions with the operator's message."""
-    try:
-        res = fn(**kw)
-    except RuntimeError as exc:
-        raise CLIError(_one_line(exc)) from None
-    if "FINISHED" not in res:
-        raise CLIError(f"{fn.idname_py()} did not finish ({', '.join(res)})")
-
-
-def _select_patch(bpy, np, obj, center, radius: float) -> int:
+def _select_patch(np, obj, center, radius: float):
+    """``(nF,) bool`` faces of ``obj`` whose centre is within ``radius`` of ``center`` (object space)."""
     me = obj.data
-    nF = len(me.polygons)
-    c = np.empty(nF * 3, dtype=np.float64)
+    c = np.empty(len(me.polygons) * 3, dtype=np.float64)
     me.polygons.foreach_get("center", c)
     sel = np.linalg.norm(c.reshape(-1, 3) - np.asarray(center), axis=1) <= radius
     if not sel.any():
         raise CLIError(f"no face centre within {radius} of {tuple(center)} on '{obj.name}': adjust --patch-center/--patch-radius")
-    me.polygons.foreach_set("select", sel)
-    return int(sel.sum())
+    return sel
+
+
+def _check_settings(api, args: argparse.Namespace) -> None:
+    """Refuse out-of-domain options up front (``pipeline.settings``, as the API and operators do),
+    before the file is changed or any work is done."""
+    check = api.settings.check
+    if args.generate:
+        check("wavelength", args.wavelength)
+        check("amplitude", args.amplitude)
+    if args.edit_rotate is not None:
+        check("rotate_deg", args.edit_rotate)
+        if args.patch_center is not None and not args.patch_radius > 0:
+            raise CLIError(f"--patch-radius must be > 0, got {args.patch_radius}")
+    if args.guide_frames is not None:
+        check("guide_frames", args.guide_frames)
+    if args.mode != "none":
+        check("levels", args.levels)
+        check("scale", args.scale)
+        check("workers", args.workers)
+    if args.render != "none":
+        check("samples", args.samples)
+        check("render_every", args.render_every)
+
+
+def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> dict:
+    """The optional generate / edit / solve steps, through ``cwf_addon.api``."""
+    summary: dict = {}
+    first, last = args.frames if args.frames else (None, None)
+    if args.generate:
+        if len(obj.cwf.keyframes):
+            api.clear(obj)
+        frame = args.key_frame if args.key_frame is not None else (first if first is not None else scene.frame_start)
+        api.generate(obj, direction="AXIS", axis=args.axis, wavelength=args.wavelength, amplitude=args.amplitude,
+                     frame=frame)
+        log(f"cwf: generated a keyframe at frame {frame}")
+    if args.edit_rotate is not None:
+        if not len(obj.cwf.keyframes):
+            raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
+        latest = max(range(len(obj.cwf.keyframes)), key=lambda i: obj.cwf.keyframes[i].frame)
+        frame = args.edit_frame if args.edit_frame is not None else (last if last is not None else scene.frame_end)
+        if args.patch_center is not None:
+            faces = _select_patch(np, obj, args.patch_center, args.patch_radius)
+            api.add_patch(obj, faces=faces, rotate_deg=args.edit_rotate, keyframe=latest)
+            log(f"cwf: patch of {int(faces.sum())} faces, rotate {args.edit_rotate} deg")
+            api.edit(obj, frame=frame, keyframe=latest)
+        else:
+            api.edit(obj, frame=frame, keyframe=latest, rotate_deg=args.edit_rotate)
+        log(f"cwf: edited keyframe at frame {frame}")
+    if args.solve or args.generate or args.edit_rotate is not None:
+        t = time.perf_counter()
+        api.solve(obj, guide_frames=args.guide_frames, progress=None if args.quiet else _solve_progress(api))
+        summary["solve_s"] = round(time.perf_counter() - t, 2)
+        log(f"cwf: solved in {summary['solve_s']} s")
+    return summary
+
+
+def _solve_progress(api):
+    def progress(p) -> None:
+        print(f"cwf: solve pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
+              f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)", flush=True)
+
+    return progress
+
+
+def _open(bpy, blend: str) -> None:
+    path = Path(blend)
+    if not path.is_file():
+        raise CLIError(f"no such .blend: {path}")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+    except RuntimeError as exc:
+        raise CLIError(f"cannot open {path}: {_one_line(exc)}") from None
+
+
+def _save(bpy, target: str, log) -> str:
+    target = target or bpy.data.filepath
+    if not target:
+        raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
+    except RuntimeError as exc:
+        raise CLIError(f"cannot save {target}: {_one_line(exc)}") from None
+    log(f"cwf: saved {bpy.data.filepath}")
+    return bpy.data.filepath
 
 
 def run(args: argparse.Namespace, log=print) -> dict:
-    """Do what ``args`` say; return a summary dict.  Raises :class:`CLIError`/``ValueError``."""
+    """Do what ``args`` say through ``cwf_addon.api``; return a summary dict.  Raises
+    :class:`CLIError` or the extension's ``CWFError``."""
     import bpy
     import numpy as np
 
     if args.blend:
-        path = Path(args.blend)
-        if not path.is_file():
-            raise CLIError(f"no such .blend: {path}")
-        try:
-            bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
-        except RuntimeError as exc:
-            raise CLIError(f"cannot open {path}: {_one_line(exc)}") from None
+        _open(bpy, args.blend)
     ext = load_extension()
     api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
+    _check_settings(api, args)
     scene = bpy.context.scene
     obj = _pick_object(bpy, args.object)
     if obj.type != "MESH":
         raise CLIError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
     if obj.cwf_bake.is_result:
         raise CLIError(f"'{obj.name}' is a bake result; pass its source object")
-    _activate(bpy, obj)
     if args.render != "none" and scene.camera is None and not args.add_camera:
         raise CLIError(f"scene '{scene.name}' has no camera to render with: add one or pass --add-camera")
     summary: dict = {"object": obj.name}
@@ -214,36 +288,11 @@ def run(args: argparse.Namespace, log=print) -> dict:
         obj.cwf.deforming = True
     if args.offset_only:
         obj.cwf_bake.offset_only = True
-    first, last = args.frames if args.frames else (None, None)
-    if args.generate:
-        if len(obj.cwf.keyframes):
-            _op(bpy.ops.cwf.clear)
-        frame = args.key_frame if args.key_frame is not None else (first if first is not None else scene.frame_start)
-        _op(bpy.ops.cwf.generate, direction="AXIS", axis=args.axis, wavelength=args.wavelength,
-            amplitude=args.amplitude, frame=frame)
-        log(f"cwf: generated a keyframe at frame {frame}")
-    if args.edit_rotate is not None:
-        if not len(obj.cwf.keyframes):
-            raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
-        obj.cwf.active_keyframe = max(range(len(obj.cwf.keyframes)), key=lambda i: obj.cwf.keyframes[i].frame)
-        if args.patch_center is not None:
-            n = _select_patch(bpy, np, obj, args.patch_center, args.patch_radius)
-            _op(bpy.ops.cwf.patch_from_selection, rotate_deg=args.edit_rotate)
-            log(f"cwf: patch of {n} faces, rotate {args.edit_rotate} deg")
-        else:
-            obj.cwf.global_rotate_deg = args.edit_rotate
-        frame = args.edit_frame if args.edit_frame is not None else (last if last is not None else scene.frame_end)
-        _op(bpy.ops.cwf.edit_keyframe, frame=frame)
-        log(f"cwf: edited keyframe at frame {frame}")
-    if args.solve or args.generate or args.edit_rotate is not None:
-        t = time.perf_counter()
-        kw = {"frames": args.guide_frames} if args.guide_frames else {}
-        _op(bpy.ops.cwf.solve, **kw)
-        summary["solve_s"] = round(time.perf_counter() - t, 2)
-        log(f"cwf: solved in {summary['solve_s']} s")
+    summary.update(_keyframes_and_solve(api, np, obj, scene, args, log))
+    span = (scene.frame_start, scene.frame_end)
     if args.mode != "none":
         def progress(i: int, n: int) -> None:
-            if not args.quiet and (i == n or i % 25 == 0):
+            if i == n or i % 25 == 0:
                 log(f"cwf: baked frame {i}/{n}")
 
         res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
@@ -253,29 +302,18 @@ def run(args: argparse.Namespace, log=print) -> dict:
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
             f"-> {res.object.name} {' '.join(res.files)}")
         span = (res.frame_start, res.frame_end)
-    else:
-        span = (scene.frame_start, scene.frame_end)
     if args.render != "none":
         if scene.camera is None:
             api.add_camera_and_light(obj.cwf_bake.result or obj, scene)
         a, b = args.render_frames or span
-        frames = range(a, b + 1, max(1, args.render_every))
         t = time.perf_counter()
-        files = api.render(frames, out=args.render_out, engine=args.render.upper(), resolution=args.resolution,
-                           samples=args.samples)
+        files = api.render(range(a, b + 1, args.render_every), out=args.render_out, engine=args.render.upper(),
+                           resolution=args.resolution, samples=args.samples)
         summary.update(render_engine=scene.render.engine, renders=[str(f) for f in files],
                        render_s=round(time.perf_counter() - t, 2))
         log(f"cwf: rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
     if args.save is not None:
-        target = args.save or bpy.data.filepath
-        if not target:
-            raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
-        try:
-            bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
-        except RuntimeError as exc:
-            raise CLIError(f"cannot save {target}: {_one_line(exc)}") from None
-        summary["saved"] = bpy.data.filepath
-        log(f"cwf: saved {bpy.data.filepath}")
+        summary["saved"] = _save(bpy, args.save, log)
     return summary
 
 

@@ -5,7 +5,7 @@ the bpy-free pipeline (formats, bake core, workers) is ``pipeline``'s.  ``api`` 
 API over the whole workflow, which the operators and ``cwf_cli.py`` call.
 """
 
-from . import preferences, preview, properties
+from . import preferences, preview, properties, status
 from .registry import register_classes, unregister_classes
 
 CLASSES = (*preferences.CLASSES, *properties.CLASSES)
@@ -15,9 +15,11 @@ def register() -> None:
     register_classes(CLASSES)
     properties.register()
     preview.register()
+    status.register()
 
 
 def unregister() -> None:
+    status.unregister()
     preview.unregister()
     properties.unregister()
     unregister_classes(CLASSES)

@@ -1,13 +1,21 @@
-"""Scriptable Python API: bake, remove a bake, render frames — what a TD writes in three lines.
+"""The scripting API over the whole CWF workflow: what the operators, ``cwf_cli.py`` and a TD call.
 
 Inside Blender (extension installed)::
 
     from bl_ext.user_default.complex_wrinkle_fields.cwf_addon import api as cwf
+    cwf.generate("Shirt", wavelength=0.25, amplitude=0.02, axis=(0, 0, 1), frame=1)
+    cwf.add_patch("Shirt", faces=near_elbow, rotate_deg=90)       # (nF,) bool, or the selection
+    cwf.edit("Shirt", frame=49)                                   # the edited keyframe
+    cwf.solve("Shirt", guide_frames=9, progress=print)            # blocking
     res = cwf.bake("Shirt", mode="PC2", levels=3, frames=(1, 200), out="//cwf_cache")
     cwf.render(frames=range(1, 201, 20), out="//frames", engine="AUTO")
 
-Objects can be given by name or as ``bpy.types.Object``.  Errors are :class:`BakeError`
-(a ``ValueError``) with a message saying what and where; nothing half-written is left.
+Every function takes the object by name or as ``bpy.types.Object`` (never the active object) and
+needs it in Object Mode.  Settings default to ``pipeline.settings`` (the same defaults as the
+panels) and are validated there: a value outside its domain raises :class:`SettingError` naming
+the setting, the value and the range, and nothing changes.  Every refusal is a :class:`CWFError`
+(a ``ValueError``) subclass with a message saying what and where; the scene and files are left
+as they were.  Any other exception is a bug.
 """
 
 from __future__ import annotations
@@ -15,53 +23,373 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
+import numpy as np
 
-from ..pipeline.errors import BakeCancelled, BakeError, CWFError, RenderError
-from . import bake_scene
+from ..pipeline import settings
+from ..pipeline.errors import (
+    BakeCancelled,
+    BakeError,
+    CWFError,
+    KeyframeError,
+    MeshError,
+    RenderError,
+    SelectionError,
+    SettingError,
+    SolveError,
+    StaleDataError,
+)
+from ..pipeline.mesh_checks import check_mesh
+from ..pipeline.settings import default
+from ..pipeline.solve_jobs import RUNNER, Progress
+from . import bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
 
 __all__ = [
+    "generate",
+    "add_patch",
+    "remove_patch",
+    "edit",
+    "add_keyframe",
+    "remove_keyframe",
+    "clear",
+    "solve",
     "bake",
     "remove_bake",
     "render",
     "egl_available",
     "pick_engine",
+    "add_camera_and_light",
     "CWFError",
+    "MeshError",
+    "StaleDataError",
+    "SettingError",
+    "SelectionError",
+    "KeyframeError",
+    "SolveError",
     "BakeError",
     "RenderError",
     "BakeCancelled",
     "BakeResult",
+    "Progress",
 ]
 
 ENGINES = {"CYCLES": "CYCLES", "WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": "BLENDER_EEVEE"}
+DIRECTIONS = workflow.GENERATE_DIRECTIONS
+
+# progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
+# the bunny local edit, 146-256 on the global examples); the bar never passes 99% before the end
+EXPECTED_ITERS = 150
 
 
+# --- objects and keyframes --------------------------------------------------------------------
 def _object(obj: bpy.types.Object | str) -> bpy.types.Object:
+    """The object given by name or reference, a mesh in Object Mode and not a bake result."""
     if isinstance(obj, str):
         found = bpy.data.objects.get(obj)
         if found is None:
             names = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH")[:20]) or "none"
-            raise BakeError(f"No object named '{obj}' in this .blend (mesh objects: {names})")
-        return found
+            raise CWFError(f"No object named '{obj}' in this .blend (mesh objects: {names})")
+        obj = found
     if obj is None:
-        raise BakeError("No object given")
+        raise CWFError("No object given")
+    if obj.type != "MESH":
+        raise MeshError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
+    if obj.mode != "OBJECT":
+        raise CWFError(
+            f"'{obj.name}' is in {obj.mode.replace('_', ' ').title()} Mode: switch it to Object Mode first "
+            "(changes made in Edit Mode are not in the mesh data yet)"
+        )
     return obj
 
 
+def _authorable(obj: bpy.types.Object | str) -> bpy.types.Object:
+    """:func:`_object`, refusing bake results and linked data (the steps that write keyframes)."""
+    obj = _object(obj)
+    if obj.cwf_bake.is_result:
+        raise CWFError(f"'{obj.name}' is a bake result: work on its source '{obj.cwf_bake.source.name}'")
+    if obj.library is not None or obj.data.library is not None:
+        raise CWFError(f"'{obj.name}' or its mesh is linked from a library: make it local first")
+    if RUNNER.busy:
+        raise SolveError("A wrinkle solve is running: wait for it or cancel it")
+    return obj
+
+
+def _keyframe(obj: bpy.types.Object, keyframe: int | None):
+    """Keyframe ``keyframe`` (an index into ``obj.cwf.keyframes``; None: the active one)."""
+    cwf = obj.cwf
+    i = cwf.active_keyframe if keyframe is None else keyframe
+    if not len(cwf.keyframes):
+        raise KeyframeError(f"'{obj.name}' has no keyframes: generate wrinkles first")
+    if not isinstance(i, (int, np.integer)) or not 0 <= i < len(cwf.keyframes):
+        raise KeyframeError(f"Keyframe index {i!r} is out of range: '{obj.name}' has {len(cwf.keyframes)} keyframes")
+    return cwf.keyframes[int(i)]
+
+
+def _free_frame(obj: bpy.types.Object, frame: object) -> int:
+    if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
+        raise SettingError(f"Frame must be an integer scene frame, got {frame!r}")
+    if any(k.frame == frame for k in obj.cwf.keyframes):
+        raise KeyframeError(f"There is already a keyframe at frame {frame} on '{obj.name}': remove it or pick another frame")
+    return int(frame)
+
+
+def _snapshot(obj: bpy.types.Object) -> bridge.MeshSnapshot:
+    snap = bridge.snapshot(obj)
+    state.check_fingerprint(obj, snap)
+    return snap
+
+
+def _object_scale(obj: bpy.types.Object) -> float:
+    """Mean scale of the object: scene-unit lengths / this = object-space lengths."""
+    s = np.abs(np.array(obj.matrix_world.to_scale()))
+    return float(s.mean()) if s.mean() > 0 else 1.0
+
+
+def _object_axis(obj: bpy.types.Object, world: Sequence[float]) -> np.ndarray:
+    """A world direction ``(3,)`` in ``obj``'s object space; refuses a zero or non-finite one."""
+    w = np.asarray(world, dtype=np.float64)
+    if w.shape != (3,) or not np.isfinite(w).all() or not np.linalg.norm(w) > 0:
+        raise SettingError(f"The direction axis must be a finite non-zero 3-vector, got {tuple(np.ravel(w))}")
+    M = np.array(obj.matrix_world.to_3x3().inverted_safe())
+    return M @ w
+
+
+# --- generate ---------------------------------------------------------------------------------
+def generate(
+    obj: bpy.types.Object | str,
+    *,
+    direction: str = "AXIS",
+    axis: Sequence[float] = (0.0, 0.0, 1.0),
+    wavelength: float = default("wavelength"),
+    amplitude: float = default("amplitude"),
+    mask_group: str = "",
+    frame: int | None = None,
+):
+    """Generate the first keyframe: waves of ``wavelength`` and ``amplitude`` (scene units).
+
+    ``direction``: ``AXIS`` (wave vector along the world ``axis``), ``VIEW`` (``axis`` is then
+    the view's horizontal in world space, as the operator passes it), ``CURVATURE`` (maximal
+    principal curvature) or ``PICKED`` (smooth field through the mesh's selected edges).
+    ``mask_group``: a vertex group whose weights scale the amplitude.  ``frame``: the scene frame
+    (default: the current one).  The mesh is checked here for everything a later step would refuse
+    (quads, non-manifold edges, loose vertices, near-degenerate faces).  Returns the new keyframe
+    (``obj.cwf.keyframes`` item), which becomes the active one.
+    """
+    obj = _authorable(obj)
+    wavelength = settings.check("wavelength", wavelength)
+    amplitude = settings.check("amplitude", amplitude)
+    if direction not in DIRECTIONS:
+        raise SettingError(f"Direction (direction) must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
+    frame = _free_frame(obj, bpy.context.scene.frame_current if frame is None else frame)
+    snap = _snapshot(obj)
+    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    scale = _object_scale(obj)
+    mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
+    local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
+    picks = None
+    if direction == "PICKED":
+        picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
+        picks = workflow.picked_directions(snap.mesh.V, picked)
+    key = workflow.generate_keyframe(
+        snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
+    )
+    return state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
+
+
+# --- patches ----------------------------------------------------------------------------------
+def _face_mask(obj: bpy.types.Object, faces: np.ndarray | Sequence[int] | None) -> np.ndarray:
+    nF = len(obj.data.polygons)
+    if faces is None:
+        return bridge.selected_faces(obj)
+    f = np.asarray(faces)
+    if f.dtype == bool:
+        if f.shape != (nF,):
+            raise SelectionError(f"faces must be a ({nF},) bool mask (one per face of '{obj.name}'), got shape {f.shape}")
+        return f.copy()
+    if f.ndim != 1 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+        raise SelectionError(f"faces must be face indices or a ({nF},) bool mask, got {f.dtype} of shape {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= nF):
+        raise SelectionError(f"face index out of range 0..{nF - 1}: {int(f.min() if f.min() < 0 else f.max())}")
+    m = np.zeros(nF, dtype=bool)
+    m[f] = True
+    return m
+
+
+def add_patch(
+    obj: bpy.types.Object | str,
+    *,
+    faces: np.ndarray | Sequence[int] | None = None,
+    vertex_group: str | None = None,
+    rotate_deg: float = default("rotate_deg"),
+    freq_scale: float = default("freq_scale"),
+    amp_scale: float = default("amp_scale"),
+    radius: int = default("radius"),
+    interface: int = default("interface"),
+    keep_amp_freq: bool = False,
+    keyframe: int | None = None,
+):
+    """Add a patch with its edit operation to a keyframe (default: the active one).
+
+    The patch is ``faces`` (a ``(nF,)`` bool mask or face indices; default: the mesh's selected
+    faces) grown by ``radius`` edge rings, or the vertex group ``vertex_group`` (its weights are
+    the falloff).  ``interface`` rings blend the edit into the surroundings.  Returns the patch
+    (``keyframe.patches`` item), which becomes the active one.
+    """
+    obj = _authorable(obj)
+    ops = {
+        "rotate_deg": settings.check("rotate_deg", rotate_deg),
+        "freq_scale": settings.check("freq_scale", freq_scale),
+        "amp_scale": settings.check("amp_scale", amp_scale),
+        "radius": settings.check("radius", radius),
+        "interface": settings.check("interface", interface),
+        "keep_amp_freq": bool(keep_amp_freq),
+    }
+    kf = _keyframe(obj, keyframe)
+    if vertex_group is not None and faces is not None:
+        raise SelectionError("Give faces or vertex_group for a patch, not both")
+    if vertex_group is not None:
+        w = bridge.vertex_group_weights(obj, vertex_group)
+        workflow.check_patch_weights(w, f"Vertex group '{vertex_group}'")
+        return state.add_patch(obj, kf, vertex_group=vertex_group, n_seed=int(np.count_nonzero(w)), **ops)
+    snap = _snapshot(obj)
+    mask = _face_mask(obj, faces)
+    workflow.check_patch_faces(snap, mask, ops["radius"])
+    return state.add_patch(obj, kf, faces=mask, n_seed=int(mask.sum()), **ops)
+
+
+def remove_patch(obj: bpy.types.Object | str, index: int | None = None, *, keyframe: int | None = None) -> None:
+    """Remove patch ``index`` (default: the active one) of a keyframe (default: the active one)."""
+    obj = _authorable(obj)
+    kf = _keyframe(obj, keyframe)
+    i = kf.active_patch if index is None else index
+    if not len(kf.patches):
+        raise SelectionError(f"Keyframe '{kf.name}' of '{obj.name}' has no patches")
+    if not isinstance(i, (int, np.integer)) or not 0 <= i < len(kf.patches):
+        raise SelectionError(f"Patch index {i!r} is out of range: keyframe '{kf.name}' has {len(kf.patches)} patches")
+    state.remove_patch(obj, kf, int(i))
+
+
+# --- edit and keyframes -----------------------------------------------------------------------
+def edit(
+    obj: bpy.types.Object | str,
+    *,
+    frame: int | None = None,
+    keyframe: int | None = None,
+    rotate_deg: float | None = None,
+    freq_scale: float | None = None,
+    amp_scale: float | None = None,
+):
+    """Create the edited keyframe of a keyframe (default: the active one) at ``frame`` (default: its
+    frame + ``obj.cwf.edit_frame_offset``): its patches' operations applied, or with no patches the
+    global edit (``obj.cwf.global_*``, which ``rotate_deg``/``freq_scale``/``amp_scale`` set first).
+    Returns the new keyframe, which becomes the active one.
+    """
+    obj = _authorable(obj)
+    src = _keyframe(obj, keyframe)
+    overrides = {k: v for k, v in (("rotate_deg", rotate_deg), ("freq_scale", freq_scale), ("amp_scale", amp_scale))
+                 if v is not None}
+    if overrides and len(src.patches):
+        raise SettingError(
+            f"Keyframe '{src.name}' has patches, whose own settings apply: rotate_deg/freq_scale/amp_scale are "
+            "for a global edit (a keyframe without patches)"
+        )
+    checked = {k: settings.check("global_rotate_deg" if k == "rotate_deg" else k, v) for k, v in overrides.items()}
+    frame = _free_frame(obj, src.frame + obj.cwf.edit_frame_offset if frame is None else frame)
+    snap = _snapshot(obj)
+    for k, v in checked.items():
+        setattr(obj.cwf, f"global_{k}", v)
+    res = workflow.compute_edit(obj, snap, src)
+    return state.add_keyframe(
+        obj, snap, res.key, frame=frame, name=f"{src.name} edit @{frame}", source_uid=src.uid,
+        face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
+    )
+
+
+def add_keyframe(obj: bpy.types.Object | str, frame: int | None = None, *, keyframe: int | None = None):
+    """A copy of a keyframe (default: the active one) at ``frame`` (default: the current frame),
+    to edit afterwards.  Returns the new keyframe, which becomes the active one."""
+    obj = _authorable(obj)
+    src = _keyframe(obj, keyframe)
+    frame = _free_frame(obj, bpy.context.scene.frame_current if frame is None else frame)
+    snap = _snapshot(obj)
+    key = state.read_keyframe(obj, snap, src.uid)
+    return state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
+
+
+def clear(obj: bpy.types.Object | str) -> None:
+    """Remove all keyframes, patches and the solve of ``obj`` (a bake is kept: :func:`remove_bake`)."""
+    state.clear_object(_authorable(obj))
+
+
+def remove_keyframe(obj: bpy.types.Object | str, keyframe: int | None = None) -> None:
+    """Remove a keyframe (default: the active one) with its patches and data."""
+    obj = _authorable(obj)
+    kf = _keyframe(obj, keyframe)
+    state.remove_keyframe(obj, list(obj.cwf.keyframes).index(kf))
+
+
+# --- solve ------------------------------------------------------------------------------------
+def solve(
+    obj: bpy.types.Object | str,
+    *,
+    guide_frames: int | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> state.Solution:
+    """Solve the wrinkle evolution between every consecutive keyframe pair, blocking.
+
+    ``guide_frames`` per pair (default: ``obj.cwf.frames_per_segment``).  ``progress(p)`` gets a
+    :class:`Progress` (pair, iteration, energy, gradient norm, fraction) after each Newton
+    iteration; ``cancel()`` returning True stops the solve with ``solver.SolveCancelled`` and
+    leaves the previous solve in place.  Returns the stored solution.
+    """
+    obj = _authorable(obj)
+    job = prepare_solve(obj, guide_frames)
+    result = RUNNER.run_blocking(job.payload, on_progress=progress, expected_iters=EXPECTED_ITERS, cancel=cancel)
+    return workflow.apply_result(obj, job.snap, job.keyframes, result, deforming=job.deforming)
+
+
+@dataclass
+class SolveInput:
+    """What a solve of an object needs, read on the main thread: the mesh snapshot, the worker
+    payload (``solver.worker.solve_segments``) and the keyframes in timeline order."""
+
+    snap: bridge.MeshSnapshot
+    payload: dict
+    keyframes: list
+    n_frames: int
+
+    @property
+    def deforming(self) -> bool:
+        return "positions" in self.payload
+
+
+def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None) -> SolveInput:
+    """Validate and snapshot a solve of ``obj`` (blocking :func:`solve` and the modal operator)."""
+    obj = _authorable(obj)
+    n = settings.check("guide_frames", obj.cwf.frames_per_segment if guide_frames is None else guide_frames)
+    snap = _snapshot(obj)
+    payload, kfs = workflow.build_payload(obj, snap, n)
+    return SolveInput(snap, payload, kfs, n)
+
+
+# --- bake -------------------------------------------------------------------------------------
 def bake(
     obj: bpy.types.Object | str,
     mode: str = "PC2",
-    levels: int = 2,
+    levels: int = default("levels"),
     frames: tuple[int, int] | None = None,
     out: str = "//cwf_cache",
     *,
-    scale: float = 1.0,
+    scale: float = default("scale"),
     hide_source: bool = True,
-    workers: int = 1,
+    workers: int = default("workers"),
+    offset_only: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> BakeResult:
@@ -69,12 +397,31 @@ def bake(
 
     ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
     ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` scene frames (default
-    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend.
+    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend; ``workers``: upsampling
+    processes (headless only); ``offset_only`` (default ``obj.cwf_bake.offset_only``): the PC2
+    holds only the wrinkle offset, for a Mesh Cache in Integrate mode.  ``progress(done, n)``
+    after each frame; ``cancel()`` returning True raises :class:`BakeCancelled`.
     """
+    obj = _object(obj)
+    levels = settings.check("levels", levels)
+    scale = settings.check("scale", scale)
+    workers = settings.check("workers", workers)
+    if frames is not None:
+        frames = _frame_range(frames)
     return bake_scene.bake(
-        _object(obj), mode=mode, levels=levels, frames=frames, out=out, scale=scale,
-        hide_source=hide_source, workers=workers, progress=progress, cancel=cancel,
+        obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
+        workers=workers, offset_only=offset_only, progress=progress, cancel=cancel,
     )
+
+
+def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
+    try:
+        a, b = (int(f) for f in frames)
+    except (TypeError, ValueError):
+        raise SettingError(f"frames must be (first, last) scene frames, got {frames!r}") from None
+    if b < a:
+        raise SettingError(f"frames must be (first, last) with first <= last, got {tuple(frames)}")
+    return a, b
 
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:
@@ -170,6 +517,7 @@ def render(
     minimal builds).  Raises :class:`RenderError` on a missing camera or engine, :class:`BakeError`
     on a bad folder.
     """
+    samples = settings.check("samples", samples)
     scene = scene or bpy.context.scene
     if scene.camera is None:
         raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")

@@ -182,6 +182,11 @@ def selected_faces(obj: bpy.types.Object) -> np.ndarray:
     return _selection(obj, "polygons")
 
 
+def selected_edges(obj: bpy.types.Object) -> np.ndarray:
+    """``(nE,) bool`` edge selection (Blender's edge order, as :func:`read_edges`)."""
+    return _selection(obj, "edges")
+
+
 def selected_vertices(obj: bpy.types.Object) -> np.ndarray:
     """``(nV,) bool`` vertex selection."""
     return _selection(obj, "vertices")

@@ -22,6 +22,54 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..pipeline.settings import SETTINGS
+
+# The choices of Generate's direction and of the bake's target, shared by the property groups and
+# the operators (one tooltip each).
+DIRECTION_ITEMS = [
+    ("AXIS", "World Axis", "Wave vector along a world axis (crests across it)"),
+    ("VIEW", "View", "Wave vector along the view's horizontal (crests vertical on screen)"),
+    ("CURVATURE", "Principal Curvature", "Wave vector along the maximal principal curvature direction"),
+    ("PICKED", "Picked Directions", "Smooth field through the selected edges' directions"),
+]
+BAKE_MODE_ITEMS = [
+    ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
+    ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
+]
+
+
+def setting_property(name: str, **overrides):
+    """The bpy property of setting ``name`` (``pipeline.settings``): its label, tooltip and default,
+    and its domain as *soft* limits only, so a typed or scripted value outside the domain reaches
+    the validation (and is refused with a message) instead of being clamped by Blender.
+
+    The property groups and the operators both build their properties here: one definition, one
+    default."""
+    s = SETTINGS[name]
+    kw: dict = {"name": s.label, "description": s.description, "default": s.default}
+    soft_lo = s.soft_lo if s.soft_lo is not None else s.lo
+    soft_hi = s.soft_hi if s.soft_hi is not None else s.hi
+    if soft_lo is not None:
+        kw["soft_min"] = s.kind(soft_lo)
+    if soft_hi is not None:
+        kw["soft_max"] = s.kind(soft_hi)
+    if s.unit == "LENGTH":
+        kw.update(subtype="DISTANCE", unit="LENGTH")
+    kw.update(overrides)
+    return (IntProperty if s.kind is int else FloatProperty)(**kw)
+
+
+def direction_property():
+    return EnumProperty(name="Direction", items=DIRECTION_ITEMS, default="AXIS")
+
+
+def axis_property():
+    return FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")
+
+
+def mask_group_property():
+    return StringProperty(name="Mask", description="Optional vertex group: its weights scale the amplitude")
+
 
 def _jump_to_keyframe(self: CWF_PG_object, context: bpy.types.Context) -> None:
     """Selecting a keyframe in the list moves the playhead to its frame (as Blender's markers do)."""
@@ -29,6 +77,14 @@ def _jump_to_keyframe(self: CWF_PG_object, context: bpy.types.Context) -> None:
         return
     if 0 <= self.active_keyframe < len(self.keyframes) and context.scene is not None:
         context.scene.frame_set(self.keyframes[self.active_keyframe].frame)
+
+
+def _keyframes_changed(self: bpy.types.PropertyGroup, context: bpy.types.Context) -> None:
+    """A keyframe moved in the list: the solve may be out of date now."""
+    from . import state
+
+    if isinstance(self.id_data, bpy.types.Object):
+        state.refresh_flags(self.id_data)
 
 
 def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) -> None:
@@ -59,32 +115,11 @@ class CWF_PG_patch(bpy.types.PropertyGroup):
     vertex_group: StringProperty(name="Vertex Group", description="Vertex group whose weights define the patch")  # type: ignore[valid-type]
     face_attribute: StringProperty(name="Face Attribute", description="Hidden FACE attribute with the seed faces")  # type: ignore[valid-type]
     n_seed_faces: IntProperty(name="Seed Faces", min=0)  # type: ignore[valid-type]
-    radius: IntProperty(  # type: ignore[valid-type]
-        name="Radius", description="Edge-neighbour rings added to the seed faces", default=0, min=0, max=64,
-        update=_refresh_preview,
-    )
-    interface: IntProperty(  # type: ignore[valid-type]
-        name="Interface Width",
-        description="Rings of faces around the patch where the edit blends into the surroundings",
-        default=2,
-        min=0,
-        max=64,
-        update=_refresh_preview,
-    )
-    rotate_deg: FloatProperty(  # type: ignore[valid-type]
-        name="Rotate", description="Rotate the wrinkle direction about the normal (degrees)", default=0.0,
-        min=-360.0, max=360.0,
-        update=_refresh_preview,
-    )
-    freq_scale: FloatProperty(  # type: ignore[valid-type]
-        name="Frequency Scale", description="Multiply the wrinkle frequency (1/wavelength)", default=1.0,
-        min=0.05, max=20.0,
-        update=_refresh_preview,
-    )
-    amp_scale: FloatProperty(  # type: ignore[valid-type]
-        name="Amplitude Scale", description="Multiply the wrinkle amplitude", default=1.0, min=0.0, max=20.0,
-        update=_refresh_preview,
-    )
+    radius: setting_property("radius", update=_refresh_preview)  # type: ignore[valid-type]
+    interface: setting_property("interface", update=_refresh_preview)  # type: ignore[valid-type]
+    rotate_deg: setting_property("rotate_deg", update=_refresh_preview)  # type: ignore[valid-type]
+    freq_scale: setting_property("freq_scale", update=_refresh_preview)  # type: ignore[valid-type]
+    amp_scale: setting_property("amp_scale", update=_refresh_preview)  # type: ignore[valid-type]
     keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
         name="Keep Amplitude x Frequency",
         description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
@@ -98,7 +133,9 @@ class CWF_PG_keyframe(bpy.types.PropertyGroup):
 
     name: StringProperty(name="Name", default="Keyframe")  # type: ignore[valid-type]
     uid: IntProperty(name="Id", description="Stable id used in attribute names", min=0)  # type: ignore[valid-type]
-    frame: IntProperty(name="Frame", description="Timeline frame of this keyframe", default=1)  # type: ignore[valid-type]
+    frame: IntProperty(  # type: ignore[valid-type]
+        name="Frame", description="Timeline frame of this keyframe", default=1, update=_keyframes_changed
+    )
     source_uid: IntProperty(  # type: ignore[valid-type]
         name="Edited From", description="Id of the keyframe this one was edited from (-1: generated)", default=-1
     )
@@ -118,18 +155,13 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     next_uid: IntProperty(name="Next Id", default=0, min=0)  # type: ignore[valid-type]
     fingerprint: StringProperty(name="Topology", description="Topology fingerprint of the stored CWF data")  # type: ignore[valid-type]
     # edit settings used when a keyframe has no patches (global edit)
-    global_rotate_deg: FloatProperty(name="Rotate", default=0.0, min=-360.0, max=360.0)  # type: ignore[valid-type]
-    global_freq_scale: FloatProperty(name="Frequency Scale", default=1.0, min=0.05, max=20.0)  # type: ignore[valid-type]
-    global_amp_scale: FloatProperty(name="Amplitude Scale", default=1.0, min=0.0, max=20.0)  # type: ignore[valid-type]
+    global_rotate_deg: setting_property("global_rotate_deg")  # type: ignore[valid-type]
+    global_freq_scale: setting_property("freq_scale")  # type: ignore[valid-type]
+    global_amp_scale: setting_property("amp_scale")  # type: ignore[valid-type]
     global_keep_amp_freq: BoolProperty(name="Keep Amplitude x Frequency", default=False)  # type: ignore[valid-type]
-    edit_frame_offset: IntProperty(  # type: ignore[valid-type]
-        name="Frame Offset", description="New edited keyframes go this many frames after the source", default=10
-    )
+    edit_frame_offset: setting_property("edit_frame_offset")  # type: ignore[valid-type]
     # solve settings
-    frames_per_segment: IntProperty(  # type: ignore[valid-type]
-        name="Guide Frames", description="Solver frames per keyframe pair (including both ends)",
-        default=9, min=3, max=400,
-    )
+    frames_per_segment: setting_property("guide_frames")  # type: ignore[valid-type]
     deforming: BoolProperty(  # type: ignore[valid-type]
         name="Deforming Base",
         description=(
@@ -139,9 +171,7 @@ class CWF_PG_object(bpy.types.PropertyGroup):
         default=False,
     )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
-    preview_scale: FloatProperty(  # type: ignore[valid-type]
-        name="Wrinkle Scale", description="Displacement scale of the preview", default=1.0, min=0.0, soft_max=5.0
-    )
+    preview_scale: setting_property("preview_scale")  # type: ignore[valid-type]
     preview_color: EnumProperty(  # type: ignore[valid-type]
         name="Colour",
         items=[
@@ -152,6 +182,11 @@ class CWF_PG_object(bpy.types.PropertyGroup):
         default="cwf_phase",
     )
     solved_digest: StringProperty(name="Solved Inputs")  # type: ignore[valid-type]
+    # status flags kept by the steps and by ``status``'s handlers (``state.refresh_flags``): the
+    # panels read these instead of hashing the mesh on every redraw
+    non_triangles: IntProperty(name="Non-Triangle Faces", default=0)  # type: ignore[valid-type]
+    topology_changed: BoolProperty(name="Topology Changed", default=False)  # type: ignore[valid-type]
+    solve_current: BoolProperty(name="Solve Is Current", default=False)  # type: ignore[valid-type]
     preview_mode: EnumProperty(  # type: ignore[valid-type]
         name="Preview Shows",
         items=[
@@ -181,52 +216,46 @@ class CWF_PG_job(bpy.types.PropertyGroup):
 class CWF_PG_generate(bpy.types.PropertyGroup):
     """Remembered settings of Generate Wrinkles (``Scene.cwf_generate``), shown in the panel."""
 
-    direction: EnumProperty(  # type: ignore[valid-type]
-        name="Direction",
-        items=[
-            ("AXIS", "World Axis", "Wrinkle crests across a world axis"),
-            ("VIEW", "View", "Across the current view direction's up vector"),
-            ("CURVATURE", "Principal Curvature", "Across the maximal principal curvature direction"),
-            ("PICKED", "Picked Directions", "Smooth field from directions at the selected vertices"),
-        ],
-        default="AXIS",
-    )
-    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
-    wavelength: FloatProperty(name="Wavelength", default=0.25, min=1e-4, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
-    amplitude: FloatProperty(name="Amplitude", default=0.02, min=0.0, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
-    mask_group: StringProperty(name="Mask", description="Optional vertex group limiting the wrinkles")  # type: ignore[valid-type]
+    direction: direction_property()  # type: ignore[valid-type]
+    axis: axis_property()  # type: ignore[valid-type]
+    wavelength: setting_property("wavelength")  # type: ignore[valid-type]
+    amplitude: setting_property("amplitude")  # type: ignore[valid-type]
+    mask_group: mask_group_property()  # type: ignore[valid-type]
+
+
+# Bake settings that are not numbers with a domain, shared by ``CWF_PG_bake`` and the bake operators.
+BAKE_PROPS = {
+    "use_keyframe_range": lambda: BoolProperty(
+        name="Keyframe Range", description="Bake from the first to the last CWF keyframe", default=True
+    ),
+    "frame_start": lambda: IntProperty(name="Start", description="First baked scene frame", default=1),
+    "frame_end": lambda: IntProperty(name="End", description="Last baked scene frame", default=100),
+    "output_dir": lambda: StringProperty(
+        name="Cache Folder", description="Folder of the point cache ('//' = next to the .blend)",
+        default="//cwf_cache", subtype="DIR_PATH",
+    ),
+    "hide_source": lambda: BoolProperty(
+        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
+    ),
+}
+
+
+def bake_property(name: str):
+    """A new bpy property for bake setting ``name`` of :data:`BAKE_PROPS`."""
+    return BAKE_PROPS[name]()
 
 
 class CWF_PG_bake(bpy.types.PropertyGroup):
     """Bake settings (on the coarse object) and the bake record (on both objects)."""
 
-    mode: EnumProperty(  # type: ignore[valid-type]
-        name="Bake To",
-        items=[
-            ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
-            ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
-        ],
-        default="PC2",
-    )
-    levels: IntProperty(  # type: ignore[valid-type]
-        name="Levels", description="CWF (Loop) upsampling levels of the baked mesh (x4 faces per level)",
-        default=2, min=0, max=6,
-    )
-    use_keyframe_range: BoolProperty(  # type: ignore[valid-type]
-        name="Keyframe Range", description="Bake from the first to the last CWF keyframe", default=True
-    )
-    frame_start: IntProperty(name="Start", description="First baked scene frame", default=1)  # type: ignore[valid-type]
-    frame_end: IntProperty(name="End", description="Last baked scene frame", default=100)  # type: ignore[valid-type]
-    output_dir: StringProperty(  # type: ignore[valid-type]
-        name="Cache Folder", description="Folder of the point cache ('//' = next to the .blend)",
-        default="//cwf_cache", subtype="DIR_PATH",
-    )
-    scale: FloatProperty(  # type: ignore[valid-type]
-        name="Wrinkle Scale", description="Multiplier of the wrinkle displacement", default=1.0, min=0.0, soft_max=5.0
-    )
-    hide_source: BoolProperty(  # type: ignore[valid-type]
-        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
-    )
+    mode: EnumProperty(name="Bake To", items=BAKE_MODE_ITEMS, default="PC2")  # type: ignore[valid-type]
+    levels: setting_property("levels")  # type: ignore[valid-type]
+    use_keyframe_range: bake_property("use_keyframe_range")  # type: ignore[valid-type]
+    frame_start: bake_property("frame_start")  # type: ignore[valid-type]
+    frame_end: bake_property("frame_end")  # type: ignore[valid-type]
+    output_dir: bake_property("output_dir")  # type: ignore[valid-type]
+    scale: setting_property("scale")  # type: ignore[valid-type]
+    hide_source: bake_property("hide_source")  # type: ignore[valid-type]
     offset_only: BoolProperty(  # type: ignore[valid-type]
         name="Wrinkle Offset Only",
         description=(

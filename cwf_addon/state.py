@@ -34,6 +34,7 @@ import numpy as np
 from ..pipeline.errors import KeyframeError, StaleDataError
 from ..solver.keyframe import Keyframe
 from .bridge import MeshSnapshot, topology_fingerprint
+from .bridge import non_triangle_count as bridge_non_triangles
 
 FP_KEY = "_cwf_fingerprint"
 SOLVE_KEY = "_cwf_solve"
@@ -144,6 +145,11 @@ def read_keyframe(obj: bpy.types.Object, snap: MeshSnapshot, uid: int) -> Keyfra
     return Keyframe(omega=snap.edges.from_blender(om_b), amp=amp, z=zz[:, 0] + 1j * zz[:, 1])
 
 
+def keyframe_omega(obj: bpy.types.Object, uid: int) -> np.ndarray:
+    """``(nE,) float32`` stored omega of keyframe ``uid`` in Blender's edge order (for reports)."""
+    return _read(obj.data, attr_names(uid)["omega"], len(obj.data.edges))
+
+
 def read_face_flag(obj: bpy.types.Object, uid: int) -> np.ndarray | None:
     me = obj.data
     name = attr_names(uid)["flag"]
@@ -166,6 +172,15 @@ def clear_all(me: bpy.types.Mesh) -> None:
     for key in (FP_KEY, SOLVE_KEY):
         if key in me:
             del me[key]
+
+
+def clear_object(obj: bpy.types.Object) -> None:
+    """Remove all keyframes, patches and the solve of ``obj`` (its data and its records)."""
+    clear_all(obj.data)
+    obj.cwf.keyframes.clear()
+    obj.cwf.fingerprint = ""
+    obj.cwf.solved_digest = ""
+    refresh_flags(obj)
 
 
 def add_keyframe(
@@ -191,10 +206,75 @@ def add_keyframe(
     kf.name = name or f"Key {uid}"
     kf.source_uid = source_uid
     kf.is_global = is_global
-    cwf.jump_on_select, jump = False, cwf.jump_on_select
-    cwf.active_keyframe = len(cwf.keyframes) - 1
-    cwf.jump_on_select = jump
+    set_active_keyframe(obj, len(cwf.keyframes) - 1)
+    refresh_flags(obj)
     return kf
+
+
+def set_active_keyframe(obj: bpy.types.Object, index: int) -> None:
+    """Make keyframe ``index`` the active one without moving the playhead (a step adding or
+    removing keyframes is not the user picking one in the list)."""
+    cwf = obj.cwf
+    cwf.jump_on_select, jump = False, cwf.jump_on_select
+    try:
+        cwf.active_keyframe = index
+    finally:
+        cwf.jump_on_select = jump
+
+
+def remove_keyframe(obj: bpy.types.Object, index: int) -> None:
+    """Remove keyframe ``index`` of ``obj``, its patches' attributes and its data."""
+    cwf = obj.cwf
+    kf = cwf.keyframes[index]
+    for i in reversed(range(len(kf.patches))):
+        remove_patch(obj, kf, i)
+    remove_keyframe_data(obj.data, kf.uid)
+    cwf.keyframes.remove(index)
+    set_active_keyframe(obj, min(index, len(cwf.keyframes) - 1) if len(cwf.keyframes) else 0)
+    refresh_flags(obj)
+
+
+def _next_patch_attr(me: bpy.types.Mesh) -> str:
+    i = 0
+    while me.attributes.get(f".cwf_patch{i}") is not None:
+        i += 1
+    return f".cwf_patch{i}"
+
+
+def add_patch(
+    obj: bpy.types.Object,
+    kf: bpy.types.PropertyGroup,
+    *,
+    faces: np.ndarray | None = None,
+    vertex_group: str = "",
+    n_seed: int,
+    **ops: float | int | bool,
+) -> bpy.types.PropertyGroup:
+    """Append a patch to keyframe ``kf``: seed ``faces (nF,) bool`` (stored in a hidden FACE
+    attribute) or a vertex group, with its operation ``ops`` (``CWF_PG_patch`` fields)."""
+    p = kf.patches.add()
+    if faces is not None:
+        name = _next_patch_attr(obj.data)
+        a = obj.data.attributes.new(name, "BOOLEAN", "FACE")
+        a.data.foreach_set("value", np.ascontiguousarray(faces, dtype=bool))
+        p.source, p.face_attribute, p.name = "FACES", name, f"Faces ({n_seed})"
+    else:
+        p.source, p.vertex_group, p.name = "VERTEX_GROUP", vertex_group, vertex_group
+    p.n_seed_faces = n_seed
+    for k, v in ops.items():
+        setattr(p, k, v)
+    kf.active_patch = len(kf.patches) - 1
+    return p
+
+
+def remove_patch(obj: bpy.types.Object, kf: bpy.types.PropertyGroup, index: int) -> None:
+    """Remove patch ``index`` of keyframe ``kf`` and its face attribute."""
+    p = kf.patches[index]
+    a = obj.data.attributes.get(p.face_attribute) if p.face_attribute else None
+    if a is not None:
+        obj.data.attributes.remove(a)
+    kf.patches.remove(index)
+    kf.active_patch = max(0, min(kf.active_patch, len(kf.patches) - 1))
 
 
 def sorted_keyframes(obj: bpy.types.Object) -> list:
@@ -256,6 +336,7 @@ def write_solution(obj: bpy.types.Object, sol: Solution) -> None:
         "fingerprint": sol.fingerprint,
     }
     obj.cwf.solved_digest = sol.digest
+    refresh_flags(obj)
 
 
 def read_solution(obj: bpy.types.Object) -> Solution | None:
@@ -281,8 +362,27 @@ def clear_solution(obj: bpy.types.Object) -> None:
     if SOLVE_KEY in obj.data:
         del obj.data[SOLVE_KEY]
     obj.cwf.solved_digest = ""
+    refresh_flags(obj)
 
 
 def solution_is_current(obj: bpy.types.Object, sol: Solution | None = None) -> bool:
     sol = sol if sol is not None else read_solution(obj)
     return sol is not None and sol.digest == keyframes_digest(obj) and sol.fingerprint == topology_fingerprint(obj.data)
+
+
+def refresh_flags(obj: bpy.types.Object) -> None:
+    """Recompute the status flags the panels read (``Object.cwf.non_triangles``,
+    ``topology_changed``, ``solve_current``), so ``draw()`` never hashes or reads mesh data.
+
+    Called by the steps that change keyframes or the solve, and by ``status``'s handlers after a
+    mesh edit or a file load.  Writes a flag only when it changes (a write tags the object for a
+    depsgraph update, which would call the handler again).
+    """
+    cwf, me = obj.cwf, obj.data
+    n_bad = bridge_non_triangles(me)
+    fp = stored_fingerprint(me)
+    changed = n_bad == 0 and has_data(obj) and bool(fp) and fp != topology_fingerprint(me)
+    current = bool(cwf.solved_digest) and SOLVE_KEY in me and not changed and cwf.solved_digest == keyframes_digest(obj)
+    for name, value in (("non_triangles", n_bad), ("topology_changed", changed), ("solve_current", current)):
+        if getattr(cwf, name) != value:
+            setattr(cwf, name, value)

@@ -105,6 +105,28 @@ def generate_keyframe(
     return Keyframe(omega=omega, amp=amp, z=z)
 
 
+def picked_directions(V: np.ndarray, E_picked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex unit directions ``(vertex ids (k,), (k, 3))`` from picked edges ``E_picked (m, 2)``.
+
+    Each picked edge gives its direction to both its vertices; a vertex on several picked edges
+    gets their mean, each sign-aligned to the first (edges have no meaningful sign).
+    """
+    if len(E_picked) == 0:
+        raise SelectionError("'Picked Directions': select a few edges in Edit Mode along the wave direction")
+    d = V[E_picked[:, 1]] - V[E_picked[:, 0]]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    vids = E_picked.ravel()
+    dirs = np.repeat(d, 2, axis=0)
+    uniq, inv = np.unique(vids, return_inverse=True)
+    acc = np.zeros((uniq.size, 3))
+    ref = np.zeros((uniq.size, 3))
+    ref[inv[::-1]] = dirs[::-1]  # the first direction seen at each vertex
+    sgn = np.where(np.sum(dirs * ref[inv], axis=1) < 0, -1.0, 1.0)
+    np.add.at(acc, inv, dirs * sgn[:, None])
+    acc /= np.linalg.norm(acc, axis=1, keepdims=True)
+    return uniq, acc
+
+
 # --- edit -------------------------------------------------------------------------------------
 def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
     """The keyframe's patches as ``solver.editing.Region`` (one global region if none)."""
@@ -127,13 +149,7 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
         op = dict(rotate_deg=p.rotate_deg, freq_scale=p.freq_scale, amp_scale=p.amp_scale, couple_amp_freq=p.keep_amp_freq)
         if p.source == "VERTEX_GROUP":
             w = bridge.vertex_group_weights(obj, p.vertex_group)
-            if not (w > 0).any():
-                raise SelectionError(f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' has no weights above 0")
-            if (w >= 1.0 - 1e-6).all():
-                raise SelectionError(
-                    f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}' covers the whole mesh at full "
-                    "weight: remove the patch and use a global edit instead"
-                )
+            check_patch_weights(w, f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}'")
             regions.append(Region(weights=w, radius=p.radius, dilation=p.interface, **op))
         else:
             a = obj.data.attributes.get(p.face_attribute)
@@ -143,6 +159,14 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
             a.data.foreach_get("value", m)
             regions.append(Region(faces=m, radius=p.radius, dilation=p.interface, **op))
     return regions
+
+
+def check_patch_weights(w: np.ndarray, what: str) -> None:
+    """Refuse patch weights ``w (nV,)`` that are all zero or cover the whole mesh at full weight."""
+    if not (w > 0).any():
+        raise SelectionError(f"{what} has no weights above 0: paint the patch first")
+    if (w >= 1.0 - 1e-6).all():
+        raise SelectionError(f"{what} covers the whole mesh at full weight: use a global edit (no patches) instead")
 
 
 def check_patch_faces(snap: bridge.MeshSnapshot, faces: np.ndarray, radius: int) -> None:

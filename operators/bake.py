@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..cwf_addon import bake_scene
+from ..cwf_addon import api, bake_scene
+from ..cwf_addon.properties import bake_property, setting_property
 from ..pipeline.errors import BakeCancelled
 from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
@@ -24,17 +24,19 @@ def _poll_solved(cls, context: bpy.types.Context) -> bool:
 
 
 class _BakeOp:
-    """Common settings; defaults come from the object's ``cwf_bake`` settings on invoke."""
+    """The bake settings, with the same definitions and defaults as ``CWF_PG_bake``; ``invoke``
+    takes the object's ``cwf_bake`` values for the ones the caller did not set."""
 
     bl_options = {"REGISTER", "UNDO"}
     MODE = "PC2"
+    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source")
 
-    levels: IntProperty(name="Levels", description="CWF upsampling levels of the baked mesh", default=2, min=0, max=6)  # type: ignore[valid-type]
-    use_keyframe_range: BoolProperty(name="Keyframe Range", description="Bake from the first to the last keyframe", default=True)  # type: ignore[valid-type]
-    frame_start: IntProperty(name="Start", default=1)  # type: ignore[valid-type]
-    frame_end: IntProperty(name="End", default=100)  # type: ignore[valid-type]
-    scale: FloatProperty(name="Wrinkle Scale", default=1.0, min=0.0, soft_max=5.0)  # type: ignore[valid-type]
-    hide_source: BoolProperty(name="Hide Source", default=True)  # type: ignore[valid-type]
+    levels: setting_property("levels")  # type: ignore[valid-type]
+    use_keyframe_range: bake_property("use_keyframe_range")  # type: ignore[valid-type]
+    frame_start: bake_property("frame_start")  # type: ignore[valid-type]
+    frame_end: bake_property("frame_end")  # type: ignore[valid-type]
+    scale: setting_property("scale")  # type: ignore[valid-type]
+    hide_source: bake_property("hide_source")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -42,10 +44,9 @@ class _BakeOp:
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         s = context.active_object.cwf_bake
-        for name in ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source"):
-            setattr(self, name, getattr(s, name))
-        if hasattr(self, "output_dir"):
-            self.output_dir = s.output_dir
+        for name in self.SETTINGS:
+            if not self.properties.is_property_set(name):
+                setattr(self, name, getattr(s, name))
         return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -60,7 +61,7 @@ class _BakeOp:
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            res = bake_scene.bake(
+            res = api.bake(
                 obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
                 scale=self.scale, hide_source=self.hide_source, progress=progress,
             )
@@ -70,10 +71,9 @@ class _BakeOp:
         finally:
             wm.progress_end()
         s = obj.cwf_bake
-        s.mode, s.levels, s.scale, s.hide_source = self.MODE, self.levels, self.scale, self.hide_source
-        s.use_keyframe_range, s.frame_start, s.frame_end = self.use_keyframe_range, self.frame_start, self.frame_end
-        if hasattr(self, "output_dir"):
-            s.output_dir = self.output_dir
+        s.mode = self.MODE
+        for name in self.SETTINGS:
+            setattr(s, name, getattr(self, name))
         self.report(
             {"INFO"},
             f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {res.seconds:.1f} s",
@@ -95,11 +95,9 @@ class CWF_OT_bake_pc2(_BakeOp, bpy.types.Operator):
     bl_idname = "cwf.bake_pc2"
     bl_label = "Bake to Point Cache"
     MODE = "PC2"
+    SETTINGS = (*_BakeOp.SETTINGS, "output_dir")
 
-    output_dir: StringProperty(  # type: ignore[valid-type]
-        name="Cache Folder", description="Folder of the .pc2 file ('//' = next to the .blend)",
-        default="//cwf_cache", subtype="DIR_PATH",
-    )
+    output_dir: bake_property("output_dir")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -132,7 +130,7 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
-            removed = bake_scene.remove_bake(obj)
+            removed = api.remove_bake(obj)
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

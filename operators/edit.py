@@ -5,9 +5,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from ..cwf_addon import bridge, state, workflow
-from ..pipeline.errors import KeyframeError
-from ._common import USER_ERRORS, active_keyframe, fail, object_mode, poll_keyframe, poll_not_solving
+from ..cwf_addon import api, state
+from ._common import USER_ERRORS, fail, object_mode, poll_keyframe, poll_not_solving
 
 
 class CWF_OT_edit_keyframe(bpy.types.Operator):
@@ -27,22 +26,14 @@ class CWF_OT_edit_keyframe(bpy.types.Operator):
         obj = context.active_object
         try:
             with object_mode(obj):
-                snap = bridge.snapshot(obj)
-                src = active_keyframe(obj)
-                frame = src.frame + obj.cwf.edit_frame_offset if self.frame < 0 else self.frame
-                if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
-                res = workflow.compute_edit(obj, snap, src)
-                state.add_keyframe(
-                    obj, snap, res.key, frame=frame, name=f"{src.name} edit @{frame}", source_uid=src.uid,
-                    face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
-                )
+                kf = api.edit(obj, frame=None if self.frame < 0 else self.frame)
                 if obj.cwf.preview_mode == "EDIT":
                     obj.cwf.preview_mode = "TIMELINE"
         except USER_ERRORS as exc:
             return fail(self, exc)
-        kind = "global" if res.is_global else f"{int((res.face_flag == 1).sum())} patch faces"
-        self.report({"INFO"}, f"Edited keyframe at frame {frame} ({kind})")
+        flag = None if kf.is_global else state.read_face_flag(obj, kf.uid)
+        kind = "global" if flag is None else f"{int((flag == 1).sum())} patch faces"
+        self.report({"INFO"}, f"Edited keyframe at frame {kf.frame} ({kind})")
         return {"FINISHED"}
 
 

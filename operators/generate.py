@@ -4,17 +4,30 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, StringProperty
+from bpy.props import IntProperty
 
-from ..cwf_addon import bridge, state, workflow
-from ..pipeline.errors import KeyframeError, SelectionError, SettingError
+from ..cwf_addon import api, state
+from ..cwf_addon.properties import axis_property, direction_property, mask_group_property, setting_property
+from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
+# the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
+REMEMBERED = ("direction", "axis", "wavelength", "amplitude", "mask_group")
 
-def _object_scale(obj: bpy.types.Object) -> float:
-    """Mean scale of the object: scene-unit lengths / this = object-space lengths."""
-    s = np.abs(np.array(obj.matrix_world.to_scale()))
-    return float(s.mean()) if s.mean() > 0 else 1.0
+
+def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
+    """The 3D view's horizontal in world space (the VIEW direction's wave vector)."""
+    rv3d = context.region_data if isinstance(context.region_data, bpy.types.RegionView3D) else None
+    if rv3d is None:
+        for area in (context.screen.areas if context.screen else []):
+            if area.type == "VIEW_3D":
+                rv3d = area.spaces.active.region_3d
+                break
+    if rv3d is None:
+        raise SettingError("'View' direction needs a 3D viewport; use a world axis instead")
+    from mathutils import Vector
+
+    return tuple(rv3d.view_rotation @ Vector((1.0, 0.0, 0.0)))
 
 
 class CWF_OT_generate(bpy.types.Operator):
@@ -24,26 +37,11 @@ class CWF_OT_generate(bpy.types.Operator):
     bl_label = "Generate Wrinkles"
     bl_options = {"REGISTER", "UNDO"}
 
-    direction: EnumProperty(  # type: ignore[valid-type]
-        name="Direction",
-        items=[
-            ("AXIS", "World Axis", "Wave vector along a world axis (crests across it)"),
-            ("VIEW", "View", "Wave vector along the view's horizontal (crests vertical on screen)"),
-            ("CURVATURE", "Principal Curvature", "Wave vector along the maximal principal curvature direction"),
-            ("PICKED", "Picked Directions", "Smooth field through the selected edges' directions"),
-        ],
-        default="AXIS",
-    )
-    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
-    wavelength: FloatProperty(  # type: ignore[valid-type]
-        name="Wavelength", description="Distance between wrinkle crests (scene units)", default=0.25, min=1e-4,
-        subtype="DISTANCE", unit="LENGTH",
-    )
-    amplitude: FloatProperty(  # type: ignore[valid-type]
-        name="Amplitude", description="Wrinkle height (scene units)", default=0.02, min=0.0, subtype="DISTANCE",
-        unit="LENGTH",
-    )
-    mask_group: StringProperty(name="Mask", description="Optional vertex group: its weights scale the amplitude")  # type: ignore[valid-type]
+    direction: direction_property()  # type: ignore[valid-type]
+    axis: axis_property()  # type: ignore[valid-type]
+    wavelength: setting_property("wavelength")  # type: ignore[valid-type]
+    amplitude: setting_property("amplitude")  # type: ignore[valid-type]
+    mask_group: mask_group_property()  # type: ignore[valid-type]
     frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
 
     @classmethod
@@ -52,78 +50,25 @@ class CWF_OT_generate(bpy.types.Operator):
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         g = getattr(context.scene, "cwf_generate", None)
-        if g is not None:  # the panel's remembered settings
-            for name in ("direction", "axis", "wavelength", "amplitude", "mask_group"):
+        if g is not None:  # the panel's remembered settings, unless the caller set one
+            for name in REMEMBERED:
                 if not self.properties.is_property_set(name):
                     setattr(self, name, getattr(g, name))
         return self.execute(context)
 
-    def _axis_object_space(self, context: bpy.types.Context, obj: bpy.types.Object) -> np.ndarray:
-        if self.direction == "VIEW":
-            rv3d = context.region_data if isinstance(context.region_data, bpy.types.RegionView3D) else None
-            if rv3d is None:
-                for area in (context.screen.areas if context.screen else []):
-                    if area.type == "VIEW_3D":
-                        rv3d = area.spaces.active.region_3d
-                        break
-            if rv3d is None:
-                raise SettingError("'View' direction needs a 3D viewport; use a world axis instead")
-            from mathutils import Vector
-
-            world = rv3d.view_rotation @ Vector((1.0, 0.0, 0.0))
-        else:
-            from mathutils import Vector
-
-            world = Vector(self.axis)
-        if world.length == 0:
-            raise SettingError("The direction axis has zero length")
-        local = obj.matrix_world.to_3x3().inverted_safe() @ world
-        return np.array(local, dtype=np.float64)
-
-    def _picks(self, obj: bpy.types.Object, snap: bridge.MeshSnapshot) -> tuple[np.ndarray, np.ndarray]:
-        me = obj.data
-        sel = np.zeros(len(me.edges), dtype=bool)
-        me.edges.foreach_get("select", sel)
-        if not sel.any():
-            raise SelectionError("'Picked Directions': select a few edges in Edit Mode along the wave direction")
-        E = bridge.read_edges(me)[sel]
-        V = snap.mesh.V
-        d = V[E[:, 1]] - V[E[:, 0]]
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        vids = E.ravel()
-        dirs = np.repeat(d, 2, axis=0)
-        # a vertex on two picked edges: average (sign-aligned to the first)
-        uniq, inv = np.unique(vids, return_inverse=True)
-        acc = np.zeros((uniq.size, 3))
-        ref = np.zeros((uniq.size, 3))
-        ref[inv[::-1]] = dirs[::-1]
-        sgn = np.where(np.sum(dirs * ref[inv], axis=1) < 0, -1.0, 1.0)
-        np.add.at(acc, inv, dirs * sgn[:, None])
-        acc /= np.linalg.norm(acc, axis=1, keepdims=True)
-        return uniq, acc
-
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
-        frame = context.scene.frame_current if self.frame < 0 else self.frame
         try:
+            axis = _view_horizontal(context) if self.direction == "VIEW" else tuple(self.axis)
             with object_mode(obj):
-                snap = bridge.snapshot(obj)
-                state.check_fingerprint(obj, snap)
-                if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise KeyframeError(f"There is already a keyframe at frame {frame}: remove it or pick another frame")
-                scale = _object_scale(obj)
-                mask = bridge.vertex_group_weights(obj, self.mask_group) if self.mask_group else None
-                axis = self._axis_object_space(context, obj) if self.direction in ("AXIS", "VIEW") else None
-                picks = self._picks(obj, snap) if self.direction == "PICKED" else None
-                key = workflow.generate_keyframe(
-                    snap.mesh, self.direction, self.wavelength / scale, self.amplitude / scale,
-                    axis=axis, mask=mask, picks=picks,
+                kf = api.generate(
+                    obj, direction=self.direction, axis=axis, wavelength=self.wavelength, amplitude=self.amplitude,
+                    mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
                 )
-                state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
         except USER_ERRORS as exc:
             return fail(self, exc)
-        per_edge = float(np.median(np.abs(key.omega)))
-        self.report({"INFO"}, f"Keyframe at frame {frame}: median {per_edge:.2f} rad per edge")
+        per_edge = float(np.median(np.abs(state.keyframe_omega(obj, kf.uid))))
+        self.report({"INFO"}, f"Keyframe at frame {kf.frame}: median {per_edge:.2f} rad per edge")
         return {"FINISHED"}
 
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from ..cwf_addon import bridge, state
-from ..pipeline.errors import KeyframeError
+from ..cwf_addon import api, bridge, state
 from ._common import (
     USER_ERRORS,
     active_keyframe,
@@ -33,15 +32,9 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
-        frame = context.scene.frame_current if self.frame < 0 else self.frame
         try:
             with object_mode(obj):
-                snap = bridge.snapshot(obj)
-                src = active_keyframe(obj)
-                if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
-                key = state.read_keyframe(obj, snap, src.uid)
-                state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
+                api.add_keyframe(obj, None if self.frame < 0 else self.frame)
         except USER_ERRORS as exc:
             return fail(self, exc)
         return {"FINISHED"}
@@ -60,19 +53,11 @@ class CWF_OT_keyframe_remove(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
-        cwf = obj.cwf
-        with object_mode(obj):
-            idx = cwf.active_keyframe
-            kf = cwf.keyframes[idx]
-            for p in kf.patches:
-                a = obj.data.attributes.get(p.face_attribute)
-                if a is not None:
-                    obj.data.attributes.remove(a)
-            state.remove_keyframe_data(obj.data, kf.uid)
-            cwf.keyframes.remove(idx)
-            cwf.jump_on_select, jump = False, cwf.jump_on_select
-            cwf.active_keyframe = min(idx, len(cwf.keyframes) - 1) if len(cwf.keyframes) else 0
-            cwf.jump_on_select = jump
+        try:
+            with object_mode(obj):
+                api.remove_keyframe(obj)
+        except USER_ERRORS as exc:
+            return fail(self, exc)
         return {"FINISHED"}
 
 
@@ -108,6 +93,7 @@ class CWF_OT_make_working_copy(bpy.types.Operator):
         with object_mode(obj):
             new = bridge.make_triangulated_copy(context, obj)
             state.clear_all(new.data)
+            state.refresh_flags(new)
             for o in context.selected_objects:
                 o.select_set(False)
             new.select_set(True)
@@ -129,11 +115,11 @@ class CWF_OT_clear(bpy.types.Operator):
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
-        with object_mode(obj):
-            state.clear_all(obj.data)
-            obj.cwf.keyframes.clear()
-            obj.cwf.fingerprint = ""
-            obj.cwf.solved_digest = ""
+        try:
+            with object_mode(obj):
+                api.clear(obj)
+        except USER_ERRORS as exc:
+            return fail(self, exc)
         return {"FINISHED"}
 
 

@@ -16,24 +16,22 @@ import time
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..cwf_addon import bridge, state, workflow
+from ..cwf_addon import api, bridge, state, workflow
 from ..cwf_addon.preferences import get_preferences
 from ..pipeline.solve_jobs import RUNNER, Job, JobBusyError, Progress
 from ._common import USER_ERRORS, fail, poll_mesh
 
-# progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
-# the bunny local edit, 146-256 on the global examples); the bar never passes 99% before the end
-EXPECTED_ITERS = 150
+EXPECTED_ITERS = api.EXPECTED_ITERS
 
 
 class SolveSession:
     """One solve of ``obj``: ``start()``, then ``step()`` until it returns not 'running'."""
 
-    def __init__(self, obj: bpy.types.Object, n_frames: int, mode: str) -> None:
+    def __init__(self, obj: bpy.types.Object, n_frames: int | None, mode: str) -> None:
         self.obj_name = obj.name
         self.mode = mode
-        self.snap = bridge.snapshot(obj)
-        self.payload, self.kfs = workflow.build_payload(obj, self.snap, n_frames)
+        job = api.prepare_solve(obj, n_frames)
+        self.snap, self.payload, self.kfs = job.snap, job.payload, job.keyframes
         self.kf_uids = [k.uid for k in self.kfs]
         self.digest = state.keyframes_digest(obj, self.kfs)
         self.job: Job | None = None
@@ -88,7 +86,8 @@ class SolveSession:
             wm.cwf_job.running = False
 
 
-def _print_progress(p: Progress) -> None:
+def print_progress(p: Progress) -> None:
+    """One line per Newton iteration on stdout (background solves; the CLI's unless --quiet)."""
     sys.stdout.write(
         f"CWF solve: pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
         f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)\n"
@@ -103,7 +102,10 @@ class CWF_OT_solve(bpy.types.Operator):
     bl_label = "Solve Wrinkle Animation"
     bl_options = {"REGISTER", "UNDO"}
 
-    frames: IntProperty(name="Guide Frames", description="Solver frames per keyframe pair (0: the object's setting)", default=0, min=0, max=400)  # type: ignore[valid-type]
+    frames: IntProperty(  # type: ignore[valid-type]
+        name="Guide Frames", description="Solver frames per keyframe pair (0: the object's setting)", default=0,
+        soft_min=0, soft_max=400,
+    )
     worker: EnumProperty(  # type: ignore[valid-type]
         name="Worker",
         items=[
@@ -126,8 +128,8 @@ class CWF_OT_solve(bpy.types.Operator):
             return False
         return True
 
-    def _n_frames(self, obj: bpy.types.Object) -> int:
-        return self.frames or obj.cwf.frames_per_segment
+    def _n_frames(self) -> int | None:
+        return self.frames or None  # None: the object's setting
 
     def _check_busy(self) -> None:
         if RUNNER.busy:
@@ -139,18 +141,16 @@ class CWF_OT_solve(bpy.types.Operator):
             self._check_busy()
             if obj.mode == "EDIT":
                 bpy.ops.object.mode_set(mode="OBJECT")
-            snap = bridge.snapshot(obj)
-            payload, kfs = workflow.build_payload(obj, snap, self._n_frames(obj))
             t0 = time.perf_counter()
-            print(f"CWF solve: '{obj.name}', {len(kfs) - 1} keyframe pair(s), {self._n_frames(obj)} frames each"
-                  + (" on the deforming base" if "positions" in payload else ""))
-            result = RUNNER.run_blocking(payload, on_progress=_print_progress, expected_iters=EXPECTED_ITERS)
-            workflow.apply_result(obj, snap, kfs, result, deforming="positions" in payload)
+            print(f"CWF solve: '{obj.name}', {len(obj.cwf.keyframes) - 1} keyframe pair(s), "
+                  f"{self._n_frames() or obj.cwf.frames_per_segment} frames each"
+                  + (" on the deforming base" if obj.cwf.deforming else ""))
+            sol = api.solve(obj, guide_frames=self._n_frames(), progress=print_progress)
         except USER_ERRORS as exc:
             return fail(self, exc)
         dt = time.perf_counter() - t0
         print(f"CWF solve: done in {dt:.2f} s")
-        self.report({"INFO"}, f"Solved {len(kfs) - 1} keyframe pair(s) in {dt:.1f} s")
+        self.report({"INFO"}, f"Solved {sol.n_segments} keyframe pair(s) in {dt:.1f} s")
         return {"FINISHED"}
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
@@ -162,7 +162,7 @@ class CWF_OT_solve(bpy.types.Operator):
             self._check_busy()
             if obj.mode == "EDIT":
                 bpy.ops.object.mode_set(mode="OBJECT")
-            self._session = SolveSession(obj, self._n_frames(obj), mode)
+            self._session = SolveSession(obj, self._n_frames(), mode)
             self._session.start(context.window_manager)
         except USER_ERRORS as exc:
             return fail(self, exc)

@@ -262,8 +262,16 @@ class JobRunner:
         job._thread = threading.Thread(target=run, daemon=True)
         job._thread.start()
 
-    def run_blocking(self, payload: dict, on_progress: Callable[[Progress], None] | None = None, expected_iters: int = 100) -> dict:
-        """Solve in this thread (background mode): same code path as the worker, no process."""
+    def run_blocking(
+        self,
+        payload: dict,
+        on_progress: Callable[[Progress], None] | None = None,
+        expected_iters: int = 100,
+        cancel: Callable[[], bool] | None = None,
+    ) -> dict:
+        """Solve in this thread (background mode): same code path as the worker, no process.
+
+        ``cancel()`` returning True stops it with ``solver.SolveCancelled``."""
         if self.busy:
             raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
         from ..solver.worker import solve_segments
@@ -276,7 +284,7 @@ class JobRunner:
                 on_progress(job.progress)
 
         with user_errors(SolveError, "The solver refused its input: "):
-            res = solve_segments(payload, progress)
+            res = solve_segments(payload, progress, cancel)
         job.progress.fraction = 1.0
         return res
 

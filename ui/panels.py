@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..cwf_addon import bridge, state
+from ..cwf_addon import state
 from ..pipeline.solve_jobs import RUNNER
 
 
@@ -36,18 +36,15 @@ class CWF_PT_main(_WrinklesPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.label(text=f"{obj.name}: {len(me.vertices)} vertices, {len(me.polygons)} faces", icon="MESH_DATA")
         if obj.mode != "EDIT":
-            n_bad = bridge.non_triangle_count(me)
-            if n_bad:
+            if obj.cwf.non_triangles:
                 box = layout.box()
-                box.label(text=f"{n_bad} faces are not triangles", icon="ERROR")
+                box.label(text=f"{obj.cwf.non_triangles} faces are not triangles", icon="ERROR")
                 box.operator("cwf.make_working_copy", icon="MOD_TRIANGULATE")
-            elif state.has_data(obj):
-                fp = state.stored_fingerprint(me)
-                if fp and fp != bridge.topology_fingerprint(me):
-                    box = layout.box()
-                    box.label(text="Mesh topology changed since the", icon="ERROR")
-                    box.label(text="keyframes were made: data is stale")
-                    box.operator("cwf.clear", icon="TRASH")
+            elif obj.cwf.topology_changed:
+                box = layout.box()
+                box.label(text="Mesh topology changed since the", icon="ERROR")
+                box.label(text="keyframes were made: data is stale")
+                box.operator("cwf.clear", icon="TRASH")
 
 
 class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
@@ -174,7 +171,7 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
         layout.operator("cwf.solve", icon="PLAY")
         sol = state.SOLVE_KEY in obj.data
         if sol:
-            current = cwf.solved_digest and cwf.solved_digest == state.keyframes_digest(obj)
+            current = cwf.solve_current
             layout.label(text="Solved" if current else "Solve is out of date", icon="CHECKMARK" if current else "ERROR")
 
 

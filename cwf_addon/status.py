@@ -1,0 +1,49 @@
+"""Handlers that keep the panels' status flags current (``state.refresh_flags``).
+
+After a mesh edit (a depsgraph update with new geometry, outside Edit Mode, where the mesh data is
+not written yet) and after a file load, the flags of the objects with CWF data are recomputed
+here, once, so the panels' ``draw()`` only reads them.
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import state
+
+
+def _tracked(obj: bpy.types.Object) -> bool:
+    return obj.type == "MESH" and obj.mode != "EDIT" and obj.library is None and hasattr(obj, "cwf")
+
+
+@persistent
+def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> None:
+    for update in depsgraph.updates:
+        if not update.is_updated_geometry or not isinstance(update.id, bpy.types.Object):
+            continue
+        obj = update.id.original
+        if _tracked(obj):
+            state.refresh_flags(obj)
+
+
+@persistent
+def _on_load(*_args) -> None:
+    for obj in bpy.data.objects:
+        if _tracked(obj):
+            state.refresh_flags(obj)
+
+
+_HANDLERS = ((bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update), (bpy.app.handlers.load_post, _on_load))
+
+
+def register() -> None:
+    for handlers, fn in _HANDLERS:
+        if fn not in handlers:
+            handlers.append(fn)
+
+
+def unregister() -> None:
+    for handlers, fn in _HANDLERS:
+        if fn in handlers:
+            handlers.remove(fn)

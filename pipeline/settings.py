@@ -1,0 +1,130 @@
+"""Every user setting of the workflow once: its default, its domain and its validation.
+
+The property groups and operators (``cwf_addon.properties``), the scripting API
+(``cwf_addon.api``) and the command line (``cwf_cli.py``) all take their defaults from
+:data:`SETTINGS` and refuse a value outside its domain with :func:`check`, which raises a
+:class:`SettingError` naming the setting, the value and the allowed range.  Nothing is clamped:
+the UI only gets *soft* limits from here (the slider range), never hard ones that Blender would
+clamp to in silence.  The domains follow the solver's own rules (a wavelength is a positive
+length, an amplitude is >= 0, upsampling levels are ``0..solver.upsample.MAX_LEVELS``) and the
+ranges in which an edit means something (a rotation within one turn either way, a frequency scale
+that neither flattens the wrinkles to nothing nor puts several periods on one edge).  No bpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..solver.upsample import MAX_LEVELS
+from .errors import SettingError
+
+__all__ = ["Setting", "SETTINGS", "check", "default", "domain"]
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting: ``lo``/``hi`` bound the domain (``None``: unbounded), ``lo_open`` excludes
+    ``lo`` itself; ``soft_lo``/``soft_hi`` are the UI slider range (default: the domain)."""
+
+    name: str
+    label: str
+    description: str
+    default: float | int
+    kind: type = float
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    soft_lo: float | None = None
+    soft_hi: float | None = None
+    unit: str = ""
+
+    def domain(self) -> str:
+        """The allowed range as text, e.g. ``> 0``, ``0..6``, ``-360..360``, ``>= 1``."""
+        what = "an integer" if self.kind is int else "a finite number"
+        if self.lo is not None and self.hi is not None:
+            if self.lo_open:
+                return f"{what} > {_fmt(self.lo)} and <= {_fmt(self.hi)}"
+            return f"{what} in {_fmt(self.lo)}..{_fmt(self.hi)}"
+        if self.lo is not None:
+            return f"{what} {'>' if self.lo_open else '>='} {_fmt(self.lo)}"
+        if self.hi is not None:
+            return f"{what} <= {_fmt(self.hi)}"
+        return what
+
+    def check(self, value: object) -> float | int:
+        """``value`` as ``kind`` if it lies in the domain; raise :class:`SettingError` otherwise."""
+        v = _number(self, value)
+        ok = (
+            (self.lo is None or (v > self.lo if self.lo_open else v >= self.lo))
+            and (self.hi is None or v <= self.hi)
+        )
+        if not ok:
+            raise SettingError(f"{self.label} ({self.name}) must be {self.domain()}, got {value!r}")
+        return v
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}"
+
+
+def _number(s: Setting, value: object) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) and not hasattr(value, "__float__"):
+        raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+    f = float(value)  # numpy scalars too
+    if not math.isfinite(f):
+        raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+    if s.kind is int:
+        if f != int(f):
+            raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+        return int(f)
+    return f
+
+
+_ALL = (
+    # generate
+    Setting("wavelength", "Wavelength", "Distance between wrinkle crests (scene units)", 0.25,
+            lo=0.0, lo_open=True, soft_lo=0.001, soft_hi=10.0, unit="LENGTH"),
+    Setting("amplitude", "Amplitude", "Wrinkle height (scene units)", 0.02, lo=0.0, soft_hi=1.0, unit="LENGTH"),
+    # patch and global edit operations
+    Setting("rotate_deg", "Rotate", "Rotate the wrinkle direction about the normal (degrees)", 90.0,
+            lo=-360.0, hi=360.0),
+    Setting("global_rotate_deg", "Rotate", "Rotate the wrinkle direction everywhere (degrees; no patches)", 0.0,
+            lo=-360.0, hi=360.0),
+    Setting("freq_scale", "Frequency Scale", "Multiply the wrinkle frequency (1/wavelength)", 1.0,
+            lo=0.05, hi=20.0),
+    Setting("amp_scale", "Amplitude Scale", "Multiply the wrinkle amplitude", 1.0, lo=0.0, hi=20.0),
+    Setting("radius", "Radius", "Edge-neighbour rings added to the patch's seed faces", 0, kind=int, lo=0, hi=64),
+    Setting("interface", "Interface Width", "Rings of faces around the patch where the edit blends into the surroundings",
+            2, kind=int, lo=0, hi=64),
+    Setting("edit_frame_offset", "Frame Offset", "New edited keyframes go this many frames after the source", 10,
+            kind=int, soft_lo=-500, soft_hi=500),
+    # solve
+    Setting("guide_frames", "Guide Frames", "Solver frames per keyframe pair (including both ends)", 9,
+            kind=int, lo=3, hi=400),
+    # bake
+    Setting("levels", "Levels", "CWF (Loop) upsampling levels of the baked mesh (x4 faces per level)", 2,
+            kind=int, lo=0, hi=MAX_LEVELS),
+    Setting("scale", "Wrinkle Scale", "Multiplier of the wrinkle displacement", 1.0, lo=0.0, soft_hi=5.0),
+    Setting("workers", "Workers", "Upsampling processes (headless only; 1 inside Blender)", 1, kind=int, lo=1, hi=256),
+    # render
+    Setting("samples", "Samples", "Cycles samples per pixel", 16, kind=int, lo=1, soft_hi=4096),
+    Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
+    # preview
+    Setting("preview_scale", "Wrinkle Scale", "Displacement scale of the preview", 1.0, lo=0.0, soft_hi=5.0),
+)
+
+SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}
+
+
+def check(name: str, value: object) -> float | int:
+    """Validate ``value`` for setting ``name`` (see :data:`SETTINGS`); returns it as its kind."""
+    return SETTINGS[name].check(value)
+
+
+def default(name: str) -> float | int:
+    return SETTINGS[name].default
+
+
+def domain(name: str) -> str:
+    return SETTINGS[name].domain()
