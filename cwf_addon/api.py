@@ -207,13 +207,15 @@ def _face_mask(obj: bpy.types.Object, faces: np.ndarray | Sequence[int] | None) 
     if faces is None:
         return bridge.selected_faces(obj)
     f = np.asarray(faces)
+    if f.size == 0:
+        return np.zeros(nF, dtype=bool)
     if f.dtype == bool:
         if f.shape != (nF,):
             raise SelectionError(f"faces must be a ({nF},) bool mask (one per face of '{obj.name}'), got shape {f.shape}")
         return f.copy()
-    if f.ndim != 1 or (f.size and not np.issubdtype(f.dtype, np.integer)):
+    if f.ndim != 1 or not np.issubdtype(f.dtype, np.integer):
         raise SelectionError(f"faces must be face indices or a ({nF},) bool mask, got {f.dtype} of shape {f.shape}")
-    if f.size and (f.min() < 0 or f.max() >= nF):
+    if f.min() < 0 or f.max() >= nF:
         raise SelectionError(f"face index out of range 0..{nF - 1}: {int(f.min() if f.min() < 0 else f.max())}")
     m = np.zeros(nF, dtype=bool)
     m[f] = True

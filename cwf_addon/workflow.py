@@ -189,7 +189,7 @@ def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
 
     key = state.read_keyframe(obj, snap, kf.uid)
     regions = patch_regions(obj, snap, kf)
-    with user_errors(SettingError, f"Edit of '{kf.name}': "):
+    with user_errors(SelectionError, f"Edit of '{kf.name}': "):
         return edit_keyframe(snap.mesh, key, regions)
 
 

@@ -92,3 +92,60 @@ def test_bad_arguments_exit_2():
     assert r.returncode == 2 and "frame range must look like" in r.stderr
     r = _run("--blend", "/nonexistent/x.blend")
     assert r.returncode == 1 and "no such .blend" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--generate", "--wavelength", "0"], "Wavelength (wavelength) must be a finite number > 0, got 0.0"),
+        (["--generate", "--amplitude", "-1"], "Amplitude (amplitude) must be a finite number >= 0, got -1.0"),
+        (["--edit-rotate", "1e6"], "Rotate (rotate_deg) must be a finite number in -360..360, got 1000000.0"),
+        (["--solve", "--guide-frames", "-3"], "Guide Frames (guide_frames) must be an integer in 3..400, got -3"),
+        (["--workers", "0"], "Workers (workers) must be an integer in 1..256, got 0"),
+        (["--levels", "7"], "Levels (levels) must be an integer in 0..6, got 7"),
+        (["--mode", "shape_keys", "--scale", "nan", "--save"], "Wrinkle Scale (scale) must be a finite number >= 0, got nan"),
+        (["--scale", "inf"], "Wrinkle Scale (scale) must be a finite number >= 0, got inf"),
+        (["--render", "cycles", "--render-every", "0"], "Render Every (render_every) must be an integer >= 1, got 0"),
+    ],
+)
+def test_out_of_domain_options_are_refused_before_any_work(shot, args, message):
+    before = shot.read_bytes()
+    r = _run("--blend", str(shot), "--object", "Cloth", *args)
+    assert r.returncode == 1, (r.stdout[-1000:], r.stderr[-1000:])
+    last = r.stderr.strip().splitlines()[-1]
+    assert last == f"cwf: error: {message}", r.stderr[-1000:]
+    assert "Error: " not in last and "Traceback" not in r.stderr
+    assert shot.read_bytes() == before  # nothing saved, nothing changed
+
+
+def test_quiet_silences_the_steps_and_the_solver(shot, tmp_path):
+    out = tmp_path / "q.blend"
+    r = _run("--blend", str(shot), "--object", "Cloth", "--generate", "--wavelength", "0.5", "--axis", "1,0,0", "--edit-rotate", "45",
+             "--frames", "1-9", "--guide-frames", "5", "--mode", "none", "--quiet", "--save", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    ours = [ln for ln in r.stdout.splitlines() if ln.lower().startswith("cwf")]  # Blender's own "Info: Saved" stays
+    assert ours == [], ours
+    loud = _run("--blend", str(shot), "--object", "Cloth", "--generate", "--wavelength", "0.5", "--axis", "1,0,0", "--edit-rotate", "45",
+                "--frames", "1-9", "--guide-frames", "5", "--mode", "none")
+    assert loud.returncode == 0, loud.stderr[-2000:]
+    assert "cwf: solve pair 1/1 iteration 1 " in loud.stdout and "cwf: solved in" in loud.stdout
+
+
+def test_user_errors_and_bugs_are_told_apart():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("cwf_cli_under_test", CLI)
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+
+    class CWFError(ValueError):  # as pipeline.errors.CWFError, from whichever copy of the package
+        pass
+
+    CWFError.__module__ = "bl_ext.user_default.complex_wrinkle_fields.pipeline.errors"
+
+    class SettingError(CWFError):
+        pass
+
+    assert cli.is_user_error(SettingError("x")) and cli.is_user_error(cli.CLIError("x"))
+    assert not cli.is_user_error(ValueError("a bug")) and not cli.is_user_error(KeyError("k"))
+    assert cli._one_line(RuntimeError("Error: Error: cannot write\n  the file")) == "cannot write the file"

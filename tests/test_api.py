@@ -1,0 +1,386 @@
+"""cwf_addon.api: every workflow step on an object passed by name or reference (never the active
+object), the same data as the operators (as MolecularNodes' test_ops), and every bad input refused
+with a CWFError subclass whose message names what is wrong, leaving the scene unchanged."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces, working_sphere
+
+
+@pytest.fixture
+def env(factory_scene, registered_extension):
+    from complex_wrinkle_fields.cwf_addon import api, state
+
+    return factory_scene, api, state
+
+
+def _two_spheres(bpy):
+    """Two identical working copies; the first is active, the API works on the second."""
+    b = working_sphere(bpy)
+    a = working_sphere(bpy)
+    assert bpy.context.active_object is a and a is not b
+    return a, b
+
+
+def _solution_arrays(state, obj):
+    sol = state.read_solution(obj)
+    return None if sol is None else (sol.z, sol.omega, sol.key_frames)
+
+
+def test_whole_workflow_through_the_api_leaves_the_active_object_alone(env, tmp_path):
+    bpy, api, state = env
+    active, obj = _two_spheres(bpy)
+    before_active = cwf_snapshot(bpy, active.name)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "api.blend"))
+
+    kf0 = api.generate(obj.name, wavelength=0.6, amplitude=0.05, axis=(0, 0, 1), frame=1)
+    assert kf0.frame == 1 and len(obj.cwf.keyframes) == 1
+    patch = api.add_patch(obj, faces=faces_near(obj, (1, 0, 0), 4), rotate_deg=90, radius=1, interface=2)
+    assert patch.rotate_deg == 90 and patch.n_seed_faces == 4 and patch.source == "FACES"
+    api.remove_patch(obj)
+    assert len(kf0.patches) == 0
+    api.add_patch(obj, faces=faces_near(obj, (1, 0, 0), 4), rotate_deg=90, radius=1, interface=2)
+    kf1 = api.edit(obj, frame=9)
+    assert kf1.frame == 9 and not kf1.is_global and kf1.source_uid == kf0.uid
+    extra = api.add_keyframe(obj, 20)
+    assert extra.frame == 20 and len(obj.cwf.keyframes) == 3
+    api.remove_keyframe(obj)  # the active one: the copy just added
+    assert [k.frame for k in obj.cwf.keyframes] == [1, 9]
+
+    seen = []
+    sol = api.solve(obj, guide_frames=5, progress=seen.append)
+    assert sol.n_segments == 1 and sol.z.shape[1] == 5 and np.isfinite(sol.z).all()
+    assert seen and all(0.0 <= p.fraction <= 1.0 for p in seen) and obj.cwf.solve_current
+
+    res = api.bake(obj, mode="PC2", levels=1, out="//cache")
+    assert res.mode == "PC2" and res.n_frames == 9 and (tmp_path / "cache" / f"{obj.name}.pc2").is_file()
+    res2 = api.bake(obj.name, mode="SHAPE_KEYS", levels=1, frames=(1, 4))
+    assert res2.object.data.shape_keys is not None and len(res2.object.data.shape_keys.key_blocks) == 5
+    removed = api.remove_bake(obj)
+    assert obj.cwf_bake.result is None and removed == []  # the PC2 went with the shape-key re-bake
+    assert not (tmp_path / "cache" / f"{obj.name}.pc2").exists()
+
+    assert_same(before_active, cwf_snapshot(bpy, active.name))
+    assert bpy.context.active_object is active
+
+
+def test_solve_cancel_keeps_the_previous_solve(env):
+    bpy, api, state = env
+    _, obj = _two_spheres(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=0.05, frame=1)
+    api.edit(obj, frame=9, rotate_deg=45)
+    api.solve(obj, guide_frames=5)
+    before = cwf_snapshot(bpy, obj.name)
+    from complex_wrinkle_fields.solver import SolveCancelled
+
+    calls = []
+    with pytest.raises(SolveCancelled):
+        api.solve(obj, guide_frames=7, cancel=lambda: calls.append(1) or len(calls) > 2)
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+def test_operators_and_api_give_the_same_data(env):
+    """The same steps by operator (on the active object) and by the API (on another)."""
+    bpy, api, state = env
+    op_obj, api_obj = _two_spheres(bpy)
+    faces = faces_near(op_obj, (1, 0, 0), 4)
+
+    # values exact in float32 (operator properties are float32, the API takes Python floats)
+    assert bpy.ops.cwf.generate(direction="AXIS", axis=(0, 0, 1), wavelength=0.5, amplitude=0.0625, frame=1) == {"FINISHED"}
+    api.generate(api_obj, direction="AXIS", axis=(0, 0, 1), wavelength=0.5, amplitude=0.0625, frame=1)
+    select_faces(op_obj, faces)
+    assert bpy.ops.cwf.patch_from_selection(rotate_deg=90, radius=1, interface=2) == {"FINISHED"}
+    api.add_patch(api_obj, faces=faces, rotate_deg=90, radius=1, interface=2)
+    assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
+    api.edit(api_obj, frame=9)
+    assert bpy.ops.cwf.keyframe_add(frame=15) == {"FINISHED"}
+    api.add_keyframe(api_obj, 15)
+    assert bpy.ops.cwf.keyframe_remove() == {"FINISHED"}
+    api.remove_keyframe(api_obj)
+    assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
+    api.solve(api_obj, guide_frames=5)
+
+    a, b = cwf_snapshot(bpy, op_obj.name), cwf_snapshot(bpy, api_obj.name)
+    assert a["keyframes"] == b["keyframes"]
+    assert a["attrs"].keys() == b["attrs"].keys()
+    for name in a["attrs"]:
+        np.testing.assert_array_equal(a["attrs"][name], b["attrs"][name], err_msg=str(name))
+    za, oa, fa = _solution_arrays(state, op_obj)
+    zb, ob, fb = _solution_arrays(state, api_obj)
+    assert fa == fb
+    np.testing.assert_array_equal(za, zb)
+    np.testing.assert_array_equal(oa, ob)
+
+
+def test_bake_operator_and_api_give_the_same_cache(env, tmp_path):
+    bpy, api, state = env
+    op_obj, api_obj = _two_spheres(bpy)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "b.blend"))
+    for o in (op_obj, api_obj):
+        api.generate(o, wavelength=0.5, amplitude=0.0625, frame=1)
+        api.edit(o, frame=6, rotate_deg=30)
+        api.solve(o, guide_frames=5)
+    assert bpy.ops.cwf.bake_pc2(levels=1, output_dir="//op") == {"FINISHED"}
+    api.bake(api_obj, mode="PC2", levels=1, out="//api")
+    from complex_wrinkle_fields.pipeline import pc2
+
+    (op_file,), (api_file,) = (tmp_path / "op").glob("*.pc2"), (tmp_path / "api").glob("*.pc2")
+    _, x = pc2.read_pc2(op_file, mmap=False)
+    _, y = pc2.read_pc2(api_file, mmap=False)
+    np.testing.assert_array_equal(x, y)
+
+
+# --- bad input: a CWFError subclass, a clear message, nothing changed --------------------------
+def _solved(api, obj):
+    api.generate(obj, wavelength=0.6, amplitude=0.05, frame=1)
+    api.edit(obj, frame=9, rotate_deg=45)
+    api.solve(obj, guide_frames=5)
+
+
+BAD = [
+    # (step, kwargs, error class name, message pattern)
+    ("generate", {"wavelength": 0}, "SettingError", r"Wavelength \(wavelength\) must be a finite number > 0, got 0"),
+    ("generate", {"wavelength": math.nan}, "SettingError", "wavelength.*got nan"),
+    ("generate", {"amplitude": -1}, "SettingError", r"amplitude\) must be a finite number >= 0, got -1"),
+    ("generate", {"direction": "DIAGONAL"}, "SettingError", "must be one of AXIS, VIEW, CURVATURE, PICKED"),
+    ("generate", {"axis": (0, 0, 0)}, "SettingError", "finite non-zero 3-vector"),
+    ("generate", {"frame": 1}, "KeyframeError", "already a keyframe at frame 1"),
+    ("generate", {"frame": 2.5}, "SettingError", "integer scene frame"),
+    ("generate", {"mask_group": "nope"}, "MeshError", "no vertex group 'nope'"),
+    ("generate", {"direction": "PICKED"}, "SelectionError", "select a few edges"),
+    ("add_patch", {"faces": []}, "SelectionError", "No faces are selected"),
+    ("add_patch", {"faces": np.ones(3, dtype=bool)}, "SelectionError", r"must be a \(\d+,\) bool mask"),
+    ("add_patch", {"freq_scale": 0}, "SettingError", r"Frequency Scale \(freq_scale\) must be a finite number in 0.05..20, got 0"),
+    ("add_patch", {"freq_scale": 100}, "SettingError", "freq_scale.*got 100"),
+    ("add_patch", {"rotate_deg": 1e6}, "SettingError", r"rotate_deg\) must be a finite number in -360..360, got 1000000.0"),
+    ("add_patch", {"amp_scale": -1}, "SettingError", "amp_scale.*got -1"),
+    ("add_patch", {"radius": -1}, "SettingError", r"radius\) must be an integer in 0..64"),
+    ("add_patch", {"faces": [0], "vertex_group": "g"}, "SelectionError", "not both"),
+    ("add_patch", {"faces": [10**6]}, "SelectionError", "out of range"),
+    ("add_patch", {"keyframe": 7}, "KeyframeError", "out of range"),
+    ("remove_patch", {}, "SelectionError", "has no patches"),
+    ("edit", {"frame": 1}, "KeyframeError", "already a keyframe at frame 1"),
+    ("edit", {"rotate_deg": 1e6}, "SettingError", "global_rotate_deg.*got 1000000.0"),
+    ("add_keyframe", {"frame": 1}, "KeyframeError", "already a keyframe at frame 1"),
+    ("remove_keyframe", {"keyframe": 3}, "KeyframeError", "out of range"),
+    ("solve", {}, "SolveError", "at least two keyframes"),
+    ("solve_solved", {"guide_frames": -3}, "SettingError", r"Guide Frames \(guide_frames\) must be an integer in 3..400, got -3"),
+    ("solve_solved", {"guide_frames": 2}, "SettingError", "guide_frames.*got 2"),
+    ("bake", {}, "BakeError", "No solved frames"),
+    ("bake_solved", {"levels": 7}, "SettingError", r"Levels \(levels\) must be an integer in 0..6, got 7"),
+    ("bake_solved", {"scale": math.nan}, "SettingError", r"scale\) must be a finite number >= 0, got nan"),
+    ("bake_solved", {"scale": math.inf}, "SettingError", "scale.*got inf"),
+    ("bake_solved", {"workers": 0}, "SettingError", r"Workers \(workers\) must be an integer in 1..256, got 0"),
+    ("bake_solved", {"mode": "ALEMBIC"}, "BakeError", "Unknown bake mode"),
+    ("bake_solved", {"frames": (9, 1)}, "SettingError", "first <= last"),
+    ("bake_solved", {"out": "//cache"}, "BakeError", "never been saved"),
+    ("remove_bake", {}, "BakeError", "has no bake to remove"),
+]
+
+
+@pytest.mark.parametrize(("step", "kwargs", "error", "message"), BAD, ids=[f"{b[0]}-{'-'.join(b[1]) or 'none'}" for b in BAD])
+def test_bad_input_is_refused_and_changes_nothing(env, step, kwargs, error, message):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline import errors
+
+    _, obj = _two_spheres(bpy)
+    if step.endswith("_solved"):
+        _solved(api, obj)
+        step = step.removesuffix("_solved")
+    elif step not in ("generate", "solve", "bake", "remove_bake") or (step == "generate" and kwargs.get("frame") == 1):
+        api.generate(obj, wavelength=0.6, amplitude=0.05, frame=1)
+    obj.data.edges.foreach_set("select", np.zeros(len(obj.data.edges), dtype=bool))  # nothing picked
+    before = cwf_snapshot(bpy, obj.name)
+    with pytest.raises(getattr(errors, error), match=message) as info:
+        getattr(api, step)(obj.name, **kwargs)
+    assert isinstance(info.value, errors.CWFError)
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+def test_object_argument_is_checked(env):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import CWFError, MeshError
+
+    with pytest.raises(CWFError, match="No object named 'Nope'"):
+        api.generate("Nope")
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    bpy.context.scene.collection.objects.link(cam)
+    with pytest.raises(MeshError, match="'Cam' is a camera, not a mesh"):
+        api.solve(cam)
+    obj = working_sphere(bpy)
+    bpy.ops.object.mode_set(mode="EDIT")
+    with pytest.raises(CWFError, match="is in Edit Mode: switch it to Object Mode"):
+        api.generate(obj)
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_solver_value_error_becomes_a_cwf_error_with_its_cause(env):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SelectionError
+
+    _, obj = _two_spheres(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=0.05, frame=1)
+    vg = obj.vertex_groups.new(name="half")
+    vg.add(list(range(len(obj.data.vertices) // 2)), 0.5, "REPLACE")
+    api.add_patch(obj, vertex_group="half", rotate_deg=30)
+    api.add_patch(obj, faces=np.arange(len(obj.data.polygons)) < 40, rotate_deg=10)  # overlaps the group
+    before = cwf_snapshot(bpy, obj.name)
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    with pytest.raises((SettingError, SelectionError), match="overlap") as info:
+        api.edit(obj, frame=9)
+    assert isinstance(info.value.__cause__, ValueError)  # the solver's own message, chained
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+def test_render_errors_are_render_errors(env, tmp_path):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import RenderError, SettingError
+
+    with pytest.raises(RenderError, match="has no camera"):
+        api.render([1], out=str(tmp_path))
+    api.add_camera_and_light(working_sphere(bpy))
+    with pytest.raises(RenderError, match="Unknown render engine 'POVRAY'"):
+        api.render([1], out=str(tmp_path), engine="POVRAY")
+    with pytest.raises(SettingError, match=r"Samples \(samples\) must be an integer >= 1, got 0"):
+        api.render([1], out=str(tmp_path), samples=0)
+    files = api.render([1], out=str(tmp_path), engine="CYCLES", resolution=(8, 6), samples=1)
+    assert [f.name for f in files] == ["frame_0001.png"]
+
+
+# --- mesh checks at generate -------------------------------------------------------------------
+def _grid_object(bpy, name, V, F):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], F.tolist())
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def test_generate_refuses_loose_vertices_and_near_degenerate_faces(env):
+    bpy, api, state = env
+    from _bake_helpers import grid
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    V, F = grid(8)
+    loose = _grid_object(bpy, "Loose", np.vstack([V, [[5.0, 5.0, 0.0]]]), F)
+    with pytest.raises(MeshError, match=r"1 loose vertices .*vertex 64.*Delete Loose"):
+        api.generate(loose, frame=1)
+    assert len(loose.cwf.keyframes) == 0 and not loose.data.attributes.get("cwf_k0_omega")
+    # a sliver: move one vertex onto the opposite edge's line up to float32-like rounding
+    V2 = V.copy()
+    a, b, c = F[0]
+    V2[c] = V2[a] + (V2[b] - V2[a]) * 0.5 + np.array([0.0, 0.0, 1e-9])
+    sliver = _grid_object(bpy, "Sliver", V2, F)
+    with pytest.raises(MeshError, match="near-degenerate faces .*smallest: face 0"):
+        api.generate(sliver, frame=1)
+    ok = _grid_object(bpy, "Fine", V, F)
+    assert api.generate(ok, frame=1).frame == 1
+
+
+# --- one source for every setting ---------------------------------------------------------------
+def test_property_groups_and_operators_share_each_settings_default(env):
+    bpy, api, state = env
+    import types
+
+    from complex_wrinkle_fields.cwf_addon import properties
+    from complex_wrinkle_fields.pipeline.settings import SETTINGS
+
+    def rna(name: str):  # the RNA type holding the properties: a group's, or an operator's
+        if name.startswith("CWF_PG_"):
+            return getattr(properties, name).bl_rna
+        return getattr(bpy.ops.cwf, name.removeprefix("CWF_OT_")).get_rna_type()
+
+    T = types.SimpleNamespace(**{n: rna(n) for n in (
+        "CWF_PG_generate", "CWF_PG_patch", "CWF_PG_object", "CWF_PG_bake", "CWF_OT_generate",
+        "CWF_OT_patch_from_selection", "CWF_OT_patch_from_vertex_group", "CWF_OT_bake_pc2", "CWF_OT_bake_shape_keys")})
+    pairs = {
+        "wavelength": [(T.CWF_PG_generate, "wavelength"), (T.CWF_OT_generate, "wavelength")],
+        "amplitude": [(T.CWF_PG_generate, "amplitude"), (T.CWF_OT_generate, "amplitude")],
+        "rotate_deg": [(T.CWF_PG_patch, "rotate_deg"), (T.CWF_OT_patch_from_selection, "rotate_deg"),
+                       (T.CWF_OT_patch_from_vertex_group, "rotate_deg")],
+        "freq_scale": [(T.CWF_PG_patch, "freq_scale"), (T.CWF_OT_patch_from_selection, "freq_scale"),
+                       (T.CWF_PG_object, "global_freq_scale")],
+        "amp_scale": [(T.CWF_PG_patch, "amp_scale"), (T.CWF_OT_patch_from_selection, "amp_scale")],
+        "radius": [(T.CWF_PG_patch, "radius"), (T.CWF_OT_patch_from_selection, "radius")],
+        "interface": [(T.CWF_PG_patch, "interface"), (T.CWF_OT_patch_from_vertex_group, "interface")],
+        "global_rotate_deg": [(T.CWF_PG_object, "global_rotate_deg")],
+        "guide_frames": [(T.CWF_PG_object, "frames_per_segment")],
+        "levels": [(T.CWF_PG_bake, "levels"), (T.CWF_OT_bake_pc2, "levels"), (T.CWF_OT_bake_shape_keys, "levels")],
+        "scale": [(T.CWF_PG_bake, "scale"), (T.CWF_OT_bake_pc2, "scale")],
+    }
+    for name, props in pairs.items():
+        s = SETTINGS[name]
+        assert s.check(s.default) == s.default, name  # every default lies in its domain
+        for owner, attr in props:
+            prop = owner.properties[attr]
+            assert prop.default == pytest.approx(s.default), (name, owner.identifier, attr)
+            assert prop.description == s.description and prop.name == s.label, (name, owner.identifier)
+    # one tooltip per Generate direction
+    items = lambda owner: [(i.identifier, i.description) for i in owner.properties["direction"].enum_items]  # noqa: E731
+    assert items(T.CWF_PG_generate) == items(T.CWF_OT_generate)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda bpy: bpy.ops.cwf.generate(wavelength=0.0, frame=1), r"Wavelength \(wavelength\) must be .* > 0, got 0"),
+        (lambda bpy: bpy.ops.cwf.generate(amplitude=-1.0, frame=1), r"amplitude\) must be .*>= 0, got -1"),
+        (lambda bpy: bpy.ops.cwf.patch_from_selection(freq_scale=0.0), r"freq_scale\) must be .*0.05..20, got 0"),
+        (lambda bpy: bpy.ops.cwf.patch_from_selection(freq_scale=100.0), r"freq_scale\).*got 100"),
+        (lambda bpy: bpy.ops.cwf.patch_from_selection(rotate_deg=1e6), r"rotate_deg\).*got 1000000.0"),
+        (lambda bpy: bpy.ops.cwf.solve(frames=-3), r"guide_frames\) must be an integer in 3..400, got -3"),
+        (lambda bpy: bpy.ops.cwf.bake_pc2(levels=7, output_dir="/tmp"), r"Levels \(levels\) must be an integer in 0..6, got 7"),
+        (lambda bpy: bpy.ops.cwf.bake_shape_keys(scale=math.nan), r"scale\) must be .*got nan"),
+    ],
+)
+def test_operators_refuse_out_of_domain_values_instead_of_clamping(env, tmp_path, call, message):
+    bpy, api, state = env
+    obj = working_sphere(bpy)
+    obj.cwf_bake.output_dir = str(tmp_path)
+    if "wavelength" not in message and "amplitude" not in message:
+        _solved(api, obj)
+        select_faces(obj, faces_near(obj, (1, 0, 0), 4))
+    before = cwf_snapshot(bpy, obj.name)
+    with pytest.raises(RuntimeError, match=message):
+        call(bpy)
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+# --- status flags the panels read ---------------------------------------------------------------
+def test_status_flags_follow_the_steps(env):
+    bpy, api, state = env
+    _, obj = _two_spheres(bpy)
+    assert obj.cwf.non_triangles == 0 and not obj.cwf.topology_changed and not obj.cwf.solve_current
+    _solved(api, obj)
+    assert obj.cwf.solve_current
+    obj.cwf.keyframes[1].frame = 12  # moved in the list: the solve is out of date
+    assert not obj.cwf.solve_current
+    obj.cwf.keyframes[1].frame = 9
+    assert obj.cwf.solve_current
+    api.add_keyframe(obj, 20)
+    assert not obj.cwf.solve_current
+    # a topology edit outside Edit Mode and a new quad mesh: the depsgraph handler notices both
+    obj.data.vertices.add(1)
+    obj.data.update()
+    bpy.context.view_layer.update()
+    assert obj.cwf.topology_changed
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    bpy.context.view_layer.update()
+    assert cube.cwf.non_triangles == 6
+
+
+def test_api_module_lists_what_it_offers(env):
+    bpy, api, state = env
+    for name in ("generate", "add_patch", "remove_patch", "edit", "add_keyframe", "remove_keyframe", "clear",
+                 "solve", "bake", "remove_bake", "render"):
+        assert name in api.__all__ and callable(getattr(api, name)), name
+        assert getattr(api, name).__doc__, name
+    assert json.dumps(sorted(api.__all__))
