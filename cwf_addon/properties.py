@@ -59,16 +59,24 @@ def setting_property(name: str, **overrides):
     return (IntProperty if s.kind is int else FloatProperty)(**kw)
 
 
-def direction_property():
-    return EnumProperty(name="Direction", items=DIRECTION_ITEMS, default="AXIS")
+PREVIEW_COLOR_ITEMS = [
+    ("cwf_amplitude", "Amplitude", "Colour by wrinkle amplitude |z|"),
+    ("cwf_phase", "Phase", "Colour by wrinkle phase arg z (hue wheel)"),
+    ("cwf_singularities", "Singularities", "Red on faces around which the phase winds"),
+]
 
 
-def axis_property():
-    return FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")
+class GenerateSettings:
+    """Generate's settings: ``CWF_PG_generate`` (the panel's remembered values) and
+    ``CWF_OT_generate`` both inherit these definitions (Blender reads annotations of mixins)."""
 
-
-def mask_group_property():
-    return StringProperty(name="Mask", description="Optional vertex group: its weights scale the amplitude")
+    direction: EnumProperty(name="Direction", items=DIRECTION_ITEMS, default="AXIS")  # type: ignore[valid-type]
+    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
+    wavelength: setting_property("wavelength")  # type: ignore[valid-type]
+    amplitude: setting_property("amplitude")  # type: ignore[valid-type]
+    mask_group: StringProperty(  # type: ignore[valid-type]
+        name="Mask", description="Optional vertex group: its weights scale the amplitude"
+    )
 
 
 def _jump_to_keyframe(self: CWF_PG_object, context: bpy.types.Context) -> None:
@@ -96,7 +104,18 @@ def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) 
         preview.refresh_safely(obj, context.scene)
 
 
-class CWF_PG_patch(bpy.types.PropertyGroup):
+class PatchSettings:
+    """A patch's operation: ``CWF_PG_patch`` and the patch operators share these definitions
+    (the update re-shows the live preview; it does nothing on an operator)."""
+
+    rotate_deg: setting_property("rotate_deg", update=_refresh_preview)  # type: ignore[valid-type]
+    freq_scale: setting_property("freq_scale", update=_refresh_preview)  # type: ignore[valid-type]
+    amp_scale: setting_property("amp_scale", update=_refresh_preview)  # type: ignore[valid-type]
+    radius: setting_property("radius", update=_refresh_preview)  # type: ignore[valid-type]
+    interface: setting_property("interface", update=_refresh_preview)  # type: ignore[valid-type]
+
+
+class CWF_PG_patch(PatchSettings, bpy.types.PropertyGroup):
     """One edited region of a keyframe, with its own edit operation.
 
     ``source == 'VERTEX_GROUP'``: the patch is the vertex group's support, its weights are
@@ -115,11 +134,6 @@ class CWF_PG_patch(bpy.types.PropertyGroup):
     vertex_group: StringProperty(name="Vertex Group", description="Vertex group whose weights define the patch")  # type: ignore[valid-type]
     face_attribute: StringProperty(name="Face Attribute", description="Hidden FACE attribute with the seed faces")  # type: ignore[valid-type]
     n_seed_faces: IntProperty(name="Seed Faces", min=0)  # type: ignore[valid-type]
-    radius: setting_property("radius", update=_refresh_preview)  # type: ignore[valid-type]
-    interface: setting_property("interface", update=_refresh_preview)  # type: ignore[valid-type]
-    rotate_deg: setting_property("rotate_deg", update=_refresh_preview)  # type: ignore[valid-type]
-    freq_scale: setting_property("freq_scale", update=_refresh_preview)  # type: ignore[valid-type]
-    amp_scale: setting_property("amp_scale", update=_refresh_preview)  # type: ignore[valid-type]
     keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
         name="Keep Amplitude x Frequency",
         description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
@@ -172,15 +186,7 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
     preview_scale: setting_property("preview_scale")  # type: ignore[valid-type]
-    preview_color: EnumProperty(  # type: ignore[valid-type]
-        name="Colour",
-        items=[
-            ("cwf_amplitude", "Amplitude", "Colour by wrinkle amplitude |z|"),
-            ("cwf_phase", "Phase", "Colour by wrinkle phase arg z"),
-            ("cwf_singularities", "Singularities", "Red on faces around which the phase winds"),
-        ],
-        default="cwf_phase",
-    )
+    preview_color: EnumProperty(name="Colour", items=PREVIEW_COLOR_ITEMS, default="cwf_phase")  # type: ignore[valid-type]
     solved_digest: StringProperty(name="Solved Inputs")  # type: ignore[valid-type]
     # status flags kept by the steps and by ``status``'s handlers (``state.refresh_flags``): the
     # panels read these instead of hashing the mesh on every redraw
@@ -213,49 +219,38 @@ class CWF_PG_job(bpy.types.PropertyGroup):
     cancel_requested: BoolProperty(name="Cancel Requested", default=False)  # type: ignore[valid-type]
 
 
-class CWF_PG_generate(bpy.types.PropertyGroup):
+class CWF_PG_generate(GenerateSettings, bpy.types.PropertyGroup):
     """Remembered settings of Generate Wrinkles (``Scene.cwf_generate``), shown in the panel."""
 
-    direction: direction_property()  # type: ignore[valid-type]
-    axis: axis_property()  # type: ignore[valid-type]
-    wavelength: setting_property("wavelength")  # type: ignore[valid-type]
-    amplitude: setting_property("amplitude")  # type: ignore[valid-type]
-    mask_group: mask_group_property()  # type: ignore[valid-type]
 
+class BakeSettings:
+    """The bake settings both bake operators and ``CWF_PG_bake`` share (one definition each)."""
 
-# Bake settings that are not numbers with a domain, shared by ``CWF_PG_bake`` and the bake operators.
-BAKE_PROPS = {
-    "use_keyframe_range": lambda: BoolProperty(
+    levels: setting_property("levels")  # type: ignore[valid-type]
+    use_keyframe_range: BoolProperty(  # type: ignore[valid-type]
         name="Keyframe Range", description="Bake from the first to the last CWF keyframe", default=True
-    ),
-    "frame_start": lambda: IntProperty(name="Start", description="First baked scene frame", default=1),
-    "frame_end": lambda: IntProperty(name="End", description="Last baked scene frame", default=100),
-    "output_dir": lambda: StringProperty(
+    )
+    frame_start: IntProperty(name="Start", description="First baked scene frame", default=1)  # type: ignore[valid-type]
+    frame_end: IntProperty(name="End", description="Last baked scene frame", default=100)  # type: ignore[valid-type]
+    scale: setting_property("scale")  # type: ignore[valid-type]
+    hide_source: BoolProperty(  # type: ignore[valid-type]
+        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
+    )
+
+
+class CacheFolderSetting:
+    """The PC2 cache folder (``CWF_PG_bake`` and the PC2 bake operator)."""
+
+    output_dir: StringProperty(  # type: ignore[valid-type]
         name="Cache Folder", description="Folder of the point cache ('//' = next to the .blend)",
         default="//cwf_cache", subtype="DIR_PATH",
-    ),
-    "hide_source": lambda: BoolProperty(
-        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
-    ),
-}
+    )
 
 
-def bake_property(name: str):
-    """A new bpy property for bake setting ``name`` of :data:`BAKE_PROPS`."""
-    return BAKE_PROPS[name]()
-
-
-class CWF_PG_bake(bpy.types.PropertyGroup):
+class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
     """Bake settings (on the coarse object) and the bake record (on both objects)."""
 
     mode: EnumProperty(name="Bake To", items=BAKE_MODE_ITEMS, default="PC2")  # type: ignore[valid-type]
-    levels: setting_property("levels")  # type: ignore[valid-type]
-    use_keyframe_range: bake_property("use_keyframe_range")  # type: ignore[valid-type]
-    frame_start: bake_property("frame_start")  # type: ignore[valid-type]
-    frame_end: bake_property("frame_end")  # type: ignore[valid-type]
-    output_dir: bake_property("output_dir")  # type: ignore[valid-type]
-    scale: setting_property("scale")  # type: ignore[valid-type]
-    hide_source: bake_property("hide_source")  # type: ignore[valid-type]
     offset_only: BoolProperty(  # type: ignore[valid-type]
         name="Wrinkle Offset Only",
         description=(

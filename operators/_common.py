@@ -67,3 +67,15 @@ def object_mode(obj: bpy.types.Object) -> Iterator[None]:
 def fail(op: bpy.types.Operator, exc: BaseException) -> set[str]:
     op.report({"ERROR"}, str(exc))
     return {"CANCELLED"}
+
+
+def run_on_active(op: bpy.types.Operator, context: bpy.types.Context, step, *args, **kwargs) -> set[str]:
+    """Run the API ``step(obj, *args, **kwargs)`` on the active object in Object Mode: FINISHED,
+    or the user error reported and CANCELLED (the step changed nothing)."""
+    obj = context.active_object
+    try:
+        with object_mode(obj):
+            step(obj, *args, **kwargs)
+    except USER_ERRORS as exc:
+        return fail(op, exc)
+    return {"FINISHED"}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..cwf_addon import api, bake_scene
-from ..cwf_addon.properties import bake_property, setting_property
+from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
 from ..pipeline.errors import BakeCancelled
 from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
@@ -23,20 +23,13 @@ def _poll_solved(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-class _BakeOp:
+class _BakeOp(BakeSettings):
     """The bake settings, with the same definitions and defaults as ``CWF_PG_bake``; ``invoke``
     takes the object's ``cwf_bake`` values for the ones the caller did not set."""
 
     bl_options = {"REGISTER", "UNDO"}
     MODE = "PC2"
     SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source")
-
-    levels: setting_property("levels")  # type: ignore[valid-type]
-    use_keyframe_range: bake_property("use_keyframe_range")  # type: ignore[valid-type]
-    frame_start: bake_property("frame_start")  # type: ignore[valid-type]
-    frame_end: bake_property("frame_end")  # type: ignore[valid-type]
-    scale: setting_property("scale")  # type: ignore[valid-type]
-    hide_source: bake_property("hide_source")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -89,15 +82,13 @@ class CWF_OT_bake_shape_keys(_BakeOp, bpy.types.Operator):
     MODE = "SHAPE_KEYS"
 
 
-class CWF_OT_bake_pc2(_BakeOp, bpy.types.Operator):
+class CWF_OT_bake_pc2(_BakeOp, CacheFolderSetting, bpy.types.Operator):
     """Bake the solved wrinkles to a PC2 point cache played by a Mesh Cache modifier (large meshes)"""
 
     bl_idname = "cwf.bake_pc2"
     bl_label = "Bake to Point Cache"
     MODE = "PC2"
     SETTINGS = (*_BakeOp.SETTINGS, "output_dir")
-
-    output_dir: bake_property("output_dir")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:

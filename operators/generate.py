@@ -7,7 +7,7 @@ import numpy as np
 from bpy.props import IntProperty
 
 from ..cwf_addon import api, state
-from ..cwf_addon.properties import axis_property, direction_property, mask_group_property, setting_property
+from ..cwf_addon.properties import GenerateSettings
 from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
@@ -30,18 +30,13 @@ def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
     return tuple(rv3d.view_rotation @ Vector((1.0, 0.0, 0.0)))
 
 
-class CWF_OT_generate(bpy.types.Operator):
+class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
     """Generate a wrinkle keyframe: waves of a given wavelength and amplitude across a chosen direction"""
 
     bl_idname = "cwf.generate"
     bl_label = "Generate Wrinkles"
     bl_options = {"REGISTER", "UNDO"}
 
-    direction: direction_property()  # type: ignore[valid-type]
-    axis: axis_property()  # type: ignore[valid-type]
-    wavelength: setting_property("wavelength")  # type: ignore[valid-type]
-    amplitude: setting_property("amplitude")  # type: ignore[valid-type]
-    mask_group: mask_group_property()  # type: ignore[valid-type]
     frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
 
     @classmethod

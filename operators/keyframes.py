@@ -6,15 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api, bridge, state
-from ._common import (
-    USER_ERRORS,
-    active_keyframe,
-    fail,
-    object_mode,
-    poll_keyframe,
-    poll_mesh,
-    poll_not_solving,
-)
+from ._common import active_keyframe, object_mode, poll_keyframe, poll_mesh, poll_not_solving, run_on_active
 
 
 class CWF_OT_keyframe_add(bpy.types.Operator):
@@ -31,13 +23,7 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
         return poll_keyframe(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                api.add_keyframe(obj, None if self.frame < 0 else self.frame)
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
 
 
 class CWF_OT_keyframe_remove(bpy.types.Operator):
@@ -52,13 +38,7 @@ class CWF_OT_keyframe_remove(bpy.types.Operator):
         return poll_keyframe(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                api.remove_keyframe(obj)
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.remove_keyframe)
 
 
 class CWF_OT_keyframe_jump(bpy.types.Operator):
@@ -114,13 +94,7 @@ class CWF_OT_clear(bpy.types.Operator):
         return poll_mesh(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                api.clear(obj)
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.clear)
 
 
 CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_make_working_copy, CWF_OT_clear)

@@ -6,19 +6,13 @@ import bpy
 from bpy.props import StringProperty
 
 from ..cwf_addon import api
-from ..cwf_addon.properties import setting_property
+from ..cwf_addon.properties import PatchSettings
 from ..pipeline.errors import SelectionError
-from ._common import USER_ERRORS, active_keyframe, fail, object_mode, poll_keyframe, poll_not_solving
+from ._common import active_keyframe, poll_keyframe, poll_not_solving, run_on_active
 
 
-class _PatchOp:
+class _PatchOp(PatchSettings):
     """The patch's operation, with the same definitions and defaults as ``CWF_PG_patch``."""
-
-    rotate_deg: setting_property("rotate_deg")  # type: ignore[valid-type]
-    freq_scale: setting_property("freq_scale")  # type: ignore[valid-type]
-    amp_scale: setting_property("amp_scale")  # type: ignore[valid-type]
-    radius: setting_property("radius")  # type: ignore[valid-type]
-    interface: setting_property("interface")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -36,13 +30,7 @@ class CWF_OT_patch_from_selection(_PatchOp, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                api.add_patch(obj, **self._ops())
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.add_patch, **self._ops())
 
 
 class CWF_OT_patch_from_vertex_group(_PatchOp, bpy.types.Operator):
@@ -55,16 +43,13 @@ class CWF_OT_patch_from_vertex_group(_PatchOp, bpy.types.Operator):
     vertex_group: StringProperty(name="Vertex Group", description="Vertex group to use (empty: the active one)")  # type: ignore[valid-type]
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                vg = self.vertex_group or (obj.vertex_groups.active.name if obj.vertex_groups.active else "")
-                if not vg:
-                    raise SelectionError("The object has no vertex group: paint one in Weight Paint mode first")
-                api.add_patch(obj, vertex_group=vg, **self._ops())
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, self._add)
+
+    def _add(self, obj: bpy.types.Object) -> None:
+        vg = self.vertex_group or (obj.vertex_groups.active.name if obj.vertex_groups.active else "")
+        if not vg:
+            raise SelectionError("The object has no vertex group: paint one in Weight Paint mode first")
+        api.add_patch(obj, vertex_group=vg, **self._ops())
 
 
 class CWF_OT_patch_remove(bpy.types.Operator):
@@ -84,13 +69,7 @@ class CWF_OT_patch_remove(bpy.types.Operator):
         return True
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        try:
-            with object_mode(obj):
-                api.remove_patch(obj)
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.remove_patch)
 
 
 CLASSES = (CWF_OT_patch_from_selection, CWF_OT_patch_from_vertex_group, CWF_OT_patch_remove)

@@ -6,6 +6,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from ..cwf_addon import preview
+from ..cwf_addon.properties import PREVIEW_COLOR_ITEMS
 from ._common import USER_ERRORS, fail, object_mode, poll_keyframe
 
 
@@ -64,15 +65,7 @@ class CWF_OT_visualize(bpy.types.Operator):
     bl_label = "Visualise Wrinkle Field"
     bl_options = {"REGISTER", "UNDO"}
 
-    kind: EnumProperty(  # type: ignore[valid-type]
-        name="Show",
-        items=[
-            ("cwf_amplitude", "Amplitude", "Colour by |z|"),
-            ("cwf_phase", "Phase", "Colour by arg z (hue wheel)"),
-            ("cwf_singularities", "Singularities", "Red faces around which the phase winds"),
-        ],
-        default="cwf_phase",
-    )
+    kind: EnumProperty(name="Show", items=PREVIEW_COLOR_ITEMS, default="cwf_phase")  # type: ignore[valid-type]
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
