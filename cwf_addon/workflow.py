@@ -73,7 +73,7 @@ def generate_keyframe(
     ``direction``: ``AXIS``/``VIEW`` (``solver.design.plane_wave_keyframe`` along ``axis``),
     ``CURVATURE`` (max principal direction, libigl) or ``PICKED`` (``design`` smooth field,
     (``picks = (vertex ids, (n, 3) directions)``).  ``mask (nV,)`` in [0, 1] multiplies the
-    amplitude.  The phase z is the Knoeppel eigenvector of (omega, a) (paper §5.2, Knöppel et al. 2015), so
+    amplitude.  The phase z is the Knoeppel eigenvector of (omega, a) (Knöppel et al. 2015, as the paper rounds its keyframes), so
     the keyframe is compatible.
     """
     from ..solver import design, knoppel

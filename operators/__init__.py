@@ -1,4 +1,9 @@
-"""Thin bpy operators over ``cwf_addon`` and ``solver``; one module per operator group."""
+"""Thin bpy operators over ``cwf_addon.api``, one module per operator group.
+
+Each operator polls (with a message saying why it is disabled), takes the active object into
+Object Mode, calls one API step and turns a ``CWFError`` into an error report; its properties are
+the property groups' definitions (``cwf_addon.properties``), so the defaults are the same.
+"""
 
 from ..cwf_addon.registry import register_classes, unregister_classes
 from . import bake, edit, generate, keyframes, patches, solve

@@ -47,7 +47,7 @@ def _init(upsampler: Any, scale: float) -> None:
 def _real_z32(frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     omega, z = frame
     zf = _UP.upsample_z(omega, z)
-    return (_SCALE * zf.real).astype(np.float32)  # as bake._Displacer rounds it: same bits
+    return (_SCALE * zf.real).astype(np.float32)  # as fine_positions._Displacer rounds it: same bits
 
 
 def iter_positions(
@@ -62,7 +62,7 @@ def iter_positions(
     ``(omega (nE,), z (nV,))``, in order, computed by ``processes`` worker processes.
 
     ``base`` defaults to the upsampler's fine rest positions.  Bit-identical to
-    ``bake.iter_fine_positions(..., workers=1)`` for that base.
+    ``fine_positions.iter_fine_positions(..., workers=1)`` for that base.
     """
     P32 = np.asarray(upsampler.positions if base is None else base, dtype=np.float32)
     N32 = np.asarray(upsampler.normals, dtype=np.float32)

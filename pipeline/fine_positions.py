@@ -1,7 +1,8 @@
 """Coarse frames -> fine wrinkled positions: upsample, displace, stream (to a PC2 file).
 
 The core of a bake, on plain arrays: each coarse ``(omega (nE,), z (nV,))`` is upsampled by
-``solver.upsample.Upsampler`` (paper §5) and displaced along the fine normals,
+``solver.upsample.Upsampler`` (the paper's CWF upsampling; Loop rules for 1-forms in the
+supplement §2) and displaced along the fine normals,
 ``x + scale * Re(z) * n``, one frame at a time, so memory stays at about one fine frame.
 No bpy.
 """

@@ -2,7 +2,7 @@
 
 CWF keyframes sit on their scene frames; between consecutive keyframes the solved guide frames
 are resampled to one output frame per scene frame (``solver.interpolate.resample``, linear
-blending of z and omega, paper §5.3).  A bake covers ``frame_start..frame_end`` and holds the
+blending of z and omega between guide frames).  A bake covers ``frame_start..frame_end`` and holds the
 first/last keyframe outside the solved span.  No bpy.
 """
 

@@ -69,10 +69,7 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
         col.prop(g, "wavelength")
         col.prop(g, "amplitude")
         col.prop_search(g, "mask_group", obj, "vertex_groups", text="Mask")
-        op = layout.operator("cwf.generate", icon="MOD_OCEAN")
-        op.direction, op.axis, op.wavelength, op.amplitude, op.mask_group = (
-            g.direction, g.axis, g.wavelength, g.amplitude, g.mask_group,
-        )
+        layout.operator("cwf.generate", icon="MOD_OCEAN")  # its invoke reads these settings
 
 
 class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
