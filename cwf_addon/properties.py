@@ -185,7 +185,8 @@ class CWF_PG_object(bpy.types.PropertyGroup):
         default=False,
     )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
-    preview_scale: setting_property("preview_scale")  # type: ignore[valid-type]
+    # the only hard limit: a negative preview exaggeration means nothing, and it is a UI-only value
+    preview_scale: setting_property("preview_scale", min=0.0)  # type: ignore[valid-type]
     preview_color: EnumProperty(name="Colour", items=PREVIEW_COLOR_ITEMS, default="cwf_phase")  # type: ignore[valid-type]
     solved_digest: StringProperty(name="Solved Inputs")  # type: ignore[valid-type]
     # status flags kept by the steps and by ``status``'s handlers (``state.refresh_flags``): the

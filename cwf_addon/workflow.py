@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..pipeline import settings
 from ..pipeline.errors import (
     SelectionError,
     SettingError,
@@ -128,36 +129,49 @@ def picked_directions(V: np.ndarray, E_picked: np.ndarray) -> tuple[np.ndarray, 
 
 
 # --- edit -------------------------------------------------------------------------------------
+def _operation(what: str, rotate_deg: float, freq_scale: float, amp_scale: float, keep: bool, rotate_key: str) -> dict:
+    """An edit operation as ``Region`` keywords, each value checked against its setting's domain
+    (stored values can come from the panel, where only soft limits apply)."""
+    try:
+        return dict(
+            rotate_deg=settings.check(rotate_key, rotate_deg),
+            freq_scale=settings.check("freq_scale", freq_scale),
+            amp_scale=settings.check("amp_scale", amp_scale),
+            couple_amp_freq=bool(keep),
+        )
+    except SettingError as exc:
+        raise SettingError(f"{what}: {exc}") from None
+
+
 def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
     """The keyframe's patches as ``solver.editing.Region`` (one global region if none)."""
     from ..solver.editing import Region
 
     cwf = obj.cwf
     if len(kf.patches) == 0:
-        return [
-            Region(
-                select_all=True,
-                rotate_deg=cwf.global_rotate_deg,
-                freq_scale=cwf.global_freq_scale,
-                amp_scale=cwf.global_amp_scale,
-                couple_amp_freq=cwf.global_keep_amp_freq,
-            )
-        ]
+        op = _operation(f"Global edit of '{obj.name}'", cwf.global_rotate_deg, cwf.global_freq_scale,
+                        cwf.global_amp_scale, cwf.global_keep_amp_freq, "global_rotate_deg")
+        return [Region(select_all=True, **op)]
     regions = []
     nF = snap.mesh.nF
     for i, p in enumerate(kf.patches):
-        op = dict(rotate_deg=p.rotate_deg, freq_scale=p.freq_scale, amp_scale=p.amp_scale, couple_amp_freq=p.keep_amp_freq)
+        what = f"Patch {i + 1} ('{p.name}')"
+        op = _operation(what, p.rotate_deg, p.freq_scale, p.amp_scale, p.keep_amp_freq, "rotate_deg")
+        try:
+            radius, interface = settings.check("radius", p.radius), settings.check("interface", p.interface)
+        except SettingError as exc:
+            raise SettingError(f"{what}: {exc}") from None
         if p.source == "VERTEX_GROUP":
             w = bridge.vertex_group_weights(obj, p.vertex_group)
             check_patch_weights(w, f"Patch {i + 1} ('{p.name}'): vertex group '{p.vertex_group}'")
-            regions.append(Region(weights=w, radius=p.radius, dilation=p.interface, **op))
+            regions.append(Region(weights=w, radius=radius, dilation=interface, **op))
         else:
             a = obj.data.attributes.get(p.face_attribute)
             if a is None or a.domain != "FACE" or len(a.data) != nF:
                 raise StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
             m = np.zeros(nF, dtype=bool)
             a.data.foreach_get("value", m)
-            regions.append(Region(faces=m, radius=p.radius, dilation=p.interface, **op))
+            regions.append(Region(faces=m, radius=radius, dilation=interface, **op))
     return regions
 
 

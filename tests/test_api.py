@@ -384,3 +384,23 @@ def test_api_module_lists_what_it_offers(env):
         assert name in api.__all__ and callable(getattr(api, name)), name
         assert getattr(api, name).__doc__, name
     assert json.dumps(sorted(api.__all__))
+
+
+def test_patch_values_typed_in_the_panel_are_checked_at_the_edit(env):
+    """The panel's fields have soft limits only: a stored value out of its domain is refused by the
+    edit that would use it, naming the patch, the setting and the range."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    _, obj = _two_spheres(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=0.05, frame=1)
+    p = api.add_patch(obj, faces=faces_near(obj, (1, 0, 0), 4), rotate_deg=30)
+    p.freq_scale = 100.0  # as typed into the panel
+    before = cwf_snapshot(bpy, obj.name)
+    with pytest.raises(SettingError, match=r"Patch 1 \('Faces \(4\)'\): Frequency Scale \(freq_scale\) .*got 100"):
+        api.edit(obj, frame=9)
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+    api.remove_patch(obj)
+    obj.cwf.global_amp_scale = -2.0
+    with pytest.raises(SettingError, match=r"Global edit of '.*': Amplitude Scale \(amp_scale\).*got -2"):
+        api.edit(obj, frame=9)
