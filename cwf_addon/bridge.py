@@ -17,11 +17,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from ..pipeline.errors import MeshError
 from ..solver.mesh import TriMesh
-
-
-class MeshError(ValueError):
-    """The mesh cannot be used by CWF; the message says why and what to do."""
 
 
 @dataclass(frozen=True)
@@ -183,6 +180,11 @@ def _selection(obj: bpy.types.Object, items: str) -> np.ndarray:
 def selected_faces(obj: bpy.types.Object) -> np.ndarray:
     """``(nF,) bool`` face selection."""
     return _selection(obj, "polygons")
+
+
+def selected_edges(obj: bpy.types.Object) -> np.ndarray:
+    """``(nE,) bool`` edge selection (Blender's edge order, as :func:`read_edges`)."""
+    return _selection(obj, "edges")
 
 
 def selected_vertices(obj: bpy.types.Object) -> np.ndarray:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
-from ..cwf_addon import bake as _bake
-from ._common import poll_mesh, poll_not_solving
+from ..cwf_addon import api, bake_scene
+from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
+from ..pipeline.errors import BakeCancelled
+from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -22,18 +23,13 @@ def _poll_solved(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-class _BakeOp:
-    """Common settings; defaults come from the object's ``cwf_bake`` settings on invoke."""
+class _BakeOp(BakeSettings):
+    """The bake settings, with the same definitions and defaults as ``CWF_PG_bake``; ``invoke``
+    takes the object's ``cwf_bake`` values for the ones the caller did not set."""
 
     bl_options = {"REGISTER", "UNDO"}
     MODE = "PC2"
-
-    levels: IntProperty(name="Levels", description="CWF upsampling levels of the baked mesh", default=2, min=0, max=6)  # type: ignore[valid-type]
-    use_keyframe_range: BoolProperty(name="Keyframe Range", description="Bake from the first to the last keyframe", default=True)  # type: ignore[valid-type]
-    frame_start: IntProperty(name="Start", default=1)  # type: ignore[valid-type]
-    frame_end: IntProperty(name="End", default=100)  # type: ignore[valid-type]
-    scale: FloatProperty(name="Wrinkle Scale", default=1.0, min=0.0, soft_max=5.0)  # type: ignore[valid-type]
-    hide_source: BoolProperty(name="Hide Source", default=True)  # type: ignore[valid-type]
+    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source")
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -41,10 +37,9 @@ class _BakeOp:
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         s = context.active_object.cwf_bake
-        for name in ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source"):
-            setattr(self, name, getattr(s, name))
-        if hasattr(self, "output_dir"):
-            self.output_dir = s.output_dir
+        for name in self.SETTINGS:
+            if not self.properties.is_property_set(name):
+                setattr(self, name, getattr(s, name))
         return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -59,20 +54,19 @@ class _BakeOp:
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            res = _bake.bake(
+            res = api.bake(
                 obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
                 scale=self.scale, hide_source=self.hide_source, progress=progress,
             )
-        except (ValueError, OSError, _bake.BakeCancelled) as exc:
+        except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         finally:
             wm.progress_end()
         s = obj.cwf_bake
-        s.mode, s.levels, s.scale, s.hide_source = self.MODE, self.levels, self.scale, self.hide_source
-        s.use_keyframe_range, s.frame_start, s.frame_end = self.use_keyframe_range, self.frame_start, self.frame_end
-        if hasattr(self, "output_dir"):
-            s.output_dir = self.output_dir
+        s.mode = self.MODE
+        for name in self.SETTINGS:
+            setattr(s, name, getattr(self, name))
         self.report(
             {"INFO"},
             f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {res.seconds:.1f} s",
@@ -88,17 +82,13 @@ class CWF_OT_bake_shape_keys(_BakeOp, bpy.types.Operator):
     MODE = "SHAPE_KEYS"
 
 
-class CWF_OT_bake_pc2(_BakeOp, bpy.types.Operator):
+class CWF_OT_bake_pc2(_BakeOp, CacheFolderSetting, bpy.types.Operator):
     """Bake the solved wrinkles to a PC2 point cache played by a Mesh Cache modifier (large meshes)"""
 
     bl_idname = "cwf.bake_pc2"
     bl_label = "Bake to Point Cache"
     MODE = "PC2"
-
-    output_dir: StringProperty(  # type: ignore[valid-type]
-        name="Cache Folder", description="Folder of the .pc2 file ('//' = next to the .blend)",
-        default="//cwf_cache", subtype="DIR_PATH",
-    )
+    SETTINGS = (*_BakeOp.SETTINGS, "output_dir")
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -122,7 +112,7 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         if not poll_mesh(cls, context):
             return False
         obj = context.active_object
-        if _bake.find_result(obj) is None and not obj.cwf_bake.baked_files:
+        if bake_scene.find_result(obj) is None and not obj.cwf_bake.baked_files:
             cls.poll_message_set("This object has no bake")
             return False
         return True
@@ -131,8 +121,8 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
-            removed = _bake.remove_bake(obj)
-        except (ValueError, OSError) as exc:
+            removed = api.remove_bake(obj)
+        except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         if source is not None and source.name in context.view_layer.objects:

@@ -5,16 +5,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from ..cwf_addon import bridge, state
-from ._common import (
-    USER_ERRORS,
-    active_keyframe,
-    fail,
-    object_mode,
-    poll_keyframe,
-    poll_mesh,
-    poll_not_solving,
-)
+from ..cwf_addon import api, bridge, state
+from ._common import active_keyframe, object_mode, poll_keyframe, poll_mesh, poll_not_solving, run_on_active
 
 
 class CWF_OT_keyframe_add(bpy.types.Operator):
@@ -31,19 +23,7 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
         return poll_keyframe(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        frame = context.scene.frame_current if self.frame < 0 else self.frame
-        try:
-            with object_mode(obj):
-                snap = bridge.snapshot(obj)
-                src = active_keyframe(obj)
-                if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise ValueError(f"There is already a keyframe at frame {frame}: pick another frame")
-                key = state.read_keyframe(obj, snap, src.uid)
-                state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
-        except USER_ERRORS as exc:
-            return fail(self, exc)
-        return {"FINISHED"}
+        return run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
 
 
 class CWF_OT_keyframe_remove(bpy.types.Operator):
@@ -58,21 +38,7 @@ class CWF_OT_keyframe_remove(bpy.types.Operator):
         return poll_keyframe(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        cwf = obj.cwf
-        with object_mode(obj):
-            idx = cwf.active_keyframe
-            kf = cwf.keyframes[idx]
-            for p in kf.patches:
-                a = obj.data.attributes.get(p.face_attribute)
-                if a is not None:
-                    obj.data.attributes.remove(a)
-            state.remove_keyframe_data(obj.data, kf.uid)
-            cwf.keyframes.remove(idx)
-            cwf.jump_on_select, jump = False, cwf.jump_on_select
-            cwf.active_keyframe = min(idx, len(cwf.keyframes) - 1) if len(cwf.keyframes) else 0
-            cwf.jump_on_select = jump
-        return {"FINISHED"}
+        return run_on_active(self, context, api.remove_keyframe)
 
 
 class CWF_OT_keyframe_jump(bpy.types.Operator):
@@ -107,6 +73,7 @@ class CWF_OT_make_working_copy(bpy.types.Operator):
         with object_mode(obj):
             new = bridge.make_triangulated_copy(context, obj)
             state.clear_all(new.data)
+            state.refresh_flags(new)
             for o in context.selected_objects:
                 o.select_set(False)
             new.select_set(True)
@@ -127,13 +94,7 @@ class CWF_OT_clear(bpy.types.Operator):
         return poll_mesh(cls, context) and poll_not_solving(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        with object_mode(obj):
-            state.clear_all(obj.data)
-            obj.cwf.keyframes.clear()
-            obj.cwf.fingerprint = ""
-            obj.cwf.solved_digest = ""
-        return {"FINISHED"}
+        return run_on_active(self, context, api.clear)
 
 
 CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_make_working_copy, CWF_OT_clear)
