@@ -246,8 +246,11 @@ def run(args: argparse.Namespace, log=print) -> dict:
             if not args.quiet and (i == n or i % 25 == 0):
                 log(f"cwf: baked frame {i}/{n}")
 
-        res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
-                       frames=args.frames, out=args.out, scale=args.scale, workers=args.workers, progress=progress)
+        guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
+        with guards.interruptible():  # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1
+            res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
+                           frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
+                           progress=progress)
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "

@@ -8,23 +8,37 @@ the 2-core development machine (loaded by other jobs): a pool of one worker retu
 array cost 53 ms wall and 20 ms of the parent's CPU per frame, returning float32 ``Re(z)`` 5 ms
 and 2.5 ms.  With two workers on two cores that parent CPU is taken from the workers.
 
+A worker that dies (``kill -9``, the kernel's out-of-memory killer) is an error, not a hang:
+``concurrent.futures.ProcessPoolExecutor`` marks the pool broken and every pending frame fails,
+so :func:`iter_positions` raises :class:`~.guards.WorkerLostError` naming the worker and its exit
+status, after stopping the other workers (``multiprocessing.Pool`` replaces a dead worker and
+waits for ever for the frame it held).  Workers ignore SIGINT and keep the default SIGTERM, so
+the parent alone decides to stop (see :func:`.guards.interruptible`).
+
 The pool forks (where available; else spawns and pickles the upsampler once per worker), as
 ``iter_frames`` does, so it is for headless bakes (the bpy module or ``blender -b``): forking an
-interactive Blender is not safe.  No bpy here.
+interactive Blender is not safe.  No bpy.
 """
 
 from __future__ import annotations
 
+import collections
 import multiprocessing as mp
+import signal
 from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
 
-__all__ = ["supports", "iter_positions"]
+from .guards import WorkerLostError, reset_in_child
+
+__all__ = ["supports", "iter_positions", "WorkerLostError"]
 
 _UP: Any = None
 _SCALE = 1.0
+_STOP_TIMEOUT = 5.0  # s a worker gets to exit after SIGTERM before SIGKILL
 
 
 def supports(upsampler: Any) -> bool:
@@ -41,6 +55,7 @@ def supports(upsampler: Any) -> bool:
 
 def _init(upsampler: Any, scale: float) -> None:
     global _UP, _SCALE
+    reset_in_child()
     _UP, _SCALE = upsampler, float(scale)
 
 
@@ -48,6 +63,43 @@ def _real_z32(frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     omega, z = frame
     zf = _UP.upsample_z(omega, z)
     return (_SCALE * zf.real).astype(np.float32)  # as bake._Displacer rounds it: same bits
+
+
+class _Pool:
+    """A process pool that remembers its workers, so a dead one can be named and the rest stopped."""
+
+    def __init__(self, processes: int, upsampler: Any, scale: float) -> None:
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        self.ex = ProcessPoolExecutor(int(processes), mp_context=ctx, initializer=_init, initargs=(upsampler, scale))
+        self.seen: dict[int, Any] = {}
+
+    def submit(self, frame: tuple[np.ndarray, np.ndarray]) -> Future:
+        fut = self.ex.submit(_real_z32, frame)
+        self.seen.update(getattr(self.ex, "_processes", None) or {})  # workers start on demand
+        return fut
+
+    def dead(self) -> str:
+        out = []
+        for pid, p in self.seen.items():
+            code = p.exitcode
+            if code is not None and code != 0:
+                why = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+                out.append(f"pid {pid} ({why})")
+        return ", ".join(out) or "a worker"
+
+    def stop(self) -> None:
+        """Cancel pending frames, SIGTERM then SIGKILL every worker, and wait for them."""
+        self.ex.shutdown(wait=False, cancel_futures=True)
+        procs = list(self.seen.values())
+        for p in procs:
+            if p.exitcode is None:
+                p.terminate()
+        for p in procs:
+            p.join(_STOP_TIMEOUT)
+            if p.exitcode is None:
+                p.kill()
+                p.join(_STOP_TIMEOUT)
 
 
 def iter_positions(
@@ -62,15 +114,35 @@ def iter_positions(
     ``(omega (nE,), z (nV,))``, in order, computed by ``processes`` worker processes.
 
     ``base`` defaults to the upsampler's fine rest positions.  Bit-identical to
-    ``bake.iter_fine_positions(..., workers=1)`` for that base.
+    ``fine_positions.iter_fine_positions(..., workers=1)`` for that base.  At most
+    ``2 * processes`` frames are in flight.  Raises :class:`WorkerLostError` when a worker dies;
+    the pool is stopped on any exit (error, signal, the consumer closing the generator).
     """
     P32 = np.asarray(upsampler.positions if base is None else base, dtype=np.float32)
     N32 = np.asarray(upsampler.normals, dtype=np.float32)
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-    with ctx.Pool(int(processes), initializer=_init, initargs=(upsampler, scale)) as pool:
-        frames = ((np.asarray(om), np.asarray(z)) for om, z in coarse_frames)
-        for zr in pool.imap(_real_z32, frames):
+    frames = ((np.asarray(om), np.asarray(z)) for om, z in coarse_frames)
+    pool = _Pool(processes, upsampler, scale)
+    try:
+        pending: collections.deque[Future] = collections.deque()
+        for fr in frames:
+            pending.append(pool.submit(fr))
+            if len(pending) >= 2 * int(processes):
+                break
+        done = 0
+        while pending:
+            try:
+                zr = pending.popleft().result()
+            except BrokenProcessPool as exc:
+                raise WorkerLostError(
+                    f"a bake worker process died ({pool.dead()}) while computing frame {done + 1}: the bake was "
+                    "stopped and nothing was written (out of memory? try fewer workers or levels)"
+                ) from exc
+            nxt = next(frames, None)
+            if nxt is not None:
+                pending.append(pool.submit(nxt))
             out = np.multiply(N32, zr[:, None])
             out += P32
+            done += 1
             yield out
+    finally:
+        pool.stop()

@@ -39,6 +39,7 @@ from .loop_stencils import (
     z_samples,
 )
 from .mesh import TriMesh
+from .sysmem import upsample_budget
 
 __all__ = [
     "Upsampler",
@@ -50,7 +51,7 @@ __all__ = [
 ]
 
 MAX_LEVELS = 6
-DEFAULT_MEMORY_BUDGET = 8 * 1024**3  # bytes
+DEFAULT_MEMORY_BUDGET = None  # bytes; None: sysmem.upsample_budget(), from the memory available now
 # Peak process memory per fine vertex (precomputation + frames, static geometry): bench/upsample.py
 # on the bunny measured a peak RSS of 937 MB at level 5 (512K fine vertices, ~1830 B each,
 # interpreter and libraries included) and 287 MB at level 4; rounded up.
@@ -303,7 +304,8 @@ class Upsampler:
         boundary: ``"free"`` (standard Loop; the authors' CLI default) or ``"fixed"``
             (boundary vertices stay put; the supplement's modified 1-form rules).
         memory_budget: bytes; a request whose estimate (:func:`estimate_memory`) exceeds it
-            raises ``ValueError`` before anything is allocated.
+            raises ``ValueError`` before anything is allocated.  Default: 80% of the memory
+            available now (``solver.sysmem.upsample_budget``).
 
     Attributes:
         faces: ``(nF * 4**levels, 3) int64`` fine faces.  n_vertices: fine vertex count.
@@ -317,7 +319,7 @@ class Upsampler:
         levels: int,
         boundary: str = "free",
         *,
-        memory_budget: float = DEFAULT_MEMORY_BUDGET,
+        memory_budget: float | None = DEFAULT_MEMORY_BUDGET,
     ) -> None:
         levels = _as_int_levels(levels)
         if boundary not in BOUNDARY_MODES:
@@ -326,11 +328,14 @@ class Upsampler:
         if V.ndim != 2 or V.shape[1] != 3:
             raise ValueError(f"vertex array must have shape (nV, 3), got {V.shape}")
         est = estimate_memory(V.shape[0], levels)
+        source = ""
+        if memory_budget is None:
+            memory_budget, source = upsample_budget(), " (80% of the memory available now)"
         if est > memory_budget:
             raise ValueError(
                 f"upsampling {V.shape[0]} vertices by {levels} levels needs about "
                 f"{est / 1024**3:.2f} GB (~{V.shape[0] * 4**levels:,} fine vertices), over the "
-                f"memory budget of {memory_budget / 1024**3:.2f} GB; use fewer levels or raise "
+                f"memory budget of {memory_budget / 1024**3:.2f} GB{source}; use fewer levels, free memory or raise "
                 "the budget"
             )
         self.levels = levels

@@ -102,3 +102,51 @@ def bake_modules():
     return types.SimpleNamespace(
         timeline=timeline, fine_positions=fine_positions, bake_writers=bake_writers, bake_scene=bake_scene
     )
+
+
+
+MAKE_SOLVED_GRID = """
+import sys
+sys.path[:0] = [sys.argv[1]]
+import bpy
+from _bake_helpers import grid
+sys.path.insert(0, sys.argv[2])
+import cwf_cli
+_, _, _, blend, n, last, guide, keys = sys.argv
+n, last, guide = int(n), int(last), int(guide)
+keys = [int(k) for k in keys.split(",") if k] + [last]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+cwf_cli.load_extension()
+V, F = grid(n)
+me = bpy.data.meshes.new("Cloth"); me.from_pydata(V.tolist(), [], F.tolist()); me.update()
+ob = bpy.data.objects.new("Cloth", me); bpy.context.scene.collection.objects.link(ob)
+bpy.context.view_layer.objects.active = ob; ob.select_set(True)
+bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, last
+assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), wavelength=0.5, amplitude=0.03, frame=1) == {"FINISHED"}
+for i, f in enumerate(keys):
+    ob.cwf.active_keyframe = max(range(len(ob.cwf.keyframes)), key=lambda j: ob.cwf.keyframes[j].frame)
+    ob.cwf.global_rotate_deg = 30.0
+    assert bpy.ops.cwf.edit_keyframe(frame=f) == {"FINISHED"}
+assert bpy.ops.cwf.solve(frames=guide) == {"FINISHED"}
+bpy.ops.wm.save_as_mainfile(filepath=blend)
+"""
+
+
+def solved_grid_blend(folder, *, n: int = 10, last: int = 12, keys: tuple[int, ...] = (), guide: int = 5):
+    """A .blend in ``folder`` whose object ``Cloth`` (an ``n x n`` grid, scene frames 1..last) has a
+    generated keyframe at 1, global 30-degree edits at each frame of ``keys`` and at ``last``
+    (``len(keys) + 1`` keyframe pairs) and their solve with ``guide`` frames a pair.  Returns it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    blend = Path(folder) / "solved.blend"
+    r = subprocess.run(
+        [sys.executable, "-c", MAKE_SOLVED_GRID, str(repo / "tests"), str(repo), str(blend), str(n), str(last),
+         str(guide), ",".join(str(k) for k in keys)],
+        capture_output=True, text=True, timeout=300,
+    )
+    if r.returncode != 0:
+        raise RuntimeError(f"making the solved .blend failed: {r.stdout[-1000:]} {r.stderr[-2000:]}")
+    return blend

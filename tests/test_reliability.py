@@ -1,0 +1,88 @@
+"""Issue 12's reliability cases with real processes: a killed bake worker, SIGTERM/SIGINT of a bake,
+saves on a full disk, non-finite shape keys, and the memory budget that follows the machine."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from _bake_helpers import solved_grid_blend
+
+REPO = Path(__file__).resolve().parent.parent
+CLI = REPO / "cwf_cli.py"
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory) -> Path:
+    return solved_grid_blend(tmp_path_factory.mktemp("rel"), n=20, last=40, guide=5)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _start_bake(solved: Path, out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, str(CLI), "--blend", str(solved), "--object", "Cloth", "--levels", "4", "--frames", "1-40",
+         "--workers", "2", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def _wait_for_progress(proc: subprocess.Popen) -> None:
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if "baked frame 25/40" in line:
+            return
+    pytest.fail(f"the bake ended before frame 25: {proc.wait()} {proc.stderr.read()[-2000:]}")
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the worker processes through /proc (Linux)")
+@pytest.mark.parametrize("how", ["kill -9 worker", "SIGTERM", "SIGINT"])
+def test_dead_worker_or_signal_stops_the_bake_cleanly(solved, tmp_path, how):
+    """The parent notices, stops the other workers, removes its temporary file and exits 1."""
+    out = tmp_path / "cache"
+    proc = _start_bake(solved, out)
+    try:
+        _wait_for_progress(proc)
+        workers = _children(proc.pid)
+        assert len(workers) == 2, workers
+        if how == "kill -9 worker":
+            os.kill(workers[0], signal.SIGKILL)
+        else:
+            os.kill(proc.pid, getattr(signal, how))
+        rc = proc.wait(timeout=60)  # a hang fails here
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    assert rc == 1, err[-2000:]
+    want = "a bake worker process died" if how.startswith("kill") else f"interrupted by {how}"
+    assert want in err and "Traceback" not in err, err[-2000:]
+    assert err.strip().startswith("cwf: error:") and len(err.strip().splitlines()) == 1, err
+    assert sorted(p.name for p in out.iterdir()) == []  # neither the cache nor its hidden temporary file
+    time.sleep(0.2)
+    assert not any(_alive(w) for w in workers), "a worker outlived the bake"
