@@ -273,12 +273,10 @@ def run(args: argparse.Namespace, log=print) -> dict:
         target = args.save or bpy.data.filepath
         if not target:
             raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
-        try:
-            bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
-        except RuntimeError as exc:
-            raise CLIError(f"cannot save {target}: {_one_line(exc)}") from None
-        summary["saved"] = bpy.data.filepath
-        log(f"cwf: saved {bpy.data.filepath}")
+        blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
+        saved = blend_io.save_blend(target)  # verified, then renamed over the old file: SaveError if not
+        summary["saved"] = str(saved)
+        log(f"cwf: saved {saved}")
     return summary
 
 

@@ -106,8 +106,15 @@ def add_shape_keys(
     for k, P in enumerate(tick(frames, n, progress, cancel)):
         if k >= n:
             raise BakeError(f"more frames than scene frames ({n}) given to add_shape_keys")
+        co = np.ascontiguousarray(P, dtype=np.float32)
+        finite = np.isfinite(co).all(axis=-1)
+        if not finite.all():  # as pc2.PC2Writer refuses them: never a NaN in the scene
+            raise BakeError(
+                f"shape key for frame {int(scene_frames[k])}: non-finite position at vertex "
+                f"{int(np.flatnonzero(~finite)[0])} (is the wrinkle scale finite?)"
+            )
         kb = obj.shape_key_add(name=f"{prefix}{int(scene_frames[k]):05d}", from_mix=False)
-        kb.points.foreach_set("co", np.ascontiguousarray(P, dtype=np.float32).ravel())
+        kb.points.foreach_set("co", co.ravel())
         kb.value = 0.0  # the default differs between versions (0.0 in 4.1, 1.0 in 5.0)
         kb.slider_max = 1.0
         names.append(kb.name)
