@@ -32,6 +32,8 @@ from pathlib import Path
 
 PACKAGE = "complex_wrinkle_fields"
 HERE = Path(__file__).resolve().parent
+# chunked bakes and per-pair solves for render farms: pipeline/farm_cli.py (``cwf_cli.py bake-chunk -h``)
+FARM_COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
 
 
 class CLIError(Exception):
@@ -112,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
     b.add_argument("--scale", type=float, default=1.0, help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=1, help="upsampling processes (plain Python only)")
+    b.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT: solve pairs and bake chunks on its workers")
+    b.add_argument("--chunk-frames", type=int, default=10, help="frames per Dask bake task (with --scheduler)")
     b.add_argument("--offset-only", action="store_true",
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     r = p.add_argument_group("render")
@@ -238,7 +242,12 @@ def run(args: argparse.Namespace, log=print) -> dict:
     if args.solve or args.generate or args.edit_rotate is not None:
         t = time.perf_counter()
         kw = {"frames": args.guide_frames} if args.guide_frames else {}
-        _op(bpy.ops.cwf.solve, **kw)
+        if args.scheduler:  # one Dask task per keyframe pair
+            farm = importlib.import_module(f"{ext.__name__}.cwf_addon.farm")
+            farm.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None,
+                                  progress=lambda i, n: log(f"cwf: solved keyframe pair {i}/{n}"))
+        else:
+            _op(bpy.ops.cwf.solve, **kw)
         summary["solve_s"] = round(time.perf_counter() - t, 2)
         log(f"cwf: solved in {summary['solve_s']} s")
     if args.mode != "none":
@@ -250,7 +259,7 @@ def run(args: argparse.Namespace, log=print) -> dict:
         with guards.interruptible():  # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1
             res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
                            frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
-                           progress=progress)
+                           progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
@@ -280,7 +289,33 @@ def run(args: argparse.Namespace, log=print) -> dict:
     return summary
 
 
+def _farm_main(argv: list[str]) -> int:
+    """The farm commands (``pipeline/farm_cli.py``), loaded without bpy so that ``bake-chunk`` and
+    ``solve-pair`` run in a plain Python; the others open the .blend through ``open_scene``."""
+    if "cwf_farm_cli" not in sys.modules:  # the source tree as a bare package: its __init__ needs bpy
+        pkg = types.ModuleType("cwf_farm_cli")
+        pkg.__path__ = [str(HERE)]
+        sys.modules["cwf_farm_cli"] = pkg
+    farm_cli = importlib.import_module("cwf_farm_cli.pipeline.farm_cli")
+
+    def open_scene(blend: str, pick: bool, name: str | None):
+        import bpy
+
+        if not Path(blend).is_file():
+            raise CLIError(f"no such .blend: {blend}")
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(Path(blend).resolve()))
+        except RuntimeError as exc:
+            raise CLIError(f"cannot open {blend}: {_one_line(exc)}") from None
+        return load_extension(), (_pick_object(bpy, name) if pick else None)
+
+    return farm_cli.main(argv, open_scene, (CLIError,))
+
+
 def main(argv: list[str] | None = None) -> int:
+    raw = argv if argv is not None else sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    if raw and raw[0] in FARM_COMMANDS:
+        return _farm_main(list(raw))
     parser = build_parser()
     args = parser.parse_args(_argv(argv))
     try:

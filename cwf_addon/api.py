@@ -23,9 +23,11 @@ import bpy
 from ..pipeline.errors import BakeCancelled, BakeError, CWFError, RenderError
 from . import bake_scene
 from .bake_scene import BakeResult
+from .farm import solve_on_cluster
 
 __all__ = [
     "bake",
+    "solve_on_cluster",
     "remove_bake",
     "render",
     "egl_available",
@@ -64,13 +66,24 @@ def bake(
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    scheduler: str | None = None,
+    chunk_frames: int = 10,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
 
     ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
     ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` scene frames (default
-    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend.
+    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend.  ``scheduler``: a
+    Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose workers bake
+    ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     """
+    if scheduler is not None:
+        if mode.upper() != "PC2":
+            raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
+        from . import farm
+
+        return farm.bake_on_cluster(_object(obj), scheduler, levels=levels, frames=frames, out=out, scale=scale,
+                                    hide_source=hide_source, chunk_frames=chunk_frames, progress=progress)
     return bake_scene.bake(
         _object(obj), mode=mode, levels=levels, frames=frames, out=out, scale=scale,
         hide_source=hide_source, workers=workers, progress=progress, cancel=cancel,

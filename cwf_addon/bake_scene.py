@@ -53,6 +53,7 @@ import numpy as np
 
 from ..pipeline.errors import BakeCancelled, BakeError
 from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions
+from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bridge, state
 from .bake_writers import add_shape_keys, new_mesh
@@ -268,15 +269,6 @@ def _pc2_target(obj: bpy.types.Object, out: str) -> tuple[Path, str]:
     ensure_folder(folder)
     path = folder / f"{_safe_name(obj.name)}.pc2"
     return path, _stored_path(path)
-
-
-def _fine_rest(upsampler: UpsamplerLike, timeline: Timeline) -> np.ndarray:
-    """``(nV', 3) float32`` rest positions of the fine mesh (the result object's mesh)."""
-    rest = getattr(upsampler, "positions", None)  # static fine rest positions: no extra frame
-    if rest is None or np.shape(rest) != (int(upsampler.n_vertices), 3):
-        omega0, z0 = timeline.coarse_frame(timeline.frame_start)
-        rest = upsampler.frame(omega0, z0).positions
-    return np.asarray(rest, dtype=np.float32)
 
 
 def _add_mesh_cache(result: bpy.types.Object, stored: str, frame_start: int, offset_only: bool) -> None:

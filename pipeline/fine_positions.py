@@ -18,7 +18,7 @@ import numpy as np
 from . import bake_pool, pc2
 from .errors import BakeCancelled
 
-__all__ = ["UpsamplerLike", "iter_fine_positions", "tick", "bake_pc2"]
+__all__ = ["UpsamplerLike", "iter_fine_positions", "fine_rest", "tick", "bake_pc2"]
 
 
 class UpsamplerLike(Protocol):
@@ -29,6 +29,15 @@ class UpsamplerLike(Protocol):
 
     def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None) -> Any: ...
 
+
+def fine_rest(upsampler: UpsamplerLike, timeline: Any) -> np.ndarray:
+    """``(nV', 3) float32`` rest positions of the fine mesh (the baked object's mesh): the
+    upsampler's static ``positions``, else the fine surface of the first frame of ``timeline``."""
+    rest = getattr(upsampler, "positions", None)  # static fine rest positions: no extra frame
+    if rest is None or np.shape(rest) != (int(upsampler.n_vertices), 3):
+        omega0, z0 = timeline.coarse_frame(timeline.frame_start)
+        rest = upsampler.frame(omega0, z0).positions
+    return np.asarray(rest, dtype=np.float32)
 
 
 def iter_fine_positions(

@@ -1,0 +1,528 @@
+"""Bakes and solves cut into independent pieces that any render farm (or Dask) can run.
+
+A *bake job* is a folder (``<cache>/<Name>.cwfbake/``) written once by :func:`prepare_bake`:
+
+- ``job.json``: what the cache must hold (frames, fine vertex count, levels, scale, the object
+  and the fingerprints of its mesh and keyframes at prepare time);
+- ``source.npz``: the solved coarse animation (``timeline.SolvedSource`` arrays; a deforming
+  base's coarse positions for every baked frame), a few MB: all a chunk needs, no .blend;
+- ``done/<first>-<last>.json``: one marker per finished chunk with a hash of every frame it wrote.
+
+and a staging cache ``.<Name>.pc2.farm`` beside the final ``<Name>.pc2``: the PC2 file at its full
+size (header with the final frame count; frames not yet baked are a sparse hole of zeros).
+:func:`bake_chunk` computes frames ``first..last`` and writes them *at their place* with
+``os.pwrite``, so chunks run in any order, at the same time, on machines sharing the folder,
+and a re-run writes the same bytes again; its marker appears only after its frames are on disk.
+:func:`finish_bake` checks that markers cover every frame and that every frame's bytes match its
+hash, names the frames that are missing or damaged otherwise, and only then renames the staging
+file onto ``<Name>.pc2`` (a previous cache stays until then).  The Blender side
+(``cwf_addon.farm``) attaches the Mesh Cache after that, never before.
+
+Frames are computed exactly as a one-process bake computes them
+(``fine_positions.iter_fine_positions`` over the same ``Timeline``), and the header is the one
+``pc2.PC2Writer`` writes, so the finished file is bit-identical to a one-process bake.
+
+A *solve job* (``<Name>.cwfsolve/``): ``payload.npz`` (the solver input of all keyframe pairs,
+``solver.worker``'s format) and ``job.json``; :func:`solve_pair` solves one pair into
+``pair_<k>.npz`` and :func:`gather_solve` stacks all of them (naming the missing pairs).
+
+No bpy.  Writes are atomic (temporary file + ``os.replace``) except the frames themselves,
+which are idempotent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import threading
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import pc2
+from .errors import BakeError, SolveError, user_errors
+from .timeline import Segment, SolvedSource, Timeline, guide_frames
+
+__all__ = [
+    "BakeJob", "prepare_bake", "bake_chunk", "check_bake", "finish_bake", "discard_bake", "split_frames",
+    "format_frames", "SolveJob", "prepare_solve", "pair_payload", "solve_arrays", "solve_pair", "gather_solve",
+    "fine_vertex_count", "JOB_VERSION",
+]
+
+JOB_VERSION = 1
+BAKE_SUFFIX = ".cwfbake"
+SOLVE_SUFFIX = ".cwfsolve"
+
+
+# --- small helpers ------------------------------------------------------------------------------
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp.npz")
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def frame_hash(data: bytes | memoryview) -> str:
+    """The hash a chunk records for one frame's bytes (BLAKE2b, 16 bytes, hex)."""
+    return hashlib.blake2b(data, digest_size=16).hexdigest()
+
+
+def format_frames(frames: Iterable[int]) -> str:
+    """``[1, 2, 3, 7, 9, 10]`` -> ``'1-3, 7, 9-10'``."""
+    fs = sorted(set(int(f) for f in frames))
+    out: list[str] = []
+    i = 0
+    while i < len(fs):
+        j = i
+        while j + 1 < len(fs) and fs[j + 1] == fs[j] + 1:
+            j += 1
+        out.append(f"{fs[i]}" if i == j else f"{fs[i]}-{fs[j]}")
+        i = j + 1
+    return ", ".join(out)
+
+
+def split_frames(first: int, last: int, size: int) -> list[tuple[int, int]]:
+    """``first..last`` cut into consecutive ranges of ``size`` frames (the last may be shorter)."""
+    if size < 1:
+        raise BakeError(f"chunk size must be at least 1 frame, got {size}")
+    return [(a, min(a + size - 1, last)) for a in range(first, last + 1, size)]
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise BakeError(f"{what} {path} does not exist: run the prepare command first") from None
+    except (OSError, ValueError) as exc:
+        raise BakeError(f"{what} {path} cannot be read: {exc}") from exc
+
+
+def fine_vertex_count(V: np.ndarray, F: np.ndarray, levels: int) -> int:
+    """Vertices after ``levels`` Loop subdivisions of triangles ``F``: each level adds one per
+    edge (``nV + nE``), doubles the edges and adds three per face (``2 nE + 3 nF``), and
+    quadruples the faces."""
+    F = np.asarray(F, dtype=np.int64)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    nV, nE, nF = int(np.asarray(V).shape[0]), int(np.unique(e, axis=0).shape[0]), int(F.shape[0])
+    for _ in range(int(levels)):
+        nV, nE, nF = nV + nE, 2 * nE + 3 * nF, 4 * nF
+    return nV
+
+
+# --- bake jobs ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BakeJob:
+    """A prepared bake (see the module doc); ``path`` is the job folder."""
+
+    path: Path
+    meta: dict[str, Any]
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> BakeJob:
+        path = Path(path)
+        meta = _read_json(path / "job.json", "bake job file")
+        if meta.get("kind") != "bake" or meta.get("version") != JOB_VERSION:
+            raise BakeError(f"{path} is not a CWF bake job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
+        return cls(path, meta)
+
+    @property
+    def target(self) -> Path:
+        return self.path.parent / self.meta["target"]
+
+    @property
+    def staging(self) -> Path:
+        return self.path.parent / self.meta["staging"]
+
+    @property
+    def frame_start(self) -> int:
+        return int(self.meta["frame_start"])
+
+    @property
+    def frame_end(self) -> int:
+        return int(self.meta["frame_end"])
+
+    @property
+    def n_verts(self) -> int:
+        return int(self.meta["n_verts"])
+
+    @property
+    def header(self) -> pc2.PC2Header:
+        n = self.frame_end - self.frame_start + 1
+        return pc2.PC2Header(1, self.n_verts, float(self.frame_start), 1.0, n)
+
+    def offset(self, frame: int) -> int:
+        return pc2.HEADER_SIZE + (int(frame) - self.frame_start) * self.header.frame_bytes
+
+    def source(self) -> tuple[SolvedSource, np.ndarray | None]:
+        """The solved animation and (deforming base) the coarse positions of every baked frame."""
+        with np.load(self.path / "source.npz", allow_pickle=False) as d:
+            segs = [
+                Segment(int(d["frame_a"][i]), int(d["frame_b"][i]),
+                        guide_frames(d[f"z_{i}"], d[f"omega_{i}"], d[f"times_{i}"]))
+                for i in range(int(d["frame_a"].shape[0]))
+            ]
+            positions = d["positions"] if "positions" in d.files else None
+            src = SolvedSource(d["V"], d["F"], segs, None, positions is not None)
+        return src, positions
+
+
+def prepare_bake(
+    job_dir: str | os.PathLike[str],
+    source: SolvedSource,
+    *,
+    target: str | os.PathLike[str],
+    frames: tuple[int, int],
+    levels: int,
+    n_verts: int,
+    scale: float = 1.0,
+    offset_only: bool = False,
+    positions: np.ndarray | None = None,
+    info: dict[str, Any] | None = None,
+) -> BakeJob:
+    """Write the job folder and allocate the staging cache; returns the job.
+
+    ``target``: the final ``.pc2`` (the job folder and the staging file sit beside it);
+    ``n_verts``: fine vertex count of ``levels`` levels; ``positions (n_frames, nV, 3)``: a
+    deforming base's coarse positions per baked frame; ``info``: extra JSON fields (the
+    Blender side stores the object name and fingerprints there).  Re-preparing a job discards
+    its finished chunks.
+    """
+    job_dir, target = Path(job_dir), Path(target)
+    first, last = int(frames[0]), int(frames[1])
+    Timeline(list(source.segments), first, last)  # refuses an empty range or bad segments
+    if job_dir.parent != target.parent:
+        raise BakeError(f"the bake job {job_dir} must be in the cache's folder {target.parent}")
+    if not np.isfinite(scale):
+        raise BakeError(f"the wrinkle scale must be finite, got {scale}")
+    arrays: dict[str, np.ndarray] = {
+        "V": np.asarray(source.V, dtype=np.float64), "F": np.asarray(source.F, dtype=np.int64),
+        "frame_a": np.array([s.frame_a for s in source.segments], dtype=np.int64),
+        "frame_b": np.array([s.frame_b for s in source.segments], dtype=np.int64),
+    }
+    for i, s in enumerate(source.segments):
+        arrays[f"z_{i}"] = np.asarray(s.frames.z)
+        arrays[f"omega_{i}"] = np.asarray(s.frames.omega)
+        arrays[f"times_{i}"] = np.asarray(s.frames.times)
+    if positions is not None:
+        arrays["positions"] = np.asarray(positions, dtype=np.float64)
+    job_dir.mkdir(parents=True, exist_ok=True)
+    discard_chunks(job_dir)
+    _save_npz_atomic(job_dir / "source.npz", arrays)
+    meta = {
+        "kind": "bake", "version": JOB_VERSION, "target": target.name, "staging": f".{target.name}.farm",
+        "frame_start": first, "frame_end": last, "levels": int(levels), "n_verts": int(n_verts),
+        "scale": float(scale), "offset_only": bool(offset_only), "deforming": positions is not None,
+        "source_sha256": _file_digest(job_dir / "source.npz"), **(info or {}),
+    }
+    job = BakeJob(job_dir, meta)
+    header = job.header
+    try:
+        with open(job.staging, "wb") as fh:
+            fh.write(header.pack())
+            fh.truncate(header.file_size)  # sparse where the filesystem allows: no frame is written yet
+    except OSError as exc:
+        job.staging.unlink(missing_ok=True)
+        raise BakeError(f"cannot allocate the cache {job.staging} ({header.file_size:,} bytes): {exc.strerror}") from exc
+    _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
+    return job
+
+
+def discard_chunks(job_dir: Path) -> None:
+    done = job_dir / "done"
+    if done.is_dir():
+        for p in done.iterdir():
+            p.unlink(missing_ok=True)
+
+
+def discard_bake(job: BakeJob) -> None:
+    """Remove the job folder and its staging cache (the final cache is not touched)."""
+    job.staging.unlink(missing_ok=True)
+    discard_chunks(job.path)
+    for p in (job.path / "done", *job.path.glob("*")):
+        if p.is_dir():
+            p.rmdir()
+        else:
+            p.unlink(missing_ok=True)
+    job.path.rmdir()
+
+
+_UPSAMPLERS: dict[tuple, Any] = {}
+_UP_LOCK = threading.Lock()
+
+
+def _upsampler(job: BakeJob, source: SolvedSource) -> Any:
+    """One upsampler per job and process (a Dask worker runs many chunks of one job)."""
+    key = (str(job.path.resolve()), job.meta["source_sha256"], int(job.meta["levels"]))
+    with _UP_LOCK:
+        if key not in _UPSAMPLERS:
+            from ..solver.upsample import Upsampler
+
+            _UPSAMPLERS.clear()  # keep one: a fine mesh can be GBs
+            with user_errors(BakeError, "cannot upsample on this machine: "):
+                _UPSAMPLERS[key] = Upsampler(source.V, source.F, int(job.meta["levels"]))
+        return _UPSAMPLERS[key]
+
+
+def bake_chunk(
+    job_dir: str | os.PathLike[str],
+    first: int,
+    last: int,
+    *,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Compute frames ``first..last`` of a prepared bake and write them at their place.
+
+    Returns the chunk's marker (also written to ``done/``): ``{"frames": [first, last],
+    "hashes": [...], "bytes": n, "host": ..., "pid": ...}``.  ``workers > 1`` upsamples with
+    local processes (``bake_pool``).  Raises :class:`BakeError` for frames outside the job.
+    """
+    from .fine_positions import iter_fine_positions, tick
+
+    job = BakeJob.open(job_dir)
+    first, last = int(first), int(last)
+    if not job.frame_start <= first <= last <= job.frame_end:
+        raise BakeError(
+            f"frames {first}-{last} are not inside the prepared bake's frames {job.frame_start}-{job.frame_end}"
+        )
+    if not job.staging.is_file() or job.staging.stat().st_size != job.header.file_size:
+        raise BakeError(f"the staging cache {job.staging} is missing or has the wrong size: run the prepare command again")
+    if _file_digest(job.path / "source.npz") != job.meta["source_sha256"]:
+        raise BakeError(f"{job.path / 'source.npz'} changed since the bake was prepared: prepare it again")
+    source, positions = job.source()
+    up = _upsampler(job, source)
+    if int(up.n_vertices) != job.n_verts:
+        raise BakeError(f"the upsampler gives {up.n_vertices} fine vertices, the job expects {job.n_verts}")
+    timeline = Timeline(list(source.segments), first, last)
+    rest = None
+    if job.meta["offset_only"]:
+        from .fine_positions import fine_rest
+
+        rest = fine_rest(up, Timeline(list(source.segments), job.frame_start, job.frame_end))
+    pos = None if positions is None else positions[first - job.frame_start : last - job.frame_start + 1]
+    frames = iter_fine_positions(up, timeline, scale=float(job.meta["scale"]), workers=workers, positions=pos,
+                                 offset_rest=rest)
+    hashes = []
+    fd = os.open(job.staging, os.O_WRONLY)
+    try:
+        for k, P in enumerate(tick(frames, last - first + 1, progress, None)):
+            data = np.ascontiguousarray(P, dtype="<f4")
+            if not np.isfinite(data).all():
+                bad = int(np.flatnonzero(~np.isfinite(data).all(axis=1))[0])
+                raise BakeError(f"frame {first + k}: non-finite position at vertex {bad} (is the scale finite?)")
+            view = memoryview(data).cast("B")
+            _pwrite_all(fd, view, job.offset(first + k))
+            hashes.append(frame_hash(view))
+        os.fsync(fd)
+    except OSError as exc:
+        raise BakeError(f"cannot write frames {first}-{last} into {job.staging}: {exc.strerror}") from exc
+    finally:
+        os.close(fd)
+    marker = {"frames": [first, last], "hashes": hashes, "bytes": len(hashes) * job.header.frame_bytes,
+              "source_sha256": job.meta["source_sha256"], "host": os.uname().nodename if hasattr(os, "uname") else "",
+              "pid": os.getpid()}
+    (job.path / "done").mkdir(exist_ok=True)
+    _write_atomic(job.path / "done" / f"{first:06d}-{last:06d}.json", json.dumps(marker).encode())
+    return marker
+
+
+def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
+    while data:
+        n = os.pwrite(fd, data, offset)
+        data, offset = data[n:], offset + n
+
+
+def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[int]]:
+    """``(missing, damaged)`` frames: not covered by a chunk marker / bytes differ from the hash.
+
+    ``verify=False`` only reads the markers (no pass over the cache).
+    """
+    hashes: dict[int, str] = {}
+    done = job.path / "done"
+    for p in sorted(done.glob("*.json")) if done.is_dir() else ():
+        try:
+            m = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue  # a marker is written atomically; an unreadable one counts as not there
+        if m.get("source_sha256") != job.meta["source_sha256"]:
+            continue
+        a, b = m["frames"]
+        hashes.update({a + k: h for k, h in enumerate(m["hashes"][: b - a + 1])})
+    wanted = range(job.frame_start, job.frame_end + 1)
+    missing = [f for f in wanted if f not in hashes]
+    damaged: list[int] = []
+    if verify and job.staging.is_file() and job.staging.stat().st_size == job.header.file_size:
+        fb = job.header.frame_bytes
+        with open(job.staging, "rb") as fh:
+            for f in wanted:
+                if f in hashes:
+                    fh.seek(job.offset(f))
+                    if frame_hash(fh.read(fb)) != hashes[f]:
+                        damaged.append(f)
+    elif verify:
+        damaged = [f for f in wanted if f in hashes]
+    return missing, damaged
+
+
+def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None) -> Path:
+    """Check every frame (:func:`check_bake`, or its result ``checked``) and rename the staging
+    cache onto the target.
+
+    Raises :class:`BakeError` naming the missing or damaged frames (nothing renamed, the job
+    kept so the chunks can be re-run).  Returns the final cache path.
+    """
+    if not job.staging.is_file():
+        raise BakeError(f"the staging cache {job.staging} is missing: run the prepare command again")
+    missing, damaged = checked if checked is not None else check_bake(job)
+    if missing or damaged:
+        parts = []
+        if missing:
+            parts.append(f"frames {format_frames(missing)} are missing")
+        if damaged:
+            parts.append(f"frames {format_frames(damaged)} do not match what their chunk wrote")
+        raise BakeError(
+            f"the bake of {job.target.name} is incomplete: {'; '.join(parts)}: run bake-chunk for them, then finish again"
+        )
+    header = pc2.read_pc2_header(job.staging)
+    if header != job.header:
+        raise BakeError(f"the staging cache {job.staging} has header {header}, expected {job.header}")
+    with open(job.staging, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(job.staging, job.target)
+    return job.target
+
+
+# --- solve jobs ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SolveJob:
+    """A prepared solve: ``payload.npz`` (all pairs) and ``job.json`` in ``path``."""
+
+    path: Path
+    meta: dict[str, Any]
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> SolveJob:
+        path = Path(path)
+        try:
+            meta = _read_json(path / "job.json", "solve job file")
+        except BakeError as exc:
+            raise SolveError(str(exc)) from exc
+        if meta.get("kind") != "solve" or meta.get("version") != JOB_VERSION:
+            raise SolveError(f"{path} is not a CWF solve job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
+        return cls(path, meta)
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.meta["n_pairs"])
+
+    def pair_path(self, k: int) -> Path:
+        return self.path / f"pair_{int(k):04d}.npz"
+
+
+def prepare_solve(job_dir: str | os.PathLike[str], payload: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> SolveJob:
+    """Write a solve job for ``payload`` (``solver.worker`` format, K >= 2 keyframes)."""
+    job_dir = Path(job_dir)
+    n_pairs = int(np.asarray(payload["omega"]).shape[0]) - 1
+    if n_pairs < 1:
+        raise SolveError(f"a solve needs at least two keyframes, the payload has {n_pairs + 1}")
+    job_dir.mkdir(parents=True, exist_ok=True)
+    for p in job_dir.glob("pair_*.npz"):
+        p.unlink()
+    _save_npz_atomic(job_dir / "payload.npz", {k: np.asarray(v) for k, v in payload.items()})
+    meta = {"kind": "solve", "version": JOB_VERSION, "n_pairs": n_pairs,
+            "payload_sha256": _file_digest(job_dir / "payload.npz"), **(info or {})}
+    _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
+    return SolveJob(job_dir, meta)
+
+
+def pair_payload(payload: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
+    """The solver input of keyframe pair ``k`` (0-based) alone: keyframes ``k, k+1``."""
+    sub = {key: payload[key] for key in ("task", "V", "F", "n_frames")}
+    for key in ("omega", "amp", "z"):
+        sub[key] = np.asarray(payload[key])[k : k + 2]
+    for key in ("face_flag", "has_flag", "positions"):
+        if key in payload:
+            sub[key] = np.asarray(payload[key])[k : k + 1]
+    return sub
+
+
+def solve_arrays(payload: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``solver.worker.solve_segments`` of ``payload`` (one pair's, see :func:`pair_payload`),
+    the solver's refusals as :class:`SolveError`: the task a Dask worker runs for a pair."""
+    from ..solver.worker import solve_segments
+
+    with user_errors(SolveError, "the solver refused its input: "):
+        return {key: np.asarray(v) for key, v in solve_segments(payload).items()}
+
+
+def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., None] | None = None) -> dict[str, Any]:
+    """Solve keyframe pair ``k`` (1-based, as the command line counts) into ``pair_<k>.npz``.
+
+    Returns ``{"pair": k, "iterations": n, "energy": e}``.  Same arrays as the pair's part of a
+    one-process ``solver.worker.solve_segments`` of the whole payload (each pair is solved on
+    its own there too).
+    """
+    from ..solver.worker import load_payload, solve_segments
+
+    job = SolveJob.open(job_dir)
+    if not 1 <= int(k) <= job.n_pairs:
+        raise SolveError(f"pair {k} is not in 1..{job.n_pairs} (the job has {job.n_pairs} keyframe pairs)")
+    payload = load_payload(str(job.path / "payload.npz"))
+    try:
+        res = solve_segments(pair_payload(payload, int(k) - 1), progress)
+    except ValueError as exc:
+        raise SolveError(f"the solver refused pair {k}: {exc}") from exc
+    res = {key: np.asarray(v) for key, v in res.items()}
+    res["payload_sha256"] = np.array(job.meta["payload_sha256"])
+    _save_npz_atomic(job.pair_path(k), res)
+    return {"pair": int(k), "iterations": int(res["iterations"][0]), "energy": float(res["energy"][0])}
+
+
+def gather_solve(job: SolveJob) -> dict[str, np.ndarray]:
+    """All pair results stacked as one ``solve_segments`` result; :class:`SolveError` naming
+    the pairs that are missing (or were solved for another payload)."""
+    missing, parts = [], []
+    for k in range(1, job.n_pairs + 1):
+        p = job.pair_path(k)
+        if not p.is_file():
+            missing.append(k)
+            continue
+        with np.load(p, allow_pickle=False) as d:
+            if str(d["payload_sha256"]) != job.meta["payload_sha256"]:
+                missing.append(k)
+                continue
+            parts.append({key: d[key] for key in d.files if key != "payload_sha256"})
+    if missing:
+        raise SolveError(
+            f"the solve is incomplete: keyframe pair(s) {format_frames(missing)} of {job.n_pairs} have no result: "
+            "run solve-pair for them, then apply again"
+        )
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}

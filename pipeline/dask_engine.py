@@ -1,0 +1,192 @@
+"""Dask as the distributed engine: keyframe-pair solves and bake chunks on a cluster's workers.
+
+The cluster is the user's (``dask scheduler`` + ``dask worker`` by hand, ``dask-jobqueue`` on
+SLURM/PBS, ``dask-kubernetes``, a ``LocalCluster``); this module only submits tasks and gathers
+them, so the scheduling, retries and worker management are Dask's.
+
+Workers need Python with numpy, scipy, libigl and ``dask[distributed]``, not Blender and not
+this extension: :func:`ship_code` zips the bpy-free ``solver/`` and ``pipeline/`` folders as a
+package ``cwf_farm_<hash>`` and uploads it with ``Client.upload_file`` (Dask re-installs it on
+workers that join or restart later).  A task is ``cwf_remote(package, module, function, args)``,
+a small function pickled *by value* (it is defined here from source, outside any importable
+module), which imports the function on the worker and returns its result or its error as plain
+data, so no exception class of the shipped package has to exist on the client.
+
+A worker lost mid-task (killed, out of memory, its machine gone) costs only that task: the
+scheduler re-runs it elsewhere (up to ``distributed.scheduler.allowed-failures`` times, then
+``KilledWorker``, reported as :class:`~.guards.WorkerLostError`).  Bake chunks write their frames
+at fixed places in a shared staging cache, so a re-run writes the same bytes.
+
+``dask``/``distributed`` are imported only when a cluster is used: the extension works without
+them.  No bpy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import pickle
+import re
+import tempfile
+import zipfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import BakeError, CWFError, SettingError
+from .guards import WorkerLostError
+
+__all__ = ["connect", "ship_code", "run_tasks", "TaskStats", "PIP_LINE", "WorkerLostError"]
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = ("solver", "pipeline")
+#: what a TD installs on the workers (the versions this project tests with)
+PIP_LINE = "pip install numpy==1.26.4 scipy==1.16.3 libigl==2.6.3 dask==2026.8.0 distributed==2026.8.0"
+_SCHEDULER = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+(:\d+)?/?$")
+
+_REMOTE_SRC = '''
+def cwf_remote(package, module, func, args):
+    """Run ``package.module.func(*args)`` on a Dask worker; the result or the error as data."""
+    import importlib
+    import traceback
+
+    try:
+        mod = importlib.import_module(package + "." + module)
+        return {"ok": getattr(mod, func)(*args)}
+    except Exception as exc:  # returned, not raised: its class lives in the shipped package
+        user = any(c.__name__ == "CWFError" for c in type(exc).__mro__)
+        return {"error": type(exc).__name__, "message": str(exc), "user": user, "traceback": traceback.format_exc()}
+'''
+_ns: dict[str, Any] = {"__name__": "cwf_remote_by_value"}  # not in sys.modules: cloudpickle sends it by value
+exec(compile(_REMOTE_SRC, "<cwf_remote>", "exec"), _ns)
+cwf_remote = _ns["cwf_remote"]
+
+_SHIPPED: dict[int, str] = {}
+
+
+def _distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise SettingError(
+            "a Dask scheduler was given, but Dask is not installed in this Python (it is not bundled with "
+            f"the extension): {PIP_LINE}"
+        ) from None
+    return distributed
+
+
+def connect(scheduler: str | Any, timeout: float = 30.0) -> Any:
+    """A ``distributed.Client`` for ``scheduler``: an address ``tcp://HOST:PORT`` (also tls://,
+    ws://, ucx://), or a ``Client``/cluster object, returned as given (a cluster gets a Client)."""
+    distributed = _distributed()
+    if isinstance(scheduler, distributed.Client):
+        return scheduler
+    if not isinstance(scheduler, str):
+        return distributed.Client(scheduler)
+    if not _SCHEDULER.match(scheduler.strip()):
+        raise SettingError(f"scheduler {scheduler!r} is not a Dask scheduler address: use tcp://HOST:PORT")
+    try:
+        return distributed.Client(scheduler.strip(), timeout=timeout)
+    except (OSError, TimeoutError) as exc:
+        raise SettingError(f"cannot reach the Dask scheduler at {scheduler} within {timeout:.0f} s: {exc}") from exc
+
+
+def _code_zip() -> tuple[str, bytes]:
+    """``(package name, zip bytes)`` of the bpy-free folders; the name carries their hash, so a
+    worker that already holds another version of the code never mixes the two."""
+    files = sorted(p for d in SHIPPED for p in (ROOT / d).rglob("*.py") if "__pycache__" not in p.parts)
+    h = hashlib.sha256()
+    for p in files:
+        h.update(str(p.relative_to(ROOT)).encode())
+        h.update(p.read_bytes())
+    package = f"cwf_farm_{h.hexdigest()[:12]}"
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(f"{package}/__init__.py", '"""CWF solver and pipeline, shipped to Dask workers."""\n')
+        for p in files:
+            zf.write(p, f"{package}/{p.relative_to(ROOT).as_posix()}")
+    return package, buf.getvalue()
+
+
+def ship_code(client: Any) -> str:
+    """Upload the bpy-free code to every worker of ``client`` (once per client); its package name."""
+    if id(client) in _SHIPPED:
+        return _SHIPPED[id(client)]
+    package, data = _code_zip()
+    with tempfile.TemporaryDirectory(prefix="cwf_ship_") as tmp:
+        path = os.path.join(tmp, f"{package}.zip")
+        with open(path, "wb") as fh:
+            fh.write(data)
+        client.upload_file(path, load=True)
+    _SHIPPED[id(client)] = package
+    return package
+
+
+@dataclass
+class TaskStats:
+    """What a run moved between the client and the workers (pickled task arguments and results)."""
+
+    tasks: int = 0
+    sent_bytes: int = 0
+    received_bytes: int = 0
+
+
+def run_tasks(
+    client: Any,
+    module: str,
+    func: str,
+    arg_lists: Sequence[tuple],
+    *,
+    what: str = "task",
+    on_result: Callable[[int, Any], None] | None = None,
+    stats: TaskStats | None = None,
+    error: type[CWFError] = BakeError,
+) -> list[Any]:
+    """Run ``pipeline.<module>.<func>(*args)`` (``module`` relative to the shipped package, e.g.
+    ``'pipeline.chunks'``) for every ``args`` on the cluster; the results in input order.
+
+    ``on_result(i, result)`` is called as each task finishes (progress).  The first task that
+    fails cancels the rest and raises ``error`` with its message (a user error) or a
+    ``RuntimeError`` with the worker's traceback (a bug); a task that lost its workers
+    ``allowed-failures`` times raises :class:`WorkerLostError`.
+    """
+    distributed = _distributed()
+    package = ship_code(client)
+    futures = [
+        client.submit(cwf_remote, package, module, func, tuple(args), pure=False, key=f"cwf-{what}-{i}-{os.urandom(4).hex()}")
+        for i, args in enumerate(arg_lists)
+    ]
+    index = {f.key: i for i, f in enumerate(futures)}
+    results: list[Any] = [None] * len(futures)
+    if stats is not None:
+        stats.tasks += len(futures)
+        stats.sent_bytes += sum(len(pickle.dumps(tuple(a))) for a in arg_lists)
+    try:
+        for fut in distributed.as_completed(futures):
+            i = index[fut.key]
+            try:
+                out = fut.result()
+            except distributed.KilledWorker as exc:
+                raise WorkerLostError(
+                    f"{what} {i + 1} of {len(futures)} lost its Dask worker too many times ({exc}): stopped"
+                ) from exc
+            except distributed.client.FutureCancelledError as exc:
+                raise WorkerLostError(f"{what} {i + 1} of {len(futures)} was cancelled by the cluster: {exc}") from exc
+            if "error" in out:
+                if out["user"]:
+                    raise error(f"{what} {i + 1} of {len(futures)} failed on a worker: {out['message']}")
+                raise RuntimeError(f"{what} {i + 1} failed on a worker with {out['error']}: {out['message']}\n{out['traceback']}")
+            results[i] = out["ok"]
+            if stats is not None:
+                stats.received_bytes += len(pickle.dumps(out))
+            if on_result is not None:
+                on_result(i, out["ok"])
+    finally:
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending)
+        for f in futures:
+            f.release()
+    return results

@@ -1,0 +1,165 @@
+"""The farm commands of ``cwf_cli.py``: chunked bakes and per-pair solves any render farm can run.
+
+::
+
+    cwf_cli.py bake-prepare  --blend shot.blend --object Shirt --levels 3 --frames 1-200 --out //cwf_cache
+    cwf_cli.py bake-chunk    --job /shared/shot/cwf_cache/Shirt.cwfbake --frames 101-200   # any order, in parallel
+    cwf_cli.py bake-finish   --blend shot.blend --job /shared/shot/cwf_cache/Shirt.cwfbake  # verifies, attaches, saves
+    cwf_cli.py solve-prepare --blend shot.blend --object Shirt --guide-frames 30 --job /shared/shot/Shirt.cwfsolve
+    cwf_cli.py solve-pair    --job /shared/shot/Shirt.cwfsolve --pair 2                  # one keyframe pair
+    cwf_cli.py solve-apply   --blend shot.blend --job /shared/shot/Shirt.cwfsolve        # stores all pairs, saves
+
+``bake-chunk`` and ``solve-pair`` need no .blend and no Blender: plain Python with numpy, scipy
+and libigl runs them (``python cwf_cli.py bake-chunk ...``), as does ``blender -b --python
+cwf_cli.py -- bake-chunk ...``.  The others open the .blend (under the bpy module or Blender).
+``bake-finish`` and ``solve-apply`` save the .blend in place (or to ``--save PATH``), verified.
+
+Exit codes as ``cwf_cli.py``: 0 done, 1 with one ``cwf: error: ...`` line (nothing changed;
+``bake-finish`` names the missing frames), 2 for bad arguments.  No bpy here: the commands that
+need the scene get it through ``open_scene`` (given by ``cwf_cli.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from . import chunks
+from .guards import interruptible
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
+
+OpenScene = Callable[[str, bool, str | None], tuple[Any, Any]]  # (blend, pick an object?, its name) -> (package, object)
+
+
+def _frames(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*", text)
+    if not m or int(m[2]) < int(m[1]):
+        raise argparse.ArgumentTypeError(f"frame range must look like 101-200 (first <= last), got {text!r}")
+    return int(m[1]), int(m[2])
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cwf_cli.py", description="CWF farm commands (chunked bakes, per-pair solves).")
+    sub = p.add_subparsers(dest="command", required=True)
+    bp = sub.add_parser("bake-prepare", help="snapshot the solve, allocate the cache, write the bake job")
+    bp.add_argument("--blend", required=True)
+    bp.add_argument("--object", help="coarse object (default: as cwf_cli.py picks it)")
+    bp.add_argument("--levels", type=int, default=2)
+    bp.add_argument("--frames", type=_frames, help="scene frames A-B (default: first to last keyframe)")
+    bp.add_argument("--out", default="//cwf_cache", help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
+    bp.add_argument("--scale", type=float, default=1.0)
+    bc = sub.add_parser("bake-chunk", help="bake frames A-B of a prepared job into its cache (no Blender needed)")
+    bc.add_argument("--job", required=True, help="the .cwfbake folder bake-prepare printed")
+    bc.add_argument("--frames", type=_frames, required=True)
+    bc.add_argument("--workers", type=_positive, default=1, help="upsampling processes on this machine")
+    bf = sub.add_parser("bake-finish", help="verify every frame, attach the Mesh Cache, save the .blend")
+    bf.add_argument("--blend", required=True)
+    bf.add_argument("--job", required=True)
+    bf.add_argument("--save", default="", help="save to this path (default: the .blend in place)")
+    sp = sub.add_parser("solve-prepare", help="write the solve input of every keyframe pair")
+    sp.add_argument("--blend", required=True)
+    sp.add_argument("--object")
+    sp.add_argument("--guide-frames", type=int, default=0, help="solver frames per pair (0: the object's setting)")
+    sp.add_argument("--job", help="job folder (default: <Name>.cwfsolve next to the .blend)")
+    sq = sub.add_parser("solve-pair", help="solve one keyframe pair of a prepared solve (no Blender needed)")
+    sq.add_argument("--job", required=True)
+    sq.add_argument("--pair", type=_positive, required=True, help="1-based pair number")
+    sa = sub.add_parser("solve-apply", help="store every pair's result on the object, save the .blend")
+    sa.add_argument("--blend", required=True)
+    sa.add_argument("--job", required=True)
+    sa.add_argument("--save", default="")
+    for s in (bp, bc, bf, sp, sq, sa):
+        s.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _farm(package: Any) -> Any:
+    return importlib.import_module(f"{package.__name__}.cwf_addon.farm")
+
+
+def _save(package: Any, path: str) -> str:
+    blend_io = importlib.import_module(f"{package.__name__}.cwf_addon.blend_io")
+    return str(blend_io.save_blend(path or None))
+
+
+def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], None]) -> dict:
+    """Run one farm command; returns a summary.  Raises ``CWFError`` subclasses for user errors."""
+    t0 = time.perf_counter()
+    cmd = args.command
+    if cmd == "bake-chunk":
+        first, last = args.frames
+
+        def progress(i: int, n: int) -> None:
+            if i == n or i % 25 == 0:
+                log(f"cwf: chunk {first}-{last}: frame {i}/{n}")
+
+        with interruptible("bake chunk"):
+            marker = chunks.bake_chunk(args.job, first, last, workers=args.workers, progress=progress)
+        log(f"cwf: baked frames {first}-{last} ({marker['bytes']:,} bytes) into {chunks.BakeJob.open(args.job).staging} "
+            f"in {time.perf_counter() - t0:.1f} s")
+        return marker
+    if cmd == "solve-pair":
+        res = chunks.solve_pair(args.job, args.pair)
+        log(f"cwf: solved keyframe pair {args.pair}: {res['iterations']} iterations, energy {res['energy']:.6g}, "
+            f"in {time.perf_counter() - t0:.1f} s")
+        return res
+    package, obj = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
+    farm = _farm(package)
+    if cmd == "bake-prepare":
+        job = farm.prepare_bake(obj, levels=args.levels, frames=args.frames, out=args.out, scale=args.scale)
+        log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
+            f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
+        return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
+    if cmd == "bake-finish":
+        res = farm.finish_bake(args.job)
+        saved = _save(package, args.save)
+        log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
+            f"saved {saved}")
+        return {"object": res.object.name, "files": res.files, "saved": saved}
+    if cmd == "solve-prepare":
+        job = farm.prepare_solve(obj, farm.job_folder_for_solve(obj, args.job), n_frames=args.guide_frames or None)
+        log(f"cwf: prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {job.path} --pair K "
+            f"for K in 1..{job.n_pairs}, then solve-apply")
+        return {"job": str(job.path), "pairs": job.n_pairs}
+    assert cmd == "solve-apply"
+    sol = farm.apply_solve(args.job)
+    saved = _save(package, args.save)
+    log(f"cwf: applied {sol.n_segments} keyframe pairs; saved {saved}")
+    return {"pairs": sol.n_segments, "saved": saved}
+
+
+def is_user_error(exc: BaseException) -> bool:
+    """The extension's ``CWFError`` from any copy of the package (the bare one or the extension's)."""
+    return any(c.__name__ == "CWFError" for c in type(exc).__mro__)
+
+
+def main(argv: list[str], open_scene: OpenScene, extra_user_errors: tuple[type[BaseException], ...] = ()) -> int:
+    args = build_parser().parse_args(argv)
+    log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    try:
+        run(args, open_scene, log)
+    except Exception as exc:
+        if not (is_user_error(exc) or isinstance(exc, extra_user_errors)):
+            raise
+        text = " ".join(str(exc).split())
+        print(f"cwf: error: {text}", file=sys.stderr, flush=True)
+        return 1
+    return 0
