@@ -150,3 +150,40 @@ def solved_grid_blend(folder, *, n: int = 10, last: int = 12, keys: tuple[int, .
     if r.returncode != 0:
         raise RuntimeError(f"making the solved .blend failed: {r.stdout[-1000:]} {r.stderr[-2000:]}")
     return blend
+
+
+READ_STATE = """
+import json, sys
+import numpy as np
+import bpy
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+sys.path.insert(0, sys.argv[3])
+import cwf_cli
+ext = cwf_cli.load_extension()
+from importlib import import_module
+state = import_module(ext.__name__ + ".cwf_addon.state")
+ob = bpy.data.objects["Cloth"]
+sol = state.read_solution(ob)
+res = bpy.data.objects.get("Cloth_CWF")
+mods = [(m.type, m.filepath, m.frame_start) for m in res.modifiers] if res else []
+np.savez(sys.argv[2], z=sol.z, omega=sol.omega, times=sol.times, digest=sol.digest, mods=json.dumps(mods),
+         current=state.solution_is_current(ob, sol))
+"""
+
+
+def read_state(blend, out_npz) -> dict:
+    """The stored solve of ``Cloth`` and the modifiers of ``Cloth_CWF`` in ``blend`` (a fresh process)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-c", READ_STATE, str(blend), str(out_npz), str(repo)],
+                       capture_output=True, text=True, timeout=120)
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr[-2000:])
+    with np.load(out_npz) as d:
+        out = {k: d[k] for k in d.files}
+    out["mods"] = json.loads(str(out["mods"]))
+    return out

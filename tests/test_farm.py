@@ -1,0 +1,132 @@
+"""Farm chunk commands as separate processes: any order, in parallel, re-run, same bytes as one
+process; a missing chunk or pair makes finish/apply fail naming it (issue 15)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _bake_helpers import read_state, solved_grid_blend
+
+REPO = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, str(REPO / "cwf_cli.py")]
+LEVELS = "3"
+
+
+def _run(*args, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=300, **kw)
+
+
+def _start(*args) -> subprocess.Popen:
+    return subprocess.Popen([*CLI, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory) -> Path:
+    """Two keyframe pairs (1-20, 20-40) on a 12 x 12 grid, solved in one process."""
+    return solved_grid_blend(tmp_path_factory.mktemp("farm"), n=12, last=40, keys=(20,), guide=5)
+
+
+@pytest.fixture(scope="module")
+def reference(solved) -> Path:
+    """The one-process bake of frames 1-40 at 3 levels."""
+    out = solved.parent / "reference"
+    r = _run("--blend", solved, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    return out / "Cloth.pc2"
+
+
+def _shot(solved: Path, tmp_path: Path) -> Path:
+    blend = tmp_path / "shot.blend"
+    shutil.copy(solved, blend)
+    return blend
+
+
+def _prepare(blend: Path) -> Path:
+    r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", "//cache")
+    assert r.returncode == 0, r.stderr
+    job = blend.parent / "cache" / "Cloth.cwfbake"
+    assert f"prepared {job}" in r.stdout and (job / "job.json").is_file()
+    return job
+
+
+def test_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, reference, tmp_path):
+    blend = _shot(solved, tmp_path)
+    job = _prepare(blend)
+    procs = [_start("bake-chunk", "--job", job, "--frames", fr) for fr in ("31-40", "11-20", "1-10", "21-30")]
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    r = _run("bake-chunk", "--job", job, "--frames", "11-20")  # a re-run after a (pretend) failure
+    assert r.returncode == 0, r.stderr
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 0, r.stderr
+    assert "finished 40 frames" in r.stdout and f"saved {blend}" in r.stdout
+    cache = blend.parent / "cache" / "Cloth.pc2"
+    assert cache.read_bytes() == reference.read_bytes()
+    assert sorted(p.name for p in cache.parent.iterdir()) == ["Cloth.pc2"]  # job and staging file gone
+    st = read_state(blend, tmp_path / "state.npz")
+    assert st["mods"] == [["MESH_CACHE", "//cache/Cloth.pc2", 1.0]]
+
+
+def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tmp_path):
+    blend = _shot(solved, tmp_path)
+    before = blend.read_bytes()
+    job = _prepare(blend)
+    for fr in ("1-10", "31-40"):
+        assert _run("bake-chunk", "--job", job, "--frames", fr).returncode == 0
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 1
+    assert "frames 11-30 are missing" in r.stderr and r.stderr.startswith("cwf: error:"), r.stderr
+    cache = blend.parent / "cache"
+    assert not (cache / "Cloth.pc2").exists() and blend.read_bytes() == before  # nothing attached, nothing saved
+    for fr in ("11-20", "21-30"):
+        assert _run("bake-chunk", "--job", job, "--frames", fr).returncode == 0
+    staging = cache / ".Cloth.pc2.farm"
+    n_verts = int(np.frombuffer(staging.read_bytes()[16:20], "<i4")[0])
+    with open(staging, "r+b") as fh:  # a chunk machine wrote frame 5 wrongly (or a disk flipped a bit)
+        fh.seek(32 + 4 * n_verts * 12 + 100)
+        fh.write(b"\x7f")
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 1 and "frames 5 do not match what their chunk wrote" in r.stderr, r.stderr
+    assert _run("bake-chunk", "--job", job, "--frames", "1-10").returncode == 0
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 0, r.stderr
+    assert (cache / "Cloth.pc2").read_bytes() == reference.read_bytes()
+
+
+def test_bad_chunk_requests_are_refused(solved, tmp_path):
+    blend = _shot(solved, tmp_path)
+    job = _prepare(blend)
+    r = _run("bake-chunk", "--job", job, "--frames", "35-45")
+    assert r.returncode == 1 and "frames 35-45 are not inside the prepared bake's frames 1-40" in r.stderr
+    r = _run("bake-chunk", "--job", tmp_path / "nope.cwfbake", "--frames", "1-2")
+    assert r.returncode == 1 and "does not exist: run the prepare command first" in r.stderr
+    r = _run("bake-chunk", "--job", job, "--frames", "5-1")
+    assert r.returncode == 2 and "first <= last" in r.stderr
+    assert not list((job / "done").glob("*"))  # no marker for a refused chunk
+
+
+def test_solve_pairs_as_processes_equal_the_one_process_solve(solved, tmp_path):
+    blend = _shot(solved, tmp_path)
+    ref = read_state(solved, tmp_path / "ref.npz")
+    job = tmp_path / "Cloth.cwfsolve"
+    r = _run("solve-prepare", "--blend", blend, "--object", "Cloth", "--guide-frames", "5", "--job", job)
+    assert r.returncode == 0 and "2 keyframe pairs" in r.stdout, r.stderr
+    r = _run("solve-pair", "--job", job, "--pair", "2")
+    assert r.returncode == 0, r.stderr
+    r = _run("solve-apply", "--blend", blend, "--job", job)
+    assert r.returncode == 1 and "keyframe pair(s) 1 of 2 have no result" in r.stderr, r.stderr
+    procs = [_start("solve-pair", "--job", job, "--pair", k) for k in ("1", "2")]  # pair 2 again, at the same time
+    for p in procs:
+        assert p.wait(timeout=300) == 0, p.stderr.read()
+    r = _run("solve-apply", "--blend", blend, "--job", job, "--save", tmp_path / "applied.blend")
+    assert r.returncode == 0, r.stderr
+    got = read_state(tmp_path / "applied.blend", tmp_path / "got.npz")
+    for key in ("z", "omega", "times"):
+        np.testing.assert_array_equal(got[key], ref[key])
+    assert bool(got["current"]) and got["z"].shape[0] == 2
