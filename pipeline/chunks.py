@@ -35,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -265,13 +266,8 @@ def discard_chunks(job_dir: Path) -> None:
 def discard_bake(job: BakeJob) -> None:
     """Remove the job folder and its staging cache (the final cache is not touched)."""
     job.staging.unlink(missing_ok=True)
-    discard_chunks(job.path)
-    for p in (job.path / "done", *job.path.glob("*")):
-        if p.is_dir():
-            p.rmdir()
-        else:
-            p.unlink(missing_ok=True)
-    job.path.rmdir()
+    # ignore_errors: a chunk still running on a worker may be writing its marker meanwhile
+    shutil.rmtree(job.path, ignore_errors=True)
 
 
 _UPSAMPLERS: dict[tuple, Any] = {}

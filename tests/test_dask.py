@@ -1,0 +1,195 @@
+"""A real Dask cluster on 127.0.0.1 (``dask scheduler`` + two ``dask worker`` processes): per-pair
+solves and bake chunks through it equal one process bit for bit, and a worker killed mid-bake
+costs only its task (issue 15).  The workers get the bpy-free code from the client
+(``dask_engine.ship_code``): they run in an empty folder, without the repository on their path."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _bake_helpers import read_state, solved_grid_blend
+
+pytest.importorskip("distributed", reason="dask/distributed are development requirements (tools/requirements-dev.txt)")
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+class Cluster:
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.file = folder / "scheduler.json"
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": ""}
+        dask = [sys.executable, "-m", "dask"]
+        self.scheduler = subprocess.Popen(
+            [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(self.file)],
+            cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        self._wait(lambda: self.file.is_file() and self.file.stat().st_size > 0, "the scheduler")
+        self.address = json.loads(self.file.read_text())["address"]
+        self.workers = [
+            subprocess.Popen(
+                [*dask, "worker", self.address, "--nworkers", "1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                 "--host", "127.0.0.1", "--local-directory", str(folder / f"w{i}")],
+                cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )
+            for i in range(2)
+        ]
+        from distributed import Client
+
+        with Client(self.address, timeout=30) as c:
+            c.wait_for_workers(2, timeout=60)
+
+    def _wait(self, ok, what: str, timeout: float = 60) -> None:
+        t = time.monotonic() + timeout
+        while not ok():
+            if time.monotonic() > t or self.scheduler.poll() is not None:
+                self.stop()
+                pytest.fail(f"{what} did not start")
+            time.sleep(0.1)
+
+    def stop(self) -> None:
+        for p in [*getattr(self, "workers", []), self.scheduler]:
+            if p.poll() is None:
+                p.terminate()
+        for p in [*getattr(self, "workers", []), self.scheduler]:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    c = Cluster(tmp_path_factory.mktemp("dask"))
+    try:
+        yield c
+    finally:
+        c.stop()
+    assert all(p.poll() is not None for p in [*c.workers, c.scheduler])
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory) -> Path:
+    return solved_grid_blend(tmp_path_factory.mktemp("dask_shot"), n=12, last=40, keys=(20,), guide=5)
+
+
+@pytest.fixture
+def scene(registered_extension, solved, tmp_path):
+    import bpy
+
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(solved.read_bytes())
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    from complex_wrinkle_fields.cwf_addon import api, bake_scene, farm, state
+
+    return bpy, bpy.data.objects["Cloth"], api, bake_scene, farm, state
+
+
+def _one_process_pc2(bpy, bake_scene, obj, out: Path, levels: int) -> bytes:
+    res = bake_scene.bake(obj, mode="PC2", levels=levels, frames=(1, 40), out=str(out))
+    data = Path(bpy.path.abspath(res.files[0])).read_bytes()
+    bake_scene.remove_bake(obj)
+    return data
+
+
+def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_path):
+    bpy, obj, api, bake_scene, farm, state = scene
+    ref = state.read_solution(obj)
+    done = []
+    sol = api.solve_on_cluster(obj, cluster.address, n_frames=5, progress=lambda i, n: done.append((i, n)))
+    assert done == [(1, 2), (2, 2)] and sol.n_segments == 2
+    got = state.read_solution(obj)
+    np.testing.assert_array_equal(got.z, ref.z)
+    np.testing.assert_array_equal(got.omega, ref.omega)
+    assert state.solution_is_current(obj)
+
+    want = _one_process_pc2(bpy, bake_scene, obj, tmp_path / "one", 3)
+    seen = []
+    from complex_wrinkle_fields.pipeline.dask_engine import TaskStats
+
+    stats = TaskStats()
+    res = farm.bake_on_cluster(obj, cluster.address, levels=3, frames=(1, 40), out=str(tmp_path / "dask"),
+                               chunk_frames=7, progress=lambda i, n: seen.append(i), stats=stats)
+    assert Path(bpy.path.abspath(res.files[0])).read_bytes() == want
+    assert seen == sorted(seen) and seen[-1] == 40 and len(seen) == 6  # 6 chunks of <= 7 frames, as they finished
+    assert stats.tasks == 6 and stats.received_bytes < 10_000  # frames go to the shared cache, not the client
+    mod = res.object.modifiers["CWF Cache"]
+    assert mod.type == "MESH_CACHE" and obj.cwf_bake.result == res.object
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == ["Cloth.pc2"]
+
+
+def test_cli_scheduler_solves_and_bakes(cluster, solved, tmp_path):
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(solved.read_bytes())
+    ref = tmp_path / "ref"
+    r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth",
+                        "--levels", "2", "--frames", "1-40", "--out", str(ref), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth", "--solve",
+                        "--guide-frames", "5", "--scheduler", cluster.address, "--levels", "2", "--frames", "1-40",
+                        "--out", str(tmp_path / "dask"), "--chunk-frames", "15", "--save"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "solved keyframe pair 2/2" in r.stdout and "baked frame 40/40" in r.stdout
+    assert (tmp_path / "dask" / "Cloth.pc2").read_bytes() == (ref / "Cloth.pc2").read_bytes()
+    st = read_state(blend, tmp_path / "st.npz")
+    assert bool(st["current"]) and st["mods"][0][0] == "MESH_CACHE"
+    r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth",
+                        "--scheduler", "localhost:1", "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert r.returncode == 1 and "is not a Dask scheduler address: use tcp://HOST:PORT" in r.stderr, r.stderr
+
+
+def test_failing_chunk_fails_the_bake_clearly_with_nothing_attached(cluster, scene, tmp_path):
+    bpy, obj, api, bake_scene, farm, state = scene
+    out = tmp_path / "dask"
+    ids = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes")}
+
+    def progress(i: int, n: int) -> None:
+        src = out / "Cloth.cwfbake" / "source.npz"  # another process re-prepares the job meanwhile
+        if src.is_file():
+            src.write_bytes(src.read_bytes() + b"\0")
+
+    with pytest.raises(api.BakeError, match=r"bake chunk \d+ of 20 failed on a worker: .*changed since the bake was prepared"):
+        api.bake(obj, levels=3, frames=(1, 40), out=str(out), scheduler=cluster.address, chunk_frames=2,
+                 progress=progress)
+    assert sorted(p.name for p in out.iterdir()) == []  # no cache, no staging file, no job
+    assert {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes")} == ids
+    assert obj.cwf_bake.result is None
+
+
+def test_worker_killed_mid_bake_costs_only_its_task(cluster, scene, tmp_path):
+    """Runs last: it leaves the cluster with one worker."""
+    bpy, obj, api, bake_scene, farm, state = scene
+    want = _one_process_pc2(bpy, bake_scene, obj, tmp_path / "one", 3)
+    from distributed import Client
+
+    victim = cluster.workers[0]
+    seen, lost = [], []
+    watcher = Client(cluster.address, timeout=30)
+
+    def progress(i: int, n: int) -> None:
+        if not seen:  # a machine lost with chunks assigned to it (running or queued there)
+            lost.extend(watcher.processing().get(address, ()))
+            os.kill(victim.pid, signal.SIGKILL)
+        seen.append(i)
+
+    try:
+        address = next(a for a, pid in watcher.run(os.getpid).items() if pid == victim.pid)
+        res = api.bake(obj, levels=3, frames=(1, 40), out=str(tmp_path / "dask"), scheduler=cluster.address,
+                       chunk_frames=2, progress=progress)
+    finally:
+        watcher.close()
+    assert victim.wait(timeout=10) == -signal.SIGKILL
+    assert lost, "the killed worker held no task: the test did not test a lost task"
+    assert seen[-1] == 40 and len(seen) == 20
+    assert Path(bpy.path.abspath(res.files[0])).read_bytes() == want
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == ["Cloth.pc2"]
