@@ -32,6 +32,8 @@ from pathlib import Path
 
 PACKAGE = "complex_wrinkle_fields"
 HERE = Path(__file__).resolve().parent
+# chunked bakes and per-pair solves for render farms: pipeline/farm_cli.py (``cwf_cli.py bake-chunk -h``)
+FARM_COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
 
 
 class CLIError(Exception):
@@ -125,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
     b.add_argument("--scale", type=float, default=d["scale"], help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=d["workers"], help="upsampling processes (plain Python only)")
+    b.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT: solve pairs and bake chunks on its workers")
+    b.add_argument("--chunk-frames", type=int, default=d["chunk_frames"], help="frames per Dask bake task (with --scheduler)")
     b.add_argument("--offset-only", action="store_true",
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     r = p.add_argument_group("render")
@@ -197,6 +201,7 @@ def _check_settings(api, args: argparse.Namespace) -> None:
         check("levels", args.levels)
         check("scale", args.scale)
         check("workers", args.workers)
+        check("chunk_frames", args.chunk_frames)
     if args.render != "none":
         check("samples", args.samples)
         check("render_every", args.render_every)
@@ -228,7 +233,11 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
         log(f"cwf: edited keyframe at frame {frame}")
     if args.solve or args.generate or args.edit_rotate is not None:
         t = time.perf_counter()
-        api.solve(obj, guide_frames=args.guide_frames, progress=None if args.quiet else _solve_progress(api))
+        if args.scheduler:  # one Dask task per keyframe pair
+            api.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None,
+                                 progress=None if args.quiet else lambda i, n: log(f"cwf: solved keyframe pair {i}/{n}"))
+        else:
+            api.solve(obj, guide_frames=args.guide_frames, progress=None if args.quiet else _solve_progress(api))
         summary["solve_s"] = round(time.perf_counter() - t, 2)
         log(f"cwf: solved in {summary['solve_s']} s")
     return summary
@@ -252,16 +261,14 @@ def _open(bpy, blend: str) -> None:
         raise CLIError(f"cannot open {path}: {_one_line(exc)}") from None
 
 
-def _save(bpy, target: str, log) -> str:
+def _save(ext, bpy, target: str, log) -> str:
     target = target or bpy.data.filepath
     if not target:
         raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
-    try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(Path(target).resolve()))
-    except RuntimeError as exc:
-        raise CLIError(f"cannot save {target}: {_one_line(exc)}") from None
-    log(f"cwf: saved {bpy.data.filepath}")
-    return bpy.data.filepath
+    blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
+    saved = blend_io.save_blend(target)  # verified, then renamed over the old file: SaveError if not
+    log(f"cwf: saved {saved}")
+    return str(saved)
 
 
 def run(args: argparse.Namespace, log=print) -> dict:
@@ -295,8 +302,11 @@ def run(args: argparse.Namespace, log=print) -> dict:
             if i == n or i % 25 == 0:
                 log(f"cwf: baked frame {i}/{n}")
 
-        res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
-                       frames=args.frames, out=args.out, scale=args.scale, workers=args.workers, progress=progress)
+        guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
+        with guards.interruptible():  # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1
+            res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
+                           frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
+                           progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
@@ -313,11 +323,37 @@ def run(args: argparse.Namespace, log=print) -> dict:
                        render_s=round(time.perf_counter() - t, 2))
         log(f"cwf: rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
     if args.save is not None:
-        summary["saved"] = _save(bpy, args.save, log)
+        summary["saved"] = _save(ext, bpy, args.save, log)
     return summary
 
 
+def _farm_main(argv: list[str]) -> int:
+    """The farm commands (``pipeline/farm_cli.py``), loaded without bpy so that ``bake-chunk`` and
+    ``solve-pair`` run in a plain Python; the others open the .blend through ``open_scene``."""
+    if "cwf_farm_cli" not in sys.modules:  # the source tree as a bare package: its __init__ needs bpy
+        pkg = types.ModuleType("cwf_farm_cli")
+        pkg.__path__ = [str(HERE)]
+        sys.modules["cwf_farm_cli"] = pkg
+    farm_cli = importlib.import_module("cwf_farm_cli.pipeline.farm_cli")
+
+    def open_scene(blend: str, pick: bool, name: str | None):
+        import bpy
+
+        if not Path(blend).is_file():
+            raise CLIError(f"no such .blend: {blend}")
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(Path(blend).resolve()))
+        except RuntimeError as exc:
+            raise CLIError(f"cannot open {blend}: {_one_line(exc)}") from None
+        return load_extension(), (_pick_object(bpy, name) if pick else None)
+
+    return farm_cli.main(argv, open_scene, (CLIError,))
+
+
 def main(argv: list[str] | None = None) -> int:
+    raw = argv if argv is not None else sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    if raw and raw[0] in FARM_COMMANDS:
+        return _farm_main(list(raw))
     parser = build_parser()
     args = parser.parse_args(_argv(argv))
     try:

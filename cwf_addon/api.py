@@ -48,6 +48,7 @@ from ..pipeline.settings import default
 from ..pipeline.solve_jobs import RUNNER, Progress
 from . import bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
+from .farm import solve_on_cluster
 
 __all__ = [
     "generate",
@@ -59,6 +60,7 @@ __all__ = [
     "clear",
     "solve",
     "bake",
+    "solve_on_cluster",
     "remove_bake",
     "render",
     "egl_available",
@@ -394,6 +396,8 @@ def bake(
     offset_only: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    scheduler: str | None = None,
+    chunk_frames: int = default("chunk_frames"),
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
 
@@ -403,13 +407,24 @@ def bake(
     processes (headless only); ``offset_only`` (default ``obj.cwf_bake.offset_only``): the PC2
     holds only the wrinkle offset, for a Mesh Cache in Integrate mode.  ``progress(done, n)``
     after each frame; ``cancel()`` returning True raises :class:`BakeCancelled`.
+    ``scheduler``: a Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose
+    workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     """
     obj = _object(obj)
     levels = settings.check("levels", levels)
     scale = settings.check("scale", scale)
     workers = settings.check("workers", workers)
+    chunk_frames = settings.check("chunk_frames", chunk_frames)
     if frames is not None:
         frames = _frame_range(frames)
+    if scheduler is not None:
+        if mode.upper() != "PC2":
+            raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
+        from . import farm
+
+        return farm.bake_on_cluster(obj, scheduler, levels=levels, frames=frames, out=out, scale=scale,
+                                    hide_source=hide_source, offset_only=offset_only, chunk_frames=chunk_frames,
+                                    progress=progress)
     return bake_scene.bake(
         obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
         workers=workers, offset_only=offset_only, progress=progress, cancel=cancel,

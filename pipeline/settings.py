@@ -107,6 +107,7 @@ _ALL = (
             kind=int, lo=0, hi=MAX_LEVELS),
     Setting("scale", "Wrinkle Scale", "Multiplier of the wrinkle displacement", 1.0, lo=0.0, soft_hi=5.0),
     Setting("workers", "Workers", "Upsampling processes (headless only; 1 inside Blender)", 1, kind=int, lo=1, hi=256),
+    Setting("chunk_frames", "Chunk Frames", "Frames per task of a bake on a Dask cluster", 10, kind=int, lo=1),
     # render
     Setting("samples", "Samples", "Cycles samples per pixel", 16, kind=int, lo=1, soft_hi=4096),
     Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
