@@ -7,7 +7,7 @@ frames) and at every baked frame.  The modifier stack is used up to, not includi
 modifier (a Mesh Cache named ``CWF...``): it and the modifiers after it are switched off while
 sampling.
 
-The topology must stay that of ``obj.data`` (same vertex count and triangle corners); a modifier
+The topology must stay that of ``obj.data`` (same vertex count and face corners); a modifier
 that changes it (subdivision, decimate, remesh, ...) is refused with the frame where it happened.
 Positions are object space, float64, in the solver's vertex order (Blender's, unchanged).
 
@@ -26,7 +26,7 @@ import bpy
 import numpy as np
 
 from ..pipeline.errors import DeformError
-from .bridge import read_faces
+from . import bridge
 
 #: modifier types that only move vertices (anything else may change the topology)
 DEFORM_ONLY = frozenset({
@@ -146,7 +146,6 @@ def sample_positions(
         raise DeformError("No frames to sample")
     check_cache_ranges(obj, float(times.min()), float(times.max()))
     base = obj.data
-    read_faces(base)  # triangles only, as everywhere in CWF
     nV, corners = _topology(base)
     after = []
     cut = False
@@ -214,7 +213,7 @@ def sample_guide_positions(
     uniq, inv = np.unique(np.round(flat, 9), return_inverse=True)  # pairs share their keyframe
     P = sample_positions(obj, uniq, scene)
     try:
-        tm = TriMesh(P[0], read_faces(obj.data))
+        tm = TriMesh(P[0], bridge.snapshot(obj).mesh.F)  # the triangulation the keyframes use
     except ValueError as exc:
         raise DeformError(f"The evaluated mesh of '{obj.name}' at frame {uniq[0]:g} cannot be used: {exc}") from exc
     try:

@@ -4,11 +4,17 @@ Keyframe ``uid`` (see ``properties.CWF_PG_keyframe``) owns these mesh attributes
 
 - ``cwf_k<uid>_omega``  FLOAT  / EDGE : omega in radians along Blender's edge direction
   (``MeshEdge.vertices[0] -> [1]``), converted to and from the solver's low->high order by
-  ``bridge.EdgeMap``;
+  ``bridge.EdgeMap``; on a mesh with quads or n-gons the diagonals CWF's triangulation adds
+  (``EdgeMap.inner``, no Blender edges) are the float32 ID-property array
+  ``mesh["_cwf_k<uid>_inner"]`` (solver order);
 - ``cwf_k<uid>_amp``    FLOAT  / POINT: amplitude a (scene units);
 - ``cwf_k<uid>_z``      FLOAT2 / POINT: (Re z, Im z), z = a * unit phase;
 - ``.cwf_k<uid>_flag``  INT8   / FACE : the edit's face flags (1 patch, -1 interface, 0 untouched),
-  only on edited keyframes with patches.
+  only on edited keyframes with patches; per solver triangle, so on a mesh with quads or n-gons
+  (more triangles than faces) it is the ID-property array ``mesh["_cwf_k<uid>_flag"]`` instead.
+
+The triangulation itself is ``mesh[bridge.TRIS_KEY]`` when CWF split quads or n-gons (see
+``bridge``); all of these are part of the mesh datablock, so save/reload and undo keep them.
 
 Attributes are float32: the stored keyframe is what the solver reads, so results are
 reproducible after save/reload.
@@ -33,7 +39,7 @@ import numpy as np
 
 from ..pipeline.errors import KeyframeError, StaleDataError
 from ..solver.keyframe import Keyframe
-from .bridge import MeshSnapshot, topology_fingerprint
+from .bridge import MeshSnapshot, store_triangles, topology_fingerprint
 
 FP_KEY = "_cwf_fingerprint"
 SOLVE_KEY = "_cwf_solve"
@@ -46,6 +52,16 @@ def attr_names(uid: int) -> dict[str, str]:
         "z": f"cwf_k{uid}_z",
         "flag": f".cwf_k{uid}_flag",
     }
+
+
+def prop_names(uid: int) -> dict[str, str]:
+    """ID properties of keyframe ``uid`` on a triangulated (quad / n-gon) mesh."""
+    return {"inner": f"_cwf_k{uid}_inner", "flag": f"_cwf_k{uid}_flag"}
+
+
+def _del_prop(me: bpy.types.Mesh, key: str) -> None:
+    if key in me:
+        del me[key]
 
 
 def _ensure_attr(me: bpy.types.Mesh, name: str, dtype: str, domain: str) -> bpy.types.Attribute:
@@ -101,6 +117,23 @@ def check_fingerprint(obj: bpy.types.Object, snap: MeshSnapshot | None = None) -
 def _stamp(obj: bpy.types.Object, snap: MeshSnapshot) -> None:
     obj.data[FP_KEY] = snap.fingerprint
     obj.cwf.fingerprint = snap.fingerprint
+    store_triangles(obj.data, snap)
+
+
+def _write_flag(me: bpy.types.Mesh, snap: MeshSnapshot, uid: int, face_flag: np.ndarray | None) -> None:
+    """Per-triangle edit flags: a FACE attribute when the triangles are the faces, else an ID property."""
+    attr, prop = attr_names(uid)["flag"], prop_names(uid)["flag"]
+    if me.attributes.get(attr) is not None:
+        me.attributes.remove(me.attributes[attr])
+    _del_prop(me, prop)
+    if face_flag is None:
+        return
+    if np.shape(face_flag) != (snap.mesh.nF,):
+        raise ValueError(f"face_flag has shape {np.shape(face_flag)}; the mesh has {snap.mesh.nF} triangles")
+    if snap.is_triangulated:
+        me[prop] = np.ascontiguousarray(face_flag, dtype=np.int32)
+    else:
+        _write(me, attr, "INT8", "FACE", face_flag)
 
 
 def write_keyframe_data(
@@ -117,13 +150,15 @@ def write_keyframe_data(
         )
     names = attr_names(uid)
     _write(me, names["omega"], "FLOAT", "EDGE", snap.edges.to_blender(omega))
+    inner = prop_names(uid)["inner"]
+    if snap.edges.inner.size:  # float32 values, as the attributes: reproducible after reload
+        me[inner] = omega[snap.edges.inner].astype(np.float32).astype(np.float64)
+    else:
+        _del_prop(me, inner)
     _write(me, names["amp"], "FLOAT", "POINT", key.amp)
     z = np.asarray(key.z, dtype=np.complex128)
     _write(me, names["z"], "FLOAT2", "POINT", np.stack([z.real, z.imag], axis=1))
-    if face_flag is not None:
-        _write(me, names["flag"], "INT8", "FACE", face_flag)
-    elif me.attributes.get(names["flag"]) is not None:
-        me.attributes.remove(me.attributes[names["flag"]])
+    _write_flag(me, snap, uid, face_flag)
     _stamp(obj, snap)
 
 
@@ -134,18 +169,25 @@ def read_keyframe(obj: bpy.types.Object, snap: MeshSnapshot, uid: int) -> Keyfra
     tm = snap.mesh
     names = attr_names(uid)
     try:
-        om_b = _read(me, names["omega"], tm.nE).astype(np.float64)
+        om_b = _read(me, names["omega"], snap.edges.to_solver.size).astype(np.float64)
         amp = _read(me, names["amp"], tm.nV).astype(np.float64)
         zz = _read(me, names["z"], tm.nV, 2).astype(np.float64)
+        inner = np.array(me[prop_names(uid)["inner"]], dtype=np.float64) if snap.edges.inner.size else None
     except KeyError as exc:
         raise StaleDataError(
             f"Keyframe data attribute {exc} is missing on mesh '{me.name}' (deleted in the Attributes panel?)"
         ) from None
-    return Keyframe(omega=snap.edges.from_blender(om_b), amp=amp, z=zz[:, 0] + 1j * zz[:, 1])
+    if inner is not None and inner.size != snap.edges.inner.size:
+        raise StaleDataError(f"Keyframe data '{prop_names(uid)['inner']}' on mesh '{me.name}' does not fit its triangulation")
+    return Keyframe(omega=snap.edges.from_blender(om_b, inner), amp=amp, z=zz[:, 0] + 1j * zz[:, 1])
 
 
 def read_face_flag(obj: bpy.types.Object, uid: int) -> np.ndarray | None:
+    """``(nT,) int8`` edit flags of keyframe ``uid`` per solver triangle, or None."""
     me = obj.data
+    prop = prop_names(uid)["flag"]
+    if prop in me:
+        return np.array(me[prop], dtype=np.int8)
     name = attr_names(uid)["flag"]
     if me.attributes.get(name) is None:
         return None
@@ -157,15 +199,16 @@ def remove_keyframe_data(me: bpy.types.Mesh, uid: int) -> None:
         a = me.attributes.get(name)
         if a is not None:
             me.attributes.remove(a)
+    for key in prop_names(uid).values():
+        _del_prop(me, key)
 
 
 def clear_all(me: bpy.types.Mesh) -> None:
     """Remove every CWF attribute and property from ``me`` (e.g. on a copied mesh)."""
     for name in [a.name for a in me.attributes if a.name.startswith(("cwf_k", ".cwf_"))]:
         me.attributes.remove(me.attributes[name])
-    for key in (FP_KEY, SOLVE_KEY):
-        if key in me:
-            del me[key]
+    for key in [k for k in me.keys() if k.startswith("_cwf")]:
+        del me[key]
 
 
 def add_keyframe(
@@ -222,6 +265,9 @@ def keyframes_digest(obj: bpy.types.Object, kfs: list | None = None) -> str:
             n = len(a.data)
             dt = np.int8 if a.data_type == "INT8" else np.float32
             h.update(_read(me, nm, n, width, dt).tobytes())
+        for key in prop_names(k.uid).values():
+            if key in me:
+                h.update(np.array(me[key], dtype=np.float64).tobytes())
     return h.hexdigest()[:20]
 
 

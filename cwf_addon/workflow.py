@@ -122,7 +122,7 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
             )
         ]
     regions = []
-    nF = snap.mesh.nF
+    n_poly = snap.tri_poly.size and int(snap.tri_poly.max()) + 1
     for i, p in enumerate(kf.patches):
         op = dict(rotate_deg=p.rotate_deg, freq_scale=p.freq_scale, amp_scale=p.amp_scale, couple_amp_freq=p.keep_amp_freq)
         if p.source == "VERTEX_GROUP":
@@ -137,18 +137,22 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
             regions.append(Region(weights=w, radius=p.radius, dilation=p.interface, **op))
         else:
             a = obj.data.attributes.get(p.face_attribute)
-            if a is None or a.domain != "FACE" or len(a.data) != nF:
+            if a is None or a.domain != "FACE" or len(a.data) != n_poly:
                 raise StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
-            m = np.zeros(nF, dtype=bool)
+            m = np.zeros(n_poly, dtype=bool)  # seeds are the mesh's faces; the solver's are triangles
             a.data.foreach_get("value", m)
-            regions.append(Region(faces=m, radius=p.radius, dilation=p.interface, **op))
+            regions.append(Region(faces=snap.to_triangles(m), radius=p.radius, dilation=p.interface, **op))
     return regions
 
 
 def check_patch_faces(snap: bridge.MeshSnapshot, faces: np.ndarray, radius: int) -> None:
-    """Refuse an empty patch, or one that (after growing by ``radius``) covers the whole mesh."""
+    """Refuse an empty patch, or one that (after growing by ``radius``) covers the whole mesh.
+
+    ``faces (nPoly,) bool``: the selected faces of the mesh (quads and n-gons as they are).
+    """
     from ..solver.editing import dilate_faces
 
+    faces = snap.to_triangles(faces)
     if not faces.any():
         raise SelectionError("No faces are selected: select the faces of the patch in Edit Mode first")
     grown = dilate_faces(snap.mesh, faces, radius) if radius else faces

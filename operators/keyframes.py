@@ -1,4 +1,4 @@
-"""Keyframe list operators: add, remove, jump; triangulated working copy; clear."""
+"""Keyframe list operators: add, remove, jump; clear."""
 
 from __future__ import annotations
 
@@ -92,30 +92,6 @@ class CWF_OT_keyframe_jump(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class CWF_OT_make_working_copy(bpy.types.Operator):
-    """Make a triangulated copy of the mesh to author wrinkles on (the original stays unchanged)"""
-
-    bl_idname = "cwf.make_working_copy"
-    bl_label = "Make Triangulated Working Copy"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context)
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        with object_mode(obj):
-            new = bridge.make_triangulated_copy(context, obj)
-            state.clear_all(new.data)
-            for o in context.selected_objects:
-                o.select_set(False)
-            new.select_set(True)
-            context.view_layer.objects.active = new
-        self.report({"INFO"}, f"Working copy '{new.name}' made ({len(new.data.polygons)} triangles); '{obj.name}' unchanged")
-        return {"FINISHED"}
-
-
 class CWF_OT_clear(bpy.types.Operator):
     """Remove all wrinkle keyframes, patches and solve results from the object"""
 
@@ -137,4 +113,4 @@ class CWF_OT_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_make_working_copy, CWF_OT_clear)
+CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_clear)

@@ -30,9 +30,7 @@ def env(factory_scene, registered_extension):
 
 def _cloth(bpy, name: str = "Cloth"):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=9, y_subdivisions=9, size=2.0)
-    bpy.context.active_object.name = f"{name}_src"
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
-    obj = bpy.context.active_object
+    obj = bpy.context.active_object  # a quad grid: CWF triangulates it internally
     obj.name = name
     obj.cwf.frames_per_segment = KEYS[1] - KEYS[0] + 1  # guide frames on whole scene frames
     scene = bpy.context.scene
@@ -238,7 +236,7 @@ def test_topology_change_is_refused_naming_the_frame(env):
     obj.keyframe_insert('modifiers["Sub"].levels', frame=7)
     mod.levels = 0
     obj.cwf.deforming = True
-    _refused(bpy, obj, state, r"at frame 4 has 523 vertices .* topology must stay fixed .*'Sub'")  # levels rounds to 1 at 4
+    _refused(bpy, obj, state, r"at frame 4 has 361 vertices .* topology must stay fixed .*'Sub'")  # levels rounds to 1 at 4
 
 
 def test_short_cache_is_refused(env, tmp_path):

@@ -55,23 +55,6 @@ def test_keyframe_attribute_roundtrip(bpy_ext):
     np.testing.assert_allclose(back.amp, key.amp, rtol=1e-6)
 
 
-def test_non_triangle_mesh_refused_and_copy_offered(bpy_ext):
-    bpy, ext = bpy_ext
-    bpy.ops.mesh.primitive_torus_add(major_segments=12, minor_segments=6)
-    obj = bpy.context.active_object
-    n_poly = len(obj.data.polygons)
-    before = cwf_snapshot(bpy, obj.name)
-    with pytest.raises(RuntimeError, match="not triangles.*Triangulated Working Copy"):
-        bpy.ops.cwf.generate()
-    assert len(obj.data.polygons) == n_poly  # never silently changed
-    assert_same(before, cwf_snapshot(bpy, obj.name))
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
-    copy = bpy.context.active_object
-    assert copy is not obj and len(copy.data.polygons) == 2 * n_poly
-    assert len(obj.data.polygons) == n_poly and obj.data is not copy.data
-    assert bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.02, frame=1) == {"FINISHED"}
-
-
 def test_non_manifold_refused(bpy_ext):
     bpy, ext = bpy_ext
     me = bpy.data.meshes.new("fin")

@@ -26,15 +26,9 @@ def _activate(bpy, name):
 
 def test_undo_each_operator(bpy_ext):
     bpy, ext = bpy_ext
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6)
-    bpy.ops.ed.undo_push(message="sphere")
-    objects_before = sorted(o.name for o in bpy.data.objects)
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6)  # quads: triangulated inside CWF
     name = bpy.context.active_object.name
-    bpy.ops.ed.undo_push(message="copy")
-    bpy.ops.ed.undo()
-    assert sorted(o.name for o in bpy.data.objects) == objects_before
-    bpy.ops.ed.redo()
+    bpy.ops.ed.undo_push(message="sphere")
     obj = _activate(bpy, name)
     vg = obj.vertex_groups.new(name="vg")
     vg.add(list(range(10)), 0.7, "REPLACE")

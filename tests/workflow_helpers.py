@@ -6,12 +6,17 @@ import numpy as np
 
 
 def working_sphere(bpy, segments: int = 12, rings: int = 6):
-    """A UV sphere and its triangulated working copy (made by the add-on's operator); returns the copy."""
+    """A triangulated UV sphere (the active object).  Quad meshes work as they are (see
+    tests/test_quads.py); a triangle mesh keeps these tests on the triangle storage path."""
+    import bmesh
+
     bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0)
-    src = bpy.context.active_object
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
     obj = bpy.context.active_object
-    assert obj is not src
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.triangulate(bm, faces=bm.faces[:], quad_method="BEAUTY", ngon_method="BEAUTY")
+    bm.to_mesh(obj.data)
+    bm.free()
     return obj
 
 
@@ -53,7 +58,9 @@ def cwf_snapshot(bpy, obj_name: str) -> dict:
     for key in me.keys():
         if key.startswith("_cwf"):
             val = me[key]
-            if hasattr(val, "to_dict"):
+            if hasattr(val, "to_list"):
+                props[key] = np.asarray(val.to_list())
+            elif hasattr(val, "to_dict"):
                 props[key] = {k: (np.asarray(v) if hasattr(v, "__len__") and not isinstance(v, str) else v) for k, v in val.to_dict().items()}
             else:
                 props[key] = val
@@ -92,6 +99,8 @@ def assert_same(a: dict, b: dict) -> None:
                     assert x.keys() == y.keys()
                     for m in x:
                         np.testing.assert_array_equal(np.asarray(x[m]), np.asarray(y[m]), err_msg=f"{n}.{m}")
+                elif isinstance(x, np.ndarray):
+                    np.testing.assert_array_equal(x, y, err_msg=n)
                 else:
                     assert x == y, n
         else:
