@@ -52,13 +52,14 @@ import bpy
 import numpy as np
 
 from ..pipeline.errors import BakeCancelled, BakeError
-from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions
+from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bridge, state
 from .bake_writers import add_shape_keys, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
-           "load_solved", "resolve_output_dir", "ensure_folder"]
+           "load_solved", "resolve_output_dir", "ensure_folder", "BakePlan", "BakeFrames", "plan_bake",
+           "compute_frames", "install_bake"]
 
 MODES = ("PC2", "SHAPE_KEYS")
 RESULT_SUFFIX = "_CWF"
@@ -325,6 +326,181 @@ def _record(
         obj.cwf_bake.source_hidden = True
 
 
+@dataclass
+class BakePlan:
+    """A validated bake request (:func:`plan_bake`): what the array core needs, no bpy objects.
+
+    ``needs_positions``: a deforming base whose per-frame coarse positions are still to be
+    sampled (main thread, ``deform.sample_positions`` over ``timeline.scene_frames``) and set
+    with :meth:`set_positions` before :func:`compute_frames`.
+    """
+
+    obj_name: str
+    mode: str
+    levels: int
+    timeline: Timeline
+    source: SolvedSource
+    positions: np.ndarray | None
+    pc2_abs: Path | None
+    pc2_stored: str
+    scale: float
+    offset_only: bool
+    hide_source: bool
+    workers: int
+    upsampler: UpsamplerLike | None
+    t0: float
+
+    @property
+    def needs_positions(self) -> bool:
+        return self.source.deforming and self.positions is None
+
+    def set_positions(self, obj: bpy.types.Object, positions: np.ndarray) -> None:
+        self.positions = _base_positions(obj, self.source, self.timeline, positions)
+
+
+@dataclass
+class BakeFrames:
+    """The fine frames of a bake (:func:`compute_frames`): PC2 written, or shape-key frames."""
+
+    rest: np.ndarray  # (nV', 3) float32
+    faces: np.ndarray  # (nF', 3)
+    n_fine: int
+    files: list[str]
+    frames: list[np.ndarray] | None  # SHAPE_KEYS: (nV', 3) float32 per frame
+    t_setup: float
+    t_frames: float
+
+
+def plan_bake(
+    obj: bpy.types.Object,
+    *,
+    mode: str = "PC2",
+    levels: int = 2,
+    frames: tuple[int, int] | None = None,
+    out: str = "//cwf_cache",
+    scale: float = 1.0,
+    hide_source: bool = True,
+    workers: int = 1,
+    source: SolvedSource | None = None,
+    upsampler: UpsamplerLike | None = None,
+    offset_only: bool | None = None,
+    positions: np.ndarray | None = None,
+    sample: bool = True,
+) -> BakePlan:
+    """Validate a bake of ``obj`` (main thread; see :func:`bake` for the arguments).
+
+    ``sample=False`` leaves a deforming base's positions to the caller (``plan.needs_positions``).
+    Raises :class:`BakeError` on bad input; nothing is changed.
+    """
+    t0 = time.perf_counter()
+    mode = _check_request(obj, mode, levels)
+    if source is None:
+        source = load_solved(obj)
+    else:
+        _check_topology(obj, source.fingerprint)
+    source.check(obj.name)
+    first, last = source.frame_range if frames is None else frames
+    timeline = Timeline(list(source.segments), int(first), int(last))
+    if offset_only is None:
+        offset_only = bool(obj.cwf_bake.offset_only)
+    if positions is not None or sample:
+        positions = _base_positions(obj, source, timeline, positions)
+    pc2_abs, pc2_stored = _pc2_target(obj, out) if mode == "PC2" else (None, "")
+    return BakePlan(obj.name, mode, int(levels), timeline, source, positions, pc2_abs, pc2_stored, float(scale),
+                    bool(offset_only), bool(hide_source), int(workers), upsampler, t0)
+
+
+def compute_frames(
+    plan: BakePlan,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> BakeFrames:
+    """Upsample and displace every frame; write the PC2 file (atomically) or keep the shape-key
+    frames.  Arrays and files only, no bpy: safe in a worker thread."""
+    if plan.needs_positions:
+        raise BakeError("The deforming base's positions were not sampled before the bake")
+    up = plan.upsampler
+    if up is None:
+        from ..solver.upsample import Upsampler
+
+        up = plan.upsampler = Upsampler(plan.source.V, plan.source.F, plan.levels)
+    n_fine = int(up.n_vertices)
+    t_setup = time.perf_counter()
+    rest = _fine_rest(up, plan.timeline)
+    fine = iter_fine_positions(
+        up, plan.timeline, scale=plan.scale, workers=plan.workers, positions=plan.positions,
+        offset_rest=rest if plan.offset_only else None,
+    )
+    files: list[str] = []
+    kept: list[np.ndarray] | None = None
+    if plan.mode == "PC2":
+        try:
+            bake_pc2(fine, n_fine, plan.pc2_abs, n_frames=plan.timeline.n_frames,
+                     start=float(plan.timeline.frame_start), progress=progress, cancel=cancel)
+        except OSError as exc:
+            raise BakeError(str(exc)) from exc
+        files = [plan.pc2_stored]
+    else:
+        kept = [np.array(P, dtype=np.float32) for P in tick(fine, plan.timeline.n_frames, progress, cancel)]
+    return BakeFrames(rest, np.asarray(up.faces), n_fine, files, kept, t_setup, time.perf_counter())
+
+
+def install_bake(
+    obj: bpy.types.Object,
+    plan: BakePlan,
+    fine: BakeFrames,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> BakeResult:
+    """Make the result object from computed frames and replace the previous bake (main thread)."""
+    me: bpy.types.Mesh | None = None
+    result: bpy.types.Object | None = None
+    action: bpy.types.Action | None = None
+    t_frames = fine.t_frames
+    name = f"{obj.name}{RESULT_SUFFIX}"
+    try:
+        me = new_mesh(name, fine.rest, fine.faces)
+        result = bpy.data.objects.new(name, me)
+        if plan.mode == "SHAPE_KEYS":
+            action = add_shape_keys(result, fine.frames or [], plan.timeline.scene_frames, progress=progress, cancel=cancel)
+            t_frames = time.perf_counter()
+    except BaseException:
+        _remove_new(result, me, action)
+        if plan.pc2_abs is not None and not _is_recorded(obj, plan.pc2_stored):
+            plan.pc2_abs.unlink(missing_ok=True)  # a new file of a bake that did not happen
+        raise
+    # the new bake is complete: replace the old one
+    if find_result(obj) is not None or obj.cwf_bake.baked_files:
+        remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else ())
+    _install(obj, result, name)
+    if plan.mode == "PC2":
+        _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.offset_only)
+    _record(obj, result, plan.mode, plan.timeline, plan.levels, fine.n_fine, fine.files, action, plan.hide_source)
+    _drop_preview(obj)
+    t1 = time.perf_counter()
+    info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,
+            "deforming": plan.positions is not None, "offset_only": plan.offset_only}
+    tl = plan.timeline
+    return BakeResult(result, plan.mode, tl.frame_start, tl.frame_end, fine.n_fine, fine.files, t1 - plan.t0, info)
+
+
+def _is_recorded(obj: bpy.types.Object, stored: str) -> bool:
+    return stored in json.loads(obj.cwf_bake.baked_files or "[]")
+
+
+def _drop_preview(obj: bpy.types.Object) -> None:
+    """The baked object shows the wrinkles now: delete the source's preview (it would be rebuilt
+    on every frame change under a hidden source)."""
+    prev = obj.cwf.preview_object if hasattr(obj, "cwf") else None
+    if prev is None:
+        return
+    obj.cwf.preview_object = None
+    me = prev.data
+    bpy.data.objects.remove(prev, do_unlink=True)
+    if me is not None and me.users == 0:
+        bpy.data.meshes.remove(me)
+
+
 def bake(
     obj: bpy.types.Object,
     *,
@@ -342,75 +518,23 @@ def bake(
     offset_only: bool | None = None,
     positions: np.ndarray | None = None,
 ) -> BakeResult:
-    """Bake the solved wrinkle animation of the coarse object ``obj``.
+    """Bake the solved wrinkle animation of the coarse object ``obj`` (blocking).
 
     ``frames=(first, last)`` scene frames (default: first to last keyframe).  ``out`` is the PC2
     folder ('//' = next to the .blend; unused for shape keys).  ``source``/``upsampler`` default
     to the state stored on ``obj`` and ``solver.upsample.Upsampler(V, F, levels)``.  Replaces a
-    previous bake of ``obj``.  Raises :class:`BakeError` (nothing changed, no file left) on bad
-    input or I/O failure and :class:`BakeCancelled` when ``cancel()`` returns True.
+    previous bake of ``obj`` and deletes the source's preview object.  Raises :class:`BakeError`
+    (nothing changed, no file left) on bad input or I/O failure and :class:`BakeCancelled` when
+    ``cancel()`` returns True.
 
     Deforming base (``source.deforming``): ``positions (n_frames, nV, 3)`` are the coarse base
     positions of every baked frame, sampled from ``obj``'s evaluated shape when not given.
     ``offset_only`` (default ``obj.cwf_bake.offset_only``): see the module doc.
+
+    The three steps :func:`plan_bake` (main thread), :func:`compute_frames` (arrays only: the
+    UI runs it in a worker thread) and :func:`install_bake` (main thread) are this function.
     """
-    t0 = time.perf_counter()
-    mode = _check_request(obj, mode, levels)
-    if source is None:
-        source = load_solved(obj)
-    else:
-        _check_topology(obj, source.fingerprint)
-    source.check(obj.name)
-    first, last = source.frame_range if frames is None else frames
-    timeline = Timeline(list(source.segments), int(first), int(last))
-    if offset_only is None:
-        offset_only = bool(obj.cwf_bake.offset_only)
-    positions = _base_positions(obj, source, timeline, positions)
-    pc2_abs, pc2_stored = _pc2_target(obj, out) if mode == "PC2" else (None, "")
-    if upsampler is None:
-        from ..solver.upsample import Upsampler
-
-        upsampler = Upsampler(source.V, source.F, int(levels))
-    n_fine = int(upsampler.n_vertices)
-    t_setup = time.perf_counter()
-    rest = _fine_rest(upsampler, timeline)
-    fine_frames = iter_fine_positions(
-        upsampler, timeline, scale=scale, workers=workers, positions=positions,
-        offset_rest=rest if offset_only else None,
-    )
-
-    me: bpy.types.Mesh | None = None
-    result: bpy.types.Object | None = None
-    action: bpy.types.Action | None = None
-    files: list[str] = []
-    try:
-        if mode == "PC2":
-            try:
-                bake_pc2(
-                    fine_frames, n_fine, pc2_abs, n_frames=timeline.n_frames, start=float(timeline.frame_start),
-                    progress=progress, cancel=cancel,
-                )
-            except OSError as exc:
-                raise BakeError(str(exc)) from exc
-            files = [pc2_stored]
-        t_frames = time.perf_counter()
-        name = f"{obj.name}{RESULT_SUFFIX}"
-        me = new_mesh(name, rest, upsampler.faces)
-        result = bpy.data.objects.new(name, me)
-        if mode == "SHAPE_KEYS":
-            action = add_shape_keys(result, fine_frames, timeline.scene_frames, progress=progress, cancel=cancel)
-            t_frames = time.perf_counter()
-    except BaseException:
-        _remove_new(result, me, action)
-        raise
-    # the new bake is complete: replace the old one
-    if find_result(obj) is not None or obj.cwf_bake.baked_files:
-        remove_bake(obj, keep_files=[pc2_abs] if pc2_abs else ())
-    _install(obj, result, name)
-    if mode == "PC2":
-        _add_mesh_cache(result, pc2_stored, timeline.frame_start, offset_only)
-    _record(obj, result, mode, timeline, levels, n_fine, files, action, hide_source)
-    t1 = time.perf_counter()
-    info = {"setup_s": t_setup - t0, "frames_s": t_frames - t_setup, "total_s": t1 - t0,
-            "deforming": positions is not None, "offset_only": bool(offset_only)}
-    return BakeResult(result, mode, timeline.frame_start, timeline.frame_end, n_fine, files, t1 - t0, info)
+    plan = plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
+                     workers=workers, source=source, upsampler=upsampler, offset_only=offset_only, positions=positions)
+    fine = compute_frames(plan, progress, cancel)
+    return install_bake(obj, plan, fine, progress, cancel)
