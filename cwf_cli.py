@@ -231,7 +231,7 @@ def run(args: argparse.Namespace, log=print) -> dict:
             _op(bpy.ops.cwf.patch_from_selection, rotate_deg=args.edit_rotate)
             log(f"cwf: patch of {n} faces, rotate {args.edit_rotate} deg")
         else:
-            obj.cwf.global_rotate_deg = args.edit_rotate
+            obj.cwf.keyframes[obj.cwf.active_keyframe].edit_rotate_deg = args.edit_rotate  # the edit belongs to its keyframe
         frame = args.edit_frame if args.edit_frame is not None else (last if last is not None else scene.frame_end)
         _op(bpy.ops.cwf.edit_keyframe, frame=frame)
         log(f"cwf: edited keyframe at frame {frame}")

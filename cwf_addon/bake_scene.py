@@ -349,6 +349,20 @@ class BakePlan:
     workers: int
     upsampler: UpsamplerLike | None
     t0: float
+    #: write the PC2 file beside its final path and move it there in :func:`install_bake` (the UI
+    #: does, so a bake cancelled after its frames were computed never replaced the old cache)
+    staged: bool = False
+
+    @property
+    def pc2_write_path(self) -> Path | None:
+        if self.pc2_abs is None:
+            return None
+        return self.pc2_abs.with_name(self.pc2_abs.name + ".new") if self.staged else self.pc2_abs
+
+    def discard(self) -> None:
+        """Delete a staged file left by a computed but not installed bake."""
+        if self.staged and self.pc2_write_path is not None:
+            self.pc2_write_path.unlink(missing_ok=True)
 
     @property
     def needs_positions(self) -> bool:
@@ -435,7 +449,7 @@ def compute_frames(
     kept: list[np.ndarray] | None = None
     if plan.mode == "PC2":
         try:
-            bake_pc2(fine, n_fine, plan.pc2_abs, n_frames=plan.timeline.n_frames,
+            bake_pc2(fine, n_fine, plan.pc2_write_path, n_frames=plan.timeline.n_frames,
                      start=float(plan.timeline.frame_start), progress=progress, cancel=cancel)
         except OSError as exc:
             raise BakeError(str(exc)) from exc
@@ -466,9 +480,12 @@ def install_bake(
             t_frames = time.perf_counter()
     except BaseException:
         _remove_new(result, me, action)
-        if plan.pc2_abs is not None and not _is_recorded(obj, plan.pc2_stored):
+        plan.discard()
+        if plan.pc2_abs is not None and not plan.staged and not _is_recorded(obj, plan.pc2_stored):
             plan.pc2_abs.unlink(missing_ok=True)  # a new file of a bake that did not happen
         raise
+    if plan.staged and plan.pc2_abs is not None:
+        os.replace(plan.pc2_write_path, plan.pc2_abs)
     # the new bake is complete: replace the old one
     if find_result(obj) is not None or obj.cwf_bake.baked_files:
         remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else ())

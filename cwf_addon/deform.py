@@ -187,15 +187,22 @@ def sample_positions(
     if not np.isfinite(out).all():
         i = int(np.flatnonzero(~np.isfinite(out).all(axis=(1, 2)))[0])
         raise DeformError(f"The evaluated mesh of '{obj.name}' at frame {times[i]:g} has NaN or infinite positions")
-    if require_motion and times.size > 1:
-        size = float(np.ptp(out[0], axis=0).max()) or 1.0
-        if float(np.abs(out - out[:1]).max()) <= 1e-7 * size:
-            raise DeformError(
-                f"'{obj.name}' is set to Deforming Base, but its evaluated shape does not change over frames "
-                f"{times.min():g}..{times.max():g}: animate it (shape keys, armature, cloth, Mesh Cache or deform "
-                "modifiers) or turn Deforming Base off"
-            )
+    if require_motion:
+        check_motion(obj, times, out)
     return out
+
+
+def check_motion(obj: bpy.types.Object, times: np.ndarray, positions: np.ndarray) -> None:
+    """Raise :class:`DeformError` when ``positions (T, nV, 3)`` sampled at ``times`` do not move."""
+    if times.size < 2:
+        return
+    size = float(np.ptp(positions[0], axis=0).max()) or 1.0
+    if float(np.abs(positions - positions[:1]).max()) <= 1e-7 * size:
+        raise DeformError(
+            f"'{obj.name}' is set to Deforming Base, but its evaluated shape does not change over frames "
+            f"{times.min():g}..{times.max():g}: animate it (shape keys, armature, cloth, Mesh Cache or deform "
+            "modifiers) or turn Deforming Base off"
+        )
 
 
 def sample_guide_positions(

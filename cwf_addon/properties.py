@@ -40,6 +40,23 @@ def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) 
         preview.refresh_safely(obj, context.scene)
 
 
+def _degrees_proxy(attr: str, name: str, description: str) -> FloatProperty:
+    """An angle shown in the UI's rotation unit (degrees by default, with the unit sign) over the
+    float ``attr`` stored in degrees (what the solver's edit takes)."""
+    import math
+
+    def get(self) -> float:
+        return math.radians(getattr(self, attr))
+
+    def set_(self, value: float) -> None:
+        setattr(self, attr, math.degrees(value))  # the stored property's update callback runs
+
+    return FloatProperty(
+        name=name, description=description, subtype="ANGLE", unit="ROTATION", get=get, set=set_,
+        min=-2 * math.pi, max=2 * math.pi, step=500,
+    )
+
+
 class CWF_PG_patch(bpy.types.PropertyGroup):
     """One edited region of a keyframe, with its own edit operation.
 
@@ -76,6 +93,7 @@ class CWF_PG_patch(bpy.types.PropertyGroup):
         min=-360.0, max=360.0,
         update=_refresh_preview,
     )
+    rotate: _degrees_proxy("rotate_deg", "Rotate", "Turn the wrinkles about the surface normal in this patch")  # type: ignore[valid-type]
     freq_scale: FloatProperty(  # type: ignore[valid-type]
         name="Frequency Scale", description="Multiply the wrinkle frequency (1/wavelength)", default=1.0,
         min=0.05, max=20.0,
@@ -105,6 +123,32 @@ class CWF_PG_keyframe(bpy.types.PropertyGroup):
     is_global: BoolProperty(name="Global Edit", default=True)  # type: ignore[valid-type]
     patches: CollectionProperty(type=CWF_PG_patch)  # type: ignore[valid-type]
     active_patch: IntProperty(name="Active Patch", default=0)  # type: ignore[valid-type]
+    # the global edit to make from this keyframe (used when it has no patches); a new keyframe
+    # starts with no edit
+    edit_rotate_deg: FloatProperty(  # type: ignore[valid-type]
+        name="Rotate", description="Rotate the wrinkles about the normal everywhere (degrees)", default=0.0,
+        min=-360.0, max=360.0, update=_refresh_preview,
+    )
+    edit_rotate: _degrees_proxy("edit_rotate_deg", "Rotate", "Turn the wrinkles about the surface normal everywhere")  # type: ignore[valid-type]
+    edit_freq_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Frequency Scale", description="Multiply the wrinkle frequency (1/wavelength) everywhere", default=1.0,
+        min=0.05, max=20.0, update=_refresh_preview,
+    )
+    edit_amp_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Amplitude Scale", description="Multiply the wrinkle height everywhere", default=1.0, min=0.0, max=20.0,
+        update=_refresh_preview,
+    )
+    edit_keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
+        name="Keep Amplitude x Frequency",
+        description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
+        default=False, update=_refresh_preview,
+    )
+
+    def has_pending_edit(self) -> bool:
+        """True when making an edited keyframe from this one would change something."""
+        if len(self.patches):
+            return True
+        return self.edit_rotate_deg != 0.0 or self.edit_freq_scale != 1.0 or self.edit_amp_scale != 1.0
 
 
 class CWF_PG_object(bpy.types.PropertyGroup):
@@ -117,11 +161,6 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     )
     next_uid: IntProperty(name="Next Id", default=0, min=0)  # type: ignore[valid-type]
     fingerprint: StringProperty(name="Topology", description="Topology fingerprint of the stored CWF data")  # type: ignore[valid-type]
-    # edit settings used when a keyframe has no patches (global edit)
-    global_rotate_deg: FloatProperty(name="Rotate", default=0.0, min=-360.0, max=360.0)  # type: ignore[valid-type]
-    global_freq_scale: FloatProperty(name="Frequency Scale", default=1.0, min=0.05, max=20.0)  # type: ignore[valid-type]
-    global_amp_scale: FloatProperty(name="Amplitude Scale", default=1.0, min=0.0, max=20.0)  # type: ignore[valid-type]
-    global_keep_amp_freq: BoolProperty(name="Keep Amplitude x Frequency", default=False)  # type: ignore[valid-type]
     edit_frame_offset: IntProperty(  # type: ignore[valid-type]
         name="Frame Offset", description="New edited keyframes go this many frames after the source", default=10
     )
@@ -140,7 +179,8 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
     preview_scale: FloatProperty(  # type: ignore[valid-type]
-        name="Wrinkle Scale", description="Displacement scale of the preview", default=1.0, min=0.0, soft_max=5.0
+        name="Wrinkle Scale", description="Displacement scale of the preview", default=1.0, min=0.0, soft_max=5.0,
+        update=_refresh_preview,
     )
     preview_color: EnumProperty(  # type: ignore[valid-type]
         name="Colour",
@@ -159,14 +199,15 @@ class CWF_PG_object(bpy.types.PropertyGroup):
             ("EDIT", "Edit", "The active keyframe with its patches' edits applied (not yet a keyframe)"),
         ],
         default="TIMELINE",
-        update=lambda self, context: _refresh_preview(self, context),
+        update=_refresh_preview,
     )
 
 
 class CWF_PG_job(bpy.types.PropertyGroup):
-    """Progress of the running solve (``WindowManager.cwf_job``; never saved)."""
+    """Progress of the running solve or bake (``WindowManager.cwf_job``; never saved)."""
 
     running: BoolProperty(name="Running", default=False)  # type: ignore[valid-type]
+    label: StringProperty(name="Job", default="Wrinkle solve")  # type: ignore[valid-type]
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")  # type: ignore[valid-type]
     iteration: IntProperty(name="Iteration", default=0)  # type: ignore[valid-type]
     gnorm: FloatProperty(name="Gradient Norm", default=0.0)  # type: ignore[valid-type]
@@ -192,8 +233,16 @@ class CWF_PG_generate(bpy.types.PropertyGroup):
         default="AXIS",
     )
     axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
-    wavelength: FloatProperty(name="Wavelength", default=0.25, min=1e-4, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
-    amplitude: FloatProperty(name="Amplitude", default=0.02, min=0.0, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
+    auto_size: BoolProperty(  # type: ignore[valid-type]
+        name="Size from Mesh",
+        description=(
+            "Wavelength of a few of the mesh's edges (workflow.AUTO_EDGES_PER_WAVE) and an amplitude of a tenth of it, "
+            "so the wrinkles fit any model's scale; off: the values below"
+        ),
+        default=True,
+    )
+    wavelength: FloatProperty(name="Wavelength", description="Distance between wrinkle crests", default=0.25, min=1e-4, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
+    amplitude: FloatProperty(name="Amplitude", description="Wrinkle height", default=0.02, min=0.0, subtype="DISTANCE", unit="LENGTH")  # type: ignore[valid-type]
     mask_group: StringProperty(name="Mask", description="Optional vertex group limiting the wrinkles")  # type: ignore[valid-type]
 
 

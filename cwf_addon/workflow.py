@@ -21,6 +21,13 @@ from ..solver.mesh import TriMesh
 from . import bridge, state
 
 GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED")
+#: "Size from Mesh": a wavelength of this many median edges (the upsampler resolves it well),
+#: and an amplitude of AUTO_AMPLITUDE wavelengths
+AUTO_EDGES_PER_WAVE = 4.0
+AUTO_AMPLITUDE = 0.1
+#: a wave vector shorter than this share of its length (direction nearly along the normal)
+#: gives crests more than 4x the wavelength apart: no visible wrinkles there
+FLAT_SHARE = 0.25
 
 
 # --- generate ---------------------------------------------------------------------------------
@@ -105,20 +112,45 @@ def generate_keyframe(
     return Keyframe(omega=omega, amp=amp, z=z)
 
 
+def median_edge_length(mesh: TriMesh) -> float:
+    """Median edge length of ``mesh`` (object units)."""
+    return float(np.median(np.linalg.norm(mesh.V[mesh.E[:, 1]] - mesh.V[mesh.E[:, 0]], axis=1)))
+
+
+def auto_size(mesh: TriMesh, scale: float = 1.0) -> tuple[float, float]:
+    """``(wavelength, amplitude)`` in scene units for a mesh whose object scale is ``scale``."""
+    wl = AUTO_EDGES_PER_WAVE * median_edge_length(mesh) * scale
+    return wl, AUTO_AMPLITUDE * wl
+
+
+def no_wrinkle_share(mesh: TriMesh, axis: np.ndarray) -> float:
+    """Share of the surface area (0..1) where the direction ``axis (3,)`` (object space) is so
+    close to the normal that a plane wave along it gives no visible wrinkles.
+
+    The wave vector is the axis projected on the tangent plane (``design.plane_wave_keyframe``);
+    where it is shorter than :data:`FLAT_SHARE` of the axis the crests are more than 4
+    wavelengths apart (a flat XY grid and the Z axis: everywhere).
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / max(float(np.linalg.norm(a)), 1e-300)
+    tangential = np.sqrt(np.maximum(1.0 - (mesh.face_normals @ a) ** 2, 0.0))
+    area = mesh.face_area
+    return float(area[tangential < FLAT_SHARE].sum() / max(float(area.sum()), 1e-300))
+
+
 # --- edit -------------------------------------------------------------------------------------
 def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
     """The keyframe's patches as ``solver.editing.Region`` (one global region if none)."""
     from ..solver.editing import Region
 
-    cwf = obj.cwf
     if len(kf.patches) == 0:
         return [
             Region(
                 select_all=True,
-                rotate_deg=cwf.global_rotate_deg,
-                freq_scale=cwf.global_freq_scale,
-                amp_scale=cwf.global_amp_scale,
-                couple_amp_freq=cwf.global_keep_amp_freq,
+                rotate_deg=kf.edit_rotate_deg,
+                freq_scale=kf.edit_freq_scale,
+                amp_scale=kf.edit_amp_scale,
+                couple_amp_freq=kf.edit_keep_amp_freq,
             )
         ]
     regions = []

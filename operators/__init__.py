@@ -1,7 +1,7 @@
 """Thin bpy operators over ``cwf_addon`` and ``solver``; one module per operator group."""
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import bake, edit, generate, keyframes, patches, solve
+from . import _jobs, bake, edit, generate, keyframes, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -12,12 +12,15 @@ CLASSES: tuple[type, ...] = (
     *solve.CLASSES,
     *preview_ops.CLASSES,
     *bake.CLASSES,
+    *_jobs.CLASSES,
 )
 
 
 def register() -> None:
     register_classes(CLASSES)
+    _jobs.register()
 
 
 def unregister() -> None:
+    _jobs.unregister()
     unregister_classes(CLASSES)

@@ -28,8 +28,10 @@ def poll_mesh(cls, context: bpy.types.Context) -> bool:
 
 
 def poll_not_solving(cls, context: bpy.types.Context) -> bool:
-    if RUNNER.busy:
-        cls.poll_message_set("A wrinkle solve is running: wait for it or cancel it")
+    from ._jobs import busy  # (_jobs imports this module)
+
+    if RUNNER.busy or busy():
+        cls.poll_message_set("A wrinkle solve or bake is running: wait for it or cancel it")
         return False
     return True
 

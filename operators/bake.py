@@ -1,13 +1,141 @@
-"""Bake operators: shape keys, PC2 point cache, remove bake (blocking; work headless too)."""
+"""Bake operators: shape keys, PC2 point cache, remove bake, select the source.
+
+In the UI (``invoke`` with a window) a bake runs like the solve: :class:`BakeTask` samples a
+deforming base on the main thread a few frames per timer tick, a worker thread upsamples and
+writes the frames (arrays and files only, ``bake_scene.compute_frames``), and the main thread
+installs the result; progress in the status bar and the Bake panel, Esc or Cancel stop it and
+leave the scene and files as they were.  ``execute`` (scripts, ``-b``) blocks.
+
+After a bake the baked object is selected and active, so its panel (what it is, Remove Bake,
+Select Source) is what the sidebar shows.
+"""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import bpy
+import numpy as np
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
 
 from ..cwf_addon import bake_scene
 from ..pipeline.errors import BakeCancelled
+from . import _jobs
 from ._common import USER_ERRORS, poll_mesh, poll_not_solving
+
+SAMPLE_SLICE_S = 0.05  # main-thread time per timer tick for sampling a deforming base
+SAMPLE_SHARE = 0.2  # share of the bar for that sampling
+
+
+def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
+    """Make the baked object the selected, active object."""
+    vl = context.view_layer
+    if result.name not in vl.objects:
+        return
+    for o in context.selected_objects:
+        o.select_set(False)
+    result.select_set(True)
+    vl.objects.active = result
+
+
+class BakeTask:
+    """One bake of ``obj`` as a ``_jobs.Task`` (see the module doc)."""
+
+    label = "Wrinkle bake"
+
+    def __init__(self, obj: bpy.types.Object, **settings) -> None:
+        self.obj_name = obj.name
+        self.plan = bake_scene.plan_bake(obj, sample=False, **settings)
+        self.plan.staged = True
+        self.times = self.plan.timeline.scene_frames.astype(np.float64)
+        self.chunks: list[np.ndarray] = []
+        self.n_sampled = 0
+        self.share = SAMPLE_SHARE if self.plan.needs_positions else 0.0
+        self.fraction = 0.0
+        self.message = "Sampling the moving base" if self.share else "Upsampling frames"
+        self.error = ""
+        self._done = 0
+        self._cancel = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._fine: bake_scene.BakeFrames | None = None
+        self._exc: BaseException | None = None
+        self.t0 = time.perf_counter()
+
+    def _obj(self) -> bpy.types.Object:
+        obj = bpy.data.objects.get(self.obj_name)
+        if obj is None:
+            raise bake_scene.BakeError(f"Object '{self.obj_name}' was removed during the bake")
+        return obj
+
+    def _sample_slice(self) -> None:
+        from ..cwf_addon import deform
+
+        obj = self._obj()
+        t_end = time.perf_counter() + SAMPLE_SLICE_S
+        n = self.times.size
+        while self.n_sampled < n and time.perf_counter() < t_end:
+            k = min(self.n_sampled + 4, n)  # frame_set restores the frame after each call
+            self.chunks.append(deform.sample_positions(obj, self.times[self.n_sampled:k], require_motion=False))
+            self.n_sampled = k
+        self.fraction = self.share * self.n_sampled / n
+        self.message = f"Sampling the moving base: frame {self.n_sampled} of {n}"
+        if self.n_sampled == n:
+            P = np.concatenate(self.chunks)
+            deform.check_motion(obj, self.times, P)
+            self.plan.set_positions(obj, P)
+            self.chunks = []
+
+    def _start_worker(self) -> None:
+        def progress(i: int, n: int) -> None:
+            self._done = i  # an int: read by the main thread, written only here
+
+        def run() -> None:
+            try:
+                self._fine = bake_scene.compute_frames(self.plan, progress, self._cancel.is_set)
+            except BaseException as exc:  # reported on the main thread
+                self._exc = exc
+
+        self._thread = threading.Thread(target=run, name="cwf-bake", daemon=True)
+        self._thread.start()
+
+    def step(self) -> str:
+        try:
+            if self._thread is None:
+                if self.plan.needs_positions:
+                    self._sample_slice()
+                    return "running"
+                self._start_worker()
+        except USER_ERRORS as exc:
+            self.error = str(exc)
+            return "error"
+        n = self.plan.timeline.n_frames
+        self.fraction = max(self.fraction, self.share + (1.0 - self.share) * 0.99 * self._done / n)
+        self.message = f"Frame {self._done} of {n}"
+        if self._thread.is_alive():
+            return "running"
+        if self._exc is not None:
+            self.error = str(self._exc)
+            return "error"
+        self.fraction = 1.0
+        return "done"
+
+    def finish(self) -> str:
+        obj = self._obj()
+        assert self._fine is not None
+        res = bake_scene.install_bake(obj, self.plan, self._fine)
+        show_result(bpy.context, res.object)
+        return _report(res, time.perf_counter() - self.t0)
+
+    def cancel(self) -> None:
+        self._cancel.set()
+        if self._thread is not None:
+            self._thread.join(timeout=60)
+        self.plan.discard()
+
+
+def _report(res: bake_scene.BakeResult, seconds: float) -> str:
+    return f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {seconds:.1f} s"
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -23,7 +151,7 @@ def _poll_solved(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-class _BakeOp:
+class _BakeOp(_jobs.ModalJob):
     """Common settings; defaults come from the object's ``cwf_bake`` settings on invoke."""
 
     bl_options = {"REGISTER", "UNDO"}
@@ -46,11 +174,31 @@ class _BakeOp:
             setattr(self, name, getattr(s, name))
         if hasattr(self, "output_dir"):
             self.output_dir = s.output_dir
-        return self.execute(context)
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        obj = context.active_object
+        try:
+            task = BakeTask(obj, **self._request())
+        except USER_ERRORS as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self._remember(obj)
+        return self.start_job(context, task)
+
+    def _request(self) -> dict:
+        frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
+        return dict(mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
+                    scale=self.scale, hide_source=self.hide_source)
+
+    def _remember(self, obj: bpy.types.Object) -> None:
+        s = obj.cwf_bake
+        s.mode, s.levels, s.scale, s.hide_source = self.MODE, self.levels, self.scale, self.hide_source
+        s.use_keyframe_range, s.frame_start, s.frame_end = self.use_keyframe_range, self.frame_start, self.frame_end
+        if hasattr(self, "output_dir"):
+            s.output_dir = self.output_dir
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
-        frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
         wm = context.window_manager
         wm.progress_begin(0, 1)
 
@@ -60,24 +208,17 @@ class _BakeOp:
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            res = bake_scene.bake(
-                obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
-                scale=self.scale, hide_source=self.hide_source, progress=progress,
-            )
+            if _jobs.busy():
+                raise bake_scene.BakeError("A wrinkle solve or bake is running: wait for it or cancel it first")
+            res = bake_scene.bake(obj, progress=progress, **self._request())
         except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         finally:
             wm.progress_end()
-        s = obj.cwf_bake
-        s.mode, s.levels, s.scale, s.hide_source = self.MODE, self.levels, self.scale, self.hide_source
-        s.use_keyframe_range, s.frame_start, s.frame_end = self.use_keyframe_range, self.frame_start, self.frame_end
-        if hasattr(self, "output_dir"):
-            s.output_dir = self.output_dir
-        self.report(
-            {"INFO"},
-            f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {res.seconds:.1f} s",
-        )
+        self._remember(obj)
+        show_result(context, res.object)
+        self.report({"INFO"}, _report(res, res.seconds))
         return {"FINISHED"}
 
 
@@ -142,4 +283,30 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_remove_bake)
+class CWF_OT_select_source(bpy.types.Operator):
+    """Select the object this bake was made from (unhidden for editing while the bake stays)"""
+
+    bl_idname = "cwf.select_source"
+    bl_label = "Select Source"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = context.active_object
+        if obj is None or not obj.cwf_bake.is_result or obj.cwf_bake.source is None:
+            cls.poll_message_set("The active object is not a wrinkle bake")
+            return False
+        if obj.cwf_bake.source.name not in context.view_layer.objects:
+            cls.poll_message_set("The source object is not in this view layer")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        src = context.active_object.cwf_bake.source
+        src.hide_viewport = False  # a bake hides its source; to edit it again it must show
+        src.hide_set(False)
+        show_result(context, src)
+        return {"FINISHED"}
+
+
+CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_remove_bake, CWF_OT_select_source)

@@ -34,7 +34,7 @@ class CWF_OT_edit_keyframe(bpy.types.Operator):
                     raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
                 res = workflow.compute_edit(obj, snap, src)
                 state.add_keyframe(
-                    obj, snap, res.key, frame=frame, name=f"{src.name} edit @{frame}", source_uid=src.uid,
+                    obj, snap, res.key, frame=frame, name=f"Edit @{frame}", source_uid=src.uid,
                     face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
                 )
                 if obj.cwf.preview_mode == "EDIT":

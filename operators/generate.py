@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    StringProperty,
+)
 
 from ..cwf_addon import bridge, state, workflow
 from ..pipeline.errors import KeyframeError, SelectionError, SettingError
@@ -43,8 +50,15 @@ class CWF_OT_generate(bpy.types.Operator):
         name="Amplitude", description="Wrinkle height (scene units)", default=0.02, min=0.0, subtype="DISTANCE",
         unit="LENGTH",
     )
+    auto_size: BoolProperty(  # type: ignore[valid-type]
+        name="Size from Mesh", description="Wavelength of a few of the mesh's edges and an amplitude of a tenth of it "
+        "(instead of the values given)", default=False,
+    )
     mask_group: StringProperty(name="Mask", description="Optional vertex group: its weights scale the amplitude")  # type: ignore[valid-type]
     frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
+    replace: BoolProperty(  # type: ignore[valid-type]
+        name="Regenerate", description="Replace the generated keyframe on this frame (its patches are kept)", default=False,
+    )
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -53,7 +67,7 @@ class CWF_OT_generate(bpy.types.Operator):
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         g = getattr(context.scene, "cwf_generate", None)
         if g is not None:  # the panel's remembered settings
-            for name in ("direction", "axis", "wavelength", "amplitude", "mask_group"):
+            for name in ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group"):
                 if not self.properties.is_property_set(name):
                     setattr(self, name, getattr(g, name))
         return self.execute(context)
@@ -102,6 +116,32 @@ class CWF_OT_generate(bpy.types.Operator):
         acc /= np.linalg.norm(acc, axis=1, keepdims=True)
         return uniq, acc
 
+    def _check_direction(self, obj: bpy.types.Object, snap, axis: np.ndarray | None) -> float:
+        """Share of the surface without wrinkles; refuse a direction that gives none anywhere."""
+        if axis is None:
+            return 0.0
+        share = workflow.no_wrinkle_share(snap.mesh, axis)
+        if share > 0.999:
+            what = "the view direction" if self.direction == "VIEW" else f"the axis ({', '.join(f'{c:g}' for c in self.axis)})"
+            raise SettingError(
+                f"Direction: {what} is perpendicular to the surface of '{obj.name}' everywhere, so it would make no "
+                "wrinkles: pick an axis along the surface (for a flat XY grid: X or Y)"
+            )
+        return share
+
+    def _replaced(self, obj: bpy.types.Object, frame: int):
+        """The keyframe on ``frame`` that this generate replaces (Regenerate), or None."""
+        kf = next((k for k in obj.cwf.keyframes if k.frame == frame), None)
+        if kf is None:
+            return None
+        if not self.replace:
+            raise KeyframeError(f"There is already a keyframe at frame {frame}: Regenerate replaces it, or pick another frame")
+        if kf.source_uid >= 0:
+            raise KeyframeError(
+                f"The keyframe at frame {frame} ('{kf.name}') is an edited keyframe: remove it first, or go to a generated one"
+            )
+        return kf
+
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
         frame = context.scene.frame_current if self.frame < 0 else self.frame
@@ -109,21 +149,32 @@ class CWF_OT_generate(bpy.types.Operator):
             with object_mode(obj):
                 snap = bridge.snapshot(obj)
                 state.check_fingerprint(obj, snap)
-                if any(k.frame == frame for k in obj.cwf.keyframes):
-                    raise KeyframeError(f"There is already a keyframe at frame {frame}: remove it or pick another frame")
+                old = self._replaced(obj, frame)
                 scale = _object_scale(obj)
+                wavelength, amplitude = (workflow.auto_size(snap.mesh, scale) if self.auto_size
+                                         else (self.wavelength, self.amplitude))
                 mask = bridge.vertex_group_weights(obj, self.mask_group) if self.mask_group else None
                 axis = self._axis_object_space(context, obj) if self.direction in ("AXIS", "VIEW") else None
+                flat = self._check_direction(obj, snap, axis)
                 picks = self._picks(obj, snap) if self.direction == "PICKED" else None
                 key = workflow.generate_keyframe(
-                    snap.mesh, self.direction, self.wavelength / scale, self.amplitude / scale,
+                    snap.mesh, self.direction, wavelength / scale, amplitude / scale,
                     axis=axis, mask=mask, picks=picks,
                 )
-                state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
+                if old is not None:
+                    state.write_keyframe_data(obj, snap, old.uid, key)
+                else:
+                    state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
         except USER_ERRORS as exc:
             return fail(self, exc)
-        per_edge = float(np.median(np.abs(key.omega)))
-        self.report({"INFO"}, f"Keyframe at frame {frame}: median {per_edge:.2f} rad per edge")
+        edges = wavelength / scale / workflow.median_edge_length(snap.mesh)
+        verb = "Regenerated" if old is not None else "Keyframe"
+        msg = f"{verb} at frame {frame}: wavelength {wavelength:.3g} (about {edges:.1f} edges)"
+        if flat > 0.05:
+            self.report({"WARNING"}, f"{msg}; no wrinkles on {100 * flat:.0f}% of the surface, where the direction "
+                        "is across it (perpendicular)")
+        else:
+            self.report({"INFO"}, msg)
         return {"FINISHED"}
 
 

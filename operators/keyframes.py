@@ -41,7 +41,7 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
                 if any(k.frame == frame for k in obj.cwf.keyframes):
                     raise KeyframeError(f"There is already a keyframe at frame {frame}: pick another frame")
                 key = state.read_keyframe(obj, snap, src.uid)
-                state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
+                state.add_keyframe(obj, snap, key, frame=frame, name=f"Copy @{frame}", source_uid=src.uid)
         except USER_ERRORS as exc:
             return fail(self, exc)
         return {"FINISHED"}

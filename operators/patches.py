@@ -55,7 +55,7 @@ class CWF_OT_patch_from_selection(_PatchOp, bpy.types.Operator):
                 a.data.foreach_set("value", faces)
                 p = kf.patches.add()
                 p.source, p.face_attribute, p.n_seed_faces = "FACES", name, int(faces.sum())
-                p.name = f"Faces ({int(faces.sum())})"
+                p.name = f"{int(faces.sum())} faces"
                 self._fill(p)
                 kf.active_patch = len(kf.patches) - 1
         except USER_ERRORS as exc:

@@ -1,15 +1,17 @@
 """Solve: interpolate every consecutive keyframe pair.
 
-Interactive (``invoke``): a worker process or thread (add-on preference), a modal timer that
-copies progress into ``WindowManager.cwf_job`` (drawn with ``layout.progress``), Esc or the
-Cancel button stops the worker and leaves the scene unchanged.  Background / scripted
-(``execute``, and ``invoke`` under ``bpy.app.background``): blocks and prints progress.
+Interactive (``invoke``): a worker process or thread (add-on preference) computes; the modal
+runner (``_jobs``) polls it at every timer tick, shows the progress in the status bar and the
+Solve panel, and Esc or Cancel stops the worker and leaves the scene unchanged.  Background /
+scripted (``execute``, and ``invoke`` under ``bpy.app.background``): blocks and prints progress.
 
-:class:`SolveSession` is the modal logic without the operator, so tests can drive it headless.
+:class:`SolveSession` is the modal task without the operator, so tests can drive it headless;
+:class:`SolveProgress` turns the solver's reports into a bar that moves steadily.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -19,15 +21,64 @@ from bpy.props import EnumProperty, IntProperty
 from ..cwf_addon import bridge, state, workflow
 from ..cwf_addon.preferences import get_preferences
 from ..pipeline.solve_jobs import RUNNER, Job, JobBusyError, Progress
+from ..solver.interpolate import COARSEST_GLOBAL, COARSEST_LOCAL, _time_levels
+from . import _jobs
 from ._common import USER_ERRORS, fail, poll_mesh
 
 # progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
-# the bunny local edit, 146-256 on the global examples); the bar never passes 99% before the end
+# the bunny local edit, 146-256 on the global examples)
 EXPECTED_ITERS = 150
+GRAD_TOL = 1e-6  # the solver's gradient tolerance (solver.interpolate, NewtonOptions grad_tol)
+
+
+class SolveProgress:
+    """A steady progress estimate from the solver's reports ``(pair, iteration, |grad|)``.
+
+    The solver runs each pair coarse-to-fine in time (``solver.interpolate._time_levels``), each
+    level a Newton solve that ends when ``|grad|`` reaches ~1e-6.  Counting iterations against a
+    fixed guess (the old bar) stopped at 57% when a solve converged early; here a level's share
+    of the pair is its number of frames (its cost), and inside a level the estimate is
+    ``it / (it + remaining)`` with the remaining iterations guessed from ``|grad|``: Newton needs
+    about two steps per decade to the tolerance, so the bar nears the level's end as the
+    gradient falls.  A new level shows as the gradient jumping up from below 1e-2 (each level
+    but the last stops there).  The fraction never decreases and stays below 1 until the end.
+    """
+
+    def __init__(self, n_frames: int, local: list[bool]) -> None:
+        self.weights = []
+        for is_local in local:
+            lv = _time_levels(int(n_frames), COARSEST_LOCAL if is_local else COARSEST_GLOBAL)
+            tot = float(sum(lv))
+            self.weights.append([f / tot for f in lv])
+        self.seg = 0
+        self.level = 0
+        self.it0 = 0  # iteration count at the start of the current level
+        self.last_g = math.inf
+        self.fraction = 0.0
+
+    def update(self, seg: int, it: int, gnorm: float) -> float:
+        n_seg = len(self.weights)
+        if seg != self.seg:
+            self.seg, self.level, self.it0, self.last_g = seg, 0, 0, math.inf
+        w = self.weights[min(seg, n_seg - 1)]
+        g = gnorm if gnorm == gnorm else math.inf
+        if self.last_g < 1e-2 and g > 100 * self.last_g and self.level < len(w) - 1:
+            self.level += 1  # converged on a coarse level; the next one starts further away
+            self.it0 = it - 1
+        self.last_g = g
+        k = max(it - self.it0, 0)
+        remaining = 2.0 * max(math.log10(max(g, GRAD_TOL) / GRAD_TOL), 0.0) + 1.0
+        within = k / (k + remaining)
+        done_levels = sum(w[: self.level])
+        est = (seg + done_levels + w[self.level] * within) / n_seg
+        self.fraction = max(self.fraction, min(est, 0.99))
+        return self.fraction
 
 
 class SolveSession:
     """One solve of ``obj``: ``start()``, then ``step()`` until it returns not 'running'."""
+
+    label = "Wrinkle solve"
 
     def __init__(self, obj: bpy.types.Object, n_frames: int, mode: str) -> None:
         self.obj_name = obj.name
@@ -37,6 +88,11 @@ class SolveSession:
         self.kf_uids = [k.uid for k in self.kfs]
         self.digest = state.keyframes_digest(obj, self.kfs)
         self.job: Job | None = None
+        self.estimate = SolveProgress(n_frames, [bool(h) for h in self.payload["has_flag"]])
+        self.fraction = 0.0
+        self.message = "Starting solver"
+        self.error = ""
+        self._seen = -1
 
     def start(self, wm: bpy.types.WindowManager | None = None) -> Job:
         self.job = RUNNER.start(self.payload, mode=self.mode, expected_iters=EXPECTED_ITERS)
@@ -44,20 +100,37 @@ class SolveSession:
             j = wm.cwf_job
             j.running, j.progress, j.iteration, j.gnorm, j.energy = True, 0.0, 0, 0.0, 0.0
             j.segment, j.n_segments, j.object_name = 0, len(self.kfs) - 1, self.obj_name
-            j.cancel_requested, j.message = False, "Starting solver"
+            j.cancel_requested, j.message, j.label = False, self.message, self.label
         return self.job
 
     def step(self, wm: bpy.types.WindowManager | None = None) -> str:
         assert self.job is not None
         st = self.job.poll()
+        p = self.job.progress
+        if p.lines != self._seen and p.lines > 0:
+            self._seen = p.lines
+            self.fraction = self.estimate.update(p.seg, p.iteration, p.gnorm)
+            self.message = f"Pair {p.seg + 1} of {max(p.n_seg, 1)}, step {p.iteration}"
+        if st == "done":
+            self.fraction = 1.0
+        self.error = self.job.error
         if wm is not None:
-            p = self.job.progress
             j = wm.cwf_job
-            j.progress, j.iteration, j.segment = p.fraction, p.iteration, p.seg
+            j.progress, j.iteration, j.segment, j.message = self.fraction, p.iteration, p.seg, self.message
             j.gnorm = p.gnorm if p.gnorm == p.gnorm else 0.0
             j.energy = p.energy if p.energy == p.energy else 0.0
-            j.message = f"Pair {p.seg + 1}/{max(p.n_seg, 1)}  iteration {p.iteration}  |grad| {j.gnorm:.2e}"
         return st
+
+    def finish(self) -> str:
+        """Apply the result (main thread) and refresh the preview once with it."""
+        self.apply()
+        obj = bpy.data.objects.get(self.obj_name)
+        if obj is not None and obj.cwf.preview_object is not None:
+            from ..cwf_addon import preview
+
+            preview.refresh_safely(obj, bpy.context.scene)
+        assert self.job is not None
+        return f"Wrinkle solve finished in {self.job.elapsed:.1f} s"
 
     def apply(self) -> state.Solution:
         """Write the result (main thread).  Refuses if the object changed during the solve."""
@@ -96,7 +169,7 @@ def _print_progress(p: Progress) -> None:
     sys.stdout.flush()
 
 
-class CWF_OT_solve(bpy.types.Operator):
+class CWF_OT_solve(_jobs.ModalJob, bpy.types.Operator):
     """Solve the wrinkle animation between consecutive keyframes (Esc cancels; the scene stays as it was)"""
 
     bl_idname = "cwf.solve"
@@ -114,9 +187,6 @@ class CWF_OT_solve(bpy.types.Operator):
         default="PREFS",
     )
 
-    _session: SolveSession | None = None
-    _timer = None
-
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         if not poll_mesh(cls, context):
@@ -130,8 +200,8 @@ class CWF_OT_solve(bpy.types.Operator):
         return self.frames or obj.cwf.frames_per_segment
 
     def _check_busy(self) -> None:
-        if RUNNER.busy:
-            raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+        if RUNNER.busy or _jobs.busy():
+            raise JobBusyError("A wrinkle solve or bake is already running: wait for it or cancel it first")
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
@@ -162,84 +232,40 @@ class CWF_OT_solve(bpy.types.Operator):
             self._check_busy()
             if obj.mode == "EDIT":
                 bpy.ops.object.mode_set(mode="OBJECT")
-            self._session = SolveSession(obj, self._n_frames(obj), mode)
-            self._session.start(context.window_manager)
+            session = SolveSession(obj, self._n_frames(obj), mode)
+            session.start(context.window_manager)
         except USER_ERRORS as exc:
             return fail(self, exc)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def _redraw(self, context: bpy.types.Context) -> None:
-        for window in context.window_manager.windows:
-            for area in window.screen.areas:
-                if area.type in {"VIEW_3D", "PROPERTIES"}:
-                    area.tag_redraw()
-
-    def _finish(self, context: bpy.types.Context, result: set[str]) -> set[str]:
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        if self._session is not None:
-            self._session.end(wm)
-        self._redraw(context)
-        return result
-
-    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        wm = context.window_manager
-        assert self._session is not None
-        if event.type == "ESC" or wm.cwf_job.cancel_requested:
-            self._session.cancel()
-            self.report({"WARNING"}, "Wrinkle solve cancelled; nothing was changed")
-            return self._finish(context, {"CANCELLED"})
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        st = self._session.step(wm)
-        self._redraw(context)
-        if st == "running":
-            return {"PASS_THROUGH"}
-        if st == "done":
-            try:
-                self._session.apply()
-            except USER_ERRORS as exc:
-                self.report({"ERROR"}, str(exc))
-                return self._finish(context, {"CANCELLED"})
-            obj = bpy.data.objects.get(self._session.obj_name)
-            if obj is not None and obj.cwf.preview_object is not None:
-                from ..cwf_addon import preview
-
-                preview.refresh_safely(obj, context.scene)
-            self.report({"INFO"}, f"Wrinkle solve finished in {self._session.job.elapsed:.1f} s")
-            return self._finish(context, {"FINISHED"})
-        self.report({"ERROR"}, f"Wrinkle solve failed: {self._session.job.error}")
-        return self._finish(context, {"CANCELLED"})
-
-    def cancel(self, context: bpy.types.Context) -> None:
-        # Blender calls this when the window closes or a file is loaded mid-solve.
-        if self._session is not None:
-            self._session.cancel()
-        self._finish(context, {"CANCELLED"})
+        return self.start_job(context, _SolveTask(session))
 
 
-class CWF_OT_solve_cancel(bpy.types.Operator):
-    """Stop the running wrinkle solve (the scene stays as it was before the solve)"""
+class _SolveTask:
+    """:class:`SolveSession` as a ``_jobs.Task`` (cleans the worker's files when it ends)."""
 
-    bl_idname = "cwf.solve_cancel"
-    bl_label = "Cancel Wrinkle Solve"
-    bl_options = {"REGISTER", "UNDO"}
+    label = SolveSession.label
 
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        if not RUNNER.busy:
-            cls.poll_message_set("No wrinkle solve is running")
-            return False
-        return True
+    def __init__(self, session: SolveSession) -> None:
+        self.s = session
 
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        context.window_manager.cwf_job.cancel_requested = True
-        return {"FINISHED"}
+    fraction = property(lambda self: self.s.fraction)
+    message = property(lambda self: self.s.message)
+    error = property(lambda self: self.s.error)
+
+    def step(self) -> str:
+        st = self.s.step(bpy.context.window_manager)
+        if st not in ("running", "done"):
+            self.s.end()
+        return st
+
+    def finish(self) -> str:
+        try:
+            return self.s.finish()
+        finally:
+            self.s.end()
+
+    def cancel(self) -> None:
+        self.s.cancel()
+        self.s.end()
 
 
-CLASSES = (CWF_OT_solve, CWF_OT_solve_cancel)
+CLASSES = (CWF_OT_solve,)

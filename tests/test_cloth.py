@@ -42,7 +42,7 @@ def _keyframes(bpy, obj) -> None:
     assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), wavelength=0.6, amplitude=0.03, frame=KEYS[0]) == {"FINISHED"}
     # 45 degrees: at 90 degrees this wave sits near a bifurcation of the non-convex solve (a 6e-8
     # perturbation of the positions, the float32 rounding of a cache, picks another minimum)
-    obj.cwf.global_rotate_deg = 45.0
+    obj.cwf.keyframes[0].edit_rotate_deg = 45.0
     assert bpy.ops.cwf.edit_keyframe(frame=KEYS[1]) == {"FINISHED"}
     assert [k.frame for k in obj.cwf.keyframes] == list(KEYS)
 

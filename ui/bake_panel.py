@@ -1,10 +1,13 @@
-"""The "Bake" panel of the Wrinkles sidebar tab."""
+"""The "Bake" panel of the Wrinkles sidebar tab: the settings on a source, the record on a bake."""
 
 from __future__ import annotations
 
 import json
+import os
 
 import bpy
+
+from ..operators import _jobs
 
 
 class CWF_PT_bake(bpy.types.Panel):
@@ -27,7 +30,14 @@ class CWF_PT_bake(bpy.types.Panel):
         obj = context.active_object
         rec = obj.cwf_bake
         if rec.is_result:
-            self._draw_record(layout, rec, obj)
+            self._draw_record(layout, rec, source=rec.source)
+            layout.operator("cwf.select_source", icon="RESTRICT_SELECT_OFF")
+            layout.operator("cwf.remove_bake", icon="TRASH")
+            return
+        job = context.window_manager.cwf_job
+        if job.running and job.label == "Wrinkle bake":
+            _jobs.draw_progress(layout, job, cancel_text="Cancel")
+            layout.label(text=job.message)
             return
         col = layout.column()
         col.prop(rec, "mode")
@@ -51,18 +61,22 @@ class CWF_PT_bake(bpy.types.Panel):
         else:
             row.operator("cwf.bake_shape_keys", icon="SHAPEKEY_DATA")
         if rec.result is not None or rec.baked_files:
-            self._draw_record(layout, rec, rec.result)
+            box = layout.box()
+            box.label(text=f"Baked to {rec.result.name}" if rec.result else "Baked", icon="CHECKMARK")
+            box.operator("cwf.remove_bake", icon="TRASH")
 
-    def _draw_record(self, layout: bpy.types.UILayout, rec, result) -> None:
-        box = layout.box()
-        mode = "Point cache" if rec.baked_mode == "PC2" else "Shape keys"
-        box.label(text=f"{mode}: frames {rec.baked_frame_start}-{rec.baked_frame_end}", icon="CHECKMARK")
-        box.label(text=f"{rec.baked_vertices:,} vertices, {rec.baked_levels} levels")
-        if result is not None and result != bpy.context.active_object:
-            box.label(text=f"Object: {result.name}", icon="OBJECT_DATA")
-        for f in json.loads(rec.baked_files or "[]"):
-            box.label(text=f, icon="FILE")
-        box.operator("cwf.remove_bake", icon="TRASH")
+    def _draw_record(self, layout: bpy.types.UILayout, rec, source) -> None:
+        col = layout.column(align=True)
+        col.use_property_split = False
+        col.label(text=f"From {source.name}" if source else "Source deleted", icon="MESH_DATA")
+        col.label(text=f"Frames {rec.baked_frame_start}-{rec.baked_frame_end}", icon="TIME")
+        col.label(text=f"{rec.baked_levels} levels, {rec.baked_vertices:,} vertices", icon="MOD_SUBSURF")
+        if rec.baked_mode == "PC2":
+            for f in json.loads(rec.baked_files or "[]"):
+                col.label(text=os.path.basename(f), icon="FILE_CACHE")
+                col.label(text=f"in {os.path.dirname(f) or '.'}")
+        else:
+            col.label(text="Shape keys in the .blend", icon="SHAPEKEY_DATA")
 
 
 CLASSES = (CWF_PT_bake,)

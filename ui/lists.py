@@ -32,7 +32,9 @@ class CWF_UL_patches(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
         row = layout.row(align=True)
         row.prop(item, "name", text="", emboss=False, icon="GROUP_VERTEX" if item.source == "VERTEX_GROUP" else "FACESEL")
-        row.label(text=f"{item.rotate_deg:.0f}\u00b0 x{item.freq_scale:.2g}")
+        sub = row.row()
+        sub.alignment = "RIGHT"
+        sub.label(text=f"{item.rotate_deg:.0f}\u00b0")
 
 
 CLASSES = (CWF_UL_keyframes, CWF_UL_patches)

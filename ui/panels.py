@@ -1,19 +1,60 @@
 """Sidebar panels of the "Wrinkles" tab, in workflow order.
 
 Object -> Generate -> Keyframes -> Patches & Edit -> Solve -> Preview (the bake panel follows).
+The authoring panels are only offered on a mesh that is not a bake result; a baked object shows
+what it is in the main and Bake panels.  Text is kept short enough for the default sidebar width.
 """
 
 from __future__ import annotations
 
 import bpy
+import numpy as np
 
-from ..cwf_addon import bridge, state
+from ..cwf_addon import bridge, state, workflow
+from ..operators import _jobs
 from ..pipeline.solve_jobs import RUNNER
+
+#: modifiers whose presence means the base mesh moves over time (hint for Deforming Base)
+MOVING = {"CLOTH": "Cloth", "ARMATURE": "Armature", "SOFT_BODY": "Soft Body", "MESH_CACHE": "Mesh Cache",
+          "SURFACE_DEFORM": "Surface Deform", "MESH_DEFORM": "Mesh Deform", "LATTICE": "Lattice"}
+
+_HINTS: dict[tuple, tuple[float, float, float]] = {}
 
 
 def _mesh_obj(context: bpy.types.Context) -> bpy.types.Object | None:
     obj = context.active_object
     return obj if obj is not None and obj.type == "MESH" and hasattr(obj, "cwf") else None
+
+
+def _author_obj(context: bpy.types.Context) -> bpy.types.Object | None:
+    """The active mesh if wrinkles can be authored on it (not a bake result)."""
+    obj = _mesh_obj(context)
+    return obj if obj is not None and not obj.cwf_bake.is_result else None
+
+
+def _generate_hints(obj: bpy.types.Object, g) -> tuple[float, float, float] | None:
+    """``(auto wavelength, auto amplitude, share without wrinkles)`` for the panel, cached per
+    mesh size, transform and axis (a snapshot of a big mesh is too slow for every redraw)."""
+    me = obj.data
+    key = (obj.name, len(me.vertices), len(me.edges), len(me.polygons), tuple(round(c, 6) for c in g.axis),
+           g.direction, tuple(tuple(r) for r in obj.matrix_world))
+    hit = _HINTS.get(key)
+    if hit is not None:
+        return hit
+    try:
+        snap = bridge.snapshot(obj)
+    except Exception:  # the panel shows the error when the user acts; no hint meanwhile
+        return None
+    scale = float(np.abs(np.array(obj.matrix_world.to_scale())).mean()) or 1.0
+    wl, amp = workflow.auto_size(snap.mesh, scale)
+    flat = 0.0
+    if g.direction == "AXIS" and any(g.axis):
+        local = np.array(obj.matrix_world.to_3x3().inverted_safe() @ g.axis.copy(), dtype=np.float64)
+        flat = workflow.no_wrinkle_share(snap.mesh, local)
+    if len(_HINTS) > 32:
+        _HINTS.clear()
+    _HINTS[key] = (wl, amp, flat)
+    return _HINTS[key]
 
 
 class _WrinklesPanel:
@@ -34,20 +75,19 @@ class CWF_PT_main(_WrinklesPanel, bpy.types.Panel):
             return
         me = obj.data
         col = layout.column(align=True)
-        col.label(text=f"{obj.name}: {len(me.vertices)} vertices, {len(me.polygons)} faces", icon="MESH_DATA")
-        if obj.mode != "EDIT":
-            n_bad = bridge.non_triangle_count(me)
-            if n_bad:
+        if obj.cwf_bake.is_result:
+            col.label(text=obj.name, icon="FILE_CACHE")
+            col.label(text="A wrinkle bake: see Bake below")
+            return
+        col.label(text=obj.name, icon="MESH_DATA")
+        col.label(text=f"{len(me.vertices):,} vertices, {len(me.polygons):,} faces")
+        if obj.mode != "EDIT" and state.has_data(obj):
+            fp = state.stored_fingerprint(me)
+            if fp and fp != bridge.topology_fingerprint(me):
                 box = layout.box()
-                box.label(text=f"{n_bad} faces are not triangles", icon="ERROR")
-                box.operator("cwf.make_working_copy", icon="MOD_TRIANGULATE")
-            elif state.has_data(obj):
-                fp = state.stored_fingerprint(me)
-                if fp and fp != bridge.topology_fingerprint(me):
-                    box = layout.box()
-                    box.label(text="Mesh topology changed since the", icon="ERROR")
-                    box.label(text="keyframes were made: data is stale")
-                    box.operator("cwf.clear", icon="TRASH")
+                box.label(text="Mesh edited since the", icon="ERROR")
+                box.label(text="keyframes: data is stale")
+                box.operator("cwf.clear", icon="TRASH")
 
 
 class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
@@ -57,25 +97,40 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _mesh_obj(context) is not None
+        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
         g = context.scene.cwf_generate
-        obj = _mesh_obj(context)
+        obj = _author_obj(context)
+        hints = _generate_hints(obj, g) if obj.mode != "EDIT" else None
         col = layout.column()
-        col.prop(g, "direction")
+        col.prop(g, "direction", text="")
         if g.direction == "AXIS":
             col.prop(g, "axis", text="")
         elif g.direction == "PICKED":
             col.label(text="Select edges along the waves", icon="INFO")
-        col.prop(g, "wavelength")
-        col.prop(g, "amplitude")
+        if hints is not None and hints[2] > 0.05:
+            box = col.box()
+            box.label(text=f"No wrinkles on {100 * hints[2]:.0f}% of the", icon="ERROR")
+            box.label(text="surface: the axis is across it")
+        col.prop(g, "auto_size")
+        sub = col.column(align=True)
+        if g.auto_size and hints is not None:
+            sub.label(text=f"Wavelength {bpy.utils.units.to_string('METRIC', 'LENGTH', hints[0], precision=3)}")
+            sub.label(text=f"Amplitude {bpy.utils.units.to_string('METRIC', 'LENGTH', hints[1], precision=3)}")
+        else:
+            sub.prop(g, "wavelength")
+            sub.prop(g, "amplitude")
         col.prop_search(g, "mask_group", obj, "vertex_groups", text="Mask")
-        op = layout.operator("cwf.generate", icon="MOD_OCEAN")
-        op.direction, op.axis, op.wavelength, op.amplitude, op.mask_group = (
-            g.direction, g.axis, g.wavelength, g.amplitude, g.mask_group,
+        here = next((k for k in obj.cwf.keyframes if k.frame == context.scene.frame_current), None)
+        regenerate = here is not None and here.source_uid < 0
+        op = layout.operator("cwf.generate", icon="FILE_REFRESH" if regenerate else "MOD_OCEAN",
+                             text="Regenerate Wrinkles" if regenerate else "Generate Wrinkles")
+        op.direction, op.axis, op.auto_size, op.wavelength, op.amplitude, op.mask_group = (
+            g.direction, g.axis, g.auto_size, g.wavelength, g.amplitude, g.mask_group,
         )
+        op.replace = regenerate
 
 
 class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
@@ -85,11 +140,11 @@ class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _mesh_obj(context) is not None
+        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        cwf = _mesh_obj(context).cwf
+        cwf = _author_obj(context).cwf
         row = layout.row()
         row.template_list("CWF_UL_keyframes", "", cwf, "keyframes", cwf, "active_keyframe", rows=3)
         col = row.column(align=True)
@@ -107,18 +162,18 @@ class CWF_PT_edit(_WrinklesPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = _mesh_obj(context)
+        obj = _author_obj(context)
         return obj is not None and len(obj.cwf.keyframes) > 0
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        obj = _mesh_obj(context)
+        obj = _author_obj(context)
         cwf = obj.cwf
         if not (0 <= cwf.active_keyframe < len(cwf.keyframes)):
             layout.label(text="Select a keyframe")
             return
         kf = cwf.keyframes[cwf.active_keyframe]
-        layout.label(text=f"Edit of '{kf.name}'", icon="KEYFRAME_HLT")
+        layout.label(text=f"From '{kf.name}'", icon="KEYFRAME_HLT")
         row = layout.row()
         row.template_list("CWF_UL_patches", "", kf, "patches", kf, "active_patch", rows=2)
         col = row.column(align=True)
@@ -130,23 +185,24 @@ class CWF_PT_edit(_WrinklesPanel, bpy.types.Panel):
             p = kf.patches[kf.active_patch]
             box.label(text=f"Patch: {p.name}")
             if p.source == "VERTEX_GROUP":
-                box.prop_search(p, "vertex_group", obj, "vertex_groups")
+                box.prop_search(p, "vertex_group", obj, "vertex_groups", text="")
             box.prop(p, "radius")
             box.prop(p, "interface")
-            box.prop(p, "rotate_deg")
+            box.prop(p, "rotate")
             box.prop(p, "freq_scale")
             box.prop(p, "amp_scale")
             box.prop(p, "keep_amp_freq")
         else:
-            box.label(text="No patches: global edit")
-            box.prop(cwf, "global_rotate_deg")
-            box.prop(cwf, "global_freq_scale")
-            box.prop(cwf, "global_amp_scale")
-            box.prop(cwf, "global_keep_amp_freq")
-        layout.prop(cwf, "preview_mode", expand=True)
-        row = layout.row(align=True)
-        row.prop(cwf, "edit_frame_offset")
-        layout.operator("cwf.edit_keyframe", icon="KEY_HLT")
+            box.label(text="No patches: edit everywhere")
+            box.prop(kf, "edit_rotate")
+            box.prop(kf, "edit_freq_scale")
+            box.prop(kf, "edit_amp_scale")
+            box.prop(kf, "edit_keep_amp_freq")
+        layout.row().prop(cwf, "preview_mode", expand=True)
+        layout.prop(cwf, "edit_frame_offset")
+        sub = layout.column()
+        sub.enabled = kf.has_pending_edit()
+        sub.operator("cwf.edit_keyframe", icon="KEY_HLT")
 
 
 class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
@@ -156,24 +212,27 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _mesh_obj(context) is not None
+        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        obj = _mesh_obj(context)
+        obj = _author_obj(context)
         cwf = obj.cwf
         job = context.window_manager.cwf_job
         layout.prop(cwf, "frames_per_segment")
         layout.prop(cwf, "deforming")
-        if job.running and RUNNER.active is not None and RUNNER.active.running:
-            col = layout.column()
-            col.progress(factor=job.progress, type="BAR", text=f"{100 * job.progress:.0f}%  it {job.iteration}  |g| {job.gnorm:.1e}")
-            col.label(text=job.message)
-            col.operator("cwf.solve_cancel", icon="CANCEL", text="Cancel")
+        moving = [MOVING[m.type] for m in obj.modifiers if m.type in MOVING and m.show_viewport]
+        if obj.data.shape_keys is not None and obj.data.shape_keys.animation_data is not None:
+            moving.append("Shape Keys")
+        if moving and not cwf.deforming:
+            layout.label(text=f"{moving[0]} moves it: turn on", icon="INFO")
+            layout.label(text="Deforming Base to follow")
+        if job.running and job.label == "Wrinkle solve" and RUNNER.active is not None and RUNNER.active.running:
+            _jobs.draw_progress(layout, job, cancel_text="Cancel")
+            layout.label(text=job.message)
             return
         layout.operator("cwf.solve", icon="PLAY")
-        sol = state.SOLVE_KEY in obj.data
-        if sol:
+        if state.SOLVE_KEY in obj.data:
             current = cwf.solved_digest and cwf.solved_digest == state.keyframes_digest(obj)
             layout.label(text="Solved" if current else "Solve is out of date", icon="CHECKMARK" if current else "ERROR")
 
@@ -185,18 +244,18 @@ class CWF_PT_preview(_WrinklesPanel, bpy.types.Panel):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = _mesh_obj(context)
+        obj = _author_obj(context)
         return obj is not None and len(obj.cwf.keyframes) > 0
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        cwf = _mesh_obj(context).cwf
+        cwf = _author_obj(context).cwf
         row = layout.row(align=True)
-        row.operator("cwf.preview_update", icon="HIDE_OFF")
+        row.operator("cwf.preview_update", icon="HIDE_OFF", text="Update Preview")
         row.operator("cwf.preview_remove", icon="TRASH", text="")
         layout.prop(cwf, "preview_scale")
         row = layout.row(align=True)
-        for kind, label in (("cwf_amplitude", "Amplitude"), ("cwf_phase", "Phase"), ("cwf_singularities", "Singular")):
+        for kind, label in (("cwf_amplitude", "Height"), ("cwf_phase", "Phase"), ("cwf_singularities", "Vortices")):
             op = row.operator("cwf.visualize", text=label, depress=cwf.preview_color == kind)
             op.kind = kind
 

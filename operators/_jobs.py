@@ -1,0 +1,199 @@
+"""Background jobs in the UI (solve, bake): one modal timer drives a task; the progress shows in
+Blender's status bar (as its own jobs do, with a cancel button; Esc cancels too) and in the
+sidebar panels.
+
+A task (:class:`Task`) does its heavy work in a worker (a process or a thread that computes on
+arrays and never touches bpy); its ``step()`` runs on the main thread at every timer tick: it
+polls the worker, or does a short slice of work that needs bpy (sampling a deforming base), and
+``finish()`` writes the result into the scene on the main thread.
+
+Redraws are targeted: only the status bar and the 3D viewports' sidebar regions are tagged, and
+only when the shown text or fraction changed, so a big preview mesh in the viewport is not
+redrawn ten times a second.  :data:`TIMER_TIMES` keeps the times of the last timer events, from
+which the real-UI session measures how regularly the UI ran during a job.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Protocol
+
+import bpy
+
+from ._common import USER_ERRORS
+
+#: seconds between timer events while a job runs
+INTERVAL = 0.1
+#: ``time.perf_counter()`` of recent timer events of running jobs (for measuring UI fluidity)
+TIMER_TIMES: deque[float] = deque(maxlen=20000)
+
+
+class Task(Protocol):
+    """What the modal runner drives.  All methods run on the main thread."""
+
+    label: str  # "Wrinkle solve", shown in the status bar
+    fraction: float  # 0..1, never decreasing
+    message: str  # one line for the sidebar
+    error: str
+
+    def step(self) -> str:
+        """Advance (poll the worker or do a short slice of work): 'running', 'done' or 'error'."""
+        ...
+
+    def finish(self) -> str:
+        """Write the result into the scene; return the report.  Raises a CWF user error."""
+        ...
+
+    def cancel(self) -> None:
+        """Stop the worker and discard its result; the scene stays as it was."""
+        ...
+
+
+_ACTIVE: list[Task] = []
+
+
+def active_task() -> Task | None:
+    return _ACTIVE[0] if _ACTIVE else None
+
+
+def busy() -> bool:
+    return bool(_ACTIVE)
+
+
+def tag_progress_regions(wm: bpy.types.WindowManager) -> None:
+    """Redraw the status bar and the 3D viewports' sidebars (not the viewports themselves)."""
+    for window in wm.windows:
+        for area in window.screen.areas:
+            if area.type == "STATUSBAR":
+                area.tag_redraw()
+            elif area.type == "VIEW_3D":
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
+
+
+def _show(wm: bpy.types.WindowManager, task: Task, running: bool) -> bool:
+    """Copy the task's progress into ``wm.cwf_job``; True when what is drawn changed."""
+    j = wm.cwf_job
+    pct = round(100 * task.fraction)
+    changed = j.running != running or round(100 * j.progress) != pct or j.message != task.message
+    j.running, j.label, j.message = running, task.label, task.message
+    j.progress = min(max(task.fraction, 0.0), 1.0)
+    return changed
+
+
+class ModalJob:
+    """Mixin of a modal operator running one :class:`Task` (Esc or ``cwf.job_cancel`` stop it)."""
+
+    _task: Task | None = None
+    _timer = None
+
+    def start_job(self, context: bpy.types.Context, task: Task) -> set[str]:
+        wm = context.window_manager
+        self._task = task
+        _ACTIVE[:] = [task]
+        wm.cwf_job.cancel_requested = False
+        _show(wm, task, True)
+        self._timer = wm.event_timer_add(INTERVAL, window=context.window)
+        wm.modal_handler_add(self)
+        tag_progress_regions(wm)
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context: bpy.types.Context, result: set[str]) -> set[str]:
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        if self._task is not None:
+            _show(wm, self._task, False)
+        self._task = None
+        _ACTIVE.clear()
+        tag_progress_regions(wm)
+        return result
+
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        wm = context.window_manager
+        task = self._task
+        if task is None:
+            return self._end(context, {"CANCELLED"})
+        if event.type == "ESC" or wm.cwf_job.cancel_requested:
+            task.cancel()
+            self.report({"WARNING"}, f"{task.label} cancelled; nothing was changed")
+            return self._end(context, {"CANCELLED"})
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        TIMER_TIMES.append(time.perf_counter())
+        st = task.step()
+        if st == "running":
+            if _show(wm, task, True):
+                tag_progress_regions(wm)
+            return {"PASS_THROUGH"}
+        if st == "done":
+            try:
+                msg = task.finish()
+            except USER_ERRORS as exc:
+                self.report({"ERROR"}, str(exc))
+                return self._end(context, {"CANCELLED"})
+            self.report({"INFO"}, msg)
+            return self._end(context, {"FINISHED"})
+        self.report({"ERROR"}, f"{task.label} failed: {task.error}")
+        return self._end(context, {"CANCELLED"})
+
+    def cancel(self, context: bpy.types.Context) -> None:
+        # Blender calls this when the window closes or another file is loaded mid-job.
+        if self._task is not None:
+            self._task.cancel()
+        self._end(context, {"CANCELLED"})
+
+
+class CWF_OT_job_cancel(bpy.types.Operator):
+    """Stop the running wrinkle solve or bake (the scene stays as it was before it)"""
+
+    bl_idname = "cwf.job_cancel"
+    bl_label = "Cancel"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if not busy():
+            cls.poll_message_set("No wrinkle solve or bake is running")
+            return False
+        return True
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        context.window_manager.cwf_job.cancel_requested = True  # the modal handler cancels
+        return {"FINISHED"}
+
+
+def draw_progress(layout: bpy.types.UILayout, job, *, cancel_text: str = "") -> None:
+    """The job's bar (``UILayout.progress``, Blender >= 4.0) and a cancel button."""
+    row = layout.row(align=True)
+    text = f"{job.label}: {100 * job.progress:.0f}%"
+    if hasattr(row, "progress"):
+        row.progress(factor=job.progress, type="BAR", text=text)
+    else:
+        row.label(text=text)
+    row.operator(CWF_OT_job_cancel.bl_idname, text=cancel_text, icon="CANCEL")
+
+
+def _draw_status_bar(self, context: bpy.types.Context) -> None:
+    job = getattr(context.window_manager, "cwf_job", None)
+    if job is None or not job.running:
+        return
+    self.layout.separator()
+    row = self.layout.row()
+    row.ui_units_x = 14  # a bar long enough to read, as Blender's own job bars
+    draw_progress(row, job)
+
+
+CLASSES = (CWF_OT_job_cancel,)
+
+
+def register() -> None:
+    bpy.types.STATUSBAR_HT_header.append(_draw_status_bar)
+
+
+def unregister() -> None:
+    bpy.types.STATUSBAR_HT_header.remove(_draw_status_bar)
+    _ACTIVE.clear()
