@@ -265,6 +265,11 @@ def _on_frame_change(scene: bpy.types.Scene, depsgraph=None) -> None:
         cwf = obj.cwf
         if cwf.preview_object is None or cwf.preview_mode != "TIMELINE" or not len(cwf.keyframes):
             continue
+        prev = cwf.preview_object
+        if prev.hide_viewport or prev.name not in scene.objects or (
+            bpy.context.view_layer is not None and not prev.visible_get()
+        ):
+            continue  # nobody sees it: don't rebuild a hidden preview on every frame change
         refresh_safely(obj, scene, depsgraph)
 
 

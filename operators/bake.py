@@ -31,6 +31,7 @@ SAMPLE_SHARE = 0.2  # share of the bar for that sampling
 def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
     """Make the baked object the selected, active object."""
     vl = context.view_layer
+    vl.update()  # a just-linked object gets its base in the view layer here
     if result.name not in vl.objects:
         return
     for o in context.selected_objects:
