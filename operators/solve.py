@@ -92,10 +92,18 @@ class SolveSession:
         self.fraction = 0.0
         self.message = "Starting solver"
         self.error = ""
-        self._seen = -1
+        self.trace: list[float] = []  # the estimate after each solver report
 
     def start(self, wm: bpy.types.WindowManager | None = None) -> Job:
         self.job = RUNNER.start(self.payload, mode=self.mode, expected_iters=EXPECTED_ITERS)
+        job_on_progress = self.job._on_progress
+
+        def on_progress(msg: dict) -> None:  # every report, not only the last before a poll: levels show
+            job_on_progress(msg)
+            self.fraction = self.estimate.update(int(msg["seg"]), int(msg["it"]), float(msg["gnorm"]))
+            self.trace.append(self.fraction)
+
+        self.job._on_progress = on_progress
         if wm is not None:
             j = wm.cwf_job
             j.running, j.progress, j.iteration, j.gnorm, j.energy = True, 0.0, 0, 0.0, 0.0
@@ -107,9 +115,7 @@ class SolveSession:
         assert self.job is not None
         st = self.job.poll()
         p = self.job.progress
-        if p.lines != self._seen and p.lines > 0:
-            self._seen = p.lines
-            self.fraction = self.estimate.update(p.seg, p.iteration, p.gnorm)
+        if p.lines > 0:
             self.message = f"Pair {p.seg + 1} of {max(p.n_seg, 1)}, step {p.iteration}"
         if st == "done":
             self.fraction = 1.0

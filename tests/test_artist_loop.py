@@ -317,7 +317,10 @@ def test_solve_progress_is_steady(bpy_ext):
     assert sess.job.state == "done", sess.job.error
     sess.end()
     assert fr == sorted(fr) and fr[-1] < 1.0
-    assert fr[-1] >= 0.75, f"the bar jumped from {fr[-1]:.2f} to done"
+    tr = sess.trace  # the estimate after every solver report
+    assert len(tr) > 5 and tr == sorted(tr) and tr[-1] < 1.0
+    assert tr[-1] >= 0.75, f"the bar would jump from {tr[-1]:.2f} to done"
+    assert np.diff([0.0, *tr]).max() < 0.3, "no big step on the way"
     # synthetic: two time levels, the gradient jumping up at the second
     est = SolveProgress(13, [True])
     seq = [(1, 50.0), (2, 5.0), (3, 1e-3), (4, 1e-7), (5, 40.0), (6, 2.0), (7, 1e-2), (8, 1e-5), (9, 1e-9)]

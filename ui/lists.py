@@ -9,13 +9,10 @@ class CWF_UL_keyframes(bpy.types.UIList):
     """Wrinkle keyframes: name (double-click to rename) and timeline frame."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
-        row = layout.row(align=True)
-        row.prop(item, "name", text="", emboss=False, icon="KEYFRAME_HLT" if item.source_uid < 0 else "KEYFRAME")
-        sub = row.row(align=True)
-        sub.scale_x = 0.55
-        sub.prop(item, "frame", text="")
-        if len(item.patches):
-            row.label(text=str(len(item.patches)), icon="MOD_MASK")
+        # name and frame only: anything more is truncated in the default sidebar width
+        split = layout.split(factor=0.66, align=True)
+        split.prop(item, "name", text="", emboss=False, icon="KEYFRAME_HLT" if item.source_uid < 0 else "KEYFRAME")
+        split.prop(item, "frame", text="")
 
     def filter_items(self, context, data, propname):
         items = getattr(data, propname)
