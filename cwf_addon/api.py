@@ -60,6 +60,7 @@ __all__ = [
     "clear",
     "solve",
     "bake",
+    "plan_bake",
     "solve_on_cluster",
     "remove_bake",
     "render",
@@ -169,30 +170,45 @@ def generate(
     axis: Sequence[float] = (0.0, 0.0, 1.0),
     wavelength: float = default("wavelength"),
     amplitude: float = default("amplitude"),
+    auto_size: bool = False,
     mask_group: str = "",
     frame: int | None = None,
+    replace: bool = False,
+    info: dict | None = None,
 ):
     """Generate the first keyframe: waves of ``wavelength`` and ``amplitude`` (scene units).
 
     ``direction``: ``AXIS`` (wave vector along the world ``axis``), ``VIEW`` (``axis`` is then
     the view's horizontal in world space, as the operator passes it), ``CURVATURE`` (maximal
     principal curvature) or ``PICKED`` (smooth field through the mesh's selected edges).
-    ``mask_group``: a vertex group whose weights scale the amplitude.  ``frame``: the scene frame
-    (default: the current one).  The mesh is checked here for everything a later step would refuse
-    (quads, non-manifold edges, loose vertices, near-degenerate faces).  Returns the new keyframe
-    (``obj.cwf.keyframes`` item), which becomes the active one.
+    ``auto_size``: wavelength and amplitude from the mesh's size (``workflow.auto_size``: a few
+    median edges) instead of the values given.  ``mask_group``: a vertex group whose weights
+    scale the amplitude.  ``frame``: the scene frame (default: the current one).  ``replace``
+    (Regenerate): a generated keyframe already on ``frame`` gets the new wrinkles (its patches
+    are kept).  An axis perpendicular to the surface everywhere (no wrinkles) is refused.  The
+    mesh is checked here for everything a later step would refuse (non-manifold edges, loose
+    vertices, near-degenerate faces; quads and n-gons are triangulated internally).  ``info``,
+    if given, receives ``wavelength`` (scene units), ``edges_per_wave``, ``flat_share`` (0..1 of
+    the area without wrinkles) and ``replaced``.  Returns the keyframe (``obj.cwf.keyframes``
+    item), which becomes the active one.
     """
     obj = _authorable(obj)
     wavelength = settings.check("wavelength", wavelength)
     amplitude = settings.check("amplitude", amplitude)
     if direction not in DIRECTIONS:
         raise SettingError(f"Direction (direction) must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
-    frame = _free_frame(obj, bpy.context.scene.frame_current if frame is None else frame)
+    frame = bpy.context.scene.frame_current if frame is None else frame
+    old = _replaced(obj, frame, replace)
+    if old is None:
+        frame = _free_frame(obj, frame)
     snap = _snapshot(obj)
     check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
     scale = _object_scale(obj)
+    if auto_size:
+        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
     mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
     local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
+    flat = _check_direction(obj, snap, direction, axis, local_axis)
     picks = None
     if direction == "PICKED":
         picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
@@ -200,7 +216,42 @@ def generate(
     key = workflow.generate_keyframe(
         snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
     )
+    if info is not None:
+        info.update(wavelength=wavelength, edges_per_wave=wavelength / scale / workflow.median_edge_length(snap.mesh),
+                    flat_share=flat, replaced=old is not None)
+    if old is not None:
+        state.write_keyframe_data(obj, snap, old.uid, key)
+        state.refresh_flags(obj)
+        return old
     return state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
+
+
+def _replaced(obj: bpy.types.Object, frame: object, replace: bool):
+    """The generated keyframe on ``frame`` that Regenerate replaces, or None (no keyframe there)."""
+    kf = next((k for k in obj.cwf.keyframes if k.frame == frame), None)
+    if kf is not None and not replace:
+        raise KeyframeError(
+            f"There is already a keyframe at frame {frame} on '{obj.name}': Regenerate replaces it, or pick another frame"
+        )
+    if kf is not None and kf.source_uid >= 0:
+        raise KeyframeError(
+            f"The keyframe at frame {frame} ('{kf.name}') is an edited keyframe: remove it first, or go to a generated one"
+        )
+    return kf
+
+
+def _check_direction(obj, snap, direction: str, axis: Sequence[float], local_axis: np.ndarray | None) -> float:
+    """Share of the surface without wrinkles; refuse a direction that gives none anywhere."""
+    if local_axis is None:
+        return 0.0
+    share = workflow.no_wrinkle_share(snap.mesh, local_axis)
+    if share > 0.999:
+        what = "the view direction" if direction == "VIEW" else f"the axis ({', '.join(f'{c:g}' for c in axis)})"
+        raise SettingError(
+            f"Direction: {what} is perpendicular to the surface of '{obj.name}' everywhere, so it would make no "
+            "wrinkles: pick an axis along the surface (for a flat XY grid: X or Y)"
+        )
+    return share
 
 
 # --- patches ----------------------------------------------------------------------------------
@@ -290,7 +341,8 @@ def edit(
 ):
     """Create the edited keyframe of a keyframe (default: the active one) at ``frame`` (default: its
     frame + ``obj.cwf.edit_frame_offset``): its patches' operations applied, or with no patches the
-    global edit (``obj.cwf.global_*``, which ``rotate_deg``/``freq_scale``/``amp_scale`` set first).
+    global edit stored on the source keyframe (``edit_rotate_deg``/``edit_freq_scale``/``edit_amp_scale``,
+    which ``rotate_deg``/``freq_scale``/``amp_scale`` set first: an edit's settings belong to its keyframe).
     Returns the new keyframe, which becomes the active one.
     """
     obj = _authorable(obj)
@@ -306,10 +358,10 @@ def edit(
     frame = _free_frame(obj, src.frame + obj.cwf.edit_frame_offset if frame is None else frame)
     snap = _snapshot(obj)
     for k, v in checked.items():
-        setattr(obj.cwf, f"global_{k}", v)
+        setattr(src, f"edit_{k}", v)
     res = workflow.compute_edit(obj, snap, src)
     return state.add_keyframe(
-        obj, snap, res.key, frame=frame, name=f"{src.name} edit @{frame}", source_uid=src.uid,
+        obj, snap, res.key, frame=frame, name=f"Edit @{frame}", source_uid=src.uid,
         face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
     )
 
@@ -322,7 +374,7 @@ def add_keyframe(obj: bpy.types.Object | str, frame: int | None = None, *, keyfr
     frame = _free_frame(obj, bpy.context.scene.frame_current if frame is None else frame)
     snap = _snapshot(obj)
     key = state.read_keyframe(obj, snap, src.uid)
-    return state.add_keyframe(obj, snap, key, frame=frame, name=f"{src.name} @{frame}", source_uid=src.uid)
+    return state.add_keyframe(obj, snap, key, frame=frame, name=f"Copy @{frame}", source_uid=src.uid)
 
 
 def clear(obj: bpy.types.Object | str) -> None:
@@ -429,6 +481,30 @@ def bake(
         obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
         workers=workers, offset_only=offset_only, progress=progress, cancel=cancel,
     )
+
+
+def plan_bake(
+    obj: bpy.types.Object | str,
+    mode: str = "PC2",
+    levels: int = default("levels"),
+    frames: tuple[int, int] | None = None,
+    out: str = "//cwf_cache",
+    *,
+    scale: float = default("scale"),
+    hide_source: bool = True,
+    offset_only: bool | None = None,
+) -> bake_scene.BakePlan:
+    """The first step of a bake that runs in steps (the UI's background bake): the settings
+    checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
+    changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
+    (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
+    obj = _object(obj)
+    levels = settings.check("levels", levels)
+    scale = settings.check("scale", scale)
+    if frames is not None:
+        frames = _frame_range(frames)
+    return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
+                                hide_source=hide_source, offset_only=offset_only, sample=False)
 
 
 def _frame_range(frames: Sequence[int]) -> tuple[int, int]:

@@ -7,7 +7,7 @@ frames) and at every baked frame.  The modifier stack is used up to, not includi
 modifier (a Mesh Cache named ``CWF...``): it and the modifiers after it are switched off while
 sampling.
 
-The topology must stay that of ``obj.data`` (same vertex count and triangle corners); a modifier
+The topology must stay that of ``obj.data`` (same vertex count and face corners); a modifier
 that changes it (subdivision, decimate, remesh, ...) is refused with the frame where it happened.
 Positions are object space, float64, in the solver's vertex order (Blender's, unchanged).
 
@@ -26,7 +26,7 @@ import bpy
 import numpy as np
 
 from ..pipeline.errors import DeformError
-from .bridge import read_faces
+from . import bridge
 
 #: modifier types that only move vertices (anything else may change the topology)
 DEFORM_ONLY = frozenset({
@@ -146,7 +146,6 @@ def sample_positions(
         raise DeformError("No frames to sample")
     check_cache_ranges(obj, float(times.min()), float(times.max()))
     base = obj.data
-    read_faces(base)  # triangles only, as everywhere in CWF
     nV, corners = _topology(base)
     after = []
     cut = False
@@ -188,15 +187,22 @@ def sample_positions(
     if not np.isfinite(out).all():
         i = int(np.flatnonzero(~np.isfinite(out).all(axis=(1, 2)))[0])
         raise DeformError(f"The evaluated mesh of '{obj.name}' at frame {times[i]:g} has NaN or infinite positions")
-    if require_motion and times.size > 1:
-        size = float(np.ptp(out[0], axis=0).max()) or 1.0
-        if float(np.abs(out - out[:1]).max()) <= 1e-7 * size:
-            raise DeformError(
-                f"'{obj.name}' is set to Deforming Base, but its evaluated shape does not change over frames "
-                f"{times.min():g}..{times.max():g}: animate it (shape keys, armature, cloth, Mesh Cache or deform "
-                "modifiers) or turn Deforming Base off"
-            )
+    if require_motion:
+        check_motion(obj, times, out)
     return out
+
+
+def check_motion(obj: bpy.types.Object, times: np.ndarray, positions: np.ndarray) -> None:
+    """Raise :class:`DeformError` when ``positions (T, nV, 3)`` sampled at ``times`` do not move."""
+    if times.size < 2:
+        return
+    size = float(np.ptp(positions[0], axis=0).max()) or 1.0
+    if float(np.abs(positions - positions[:1]).max()) <= 1e-7 * size:
+        raise DeformError(
+            f"'{obj.name}' is set to Deforming Base, but its evaluated shape does not change over frames "
+            f"{times.min():g}..{times.max():g}: animate it (shape keys, armature, cloth, Mesh Cache or deform "
+            "modifiers) or turn Deforming Base off"
+        )
 
 
 def sample_guide_positions(
@@ -214,7 +220,7 @@ def sample_guide_positions(
     uniq, inv = np.unique(np.round(flat, 9), return_inverse=True)  # pairs share their keyframe
     P = sample_positions(obj, uniq, scene)
     try:
-        tm = TriMesh(P[0], read_faces(obj.data))
+        tm = TriMesh(P[0], bridge.snapshot(obj).mesh.F)  # the triangulation the keyframes use
     except ValueError as exc:
         raise DeformError(f"The evaluated mesh of '{obj.name}' at frame {uniq[0]:g} cannot be used: {exc}") from exc
     try:

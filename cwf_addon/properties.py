@@ -66,6 +66,19 @@ PREVIEW_COLOR_ITEMS = [
 ]
 
 
+def auto_size_property(default: bool) -> BoolProperty:
+    """Generate's "Size from Mesh": on in the panel (fits any model's scale), off for a script
+    calling the operator with its own wavelength (the panel's value is copied in by ``invoke``)."""
+    return BoolProperty(
+        name="Size from Mesh",
+        description=(
+            "Wavelength of a few of the mesh's edges (workflow.AUTO_EDGES_PER_WAVE) and an amplitude of a tenth of it, "
+            "so the wrinkles fit any model's scale; off: the values below"
+        ),
+        default=default,
+    )
+
+
 class GenerateSettings:
     """Generate's settings: ``CWF_PG_generate`` (the panel's remembered values) and
     ``CWF_OT_generate`` both inherit these definitions (Blender reads annotations of mixins)."""
@@ -104,6 +117,23 @@ def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) 
         preview.refresh_safely(obj, context.scene)
 
 
+def _degrees_proxy(attr: str, name: str, description: str) -> FloatProperty:
+    """An angle shown in the UI's rotation unit (degrees by default, with the unit sign) over the
+    float ``attr`` stored in degrees (what the solver's edit takes)."""
+    import math
+
+    def get(self) -> float:
+        return math.radians(getattr(self, attr))
+
+    def set_(self, value: float) -> None:
+        setattr(self, attr, math.degrees(value))  # the stored property's update callback runs
+
+    return FloatProperty(
+        name=name, description=description, subtype="ANGLE", unit="ROTATION", get=get, set=set_,
+        min=-2 * math.pi, max=2 * math.pi, step=500,
+    )
+
+
 class PatchSettings:
     """A patch's operation: ``CWF_PG_patch`` and the patch operators share these definitions
     (the update re-shows the live preview; it does nothing on an operator)."""
@@ -134,6 +164,8 @@ class CWF_PG_patch(PatchSettings, bpy.types.PropertyGroup):
     vertex_group: StringProperty(name="Vertex Group", description="Vertex group whose weights define the patch")  # type: ignore[valid-type]
     face_attribute: StringProperty(name="Face Attribute", description="Hidden FACE attribute with the seed faces")  # type: ignore[valid-type]
     n_seed_faces: IntProperty(name="Seed Faces", min=0)  # type: ignore[valid-type]
+    # the patch's Rotate as an angle in the UI's rotation unit (the mixin's rotate_deg stores it)
+    rotate: _degrees_proxy("rotate_deg", "Rotate", "Turn the wrinkles about the surface normal in this patch")  # type: ignore[valid-type]
     keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
         name="Keep Amplitude x Frequency",
         description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
@@ -156,6 +188,23 @@ class CWF_PG_keyframe(bpy.types.PropertyGroup):
     is_global: BoolProperty(name="Global Edit", default=True)  # type: ignore[valid-type]
     patches: CollectionProperty(type=CWF_PG_patch)  # type: ignore[valid-type]
     active_patch: IntProperty(name="Active Patch", default=0)  # type: ignore[valid-type]
+    # the global edit to make from this keyframe (used when it has no patches); a new keyframe
+    # starts with no edit
+    edit_rotate_deg: setting_property("global_rotate_deg", update=_refresh_preview)  # type: ignore[valid-type]
+    edit_rotate: _degrees_proxy("edit_rotate_deg", "Rotate", "Turn the wrinkles about the surface normal everywhere")  # type: ignore[valid-type]
+    edit_freq_scale: setting_property("freq_scale", update=_refresh_preview)  # type: ignore[valid-type]
+    edit_amp_scale: setting_property("amp_scale", update=_refresh_preview)  # type: ignore[valid-type]
+    edit_keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
+        name="Keep Amplitude x Frequency",
+        description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
+        default=False, update=_refresh_preview,
+    )
+
+    def has_pending_edit(self) -> bool:
+        """True when making an edited keyframe from this one would change something."""
+        if len(self.patches):
+            return True
+        return self.edit_rotate_deg != 0.0 or self.edit_freq_scale != 1.0 or self.edit_amp_scale != 1.0
 
 
 class CWF_PG_object(bpy.types.PropertyGroup):
@@ -168,11 +217,6 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     )
     next_uid: IntProperty(name="Next Id", default=0, min=0)  # type: ignore[valid-type]
     fingerprint: StringProperty(name="Topology", description="Topology fingerprint of the stored CWF data")  # type: ignore[valid-type]
-    # edit settings used when a keyframe has no patches (global edit)
-    global_rotate_deg: setting_property("global_rotate_deg")  # type: ignore[valid-type]
-    global_freq_scale: setting_property("freq_scale")  # type: ignore[valid-type]
-    global_amp_scale: setting_property("amp_scale")  # type: ignore[valid-type]
-    global_keep_amp_freq: BoolProperty(name="Keep Amplitude x Frequency", default=False)  # type: ignore[valid-type]
     edit_frame_offset: setting_property("edit_frame_offset")  # type: ignore[valid-type]
     # solve settings
     frames_per_segment: setting_property("guide_frames")  # type: ignore[valid-type]
@@ -186,12 +230,11 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     )
     preview_object: PointerProperty(type=bpy.types.Object, name="Preview")  # type: ignore[valid-type]
     # the only hard limit: a negative preview exaggeration means nothing, and it is a UI-only value
-    preview_scale: setting_property("preview_scale", min=0.0)  # type: ignore[valid-type]
+    preview_scale: setting_property("preview_scale", min=0.0, update=_refresh_preview)  # type: ignore[valid-type]
     preview_color: EnumProperty(name="Colour", items=PREVIEW_COLOR_ITEMS, default="cwf_phase")  # type: ignore[valid-type]
     solved_digest: StringProperty(name="Solved Inputs")  # type: ignore[valid-type]
     # status flags kept by the steps and by ``status``'s handlers (``state.refresh_flags``): the
     # panels read these instead of hashing the mesh on every redraw
-    non_triangles: IntProperty(name="Non-Triangle Faces", default=0)  # type: ignore[valid-type]
     topology_changed: BoolProperty(name="Topology Changed", default=False)  # type: ignore[valid-type]
     solve_current: BoolProperty(name="Solve Is Current", default=False)  # type: ignore[valid-type]
     preview_mode: EnumProperty(  # type: ignore[valid-type]
@@ -201,14 +244,15 @@ class CWF_PG_object(bpy.types.PropertyGroup):
             ("EDIT", "Edit", "The active keyframe with its patches' edits applied (not yet a keyframe)"),
         ],
         default="TIMELINE",
-        update=lambda self, context: _refresh_preview(self, context),
+        update=_refresh_preview,
     )
 
 
 class CWF_PG_job(bpy.types.PropertyGroup):
-    """Progress of the running solve (``WindowManager.cwf_job``; never saved)."""
+    """Progress of the running solve or bake (``WindowManager.cwf_job``; never saved)."""
 
     running: BoolProperty(name="Running", default=False)  # type: ignore[valid-type]
+    label: StringProperty(name="Job", default="Wrinkle solve")  # type: ignore[valid-type]
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0, subtype="FACTOR")  # type: ignore[valid-type]
     iteration: IntProperty(name="Iteration", default=0)  # type: ignore[valid-type]
     gnorm: FloatProperty(name="Gradient Norm", default=0.0)  # type: ignore[valid-type]
@@ -222,6 +266,8 @@ class CWF_PG_job(bpy.types.PropertyGroup):
 
 class CWF_PG_generate(GenerateSettings, bpy.types.PropertyGroup):
     """Remembered settings of Generate Wrinkles (``Scene.cwf_generate``), shown in the panel."""
+
+    auto_size: auto_size_property(True)  # type: ignore[valid-type]
 
 
 class BakeSettings:

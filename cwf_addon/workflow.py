@@ -22,6 +22,13 @@ from ..solver.mesh import TriMesh
 from . import bridge, state
 
 GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED")
+#: "Size from Mesh": a wavelength of this many median edges (the upsampler resolves it well),
+#: and an amplitude of AUTO_AMPLITUDE wavelengths
+AUTO_EDGES_PER_WAVE = 4.0
+AUTO_AMPLITUDE = 0.1
+#: a wave vector shorter than this share of its length (direction nearly along the normal)
+#: gives crests more than 4x the wavelength apart: no visible wrinkles there
+FLAT_SHARE = 0.25
 
 
 # --- generate ---------------------------------------------------------------------------------
@@ -128,6 +135,32 @@ def picked_directions(V: np.ndarray, E_picked: np.ndarray) -> tuple[np.ndarray, 
     return uniq, acc
 
 
+def median_edge_length(mesh: TriMesh) -> float:
+    """Median edge length of ``mesh`` (object units)."""
+    return float(np.median(np.linalg.norm(mesh.V[mesh.E[:, 1]] - mesh.V[mesh.E[:, 0]], axis=1)))
+
+
+def auto_size(mesh: TriMesh, scale: float = 1.0) -> tuple[float, float]:
+    """``(wavelength, amplitude)`` in scene units for a mesh whose object scale is ``scale``."""
+    wl = AUTO_EDGES_PER_WAVE * median_edge_length(mesh) * scale
+    return wl, AUTO_AMPLITUDE * wl
+
+
+def no_wrinkle_share(mesh: TriMesh, axis: np.ndarray) -> float:
+    """Share of the surface area (0..1) where the direction ``axis (3,)`` (object space) is so
+    close to the normal that a plane wave along it gives no visible wrinkles.
+
+    The wave vector is the axis projected on the tangent plane (``design.plane_wave_keyframe``);
+    where it is shorter than :data:`FLAT_SHARE` of the axis the crests are more than 4
+    wavelengths apart (a flat XY grid and the Z axis: everywhere).
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / max(float(np.linalg.norm(a)), 1e-300)
+    tangential = np.sqrt(np.maximum(1.0 - (mesh.face_normals @ a) ** 2, 0.0))
+    area = mesh.face_area
+    return float(area[tangential < FLAT_SHARE].sum() / max(float(area.sum()), 1e-300))
+
+
 # --- edit -------------------------------------------------------------------------------------
 def _operation(what: str, rotate_deg: float, freq_scale: float, amp_scale: float, keep: bool, rotate_key: str) -> dict:
     """An edit operation as ``Region`` keywords, each value checked against its setting's domain
@@ -147,13 +180,12 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
     """The keyframe's patches as ``solver.editing.Region`` (one global region if none)."""
     from ..solver.editing import Region
 
-    cwf = obj.cwf
     if len(kf.patches) == 0:
-        op = _operation(f"Global edit of '{obj.name}'", cwf.global_rotate_deg, cwf.global_freq_scale,
-                        cwf.global_amp_scale, cwf.global_keep_amp_freq, "global_rotate_deg")
+        op = _operation(f"Global edit of keyframe '{kf.name}'", kf.edit_rotate_deg, kf.edit_freq_scale,
+                        kf.edit_amp_scale, kf.edit_keep_amp_freq, "global_rotate_deg")
         return [Region(select_all=True, **op)]
     regions = []
-    nF = snap.mesh.nF
+    n_poly = snap.tri_poly.size and int(snap.tri_poly.max()) + 1
     for i, p in enumerate(kf.patches):
         what = f"Patch {i + 1} ('{p.name}')"
         op = _operation(what, p.rotate_deg, p.freq_scale, p.amp_scale, p.keep_amp_freq, "rotate_deg")
@@ -167,11 +199,11 @@ def patch_regions(obj, snap: bridge.MeshSnapshot, kf) -> list:
             regions.append(Region(weights=w, radius=radius, dilation=interface, **op))
         else:
             a = obj.data.attributes.get(p.face_attribute)
-            if a is None or a.domain != "FACE" or len(a.data) != nF:
+            if a is None or a.domain != "FACE" or len(a.data) != n_poly:
                 raise StaleDataError(f"Patch {i + 1} ('{p.name}'): its face selection is missing or stale")
-            m = np.zeros(nF, dtype=bool)
+            m = np.zeros(n_poly, dtype=bool)  # seeds are the mesh's faces; the solver's are triangles
             a.data.foreach_get("value", m)
-            regions.append(Region(faces=m, radius=radius, dilation=interface, **op))
+            regions.append(Region(faces=snap.to_triangles(m), radius=radius, dilation=interface, **op))
     return regions
 
 
@@ -184,9 +216,13 @@ def check_patch_weights(w: np.ndarray, what: str) -> None:
 
 
 def check_patch_faces(snap: bridge.MeshSnapshot, faces: np.ndarray, radius: int) -> None:
-    """Refuse an empty patch, or one that (after growing by ``radius``) covers the whole mesh."""
+    """Refuse an empty patch, or one that (after growing by ``radius``) covers the whole mesh.
+
+    ``faces (nPoly,) bool``: the selected faces of the mesh (quads and n-gons as they are).
+    """
     from ..solver.editing import dilate_faces
 
+    faces = snap.to_triangles(faces)
     if not faces.any():
         raise SelectionError("No faces are selected: select the faces of the patch in Edit Mode first")
     grown = dilate_faces(snap.mesh, faces, radius) if radius else faces

@@ -6,7 +6,7 @@ the property groups' definitions (``cwf_addon.properties``), so the defaults are
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import bake, edit, generate, keyframes, patches, solve
+from . import _jobs, bake, edit, generate, keyframes, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -17,12 +17,15 @@ CLASSES: tuple[type, ...] = (
     *solve.CLASSES,
     *preview_ops.CLASSES,
     *bake.CLASSES,
+    *_jobs.CLASSES,
 )
 
 
 def register() -> None:
     register_classes(CLASSES)
+    _jobs.register()
 
 
 def unregister() -> None:
+    _jobs.unregister()
     unregister_classes(CLASSES)

@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import bpy
-import numpy as np
-from bpy.props import IntProperty
+from bpy.props import BoolProperty, IntProperty
 
-from ..cwf_addon import api, state
-from ..cwf_addon.properties import GenerateSettings
+from ..cwf_addon import api
+from ..cwf_addon.properties import GenerateSettings, auto_size_property
 from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
-REMEMBERED = ("direction", "axis", "wavelength", "amplitude", "mask_group")
+REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group")
 
 
 def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
@@ -37,7 +36,11 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
     bl_label = "Generate Wrinkles"
     bl_options = {"REGISTER", "UNDO"}
 
+    auto_size: auto_size_property(False)  # type: ignore[valid-type]
     frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
+    replace: BoolProperty(  # type: ignore[valid-type]
+        name="Regenerate", description="Replace the generated keyframe on this frame (its patches are kept)", default=False,
+    )
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -56,14 +59,21 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
         try:
             axis = _view_horizontal(context) if self.direction == "VIEW" else tuple(self.axis)
             with object_mode(obj):
+                info: dict = {}
                 kf = api.generate(
                     obj, direction=self.direction, axis=axis, wavelength=self.wavelength, amplitude=self.amplitude,
-                    mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
+                    auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
+                    replace=self.replace, info=info,
                 )
         except USER_ERRORS as exc:
             return fail(self, exc)
-        per_edge = float(np.median(np.abs(state.keyframe_omega(obj, kf.uid))))
-        self.report({"INFO"}, f"Keyframe at frame {kf.frame}: median {per_edge:.2f} rad per edge")
+        verb = "Regenerated" if info["replaced"] else "Keyframe"
+        msg = f"{verb} at frame {kf.frame}: wavelength {info['wavelength']:.3g} (about {info['edges_per_wave']:.1f} edges)"
+        if info["flat_share"] > 0.05:
+            self.report({"WARNING"}, f"{msg}; no wrinkles on {100 * info['flat_share']:.0f}% of the surface, where the "
+                        "direction is across it (perpendicular)")
+        else:
+            self.report({"INFO"}, msg)
         return {"FINISHED"}
 
 

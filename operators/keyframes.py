@@ -1,12 +1,12 @@
-"""Keyframe list operators: add, remove, jump; triangulated working copy; clear."""
+"""Keyframe list operators: add, remove, jump; clear."""
 
 from __future__ import annotations
 
 import bpy
 from bpy.props import IntProperty
 
-from ..cwf_addon import api, bridge, state
-from ._common import active_keyframe, object_mode, poll_keyframe, poll_mesh, poll_not_solving, run_on_active
+from ..cwf_addon import api
+from ._common import active_keyframe, poll_keyframe, poll_mesh, poll_not_solving, run_on_active
 
 
 class CWF_OT_keyframe_add(bpy.types.Operator):
@@ -57,31 +57,6 @@ class CWF_OT_keyframe_jump(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class CWF_OT_make_working_copy(bpy.types.Operator):
-    """Make a triangulated copy of the mesh to author wrinkles on (the original stays unchanged)"""
-
-    bl_idname = "cwf.make_working_copy"
-    bl_label = "Make Triangulated Working Copy"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context)
-
-    def execute(self, context: bpy.types.Context) -> set[str]:
-        obj = context.active_object
-        with object_mode(obj):
-            new = bridge.make_triangulated_copy(context, obj)
-            state.clear_all(new.data)
-            state.refresh_flags(new)
-            for o in context.selected_objects:
-                o.select_set(False)
-            new.select_set(True)
-            context.view_layer.objects.active = new
-        self.report({"INFO"}, f"Working copy '{new.name}' made ({len(new.data.polygons)} triangles); '{obj.name}' unchanged")
-        return {"FINISHED"}
-
-
 class CWF_OT_clear(bpy.types.Operator):
     """Remove all wrinkle keyframes, patches and solve results from the object"""
 
@@ -97,4 +72,4 @@ class CWF_OT_clear(bpy.types.Operator):
         return run_on_active(self, context, api.clear)
 
 
-CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_make_working_copy, CWF_OT_clear)
+CLASSES = (CWF_OT_keyframe_add, CWF_OT_keyframe_remove, CWF_OT_keyframe_jump, CWF_OT_clear)

@@ -30,9 +30,7 @@ def env(factory_scene, registered_extension):
 
 def _cloth(bpy, name: str = "Cloth"):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=9, y_subdivisions=9, size=2.0)
-    bpy.context.active_object.name = f"{name}_src"
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
-    obj = bpy.context.active_object
+    obj = bpy.context.active_object  # a quad grid: CWF triangulates it internally
     obj.name = name
     obj.cwf.frames_per_segment = KEYS[1] - KEYS[0] + 1  # guide frames on whole scene frames
     scene = bpy.context.scene
@@ -44,7 +42,7 @@ def _keyframes(bpy, obj) -> None:
     assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), wavelength=0.6, amplitude=0.03, frame=KEYS[0]) == {"FINISHED"}
     # 45 degrees: at 90 degrees this wave sits near a bifurcation of the non-convex solve (a 6e-8
     # perturbation of the positions, the float32 rounding of a cache, picks another minimum)
-    obj.cwf.global_rotate_deg = 45.0
+    obj.cwf.keyframes[0].edit_rotate_deg = 45.0
     assert bpy.ops.cwf.edit_keyframe(frame=KEYS[1]) == {"FINISHED"}
     assert [k.frame for k in obj.cwf.keyframes] == list(KEYS)
 
@@ -238,7 +236,7 @@ def test_topology_change_is_refused_naming_the_frame(env):
     obj.keyframe_insert('modifiers["Sub"].levels', frame=7)
     mod.levels = 0
     obj.cwf.deforming = True
-    _refused(bpy, obj, state, r"at frame 4 has 523 vertices .* topology must stay fixed .*'Sub'")  # levels rounds to 1 at 4
+    _refused(bpy, obj, state, r"at frame 4 has 361 vertices .* topology must stay fixed .*'Sub'")  # levels rounds to 1 at 4
 
 
 def test_short_cache_is_refused(env, tmp_path):

@@ -9,13 +9,10 @@ class CWF_UL_keyframes(bpy.types.UIList):
     """Wrinkle keyframes: name (double-click to rename) and timeline frame."""
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
-        row = layout.row(align=True)
-        row.prop(item, "name", text="", emboss=False, icon="KEYFRAME_HLT" if item.source_uid < 0 else "KEYFRAME")
-        sub = row.row(align=True)
-        sub.scale_x = 0.55
-        sub.prop(item, "frame", text="")
-        if len(item.patches):
-            row.label(text=str(len(item.patches)), icon="MOD_MASK")
+        # name and frame only: anything more is truncated in the default sidebar width
+        split = layout.split(factor=0.66, align=True)
+        split.prop(item, "name", text="", emboss=False, icon="KEYFRAME_HLT" if item.source_uid < 0 else "KEYFRAME")
+        split.prop(item, "frame", text="")
 
     def filter_items(self, context, data, propname):
         items = getattr(data, propname)
@@ -32,7 +29,9 @@ class CWF_UL_patches(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):  # noqa: PLR0913
         row = layout.row(align=True)
         row.prop(item, "name", text="", emboss=False, icon="GROUP_VERTEX" if item.source == "VERTEX_GROUP" else "FACESEL")
-        row.label(text=f"{item.rotate_deg:.0f}\u00b0 x{item.freq_scale:.2g}")
+        sub = row.row()
+        sub.alignment = "RIGHT"
+        sub.label(text=f"{item.rotate_deg:.0f}\u00b0")
 
 
 CLASSES = (CWF_UL_keyframes, CWF_UL_patches)
