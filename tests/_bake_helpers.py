@@ -125,7 +125,7 @@ bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, last
 assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), wavelength=0.5, amplitude=0.03, frame=1) == {"FINISHED"}
 for i, f in enumerate(keys):
     ob.cwf.active_keyframe = max(range(len(ob.cwf.keyframes)), key=lambda j: ob.cwf.keyframes[j].frame)
-    ob.cwf.global_rotate_deg = 30.0
+    ob.cwf.keyframes[ob.cwf.active_keyframe].edit_rotate_deg = 30.0  # the edit belongs to its keyframe
     assert bpy.ops.cwf.edit_keyframe(frame=f) == {"FINISHED"}
 assert bpy.ops.cwf.solve(frames=guide) == {"FINISHED"}
 bpy.ops.wm.save_as_mainfile(filepath=blend)

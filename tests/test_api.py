@@ -281,7 +281,8 @@ def test_generate_refuses_loose_vertices_and_near_degenerate_faces(env):
     with pytest.raises(MeshError, match="near-degenerate faces .*smallest: face 0"):
         api.generate(sliver, frame=1)
     ok = _grid_object(bpy, "Fine", V, F)
-    assert api.generate(ok, frame=1).frame == 1
+    # (an axis along the flat grid: the default Z is across it everywhere and is refused)
+    assert api.generate(ok, axis=(1.0, 0.0, 0.0), frame=1).frame == 1
 
 
 # --- one source for every setting ---------------------------------------------------------------
@@ -298,7 +299,7 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         return getattr(bpy.ops.cwf, name.removeprefix("CWF_OT_")).get_rna_type()
 
     T = types.SimpleNamespace(**{n: rna(n) for n in (
-        "CWF_PG_generate", "CWF_PG_patch", "CWF_PG_object", "CWF_PG_bake", "CWF_OT_generate",
+        "CWF_PG_generate", "CWF_PG_patch", "CWF_PG_keyframe", "CWF_PG_object", "CWF_PG_bake", "CWF_OT_generate",
         "CWF_OT_patch_from_selection", "CWF_OT_patch_from_vertex_group", "CWF_OT_bake_pc2", "CWF_OT_bake_shape_keys")})
     pairs = {
         "wavelength": [(T.CWF_PG_generate, "wavelength"), (T.CWF_OT_generate, "wavelength")],
@@ -306,11 +307,11 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         "rotate_deg": [(T.CWF_PG_patch, "rotate_deg"), (T.CWF_OT_patch_from_selection, "rotate_deg"),
                        (T.CWF_OT_patch_from_vertex_group, "rotate_deg")],
         "freq_scale": [(T.CWF_PG_patch, "freq_scale"), (T.CWF_OT_patch_from_selection, "freq_scale"),
-                       (T.CWF_PG_object, "global_freq_scale")],
+                       (T.CWF_PG_keyframe, "edit_freq_scale")],
         "amp_scale": [(T.CWF_PG_patch, "amp_scale"), (T.CWF_OT_patch_from_selection, "amp_scale")],
         "radius": [(T.CWF_PG_patch, "radius"), (T.CWF_OT_patch_from_selection, "radius")],
         "interface": [(T.CWF_PG_patch, "interface"), (T.CWF_OT_patch_from_vertex_group, "interface")],
-        "global_rotate_deg": [(T.CWF_PG_object, "global_rotate_deg")],
+        "global_rotate_deg": [(T.CWF_PG_keyframe, "edit_rotate_deg")],
         "guide_frames": [(T.CWF_PG_object, "frames_per_segment")],
         "levels": [(T.CWF_PG_bake, "levels"), (T.CWF_OT_bake_pc2, "levels"), (T.CWF_OT_bake_shape_keys, "levels")],
         "scale": [(T.CWF_PG_bake, "scale"), (T.CWF_OT_bake_pc2, "scale")],
@@ -357,7 +358,7 @@ def test_operators_refuse_out_of_domain_values_instead_of_clamping(env, tmp_path
 def test_status_flags_follow_the_steps(env):
     bpy, api, state = env
     _, obj = _two_spheres(bpy)
-    assert obj.cwf.non_triangles == 0 and not obj.cwf.topology_changed and not obj.cwf.solve_current
+    assert not obj.cwf.topology_changed and not obj.cwf.solve_current
     _solved(api, obj)
     assert obj.cwf.solve_current
     obj.cwf.keyframes[1].frame = 12  # moved in the list: the solve is out of date
@@ -366,7 +367,8 @@ def test_status_flags_follow_the_steps(env):
     assert obj.cwf.solve_current
     api.add_keyframe(obj, 20)
     assert not obj.cwf.solve_current
-    # a topology edit outside Edit Mode and a new quad mesh: the depsgraph handler notices both
+    # a topology edit outside Edit Mode: the depsgraph handler notices it; a new quad mesh is fine
+    # (CWF triangulates internally) and has nothing stale
     obj.data.vertices.add(1)
     obj.data.update()
     bpy.context.view_layer.update()
@@ -374,7 +376,7 @@ def test_status_flags_follow_the_steps(env):
     bpy.ops.mesh.primitive_cube_add()
     cube = bpy.context.active_object
     bpy.context.view_layer.update()
-    assert cube.cwf.non_triangles == 6
+    assert not cube.cwf.topology_changed and not cube.cwf.solve_current
 
 
 def test_api_module_lists_what_it_offers(env):
@@ -397,10 +399,10 @@ def test_patch_values_typed_in_the_panel_are_checked_at_the_edit(env):
     p = api.add_patch(obj, faces=faces_near(obj, (1, 0, 0), 4), rotate_deg=30)
     p.freq_scale = 100.0  # as typed into the panel
     before = cwf_snapshot(bpy, obj.name)
-    with pytest.raises(SettingError, match=r"Patch 1 \('Faces \(4\)'\): Frequency Scale \(freq_scale\) .*got 100"):
+    with pytest.raises(SettingError, match=r"Patch 1 \('4 faces'\): Frequency Scale \(freq_scale\) .*got 100"):
         api.edit(obj, frame=9)
     assert_same(before, cwf_snapshot(bpy, obj.name))
     api.remove_patch(obj)
-    obj.cwf.global_amp_scale = -2.0
-    with pytest.raises(SettingError, match=r"Global edit of '.*': Amplitude Scale \(amp_scale\).*got -2"):
+    obj.cwf.keyframes[obj.cwf.active_keyframe].edit_amp_scale = -2.0  # the edit belongs to its keyframe
+    with pytest.raises(SettingError, match=r"Global edit of keyframe '.*': Amplitude Scale \(amp_scale\).*got -2"):
         api.edit(obj, frame=9)

@@ -47,7 +47,9 @@ def _update_props(ext) -> dict[str, list[str]]:
     scope = vars(properties)
     for cls in properties.CLASSES:
         # the module uses ``from __future__ import annotations``: the annotations are source strings
-        defs = {n: eval(d, scope) if isinstance(d, str) else d for n, d in cls.__annotations__.items()}  # noqa: S307
+        # the settings mixins' annotations count too (Blender registers them as the class's own)
+        ann = {n: d for base in reversed(cls.__mro__) for n, d in vars(base).get("__annotations__", {}).items()}
+        defs = {n: eval(d, scope) if isinstance(d, str) else d for n, d in ann.items()}  # noqa: S307
         names = [n for n, d in defs.items() if "update" in getattr(d, "keywords", {})]
         if names:
             out[cls.__name__] = sorted(names)
@@ -76,6 +78,7 @@ def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
         ("CWF_PG_object", "preview_scale"): (obj.cwf, 2.0, "TIMELINE"),
         ("CWF_PG_object", "preview_mode"): (obj.cwf, "EDIT", "TIMELINE"),
         ("CWF_PG_object", "active_keyframe"): (obj.cwf, 1, None),
+        ("CWF_PG_keyframe", "frame"): (obj.cwf.keyframes[1], 12, None),
     }
     assert {(c, n) for c, names in found.items() for n in names} == set(cases), "a callback without a test case"
     for (cls, name), (owner, value, mode) in cases.items():
@@ -97,6 +100,11 @@ def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
             obj.cwf.active_keyframe = 0
             obj.cwf.active_keyframe = value
             assert bpy.context.scene.frame_current == obj.cwf.keyframes[value].frame, name
+            continue
+        if name == "frame":  # a keyframe moved in the list: the panel's solve flag follows
+            assert obj.cwf.solve_current
+            setattr(owner, name, value)
+            assert not obj.cwf.solve_current, name
             continue
         before = _preview_co(obj)
         setattr(owner, name, value)
@@ -143,7 +151,7 @@ def test_regenerate_replaces_the_keyframe_on_the_frame(bpy_ext):
     snap = bridge.snapshot(obj)
     old = state.read_keyframe(obj, snap, 0)
     before = cwf_snapshot(bpy, obj.name)
-    with pytest.raises(RuntimeError, match="already a keyframe at frame 1: Regenerate"):
+    with pytest.raises(RuntimeError, match="already a keyframe at frame 1 on .*: Regenerate"):
         bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.05, frame=1)
     assert_same(before, cwf_snapshot(bpy, obj.name))
     assert bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.05, frame=1, replace=True) == {"FINISHED"}
