@@ -62,6 +62,8 @@ def run(folder: str, method: str, out: str | None) -> dict:
         "unknowns": 2 * ex.mesh.nV * (n_frames - 2),
         "iterations": info["iterations"],
         "factorizations": info["factorizations"],
+        "linear_solves": info.get("linear_solves"),
+        "cg_iterations": info.get("cg_iterations"),
         "seconds": round(secs, 3),
         "initial_energy": info["initial_energy"],
         "energy": info["energy"],

@@ -54,6 +54,7 @@ __all__ = [
     "check_positions",
     "frame_areas",
     "interpolate_omega_frames",
+    "lerp_in_time",
     "lerp_positions",
     "transport_corner_vectors",
     "deforming_kinetic_coefficients",
@@ -92,7 +93,7 @@ def check_positions(mesh: TriMesh, positions: np.ndarray, n_frames: int | None =
     return P
 
 
-def lerp_positions(times_src: np.ndarray, P: np.ndarray, times: np.ndarray) -> np.ndarray:
+def lerp_in_time(times_src: np.ndarray, P: np.ndarray, times: np.ndarray) -> np.ndarray:
     """Linear interpolation in time of frames ``P (Ts, ...)`` given at ``times_src`` onto
     ``times (T,)``; returns ``(T, ...)`` (positions, complex phases, 1-forms alike).
 
@@ -110,6 +111,11 @@ def lerp_positions(times_src: np.ndarray, P: np.ndarray, times: np.ndarray) -> n
     one = flat == 1.0
     out[one] = P[k[one] + 1]
     return out
+
+
+#: the former name of :func:`lerp_in_time` (it interpolates any per-frame array, not only
+#: positions); kept so callers outside ``solver/`` keep working until they move to the new name
+lerp_positions = lerp_in_time
 
 
 def frame_areas(mesh: TriMesh, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

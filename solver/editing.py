@@ -308,7 +308,34 @@ def edit_keyframe(
         ValueError: no region, an empty or malformed region, overlapping regions, or a keyframe
             whose sizes do not match the mesh.
     """
-    key.check(mesh)
+    key.check(mesh, "key")
+    regions = _check_regions(regions)
+    ops = _region_operations(mesh, regions)
+    raw_omega, raw_amp, edited_v = _raw_edit(mesh, key, ops.angle, ops.scale, ops.amp_fac)
+    part = _partition(mesh, ops.face_sel, ops.face_if, ops.is_global)
+    mixed = edited_v[mesh.E].any(axis=1) & ~edited_v[mesh.E].all(axis=1) & ~part["interface_edges"]
+    omega_b, amp_b = _blend_interface(mesh, key, raw_omega, raw_amp, ops.face_if, part, reg)
+    unsel_v = part["unselected_vertices"]
+    is_global_solve = ops.is_global or not unsel_v.any()
+    if is_global_solve:
+        z = round_phase_global(mesh, omega_b, amp_b, phase_convention=phase_convention, reference=key.z)
+    else:
+        z = round_phase_local(mesh, omega_b, amp_b, key.z, unsel_v)
+    return EditResult(
+        key=Keyframe(omega=omega_b, amp=amp_b, z=z),
+        face_flag=part.pop("face_flag"),
+        is_global=bool(is_global_solve),
+        **part,
+        raw_omega=raw_omega,
+        raw_amp=raw_amp,
+        strength=ops.strength,
+        mixed_edges_outside_interface=int(mixed.sum()),
+        info={"global_phase_solve": is_global_solve, "phase_convention": phase_convention},
+    )
+
+
+def _check_regions(regions: Region | list[Region]) -> list[Region]:
+    """The regions as a non-empty list of well-formed :class:`Region` (``ValueError`` otherwise)."""
     if isinstance(regions, Region):
         regions = [regions]
     regions = list(regions)
@@ -318,17 +345,33 @@ def edit_keyframe(
         if not isinstance(r, Region):
             raise ValueError(f"region {k} is a {type(r).__name__}, expected Region")
         _check_op(r, k)
+    if any(r.select_all for r in regions) and len(regions) > 1:
+        raise ValueError(f"a global (select_all) region must be the only region, got {len(regions)} regions")
+    return regions
+
+
+@dataclass
+class _Operations:
+    """Per-vertex operation of the regions (§7.2) and the selected / interface faces (§7.1)."""
+
+    angle: np.ndarray  # (nV,) radians
+    scale: np.ndarray  # (nV,) frequency factor
+    amp_fac: np.ndarray  # (nV,) amplitude factor
+    strength: np.ndarray  # (nV,) in [0, 1]
+    face_sel: np.ndarray  # (nF,) bool
+    face_if: np.ndarray  # (nF,) bool, disjoint from face_sel
+    is_global: bool
+
+
+def _region_operations(mesh, regions: list[Region]) -> _Operations:
+    """Resolve every region's patch and spread its operation over its vertices (refusing
+    overlaps: a vertex gets one region's operation)."""
     nV, nF = mesh.nV, mesh.nF
-    angle = np.zeros(nV)
-    scale = np.ones(nV)
-    amp_fac = np.ones(nV)
     face_sel = np.zeros(nF, dtype=bool)
     face_if = np.zeros(nF, dtype=bool)
     strength = np.zeros(nV)
-    is_global = any(r.select_all for r in regions)
+    is_global = regions[0].select_all
     if is_global:
-        if len(regions) > 1:
-            raise ValueError(f"a global (select_all) region must be the only region, got {len(regions)} regions")
         strength[:] = 1.0
         owner = np.zeros(nV, dtype=np.int64)
     else:
@@ -351,6 +394,9 @@ def edit_keyframe(
             face_sel |= sel
             face_if |= iface
         face_if &= ~face_sel
+    angle = np.zeros(nV)
+    scale = np.ones(nV)
+    amp_fac = np.ones(nV)
     for k, r in enumerate(regions):
         m = owner == k
         w = strength[m]
@@ -360,11 +406,15 @@ def edit_keyframe(
         if r.couple_amp_freq:
             fac = fac / scale[m]
         amp_fac[m] = fac
+    return _Operations(angle, scale, amp_fac, strength, face_sel, face_if, is_global)
 
-    raw_omega, raw_amp, edited_v = _raw_edit(mesh, key, angle, scale, amp_fac)
 
+def _partition(mesh, face_sel: np.ndarray, face_if: np.ndarray, is_global: bool) -> dict[str, np.ndarray]:
+    """``face_flag`` and the selected / interface / unselected vertex and edge partitions (§7.1),
+    named as the :class:`EditResult` fields."""
+    nV, nE = mesh.nV, mesh.nE
     F, FE = mesh.F, mesh.FE
-    face_flag = np.zeros(nF, dtype=np.int8)
+    face_flag = np.zeros(mesh.nF, dtype=np.int8)
     face_flag[face_if] = -1
     face_flag[face_sel] = 1
     zero_f = face_flag == 0
@@ -372,55 +422,42 @@ def edit_keyframe(
     sel_v[F[face_sel].ravel()] = True
     zero_v = np.zeros(nV, dtype=bool)
     zero_v[F[zero_f].ravel()] = True
-    sel_e = np.zeros(mesh.nE, dtype=bool)
+    sel_e = np.zeros(nE, dtype=bool)
     sel_e[FE[face_sel].ravel()] = True
-    zero_e = np.zeros(mesh.nE, dtype=bool)
+    zero_e = np.zeros(nE, dtype=bool)
     zero_e[FE[zero_f].ravel()] = True
     if is_global:
-        unsel_v = np.zeros(nV, dtype=bool)
-        iface_v = np.zeros(nV, dtype=bool)
         sel_v[:] = True
-        unsel_e = np.zeros(mesh.nE, dtype=bool)
-        iface_e = np.zeros(mesh.nE, dtype=bool)
         sel_e[:] = True
+        unsel_v, iface_v = np.zeros(nV, dtype=bool), np.zeros(nV, dtype=bool)
+        unsel_e, iface_e = np.zeros(nE, dtype=bool), np.zeros(nE, dtype=bool)
     else:
         unsel_v = ~sel_v & zero_v
         iface_v = ~sel_v & ~unsel_v
         unsel_e = ~sel_e & zero_e
         iface_e = ~sel_e & ~unsel_e
-    mixed = edited_v[mesh.E].any(axis=1) & ~edited_v[mesh.E].all(axis=1) & ~iface_e
+    return {
+        "face_flag": face_flag,
+        "selected_vertices": sel_v,
+        "interface_vertices": iface_v,
+        "unselected_vertices": unsel_v,
+        "selected_edges": sel_e,
+        "interface_edges": iface_e,
+        "unselected_edges": unsel_e,
+    }
 
+
+def _blend_interface(mesh, key: Keyframe, raw_omega, raw_amp, face_if, part: dict, reg: float):
+    """The §7.3 blends: omega, then the amplitude, re-solved smoothly on the interface."""
     omega_b, amp_b = raw_omega, raw_amp
-    if face_if.any():
-        Hw = interface_omega_hessian(mesh, face_if)
-        omega_b = _solve_reduced(Hw, raw_omega, iface_e, key.omega, reg)
-        if iface_v.any():
-            Ha = interface_amp_hessian(mesh, face_if, omega_b)
-            amp_b = _solve_reduced(Ha, raw_amp, iface_v, key.amp, reg)
-            neg = amp_b < 0
-            if neg.any():  # the blend is unconstrained; clamp round-off negatives
-                amp_b = np.maximum(amp_b, 0.0)
-
-    if is_global or not unsel_v.any():
-        z = round_phase_global(mesh, omega_b, amp_b, phase_convention=phase_convention, reference=key.z)
-        is_global_solve = True
-    else:
-        z = round_phase_local(mesh, omega_b, amp_b, key.z, unsel_v)
-        is_global_solve = False
-    new_key = Keyframe(omega=omega_b, amp=amp_b, z=z)
-    return EditResult(
-        key=new_key,
-        face_flag=face_flag,
-        is_global=bool(is_global or not unsel_v.any()),
-        selected_vertices=sel_v,
-        interface_vertices=iface_v,
-        unselected_vertices=unsel_v,
-        selected_edges=sel_e,
-        interface_edges=iface_e,
-        unselected_edges=unsel_e,
-        raw_omega=raw_omega,
-        raw_amp=raw_amp,
-        strength=strength,
-        mixed_edges_outside_interface=int(mixed.sum()),
-        info={"global_phase_solve": is_global_solve, "phase_convention": phase_convention},
-    )
+    if not face_if.any():
+        return omega_b, amp_b
+    iface_e, iface_v = part["interface_edges"], part["interface_vertices"]
+    Hw = interface_omega_hessian(mesh, face_if)
+    omega_b = _solve_reduced(Hw, raw_omega, iface_e, key.omega, reg)
+    if iface_v.any():
+        Ha = interface_amp_hessian(mesh, face_if, omega_b)
+        amp_b = _solve_reduced(Ha, raw_amp, iface_v, key.amp, reg)
+        # the blend is unconstrained: clip round-off negatives (the amplitude is >= 0)
+        amp_b = np.maximum(amp_b, 0.0)
+    return omega_b, amp_b

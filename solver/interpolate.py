@@ -30,7 +30,7 @@ from .deforming import (
     frame_areas,
     interpolate_omega_frames,
     interval_kappa,
-    lerp_positions,
+    lerp_in_time,
 )
 from .energy import CWFEnergy, to_complex, to_real
 from .geodesic_path import (
@@ -162,7 +162,7 @@ class InterpolationProblem:
         tt = times[:, None]
         geo: dict = {}
         if self.deforming:
-            P = lerp_positions(self.src_times, self.src_positions, times)
+            P = lerp_in_time(self.src_times, self.src_positions, times)
             om = interpolate_omega_frames(self.mesh, P, self.o0, self.o1, self.a0, self.a1, times)
             va, ea = frame_areas(self.mesh, P)
             geo = dict(positions=P, vert_area_t=va, edge_area_t=ea, kappa_t=interval_kappa(self.kin_coef, va))
@@ -203,10 +203,12 @@ def prepare(
             None for a static mesh.  ``mesh`` then gives the topology only, and the problem's
             ``mesh`` is the mesh at frame 0.
     """
-    if n_frames < 2:
-        raise ValueError(f"need at least 2 guide frames (the two keyframes), got {n_frames}")
-    key0.check(mesh)
-    key1.check(mesh)
+    n_frames = check_n_frames(n_frames)
+    for name, lam in (("lam_u", lam_u), ("lam_c", lam_c)):
+        if not (isinstance(lam, (int, float, np.floating, np.integer)) and np.isfinite(lam) and lam > 0):
+            raise ValueError(f"{name} (energy weight) must be a finite number > 0, got {lam!r}")
+    key0.check(mesh, "key0")
+    key1.check(mesh, "key1")
     if face_flag is not None:
         face_flag = np.asarray(face_flag)
         if face_flag.shape != (mesh.nF,):
@@ -262,6 +264,19 @@ def prepare(
         **deform,
     )
     return prob.on_times(times)
+
+
+def check_n_frames(n_frames) -> int:
+    """``n_frames`` as an int, or ``ValueError`` naming the setting: an integer >= 2 (a float
+    such as 9.0 is refused too: a frame count that is not an int is a caller's mistake)."""
+    if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)):
+        raise ValueError(
+            f"n_frames (guide frames, keyframes included) must be an integer >= 2, got {n_frames!r} "
+            f"({type(n_frames).__name__})"
+        )
+    if n_frames < 2:
+        raise ValueError(f"n_frames: need at least 2 guide frames (the two keyframes), got {n_frames}")
+    return int(n_frames)
 
 
 # ----------------------------------------------------------------------------- solving
@@ -418,11 +433,22 @@ def interpolate(
             stacklevel=2,
         )
     z = prob.amp * X
+    _check_result(z, info)
     frames = GuideFrames(T, z, prob.omega_hat + prob.delta, prob.amp, info)
     info["initial_energy"] = prob.energy().value(X0[1:-1]) if n_frames > 2 else 0.0
     if diagnostics:
         info["diagnostics"] = frame_diagnostics(prob, X)
     return frames
+
+
+def _check_result(z: np.ndarray, info: dict) -> None:
+    """``ValueError`` when the solve produced a non-finite energy or frames (never return them)."""
+    bad = ~np.isfinite(z)
+    if not np.isfinite(info["energy"]) or bad.any():
+        raise ValueError(
+            f"the CWF solve produced non-finite results (energy {info['energy']}, {int(bad.sum())} "
+            "non-finite phase values): check the keyframes, the mesh and lam_u/lam_c"
+        )
 
 
 def _result_info(res: NewtonResult) -> dict:
@@ -435,6 +461,8 @@ def _result_info(res: NewtonResult) -> dict:
         "converged": res.converged,
         "seconds": res.seconds,
         "saddle_escapes": res.saddle_escapes,
+        "linear_solves": res.linear_solves,
+        "cg_iterations": res.cg_iterations,
     }
 
 
@@ -447,6 +475,10 @@ def _result_info(res: NewtonResult) -> dict:
 #: with 5286).
 COARSEST_LOCAL = 7
 COARSEST_GLOBAL = 13
+
+
+#: Newton settings of the fast path's CG-on-a-reused-factor solves (``NewtonOptions``)
+_PCG = dict(exact_fallback="pcg", krylov_reuse=20, krylov_projected=True)
 
 
 def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarray, dict]:
@@ -462,7 +494,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         if times_prev is None:
             Xi = initial_guess(prob.x0, prob.x1, lp.times)
         else:
-            Xi = lerp_positions(times_prev, X_full, lp.times)
+            Xi = lerp_in_time(times_prev, X_full, lp.times)
         last = li == len(levels) - 1
         budget = max_iter - total_it
         if budget <= 0:
@@ -476,15 +508,13 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
             exact_try_unshifted=False,
             shift_policy="sticky",
             escape_saddles=3 if last else 0,
-            # Local edits' last level: fall back from an indefinite exact Hessian to a blend with
-            # the projected one (at most 4 factorisations an iteration) instead of doubling a
-            # shift.  Measured on bunny_localRotation: 18 factorisations instead of 44 on the
-            # last level, same minimum; on the global examples the blended steps need 2-3x more
-            # iterations, so they keep the shift.
-            exact_fallback="blend" if last and prob.local else "shift",
-            # Global edits' last level: one factorisation preconditions CG for up to 5 Newton
-            # steps (same minima; measured: torus 41 s instead of ~52 s on that level).
-            krylov_reuse=5 if last and not prob.local else 0,
+            # Exact-mode systems by CG on the exact Hessian, preconditioned by a factor of the
+            # projected one reused for up to 20 Newton steps (a factorisation costs ~11 solves at
+            # 2,562 vertices).  Measured: bunny_localRotation 12.6 -> 7.1 s, torus_globalRotation
+            # 77 -> 62 s, same minima and singularities.  Not on a global edit's coarse levels:
+            # there the inexact steps lead the torus into another basin (3534.2, 960 singular
+            # faces against 3523.6, 934), and those levels set the vortices of the result.
+            **(_PCG if prob.local or last else {}),
         )
         Xi = Xi[1:-1].copy()
         # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
@@ -501,7 +531,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         if res.stop_reason == "max_iter":
             break
     if lp is not prob:  # the budget ran out on a coarse level: bring it to the full grid
-        X_full = lerp_positions(lp.times, X_full, prob.times)
+        X_full = lerp_in_time(lp.times, X_full, prob.times)
     if prob.frozen.any() and (~prob.frozen).any():
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
         # quadratic: a couple of Newton steps on a small system)
@@ -521,6 +551,8 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         grad_norm=float(np.linalg.norm(g)),
         iterations=total_it,
         factorizations=total_fac,
+        linear_solves=sum(lv["linear_solves"] for lv in per_level),
+        cg_iterations=sum(lv["cg_iterations"] for lv in per_level),
         seconds=secs,
         levels=per_level,
         frozen_vertices=int(prob.frozen.sum()),
@@ -601,9 +633,9 @@ def resample(frames: GuideFrames, n_out: int) -> GuideFrames:
     tg = frames.times
     return GuideFrames(
         tau,
-        lerp_positions(tg, frames.z, tau),
-        lerp_positions(tg, frames.omega, tau),
-        lerp_positions(tg, frames.amp, tau),
+        lerp_in_time(tg, frames.z, tau),
+        lerp_in_time(tg, frames.omega, tau),
+        lerp_in_time(tg, frames.amp, tau),
         dict(frames.info, resampled_from=tg.size),
     )
 

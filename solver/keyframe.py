@@ -53,20 +53,30 @@ class Keyframe:
         self.omega = np.ascontiguousarray(self.omega, dtype=np.float64)
         self.amp = np.ascontiguousarray(self.amp, dtype=np.float64)
         self.z = np.ascontiguousarray(self.z, dtype=np.complex128)
-        for name, arr in (("omega", self.omega), ("amp", self.amp), ("z", self.z)):
-            if arr.ndim != 1:
-                raise ValueError(f"keyframe {name} must be 1-D, got shape {arr.shape}")
-            _check_finite(f"keyframe {name}", arr)
+        self.validate()
+
+    def validate(self, name: str = "keyframe") -> Keyframe:
+        """Raise ``ValueError`` on non-1-D arrays, NaN/inf, negative amplitudes or an ``amp``/``z``
+        length mismatch; returns self.  ``name`` prefixes the message (e.g. ``"key1"``).
+
+        The constructor calls it, and so does :meth:`check`, because the arrays are plain
+        numpy arrays a caller may write into after construction.
+        """
+        for part, arr in (("omega", self.omega), ("amp", self.amp), ("z", self.z)):
+            if np.ndim(arr) != 1:
+                raise ValueError(f"{name} {part} must be 1-D, got shape {np.shape(arr)}")
+            _check_finite(f"{name} {part}", arr)
         if self.amp.shape != self.z.shape:
             raise ValueError(
-                f"keyframe amp has {self.amp.size} values but z has {self.z.size}: both are per vertex"
+                f"{name} amp has {self.amp.size} values but z has {self.z.size}: both are per vertex"
             )
         neg = self.amp < 0
         if neg.any():
             idx = np.flatnonzero(neg)
             raise ValueError(
-                f"keyframe amp has {idx.size} negative values (first: vertex {idx[0]} = {self.amp[idx[0]]:.3g})"
+                f"{name} amp has {idx.size} negative values (first: vertex {idx[0]} = {self.amp[idx[0]]:.3g})"
             )
+        return self
 
     @classmethod
     def from_z(cls, omega: np.ndarray, z: np.ndarray) -> Keyframe:
@@ -87,15 +97,17 @@ class Keyframe:
         """``(nV,) complex128`` ``z~ = z/|z|`` where ``|z| > 0``, else ``z``."""
         return unit_phase(self.z)
 
-    def check(self, mesh) -> Keyframe:
-        """Raise ``ValueError`` unless the sizes match ``mesh`` (a ``TriMesh``); returns self."""
+    def check(self, mesh, name: str = "keyframe") -> Keyframe:
+        """Raise ``ValueError`` unless the values are valid (:meth:`validate`) and the sizes
+        match ``mesh`` (a ``TriMesh``); returns self."""
+        self.validate(name)
         if self.omega.size != mesh.nE:
             raise ValueError(
-                f"keyframe omega has {self.omega.size} values but the mesh has {mesh.nE} edges"
+                f"{name} omega has {self.omega.size} values but the mesh has {mesh.nE} edges"
             )
         if self.amp.size != mesh.nV:
             raise ValueError(
-                f"keyframe amp/z have {self.amp.size} values but the mesh has {mesh.nV} vertices"
+                f"{name} amp/z have {self.amp.size} values but the mesh has {mesh.nV} vertices"
             )
         return self
 

@@ -74,6 +74,7 @@ class SPDSolver:
         self._symbolic = None
         self._factor = None
         self.n_factorizations = 0
+        self.n_solves = 0
         if backend == "cholmod":
             import cvxopt
 
@@ -143,6 +144,7 @@ class SPDSolver:
         """Solve with the current factor; ``b`` is ``(n,)``."""
         if self._factor is None:
             raise RuntimeError("no valid factorisation")
+        self.n_solves += 1
         if self.backend == "cholmod":
             B = self._cvx.matrix(np.array(b, dtype=np.float64))
             self._ch.solve(self._factor, B)

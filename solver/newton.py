@@ -52,18 +52,23 @@ class NewtonOptions:
     #: from the last successful shift, halved (§0b C7: same result, ~40% fewer factorisations)
     exact_try_unshifted: bool = True
     #: exact mode, unshifted Hessian not positive definite: ``"shift"`` (the authors: add r*I,
-    #: doubling r) or ``"projected"`` (take this iteration's step with the projected Hessian:
-    #: one extra factorisation instead of a doubling sequence)
+    #: doubling r), ``"projected"`` (take this iteration's step with the projected Hessian:
+    #: one extra factorisation instead of a doubling sequence), ``"blend"`` (factor
+    #: theta*H_exact + (1-theta)*H_projected, theta = 1/2, 1/8, 0), or ``"pcg"`` (never factor
+    #: the exact Hessian: truncated CG on the exact Newton system, preconditioned by a factor of
+    #: the projected Hessian, which is positive definite: one factorisation, no shift ladder)
     exact_fallback: str = "shift"
     start_exact: bool = False
     #: at a stop for convergence, check that the exact Hessian is positive definite; if not
     #: (a saddle), step along its most negative eigenvector and continue, at most this often
     escape_saddles: int = 0
-    #: exact mode: reuse one factorisation for up to this many Newton steps as the
-    #: preconditioner of truncated CG on the exact Newton system (0: factor every step)
+    #: reuse one factorisation for up to this many Newton steps as the preconditioner of
+    #: truncated CG on the current Newton system (0: factor every step).  CG stops at
+    #: ``||r|| <= min(0.5, sqrt(||g||)) ||g||`` (an Eisenstat-Walker forcing term).
     krylov_reuse: int = 0
     krylov_maxiter: int = 25
-    #: CG stops at ||r|| <= min(0.5, sqrt(||g||)) ||g|| (an Eisenstat-Walker-type forcing term)
+    #: reuse the factor in projected mode too (else only once the exact Hessian is in use)
+    krylov_projected: bool = False
 
 
 @dataclass
@@ -79,6 +84,18 @@ class NewtonResult:
     history: list = field(default_factory=list)
     saddle_escapes: int = 0
     cg_iterations: int = 0
+    linear_solves: int = 0
+
+
+@dataclass
+class _Mode:
+    """What one Newton run carries from iteration to iteration."""
+
+    project: bool  # projected (PSD) Hessian, else the exact one
+    reg: float = 1e-8  # the current diagonal shift of the shift ladder
+    perturbed_projected: bool = False  # the projected Hessian needed a shift once: keep it
+    factor_age: int = 0  # Newton steps served by the current factorisation
+    cg_iterations: int = 0
 
 
 def _newton_run(
@@ -91,21 +108,17 @@ def _newton_run(
     cancel: Callable[[], bool] | None = None,
     value: Callable[[np.ndarray], float] | None = None,
 ) -> NewtonResult:
-    """One run of the §5.1 iteration (``newton`` adds the saddle escapes around it)."""
+    """One run of the iteration (``newton`` adds the saddle escapes around it)."""
     opts = opts or NewtonOptions()
     value = value or (lambda y: fun(y)[0])
     t_start = time.perf_counter()
-    nfac0 = solver.n_factorizations
+    nfac0, nsol0 = solver.n_factorizations, solver.n_solves
     x = np.array(x0, dtype=np.float64)
     f, g = fun(x)
-    project = not opts.start_exact
-    reg = 1e-8
-    perturbed_projected = False
+    mode = _Mode(project=not opts.start_exact)
     history = []
     stop = "max_iter"
     it = 0
-    factor_age = 0
-    cg_total = 0
     gnorm = float(np.linalg.norm(g))
     for it in range(1, opts.max_iter + 1):
         if cancel is not None and cancel():
@@ -113,124 +126,25 @@ def _newton_run(
         if gnorm < opts.grad_tol:
             stop, it = "grad_tol", it - 1
             break
-        H = hess_data(x, project)
-        dx = None
-        if opts.krylov_reuse and not project and solver.has_factor and factor_age < opts.krylov_reuse:
-            # inexact Newton: the last factorisation preconditions CG on the exact system
-            dx, status, cg_its = _truncated_pcg(solver, H, g, opts.krylov_maxiter)
-            cg_total += cg_its
-            if status == "converged":
-                factor_age += 1
-            else:
-                dx = None
-        while dx is None:
-            factor_age = 0
-            if project:
-                shift = 1e-8 if perturbed_projected else 0.0
-                try:
-                    solver.factor(H, shift)
-                    break
-                except NotPositiveDefiniteError:
-                    perturbed_projected = True
-                    reg = 1e-8
-                    while True:
-                        try:
-                            solver.factor(H, reg)
-                            break
-                        except NotPositiveDefiniteError:
-                            reg *= 2.0
-                    break
-            else:
-                if opts.exact_try_unshifted or opts.exact_fallback in ("projected", "blend"):
-                    try:
-                        solver.factor(H, 0.0)
-                        break
-                    except NotPositiveDefiniteError:
-                        pass
-                if opts.exact_fallback == "blend":
-                    # shrink the negative curvature of the unit term's blocks instead of shifting
-                    # the whole matrix: theta*H_exact + (1-theta)*H_projected, theta = 1/2, 1/8, 0
-                    Hp = hess_data(x, True)
-                    for theta in (0.5, 0.125, 0.0):
-                        try:
-                            solver.factor(theta * H + (1 - theta) * Hp, 1e-8 if theta == 0 else 0.0)
-                            break
-                        except NotPositiveDefiniteError:
-                            continue
-                    break
-                if opts.exact_fallback == "projected":
-                    H = hess_data(x, True)
-                    try:
-                        solver.factor(H, 1e-8 if perturbed_projected else 0.0)
-                    except NotPositiveDefiniteError:
-                        perturbed_projected = True
-                        solver.factor(H, 1e-8)
-                    break
-                ok = False
-                tries = 0
-                while reg <= 1e4:
-                    tries += 1
-                    try:
-                        solver.factor(H, reg)
-                        ok = True
-                        break
-                    except NotPositiveDefiniteError:
-                        reg *= 2.0
-                if ok:
-                    if opts.shift_policy == "halve" or tries == 1:
-                        reg = max(reg * 0.5, 1e-16)
-                    break
-                # give up on the exact Hessian for this iteration
-                reg = 1e-6
-                project = True
-                H = hess_data(x, project)
-        if dx is None:
-            dx = -solver.solve(g)
+        dx = _direction(hess_data, solver, x, g, mode, opts)
         dnorm = float(np.linalg.norm(dx))
-        slope = float(g @ dx)
-        if slope >= 0:  # not a descent direction (round-off): steepest descent step
-            dx = -g
-            slope = -float(g @ g)
-        # --- backtracking Armijo line search
-        alpha = 1.0
-        while True:
-            x_new = x + alpha * dx
-            f_new = value(x_new)
-            if np.isfinite(f_new) and f_new <= f + opts.armijo_c * alpha * slope:
-                break
-            alpha *= 0.5
-            if alpha < opts.min_alpha:
-                break
+        alpha, x_new, dx = _line_search(value, x, f, g, dx, opts)
         if alpha < opts.min_alpha:
             stop = "line_search"
-            history.append((it, f, gnorm, alpha, project))
+            history.append((it, f, gnorm, alpha, mode.project))
             break
         f_old = f
         x = x_new
         f, g = fun(x)
         gnorm = float(np.linalg.norm(g))
-        history.append((it, f, gnorm, alpha, project))
+        history.append((it, f, gnorm, alpha, mode.project))
         if progress is not None:
             progress(it, f, gnorm)
         rel = (f_old - f) / abs(f_old) if f_old != 0 else 0.0
-        if project and (rel < opts.switch_rel_decrease or dnorm < opts.switch_step or gnorm < opts.switch_grad):
-            project = False
-        if gnorm < opts.grad_tol:
-            stop = "grad_tol"
-            break
-        if float(np.linalg.norm(alpha * dx)) < 1e-16:
-            stop = "step_tol"
-            break
-        if f_old - f < 1e-16:
-            stop = "no_decrease"
-            break
-        if (
-            opts.rel_decrease_tol
-            and not project
-            and rel < opts.rel_decrease_tol
-            and gnorm < opts.rel_decrease_max_grad
-        ):
-            stop = "rel_decrease"
+        if mode.project and (rel < opts.switch_rel_decrease or dnorm < opts.switch_step or gnorm < opts.switch_grad):
+            mode.project = False
+        stop = _stop_reason(opts, mode, gnorm, float(np.linalg.norm(alpha * dx)), f_old - f, rel)
+        if stop:
             break
     else:
         stop = "max_iter"
@@ -244,8 +158,156 @@ def _newton_run(
         converged=stop in ("grad_tol", "rel_decrease"),
         seconds=time.perf_counter() - t_start,
         history=history,
-        cg_iterations=cg_total,
+        cg_iterations=mode.cg_iterations,
+        linear_solves=solver.n_solves - nsol0,
     )
+
+
+def _stop_reason(opts: NewtonOptions, mode: _Mode, gnorm: float, step: float, decrease: float, rel: float) -> str:
+    """Why to stop after an accepted step, or ``""`` to go on."""
+    if gnorm < opts.grad_tol:
+        return "grad_tol"
+    if step < 1e-16:
+        return "step_tol"
+    if decrease < 1e-16:
+        return "no_decrease"
+    if opts.rel_decrease_tol and not mode.project and rel < opts.rel_decrease_tol and gnorm < opts.rel_decrease_max_grad:
+        return "rel_decrease"
+    return ""
+
+
+def _line_search(value, x: np.ndarray, f: float, g: np.ndarray, dx: np.ndarray, opts: NewtonOptions):
+    """Backtracking Armijo search along ``dx`` (steepest descent if ``dx`` is not a descent
+    direction, from round-off).  Returns ``(alpha, x + alpha dx, dx)``; ``alpha < min_alpha``
+    means no acceptable step."""
+    slope = float(g @ dx)
+    if slope >= 0:
+        dx = -g
+        slope = -float(g @ g)
+    alpha = 1.0
+    while True:
+        x_new = x + alpha * dx
+        f_new = value(x_new)
+        if np.isfinite(f_new) and f_new <= f + opts.armijo_c * alpha * slope:
+            return alpha, x_new, dx
+        alpha *= 0.5
+        if alpha < opts.min_alpha:
+            return alpha, x_new, dx
+
+
+def _direction(hess_data, solver: SPDSolver, x: np.ndarray, g: np.ndarray, mode: _Mode, opts: NewtonOptions) -> np.ndarray:
+    """The Newton direction of this iteration: CG on a reused factor when allowed and good
+    enough, else a fresh factorisation (the ladder of ``_factor_step``) and one solve."""
+    H = hess_data(x, mode.project)
+    pcg = opts.exact_fallback == "pcg"
+    reuse = opts.krylov_reuse and (not mode.project or opts.krylov_projected)
+    if reuse and solver.has_factor and mode.factor_age < opts.krylov_reuse:
+        dx = _pcg_direction(solver, H, g, mode, opts, accept_truncated=pcg)
+        if dx is not None:
+            mode.factor_age += 1
+            return dx
+    mode.factor_age = 0
+    if pcg and not mode.project:
+        Hp = hess_data(x, True)
+        try:
+            solver.factor(Hp, 0.0)
+        except NotPositiveDefiniteError:
+            solver.factor(Hp, 1e-8)
+        dx = _pcg_direction(solver, H, g, mode, opts, accept_truncated=True)
+        return -solver.solve(g) if dx is None else dx
+    _factor_step(hess_data, solver, x, H, mode, opts)
+    return -solver.solve(g)
+
+
+def _pcg_direction(solver, H, g, mode: _Mode, opts: NewtonOptions, accept_truncated: bool) -> np.ndarray | None:
+    """CG on ``H d = -g`` preconditioned by the held factor; None when it is not usable.
+
+    A run cut short by negative curvature or the iteration limit still gives a descent
+    direction after one step or more (Steihaug); ``accept_truncated`` takes it.
+    """
+    dx, status, cg_its = _truncated_pcg(solver, H, g, opts.krylov_maxiter)
+    mode.cg_iterations += cg_its
+    if status == "converged" or (accept_truncated and cg_its > 1 and dx.any()):
+        return dx
+    return None
+
+
+def _factor_projected(solver: SPDSolver, H: np.ndarray, mode: _Mode) -> None:
+    """Factor a projected Hessian: PSD, so at most a tiny shift (kept once needed)."""
+    try:
+        solver.factor(H, 1e-8 if mode.perturbed_projected else 0.0)
+    except NotPositiveDefiniteError:
+        mode.perturbed_projected = True
+        solver.factor(H, 1e-8)
+
+
+def _factor_step(hess_data, solver: SPDSolver, x: np.ndarray, H: np.ndarray, mode: _Mode, opts: NewtonOptions) -> None:
+    """Leave ``solver`` holding a factorisation to step with: the projected Hessian in projected
+    mode, else the exact one or the ``exact_fallback`` substitute."""
+    if mode.project:
+        _factor_projected_doubling(solver, H, mode)
+        return
+    if opts.exact_try_unshifted or opts.exact_fallback in ("projected", "blend"):
+        try:
+            solver.factor(H, 0.0)
+            return
+        except NotPositiveDefiniteError:
+            pass
+    if opts.exact_fallback == "blend":
+        _factor_blend(solver, H, hess_data(x, True))
+    elif opts.exact_fallback == "projected":
+        _factor_projected(solver, hess_data(x, True), mode)
+    elif not _factor_shifted(solver, H, mode, opts):
+        # no shift up to 1e4 made it positive definite: the projected Hessian this iteration
+        mode.reg = 1e-6
+        mode.project = True
+        _factor_projected_doubling(solver, hess_data(x, True), mode)
+
+
+def _factor_projected_doubling(solver: SPDSolver, H: np.ndarray, mode: _Mode) -> None:
+    """The authors' projected-mode factorisation: on failure a shift from 1e-8, doubled until
+    it works (and the shift is used from then on)."""
+    try:
+        solver.factor(H, 1e-8 if mode.perturbed_projected else 0.0)
+        return
+    except NotPositiveDefiniteError:
+        pass
+    mode.perturbed_projected = True
+    mode.reg = 1e-8
+    while True:
+        try:
+            solver.factor(H, mode.reg)
+            return
+        except NotPositiveDefiniteError:
+            mode.reg *= 2.0
+
+
+def _factor_blend(solver: SPDSolver, H: np.ndarray, Hp: np.ndarray) -> None:
+    """Shrink the unit term's negative curvature instead of shifting the whole matrix:
+    theta*H_exact + (1-theta)*H_projected for theta = 1/2, 1/8, then the projected one."""
+    for theta in (0.5, 0.125, 0.0):
+        try:
+            solver.factor(theta * H + (1 - theta) * Hp, 1e-8 if theta == 0 else 0.0)
+            return
+        except NotPositiveDefiniteError:
+            continue
+
+
+def _factor_shifted(solver: SPDSolver, H: np.ndarray, mode: _Mode, opts: NewtonOptions) -> bool:
+    """The authors' shift ladder: ``H + r I`` with r doubled until positive definite (r <= 1e4);
+    then r is halved for the next iteration (``shift_policy``).  False if no shift worked."""
+    tries = 0
+    while mode.reg <= 1e4:
+        tries += 1
+        try:
+            solver.factor(H, mode.reg)
+        except NotPositiveDefiniteError:
+            mode.reg *= 2.0
+            continue
+        if opts.shift_policy == "halve" or tries == 1:
+            mode.reg = max(mode.reg * 0.5, 1e-16)
+        return True
+    return False
 
 
 def newton(
@@ -270,7 +332,7 @@ def newton(
     opts = opts or NewtonOptions()
     value = value or (lambda y: fun(y)[0])
     t0 = time.perf_counter()
-    nfac0 = solver.n_factorizations
+    nfac0, nsol0 = solver.n_factorizations, solver.n_solves
     res = _newton_run(fun, hess_data, solver, x0, opts, progress, cancel, value)
     its, history, escapes, cg = res.iterations, list(res.history), 0, res.cg_iterations
     while res.converged and escapes < opts.escape_saddles:
@@ -290,6 +352,7 @@ def newton(
     res.seconds = time.perf_counter() - t0
     res.saddle_escapes = escapes
     res.cg_iterations = cg
+    res.linear_solves = solver.n_solves - nsol0
     return res
 
 

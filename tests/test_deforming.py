@@ -10,7 +10,7 @@ from solver.deforming import (
     corner_vectors_frames,
     frame_areas,
     interpolate_omega_frames,
-    lerp_positions,
+    lerp_in_time,
     transport_corner_vectors,
 )
 from solver.design import plane_wave_keyframe
@@ -157,7 +157,7 @@ def test_frame_areas_and_lerp() -> None:
     va, ea = frame_areas(m, P)
     assert np.allclose(va[0], m.vertex_area) and np.allclose(ea[1], 4.0 * m.edge_area)
     ts = np.array([0.0, 1.0])
-    Q = lerp_positions(ts, P, np.array([0.0, 0.25, 1.0]))
+    Q = lerp_in_time(ts, P, np.array([0.0, 0.25, 1.0]))
     assert np.array_equal(Q[0], P[0]) and np.array_equal(Q[2], P[1]) and np.allclose(Q[1], 1.25 * m.V)
 
 

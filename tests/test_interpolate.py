@@ -154,7 +154,30 @@ def test_fast_path_reports_progress_from_its_first_time_level(rotated_plane_wave
     levels = out.info["levels"]
     if n_frames == 25:
         assert len(levels) >= 2  # coarse-to-fine ran
-    else:
-        assert out.info["saddle_escapes"] >= 1  # this one passes a saddle point on the way
     assert seen[0] == 1 and all(b == a + 1 for a, b in zip(seen, seen[1:], strict=False))
     assert len(seen) == sum(lv["iterations"] for lv in levels if not lv.get("polish_frozen"))
+
+
+def test_newton_escapes_a_saddle_and_counts_iterations_on() -> None:
+    """f(x, y) = x^2 - y^2 + y^4 from near its saddle (0, 0): the run stops there (zero
+    gradient), the escape steps along -y/+y and the second run finds a minimum at y = +-1/sqrt2;
+    progress numbers iterations across both runs."""
+    from solver.linsolve import SPDSolver
+    from solver.newton import NewtonOptions, newton
+
+    def fun(v):
+        x, y = v
+        return x * x - y * y + y**4, np.array([2 * x, -2 * y + 4 * y**3])
+
+    def hess_data(v, project):  # lower triangle of diag(2, -2 + 12 y^2), CSC order (0,0), (1,0), (1,1)
+        h11 = -2 + 12 * v[1] ** 2
+        return np.array([2.0, 0.0, max(h11, 1e-3) if project else h11])
+
+    solver = SPDSolver(np.array([0, 2, 3]), np.array([0, 1, 1]), 2, backend="scipy")
+    seen = []
+    res = newton(fun, hess_data, solver, np.array([0.3, 0.0]), NewtonOptions(escape_saddles=2, start_exact=True),
+                 progress=lambda it, f, g: seen.append(it))
+    assert res.saddle_escapes == 1
+    assert res.converged and abs(abs(res.x[1]) - 2**-0.5) < 1e-6 and abs(res.x[0]) < 1e-8
+    assert res.energy == pytest.approx(-0.25, abs=1e-10)
+    assert seen == list(range(1, res.iterations + 1))
