@@ -18,6 +18,7 @@ Methods:
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -50,6 +51,9 @@ from .ordering import spacetime_nested_dissection
 __all__ = [
     "GuideFrames",
     "InterpolationProblem",
+    "KeyframeEnds",
+    "DeformingBase",
+    "FrameGeometry",
     "interpolate",
     "resample",
     "singularity_count",
@@ -57,6 +61,9 @@ __all__ = [
     "SolveCancelled",
     "prepare",
 ]
+
+#: the ``method`` values of :func:`interpolate`
+METHODS = ("fast", "authors", "exact", "linear", "knoppel")
 
 #: vertices whose distance weight w_v (1 .. 1e10, §3.3) is at least this are frozen in time
 #: during the solve (x^n = x^0 = x^N), then polished alone at the end
@@ -86,56 +93,82 @@ class GuideFrames:
         return self.times.shape[0]
 
 
+@dataclass(frozen=True, eq=False)
+class KeyframeEnds:
+    """The closed-form pieces of the two keyframes that every time grid is built from: the
+    adjusted 1-forms ``o0, o1 (nE,)`` (omega_hat at t = 0, 1), their corrections
+    ``d0, d1 (nE,)`` (omega = omega_hat + delta) and the amplitudes ``a0, a1 (nV,)``."""
+
+    o0: np.ndarray
+    o1: np.ndarray
+    a0: np.ndarray
+    a1: np.ndarray
+    d0: np.ndarray
+    d1: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class DeformingBase:
+    """A deforming base mesh (``solver.deforming``) as given: the guide frames' ``times (Ts,)``
+    and ``positions (Ts, nV, 3)``, and the kinetic coefficients ``kin_coef (nV,)`` (``w g / gbar``:
+    kappa of an interval = coef * the interval's mean vertex area)."""
+
+    times: np.ndarray
+    positions: np.ndarray
+    kin_coef: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class FrameGeometry:
+    """A deforming base on one time grid ``(T,)``: ``positions (T, nV, 3)``, per-frame areas
+    ``vert_area (T, nV)``, ``edge_area (T, nE)`` and per-interval weights ``kappa (T-1, nV)``."""
+
+    positions: np.ndarray
+    vert_area: np.ndarray
+    edge_area: np.ndarray
+    kappa: np.ndarray
+
+
 @dataclass(eq=False)
 class InterpolationProblem:
-    """Everything precomputed for one pair of keyframes (§3.2, §4)."""
+    """Everything precomputed for one pair of keyframes on one time grid (paper §4-5).
+
+    Built by :func:`prepare` (the guide frames' grid) and :meth:`on_times` (another grid, for
+    the coarse levels), both through :func:`_on_grid`, so every field is set at construction.
+    """
 
     mesh: TriMesh
     times: np.ndarray  # (T,)
     omega_hat: np.ndarray  # (T, nE)
     delta: np.ndarray  # (T, nE)
     amp: np.ndarray  # (T, nV)
-    kappa: np.ndarray  # (nV,)
-    x0: np.ndarray
+    kappa: np.ndarray  # (nV,) kinetic weights (frame 0's on a deforming base)
+    x0: np.ndarray  # (nV,) complex unit phases of the keyframes
     x1: np.ndarray
     lam_u: float
     lam_c: float
-    # closed-form pieces kept to build other time grids (coarse levels, resampling)
-    o0: np.ndarray = None
-    o1: np.ndarray = None
-    a0: np.ndarray = None
-    a1: np.ndarray = None
-    d0: np.ndarray = None
-    d1: np.ndarray = None
+    ends: KeyframeEnds
     #: ``(nV,) bool`` vertices whose distance weight is at least FREEZE_WEIGHT (frozen in time)
-    frozen: np.ndarray = None
+    frozen: np.ndarray
     #: a local edit (kinetic distance weight from the patch) rather than a global one
-    local: bool = False
-    # --- deforming base mesh (``solver.deforming``); all None for a static mesh
-    #: ``(T, nV, 3)`` base positions at ``times``
-    positions: np.ndarray = None
-    #: ``(T, nV)``, ``(T, nE)`` per-frame areas; ``(T-1, nV)`` per-interval kinetic weights
-    vert_area_t: np.ndarray = None
-    edge_area_t: np.ndarray = None
-    kappa_t: np.ndarray = None
-    #: ``(nV,)`` ``w g / gbar`` (kappa per interval = coef * mean area of the interval)
-    kin_coef: np.ndarray = None
-    #: the guide frames' times and positions as given (coarser grids interpolate them)
-    src_times: np.ndarray = None
-    src_positions: np.ndarray = None
+    local: bool
+    #: the deforming base as given, and on this grid; both None for a static mesh
+    base: DeformingBase | None
+    geometry: FrameGeometry | None
 
     @property
     def deforming(self) -> bool:
-        return self.positions is not None
+        return self.base is not None
 
     @property
     def n_frames(self) -> int:
         return self.times.shape[0]
 
-    def energy(self, free: np.ndarray | None = None, X_fixed: np.ndarray | None = None) -> CWFEnergy:
+    def energy(self) -> CWFEnergy:
         """The energy of the interior frames (all vertices unknown)."""
-        if self.deforming:
-            kappa, va, ea = self.kappa_t, self.vert_area_t[1:-1], self.edge_area_t[1:-1]
+        if self.geometry is not None:
+            g = self.geometry
+            kappa, va, ea = g.kappa, g.vert_area[1:-1], g.edge_area[1:-1]
         else:
             kappa, va, ea = self.kappa, self.mesh.vertex_area, self.mesh.edge_area
         return CWFEnergy(
@@ -158,24 +191,29 @@ class InterpolationProblem:
         interpolated linearly in time (exact at the guide times), and omega_hat(t), the areas and
         the per-interval kappa are recomputed on them.
         """
-        times = np.asarray(times, dtype=np.float64)
-        tt = times[:, None]
-        geo: dict = {}
-        if self.deforming:
-            P = lerp_in_time(self.src_times, self.src_positions, times)
-            om = interpolate_omega_frames(self.mesh, P, self.o0, self.o1, self.a0, self.a1, times)
-            va, ea = frame_areas(self.mesh, P)
-            geo = dict(positions=P, vert_area_t=va, edge_area_t=ea, kappa_t=interval_kappa(self.kin_coef, va))
-        else:
-            om = interpolate_omega(self.mesh, self.o0, self.o1, self.a0, self.a1, times)
-        return replace(
-            self,
-            times=times,
-            omega_hat=om,
-            delta=(1 - tt) * self.d0[None] + tt * self.d1[None],
-            amp=(1 - tt) * self.a0[None] + tt * self.a1[None],
-            **geo,
-        )
+        return replace(self, **_on_grid(self.mesh, self.ends, self.base, times))
+
+
+def _on_grid(mesh: TriMesh, ends: KeyframeEnds, base: DeformingBase | None, times: np.ndarray) -> dict:
+    """The time-grid fields of an :class:`InterpolationProblem`: ``times``, ``omega_hat(t)``
+    (paper §4.1), ``delta(t)`` and ``amp(t)`` linear in time, and the deforming ``geometry``."""
+    times = np.asarray(times, dtype=np.float64)
+    tt = times[:, None]
+    geometry = None
+    if base is not None:
+        P = lerp_in_time(base.times, base.positions, times)
+        om = interpolate_omega_frames(mesh, P, ends.o0, ends.o1, ends.a0, ends.a1, times)
+        va, ea = frame_areas(mesh, P)
+        geometry = FrameGeometry(P, va, ea, interval_kappa(base.kin_coef, va))
+    else:
+        om = interpolate_omega(mesh, ends.o0, ends.o1, ends.a0, ends.a1, times)
+    return dict(
+        times=times,
+        omega_hat=om,
+        delta=(1 - tt) * ends.d0[None] + tt * ends.d1[None],
+        amp=(1 - tt) * ends.a0[None] + tt * ends.a1[None],
+        geometry=geometry,
+    )
 
 
 def prepare(
@@ -190,11 +228,11 @@ def prepare(
     distance_weight: np.ndarray | None = None,
     positions: np.ndarray | None = None,
 ) -> InterpolationProblem:
-    """Precompute a(t), omega_hat(t), delta(t) and kappa (§3.2, §3.3, §4.1-4.2).
+    """Precompute a(t), omega_hat(t), delta(t) and kappa (paper §4.1-4.2, §5).
 
     Args:
         key0, key1: keyframes (``omega (nE,)``, ``amp (nV,)``, ``z (nV,)``).
-        n_frames: N+1 guide frames, keyframes included (>= 2).
+        n_frames: N+1 guide frames, keyframes included (an int >= 2).
         face_flag: ``(nF,) int8`` of a local edit (1 selected, -1 interface, 0 other), or None
             for a global edit (uniform kinetic weight).
         distance_weight: ``(nV,)`` w_v; computed by the heat method from ``face_flag`` if None.
@@ -218,8 +256,8 @@ def prepare(
     a0, a1 = np.abs(key0.z), np.abs(key1.z)
     o0, d0 = adjust_omega(mesh.E, key0.omega, key0.z)
     o1, d1 = adjust_omega(mesh.E, key1.omega, key1.z)
+    ends = KeyframeEnds(o0=o0, o1=o1, a0=a0, a1=a1, d0=d0, d1=d1)
     times = np.linspace(0.0, 1.0, n_frames)
-    P = None
     mesh1 = mesh
     if positions is not None:
         P = check_positions(mesh, positions, n_frames)
@@ -230,40 +268,27 @@ def prepare(
         from .geodesic import kinetic_distance_weight
 
         distance_weight = kinetic_distance_weight(mesh, face_flag)
-    deform: dict = {}
-    if P is None:
+    base = None
+    if positions is None:
         kappa = kinetic_weights(mesh, f0, f1, n_frames, face_flag, distance_weight)
     else:
         coef = deforming_kinetic_coefficients(mesh, P, f0, f1, face_flag, distance_weight)
-        kappa = coef * mesh.vertex_area  # frame 0's weights; the energy uses kappa_t
-        # positions is set by on_times below; it marks the problem as deforming
-        deform = dict(kin_coef=coef, src_times=times, src_positions=P, positions=P)
-    prob = InterpolationProblem(
+        kappa = coef * mesh.vertex_area  # frame 0's weights; the energy uses geometry.kappa
+        base = DeformingBase(times=times, positions=P, kin_coef=coef)
+    frozen = distance_weight >= FREEZE_WEIGHT if distance_weight is not None else np.zeros(mesh.nV, dtype=bool)
+    return InterpolationProblem(
         mesh=mesh,
-        times=times,
-        omega_hat=None,
-        delta=None,
-        amp=None,
         kappa=kappa,
         x0=unit_phase(key0.z),
         x1=unit_phase(key1.z),
         lam_u=lam_u,
         lam_c=lam_c,
-        o0=o0,
-        o1=o1,
-        a0=a0,
-        a1=a1,
-        d0=d0,
-        d1=d1,
-        frozen=(
-            distance_weight >= FREEZE_WEIGHT
-            if distance_weight is not None
-            else np.zeros(mesh.nV, dtype=bool)
-        ),
+        ends=ends,
+        frozen=frozen,
         local=face_flag is not None,
-        **deform,
+        base=base,
+        **_on_grid(mesh, ends, base, times),
     )
-    return prob.on_times(times)
 
 
 def check_n_frames(n_frames) -> int:
@@ -339,16 +364,57 @@ def _solve_level(
     fixed: np.ndarray | None,
     progress,
     cancel,
+    iterate: Callable[[int, Callable[[], np.ndarray], float], None] | None = None,
 ) -> tuple[np.ndarray, NewtonResult]:
     """Newton on the interior frames of ``prob`` with the vertices in ``fixed`` held at their
-    values in ``X_init (M, nV)``."""
+    values in ``X_init (M, nV)``.  ``iterate(iteration, get_X, energy)`` after every step;
+    ``get_X()`` gives the interior frames ``(M, nV)`` (built only when called)."""
     fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
     red = _Reduced(prob, fixed)
     red.x_base = to_real(X_init)
     perm = spacetime_nested_dissection(prob.mesh, red.free_v, red.full.M)
     solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
-    res = newton(red.fun, red.hess_data, solver, red.x_base[red.idx], opts, progress, cancel, red.value)
-    return to_complex(red.expand(res.x), prob.mesh.nV), res
+    nV = prob.mesh.nV
+    hook = None if iterate is None else (lambda it, y, f: iterate(it, lambda: to_complex(red.expand(y), nV), f))
+    res = newton(red.fun, red.hess_data, solver, red.x_base[red.idx], opts, progress, cancel, red.value, hook)
+    return to_complex(red.expand(res.x), nV), res
+
+
+#: seconds between two provisional results of one solve (``interpolate(on_provisional=...)``)
+PROVISIONAL_INTERVAL = 1.0
+
+
+class _Provisional:
+    """Provisional results for ``interpolate(on_provisional=...)``: the best full-length guide
+    frames so far, at most one per ``interval`` seconds during Newton iterations, and always
+    after the initial guess and after each coarse time level."""
+
+    def __init__(self, prob: InterpolationProblem, callback: Callable[[GuideFrames, dict], None], interval: float) -> None:
+        self.prob, self.callback, self.interval = prob, callback, interval
+        self.last = -np.inf
+        self.count = 0
+
+    def emit(self, X: np.ndarray, times: np.ndarray, stage: str, **extra) -> None:
+        """``X (T_level, nV)`` unit phases (keyframes included) on the grid ``times``."""
+        prob = self.prob
+        if times.shape != prob.times.shape or not np.array_equal(times, prob.times):
+            X = lerp_in_time(times, X, prob.times)
+        self.count += 1
+        info = {"provisional": True, "stage": stage, "index": self.count, "n_frames": prob.n_frames, **extra}
+        frames = GuideFrames(prob.times.copy(), prob.amp * X, prob.omega_hat + prob.delta, prob.amp.copy(), info)
+        self.callback(frames, info)
+        self.last = time.perf_counter()
+
+    def during(self, lp: InterpolationProblem, offset: int) -> Callable[[int, Callable[[], np.ndarray], float], None]:
+        """The ``iterate`` hook of a level solved on ``lp`` whose iterations start after ``offset``."""
+
+        def hook(it: int, get_X: Callable[[], np.ndarray], f: float) -> None:
+            if time.perf_counter() - self.last < self.interval:
+                return
+            X = np.concatenate([lp.x0[None], get_X(), lp.x1[None]])
+            self.emit(X, lp.times, "iterate", level_frames=lp.n_frames, iteration=offset + it, level_energy=float(f))
+
+        return hook
 
 
 def _time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
@@ -376,6 +442,8 @@ def interpolate(
     distance_weight: np.ndarray | None = None,
     diagnostics: bool = True,
     positions: np.ndarray | None = None,
+    on_provisional: Callable[[GuideFrames, dict], None] | None = None,
+    provisional_interval: float = PROVISIONAL_INTERVAL,
 ) -> GuideFrames:
     """Interpolate two keyframes with the CWF geodesic.
 
@@ -391,13 +459,28 @@ def interpolate(
         positions: ``(n_frames, nV, 3)`` base positions per guide frame for a deforming base
             mesh (``solver.deforming``), or None.  The result's ``z``/``omega`` live on those
             frames (upsample frame n with ``V=positions[n]``).  Not with ``method="knoppel"``.
+        on_provisional: ``on_provisional(frames, info)`` with the best result so far while the
+            solve refines (``"fast"``, ``"authors"``, ``"exact"``): ``frames`` is a
+            ``GuideFrames`` of the full ``n_frames`` (coarse levels interpolated in time; fresh
+            arrays the callback may keep) and ``info`` (also ``frames.info``) has
+            ``provisional=True``, ``stage`` (``"initial_guess"`` at once, ``"level"`` after each
+            coarse time level, ``"iterate"`` during Newton iterations, at most one per
+            ``provisional_interval`` seconds), ``index`` (1, 2, ...), ``level_frames``,
+            ``iteration`` and ``level_energy`` (the energy on that level's grid).  The final
+            result is the same, bit for bit, with or without it.  Exceptions it raises end the
+            solve (as ``cancel`` does, but with that exception).
+        provisional_interval: seconds (>= 0) between two ``"iterate"`` provisional results.
     Returns:
         ``GuideFrames`` with ``n_frames`` frames; ``info`` has ``energy``, ``grad_norm``,
         ``iterations``, ``factorizations``, ``stop_reason``, ``seconds`` and per-frame
         ``diagnostics``.
     """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}: use {', '.join(METHODS)}")
     if positions is not None and method == "knoppel":
         raise ValueError("the Knoppel baseline is defined on a static mesh: use positions=None or another method")
+    if not (isinstance(provisional_interval, (int, float)) and np.isfinite(provisional_interval) and provisional_interval >= 0):
+        raise ValueError(f"provisional_interval (seconds) must be a finite number >= 0, got {provisional_interval!r}")
     prob = prepare(
         mesh, key0, key1, n_frames, face_flag, lam_u=lam_u, lam_c=lam_c, distance_weight=distance_weight,
         positions=positions,
@@ -411,20 +494,25 @@ def interpolate(
         if diagnostics:
             info["diagnostics"] = frame_diagnostics(prob, unit_phase_of(z, prob.amp))
         return frames
+    prov = None
+    if on_provisional is not None and n_frames > 2:
+        prov = _Provisional(prob, on_provisional, provisional_interval)
+        prov.emit(X0, T, "initial_guess", level_frames=n_frames, iteration=0)
     if n_frames == 2:
         X = np.stack([prob.x0, prob.x1])
         info.update(energy=float(prob.energy().terms(np.zeros((0, mesh.nV), complex))["kinetic"].sum()),
                     iterations=0, factorizations=0, stop_reason="no_unknowns", grad_norm=0.0, seconds=0.0)
     elif method in ("authors", "exact"):
         opts = NewtonOptions(max_iter=max_iter, start_exact=method == "exact")
-        Xi, res = _solve_level(prob, X0[1:-1], opts, backend, None, progress, cancel)
+        hook = None if prov is None else prov.during(prob, 0)
+        Xi, res = _solve_level(prob, X0[1:-1], opts, backend, None, progress, cancel, hook)
         X = np.concatenate([prob.x0[None], Xi, prob.x1[None]])
         info.update(_result_info(res))
-    elif method == "fast":
-        X, stats = _solve_fast(prob, X0, max_iter, backend, progress, cancel)
-        info.update(stats)
     else:
-        raise ValueError(f"unknown method {method!r}: use fast, authors, exact, linear or knoppel")
+        X, stats = _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov)
+        info.update(stats)
+    if prov is not None:
+        info["provisional_results"] = prov.count
     if info["stop_reason"] == "max_iter":
         warnings.warn(
             f"CWF solve stopped at its iteration limit ({max_iter}) before converging: "
@@ -481,7 +569,7 @@ COARSEST_GLOBAL = 13
 _PCG = dict(exact_fallback="pcg", krylov_reuse=20, krylov_projected=True)
 
 
-def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarray, dict]:
+def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisional | None = None) -> tuple[np.ndarray, dict]:
     levels = _time_levels(prob.n_frames, COARSEST_LOCAL if prob.local else COARSEST_GLOBAL)
     X_full = X0
     times_prev = None
@@ -521,8 +609,12 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel) -> tuple[np.ndarr
         Xi[:, prob.frozen] = prob.x0[prob.frozen][None]
         # iterations count on across levels, so a progress bar moves from the first one on
         prog = None if progress is None else (lambda it, f, g, off=total_it: progress(off + it, f, g))
-        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel)
+        hook = None if prov is None else prov.during(lp, total_it)
+        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel, hook)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
+        if prov is not None and not last:
+            prov.emit(X_full, lp.times, "level", level_frames=nf, iteration=total_it + res.iterations,
+                      level_energy=res.energy)
         times_prev = lp.times
         total_it += res.iterations
         total_fac += res.factorizations
@@ -568,15 +660,15 @@ def unit_phase_of(z: np.ndarray, amp: np.ndarray) -> np.ndarray:
 def _baseline(prob: InterpolationProblem, method: str) -> np.ndarray:
     T = prob.times[:, None]
     if method == "linear":
-        z0 = prob.a0 * prob.x0
-        z1 = prob.a1 * prob.x1
+        z0 = prob.ends.a0 * prob.x0
+        z1 = prob.ends.a1 * prob.x1
         return (1 - T) * z0[None] + T * z1[None]
     from .knoppel import knoppel_baseline_phase
 
     om = prob.omega_hat + prob.delta
     z = np.empty((prob.n_frames, prob.mesh.nV), complex)
-    z[0] = prob.a0 * prob.x0
-    z[-1] = prob.a1 * prob.x1
+    z[0] = prob.ends.a0 * prob.x0
+    z[-1] = prob.ends.a1 * prob.x1
     for n in range(1, prob.n_frames - 1):  # one eigen-solve per frame: the baseline's nature
         z[n] = prob.amp[n] * unit_phase(knoppel_baseline_phase(prob.mesh, om[n]))
     return z

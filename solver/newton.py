@@ -107,6 +107,7 @@ def _newton_run(
     progress: Callable[[int, float, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     value: Callable[[np.ndarray], float] | None = None,
+    iterate: Callable[[int, np.ndarray, float], None] | None = None,
 ) -> NewtonResult:
     """One run of the iteration (``newton`` adds the saddle escapes around it)."""
     opts = opts or NewtonOptions()
@@ -140,6 +141,8 @@ def _newton_run(
         history.append((it, f, gnorm, alpha, mode.project))
         if progress is not None:
             progress(it, f, gnorm)
+        if iterate is not None:
+            iterate(it, x, f)
         rel = (f_old - f) / abs(f_old) if f_old != 0 else 0.0
         if mode.project and (rel < opts.switch_rel_decrease or dnorm < opts.switch_step or gnorm < opts.switch_grad):
             mode.project = False
@@ -319,6 +322,7 @@ def newton(
     progress: Callable[[int, float, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     value: Callable[[np.ndarray], float] | None = None,
+    iterate: Callable[[int, np.ndarray, float], None] | None = None,
 ) -> NewtonResult:
     """Minimise ``fun`` from ``x0`` (see the module docstring).
 
@@ -328,12 +332,14 @@ def newton(
             solver's pattern.
         solver: factorises/solves in that pattern.
         value: energy only (for the line search); defaults to ``fun(x)[0]``.
+        iterate: ``iterate(iteration, x, energy)`` after every accepted step (``x`` is the
+            iterate itself: copy it to keep it); iterations count on across saddle escapes.
     """
     opts = opts or NewtonOptions()
     value = value or (lambda y: fun(y)[0])
     t0 = time.perf_counter()
     nfac0, nsol0 = solver.n_factorizations, solver.n_solves
-    res = _newton_run(fun, hess_data, solver, x0, opts, progress, cancel, value)
+    res = _newton_run(fun, hess_data, solver, x0, opts, progress, cancel, value, iterate)
     its, history, escapes, cg = res.iterations, list(res.history), 0, res.cg_iterations
     while res.converged and escapes < opts.escape_saddles:
         x_esc = _escape_saddle(fun, hess_data, solver, res.x, res.energy, value)
@@ -342,7 +348,8 @@ def newton(
         escapes += 1
         rest = replace(opts, max_iter=max(opts.max_iter - its, 1), start_exact=True)
         prog = None if progress is None else (lambda i, f, g, off=its: progress(off + i, f, g))
-        res = _newton_run(fun, hess_data, solver, x_esc, rest, prog, cancel, value)
+        itr = None if iterate is None else (lambda i, y, f, off=its: iterate(off + i, y, f))
+        res = _newton_run(fun, hess_data, solver, x_esc, rest, prog, cancel, value, itr)
         its += res.iterations
         history += res.history
         cg += res.cg_iterations

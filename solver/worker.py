@@ -6,6 +6,11 @@ payload from an ``.npz`` file, writes the result to another one and reports on s
 JSON object per line:
 
 - ``{"type": "progress", "seg": s, "n_seg": n, "it": i, "energy": e, "gnorm": g, "fraction": f}``
+- ``{"type": "provisional", "seg": s, "n_seg": n, "path": p, "stage": st, "index": i}`` when the
+  payload asks for provisional results: ``p`` (``out_npz`` + ``.provisional.npz``, replaced
+  atomically each time) holds segment ``s``'s best guide frames so far, ``z (n_frames, nV)``,
+  ``omega (n_frames, nE)``, ``times (n_frames,)`` (see ``interpolate(on_provisional=...)``);
+  the final result is the same with or without them
 - ``{"type": "done", "path": out_npz}`` or ``{"type": "error", "message": text}``
 
 Payload arrays (solver edge order):
@@ -18,6 +23,9 @@ Payload arrays (solver edge order):
 - ``n_frames () int``: guide frames per pair, both keyframes included;
 - ``positions (K-1, n_frames, nV, 3) float64`` (optional): the base mesh's positions at every
   guide frame of every pair, for a deforming base mesh (``solver.deforming``);
+- ``provisional () bool`` (optional, default False): report provisional results, at most one
+  per ``provisional_interval () float`` seconds (optional, default
+  ``solver.interpolate.PROVISIONAL_INTERVAL``) during the Newton iterations;
 - ``task () str``: ``"interpolate"``; ``"selftest"`` only exercises the reporting protocol
   (fixed number of fake iterations, no solve) for the job runner's tests.
 """
@@ -32,6 +40,7 @@ from collections.abc import Callable
 import numpy as np
 
 ProgressFn = Callable[[int, int, int, float, float], None]  # seg, n_seg, it, energy, gnorm
+ProvisionalFn = Callable[[int, int, object, dict], None]  # seg, n_seg, GuideFrames, info
 
 
 def _cancelled_type() -> type[BaseException]:
@@ -40,8 +49,16 @@ def _cancelled_type() -> type[BaseException]:
     return SolveCancelled
 
 
-def solve_segments(payload: dict, progress: ProgressFn | None = None, cancel: Callable[[], bool] | None = None) -> dict:
+def solve_segments(
+    payload: dict,
+    progress: ProgressFn | None = None,
+    cancel: Callable[[], bool] | None = None,
+    provisional: ProvisionalFn | None = None,
+) -> dict:
     """Interpolate every consecutive keyframe pair.
+
+    ``provisional(seg, n_seg, frames, info)`` receives segment ``seg``'s provisional guide frames
+    while it is solved (``interpolate(on_provisional=...)``); None: none are computed.
 
     Returns ``{"z": (K-1, n_frames, nV) complex128, "omega": (K-1, n_frames, nE) float64,
     "times": (K-1, n_frames) float64 in [0, 1], "iterations": (K-1,) int64, "energy": (K-1,)
@@ -59,6 +76,7 @@ def solve_segments(payload: dict, progress: ProgressFn | None = None, cancel: Ca
     from .mesh import TriMesh
 
     mesh = TriMesh(payload["V"], payload["F"])
+    interval = {"provisional_interval": float(payload["provisional_interval"])} if "provisional_interval" in payload else {}
     zs, oms, ts, its, ens = [], [], [], [], []
     omega, amp, z = payload["omega"], payload["amp"], payload["z"]
     for s in range(n_seg):
@@ -71,7 +89,9 @@ def solve_segments(payload: dict, progress: ProgressFn | None = None, cancel: Ca
                 progress(_s, n_seg, int(it), float(energy), float(gnorm))
 
         pos = payload["positions"][s] if "positions" in payload else None
-        gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel, positions=pos)
+        prov = None if provisional is None else (lambda fr, inf, _s=s: provisional(_s, n_seg, fr, inf))
+        gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel, positions=pos,
+                         on_provisional=prov, **interval)
         ts.append(np.asarray(gf.times, dtype=np.float64))
         zs.append(np.asarray(gf.z))
         oms.append(np.asarray(gf.omega))
@@ -119,6 +139,24 @@ def _emit(obj: dict) -> None:
     sys.stdout.flush()
 
 
+def _provisional_writer(out_path: str) -> ProvisionalFn:
+    """Write each provisional result to ``out_path + ".provisional.npz"`` (a temporary file
+    renamed over it, so a reader never sees half a file) and report it on stdout."""
+    import os
+
+    path = out_path + ".provisional.npz"
+
+    def write(seg: int, n_seg: int, frames, info: dict) -> None:
+        tmp = path + ".tmp"
+        with open(tmp, "wb") as fh:
+            np.savez(fh, z=frames.z, omega=frames.omega, times=frames.times)
+        os.replace(tmp, path)
+        _emit({"type": "provisional", "seg": seg, "n_seg": n_seg, "path": path, "stage": info["stage"],
+               "index": int(info["index"])})
+
+    return write
+
+
 def main(argv: list[str]) -> int:
     """``worker in.npz out.npz``; returns the exit code."""
     in_path, out_path = argv[0], argv[1]
@@ -128,7 +166,8 @@ def main(argv: list[str]) -> int:
         def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
             _emit({"type": "progress", "seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
 
-        result = solve_segments(payload, progress)
+        provisional = _provisional_writer(out_path) if bool(payload.get("provisional", False)) else None
+        result = solve_segments(payload, progress, provisional=provisional)
         np.savez(out_path, **result)
         _emit({"type": "done", "path": out_path})
         return 0

@@ -142,12 +142,12 @@ def test_interpolated_omega_static_equivalence_and_exact_keyframes(keys) -> None
     prob = prepare(mesh, key0, key1, 9)
     t = np.linspace(0.0, 1.0, 9)
     P = np.broadcast_to(mesh.V, (9, mesh.nV, 3))
-    a = interpolate_omega(mesh, prob.o0, prob.o1, prob.a0, prob.a1, t)
-    b = interpolate_omega_frames(mesh, P, prob.o0, prob.o1, prob.a0, prob.a1, t)
+    a = interpolate_omega(mesh, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
+    b = interpolate_omega_frames(mesh, P, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
     assert np.abs(a - b).max() < 1e-12
     Pb = np.stack([bend(mesh.V, 1.5 * s) for s in t])
-    c = interpolate_omega_frames(mesh, Pb, prob.o0, prob.o1, prob.a0, prob.a1, t)
-    assert np.abs(c[0] - prob.o0).max() < 1e-10 and np.abs(c[-1] - prob.o1).max() < 1e-10
+    c = interpolate_omega_frames(mesh, Pb, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
+    assert np.abs(c[0] - prob.ends.o0).max() < 1e-10 and np.abs(c[-1] - prob.ends.o1).max() < 1e-10
     assert np.abs(c[4] - a[4]).max() > 1e-4  # the middle frames do depend on the geometry
 
 

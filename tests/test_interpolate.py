@@ -8,6 +8,7 @@ import pytest
 from solver.design import plane_wave_keyframe
 from solver.editing import Region, edit_keyframe
 from solver.interpolate import (
+    GuideFrames,
     SolveCancelled,
     interpolate,
     prepare,
@@ -181,3 +182,71 @@ def test_newton_escapes_a_saddle_and_counts_iterations_on() -> None:
     assert res.converged and abs(abs(res.x[1]) - 2**-0.5) < 1e-6 and abs(res.x[0]) < 1e-8
     assert res.energy == pytest.approx(-0.25, abs=1e-10)
     assert seen == list(range(1, res.iterations + 1))
+
+
+@pytest.mark.parametrize("method", ["fast", "authors"])
+def test_provisional_results_arrive_early_and_leave_the_result_unchanged(rotated_plane_wave, method: str) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    n = 25 if method == "fast" else 9  # fast: coarse levels 7 -> 13 -> 25
+    seen: list[tuple[dict, GuideFrames, int]] = []
+    iters: list[int] = []
+
+    def on_prov(frames: GuideFrames, info: dict) -> None:
+        seen.append((dict(info), frames, len(iters)))
+
+    with_cb = interpolate(mesh, key0, key1, n, method=method, progress=lambda it, f, g: iters.append(it),
+                          on_provisional=on_prov, provisional_interval=0.0)
+    plain = interpolate(mesh, key0, key1, n, method=method)
+    assert np.array_equal(with_cb.z, plain.z) and np.array_equal(with_cb.omega, plain.omega)
+    assert with_cb.info["energy"] == plain.info["energy"]
+    stages = [info["stage"] for info, _, _ in seen]
+    assert stages[0] == "initial_guess" and seen[0][2] == 0  # before the first Newton iteration
+    assert "iterate" in stages and ("level" in stages) == (method == "fast")
+    assert with_cb.info["provisional_results"] == len(seen) and [i["index"] for i, _, _ in seen] == list(range(1, len(seen) + 1))
+    for info, frames, _ in seen:
+        assert info["provisional"] and frames.info is not None and frames.info["provisional"]
+        assert frames.z.shape == (n, mesh.nV) and frames.omega.shape == (n, mesh.nE) and np.isfinite(frames.z).all()
+        assert np.array_equal(frames.z[0], with_cb.z[0]) and np.array_equal(frames.z[-1], with_cb.z[-1])
+    # the callback's arrays are its own: later iterations do not overwrite them
+    assert not np.array_equal(seen[0][1].z, with_cb.z)
+
+
+def test_provisional_callback_errors_end_the_solve_and_bad_intervals_are_refused(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+
+    def boom(frames, info):
+        raise KeyError("stop here")
+
+    with pytest.raises(KeyError, match="stop here"):
+        interpolate(mesh, key0, key1, 5, on_provisional=boom)
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="provisional_interval"):
+            interpolate(mesh, key0, key1, 5, on_provisional=boom, provisional_interval=bad)
+
+
+def test_worker_ships_provisional_results(tmp_path, capsys) -> None:
+    import json
+
+    from solver.worker import load_payload, main
+
+    mesh = grid(n=10, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=1.25, amplitude=1.0)
+    key1 = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)]).key
+    payload = dict(
+        V=mesh.V, F=mesh.F, omega=np.stack([key0.omega, key1.omega]), amp=np.stack([key0.amp, key1.amp]),
+        z=np.stack([key0.z, key1.z]), face_flag=np.zeros((1, mesh.nF), np.int8), has_flag=np.zeros(1, bool),
+        n_frames=np.array(25), task=np.array("interpolate"),
+    )
+    outs = {}
+    for prov in (False, True):
+        src, out = tmp_path / f"in{prov}.npz", tmp_path / f"out{prov}.npz"
+        np.savez(src, **payload, provisional=np.array(prov), provisional_interval=np.array(0.0))
+        assert main([str(src), str(out)]) == 0
+        msgs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+        outs[prov] = (load_payload(str(out)), [m for m in msgs if m["type"] == "provisional"], msgs[-1])
+    assert not outs[False][1] and outs[True][2]["type"] == "done"
+    provs = outs[True][1]
+    assert provs[0]["stage"] == "initial_guess" and {"level", "iterate"} <= {m["stage"] for m in provs}
+    last = load_payload(provs[-1]["path"])
+    assert last["z"].shape == (25, mesh.nV) and np.isfinite(last["z"]).all()
+    assert np.array_equal(outs[True][0]["z"], outs[False][0]["z"])
