@@ -31,6 +31,9 @@ DEFAULT = ["bunny_localRotation", "bunny_globalRotation", "torus_globalRotation"
 
 
 def run(folder: str, method: str, out: str | None) -> dict:
+    """Edit and solve one example folder; ``ValueError``/``OSError`` on a broken input."""
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"no such example folder: {folder}")
     t0 = time.perf_counter()
     ex = load_example(folder)
     # the authors' global phase for the edited keyframe (§0b C2), to compare with their numbers
@@ -89,7 +92,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: example folders not found: {missing}; pass folders explicitly", file=sys.stderr)
             return 2
     for f in folders:
-        print(json.dumps(run(f, args.method, args.out)), flush=True)
+        try:
+            line = run(f, args.method, args.out)
+        except (ValueError, OSError) as exc:  # bad input: one line naming the folder, no traceback
+            msg = " ".join(str(exc).split())
+            print(f"error: {f}: {type(exc).__name__}: {msg}", file=sys.stderr)
+            return 1
+        print(json.dumps(line), flush=True)
     return 0
 
 

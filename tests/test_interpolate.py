@@ -250,3 +250,46 @@ def test_worker_ships_provisional_results(tmp_path, capsys) -> None:
     last = load_payload(provs[-1]["path"])
     assert last["z"].shape == (25, mesh.nV) and np.isfinite(last["z"]).all()
     assert np.array_equal(outs[True][0]["z"], outs[False][0]["z"])
+
+
+@pytest.mark.parametrize("part, value", [("omega", np.nan), ("amp", np.inf), ("z", complex(np.nan, 0.0))])
+def test_non_finite_values_written_after_construction_are_refused(rotated_plane_wave, part: str, value) -> None:
+    import warnings
+
+    mesh, key0, key1 = rotated_plane_wave
+    bad = key1.copy()
+    getattr(bad, part)[3] = value  # a caller writes into the arrays after building the Keyframe
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ValueError, not NaN frames with a RuntimeWarning
+        with pytest.raises(ValueError, match=f"key1 {part} has 1 NaN or infinite values"):
+            interpolate(mesh, key0, bad, 5)
+        with pytest.raises(ValueError, match=f"key {part} has 1 NaN or infinite values"):
+            edit_keyframe(mesh, bad, [Region(select_all=True, rotate_deg=30.0)])
+
+
+@pytest.mark.parametrize("n_frames", [9.0, 9.5, "9", True, 1])
+def test_n_frames_must_be_an_integer_of_at_least_two(rotated_plane_wave, n_frames) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    with pytest.raises(ValueError, match="n_frames"):
+        interpolate(mesh, key0, key1, n_frames)
+
+
+def test_non_finite_solver_results_are_refused(rotated_plane_wave, monkeypatch) -> None:
+    import sys
+
+    itp = sys.modules["solver.interpolate"]  # (solver.interpolate the attribute is the function)
+
+    mesh, key0, key1 = rotated_plane_wave
+    real = itp._solve_fast
+
+    def poisoned(*a, **k):
+        X, stats = real(*a, **k)
+        X = X.copy()
+        X[2, 5] = np.nan
+        return X, stats
+
+    monkeypatch.setattr(itp, "_solve_fast", poisoned)
+    with pytest.raises(ValueError, match="non-finite results"):
+        interpolate(mesh, key0, key1, 5)
+    with pytest.raises(ValueError, match="lam_u"):
+        interpolate(mesh, key0, key1, 5, lam_u=float("nan"))

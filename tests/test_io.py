@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -162,3 +163,95 @@ def test_load_shared_bunny(shared_dir):
     assert np.allclose(ex.key.amp, 0.01, atol=1e-12)
     g = load_example(shared_dir / "data" / "torus_globalRotation")
     assert g.regions[0].select_all and g.mesh.nV == 400
+
+
+# --- bench/solve.py on broken example folders: a one-line message and a non-zero exit -------------
+def _example_folder(path, **data_overrides):
+    """A tiny valid example in the authors' format (a 6 x 6 grid, a plane wave, a local rotation)."""
+    m = grid(n=6, size=2.0)
+    omega, z = plane_wave(m, np.array([3.0, 0.0, 0.0]))
+    path.mkdir()
+    write_obj(path / "mesh.obj", m.V, m.F)
+    write_omega(path / "omega.txt", omega)
+    write_zvals(path / "zvals.txt", z)
+    write_amp(path / "amp.txt", np.abs(z))
+    data = {
+        "num_frame": 4,
+        "region_global_details": {"select_all": False},
+        "region_local_details": [
+            {"face_id": 20, "effective_radius": 1, "interface_dilation": 1,
+             "omega_operation_motion": "Rotate", "omega_opereation_value": 45.0}
+        ],
+    }
+    data.update(data_overrides)
+    (path / "data.json").write_text(json.dumps(data))
+    return path
+
+
+def _bench_solve(folder, capsys) -> tuple[int, str, str]:
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "bench"))
+    try:
+        import solve as bench_solve
+    finally:
+        sys.path.pop(0)
+    code = bench_solve.main([str(folder)])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_bench_solve_runs_a_valid_folder(tmp_path, capsys):
+    code, out, err = _bench_solve(_example_folder(tmp_path / "ok"), capsys)
+    assert code == 0 and err == ""
+    line = json.loads(out)
+    assert line["frames"] == 4 and np.isfinite(line["energy"])
+
+
+def _lines(p):
+    return p.read_text().splitlines()
+
+
+BREAKAGES = {
+    "nan_in_zvals": lambda d: (d / "zvals.txt").write_text("\n".join(["nan 0"] + _lines(d / "zvals.txt")[1:]) + "\n"),
+    "quad_face": lambda d: (d / "mesh.obj").write_text((d / "mesh.obj").read_text() + "f 1 2 8 7\n"),
+    "non_manifold_edge": lambda d: (d / "mesh.obj").write_text(
+        (d / "mesh.obj").read_text() + "v 0.1 0.1 1\nf 1 2 37\n"
+    ),
+    "short_omega": lambda d: (d / "omega.txt").write_text("\n".join(_lines(d / "omega.txt")[:-3]) + "\n"),
+    "bad_face_id": lambda d: (d / "data.json").write_text(
+        (d / "data.json").read_text().replace('"face_id": 20', '"face_id": 9999')
+    ),
+    "missing_mesh": lambda d: (d / "mesh.obj").unlink(),
+    "missing_omega": lambda d: (d / "omega.txt").unlink(),
+    "bad_json": lambda d: (d / "data.json").write_text("{not json"),
+}
+
+
+#: what each message must say (the file or setting and the problem)
+EXPECTED = {
+    "nan_in_zvals": r"zvals.txt: z values has NaN or infinite values \(first on line 1\)",
+    "quad_face": r"mesh.obj:\d+: face \d+ has 4 vertices; only triangles",
+    "non_manifold_edge": "non-manifold or inconsistently oriented",
+    "short_omega": "omega.txt: 82 omega values but the mesh has 85 edges",
+    "bad_face_id": "face_id 9999 out of range",
+    "missing_mesh": "mesh.obj",
+    "missing_omega": "omega.txt not found",
+    "bad_json": "data.json: invalid JSON",
+}
+
+
+@pytest.mark.parametrize("breakage", sorted(BREAKAGES))
+def test_bench_solve_refuses_a_broken_folder_in_one_line(tmp_path, capsys, breakage):
+    folder = _example_folder(tmp_path / breakage)
+    BREAKAGES[breakage](folder)
+    code, out, err = _bench_solve(folder, capsys)
+    assert code != 0 and out == ""
+    assert len(err.strip().splitlines()) == 1 and err.startswith(f"error: {folder}: ")
+    assert "Traceback" not in err
+    assert re.search(EXPECTED[breakage], err), err
+
+
+def test_bench_solve_refuses_a_missing_folder(tmp_path, capsys):
+    code, out, err = _bench_solve(tmp_path / "nowhere", capsys)
+    assert code != 0 and "no such example folder" in err and len(err.strip().splitlines()) == 1
