@@ -36,7 +36,7 @@ def run(folder: str, method: str, out: str | None) -> dict:
         raise FileNotFoundError(f"no such example folder: {folder}")
     t0 = time.perf_counter()
     ex = load_example(folder)
-    # the authors' global phase for the edited keyframe (§0b C2), to compare with their numbers
+    # the authors' global phase for the edited keyframe (their eigenvector phase), to compare with their numbers
     res = edit_keyframe(ex.mesh, ex.key, ex.regions, phase_convention="authors")
     n_frames = ex.settings.num_frame
     frames = interpolate(

@@ -2,7 +2,7 @@
 
 The base mesh keeps its topology and moves: ``positions (T, nV, 3) float64`` gives its vertex
 positions at the ``T`` guide frames (object units).  This is the authors' base-mesh-sequence
-variant (``WrinkleEditingBaseMeshSeqCWF``, algorithm.md §10): every geometric quantity of a frame
+variant (``WrinkleEditingBaseMeshSeqCWF`` in the authors' code): every geometric quantity of a frame
 is taken on that frame's surface.
 
 What follows the moving surface, and the choices made:
@@ -14,7 +14,8 @@ What follows the moving surface, and the choices made:
   symmetric under swapping the two keyframes (time reversal).
 - **g_v and gbar.**  ``f^0`` is measured on keyframe 0's geometry (frame 0) and ``f^1`` on
   keyframe 1's (the last frame), as the authors do; gbar averages ``A^n_v (f^n_v)^2`` with each
-  frame's own areas (the static §3.3 formula, including §0b C1 for global edits, when the mesh
+  frame's own areas (the static formula of supplement §1.3, including the authors' doubled area for
+  global edits, when the mesh
   does not move).  The local-edit distance weight ``w_v`` (heat geodesics) is measured on frame 0.
 - **The keyframe 1-forms.**  A keyframe's corner vector ``u`` in face f (keyframe geometry) is
   carried to frame t's face by the face's deformation gradient ``J`` (the linear map taking the
@@ -25,11 +26,11 @@ What follows the moving surface, and the choices made:
   (1) the phase is a function attached to the cloth's material, so its differential transforms
   as a covector: wrinkles stretched with the cloth get a longer wavelength (``J u`` would make
   them denser); (2) the keyframe's phase z stays exactly compatible with its 1-form on every
-  frame (§4.1's ``omega_hat`` is unchanged, C = 0 at the keyframes on any geometry); (3) for
+  frame (the compatible keyframe ``omega_hat`` is unchanged, C = 0 at the keyframes on any geometry); (3) for
   rigid motions and isometric bending, ``J`` is a rotation on the tangent plane and the two
   rules coincide.  The authors' variant instead measures each keyframe vector's angle from a
   reference edge and rebuilds it on frame t's edge, which agrees with ours for isometries.
-- **omega(t).**  §4.2 runs on frame t's geometry (:func:`interpolate_omega_frames`): both
+- **omega(t).**  Supplement eqs. 41-46 run on frame t's geometry (:func:`interpolate_omega_frames`): both
   transported keyframe corner vectors, the rotation about frame t's face normal, the length
   blend and the scatter onto frame t's edges.  At t = 0 and t = 1 it returns the keyframe
   1-forms exactly.
@@ -62,7 +63,7 @@ __all__ = [
     "corner_vectors_frames",
 ]
 
-#: frames x faces per block in the batched §4.2 (about 50 MB of temporaries)
+#: frames x faces per block in the batched eqs. 41-46 of the supplement (about 50 MB of temporaries)
 _BLOCK = 200_000
 
 
@@ -119,7 +120,7 @@ lerp_positions = lerp_in_time
 
 
 def frame_areas(mesh: TriMesh, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame barycentric vertex areas ``(T, nV)`` and edge areas ``(T, nE)`` (§2)."""
+    """Per-frame barycentric vertex areas ``(T, nV)`` and edge areas ``(T, nE)`` (supplement §3)."""
     x = P[:, mesh.F]
     fa = 0.5 * np.linalg.norm(np.cross(x[:, :, 1] - x[:, :, 0], x[:, :, 2] - x[:, :, 0]), axis=-1)  # (T, nF)
     T = P.shape[0]
@@ -192,7 +193,7 @@ def interpolate_omega_frames(
     amp1: np.ndarray,
     t: np.ndarray,
 ) -> np.ndarray:
-    """§4.2 on a deforming mesh: the interpolated 1-form at times ``t`` on frames ``P``.
+    """Supplement eqs. 41-46 on a deforming mesh: the interpolated 1-form at times ``t`` on frames ``P``.
 
     Same formulas as ``solver.geodesic_path.interpolate_omega`` (which it equals to round-off on a
     static mesh), with every geometric quantity of time ``t[n]`` taken on ``P[n]``: the keyframe
@@ -272,7 +273,7 @@ def deforming_kinetic_coefficients(
     fn = (1 - t)[:, None] * f0[None] + t[:, None] * f1[None]
     if face_flag is None:
         act = np.ones(mesh.nV, dtype=bool)
-        denom = 2.0 * A.sum(axis=1)  # §0b C1 (global edits count the area twice)
+        denom = 2.0 * A.sum(axis=1)  # as the authors' code: global edits count the area twice
     else:
         act = ~vertex_classes(mesh, face_flag)["unselected"]
         denom = A[:, act].sum(axis=1)

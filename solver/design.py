@@ -1,10 +1,11 @@
-"""First-keyframe generation for the add-on (algorithm.md §7.5).
+"""First-keyframe generation for the add-on (the kinds of first keyframe the
+authors' examples start from).
 
 All generators follow the authors' recipe: a per-vertex tangent frequency vector ``v_v``
 (radians per unit length, pointing across the wrinkle crests), the edge 1-form
 ``omega_e = 1/2 (v_i + v_j) . (x_j - x_i)``, an amplitude, and the phase z from the global
-Knöppel eigenproblem of §7.4 (so ``(omega, z)`` is as compatible as the field allows; the
-interpolation's §4.1 adjustment then makes it exactly compatible).
+Knöppel eigenproblem (so ``(omega, z)`` is as compatible as the field allows; the
+interpolation's compatibility adjustment (``geodesic_path.adjust_omega``) then makes it exactly compatible).
 
 - :func:`plane_wave_keyframe`: one world-space direction, projected onto every tangent plane.
 - :func:`direction_field_keyframe`: any per-vertex vector field.
@@ -170,7 +171,7 @@ def direction_field_keyframe(
     mask: np.ndarray | None = None,
     phase_convention: str = "authors",
 ) -> Keyframe:
-    """Keyframe from a per-vertex direction field (§7.5 "analytic fields").
+    """Keyframe from a per-vertex direction field (the authors' "analytic fields" keyframes).
 
     Args:
         vectors: ``(nV, 3)``; projected onto the tangent planes.  With ``wavelength`` the

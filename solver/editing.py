@@ -1,9 +1,9 @@
-"""Editing tools: building the second keyframe from the first (algorithm.md §7).
+"""Editing tools: building the second keyframe from the first (the authors' editing tools).
 
 A :class:`Region` is a patch of the surface plus the operation applied there.  A patch is
 given in one of four ways:
 
-- ``face_id`` + ``radius`` R + ``dilation`` D (the authors' JSON, §7.1): the selected faces S are
+- ``face_id`` + ``radius`` R + ``dilation`` D (the authors' JSON): the selected faces S are
   ``{face_id}`` dilated R times, one step adding every face sharing an *edge* with the set; the
   interface faces I are S dilated D more times, minus S.
 - ``faces (nF,) bool`` (a face mask, e.g. Blender's selected faces), dilated R times for S and D
@@ -12,7 +12,7 @@ given in one of four ways:
   strength ``w``: rotation angle * w, frequency scale ** w, amplitude scale ** w.  Faces whose three
   vertices have ``w >= 1 - eps`` are selected; faces with any other vertex of ``w > 0`` (the
   falloff band, and hard mask borders) are interface faces, plus D more edge-dilation rings.
-  Note that the interface blend of §7.3 then re-solves the falloff band's 1-form smoothly.
+  Note that the authors' interface blend then re-solves the falloff band's 1-form smoothly.
 - ``select_all=True``: a global edit (every vertex gets the operation, no S or I faces).
 
 Operations: ``rotate_deg`` (right-hand rotation about each face normal, degrees),
@@ -20,8 +20,9 @@ Operations: ``rotate_deg`` (right-hand rotation about each face normal, degrees)
 ``a <- a / freq_scale``, keeping ``a |omega|``; the authors then ignore ``amp_scale``, we multiply
 it in, which is the same for the authors' files where it is 1).
 
-:func:`edit_keyframe` does the raw edit (§7.2), the interface blends of omega and a (§7.3) and
-the phase z of the edited keyframe (§7.4, global or local eigenproblem).
+:func:`edit_keyframe` does the raw edit (the authors' ``edgeBasedWrinkleEdition``), the interface blends of omega
+and a (their ``computeCombinedRefOmega/Amp``) and the phase z of the edited keyframe (the Knöppel
+eigenproblem, global or local).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from .mesh import rotate_about
 
 __all__ = ["Region", "EditResult", "edit_keyframe", "face_adjacency", "dilate_faces", "resolve_patch"]
 
-#: Weight of the Tikhonov term ``(reg/2) ||x - x_orig||^2`` of both interface solves (§7.3).
+#: Weight of the Tikhonov term ``(reg/2) ||x - x_orig||^2`` of both interface solves (the authors' interface blend).
 INTERFACE_REG = 1e-3
 
 
@@ -92,17 +93,17 @@ class EditResult:
     """Output of :func:`edit_keyframe`.
 
     Attributes:
-        key: the edited keyframe (blended omega, blended amplitude, z from §7.4).
+        key: the edited keyframe (blended omega, blended amplitude, z from the Knöppel eigenproblem).
         face_flag: ``(nF,) int8``: 1 selected, -1 interface, 0 untouched.
         is_global: True for a ``select_all`` edit (or a selection covering the whole mesh).
         selected_vertices / interface_vertices / unselected_vertices: ``(nV,) bool`` partition
-            (§7.1: selected = on an S face; unselected = otherwise on a 0-face; interface = the
+            (the authors' region selection: selected = on an S face; unselected = otherwise on a 0-face; interface = the
             rest, touching only I faces).  ``interface_vertices`` are the free amplitude unknowns.
         selected_edges / interface_edges / unselected_edges: ``(nE,) bool`` partition, same rule.
-        raw_omega, raw_amp: the §7.2 edit before the interface blend.
+        raw_omega, raw_amp: the raw edit before the interface blend.
         strength: ``(nV,)`` per-vertex operation strength (1 inside, painted weight, 0 outside).
         mixed_edges_outside_interface: number of edges with one edited and one unedited endpoint
-            that are not re-solved by the interface blend (normally 0; see §7.2).
+            that are not re-solved by the interface blend (normally 0; see ``_raw_edit``).
     """
 
     key: Keyframe
@@ -136,7 +137,7 @@ def face_adjacency(mesh) -> sp.csr_matrix:
 
 
 def dilate_faces(mesh, mask: np.ndarray, steps: int) -> np.ndarray:
-    """Dilate a ``(nF,) bool`` face set ``steps`` times by edge neighbours (§7.1)."""
+    """Dilate a ``(nF,) bool`` face set ``steps`` times by edge neighbours (the authors' region selection)."""
     A = face_adjacency(mesh)
     m = np.asarray(mask, dtype=bool).copy()
     for _ in range(int(steps)):  # loop over dilation steps, each a sparse product
@@ -218,9 +219,9 @@ def _check_op(region: Region, index: int) -> None:
         raise ValueError(f"region {index}: amp_scale must be >= 0, got {region.amp_scale}")
 
 
-# --- §7.2 raw edit ---------------------------------------------------------------------------
+# --- raw edit (the authors' edgeBasedWrinkleEdition) --------------------------------------------------------------
 def _raw_edit(mesh, key: Keyframe, angle: np.ndarray, scale: np.ndarray, amp_fac: np.ndarray):
-    """Transform every corner vector by its vertex's operation; average per edge (§7.2).
+    """Transform every corner vector by its vertex's operation; average per edge (the authors' edgeBasedWrinkleEdition).
 
     Args:
         angle: ``(nV,)`` radians; scale: ``(nV,)`` frequency factors; amp_fac: ``(nV,)``.
@@ -254,7 +255,7 @@ def _raw_edit(mesh, key: Keyframe, angle: np.ndarray, scale: np.ndarray, amp_fac
     return omega_new, key.amp * amp_fac, edited_v
 
 
-# --- §7.3 interface blends -------------------------------------------------------------------
+# --- interface blends (the authors' computeCombinedRefOmega/Amp) ------------------------------------------------------
 def _solve_reduced(H: sp.csr_matrix, x_full: np.ndarray, free: np.ndarray, x_orig: np.ndarray, reg: float) -> np.ndarray:
     """Minimise ``1/2 x^T H x + reg/2 ||x_F - x_orig_F||^2`` over the entries ``free``."""
     fi = np.flatnonzero(free)
@@ -294,12 +295,12 @@ def edit_keyframe(
     phase_convention: str = "align",
     reg: float = INTERFACE_REG,
 ) -> EditResult:
-    """Apply the regions' operations to ``key`` and build the edited keyframe (§7).
+    """Apply the regions' operations to ``key`` and build the edited keyframe (the authors' editing tools).
 
     Args:
         mesh: ``TriMesh``.  key: the first keyframe.
         regions: one or several non-overlapping :class:`Region` (a global one must be alone).
-        phase_convention: global edits only, the free global phase of the eigenvector (§0b C2):
+        phase_convention: global edits only, the free global phase of the eigenvector:
             ``"authors"`` reproduces the authors' data, ``"align"`` aligns with ``key.z``.
         reg: weight of the interface solves' pull towards the first keyframe (1e-3).
     Returns:
@@ -352,7 +353,7 @@ def _check_regions(regions: Region | list[Region]) -> list[Region]:
 
 @dataclass
 class _Operations:
-    """Per-vertex operation of the regions (§7.2) and the selected / interface faces (§7.1)."""
+    """Per-vertex operation of the regions (the authors' edgeBasedWrinkleEdition) and the selected / interface faces (the authors' region selection)."""
 
     angle: np.ndarray  # (nV,) radians
     scale: np.ndarray  # (nV,) frequency factor
@@ -410,7 +411,7 @@ def _region_operations(mesh, regions: list[Region]) -> _Operations:
 
 
 def _partition(mesh, face_sel: np.ndarray, face_if: np.ndarray, is_global: bool) -> dict[str, np.ndarray]:
-    """``face_flag`` and the selected / interface / unselected vertex and edge partitions (§7.1),
+    """``face_flag`` and the selected / interface / unselected vertex and edge partitions (the authors' region selection),
     named as the :class:`EditResult` fields."""
     nV, nE = mesh.nV, mesh.nE
     F, FE = mesh.F, mesh.FE
@@ -448,7 +449,7 @@ def _partition(mesh, face_sel: np.ndarray, face_if: np.ndarray, is_global: bool)
 
 
 def _blend_interface(mesh, key: Keyframe, raw_omega, raw_amp, face_if, part: dict, reg: float):
-    """The §7.3 blends: omega, then the amplitude, re-solved smoothly on the interface."""
+    """The interface blends: omega, then the amplitude, re-solved smoothly on the interface."""
     omega_b, amp_b = raw_omega, raw_amp
     if not face_if.any():
         return omega_b, amp_b

@@ -1,7 +1,7 @@
-"""The CWF interpolation energy (algorithm.md §3.3) with gradient and sparse Hessian.
+"""The CWF interpolation energy (supplement §1.3, eqs. 29, 47) with gradient and sparse Hessian.
 
 Unknowns are the unit phases ``x^n_v`` of the interior guide frames ``n = 1..N-1``, stored as a
-complex array ``X (M, nV)`` with ``M = N - 1``, or as the real vector of §3.2
+complex array ``X (M, nV)`` with ``M = N - 1``, or as a real vector
 (index ``(n-1)*2nV + 2v + {0: Re, 1: Im}``).  The keyframes ``x^0`` and ``x^N`` are fixed.
 
 E(x) = sum_{n=0}^{N-1} K_n + sum_{n=1}^{N-1} (U_n + C_n)
@@ -31,7 +31,7 @@ __all__ = ["CWFEnergy", "to_real", "to_complex"]
 
 
 def to_real(X: np.ndarray) -> np.ndarray:
-    """Complex ``(M, nV)`` -> real ``(2 M nV,)`` in the layout of §3.2."""
+    """Complex ``(M, nV)`` -> real ``(2 M nV,)`` (index ``(n-1)*2nV + 2v + {0: Re, 1: Im}``)."""
     return np.stack([X.real, X.imag], axis=-1).ravel()
 
 
@@ -48,7 +48,7 @@ class CWFEnergy:
     Args:
         E: ``(nE, 2)`` edges (i < j).
         omega: ``(M, nE)`` the interpolated adjusted 1-form of the unknown frames (radians).
-        kappa: ``(nV,)`` kinetic weights kappa_v (§3.3), or ``(M+1, nV)`` one row per time
+        kappa: ``(nV,)`` kinetic weights kappa_v (supplement §1.3), or ``(M+1, nV)`` one row per time
             interval ``n -> n+1`` (deforming base mesh).
         vert_area, edge_area: ``(nV,)``, ``(nE,)``, or per unknown frame ``(M, nV)``, ``(M, nE)``
             (deforming base mesh).

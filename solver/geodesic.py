@@ -1,4 +1,5 @@
-"""Heat-method geodesic distance and the local-edit kinetic weight (algorithm.md §3.3, §0b C5).
+"""Heat-method geodesic distance and the local-edit kinetic weight (the
+authors' code's exponential distance weight, which the paper does not describe).
 
 The recipe is libigl's ``heat_geodesics`` (Crane et al. 2013) step by step, because the
 reference numbers depend on it (an edge-graph Dijkstra moves the kinetic energy by 0.34 at the
@@ -94,7 +95,7 @@ def heat_geodesic_distance(mesh, sources: np.ndarray, t: float | None = None) ->
 def kinetic_distance_weight(
     mesh, face_flag: np.ndarray | None, *, factor: float = 4.0, cap: float = KINETIC_WEIGHT_CAP
 ) -> np.ndarray:
-    """Exponential distance weight ``w_v`` of the kinetic term for local edits (§3.3).
+    """Exponential distance weight ``w_v`` of the kinetic term for local edits (the authors' code; not in the paper).
 
     Sources are all vertices of selected (``face_flag == 1``) or interface (``-1``) faces;
     ``d`` is the heat-method distance with ``d = 0`` on the sources; ``sigma = max(d)/(2 factor)``;

@@ -1,9 +1,11 @@
-"""Keyframe preprocessing and the closed-form parts of the CWF geodesic (algorithm.md §3.3, §4).
+"""Keyframe preprocessing and the closed-form parts of the CWF geodesic (supplement §1.3,
+eqs. 35-46).
 
-- ``adjust_omega``: make a keyframe 1-form exactly compatible with its phases (§4.1).
-- ``interpolate_omega``: the interpolated 1-form omega(t) (§4.2, supplement eqs. 41-46).
-- ``vertex_f`` / ``kinetic_weights``: the kinetic weights kappa_v of §3.3 (with §0b C1).
-- ``initial_guess``: the linear blend of the keyframe unit phases (§4.3).
+- ``adjust_omega``: make a keyframe 1-form exactly compatible with its phases (the authors' adjustOmegaForConsistency).
+- ``interpolate_omega``: the interpolated 1-form omega(t) (supplement §1.3, eqs. 41-46).
+- ``vertex_f`` / ``kinetic_weights``: the kinetic weights kappa_v (supplement §1.3; g_ave as the
+  authors' code computes it).
+- ``initial_guess``: the linear blend of the keyframe unit phases (the authors' initial guess).
 
 All functions are vectorised over faces, corners and frames.
 """
@@ -29,7 +31,7 @@ _TINY = 1e-10
 
 
 def adjust_omega(E: np.ndarray, omega: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """§4.1: ``omega_hat = dtheta + 2 pi k`` nearest to ``omega``, and ``delta = omega - omega_hat``.
+    """As the authors' ``adjustOmegaForConsistency``: ``omega_hat = dtheta + 2 pi k`` nearest to ``omega``, and ``delta = omega - omega_hat``.
 
     Args:
         E: ``(nE, 2)`` edges.  omega: ``(nE,)`` radians.  z: ``(nV,)`` complex keyframe phase.
@@ -70,7 +72,7 @@ def interpolate_omega(
     amp1: np.ndarray,
     t: np.ndarray,
 ) -> np.ndarray:
-    """§4.2: the interpolated 1-form at times ``t``.
+    """Supplement eqs. 41-46: the interpolated 1-form at times ``t``.
 
     Per face corner: the corner vectors u0, u1 of ``omega0``/``omega1`` are blended by a
     rotation about the face normal (angle t*phi in [-pi, pi]) and a length
@@ -121,7 +123,7 @@ def interpolate_omega(
 
 
 def vertex_f(mesh: TriMesh, omega_hat: np.ndarray, amp: np.ndarray) -> np.ndarray:
-    """``f_v = (1/|N_v|) sum_{corners (f, v)} a_v |u_{f,v}|^2`` (§3.3; the code's variant).
+    """``f_v = (1/|N_v|) sum_{corners (f, v)} a_v |u_{f,v}|^2`` (supplement §1.3; the code's variant).
 
     Args:
         omega_hat: ``(nE,)`` adjusted keyframe 1-form.  amp: ``(nV,)``.
@@ -136,7 +138,7 @@ def vertex_f(mesh: TriMesh, omega_hat: np.ndarray, amp: np.ndarray) -> np.ndarra
 
 
 def vertex_classes(mesh: TriMesh, face_flag: np.ndarray) -> dict[str, np.ndarray]:
-    """Vertex sets of §7.1 from ``face_flag (nF,)`` (1 selected, -1 interface, 0 other).
+    """Vertex sets of the authors' region selection from ``face_flag (nF,)`` (1 selected, -1 interface, 0 other).
 
     Returns boolean ``(nV,)`` masks ``selected``, ``unselected``, ``interface``.
     """
@@ -157,11 +159,11 @@ def kinetic_weights(
     face_flag: np.ndarray | None = None,
     distance_weight: np.ndarray | None = None,
 ) -> np.ndarray:
-    """kappa_v = w_v A_v g_v / g_ave (§3.3).
+    """kappa_v = w_v A_v g_v / g_ave (supplement §1.3).
 
     ``g_v = ((f0_v)^2 + (f1_v)^2)/2``; ``g_ave`` averages ``A_v (f^n_v)^2`` over the N+1
     guide frames (f linear in t) and over the active vertices: all vertices for a global
-    edit (``face_flag is None``), counted twice as the authors' code does (§0b C1, which
+    edit (``face_flag is None``), counted twice as the authors' code does (which
     doubles every kappa), or the not-unselected vertices once for a local edit.
 
     Args:
@@ -175,7 +177,7 @@ def kinetic_weights(
     fn = (1 - t)[:, None] * f0[None] + t[:, None] * f1[None]  # (N+1, nV)
     if face_flag is None:
         act = np.ones(mesh.nV, dtype=bool)
-        denom = 2.0 * A.sum()  # §0b C1: the authors' global path counts the area twice
+        denom = 2.0 * A.sum()  # the authors' global path counts the area twice
     else:
         act = ~vertex_classes(mesh, face_flag)["unselected"]
         denom = A[act].sum()
@@ -187,6 +189,6 @@ def kinetic_weights(
 
 
 def initial_guess(x0: np.ndarray, x1: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """§4.3: ``x^n = (1 - t_n) x0 + t_n x1`` (not renormalised).  Returns ``(T, nV)``."""
+    """The initial guess (as the authors' code): ``x^n = (1 - t_n) x0 + t_n x1`` (not renormalised).  Returns ``(T, nV)``."""
     t = np.asarray(t, dtype=np.float64)[:, None]
     return (1 - t) * x0[None] + t * x1[None]

@@ -1,19 +1,20 @@
-"""CWF geodesic interpolation between two keyframes (algorithm.md §3-5, §8, §9).
+"""CWF geodesic interpolation between two keyframes (supplement §1.2-1.3; baselines
+of supplement §6).
 
 ``interpolate(mesh, key0, key1, n_frames, face_flag)`` returns ``GuideFrames``: the unit
 phase of the interior frames minimises the energy of ``solver.energy`` with the amplitude and
-1-form of ``solver.geodesic_path``; the baselines of §8 run through the same function
+1-form of ``solver.geodesic_path``; the baselines of supplement §6 run through the same function
 (``method="linear"`` / ``"knoppel"``).
 
 Methods:
 
-- ``"authors"``: the authors' Newton schedule (§5.1) on all frames at once, for
+- ``"authors"``: the authors' Newton schedule on all frames at once, for
   regression against their numbers.
 - ``"fast"`` (default): the same energy, solved coarse-to-fine in time (each level warm-starts
   the next by linear interpolation in time), vertices frozen by the local-edit kinetic weight
   held out of the Newton systems (then polished alone), a nested-dissection ordering, an early
   switch to the exact Hessian and an escape from saddle points.  On the authors' examples it
-  reaches a lower energy than their schedule (the objective is non-convex, §0b C4).
+  reaches a lower energy than their schedule (the objective is non-convex: several minima).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ __all__ = [
 #: the ``method`` values of :func:`interpolate`
 METHODS = ("fast", "authors", "exact", "linear", "knoppel")
 
-#: vertices whose distance weight w_v (1 .. 1e10, §3.3) is at least this are frozen in time
+#: vertices whose distance weight w_v (1 .. 1e10, supplement §1.3) is at least this are frozen in time
 #: during the solve (x^n = x^0 = x^N), then polished alone at the end
 FREEZE_WEIGHT = 1e4
 
@@ -77,7 +78,7 @@ class GuideFrames:
     Attributes:
         times: ``(T,)`` in [0, 1].
         z: ``(T, nV) complex128``, amplitude included.
-        omega: ``(T, nE)`` output 1-form (omega_hat + delta, §4.1), radians.
+        omega: ``(T, nE)`` output 1-form (omega_hat + delta), radians.
         amp: ``(T, nV)``.
         info: solver statistics and per-frame diagnostics.
     """
@@ -131,7 +132,7 @@ class FrameGeometry:
 
 @dataclass(eq=False)
 class InterpolationProblem:
-    """Everything precomputed for one pair of keyframes on one time grid (paper §4-5).
+    """Everything precomputed for one pair of keyframes on one time grid (supplement §1.3).
 
     Built by :func:`prepare` (the guide frames' grid) and :meth:`on_times` (another grid, for
     the coarse levels), both through :func:`_on_grid`, so every field is set at construction.
@@ -196,7 +197,7 @@ class InterpolationProblem:
 
 def _on_grid(mesh: TriMesh, ends: KeyframeEnds, base: DeformingBase | None, times: np.ndarray) -> dict:
     """The time-grid fields of an :class:`InterpolationProblem`: ``times``, ``omega_hat(t)``
-    (paper §4.1), ``delta(t)`` and ``amp(t)`` linear in time, and the deforming ``geometry``."""
+    (supplement eqs. 41-46), ``delta(t)`` and ``amp(t)`` linear in time, and the deforming ``geometry``."""
     times = np.asarray(times, dtype=np.float64)
     tt = times[:, None]
     geometry = None
@@ -228,7 +229,7 @@ def prepare(
     distance_weight: np.ndarray | None = None,
     positions: np.ndarray | None = None,
 ) -> InterpolationProblem:
-    """Precompute a(t), omega_hat(t), delta(t) and kappa (paper §4.1-4.2, §5).
+    """Precompute a(t), omega_hat(t), delta(t) and kappa (supplement §1.3, eqs. 35-46).
 
     Args:
         key0, key1: keyframes (``omega (nE,)``, ``amp (nV,)``, ``z (nV,)``).
@@ -451,9 +452,9 @@ def interpolate(
         mesh: base mesh.  key0, key1: keyframes at t = 0 and t = 1.
         n_frames: guide frames N+1, keyframes included.
         face_flag: ``(nF,) int8`` from ``solver.editing.EditResult`` for a local edit, or None.
-        method: ``"fast"`` (default), ``"authors"`` (their §5.1 schedule on all frames),
+        method: ``"fast"`` (default), ``"authors"`` (their Newton schedule on all frames),
             ``"exact"`` (exact Hessian from the start), ``"linear"`` (direct linear
-            interpolation of z, §8.1) or ``"knoppel"`` (per-frame Knöppel, §8.2).
+            interpolation of z) or ``"knoppel"`` (per-frame Knöppel); the baselines of supplement §6.
         progress: ``progress(iteration, energy, grad_norm)`` after every Newton iteration.
         cancel: polled between iterations; True raises ``SolveCancelled``.
         positions: ``(n_frames, nV, 3)`` base positions per guide frame for a deforming base
@@ -676,7 +677,7 @@ def _baseline(prob: InterpolationProblem, method: str) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- diagnostics
 def singularity_count(mesh: TriMesh, omega: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Face indices of §9: ``n_f = round(1/2pi sum_CCW (w_pq - arg(e^{i w_pq} z_p / z_q)))``.
+    """Face singularity indices: ``n_f = round(1/2pi sum_CCW (w_pq - arg(e^{i w_pq} z_p / z_q)))``.
 
     Args:
         omega: ``(T, nE)`` or ``(nE,)``.  z: ``(T, nV)`` or ``(nV,)``.
@@ -714,7 +715,7 @@ def frame_diagnostics(prob: InterpolationProblem, X: np.ndarray) -> dict[str, np
 
 
 def resample(frames: GuideFrames, n_out: int) -> GuideFrames:
-    """Guide frames -> ``n_out`` output frames by linear blending of z and omega (§5.3).
+    """Guide frames -> ``n_out`` output frames by linear blending of z and omega (supplement §4).
 
     Output time tau in [0, 1] falls in guide interval n; z and omega are blended with the
     local parameter.  Vectorised over output frames.

@@ -1,4 +1,4 @@
-"""Reading and writing the authors' example format (algorithm.md §1.1, §7.1, §10).
+"""Reading and writing the authors' example format (their example folders).
 
 An example folder holds ``mesh.obj``, ``amp.txt`` (one value a line), ``omega.txt`` (one value a
 line, edges in ``TriMesh.E`` order; two values a line are half-edge values and
@@ -166,7 +166,7 @@ class Settings:
         num_frame: total guide frames N+1, keyframes included.
         amp_ratio: lambda_u (``spatial_ratio.amp_ratio``).  knoppel_ratio: lambda_c.
         edge_ratio: read, unused by the method.  upsampled_times: subdivision levels.
-        wrinkle_amp_ratio: displacement scale s.  quad_order: read, unused (§3.3).
+        wrinkle_amp_ratio: displacement scale s.  quad_order: read, unused (the authors' current code ignores it).
     """
 
     num_frame: int = 50

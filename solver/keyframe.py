@@ -1,4 +1,4 @@
-"""A CWF keyframe ``(omega, a, z)`` (algorithm.md §1.1).
+"""A CWF keyframe ``(omega, a, z)`` (the authors' data format).
 
 - ``omega (nE,) float64``: the frequency 1-form, radians per edge, edge ``(i, j)`` with ``i < j``
   oriented low -> high (``TriMesh.E`` order).
@@ -16,7 +16,7 @@ __all__ = ["Keyframe", "unit_phase"]
 
 
 def unit_phase(z: np.ndarray) -> np.ndarray:
-    """``z / |z|`` where ``|z| > 0``, else ``z`` (algorithm.md §4.3); complex128, same shape."""
+    """``z / |z|`` where ``|z| > 0``, else ``z``; complex128, same shape."""
     z = np.asarray(z, dtype=np.complex128)
     r = np.abs(z)
     out = z.copy()

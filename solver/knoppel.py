@@ -1,4 +1,5 @@
-"""Knöppel-style phase fields from a 1-form (algorithm.md §7.4, §8.2, §0b C2).
+"""Knöppel-style phase fields from a 1-form (Knöppel et al. 2015; the
+per-frame baseline of supplement §6).
 
 The energy of a complex vertex field ``z (nV,)`` against an edge 1-form ``omega (nE,)`` is
 
@@ -150,10 +151,10 @@ def round_phase_global(
     phase_convention: str = "align",
     reference: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Keyframe ``z (nV,) complex128`` from ``(omega, amp)`` by the global eigenproblem (§7.4).
+    """Keyframe ``z (nV,) complex128`` from ``(omega, amp)`` by the global eigenproblem (Knöppel et al. 2015).
 
     ``z_v = a_v exp(i arg q_v)`` with ``q`` the smallest generalised eigenvector of
-    ``(H(omega, a; A_e), diag(A_v))``.  ``q`` is defined up to a global phase (§0b C2):
+    ``(H(omega, a; A_e), diag(A_v))``.  ``q`` is defined up to a global phase:
 
     - ``"authors"``: the phase the authors' solver picks from its fixed start vector ``v0``
       (Park-Miller), ``q <- q <q, v0>_M``.  Use it to reproduce their data.
@@ -219,7 +220,7 @@ def round_phase_local(
     z_fixed: np.ndarray,
     fixed: np.ndarray,
 ) -> np.ndarray:
-    """Keyframe ``z`` with the vertices in ``fixed`` held at ``z_fixed`` (§7.4 local variant).
+    """Keyframe ``z`` with the vertices in ``fixed`` held at ``z_fixed`` (the local variant of the eigenproblem).
 
     Unknowns ``y = [x_F; s]`` (free vertices' real pairs and one real homogeneous scale), full
     field ``z_F = x_F``, ``z_C = s z_fixed_C``; smallest generalised eigenpair of
@@ -276,7 +277,7 @@ def round_phase_local(
 
 
 def knoppel_baseline_phase(mesh, omega: np.ndarray) -> np.ndarray:
-    """Per-frame Knöppel et al. 2015 baseline phase (§8.2): ``z~ (nV,) complex128``, ``|z~| = 1``.
+    """Per-frame Knöppel et al. 2015 baseline phase (supplement §6): ``z~ (nV,) complex128``, ``|z~| = 1``.
 
     Smallest eigenvector of ``sum_e 1/2 w_e |z_i e^{i omega_e} - z_j|^2`` with cotan weights
     ``w_e`` and identity mass.  Obtuse meshes can have negative cotan weights, making the form

@@ -1,6 +1,6 @@
 """Sparse symmetric positive-definite solves with a reused symbolic analysis.
 
-The Newton systems of the CWF solve all share one sparsity pattern (algorithm.md §3.3), so
+The Newton systems of the CWF solve all share one sparsity pattern (the energy's, supplement §1.3), so
 the fill-reducing ordering and symbolic factorisation are computed once per problem and only
 the numeric factorisation is repeated.
 
@@ -11,7 +11,8 @@ Backends, best first:
   ship them.  scikit-sparse is faster on a system OpenBLAS but links system libraries and
   cannot be bundled.
 - ``scipy``: SuperLU in symmetric mode with no pivoting, which detects indefiniteness from the
-  signs of U's diagonal.  Much slower (algorithm.md §0b C6) but always available.
+  signs of U's diagonal.  Much slower (measured on the bunny: 16-24 s a factorisation against ~1 s) but always
+  available.
 """
 
 from __future__ import annotations

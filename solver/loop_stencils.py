@@ -1,9 +1,9 @@
 """Loop subdivision stencils for 0-forms (S0) and 1-forms (S1), and the z-sample layout.
 
-algorithm.md §6.1-§6.4 (with §0b).  Topology only: everything here depends on ``F`` and never on
+supplement §2-3.  Topology only: everything here depends on ``F`` and never on
 positions, so it is computed once per base mesh and reused for every frame.
 
-Fine mesh of one level (§6.1): the old vertices keep their index, then one edge vertex per coarse
+Fine mesh of one level (supplement §2): the old vertices keep their index, then one edge vertex per coarse
 edge ``e`` at index ``nV + e`` (``e`` in :class:`~solver.mesh.TriMesh`'s lexicographic edge order).
 Coarse face ``f = (i0, i1, i2)`` with ``m0 = m(i0 i1)``, ``m1 = m(i1 i2)``, ``m2 = m(i2 i0)`` becomes
 fine faces ``4f .. 4f+3`` = ``(i0, m0, m2), (i1, m1, m0), (i2, m2, m1), (m0, m1, m2)``.  Fine edges
@@ -13,7 +13,7 @@ Why S0 is built here and not with ``igl.loop_matrix``: libigl's Loop uses the sa
 "free" boundary mode (Warren interior weights, boundary 3/4-1/8-1/8 and midpoints; checked in
 ``tests/test_upsample.py``), but numbers its edge vertices by first appearance in ``F``, not in
 our lexicographic edge order, and has no "fixed" mode.  Building S0 from COO arrays is a few lines
-and gives the §6.1 order directly.
+and gives the supplement §2 order directly.
 """
 
 from __future__ import annotations
@@ -49,13 +49,13 @@ def _check_mode(boundary: str) -> bool:
 
 
 def loop_alpha(n: np.ndarray) -> np.ndarray:
-    """Warren's Loop weight alpha_n = 3/(8n), 3/16 for n = 3 (§6.2)."""
+    """Warren's Loop weight alpha_n = 3/(8n), 3/16 for n = 3 (supplement §2)."""
     n = np.asarray(n, dtype=np.float64)
     return np.where(n == 3, 3.0 / 16.0, 3.0 / (8.0 * np.maximum(n, 1.0)))
 
 
 def loop_beta(n: int) -> float:
-    """The 1-form stencil's beta_n (§6.3)."""
+    """The 1-form stencil's beta_n (supplement §2)."""
     if n >= 6:
         return 0.25
     if n == 5:
@@ -69,7 +69,7 @@ def loop_beta(n: int) -> float:
 
 @dataclass
 class Rings:
-    """CCW one-rings (§6.3 notation).
+    """CCW one-rings (supplement §2 notation).
 
     For vertex ``v`` with ``nf[v]`` faces: ``nbr[v, k]`` = a_k and ``face[v, k]`` = F_k =
     ``(v, a_k, a_{k+1})`` (CCW), ``corner[v, k]`` = the corner of ``v`` in F_k, ``edge[v, k]`` =
@@ -199,7 +199,7 @@ def edge_face_corners(mesh: TriMesh) -> np.ndarray:
 
 
 def fine_faces(mesh: TriMesh) -> np.ndarray:
-    """``(4 nF, 3) int64`` faces of the subdivided mesh (§6.1 order, 4 children per face)."""
+    """``(4 nF, 3) int64`` faces of the subdivided mesh (supplement §2 order, 4 children per face)."""
     nV, F, FE = mesh.nV, mesh.F, mesh.FE
     m0 = nV + FE[:, 2]  # edge (i0 i1) is opposite corner 2
     m1 = nV + FE[:, 0]
@@ -238,7 +238,7 @@ def _fine_edge(keys: np.ndarray, nVf: int, a: np.ndarray, b: np.ndarray) -> tupl
 
 
 def loop_S0(mesh: TriMesh, boundary: str = "free") -> sp.csr_matrix:
-    """``(nV + nE, nV)`` Loop subdivision of vertex values (§6.2), rows in §6.1 order."""
+    """``(nV + nE, nV)`` Loop subdivision of vertex values (supplement §2), rows in the fine vertex order."""
     fixed = _check_mode(boundary)
     nV, nE, E, F = mesh.nV, mesh.nE, mesh.E, mesh.F
     bv, be = mesh.boundary_vertices, mesh.boundary_edges
@@ -288,7 +288,7 @@ def loop_S0(mesh: TriMesh, boundary: str = "free") -> sp.csr_matrix:
 
 
 def _boundary_even_table(m: int, j: int, fixed: bool) -> tuple[np.ndarray, np.ndarray]:
-    """E (m+1) and Phi (m) coefficients of §6.3's table for a boundary vertex with m faces,
+    """E (m+1) and Phi (m) coefficients of supplement §2's table for a boundary vertex with m faces,
     even child along interior ring edge j (1 <= j <= m-1).  First matching row wins."""
     Ec = np.zeros(m + 1)
     Ph = np.zeros(m)
@@ -341,7 +341,7 @@ def _boundary_even_table(m: int, j: int, fixed: bool) -> tuple[np.ndarray, np.nd
 
 
 def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -> sp.csr_matrix:
-    """``(nE', nE)`` Loop subdivision of 1-forms (§6.3), so that ``d0' S0 = S1 d0``.
+    """``(nE', nE)`` Loop subdivision of 1-forms (supplement §2), so that ``d0' S0 = S1 d0``.
 
     Rows are fine edges in lexicographic order (those of ``TriMesh(V', fine_faces(mesh))``),
     values low->high.  Built per valence class (vectorised over the vertices of a class).
@@ -380,7 +380,7 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
         # Fine row of child (v, m_{eid[j0]}): v < nV + e, so v->m runs low->high (sign +1).
         frow, _ = _fine_edge(keys, nVf, vs[:, None], nV + eid)
         # c_i: -alpha on every ring edge plus additive bumps at offsets 0, +-1, +-2 (the n = 3, 4
-        # tables of §6.3 are exactly these bumps summed where offsets coincide).
+        # tables of supplement §2 are exactly these bumps summed where offsets coincide).
         for i in range(n):
             add(frow, np.roll(eid, -i, axis=1), -al * np.roll(sgn, -i, axis=1))
         for d, w in ((0, 3.0 / 8.0 - be_ / 4.0), (1, 0.125), (-1, 0.125), (2, be_ / 8.0), (-2, be_ / 8.0)):
@@ -445,7 +445,7 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
 
 
 def z_samples(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -> dict[str, np.ndarray]:
-    """The §6.4 sample layout of one level, sorted by target fine vertex.
+    """The supplement §3 sample layout of one level, sorted by target fine vertex.
 
     Returns a dict of arrays over samples ``s`` (``nS`` of them):
     ``face (nS,) int64``: the coarse face holding the sample; ``bary (nS, 3) float64``:

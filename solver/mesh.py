@@ -1,4 +1,4 @@
-"""Triangle-mesh topology and geometry for CWF (algorithm.md §1.1, §2).
+"""Triangle-mesh topology and geometry for CWF (supplement §3 for the corner vectors).
 
 Everything here is vectorised numpy; no bpy.
 

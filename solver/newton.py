@@ -1,9 +1,13 @@
-"""Newton's method for the CWF energy (algorithm.md §5.1, §0b C3/C7).
+"""Newton's method for the CWF energy (the authors' ``NewtonDescent`` schedule,
+supplement §4's convergence criterion ||grad|| < 1e-6).
 
 Projected (PSD) Hessian first, switching permanently to the exact Hessian once progress
 stalls, with diagonal regularisation on failed factorisations and a backtracking Armijo line
 search.  The sparsity pattern is fixed, so one ``SPDSolver`` (symbolic analysis) serves every
-iteration.
+iteration.  Optionally (``NewtonOptions.exact_fallback="pcg"``, ``krylov_reuse``) a factorisation
+of the projected Hessian is kept for several iterations as the preconditioner of truncated CG on
+the current (projected or exact) Newton system: the exact Hessian is then never factored, and a
+factorisation (the cost of ~10 solves) serves up to ``krylov_reuse`` steps.
 
 The callback ``progress(iteration, energy, grad_norm)`` runs after each iteration, and
 ``cancel()`` is polled between iterations (``SolveCancelled`` is raised when it returns True).
@@ -30,7 +34,7 @@ class SolveCancelled(RuntimeError):  # noqa: N818 - public name in the API contr
 
 @dataclass
 class NewtonOptions:
-    """Stopping and schedule settings (defaults: the authors' §5.1 values)."""
+    """Stopping and schedule settings (defaults: the authors' values)."""
 
     max_iter: int = 1000
     grad_tol: float = 1e-6
@@ -49,7 +53,7 @@ class NewtonOptions:
     min_alpha: float = 1e-8
     armijo_c: float = 0.2
     #: exact mode: try the unshifted Hessian first each iteration (the authors' code) or start
-    #: from the last successful shift, halved (§0b C7: same result, ~40% fewer factorisations)
+    #: from the last successful shift, halved (measured: same result, ~40% fewer factorisations)
     exact_try_unshifted: bool = True
     #: exact mode, unshifted Hessian not positive definite: ``"shift"`` (the authors: add r*I,
     #: doubling r), ``"projected"`` (take this iteration's step with the projected Hessian:

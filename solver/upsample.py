@@ -1,9 +1,9 @@
-"""CWF upsampling and the wrinkled surface (algorithm.md §6, §1.2; §0b: "§6 verified in full").
+"""CWF upsampling and the wrinkled surface (supplement §2-3).
 
 One level maps (mesh, omega, z) to (mesh', omega', z'):
 
-- positions by Loop, ``x' = S0 x`` (§6.2); the 1-form by ``omega' = S1 omega`` (§6.3);
-- z by sample-and-transport (§6.4): each fine vertex t is the mean of K samples P_k in coarse
+- positions by Loop, ``x' = S0 x`` (supplement §2); the 1-form by ``omega' = S1 omega`` (supplement §2);
+- z by sample-and-transport (supplement §3): each fine vertex t is the mean of K samples P_k in coarse
   faces, ``z'_t = (1/K) sum_k z_f(P_k) exp(i gbar . (P - P_k))`` with the corner-wise phase
   extension ``z_f(P) = sum_c b_c z_c exp(i (b_{c+1} w(c->c+1) + b_{c+2} w(c->c+2)))`` and the
   sample-averaged cotangent vector ``gbar = (1/K) sum_k sum_c b_{k,c} u_{f_k,c}``.
@@ -16,7 +16,7 @@ a segmented sum; ``omega_{l+1} = S1 omega_l`` is skipped at the last level (not 
 A deforming base mesh passes ``V`` per frame: positions are pushed through S0 and the geometry
 dependent arrays are recomputed for that frame (still vectorised).
 
-The fine topology (vertex order §6.1, 4 children per face, lexicographic edges at every level) is
+The fine topology (vertex order supplement §2, 4 children per face, lexicographic edges at every level) is
 deterministic and the same for every frame.
 """
 
@@ -67,7 +67,7 @@ def estimate_memory(n_vertices: int, levels: int) -> int:
 
 
 def vertex_normals(X: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``(nV, 3)`` area-weighted unit vertex normals (libigl's default weighting, §1.2)."""
+    """``(nV, 3)`` area-weighted unit vertex normals (libigl's default weighting)."""
     x = X[F]
     n = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])  # length = twice the face area
     acc = np.empty((X.shape[0], 3))
@@ -103,14 +103,14 @@ class UpsampledFrame:
         return np.angle(self.z)
 
     def displaced(self, scale: float = 1.0) -> np.ndarray:
-        """``(nV', 3)`` the wrinkled surface ``x + scale * Re(z) * n`` (§1.2)."""
+        """``(nV', 3)`` the wrinkled surface ``x + scale * Re(z) * n`` (supplement §1.3)."""
         return self.positions + (float(scale) * self.z.real)[:, None] * self.normals
 
 
 class _Level:
     """Precomputed data of one subdivision step (coarse mesh ``mesh`` -> next level).
 
-    The §6.4 samples are split in two groups:
+    The supplement §3 samples are split in two groups:
 
     - *regular*, laid out per coarse face as 6 slots: slot k < 3 is the vertex sample of corner k
       (an interior vertex; weight 0 when that vertex is on the boundary), slot 3 + k the edge
@@ -234,7 +234,7 @@ class _Level:
         TD: sp.csr_matrix,
         D_irr: np.ndarray,
     ) -> np.ndarray:
-        """§6.4 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
+        """supplement §3 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
         mesh = self.mesh
         nF = mesh.nF
         # Same as mesh.corner_edge_omega (tested against it), without np.roll's overhead.
@@ -294,7 +294,7 @@ def _as_int_levels(levels: int) -> int:
 
 
 class Upsampler:
-    """CWF upsampling of one base-mesh topology to ``levels`` Loop levels (§6).
+    """CWF upsampling of one base-mesh topology to ``levels`` Loop levels (supplement §2-3).
 
     Args:
         V: ``(nV, 3) float64`` rest positions (used for the static precomputation).

@@ -1,4 +1,4 @@
-"""First-keyframe design (§7.5): plane waves, direction fields, constrained smooth fields."""
+"""First-keyframe design (the authors' keyframe design): plane waves, direction fields, constrained smooth fields."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from solver.keyframe import unit_phase
 
 
 def _adjust_delta(mesh, omega, z):
-    """§4.1: delta = omega - omega_hat (omega_hat compatible with arg z)."""
+    """The compatibility adjustment: delta = omega - omega_hat (omega_hat compatible with arg z)."""
     th = np.angle(z)
     dth = th[mesh.E[:, 1]] - th[mesh.E[:, 0]]
     k = np.round((omega - dth) / (2 * np.pi))
@@ -31,7 +31,7 @@ def test_plane_wave_on_flat_grid_is_compatible():
     assert np.abs(key.omega - (m.V[m.E[:, 1]] - m.V[m.E[:, 0]]) @ kvec).max() < 1e-12
     assert np.abs(np.abs(key.z) - key.amp).max() < 1e-15 and np.allclose(key.amp, 0.1)
     assert compat_residual(m, key.omega, key.z).max() < 1e-9  # measured 1e-16
-    assert np.abs(_adjust_delta(m, key.omega, key.z)).max() < 1e-8  # the §4.1 adjustment is ~0
+    assert np.abs(_adjust_delta(m, key.omega, key.z)).max() < 1e-8  # the compatibility adjustment is ~0
 
 
 def test_masked_plane_wave():

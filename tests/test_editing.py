@@ -1,4 +1,4 @@
-"""Editing (§7): region selection, raw edit, interface blends, edited keyframe phase."""
+"""Editing (the authors' editing tools): region selection, raw edit, interface blends, edited keyframe phase."""
 
 from __future__ import annotations
 
@@ -88,7 +88,7 @@ def test_local_region_sets_and_fixed_part(wave):
 
 
 def test_interface_solves_are_minimisers(wave):
-    """FD check of the two §7.3 quadratic energies: gradient zero on the free set at the
+    """FD check of the two interface-blend quadratic energies: gradient zero on the free set at the
     solution, and Hessian-vector products equal finite differences of the gradient."""
     m, k, key = wave
     reg = 1e-3

@@ -71,7 +71,7 @@ def test_projected_unit_hessian_is_psd_and_exact_where_convex() -> None:
 
 
 def test_hessian_pattern_matches_the_authors_count() -> None:
-    """Block-tridiagonal in time, mesh pattern in 2x2 blocks (nnz of §0b for the bunny)."""
+    """Block-tridiagonal in time, mesh pattern in 2x2 blocks (the bunny's nnz as in the authors' code)."""
     en = _energy("all")
     M, nV, nE = en.M, en.nV, en.nE
     H = full_from_lower(en.hessian(to_complex(np.ones(en.n_unknowns), nV)))

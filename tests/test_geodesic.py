@@ -1,4 +1,4 @@
-"""Heat-method distance (§0b C5) and the local-edit kinetic weight (§3.3)."""
+"""Heat-method distance and the local-edit kinetic weight (the authors' distance weight)."""
 
 from __future__ import annotations
 

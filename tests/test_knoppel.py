@@ -1,4 +1,4 @@
-"""Knöppel energy, its real form, the eigen-solves (§7.4, C2) and the §8.2 baseline."""
+"""Knöppel energy, its real form, the eigen-solves and the per-frame baseline (supplement §6)."""
 
 from __future__ import annotations
 

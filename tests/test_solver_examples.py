@@ -26,7 +26,7 @@ INITIAL = {
 
 def _example(shared_dir, name):
     ex = load_example(shared_dir / "data" / name)
-    # the authors' global phase of the edited keyframe (algorithm.md §0b C2)
+    # the authors' global phase of the edited keyframe (their eigenvector phase)
     res = edit_keyframe(ex.mesh, ex.key, ex.regions, phase_convention="authors")
     return ex, res
 

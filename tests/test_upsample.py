@@ -1,4 +1,4 @@
-"""CWF upsampling (solver/loop_stencils.py, solver/upsample.py; algorithm.md §6, §1.2).
+"""CWF upsampling (solver/loop_stencils.py, solver/upsample.py; supplement §2-3).
 
 Meshes are built procedurally; the comparisons with the authors' output use ``shared_dir``.
 """
@@ -94,7 +94,7 @@ MESHES = {
 @pytest.mark.parametrize("boundary", ["free", "fixed"])
 @pytest.mark.parametrize("name", list(MESHES))
 def test_commutation_d0S0_eq_S1d0(name: str, boundary: str) -> None:
-    """d0_fine S0 = S1 d0_coarse (§6.3 required test), over 3 levels."""
+    """d0_fine S0 = S1 d0_coarse (the required commutation test), over 3 levels."""
     mesh = TriMesh(*MESHES[name]())
     rng = np.random.default_rng(1)
     worst = 0.0
@@ -158,7 +158,7 @@ def test_rings_reject_nonmanifold_vertex() -> None:
 
 
 def reference_upsample_z(mesh: TriMesh, omega, z, boundary):
-    """A direct, per-sample transcription of §6.4 (slow path, for checking the fast one)."""
+    """A direct, per-sample transcription of supplement §3 (slow path, for checking the fast one)."""
     smp = z_samples(mesh, boundary)
     fs, b, tg, K = smp["face"], smp["bary"], smp["target"], smp["count"]
     u = mesh.corner_vectors(omega)  # (nF, 3, 3), via TriMesh (not the Upsampler's coefficients)
