@@ -293,3 +293,17 @@ def test_non_finite_solver_results_are_refused(rotated_plane_wave, monkeypatch) 
         interpolate(mesh, key0, key1, 5)
     with pytest.raises(ValueError, match="lam_u"):
         interpolate(mesh, key0, key1, 5, lam_u=float("nan"))
+
+
+def test_default_path_is_deterministic_and_local_edits_take_the_cg_path() -> None:
+    """Same input, same bits (twice in one process); a local edit's solve reuses factorisations
+    for CG (fewer factorisations than Newton iterations)."""
+    mesh = grid(n=14, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=0.6, amplitude=1.0)
+    centres = mesh.V[mesh.F].mean(axis=1)
+    patch = np.linalg.norm(centres[:, :2] - 1.0, axis=1) < 0.5
+    edit = edit_keyframe(mesh, key0, [Region(faces=patch, dilation=1, rotate_deg=60.0)])
+    runs = [interpolate(mesh, key0, edit.key, 9, edit.face_flag) for _ in range(2)]
+    assert np.array_equal(runs[0].z, runs[1].z) and runs[0].info["energy"] == runs[1].info["energy"]
+    info = runs[0].info
+    assert info["cg_iterations"] > 0 and info["factorizations"] < info["iterations"]
