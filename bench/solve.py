@@ -5,8 +5,10 @@
 With no folder, runs the three examples of ``../shared/data`` (bunny local/global rotation,
 torus global rotation).  Prints one JSON line per example: frames, unknowns, iterations,
 factorisations, seconds (edit + solve), final energy, final gradient norm, singularities
-per frame, peak memory.  ``--out DIR`` writes each guide frame in the authors' text format:
-``DIR/<example>/zvals_<n>.txt`` ("re im" per vertex) and ``omega_<n>.txt`` (one value per
+per frame, peak memory (and linear solves and CG iterations).  A broken folder (missing
+files, NaN values, a non-triangle face, ...) ends the run with exit code 1 and one line
+``error: <folder>: <what is wrong>`` on stderr.  ``--out DIR`` writes each guide frame in the
+authors' text format: ``DIR/<example>/zvals_<n>.txt`` ("re im" per vertex) and ``omega_<n>.txt`` (one value per
 edge, their lexicographic edge order).
 """
 

@@ -13,7 +13,9 @@ Methods:
 - ``"fast"`` (default): the same energy, solved coarse-to-fine in time (each level warm-starts
   the next by linear interpolation in time), vertices frozen by the local-edit kinetic weight
   held out of the Newton systems (then polished alone), a nested-dissection ordering, an early
-  switch to the exact Hessian and an escape from saddle points.  On the authors' examples it
+  switch to the exact Hessian, Newton systems solved by CG on a reused factorisation of the
+  projected Hessian (local edits, and a global edit's last level) and an escape from saddle
+  points.  On the authors' examples it
   reaches a lower energy than their schedule (the objective is non-convex: several minima).
 """
 
@@ -473,8 +475,13 @@ def interpolate(
         provisional_interval: seconds (>= 0) between two ``"iterate"`` provisional results.
     Returns:
         ``GuideFrames`` with ``n_frames`` frames; ``info`` has ``energy``, ``grad_norm``,
-        ``iterations``, ``factorizations``, ``stop_reason``, ``seconds`` and per-frame
-        ``diagnostics``.
+        ``iterations``, ``factorizations``, ``linear_solves``, ``cg_iterations``,
+        ``stop_reason``, ``seconds``, per-frame ``diagnostics`` and, with ``on_provisional``,
+        ``provisional_results`` (how many were sent).
+    Raises:
+        ValueError: a bad setting (named in the message), keyframes that do not fit the mesh or
+            hold NaN/inf, or a solve whose energy or frames are not finite.
+        SolveCancelled: ``cancel()`` returned True.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: use {', '.join(METHODS)}")
