@@ -5,8 +5,10 @@
 With no folder, runs the three examples of ``../shared/data`` (bunny local/global rotation,
 torus global rotation).  Prints one JSON line per example: frames, unknowns, iterations,
 factorisations, seconds (edit + solve), final energy, final gradient norm, singularities
-per frame, peak memory.  ``--out DIR`` writes each guide frame in the authors' text format:
-``DIR/<example>/zvals_<n>.txt`` ("re im" per vertex) and ``omega_<n>.txt`` (one value per
+per frame, peak memory (and linear solves and CG iterations).  A broken folder (missing
+files, NaN values, a non-triangle face, ...) ends the run with exit code 1 and one line
+``error: <folder>: <what is wrong>`` on stderr.  ``--out DIR`` writes each guide frame in the
+authors' text format: ``DIR/<example>/zvals_<n>.txt`` ("re im" per vertex) and ``omega_<n>.txt`` (one value per
 edge, their lexicographic edge order).
 """
 
@@ -31,9 +33,12 @@ DEFAULT = ["bunny_localRotation", "bunny_globalRotation", "torus_globalRotation"
 
 
 def run(folder: str, method: str, out: str | None) -> dict:
+    """Edit and solve one example folder; ``ValueError``/``OSError`` on a broken input."""
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"no such example folder: {folder}")
     t0 = time.perf_counter()
     ex = load_example(folder)
-    # the authors' global phase for the edited keyframe (§0b C2), to compare with their numbers
+    # the authors' global phase for the edited keyframe (their eigenvector phase), to compare with their numbers
     res = edit_keyframe(ex.mesh, ex.key, ex.regions, phase_convention="authors")
     n_frames = ex.settings.num_frame
     frames = interpolate(
@@ -62,6 +67,8 @@ def run(folder: str, method: str, out: str | None) -> dict:
         "unknowns": 2 * ex.mesh.nV * (n_frames - 2),
         "iterations": info["iterations"],
         "factorizations": info["factorizations"],
+        "linear_solves": info.get("linear_solves"),
+        "cg_iterations": info.get("cg_iterations"),
         "seconds": round(secs, 3),
         "initial_energy": info["initial_energy"],
         "energy": info["energy"],
@@ -87,7 +94,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: example folders not found: {missing}; pass folders explicitly", file=sys.stderr)
             return 2
     for f in folders:
-        print(json.dumps(run(f, args.method, args.out)), flush=True)
+        try:
+            line = run(f, args.method, args.out)
+        except (ValueError, OSError) as exc:  # bad input: one line naming the folder, no traceback
+            msg = " ".join(str(exc).split())
+            print(f"error: {f}: {type(exc).__name__}: {msg}", file=sys.stderr)
+            return 1
+        print(json.dumps(line), flush=True)
     return 0
 
 

@@ -1,9 +1,9 @@
-"""Editing tools: building the second keyframe from the first (algorithm.md §7).
+"""Editing tools: building the second keyframe from the first (the authors' editing tools).
 
 A :class:`Region` is a patch of the surface plus the operation applied there.  A patch is
 given in one of four ways:
 
-- ``face_id`` + ``radius`` R + ``dilation`` D (the authors' JSON, §7.1): the selected faces S are
+- ``face_id`` + ``radius`` R + ``dilation`` D (the authors' JSON): the selected faces S are
   ``{face_id}`` dilated R times, one step adding every face sharing an *edge* with the set; the
   interface faces I are S dilated D more times, minus S.
 - ``faces (nF,) bool`` (a face mask, e.g. Blender's selected faces), dilated R times for S and D
@@ -12,7 +12,7 @@ given in one of four ways:
   strength ``w``: rotation angle * w, frequency scale ** w, amplitude scale ** w.  Faces whose three
   vertices have ``w >= 1 - eps`` are selected; faces with any other vertex of ``w > 0`` (the
   falloff band, and hard mask borders) are interface faces, plus D more edge-dilation rings.
-  Note that the interface blend of §7.3 then re-solves the falloff band's 1-form smoothly.
+  Note that the authors' interface blend then re-solves the falloff band's 1-form smoothly.
 - ``select_all=True``: a global edit (every vertex gets the operation, no S or I faces).
 
 Operations: ``rotate_deg`` (right-hand rotation about each face normal, degrees),
@@ -20,8 +20,9 @@ Operations: ``rotate_deg`` (right-hand rotation about each face normal, degrees)
 ``a <- a / freq_scale``, keeping ``a |omega|``; the authors then ignore ``amp_scale``, we multiply
 it in, which is the same for the authors' files where it is 1).
 
-:func:`edit_keyframe` does the raw edit (§7.2), the interface blends of omega and a (§7.3) and
-the phase z of the edited keyframe (§7.4, global or local eigenproblem).
+:func:`edit_keyframe` does the raw edit (the authors' ``edgeBasedWrinkleEdition``), the interface blends of omega
+and a (their ``computeCombinedRefOmega/Amp``) and the phase z of the edited keyframe (the Knöppel
+eigenproblem, global or local).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from .mesh import rotate_about
 
 __all__ = ["Region", "EditResult", "edit_keyframe", "face_adjacency", "dilate_faces", "resolve_patch"]
 
-#: Weight of the Tikhonov term ``(reg/2) ||x - x_orig||^2`` of both interface solves (§7.3).
+#: Weight of the Tikhonov term ``(reg/2) ||x - x_orig||^2`` of both interface solves (the authors' interface blend).
 INTERFACE_REG = 1e-3
 
 
@@ -92,17 +93,17 @@ class EditResult:
     """Output of :func:`edit_keyframe`.
 
     Attributes:
-        key: the edited keyframe (blended omega, blended amplitude, z from §7.4).
+        key: the edited keyframe (blended omega, blended amplitude, z from the Knöppel eigenproblem).
         face_flag: ``(nF,) int8``: 1 selected, -1 interface, 0 untouched.
         is_global: True for a ``select_all`` edit (or a selection covering the whole mesh).
         selected_vertices / interface_vertices / unselected_vertices: ``(nV,) bool`` partition
-            (§7.1: selected = on an S face; unselected = otherwise on a 0-face; interface = the
+            (the authors' region selection: selected = on an S face; unselected = otherwise on a 0-face; interface = the
             rest, touching only I faces).  ``interface_vertices`` are the free amplitude unknowns.
         selected_edges / interface_edges / unselected_edges: ``(nE,) bool`` partition, same rule.
-        raw_omega, raw_amp: the §7.2 edit before the interface blend.
+        raw_omega, raw_amp: the raw edit before the interface blend.
         strength: ``(nV,)`` per-vertex operation strength (1 inside, painted weight, 0 outside).
         mixed_edges_outside_interface: number of edges with one edited and one unedited endpoint
-            that are not re-solved by the interface blend (normally 0; see §7.2).
+            that are not re-solved by the interface blend (normally 0; see ``_raw_edit``).
     """
 
     key: Keyframe
@@ -136,7 +137,7 @@ def face_adjacency(mesh) -> sp.csr_matrix:
 
 
 def dilate_faces(mesh, mask: np.ndarray, steps: int) -> np.ndarray:
-    """Dilate a ``(nF,) bool`` face set ``steps`` times by edge neighbours (§7.1)."""
+    """Dilate a ``(nF,) bool`` face set ``steps`` times by edge neighbours (the authors' region selection)."""
     A = face_adjacency(mesh)
     m = np.asarray(mask, dtype=bool).copy()
     for _ in range(int(steps)):  # loop over dilation steps, each a sparse product
@@ -218,9 +219,9 @@ def _check_op(region: Region, index: int) -> None:
         raise ValueError(f"region {index}: amp_scale must be >= 0, got {region.amp_scale}")
 
 
-# --- §7.2 raw edit ---------------------------------------------------------------------------
+# --- raw edit (the authors' edgeBasedWrinkleEdition) --------------------------------------------------------------
 def _raw_edit(mesh, key: Keyframe, angle: np.ndarray, scale: np.ndarray, amp_fac: np.ndarray):
-    """Transform every corner vector by its vertex's operation; average per edge (§7.2).
+    """Transform every corner vector by its vertex's operation; average per edge (the authors' edgeBasedWrinkleEdition).
 
     Args:
         angle: ``(nV,)`` radians; scale: ``(nV,)`` frequency factors; amp_fac: ``(nV,)``.
@@ -254,7 +255,7 @@ def _raw_edit(mesh, key: Keyframe, angle: np.ndarray, scale: np.ndarray, amp_fac
     return omega_new, key.amp * amp_fac, edited_v
 
 
-# --- §7.3 interface blends -------------------------------------------------------------------
+# --- interface blends (the authors' computeCombinedRefOmega/Amp) ------------------------------------------------------
 def _solve_reduced(H: sp.csr_matrix, x_full: np.ndarray, free: np.ndarray, x_orig: np.ndarray, reg: float) -> np.ndarray:
     """Minimise ``1/2 x^T H x + reg/2 ||x_F - x_orig_F||^2`` over the entries ``free``."""
     fi = np.flatnonzero(free)
@@ -294,12 +295,12 @@ def edit_keyframe(
     phase_convention: str = "align",
     reg: float = INTERFACE_REG,
 ) -> EditResult:
-    """Apply the regions' operations to ``key`` and build the edited keyframe (§7).
+    """Apply the regions' operations to ``key`` and build the edited keyframe (the authors' editing tools).
 
     Args:
         mesh: ``TriMesh``.  key: the first keyframe.
         regions: one or several non-overlapping :class:`Region` (a global one must be alone).
-        phase_convention: global edits only, the free global phase of the eigenvector (§0b C2):
+        phase_convention: global edits only, the free global phase of the eigenvector:
             ``"authors"`` reproduces the authors' data, ``"align"`` aligns with ``key.z``.
         reg: weight of the interface solves' pull towards the first keyframe (1e-3).
     Returns:
@@ -308,7 +309,34 @@ def edit_keyframe(
         ValueError: no region, an empty or malformed region, overlapping regions, or a keyframe
             whose sizes do not match the mesh.
     """
-    key.check(mesh)
+    key.check(mesh, "key")
+    regions = _check_regions(regions)
+    ops = _region_operations(mesh, regions)
+    raw_omega, raw_amp, edited_v = _raw_edit(mesh, key, ops.angle, ops.scale, ops.amp_fac)
+    part = _partition(mesh, ops.face_sel, ops.face_if, ops.is_global)
+    mixed = edited_v[mesh.E].any(axis=1) & ~edited_v[mesh.E].all(axis=1) & ~part["interface_edges"]
+    omega_b, amp_b = _blend_interface(mesh, key, raw_omega, raw_amp, ops.face_if, part, reg)
+    unsel_v = part["unselected_vertices"]
+    is_global_solve = ops.is_global or not unsel_v.any()
+    if is_global_solve:
+        z = round_phase_global(mesh, omega_b, amp_b, phase_convention=phase_convention, reference=key.z)
+    else:
+        z = round_phase_local(mesh, omega_b, amp_b, key.z, unsel_v)
+    return EditResult(
+        key=Keyframe(omega=omega_b, amp=amp_b, z=z),
+        face_flag=part.pop("face_flag"),
+        is_global=bool(is_global_solve),
+        **part,
+        raw_omega=raw_omega,
+        raw_amp=raw_amp,
+        strength=ops.strength,
+        mixed_edges_outside_interface=int(mixed.sum()),
+        info={"global_phase_solve": is_global_solve, "phase_convention": phase_convention},
+    )
+
+
+def _check_regions(regions: Region | list[Region]) -> list[Region]:
+    """The regions as a non-empty list of well-formed :class:`Region` (``ValueError`` otherwise)."""
     if isinstance(regions, Region):
         regions = [regions]
     regions = list(regions)
@@ -318,17 +346,33 @@ def edit_keyframe(
         if not isinstance(r, Region):
             raise ValueError(f"region {k} is a {type(r).__name__}, expected Region")
         _check_op(r, k)
+    if any(r.select_all for r in regions) and len(regions) > 1:
+        raise ValueError(f"a global (select_all) region must be the only region, got {len(regions)} regions")
+    return regions
+
+
+@dataclass
+class _Operations:
+    """Per-vertex operation of the regions (the authors' edgeBasedWrinkleEdition) and the selected / interface faces (the authors' region selection)."""
+
+    angle: np.ndarray  # (nV,) radians
+    scale: np.ndarray  # (nV,) frequency factor
+    amp_fac: np.ndarray  # (nV,) amplitude factor
+    strength: np.ndarray  # (nV,) in [0, 1]
+    face_sel: np.ndarray  # (nF,) bool
+    face_if: np.ndarray  # (nF,) bool, disjoint from face_sel
+    is_global: bool
+
+
+def _region_operations(mesh, regions: list[Region]) -> _Operations:
+    """Resolve every region's patch and spread its operation over its vertices (refusing
+    overlaps: a vertex gets one region's operation)."""
     nV, nF = mesh.nV, mesh.nF
-    angle = np.zeros(nV)
-    scale = np.ones(nV)
-    amp_fac = np.ones(nV)
     face_sel = np.zeros(nF, dtype=bool)
     face_if = np.zeros(nF, dtype=bool)
     strength = np.zeros(nV)
-    is_global = any(r.select_all for r in regions)
+    is_global = regions[0].select_all
     if is_global:
-        if len(regions) > 1:
-            raise ValueError(f"a global (select_all) region must be the only region, got {len(regions)} regions")
         strength[:] = 1.0
         owner = np.zeros(nV, dtype=np.int64)
     else:
@@ -351,6 +395,9 @@ def edit_keyframe(
             face_sel |= sel
             face_if |= iface
         face_if &= ~face_sel
+    angle = np.zeros(nV)
+    scale = np.ones(nV)
+    amp_fac = np.ones(nV)
     for k, r in enumerate(regions):
         m = owner == k
         w = strength[m]
@@ -360,11 +407,15 @@ def edit_keyframe(
         if r.couple_amp_freq:
             fac = fac / scale[m]
         amp_fac[m] = fac
+    return _Operations(angle, scale, amp_fac, strength, face_sel, face_if, is_global)
 
-    raw_omega, raw_amp, edited_v = _raw_edit(mesh, key, angle, scale, amp_fac)
 
+def _partition(mesh, face_sel: np.ndarray, face_if: np.ndarray, is_global: bool) -> dict[str, np.ndarray]:
+    """``face_flag`` and the selected / interface / unselected vertex and edge partitions (the authors' region selection),
+    named as the :class:`EditResult` fields."""
+    nV, nE = mesh.nV, mesh.nE
     F, FE = mesh.F, mesh.FE
-    face_flag = np.zeros(nF, dtype=np.int8)
+    face_flag = np.zeros(mesh.nF, dtype=np.int8)
     face_flag[face_if] = -1
     face_flag[face_sel] = 1
     zero_f = face_flag == 0
@@ -372,55 +423,42 @@ def edit_keyframe(
     sel_v[F[face_sel].ravel()] = True
     zero_v = np.zeros(nV, dtype=bool)
     zero_v[F[zero_f].ravel()] = True
-    sel_e = np.zeros(mesh.nE, dtype=bool)
+    sel_e = np.zeros(nE, dtype=bool)
     sel_e[FE[face_sel].ravel()] = True
-    zero_e = np.zeros(mesh.nE, dtype=bool)
+    zero_e = np.zeros(nE, dtype=bool)
     zero_e[FE[zero_f].ravel()] = True
     if is_global:
-        unsel_v = np.zeros(nV, dtype=bool)
-        iface_v = np.zeros(nV, dtype=bool)
         sel_v[:] = True
-        unsel_e = np.zeros(mesh.nE, dtype=bool)
-        iface_e = np.zeros(mesh.nE, dtype=bool)
         sel_e[:] = True
+        unsel_v, iface_v = np.zeros(nV, dtype=bool), np.zeros(nV, dtype=bool)
+        unsel_e, iface_e = np.zeros(nE, dtype=bool), np.zeros(nE, dtype=bool)
     else:
         unsel_v = ~sel_v & zero_v
         iface_v = ~sel_v & ~unsel_v
         unsel_e = ~sel_e & zero_e
         iface_e = ~sel_e & ~unsel_e
-    mixed = edited_v[mesh.E].any(axis=1) & ~edited_v[mesh.E].all(axis=1) & ~iface_e
+    return {
+        "face_flag": face_flag,
+        "selected_vertices": sel_v,
+        "interface_vertices": iface_v,
+        "unselected_vertices": unsel_v,
+        "selected_edges": sel_e,
+        "interface_edges": iface_e,
+        "unselected_edges": unsel_e,
+    }
 
+
+def _blend_interface(mesh, key: Keyframe, raw_omega, raw_amp, face_if, part: dict, reg: float):
+    """The interface blends: omega, then the amplitude, re-solved smoothly on the interface."""
     omega_b, amp_b = raw_omega, raw_amp
-    if face_if.any():
-        Hw = interface_omega_hessian(mesh, face_if)
-        omega_b = _solve_reduced(Hw, raw_omega, iface_e, key.omega, reg)
-        if iface_v.any():
-            Ha = interface_amp_hessian(mesh, face_if, omega_b)
-            amp_b = _solve_reduced(Ha, raw_amp, iface_v, key.amp, reg)
-            neg = amp_b < 0
-            if neg.any():  # the blend is unconstrained; clamp round-off negatives
-                amp_b = np.maximum(amp_b, 0.0)
-
-    if is_global or not unsel_v.any():
-        z = round_phase_global(mesh, omega_b, amp_b, phase_convention=phase_convention, reference=key.z)
-        is_global_solve = True
-    else:
-        z = round_phase_local(mesh, omega_b, amp_b, key.z, unsel_v)
-        is_global_solve = False
-    new_key = Keyframe(omega=omega_b, amp=amp_b, z=z)
-    return EditResult(
-        key=new_key,
-        face_flag=face_flag,
-        is_global=bool(is_global or not unsel_v.any()),
-        selected_vertices=sel_v,
-        interface_vertices=iface_v,
-        unselected_vertices=unsel_v,
-        selected_edges=sel_e,
-        interface_edges=iface_e,
-        unselected_edges=unsel_e,
-        raw_omega=raw_omega,
-        raw_amp=raw_amp,
-        strength=strength,
-        mixed_edges_outside_interface=int(mixed.sum()),
-        info={"global_phase_solve": is_global_solve, "phase_convention": phase_convention},
-    )
+    if not face_if.any():
+        return omega_b, amp_b
+    iface_e, iface_v = part["interface_edges"], part["interface_vertices"]
+    Hw = interface_omega_hessian(mesh, face_if)
+    omega_b = _solve_reduced(Hw, raw_omega, iface_e, key.omega, reg)
+    if iface_v.any():
+        Ha = interface_amp_hessian(mesh, face_if, omega_b)
+        amp_b = _solve_reduced(Ha, raw_amp, iface_v, key.amp, reg)
+        # the blend is unconstrained: clip round-off negatives (the amplitude is >= 0)
+        amp_b = np.maximum(amp_b, 0.0)
+    return omega_b, amp_b

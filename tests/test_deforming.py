@@ -10,7 +10,7 @@ from solver.deforming import (
     corner_vectors_frames,
     frame_areas,
     interpolate_omega_frames,
-    lerp_positions,
+    lerp_in_time,
     transport_corner_vectors,
 )
 from solver.design import plane_wave_keyframe
@@ -142,12 +142,12 @@ def test_interpolated_omega_static_equivalence_and_exact_keyframes(keys) -> None
     prob = prepare(mesh, key0, key1, 9)
     t = np.linspace(0.0, 1.0, 9)
     P = np.broadcast_to(mesh.V, (9, mesh.nV, 3))
-    a = interpolate_omega(mesh, prob.o0, prob.o1, prob.a0, prob.a1, t)
-    b = interpolate_omega_frames(mesh, P, prob.o0, prob.o1, prob.a0, prob.a1, t)
+    a = interpolate_omega(mesh, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
+    b = interpolate_omega_frames(mesh, P, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
     assert np.abs(a - b).max() < 1e-12
     Pb = np.stack([bend(mesh.V, 1.5 * s) for s in t])
-    c = interpolate_omega_frames(mesh, Pb, prob.o0, prob.o1, prob.a0, prob.a1, t)
-    assert np.abs(c[0] - prob.o0).max() < 1e-10 and np.abs(c[-1] - prob.o1).max() < 1e-10
+    c = interpolate_omega_frames(mesh, Pb, prob.ends.o0, prob.ends.o1, prob.ends.a0, prob.ends.a1, t)
+    assert np.abs(c[0] - prob.ends.o0).max() < 1e-10 and np.abs(c[-1] - prob.ends.o1).max() < 1e-10
     assert np.abs(c[4] - a[4]).max() > 1e-4  # the middle frames do depend on the geometry
 
 
@@ -157,7 +157,7 @@ def test_frame_areas_and_lerp() -> None:
     va, ea = frame_areas(m, P)
     assert np.allclose(va[0], m.vertex_area) and np.allclose(ea[1], 4.0 * m.edge_area)
     ts = np.array([0.0, 1.0])
-    Q = lerp_positions(ts, P, np.array([0.0, 0.25, 1.0]))
+    Q = lerp_in_time(ts, P, np.array([0.0, 0.25, 1.0]))
     assert np.array_equal(Q[0], P[0]) and np.array_equal(Q[2], P[1]) and np.allclose(Q[1], 1.25 * m.V)
 
 

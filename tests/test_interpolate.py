@@ -8,6 +8,7 @@ import pytest
 from solver.design import plane_wave_keyframe
 from solver.editing import Region, edit_keyframe
 from solver.interpolate import (
+    GuideFrames,
     SolveCancelled,
     interpolate,
     prepare,
@@ -154,7 +155,155 @@ def test_fast_path_reports_progress_from_its_first_time_level(rotated_plane_wave
     levels = out.info["levels"]
     if n_frames == 25:
         assert len(levels) >= 2  # coarse-to-fine ran
-    else:
-        assert out.info["saddle_escapes"] >= 1  # this one passes a saddle point on the way
     assert seen[0] == 1 and all(b == a + 1 for a, b in zip(seen, seen[1:], strict=False))
     assert len(seen) == sum(lv["iterations"] for lv in levels if not lv.get("polish_frozen"))
+
+
+def test_newton_escapes_a_saddle_and_counts_iterations_on() -> None:
+    """f(x, y) = x^2 - y^2 + y^4 from near its saddle (0, 0): the run stops there (zero
+    gradient), the escape steps along -y/+y and the second run finds a minimum at y = +-1/sqrt2;
+    progress numbers iterations across both runs."""
+    from solver.linsolve import SPDSolver
+    from solver.newton import NewtonOptions, newton
+
+    def fun(v):
+        x, y = v
+        return x * x - y * y + y**4, np.array([2 * x, -2 * y + 4 * y**3])
+
+    def hess_data(v, project):  # lower triangle of diag(2, -2 + 12 y^2), CSC order (0,0), (1,0), (1,1)
+        h11 = -2 + 12 * v[1] ** 2
+        return np.array([2.0, 0.0, max(h11, 1e-3) if project else h11])
+
+    solver = SPDSolver(np.array([0, 2, 3]), np.array([0, 1, 1]), 2, backend="scipy")
+    seen = []
+    res = newton(fun, hess_data, solver, np.array([0.3, 0.0]), NewtonOptions(escape_saddles=2, start_exact=True),
+                 progress=lambda it, f, g: seen.append(it))
+    assert res.saddle_escapes == 1
+    assert res.converged and abs(abs(res.x[1]) - 2**-0.5) < 1e-6 and abs(res.x[0]) < 1e-8
+    assert res.energy == pytest.approx(-0.25, abs=1e-10)
+    assert seen == list(range(1, res.iterations + 1))
+
+
+@pytest.mark.parametrize("method", ["fast", "authors"])
+def test_provisional_results_arrive_early_and_leave_the_result_unchanged(rotated_plane_wave, method: str) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    n = 25 if method == "fast" else 9  # fast: coarse levels 7 -> 13 -> 25
+    seen: list[tuple[dict, GuideFrames, int]] = []
+    iters: list[int] = []
+
+    def on_prov(frames: GuideFrames, info: dict) -> None:
+        seen.append((dict(info), frames, len(iters)))
+
+    with_cb = interpolate(mesh, key0, key1, n, method=method, progress=lambda it, f, g: iters.append(it),
+                          on_provisional=on_prov, provisional_interval=0.0)
+    plain = interpolate(mesh, key0, key1, n, method=method)
+    assert np.array_equal(with_cb.z, plain.z) and np.array_equal(with_cb.omega, plain.omega)
+    assert with_cb.info["energy"] == plain.info["energy"]
+    stages = [info["stage"] for info, _, _ in seen]
+    assert stages[0] == "initial_guess" and seen[0][2] == 0  # before the first Newton iteration
+    assert "iterate" in stages and ("level" in stages) == (method == "fast")
+    assert with_cb.info["provisional_results"] == len(seen) and [i["index"] for i, _, _ in seen] == list(range(1, len(seen) + 1))
+    for info, frames, _ in seen:
+        assert info["provisional"] and frames.info is not None and frames.info["provisional"]
+        assert frames.z.shape == (n, mesh.nV) and frames.omega.shape == (n, mesh.nE) and np.isfinite(frames.z).all()
+        assert np.array_equal(frames.z[0], with_cb.z[0]) and np.array_equal(frames.z[-1], with_cb.z[-1])
+    # the callback's arrays are its own: later iterations do not overwrite them
+    assert not np.array_equal(seen[0][1].z, with_cb.z)
+
+
+def test_provisional_callback_errors_end_the_solve_and_bad_intervals_are_refused(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+
+    def boom(frames, info):
+        raise KeyError("stop here")
+
+    with pytest.raises(KeyError, match="stop here"):
+        interpolate(mesh, key0, key1, 5, on_provisional=boom)
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="provisional_interval"):
+            interpolate(mesh, key0, key1, 5, on_provisional=boom, provisional_interval=bad)
+
+
+def test_worker_ships_provisional_results(tmp_path, capsys) -> None:
+    import json
+
+    from solver.worker import load_payload, main
+
+    mesh = grid(n=10, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=1.25, amplitude=1.0)
+    key1 = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)]).key
+    payload = dict(
+        V=mesh.V, F=mesh.F, omega=np.stack([key0.omega, key1.omega]), amp=np.stack([key0.amp, key1.amp]),
+        z=np.stack([key0.z, key1.z]), face_flag=np.zeros((1, mesh.nF), np.int8), has_flag=np.zeros(1, bool),
+        n_frames=np.array(25), task=np.array("interpolate"),
+    )
+    outs = {}
+    for prov in (False, True):
+        src, out = tmp_path / f"in{prov}.npz", tmp_path / f"out{prov}.npz"
+        np.savez(src, **payload, provisional=np.array(prov), provisional_interval=np.array(0.0))
+        assert main([str(src), str(out)]) == 0
+        msgs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+        outs[prov] = (load_payload(str(out)), [m for m in msgs if m["type"] == "provisional"], msgs[-1])
+    assert not outs[False][1] and outs[True][2]["type"] == "done"
+    provs = outs[True][1]
+    assert provs[0]["stage"] == "initial_guess" and {"level", "iterate"} <= {m["stage"] for m in provs}
+    last = load_payload(provs[-1]["path"])
+    assert last["z"].shape == (25, mesh.nV) and np.isfinite(last["z"]).all()
+    assert np.array_equal(outs[True][0]["z"], outs[False][0]["z"])
+
+
+@pytest.mark.parametrize("part, value", [("omega", np.nan), ("amp", np.inf), ("z", complex(np.nan, 0.0))])
+def test_non_finite_values_written_after_construction_are_refused(rotated_plane_wave, part: str, value) -> None:
+    import warnings
+
+    mesh, key0, key1 = rotated_plane_wave
+    bad = key1.copy()
+    getattr(bad, part)[3] = value  # a caller writes into the arrays after building the Keyframe
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ValueError, not NaN frames with a RuntimeWarning
+        with pytest.raises(ValueError, match=f"key1 {part} has 1 NaN or infinite values"):
+            interpolate(mesh, key0, bad, 5)
+        with pytest.raises(ValueError, match=f"key {part} has 1 NaN or infinite values"):
+            edit_keyframe(mesh, bad, [Region(select_all=True, rotate_deg=30.0)])
+
+
+@pytest.mark.parametrize("n_frames", [9.0, 9.5, "9", True, 1])
+def test_n_frames_must_be_an_integer_of_at_least_two(rotated_plane_wave, n_frames) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    with pytest.raises(ValueError, match="n_frames"):
+        interpolate(mesh, key0, key1, n_frames)
+
+
+def test_non_finite_solver_results_are_refused(rotated_plane_wave, monkeypatch) -> None:
+    import sys
+
+    itp = sys.modules["solver.interpolate"]  # (solver.interpolate the attribute is the function)
+
+    mesh, key0, key1 = rotated_plane_wave
+    real = itp._solve_fast
+
+    def poisoned(*a, **k):
+        X, stats = real(*a, **k)
+        X = X.copy()
+        X[2, 5] = np.nan
+        return X, stats
+
+    monkeypatch.setattr(itp, "_solve_fast", poisoned)
+    with pytest.raises(ValueError, match="non-finite results"):
+        interpolate(mesh, key0, key1, 5)
+    with pytest.raises(ValueError, match="lam_u"):
+        interpolate(mesh, key0, key1, 5, lam_u=float("nan"))
+
+
+def test_default_path_is_deterministic_and_local_edits_take_the_cg_path() -> None:
+    """Same input, same bits (twice in one process); a local edit's solve reuses factorisations
+    for CG (fewer factorisations than Newton iterations)."""
+    mesh = grid(n=14, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=0.6, amplitude=1.0)
+    centres = mesh.V[mesh.F].mean(axis=1)
+    patch = np.linalg.norm(centres[:, :2] - 1.0, axis=1) < 0.5
+    edit = edit_keyframe(mesh, key0, [Region(faces=patch, dilation=1, rotate_deg=60.0)])
+    runs = [interpolate(mesh, key0, edit.key, 9, edit.face_flag) for _ in range(2)]
+    assert np.array_equal(runs[0].z, runs[1].z) and runs[0].info["energy"] == runs[1].info["energy"]
+    info = runs[0].info
+    assert info["cg_iterations"] > 0 and info["factorizations"] < info["iterations"]
