@@ -1,8 +1,13 @@
 """Run inside a fresh bpy (or ``blender -b --python``) process: install, enable, inspect, disable.
 
-Usage: ``python blender_install_check.py ZIP [PACKAGE_ID]`` with ``BLENDER_USER_RESOURCES`` (and
-friends) pointing at a throw-away folder. Prints one JSON line prefixed ``CWF_RESULT `` that
-``tests/test_extension_install.py`` asserts on; this script itself only records facts.
+Usage: ``python blender_install_check.py ZIP [PACKAGE_ID] [--workflow OUT_DIR]`` with
+``BLENDER_USER_RESOURCES`` (and friends) pointing at a throw-away folder. Prints one JSON line
+prefixed ``CWF_RESULT `` that ``tests/matrix/verdict.py`` judges (for
+``tests/test_extension_install.py`` and ``tools/matrix.py``); this script itself only records facts.
+
+``--workflow OUT_DIR`` also runs one small job through the installed add-on's operators between
+enable and disable: generate, edit a patch, solve, save, bake to a PC2 cache in ``OUT_DIR`` and
+play it back. Every Python warning raised meanwhile is recorded with the file that raised it.
 
 The bundled packages (scipy, igl, cvxopt) may only be imported from the extension's own
 site-packages: a ``sys.meta_path`` finder refuses any other copy (e.g. the test venv's), so an
@@ -16,7 +21,9 @@ import importlib.machinery
 import json
 import os
 import sys
+import time
 import traceback
+import warnings
 
 import bpy  # isort: skip  (bpy first: it puts Blender's script modules on sys.path)
 import addon_utils  # isort: skip
@@ -90,9 +97,94 @@ def class_state(pkg) -> dict[str, dict]:
     return out
 
 
+def _op(fn, *args, **kw) -> None:
+    """Run an operator; anything but FINISHED is an error naming the operator."""
+    res = fn(*args, **kw)
+    if "FINISHED" not in res:
+        raise RuntimeError(f"{fn.idname_py()} returned {sorted(res)}")
+
+
+def evaluated_positions(obj) -> list[list[float]]:
+    """Vertex positions of ``obj`` after its modifiers, at the current frame."""
+    import numpy as np
+
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    me = ev.to_mesh()
+    try:
+        co = np.empty(len(me.vertices) * 3, dtype=np.float64)
+        me.vertices.foreach_get("co", co)
+    finally:
+        ev.to_mesh_clear()
+    return co.reshape(-1, 3)
+
+
+def workflow(out_dir: str) -> dict:
+    """Generate, edit, solve, bake to PC2 and play back, through the installed operators.
+
+    A 12 x 12 grid (its triangulated working copy), one keyframe at frame 1, a patch near the
+    centre rotated 90 degrees as the keyframe at frame 10, 5 guide frames, a one-level PC2 bake
+    of frames 1-10. Returns the steps done, their seconds and what the playback showed.
+    """
+    import numpy as np
+
+    out: dict = {"steps": [], "seconds": {}}
+
+    def step(name: str, fn, *args, **kw):
+        t = time.perf_counter()
+        value = fn(*args, **kw)
+        out["seconds"][name] = round(time.perf_counter() - t, 3)
+        out["steps"].append(name)
+        return value
+
+    for ob in list(bpy.data.objects):  # an empty scene, keeping the preferences (enabled add-ons)
+        bpy.data.objects.remove(ob)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 10
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=12, y_subdivisions=12, size=2.0)
+    step("working_copy", _op, bpy.ops.cwf.make_working_copy)
+    obj = bpy.context.active_object
+    step("generate", _op, bpy.ops.cwf.generate, direction="AXIS", axis=(1, 0, 0), wavelength=0.5,
+         amplitude=0.03, frame=1)
+    centers = np.empty(len(obj.data.polygons) * 3, dtype=np.float64)
+    obj.data.polygons.foreach_get("center", centers)
+    sel = np.linalg.norm(centers.reshape(-1, 3), axis=1) < 0.5
+    obj.data.polygons.foreach_set("select", sel)
+    step("patch", _op, bpy.ops.cwf.patch_from_selection, rotate_deg=90.0)
+    step("edit", _op, bpy.ops.cwf.edit_keyframe, frame=10)
+    step("solve", _op, bpy.ops.cwf.solve, frames=5)
+    step("save", _op, bpy.ops.wm.save_as_mainfile, filepath=os.path.join(out_dir, "smoke.blend"))
+    cache = os.path.join(out_dir, "cache")
+    step("bake_pc2", _op, bpy.ops.cwf.bake_pc2, "EXEC_DEFAULT", levels=1, output_dir=cache)
+    result = obj.cwf_bake.result
+    out["coarse_vertices"] = len(obj.data.vertices)
+    out["result_object"] = None if result is None else result.name
+    out["cache_files"] = sorted(os.listdir(cache)) if os.path.isdir(cache) else []
+    if result is None:
+        return out
+
+    def play():
+        frames = {}
+        for f in (1, 5, 10):
+            scene.frame_set(f)
+            frames[f] = evaluated_positions(result)
+        return frames
+
+    frames = step("playback", play)
+    out["fine_vertices"] = len(frames[1])
+    out["playback_finite"] = bool(all(np.isfinite(p).all() for p in frames.values()))
+    out["playback_moves"] = {f"{a}-{b}": float(np.abs(frames[a] - frames[b]).max()) for a, b in ((1, 5), (5, 10))}
+    return out
+
+
 def main() -> dict:
-    zip_path = os.path.abspath(sys.argv[1])
-    package_id = sys.argv[2] if len(sys.argv) > 2 else "complex_wrinkle_fields"
+    args = sys.argv[1:]
+    out_dir = None
+    if "--workflow" in args:
+        i = args.index("--workflow")
+        out_dir = os.path.abspath(args[i + 1])
+        del args[i : i + 2]
+    zip_path = os.path.abspath(args[0])
+    package_id = args[1] if len(args) > 1 else "complex_wrinkle_fields"
     module = f"bl_ext.user_default.{package_id}"
     res: dict = {"python": list(sys.version_info[:2]), "blender": list(bpy.app.version), "module": module}
     res["user_extensions"] = bpy.utils.user_resource("EXTENSIONS")
@@ -143,6 +235,12 @@ def main() -> dict:
         res["compute"] = {"error": traceback.format_exc(limit=3)}
     res["wheels"] = wheels
 
+    if out_dir is not None:
+        try:
+            res["workflow"] = workflow(out_dir)
+        except Exception:
+            res["workflow"] = {"error": traceback.format_exc(limit=4)}
+
     addon_utils.disable(module, default_set=True)
     res["disabled"] = {
         "in_addons": module in bpy.context.preferences.addons,
@@ -161,8 +259,14 @@ if __name__ == "__main__":
     # Blender passes its own argv; our arguments follow "--" there, or come directly under bpy.
     if "--" in sys.argv:
         sys.argv = [sys.argv[0], *sys.argv[sys.argv.index("--") + 1 :]]
-    try:
-        result = main()
-    except Exception:
-        result = {"fatal": traceback.format_exc()}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            result = main()
+        except Exception:
+            result = {"fatal": traceback.format_exc()}
+    result["warnings"] = [
+        {"category": w.category.__name__, "message": str(w.message), "file": w.filename, "line": w.lineno}
+        for w in caught
+    ]
     print("CWF_RESULT " + json.dumps(result), flush=True)

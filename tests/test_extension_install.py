@@ -1,4 +1,7 @@
-"""The built zip installs into a fresh Blender session, registers everything, and leaves cleanly.
+"""The built zip installs into a fresh Blender session, registers everything, runs a small job
+(generate, edit, solve, bake, playback) and leaves cleanly; the other Python's zip is refused.
+
+Runs on both test Blenders (./dev test): bpy 5.0.1 checks the py311 zip, bpy 5.3.1 the py313 one.
 
 Each check runs ``tests/blender_install_check.py`` in a new Python with bpy whose user folders
 (``BLENDER_USER_RESOURCES`` and friends) are a temporary directory, so nothing touches the
@@ -16,6 +19,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).with_name("matrix")))
+import verdict  # noqa: E402  (tests/matrix/verdict.py: also used by tools/matrix.py)
 
 REPO = Path(__file__).resolve().parent.parent
 CHECK = Path(__file__).with_name("blender_install_check.py")
@@ -39,8 +45,10 @@ def build_zip(python: str, platform: str = "linux-x64") -> Path:
     return path
 
 
-def run_check(zip_path: Path, user_dir: Path) -> tuple[dict, str]:
+def run_check(zip_path: Path, user_dir: Path, workflow: Path | None = None) -> tuple[dict, str]:
     user_dir.mkdir(parents=True, exist_ok=True)
+    if workflow:
+        workflow.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     for var in ("CONFIG", "SCRIPTS", "EXTENSIONS", "DATAFILES"):
         env.pop(f"BLENDER_USER_{var}", None)
@@ -49,7 +57,7 @@ def run_check(zip_path: Path, user_dir: Path) -> tuple[dict, str]:
     env["BLENDER_USER_CONFIG"] = str(user_dir / "config")
     env["BLENDER_USER_SCRIPTS"] = str(user_dir / "scripts")
     proc = subprocess.run(
-        [sys.executable, str(CHECK), str(zip_path), PACKAGE_ID],
+        [sys.executable, str(CHECK), str(zip_path), PACKAGE_ID, *(["--workflow", str(workflow)] if workflow else [])],
         capture_output=True,
         text=True,
         env=env,
@@ -74,59 +82,39 @@ def source_class_names(extension) -> set[str]:
     return names
 
 
+# The zip for the Python running these tests (3.11: bpy 5.0, 3.13: bpy 5.3) and the other one.
+THIS_PYTHON = f"{sys.version_info[0]}.{sys.version_info[1]}"
+OTHER_PYTHON = {"3.11": "3.13", "3.13": "3.11"}.get(THIS_PYTHON)
+
+
 @pytest.fixture(scope="module")
-def linux_py311_zip() -> Path:
-    return build_zip("3.11")
+def this_python_zip() -> Path:
+    if OTHER_PYTHON is None:
+        pytest.fail(f"the zips are built for Python 3.11 and 3.13; this test runs on {THIS_PYTHON}")
+    return build_zip(THIS_PYTHON)
 
 
-def test_zip_installs_registers_unregisters_and_reenables(linux_py311_zip, tmp_path, extension):
-    res, out = run_check(linux_py311_zip, tmp_path / "user")
-    assert res["user_extensions"].startswith(str(tmp_path)), "the Blender session is not using the temp user dir"
-    assert res["before"] == {"types": [], "props": [], "handlers": []}
-    # The operator returns FINISHED even for a missing file: judge by what got registered.
-    assert res["imported"] and res["enabled_after_install"], out
-    assert res["package_file"].startswith(str(tmp_path)), "loaded some other copy of the extension"
-
-    classes = res["classes"]
-    assert set(classes) == source_class_names(extension), "installed CLASSES differ from the source tree"
-    assert "ui.CWF_PT_main" in classes
-    not_registered = [n for n, c in classes.items() if not c["is_registered"] or c["in_bpy_types"] is False]
-    assert not not_registered, f"not registered after install: {not_registered}"
-    assert res["preferences_type"] == "CWF_AddonPreferences", "installed add-on should see its real preferences"
-
-    # Bundled wheels: the check process refuses any copy outside the extension's site-packages.
-    assert res["site_on_sys_path"]
-    for name, info in res["wheels"].items():
-        assert "error" not in info, f"bundled {name} not importable: {info['error']}"
-        assert info["file"].startswith(res["site_packages"]), f"{name} came from {info['file']}"
-    assert res["wheels"]["scipy"]["version"] == "1.16.3"
-    compute = res["compute"]
-    assert "error" not in compute, compute.get("error")
-    assert compute["cot_rowsum"] < 1e-12  # cotangent Laplacian rows sum to zero
-    assert compute["cvxopt_sum"] == 6.0
-
-    disabled = res["disabled"]
-    assert not disabled["in_addons"]
-    still = [n for n, c in disabled["classes"].items() if c["is_registered"] or c["in_bpy_types"]]
-    assert not still, f"still registered after disable: {still}"
-    assert disabled["leftovers"] == {"types": [], "props": [], "handlers": []}, disabled["leftovers"]
-
-    reenabled = res["reenabled"]
-    assert reenabled["in_addons"]
-    missing = [n for n, c in reenabled["classes"].items() if not c["is_registered"]]
-    assert not missing, f"not registered after re-enable: {missing}"
-    assert res["disabled_again"]["leftovers"] == {"types": [], "props": [], "handlers": []}
+def test_zip_installs_registers_runs_unregisters_and_reenables(this_python_zip, tmp_path, extension):
+    user = tmp_path / "user"
+    res, out = run_check(this_python_zip, user, workflow=tmp_path / "job")
+    assert res["python"] == list(sys.version_info[:2])
+    problems = verdict.install_problems(res, str(tmp_path), source_class_names(extension))
+    problems += verdict.workflow_problems(res) + verdict.own_warnings(res)
+    assert not problems, "\n".join(problems) + "\n" + out[-3000:]
+    assert res["workflow"]["playback_moves"]["1-5"] > 1e-3  # the edit turns the waves between the keyframes
 
 
-def test_python313_zip_is_refused_by_this_python311_blender(tmp_path):
-    """The cp313 zip must be refused by the manifest check (not crash at import) in Blender 5.0."""
-    zip_path = build_zip("3.13")
+def test_other_python_zip_is_refused_by_this_blender(tmp_path):
+    """The other Python's zip is refused at install (not a crash at import): by the Python check
+    (Blender 5.0 gets the cp313 zip) or the version range (Blender 5.3 gets the 4.2-5.0 cp311 zip)."""
+    zip_path = build_zip(OTHER_PYTHON)
     res, out = run_check(zip_path, tmp_path / "user")
     assert not res["enabled_after_install"], out
-    assert not res["imported"], "the Python 3.13 build was imported by a Python 3.11 Blender"
-    assert "isn't compatible" in res.get("install_error", "") + out, out
+    assert not res["imported"], f"the Python {OTHER_PYTHON} build was imported by a Python {THIS_PYTHON} Blender"
+    why = res.get("install_error", "") + out
+    assert "isn't compatible" in why or "must be less than the maximum version" in why, out
     site = Path(res["site_packages"])
-    assert not (site / "scipy").exists(), "cp313 wheels were installed into a Python 3.11 Blender"
+    assert not (site / "scipy").exists(), f"Python {OTHER_PYTHON} wheels were installed into a Python {THIS_PYTHON} Blender"
 
 
 def test_build_without_wheels_names_what_is_missing(tmp_path):

@@ -15,15 +15,22 @@ Steps, for each selected Python ABI (``--python 3.11`` / ``3.13``):
 4. Build with Blender's own builder, ``extension build --split-platforms`` (a ``blender`` binary
    if one is on PATH or given with ``--blender``, else the same tool shipped inside the ``bpy``
    wheel), then run that tool's ``validate`` on each zip.
+5. Check each zip (:func:`zip_problems`): its manifest names its platform only and the variant's
+   Blender range, it holds exactly the listed wheels, all for its platform and Python, each
+   bundled package once, and no venv or cache folder. This is all that is checked of the
+   Windows and macOS zips here: no Blender on those systems ran them.
 
 Variants (see README "Which zip"):
 
 - ``py311``: cp311 wheels, ``blender_version_min`` 4.2.0, ``blender_version_max`` 5.1.0
-  (official Blender 4.2 LTS to 5.0, which run Python 3.11).
+  (official Blender 4.2 LTS to 5.0, which run Python 3.11; ``./dev matrix`` runs the linux zip
+  in bpy 4.2.0, 4.2.23, 4.3.0, 4.4.0, 4.5.17 and 5.0.1).
 - ``py313``: cp313 wheels (abi3 where that is the only one: libigl's cp312-abi3),
-  ``blender_version_min`` 4.3.0, no max: official Blender 5.1+ and Linux distributions'
-  Blender 4.3+ built with Python 3.13 (Debian trixie's 4.3). An official 4.3-5.0 (Python 3.11)
-  refuses it through the Python-version check Blender derives from the wheel tags.
+  ``blender_version_min`` 4.3.0, ``blender_version_max`` 5.4.0: official Blender 5.1-5.3
+  (``./dev matrix``: bpy 5.1.2, 5.2.4, 5.3.1) and Linux distributions' Blender 4.3+ built with
+  Python 3.13 (Debian trixie's 4.3.2, installed by hand). An official 4.3-5.0 (Python 3.11)
+  refuses it through the Python-version check Blender derives from the wheel tags. No max
+  would claim Blenders nobody ran: raise it when a newer one passes ``./dev matrix``.
 
 Exit status 0 on success; on a missing wheel (no network, no such release) it exits 2 with a
 message naming every missing package, version, platform and Python.
@@ -90,7 +97,7 @@ class Variant:
 
 VARIANTS: dict[str, Variant] = {
     "3.11": Variant("3.11", "py311", "4.2.0", "5.1.0", ("cp311",)),
-    "3.13": Variant("3.13", "py313", "4.3.0", None, ("cp313", "abi3")),
+    "3.13": Variant("3.13", "py313", "4.3.0", "5.4.0", ("cp313", "abi3")),
 }
 
 
@@ -155,8 +162,7 @@ def check_wheel(path: Path, package: str, variant: Variant, platform: str, bundl
         floor = int(py_tag.removeprefix("cp")[1:])
         if floor > int(variant.python.split(".")[1]):
             raise BuildError(f"{path.name}: abi3 wheel needs Python >= 3.{floor}")
-    wheel_os = {"linux-x64": "linux", "windows-x64": "win", "macos-arm64": "macosx"}[platform]
-    if wheel_os not in plat_tag:
+    if WHEEL_OS[platform] not in plat_tag:
         raise BuildError(f"{path.name}: platform tag {plat_tag!r} is not {platform}")
     with zipfile.ZipFile(path) as zf:
         meta_name = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
@@ -203,6 +209,57 @@ def collect_wheels(variant: Variant, platforms: list[str], wheels_dir: Path, off
             f"placed in {wheels_dir}/<py3XY>/<platform>/):\n  " + "\n  ".join(missing)
         )
     return found
+
+
+WHEEL_OS = {"linux-x64": "linux", "windows-x64": "win", "macos-arm64": "macosx"}
+# Folders that must never end up in a zip (VCS, venvs, outputs at the top; caches anywhere).
+FORBIDDEN_TOP = {".git", ".venv", ".venvs", "build", "dist", "out"}
+FORBIDDEN_ANYWHERE = {"site-packages", "__pycache__"}
+
+
+def zip_problems(zip_path: Path, variant: Variant, platform: str) -> list[str]:
+    """What is wrong with one built zip for ``platform`` and ``variant``, as messages (empty: fine).
+
+    Checks what can be checked without that platform's Blender: the manifest inside names only
+    ``platform`` and the variant's Blender range; every wheel it lists is in the zip and every
+    wheel in the zip is listed; each wheel's tags fit ``platform`` and the variant's Python; each
+    bundled package comes exactly once; no venv, cache or VCS folder got in.
+    """
+    p: list[str] = []
+    with zipfile.ZipFile(zip_path) as zf:
+        names = zf.namelist()
+        if "blender_manifest.toml" not in names:
+            return [f"{zip_path.name}: no blender_manifest.toml at the top"]
+        m = tomllib.loads(zf.read("blender_manifest.toml").decode("utf-8"))
+    # --split-platforms keeps the source lists and adds the zip's own in [build.generated],
+    # which is what Blender reads.
+    generated = m.get("build", {}).get("generated", {})
+    platforms, wheels = generated.get("platforms", m.get("platforms")), generated.get("wheels", m.get("wheels", []))
+    if platforms != [platform]:
+        p.append(f"manifest platforms {platforms}, want [{platform!r}]")
+    if (m.get("blender_version_min"), m.get("blender_version_max")) != (variant.blender_min, variant.blender_max):
+        p.append(f"manifest Blender range {m.get('blender_version_min')}..{m.get('blender_version_max')}, "
+                 f"want {variant.blender_min}..{variant.blender_max}")
+    listed = {w.removeprefix("./") for w in wheels}
+    inside = {n for n in names if n.endswith(".whl")}
+    p += [f"manifest lists {w}, which is not in the zip" for w in sorted(listed - inside)]
+    p += [f"{w} is in the zip but not listed in its manifest" for w in sorted(inside - listed)]
+    packages: dict[str, int] = {}
+    for w in sorted(inside):
+        name, _v, py_tag, abi_tag, plat_tag = wheel_tags(Path(w))
+        packages[normalized(name)] = packages.get(normalized(name), 0) + 1
+        if WHEEL_OS[platform] not in plat_tag:
+            p.append(f"{w}: platform tag {plat_tag!r} is not {platform}")
+        if abi_tag not in variant.abi_ok or (abi_tag == "abi3" and int(py_tag[3:]) > int(variant.python.split(".")[1])):
+            p.append(f"{w}: {py_tag}-{abi_tag} does not run on Python {variant.python}")
+    want = {normalized(k): 1 for k in PACKAGES}
+    if packages != want:
+        p.append(f"bundled packages {packages}, want each of {sorted(want)} once")
+    bad = sorted(n for n in names if n.split("/")[0] in FORBIDDEN_TOP and "/" in n
+                 or FORBIDDEN_ANYWHERE & set(n.split("/")[:-1]))
+    if bad:
+        p.append(f"{len(bad)} files from folders that must not ship, e.g. {bad[:3]}")
+    return [f"{zip_path.name}: {x}" for x in p]
 
 
 def os_floor(wheels: list[Path]) -> str:
@@ -260,7 +317,7 @@ def stage_sources(stage: Path, patterns: list[str]) -> None:
         shutil.rmtree(stage)
     stage.mkdir(parents=True)
     # Never staged: the downloads and outputs of this script and git's/tools' private folders.
-    always_skip = {".git", ".venv", "wheels", "build", "dist"}
+    always_skip = {".git", ".venv", ".venvs", "wheels", "build", "dist"}
     for root, dirs, files in os.walk(REPO):
         rel_root = os.path.relpath(root, REPO)
         rel_root = "" if rel_root == "." else rel_root.replace(os.sep, "/")
@@ -420,6 +477,9 @@ def build_variant(
         for o in outputs:
             out = run_tool([*tool, "validate", str(o)])
             log(f"validate {o.name}: {out.splitlines()[-1] if out else '(no output)'}")
+    problems = [x for o, platform in zip(outputs, platforms, strict=True) for x in zip_problems(o, variant, platform)]
+    if problems:
+        raise BuildError("the built zips fail their checks:\n  " + "\n  ".join(problems))
     for o, platform in zip(outputs, platforms, strict=True):
         floor = os_floor([w for w in wheels if w.parent.name == platform])
         log(f"{o.name}: {o.stat().st_size / 1e6:.1f} MB; {floor}")
