@@ -11,11 +11,13 @@ developer's own Blender. The zip is built (or reused when up to date) by
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
 import sys
 import tomllib
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -132,3 +134,68 @@ def test_build_without_wheels_names_what_is_missing(tmp_path):
     for package in ("scipy==1.16.3", "libigl==2.6.3", "cvxopt==1.3.3"):
         assert f"{package} for windows-x64" in proc.stderr, proc.stderr
     assert not (tmp_path / "dist").exists()
+
+
+def _build_module():
+    if "build_extension" not in sys.modules:  # registered first: its dataclasses look themselves up there
+        spec = importlib.util.spec_from_file_location("build_extension", REPO / "tools" / "build_extension.py")
+        sys.modules["build_extension"] = mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    return sys.modules["build_extension"]
+
+
+@pytest.fixture(scope="module")
+def all_zips() -> dict[tuple[str, str], Path]:
+    """Every zip (both Pythons, all three platforms): the build runs its zip checks on each."""
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py")],
+                          capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, f"build failed:\n{proc.stdout[-3000:]}\n{proc.stderr}"
+    out = {}
+    for python in ("3.11", "3.13"):
+        for platform in ("linux-x64", "windows-x64", "macos-arm64"):
+            tag = "py" + python.replace(".", "")
+            out[python, platform] = REPO / "dist" / f"{PACKAGE_ID}-{MANIFEST['version']}-{tag}-{platform.replace('-', '_')}.zip"
+    return out
+
+
+def test_every_zip_holds_its_platforms_wheels_only(all_zips):
+    """What can be checked of the Windows and macOS zips without their Blender."""
+    build = _build_module()
+    for (python, platform), path in all_zips.items():
+        assert build.zip_problems(path, build.VARIANTS[python], platform) == []
+        with zipfile.ZipFile(path) as zf:
+            wheels = [n for n in zf.namelist() if n.endswith(".whl")]
+        assert len(wheels) == 3 and all(build.WHEEL_OS[platform] in w for w in wheels), wheels
+
+
+def _doctored(src: Path, dst: Path, *, drop: str | None = None, add: tuple[str, bytes] | None = None,
+              manifest=lambda text: text) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            if item.filename == drop:
+                continue
+            data = zin.read(item.filename) if not item.filename.endswith(".whl") else b""
+            if item.filename == "blender_manifest.toml":
+                data = manifest(data.decode()).encode()
+            zout.writestr(item, data)
+        if add:
+            zout.writestr(*add)
+    return dst
+
+
+def test_zip_checks_catch_a_wrong_platform_a_missing_and_a_foreign_wheel(all_zips, tmp_path):
+    build = _build_module()
+    variant, src = build.VARIANTS["3.11"], all_zips["3.11", "windows-x64"]
+    with zipfile.ZipFile(src) as zf:
+        wheel = next(n for n in zf.namelist() if n.startswith("wheels/scipy"))
+    problems = build.zip_problems(_doctored(src, tmp_path / "a.zip", drop=wheel), variant, "windows-x64")
+    assert any("not in the zip" in p for p in problems) and any("bundled packages" in p for p in problems), problems
+    foreign = "wheels/scipy-1.16.3-cp313-cp313-manylinux2014_x86_64.whl"
+    problems = build.zip_problems(_doctored(src, tmp_path / "b.zip", add=(foreign, b"")), variant, "windows-x64")
+    assert any("is not windows-x64" in p for p in problems), problems
+    assert any("does not run on Python 3.11" in p for p in problems), problems
+    assert any("not listed in its manifest" in p for p in problems), problems
+    wrong = _doctored(src, tmp_path / "c.zip", manifest=lambda t: t.replace('platforms = ["windows-x64"]', 'platforms = ["linux-x64"]'))
+    assert any("manifest platforms ['linux-x64']" in p for p in build.zip_problems(wrong, variant, "windows-x64"))
+    venv = _doctored(src, tmp_path / "d.zip", add=(".venvs/bpy53/bin/python", b""))
+    assert any("must not ship" in p for p in build.zip_problems(venv, variant, "windows-x64"))

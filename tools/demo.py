@@ -45,7 +45,8 @@ def build_scene(bpy, subdivisions: int) -> bpy.types.Object:
     scene.collection.objects.link(obj)
     mat = bpy.data.materials.new("Clay")
     mat.diffuse_color = (0.80, 0.55, 0.42, 1.0)
-    mat.use_nodes = True
+    if mat.node_tree is None:  # Blender < 5.0: a new material has no node tree until use_nodes
+        mat.use_nodes = True  # (in 5.0+ it always has one and use_nodes is deprecated, gone in 6.0)
     bsdf = mat.node_tree.nodes.get("Principled BSDF")
     if bsdf is not None:
         bsdf.inputs["Base Color"].default_value = (0.80, 0.55, 0.42, 1.0)
