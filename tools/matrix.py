@@ -104,13 +104,13 @@ def run_one(blender: Blender, python: str, work: Path) -> dict:
     row["seconds"] = round(time.perf_counter() - t, 1)
     lines = [ln for ln in out.splitlines() if ln.startswith("CWF_RESULT ")]
     res = json.loads(lines[-1].removeprefix("CWF_RESULT ")) if lines else {"fatal": f"no result:\n{out[-2000:]}"}
-    probe = subprocess.run([python, "-c", "import numpy, bpy; print(numpy.__version__, bpy.app.version_string)"],
-                           capture_output=True, text=True)
-    row["numpy"], row["bpy_reports"] = (probe.stdout.split(maxsplit=1) + ["?", "?"])[:2]
-    row["bpy_reports"] = row["bpy_reports"].strip()
+    probe = subprocess.run([python, "-c", "import numpy; print(numpy.__version__)"], capture_output=True, text=True)
+    row["numpy"] = probe.stdout.strip() or "?"
     problems = verdict.install_problems(res, str(user)) + verdict.workflow_problems(res) + verdict.own_warnings(res)
     if res.get("python") not in (None, [int(x) for x in blender.python.split(".")]):
         problems.append(f"ran on Python {res['python']}, want {blender.python}")
+    if res.get("blender") not in (None, [int(x) for x in blender.version.split(".")]):
+        problems.append(f"ran in Blender {res['blender']}, want {blender.version} (venv {blender.venv} is stale?)")
     wf = res.get("workflow", {})
     row["ran"] = ["install", "enable"] + wf.get("steps", []) + (["disable", "re-enable", "disable"] if "disabled" in res else [])
     row["workflow_seconds"] = wf.get("seconds", {})
