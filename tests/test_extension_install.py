@@ -199,3 +199,35 @@ def test_zip_checks_catch_a_wrong_platform_a_missing_and_a_foreign_wheel(all_zip
     assert any("manifest platforms ['linux-x64']" in p for p in build.zip_problems(wrong, variant, "windows-x64"))
     venv = _doctored(src, tmp_path / "d.zip", add=(".venvs/bpy53/bin/python", b""))
     assert any("must not ship" in p for p in build.zip_problems(venv, variant, "windows-x64"))
+
+
+def _matrix_module():
+    if "cwf_matrix" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("cwf_matrix", REPO / "tools" / "matrix.py")
+        sys.modules["cwf_matrix"] = mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    return sys.modules["cwf_matrix"]
+
+
+def _minor(version: str) -> tuple[int, int]:
+    major, minor = version.split(".")[:2]
+    return int(major), int(minor)
+
+
+def test_manifests_claim_only_blenders_the_matrix_runs():
+    """Each zip's Blender range covers exactly the minor lines that ./dev matrix runs it in.
+
+    Official Blender minors and their Python: 4.2-5.0 run 3.11, 5.1 on 3.13 (up to 5.9 here; a
+    range reaching past that, or without a max, fails until the matrix runs those Blenders).
+    """
+    build, matrix = _build_module(), _matrix_module()
+    official = {(4, m): "3.11" for m in range(2, 6)} | {(5, 0): "3.11"} | {(5, m): "3.13" for m in range(1, 10)}
+    for variant in build.VARIANTS.values():
+        assert variant.blender_max is not None, f"{variant.tag}: no blender_version_max claims every later Blender"
+        lo, hi = _minor(variant.blender_min), _minor(variant.blender_max)
+        assert hi <= (5, 9), f"{variant.tag}: max {variant.blender_max} is past the Blenders this test knows"
+        claimed = {m for m, py in official.items() if lo <= m < hi and py == variant.python}
+        run = {_minor(b.version) for b in matrix.BLENDERS if b.python == variant.python}
+        assert run == claimed, f"{variant.tag}: manifest claims {sorted(claimed)}, the matrix runs {sorted(run)}"
+    floors = {b.version for b in matrix.BLENDERS}
+    assert build.VARIANTS["3.11"].blender_min in floors, "the py311 floor itself is not in the matrix"
