@@ -231,3 +231,27 @@ def test_manifests_claim_only_blenders_the_matrix_runs():
         assert run == claimed, f"{variant.tag}: manifest claims {sorted(claimed)}, the matrix runs {sorted(run)}"
     floors = {b.version for b in matrix.BLENDERS}
     assert build.VARIANTS["3.11"].blender_min in floors, "the py311 floor itself is not in the matrix"
+
+
+def test_verdict_reports_each_kind_of_failure():
+    """The judge shared with the matrix is not blind: each broken fact gives a problem."""
+    good_wf = {"steps": list(verdict.WORKFLOW_STEPS), "cache_files": ["Grid.pc2"], "coarse_vertices": 169,
+               "fine_vertices": 625, "playback_finite": True, "playback_moves": {"1-5": 0.01, "5-10": 0.01}}
+    assert verdict.workflow_problems({"workflow": good_wf}) == []
+    for change, words in (
+        ({"steps": verdict.WORKFLOW_STEPS[:5]}, "workflow steps"),
+        ({"cache_files": []}, "no .pc2"),
+        ({"fine_vertices": 169}, "not finer"),
+        ({"playback_finite": False}, "not finite"),
+        ({"playback_moves": {"1-5": 0.0, "5-10": 0.01}}, "do not move"),
+    ):
+        problems = verdict.workflow_problems({"workflow": good_wf | change})
+        assert any(words in p for p in problems), (change, problems)
+    assert verdict.workflow_problems({}) and verdict.install_problems({"fatal": "boom"}, "/tmp")
+    refused = {"user_extensions": "/u/ext", "before": verdict.EMPTY, "imported": False, "enabled_after_install": False}
+    assert any("not enabled" in p for p in verdict.install_problems(refused, "/u"))
+    own = {"package_file": "/u/ext/cwf/__init__.py", "warnings": [
+        {"category": "DeprecationWarning", "message": "old", "file": "/u/ext/cwf/ops.py", "line": 3},
+        {"category": "ResourceWarning", "message": "unclosed", "file": "/blender/bl_pkg/x.py", "line": 9}]}
+    assert [w.split(":")[0] for w in verdict.own_warnings(own)] == ["DeprecationWarning"]
+    assert [w.split(":")[0] for w in verdict.other_warnings(own)] == ["ResourceWarning"]
