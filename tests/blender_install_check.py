@@ -118,16 +118,19 @@ def evaluated_positions(obj) -> list[list[float]]:
     return co.reshape(-1, 3)
 
 
-def workflow(out_dir: str) -> dict:
-    """Generate, edit, solve, bake to PC2 and play back, through the installed operators.
+def workflow(out_dir: str, out: dict) -> None:
+    """Generate, edit, solve, preview, bake (PC2, then shape keys) and play back, through the
+    installed operators.
 
     A 12 x 12 grid (its triangulated working copy), one keyframe at frame 1, a patch near the
-    centre rotated 90 degrees as the keyframe at frame 10, 5 guide frames, a one-level PC2 bake
-    of frames 1-10. Returns the steps done, their seconds and what the playback showed.
+    centre rotated 90 degrees as the keyframe at frame 10, 5 guide frames, the preview at frame
+    5, one-level bakes of frames 1-10. Returns the steps done, their seconds and what the
+    playback of each bake showed, into ``out`` as they happen (so a failure keeps the steps
+    done before it).
     """
     import numpy as np
 
-    out: dict = {"steps": [], "seconds": {}}
+    out.update(steps=[], seconds={})
 
     def step(name: str, fn, *args, **kw):
         t = time.perf_counter()
@@ -152,28 +155,44 @@ def workflow(out_dir: str) -> dict:
     step("patch", _op, bpy.ops.cwf.patch_from_selection, rotate_deg=90.0)
     step("edit", _op, bpy.ops.cwf.edit_keyframe, frame=10)
     step("solve", _op, bpy.ops.cwf.solve, frames=5)
+    scene.frame_set(5)
+    step("preview", _op, bpy.ops.cwf.preview_update)
+    preview = obj.cwf.preview_object
+    out["preview_vertices"] = None if preview is None else len(preview.data.vertices)
     step("save", _op, bpy.ops.wm.save_as_mainfile, filepath=os.path.join(out_dir, "smoke.blend"))
     cache = os.path.join(out_dir, "cache")
+    bpy.context.view_layer.objects.active = obj
     step("bake_pc2", _op, bpy.ops.cwf.bake_pc2, "EXEC_DEFAULT", levels=1, output_dir=cache)
-    result = obj.cwf_bake.result
     out["coarse_vertices"] = len(obj.data.vertices)
-    out["result_object"] = None if result is None else result.name
     out["cache_files"] = sorted(os.listdir(cache)) if os.path.isdir(cache) else []
+    out.update(_playback(step, "playback", obj, "pc2"))
+    bpy.context.view_layer.objects.active = obj
+    step("bake_shape_keys", _op, bpy.ops.cwf.bake_shape_keys, "EXEC_DEFAULT", levels=1)
+    out.update(_playback(step, "playback_keys", obj, "keys"))
+
+
+def _playback(step, name: str, obj, tag: str) -> dict:
+    """Frames 1, 5 and 10 of ``obj``'s bake result: vertex count, finite, how far they move."""
+    import numpy as np
+
+    result = obj.cwf_bake.result
     if result is None:
-        return out
+        return {f"{tag}_result": None}
 
     def play():
         frames = {}
         for f in (1, 5, 10):
-            scene.frame_set(f)
+            bpy.context.scene.frame_set(f)
             frames[f] = evaluated_positions(result)
         return frames
 
-    frames = step("playback", play)
-    out["fine_vertices"] = len(frames[1])
-    out["playback_finite"] = bool(all(np.isfinite(p).all() for p in frames.values()))
-    out["playback_moves"] = {f"{a}-{b}": float(np.abs(frames[a] - frames[b]).max()) for a, b in ((1, 5), (5, 10))}
-    return out
+    frames = step(name, play)
+    return {
+        f"{tag}_result": result.name,
+        f"{tag}_vertices": len(frames[1]),
+        f"{tag}_finite": bool(all(np.isfinite(p).all() for p in frames.values())),
+        f"{tag}_moves": {f"{a}-{b}": float(np.abs(frames[a] - frames[b]).max()) for a, b in ((1, 5), (5, 10))},
+    }
 
 
 def main() -> dict:
@@ -236,10 +255,11 @@ def main() -> dict:
     res["wheels"] = wheels
 
     if out_dir is not None:
+        res["workflow"] = {}
         try:
-            res["workflow"] = workflow(out_dir)
+            workflow(out_dir, res["workflow"])
         except Exception:
-            res["workflow"] = {"error": traceback.format_exc(limit=4)}
+            res["workflow"]["error"] = traceback.format_exc(limit=4)
 
     addon_utils.disable(module, default_set=True)
     res["disabled"] = {
@@ -269,4 +289,5 @@ if __name__ == "__main__":
         {"category": w.category.__name__, "message": str(w.message), "file": w.filename, "line": w.lineno}
         for w in caught
     ]
-    print("CWF_RESULT " + json.dumps(result), flush=True)
+    # On a line of its own: Blender may have left a report without a newline on stdout.
+    print("\nCWF_RESULT " + json.dumps(result), flush=True)

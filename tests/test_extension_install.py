@@ -103,7 +103,9 @@ def test_zip_installs_registers_runs_unregisters_and_reenables(this_python_zip, 
     problems = verdict.install_problems(res, str(tmp_path), source_class_names(extension))
     problems += verdict.workflow_problems(res) + verdict.own_warnings(res)
     assert not problems, "\n".join(problems) + "\n" + out[-3000:]
-    assert res["workflow"]["playback_moves"]["1-5"] > 1e-3  # the edit turns the waves between the keyframes
+    assert res["workflow"]["pc2_moves"]["1-5"] > 1e-3  # the edit turns the waves between the keyframes
+    # both bakes play the same solve on the same fine mesh
+    assert res["workflow"]["pc2_vertices"] == res["workflow"]["keys_vertices"]
 
 
 def test_other_python_zip_is_refused_by_this_blender(tmp_path):
@@ -236,14 +238,17 @@ def test_manifests_claim_only_blenders_the_matrix_runs():
 def test_verdict_reports_each_kind_of_failure():
     """The judge shared with the matrix is not blind: each broken fact gives a problem."""
     good_wf = {"steps": list(verdict.WORKFLOW_STEPS), "cache_files": ["Grid.pc2"], "coarse_vertices": 169,
-               "fine_vertices": 625, "playback_finite": True, "playback_moves": {"1-5": 0.01, "5-10": 0.01}}
+               "preview_vertices": 625}
+    for tag in ("pc2", "keys"):
+        good_wf |= {f"{tag}_vertices": 625, f"{tag}_finite": True, f"{tag}_moves": {"1-5": 0.01, "5-10": 0.01}}
     assert verdict.workflow_problems({"workflow": good_wf}) == []
     for change, words in (
         ({"steps": verdict.WORKFLOW_STEPS[:5]}, "workflow steps"),
         ({"cache_files": []}, "no .pc2"),
-        ({"fine_vertices": 169}, "not finer"),
-        ({"playback_finite": False}, "not finite"),
-        ({"playback_moves": {"1-5": 0.0, "5-10": 0.01}}, "do not move"),
+        ({"preview_vertices": None}, "no upsampled preview"),
+        ({"pc2_vertices": 169}, "pc2 bake is not finer"),
+        ({"keys_finite": False}, "keys bake played back non-finite"),
+        ({"pc2_moves": {"1-5": 0.0, "5-10": 0.01}}, "pc2 bake's frames do not move"),
     ):
         problems = verdict.workflow_problems({"workflow": good_wf | change})
         assert any(words in p for p in problems), (change, problems)

@@ -114,7 +114,7 @@ def run_one(blender: Blender, python: str, work: Path) -> dict:
     wf = res.get("workflow", {})
     row["ran"] = ["install", "enable"] + wf.get("steps", []) + (["disable", "re-enable", "disable"] if "disabled" in res else [])
     row["workflow_seconds"] = wf.get("seconds", {})
-    row["fine_vertices"] = wf.get("fine_vertices")
+    row["fine_vertices"] = wf.get("pc2_vertices")
     row["problems"] = problems
     row["other_warnings"] = verdict.other_warnings(res)
     row["deprecation_lines"] = sorted({ln.strip() for ln in out.splitlines() if "deprecat" in ln.lower()})

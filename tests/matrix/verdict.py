@@ -8,6 +8,7 @@ them per Blender), so both judge an install the same way.
 from __future__ import annotations
 
 import os
+import re
 
 BUNDLED_VERSIONS = {"scipy": "1.16.3", "cvxopt": "1.3.3"}  # igl has no __version__
 EMPTY = {"types": [], "props": [], "handlers": []}
@@ -66,28 +67,36 @@ def install_problems(res: dict, user_dir: str, expected_classes: set[str] | None
     return p
 
 
-WORKFLOW_STEPS = ["working_copy", "generate", "patch", "edit", "solve", "save", "bake_pc2", "playback"]
+WORKFLOW_STEPS = ["working_copy", "generate", "patch", "edit", "solve", "preview", "save",
+                  "bake_pc2", "playback", "bake_shape_keys", "playback_keys"]
 
 
 def workflow_problems(res: dict) -> list[str]:
-    """The ``--workflow`` job ran every step, baked a cache and played back moving, finite frames."""
+    """The ``--workflow`` job ran every step, wrote a cache, and both bakes played back finer,
+    finite, moving frames."""
     wf = res.get("workflow")
     if wf is None:
         return ["the workflow did not run (no enabled add-on, or no --workflow)"]
     p: list[str] = []
     if "error" in wf:
-        p.append(f"workflow failed: {wf['error']}")
+        done = wf.get("steps") or ["nothing"]
+        lines = wf["error"].strip().splitlines()  # the innermost "XError: ..." line says why
+        why = [ln.strip() for ln in lines if re.match(r"\s*\w+(Error|Exception):", ln)] or lines[-1:]
+        p.append(f"workflow failed after {done[-1]}: {why[-1]}")
     if wf.get("steps") != WORKFLOW_STEPS:
         p.append(f"workflow steps {wf.get('steps')}, want {WORKFLOW_STEPS}")
         return p
+    if not (wf["preview_vertices"] or 0) > wf["coarse_vertices"]:
+        p.append(f"no upsampled preview: {wf['preview_vertices']} vertices")
     if not any(f.endswith(".pc2") for f in wf.get("cache_files", [])):
         p.append(f"no .pc2 file written: {wf.get('cache_files')}")
-    if not wf["fine_vertices"] > wf["coarse_vertices"]:
-        p.append(f"the bake is not finer than the coarse mesh: {wf['fine_vertices']} vs {wf['coarse_vertices']} vertices")
-    if not wf["playback_finite"]:
-        p.append("the played-back positions are not finite")
-    if not min(wf["playback_moves"].values()) > 1e-4:
-        p.append(f"the played-back frames do not move: {wf['playback_moves']}")
+    for tag in ("pc2", "keys"):
+        if not wf[f"{tag}_vertices"] > wf["coarse_vertices"]:
+            p.append(f"the {tag} bake is not finer than the coarse mesh: {wf[f'{tag}_vertices']} vertices")
+        if not wf[f"{tag}_finite"]:
+            p.append(f"the {tag} bake played back non-finite positions")
+        if not min(wf[f"{tag}_moves"].values()) > 1e-4:
+            p.append(f"the {tag} bake's frames do not move: {wf[f'{tag}_moves']}")
     return p
 
 
