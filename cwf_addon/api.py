@@ -462,13 +462,9 @@ def bake(
     ``scheduler``: a Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose
     workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     """
-    obj = _object(obj)
-    levels = settings.check("levels", levels)
-    scale = settings.check("scale", scale)
+    obj, levels, scale, frames = _bake_request(obj, levels, scale, frames)
     workers = settings.check("workers", workers)
     chunk_frames = settings.check("chunk_frames", chunk_frames)
-    if frames is not None:
-        frames = _frame_range(frames)
     if scheduler is not None:
         if mode.upper() != "PC2":
             raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
@@ -498,13 +494,15 @@ def plan_bake(
     checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
     changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
     (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
-    obj = _object(obj)
-    levels = settings.check("levels", levels)
-    scale = settings.check("scale", scale)
-    if frames is not None:
-        frames = _frame_range(frames)
+    obj, levels, scale, frames = _bake_request(obj, levels, scale, frames)
     return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
                                 hide_source=hide_source, offset_only=offset_only, sample=False)
+
+
+def _bake_request(obj, levels: int, scale: float, frames) -> tuple[bpy.types.Object, int, float, tuple[int, int] | None]:
+    """The object and the checked settings every bake entry point shares."""
+    return (_object(obj), settings.check("levels", levels), settings.check("scale", scale),
+            None if frames is None else _frame_range(frames))
 
 
 def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
