@@ -144,8 +144,7 @@ def workflow(out_dir: str, out: dict) -> None:
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 10
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=12, y_subdivisions=12, size=2.0)
-    step("working_copy", _op, bpy.ops.cwf.make_working_copy)
-    obj = bpy.context.active_object
+    obj = bpy.context.active_object  # a quad grid: CWF triangulates it internally
     step("generate", _op, bpy.ops.cwf.generate, direction="AXIS", axis=(1, 0, 0), wavelength=0.5,
          amplitude=0.03, frame=1)
     centers = np.empty(len(obj.data.polygons) * 3, dtype=np.float64)

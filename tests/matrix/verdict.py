@@ -67,7 +67,7 @@ def install_problems(res: dict, user_dir: str, expected_classes: set[str] | None
     return p
 
 
-WORKFLOW_STEPS = ["working_copy", "generate", "patch", "edit", "solve", "preview", "save",
+WORKFLOW_STEPS = ["generate", "patch", "edit", "solve", "preview", "save",
                   "bake_pc2", "playback", "bake_shape_keys", "playback_keys"]
 
 
