@@ -404,10 +404,7 @@ def bake(
     holds only the wrinkle offset, for a Mesh Cache in Integrate mode.  ``progress(done, n)``
     after each frame; ``cancel()`` returning True raises :class:`BakeCancelled`.
     """
-    obj = _object(obj)
-    levels = settings.check("levels", levels)
-    scale = settings.check("scale", scale)
-    workers = settings.check("workers", workers)
+    obj = _object(obj)  # levels, scale and workers are checked by the bake step itself
     if frames is not None:
         frames = _frame_range(frames)
     return bake_scene.bake(
@@ -516,15 +513,17 @@ def render(
     """Render ``frames`` (default: the scene range) to ``out/<prefix>NNNN.png``; return the files.
 
     Cycles renders on the CPU with ``samples`` samples and the denoiser off (it may be missing in
-    minimal builds).  Raises :class:`RenderError` on a missing camera or engine, :class:`BakeError`
-    on a bad folder.
+    minimal builds).  Raises :class:`RenderError` on a missing camera or engine or a bad folder.
     """
     samples = settings.check("samples", samples)
     scene = scene or bpy.context.scene
     if scene.camera is None:
         raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
-    folder, _ = bake_scene.resolve_output_dir(out)
-    bake_scene.ensure_folder(folder)
+    try:
+        folder, _ = bake_scene.resolve_output_dir(out)
+        bake_scene.ensure_folder(folder)
+    except BakeError as exc:  # the same folder rules as a bake's, reported as a render error
+        raise RenderError(str(exc)) from exc
     frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
     if not frames:
         raise RenderError("No frames to render")

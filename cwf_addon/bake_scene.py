@@ -51,6 +51,7 @@ from typing import Any
 import bpy
 import numpy as np
 
+from ..pipeline import settings
 from ..pipeline.errors import BakeCancelled, BakeError
 from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
@@ -237,8 +238,7 @@ def _check_request(obj: bpy.types.Object, mode: str, levels: int) -> str:
     mode = mode.upper()
     if mode not in MODES:
         raise BakeError(f"Unknown bake mode '{mode}': use one of {', '.join(MODES)}")
-    if not 0 <= int(levels) <= 6:
-        raise BakeError(f"Upsampling levels must be 0..6, got {levels}")
+    settings.check("levels", levels)
     return mode
 
 
@@ -356,6 +356,7 @@ def bake(
     """
     t0 = time.perf_counter()
     mode = _check_request(obj, mode, levels)
+    scale, workers = settings.check("scale", scale), settings.check("workers", workers)
     if source is None:
         source = load_solved(obj)
     else:

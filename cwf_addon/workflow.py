@@ -1,8 +1,9 @@
-"""The workflow steps as functions of (object, arrays): what the operators call.
+"""The numerics-facing halves of the workflow steps, on (object, arrays): what ``api`` calls.
 
-Generate (first keyframe), build the edit of a keyframe from its patches, assemble the solve
-payload, apply a solve result.  bpy is used only to read the object's settings and data;
-the numerics are ``solver``'s.
+Generate (first keyframe from a direction field), picked directions, patch checks, the edit of a
+keyframe from its patches, the solve payload and applying a solve result.  bpy is used only to
+read the object's settings and data; the numerics are ``solver``'s, and its ``ValueError`` for
+bad input is re-raised here as a ``CWFError`` subclass.
 """
 
 from __future__ import annotations

@@ -249,6 +249,8 @@ def test_render_errors_are_render_errors(env, tmp_path):
         api.render([1], out=str(tmp_path), engine="POVRAY")
     with pytest.raises(SettingError, match=r"Samples \(samples\) must be an integer >= 1, got 0"):
         api.render([1], out=str(tmp_path), samples=0)
+    with pytest.raises(RenderError, match="never been saved"):
+        api.render([1], out="//frames")
     files = api.render([1], out=str(tmp_path), engine="CYCLES", resolution=(8, 6), samples=1)
     assert [f.name for f in files] == ["frame_0001.png"]
 
