@@ -370,19 +370,25 @@ def solution_is_current(obj: bpy.types.Object, sol: Solution | None = None) -> b
     return sol is not None and sol.digest == keyframes_digest(obj) and sol.fingerprint == topology_fingerprint(obj.data)
 
 
-def refresh_flags(obj: bpy.types.Object) -> None:
+def refresh_flags(obj: bpy.types.Object, *, digest: bool = True) -> None:
     """Recompute the status flags the panels read (``Object.cwf.non_triangles``,
     ``topology_changed``, ``solve_current``), so ``draw()`` never hashes or reads mesh data.
 
     Called by the steps that change keyframes or the solve, and by ``status``'s handlers after a
-    mesh edit or a file load.  Writes a flag only when it changes (a write tags the object for a
-    depsgraph update, which would call the handler again).
+    mesh edit or a file load.  ``digest=False`` (the depsgraph handler, which may run often) skips
+    hashing the keyframe data: only a topology change can make the solve stale there.  The cost
+    is O(1) for a mesh without CWF data (triangles iff ``loops == 3 * polygons``).  Writes a flag
+    only when it changes (a write tags the object for a depsgraph update, which would call the
+    handler again).
     """
     cwf, me = obj.cwf, obj.data
-    n_bad = bridge_non_triangles(me)
-    fp = stored_fingerprint(me)
-    changed = n_bad == 0 and has_data(obj) and bool(fp) and fp != topology_fingerprint(me)
-    current = bool(cwf.solved_digest) and SOLVE_KEY in me and not changed and cwf.solved_digest == keyframes_digest(obj)
+    n_bad = 0 if len(me.loops) == 3 * len(me.polygons) else bridge_non_triangles(me)
+    fp = stored_fingerprint(me) if has_data(obj) else ""
+    changed = n_bad == 0 and bool(fp) and fp != topology_fingerprint(me)
+    if digest:
+        current = bool(cwf.solved_digest) and SOLVE_KEY in me and not changed and cwf.solved_digest == keyframes_digest(obj)
+    else:
+        current = cwf.solve_current and not changed
     for name, value in (("non_triangles", n_bad), ("topology_changed", changed), ("solve_current", current)):
         if getattr(cwf, name) != value:
             setattr(cwf, name, value)

@@ -14,7 +14,12 @@ from . import state
 
 
 def _tracked(obj: bpy.types.Object) -> bool:
-    return obj.type == "MESH" and obj.mode != "EDIT" and obj.library is None and hasattr(obj, "cwf")
+    """Meshes whose flags a panel may show: not in Edit Mode (its data is not written yet), not
+    linked, not a bake result (a baked mesh can be large and is never authored)."""
+    return (
+        obj.type == "MESH" and obj.mode != "EDIT" and obj.library is None and hasattr(obj, "cwf")
+        and not obj.cwf_bake.is_result
+    )
 
 
 @persistent
@@ -24,7 +29,7 @@ def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph)
             continue
         obj = update.id.original
         if _tracked(obj):
-            state.refresh_flags(obj)
+            state.refresh_flags(obj, digest=False)
 
 
 @persistent
