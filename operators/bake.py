@@ -7,7 +7,7 @@ import bpy
 from ..cwf_addon import api, bake_scene
 from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
 from ..pipeline.errors import BakeCancelled
-from ._common import USER_ERRORS, poll_mesh, poll_not_solving
+from ._common import USER_ERRORS, object_mode, poll_mesh, poll_not_solving
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -54,10 +54,11 @@ class _BakeOp(BakeSettings):
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            res = api.bake(
-                obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
-                scale=self.scale, hide_source=self.hide_source, progress=progress,
-            )
+            with object_mode(obj):
+                res = api.bake(
+                    obj, mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
+                    scale=self.scale, hide_source=self.hide_source, progress=progress,
+                )
         except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -121,7 +122,8 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
-            removed = api.remove_bake(obj)
+            with object_mode(obj):
+                removed = api.remove_bake(obj)
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
