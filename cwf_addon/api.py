@@ -462,9 +462,7 @@ def bake(
     ``scheduler``: a Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose
     workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     """
-    obj, levels, scale, frames = _bake_request(obj, levels, scale, frames)
-    workers = settings.check("workers", workers)
-    chunk_frames = settings.check("chunk_frames", chunk_frames)
+    obj, frames = _bake_request(obj, frames)  # levels, scale, workers: checked by the bake step itself
     if scheduler is not None:
         if mode.upper() != "PC2":
             raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
@@ -494,15 +492,15 @@ def plan_bake(
     checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
     changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
     (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
-    obj, levels, scale, frames = _bake_request(obj, levels, scale, frames)
+    obj, frames = _bake_request(obj, frames)
     return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
                                 hide_source=hide_source, offset_only=offset_only, sample=False)
 
 
-def _bake_request(obj, levels: int, scale: float, frames) -> tuple[bpy.types.Object, int, float, tuple[int, int] | None]:
-    """The object and the checked settings every bake entry point shares."""
-    return (_object(obj), settings.check("levels", levels), settings.check("scale", scale),
-            None if frames is None else _frame_range(frames))
+def _bake_request(obj, frames) -> tuple[bpy.types.Object, tuple[int, int] | None]:
+    """The object and the checked frame range every bake entry point shares (the bake step
+    checks levels, scale and workers itself, once)."""
+    return _object(obj), None if frames is None else _frame_range(frames)
 
 
 def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
@@ -605,15 +603,17 @@ def render(
     """Render ``frames`` (default: the scene range) to ``out/<prefix>NNNN.png``; return the files.
 
     Cycles renders on the CPU with ``samples`` samples and the denoiser off (it may be missing in
-    minimal builds).  Raises :class:`RenderError` on a missing camera or engine, :class:`BakeError`
-    on a bad folder.
+    minimal builds).  Raises :class:`RenderError` on a missing camera or engine or a bad folder.
     """
     samples = settings.check("samples", samples)
     scene = scene or bpy.context.scene
     if scene.camera is None:
         raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
-    folder, _ = bake_scene.resolve_output_dir(out)
-    bake_scene.ensure_folder(folder)
+    try:
+        folder, _ = bake_scene.resolve_output_dir(out)
+        bake_scene.ensure_folder(folder)
+    except BakeError as exc:  # the same folder rules as a bake's, reported as a render error
+        raise RenderError(str(exc)) from exc
     frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
     if not frames:
         raise RenderError("No frames to render")

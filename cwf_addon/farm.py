@@ -65,6 +65,7 @@ def prepare_bake(
     Same checks as ``bake_scene.bake`` (mode, levels, solve present and current, output folder).
     """
     bake_scene._check_request(obj, "PC2", levels)
+    scale = settings.check("scale", scale)
     source = bake_scene.load_solved(obj)
     source.check(obj.name)
     first, last = source.frame_range if frames is None else (int(frames[0]), int(frames[1]))

@@ -22,7 +22,7 @@ from ..cwf_addon import api, bake_scene
 from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
 from ..pipeline.errors import BakeCancelled
 from . import _jobs
-from ._common import USER_ERRORS, poll_mesh, poll_not_solving
+from ._common import USER_ERRORS, object_mode, poll_mesh, poll_not_solving
 
 SAMPLE_SLICE_S = 0.05  # main-thread time per timer tick for sampling a deforming base
 SAMPLE_SHARE = 0.2  # share of the bar for that sampling
@@ -124,7 +124,8 @@ class BakeTask:
     def finish(self) -> str:
         obj = self._obj()
         assert self._fine is not None
-        res = bake_scene.install_bake(obj, self.plan, self._fine)
+        with object_mode(obj):  # the user may have entered Edit Mode during the bake
+            res = bake_scene.install_bake(obj, self.plan, self._fine)
         show_result(bpy.context, res.object)
         return _report(res, time.perf_counter() - self.t0)
 
@@ -174,6 +175,8 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
             return self.execute(context)
         obj = context.active_object
         try:
+            if obj.mode == "EDIT":  # the bake reads the mesh and adds objects: Object Mode, as a solve
+                bpy.ops.object.mode_set(mode="OBJECT")
             task = BakeTask(obj, **self._request())
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
@@ -205,7 +208,8 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
         try:
             if _jobs.busy():
                 raise bake_scene.BakeError("A wrinkle solve or bake is running: wait for it or cancel it first")
-            res = api.bake(obj, progress=progress, **self._request())
+            with object_mode(obj):
+                res = api.bake(obj, progress=progress, **self._request())
         except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -264,7 +268,8 @@ class CWF_OT_remove_bake(bpy.types.Operator):
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
-            removed = api.remove_bake(obj)
+            with object_mode(obj):
+                removed = api.remove_bake(obj)
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
