@@ -205,20 +205,33 @@ def check_motion(obj: bpy.types.Object, times: np.ndarray, positions: np.ndarray
         )
 
 
+def guide_sample_times(key_frames: list[int], n_frames: int) -> np.ndarray:
+    """The distinct scene times ``(T,)`` to sample for :func:`sample_guide_positions` (ascending)."""
+    return np.unique(np.round(guide_scene_times(key_frames, n_frames).ravel(), 9))  # pairs share their keyframe
+
+
 def sample_guide_positions(
-    obj: bpy.types.Object, key_frames: list[int], n_frames: int, scene: bpy.types.Scene | None = None
+    obj: bpy.types.Object, key_frames: list[int], n_frames: int, scene: bpy.types.Scene | None = None,
+    sampled: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(K-1, n_frames, nV, 3)`` evaluated positions at every guide frame of every keyframe pair.
 
-    Checks each frame's triangles (no degenerate face) and names the scene frame when one is.
+    ``sampled (T, nV, 3)``: the positions at :func:`guide_sample_times`, already sampled (the UI
+    samples them a few frames per timer tick); else they are sampled here.  Checks that the base
+    moves and each frame's triangles (no degenerate face), naming the scene frame when one is.
     """
     from ..solver.deforming import check_positions
     from ..solver.mesh import TriMesh
 
     times = guide_scene_times(key_frames, n_frames)
-    flat = times.ravel()
-    uniq, inv = np.unique(np.round(flat, 9), return_inverse=True)  # pairs share their keyframe
-    P = sample_positions(obj, uniq, scene)
+    uniq, inv = np.unique(np.round(times.ravel(), 9), return_inverse=True)
+    if sampled is None:
+        P = sample_positions(obj, uniq, scene)
+    else:
+        P = np.asarray(sampled, dtype=np.float64)
+        if P.shape[0] != uniq.size:
+            raise DeformError(f"{P.shape[0]} sampled frames given for {uniq.size} guide times")
+        check_motion(obj, uniq, P)
     try:
         tm = TriMesh(P[0], bridge.snapshot(obj).mesh.F)  # the triangulation the keyframes use
     except ValueError as exc:

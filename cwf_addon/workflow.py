@@ -206,11 +206,12 @@ def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
 
 
 # --- solve ------------------------------------------------------------------------------------
-def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> tuple[dict, list]:
+def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None, sampled=None) -> tuple[dict, list]:
     """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
 
     With ``obj.cwf.deforming`` the payload carries the evaluated base positions at every guide
-    frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's).
+    frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's; ``sampled``:
+    the positions at ``deform.guide_sample_times``, when the caller sampled them already).
 
     Raises :class:`SolveError` with fewer than two keyframes, :class:`StaleDataError` on stale
     data and :class:`DeformError` when the animated base cannot be sampled.
@@ -246,7 +247,7 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> 
     if getattr(obj.cwf, "deforming", False):
         from . import deform
 
-        payload["positions"] = deform.sample_guide_positions(obj, [k.frame for k in kfs], int(n_frames), scene)
+        payload["positions"] = deform.sample_guide_positions(obj, [k.frame for k in kfs], int(n_frames), scene, sampled)
     return payload, kfs
 
 

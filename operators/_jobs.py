@@ -7,7 +7,7 @@ arrays and never touches bpy); its ``step()`` runs on the main thread at every t
 polls the worker, or does a short slice of work that needs bpy (sampling a deforming base), and
 ``finish()`` writes the result into the scene on the main thread.
 
-Redraws are targeted: only the status bar and the 3D viewports' sidebar regions are tagged, and
+Redraws are targeted: only the status bar and the 3D viewports' sidebar regions are redrawn, and
 only when the shown text or fraction changed, so a big preview mesh in the viewport is not
 redrawn ten times a second.  :data:`TIMER_TIMES` keeps the times of the last timer events, from
 which the real-UI session measures how regularly the UI ran during a job.
@@ -20,6 +20,7 @@ from collections import deque
 from typing import Protocol
 
 import bpy
+import numpy as np
 
 from ._common import USER_ERRORS
 
@@ -61,16 +62,19 @@ def busy() -> bool:
     return bool(_ACTIVE)
 
 
-def tag_progress_regions(wm: bpy.types.WindowManager) -> None:
+def tag_progress_regions(context: bpy.types.Context) -> None:
     """Redraw the status bar and the 3D viewports' sidebars (not the viewports themselves)."""
-    for window in wm.windows:
+    for window in context.window_manager.windows:
         for area in window.screen.areas:
-            if area.type == "STATUSBAR":
-                area.tag_redraw()
-            elif area.type == "VIEW_3D":
+            if area.type == "VIEW_3D":
                 for region in area.regions:
                     if region.type == "UI":
                         region.tag_redraw()
+    # The status bar is a global area of the window, not in ``screen.areas``; clearing the
+    # status text (there is none while this modal runs) is the API that redraws it.
+    ws = getattr(context, "workspace", None)
+    if ws is not None and context.window is not None and hasattr(ws, "status_text_set_internal"):
+        ws.status_text_set_internal(None)
 
 
 def _show(wm: bpy.types.WindowManager, task: Task, running: bool) -> bool:
@@ -97,7 +101,7 @@ class ModalJob:
         _show(wm, task, True)
         self._timer = wm.event_timer_add(INTERVAL, window=context.window)
         wm.modal_handler_add(self)
-        tag_progress_regions(wm)
+        tag_progress_regions(context)
         return {"RUNNING_MODAL"}
 
     def _end(self, context: bpy.types.Context, result: set[str]) -> set[str]:
@@ -109,7 +113,7 @@ class ModalJob:
             _show(wm, self._task, False)
         self._task = None
         _ACTIVE.clear()
-        tag_progress_regions(wm)
+        tag_progress_regions(context)
         return result
 
     def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
@@ -127,7 +131,7 @@ class ModalJob:
         st = task.step()
         if st == "running":
             if _show(wm, task, True):
-                tag_progress_regions(wm)
+                tag_progress_regions(context)
             return {"PASS_THROUGH"}
         if st == "done":
             try:
@@ -145,6 +149,44 @@ class ModalJob:
         if self._task is not None:
             self._task.cancel()
         self._end(context, {"CANCELLED"})
+
+
+class SliceSampler:
+    """The evaluated positions of a deforming base at scene ``times``, sampled on the main thread
+    a few frames per timer tick (``deform.sample_positions`` restores the frame after each call),
+    so a long cloth or armature never blocks the UI.  ``positions (T, nV, 3)`` once :meth:`step`
+    returned True."""
+
+    SLICE_S = 0.05  # main-thread time per tick
+
+    def __init__(self, obj_name: str, times: np.ndarray) -> None:
+        self.obj_name = obj_name
+        self.times = np.asarray(times, dtype=np.float64)
+        self.chunks: list[np.ndarray] = []
+        self.n = 0
+        self.positions: np.ndarray | None = None
+
+    @property
+    def fraction(self) -> float:
+        return self.n / max(self.times.size, 1)
+
+    def step(self) -> bool:
+        from ..cwf_addon import deform
+
+        obj = bpy.data.objects.get(self.obj_name)
+        if obj is None:
+            raise deform.DeformError(f"Object '{self.obj_name}' was removed while its frames were sampled")
+        t_end = time.perf_counter() + self.SLICE_S
+        first = True
+        while self.n < self.times.size and (first or time.perf_counter() < t_end):  # at least one chunk
+            first = False
+            k = min(self.n + 4, self.times.size)
+            self.chunks.append(deform.sample_positions(obj, self.times[self.n:k], require_motion=False))
+            self.n = k
+        if self.n == self.times.size and self.positions is None:
+            self.positions = np.concatenate(self.chunks)
+            self.chunks = []
+        return self.positions is not None
 
 
 class CWF_OT_job_cancel(bpy.types.Operator):

@@ -12,6 +12,7 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -24,8 +25,8 @@ from ..pipeline.errors import BakeCancelled
 from . import _jobs
 from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
-SAMPLE_SLICE_S = 0.05  # main-thread time per timer tick for sampling a deforming base
-SAMPLE_SHARE = 0.2  # share of the bar for that sampling
+SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
+GIL_SWITCH_S = 5e-4  # the interpreter's thread switch interval while the bake thread runs (default 5e-3)
 
 
 def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
@@ -50,8 +51,7 @@ class BakeTask:
         self.plan = bake_scene.plan_bake(obj, sample=False, **settings)
         self.plan.staged = True
         self.times = self.plan.timeline.scene_frames.astype(np.float64)
-        self.chunks: list[np.ndarray] = []
-        self.n_sampled = 0
+        self.sampler = _jobs.SliceSampler(obj.name, self.times)
         self.share = SAMPLE_SHARE if self.plan.needs_positions else 0.0
         self.fraction = 0.0
         self.message = "Sampling the moving base" if self.share else "Upsampling frames"
@@ -61,6 +61,7 @@ class BakeTask:
         self._thread: threading.Thread | None = None
         self._fine: bake_scene.BakeFrames | None = None
         self._exc: BaseException | None = None
+        self._switch: float | None = None
         self.t0 = time.perf_counter()
 
     def _obj(self) -> bpy.types.Object:
@@ -72,20 +73,13 @@ class BakeTask:
     def _sample_slice(self) -> None:
         from ..cwf_addon import deform
 
-        obj = self._obj()
-        t_end = time.perf_counter() + SAMPLE_SLICE_S
-        n = self.times.size
-        while self.n_sampled < n and time.perf_counter() < t_end:
-            k = min(self.n_sampled + 4, n)  # frame_set restores the frame after each call
-            self.chunks.append(deform.sample_positions(obj, self.times[self.n_sampled:k], require_motion=False))
-            self.n_sampled = k
-        self.fraction = self.share * self.n_sampled / n
-        self.message = f"Sampling the moving base: frame {self.n_sampled} of {n}"
-        if self.n_sampled == n:
-            P = np.concatenate(self.chunks)
-            deform.check_motion(obj, self.times, P)
-            self.plan.set_positions(obj, P)
-            self.chunks = []
+        done = self.sampler.step()
+        self.fraction = self.share * self.sampler.fraction
+        self.message = f"Sampling the moving base: frame {self.sampler.n} of {self.times.size}"
+        if done:
+            obj = self._obj()
+            deform.check_motion(obj, self.times, self.sampler.positions)
+            self.plan.set_positions(obj, self.sampler.positions)
 
     def _start_worker(self) -> None:
         def progress(i: int, n: int) -> None:
@@ -97,8 +91,17 @@ class BakeTask:
             except BaseException as exc:  # reported on the main thread
                 self._exc = exc
 
+        # Blender's UI is drawn by many short Python callbacks, each waiting for the GIL while the
+        # worker computes: a short switch interval keeps that wait small (restored at the end)
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_S)
         self._thread = threading.Thread(target=run, name="cwf-bake", daemon=True)
         self._thread.start()
+
+    def _restore(self) -> None:
+        if self._switch is not None:
+            sys.setswitchinterval(self._switch)
+            self._switch = None
 
     def step(self) -> str:
         try:
@@ -115,6 +118,7 @@ class BakeTask:
         self.message = f"Frame {self._done} of {n}"
         if self._thread.is_alive():
             return "running"
+        self._restore()
         if self._exc is not None:
             self.error = str(self._exc)
             return "error"
@@ -132,6 +136,7 @@ class BakeTask:
         self._cancel.set()
         if self._thread is not None:
             self._thread.join(timeout=60)
+        self._restore()
         self.plan.discard()
 
 

@@ -80,11 +80,11 @@ class SolveSession:
 
     label = "Wrinkle solve"
 
-    def __init__(self, obj: bpy.types.Object, n_frames: int, mode: str) -> None:
+    def __init__(self, obj: bpy.types.Object, n_frames: int, mode: str, sampled=None) -> None:
         self.obj_name = obj.name
         self.mode = mode
         self.snap = bridge.snapshot(obj)
-        self.payload, self.kfs = workflow.build_payload(obj, self.snap, n_frames)
+        self.payload, self.kfs = workflow.build_payload(obj, self.snap, n_frames, sampled=sampled)
         self.kf_uids = [k.uid for k in self.kfs]
         self.digest = state.keyframes_digest(obj, self.kfs)
         self.job: Job | None = None
@@ -238,40 +238,84 @@ class CWF_OT_solve(_jobs.ModalJob, bpy.types.Operator):
             self._check_busy()
             if obj.mode == "EDIT":
                 bpy.ops.object.mode_set(mode="OBJECT")
-            session = SolveSession(obj, self._n_frames(obj), mode)
-            session.start(context.window_manager)
+            task = _SolveTask(obj, self._n_frames(obj), mode)
         except USER_ERRORS as exc:
             return fail(self, exc)
-        return self.start_job(context, _SolveTask(session))
+        return self.start_job(context, task)
 
 
 class _SolveTask:
-    """:class:`SolveSession` as a ``_jobs.Task`` (cleans the worker's files when it ends)."""
+    """:class:`SolveSession` as a ``_jobs.Task``: on a deforming base its guide frames are first
+    sampled a few per timer tick (``_jobs.SliceSampler``), then the worker solves; cleans the
+    worker's files when it ends."""
 
     label = SolveSession.label
+    SAMPLE_SHARE = 0.1  # share of the bar for sampling a deforming base
 
-    def __init__(self, session: SolveSession) -> None:
-        self.s = session
+    def __init__(self, obj: bpy.types.Object, n_frames: int, mode: str) -> None:
+        from ..cwf_addon import deform
 
-    fraction = property(lambda self: self.s.fraction)
-    message = property(lambda self: self.s.message)
-    error = property(lambda self: self.s.error)
+        self.obj_name, self.n_frames, self.mode = obj.name, n_frames, mode
+        self.s: SolveSession | None = None
+        self.sampler = None
+        self.error = ""
+        if obj.cwf.deforming:
+            kfs = state.sorted_keyframes(obj)
+            if len(kfs) < 2:
+                raise state.KeyframeError(f"A solve needs at least two keyframes, '{obj.name}' has {len(kfs)}")
+            self.sampler = _jobs.SliceSampler(obj.name, deform.guide_sample_times([k.frame for k in kfs], n_frames))
+        else:
+            self._start(obj, None)
+
+    def _start(self, obj: bpy.types.Object, sampled) -> None:
+        self.s = SolveSession(obj, self.n_frames, self.mode, sampled=sampled)
+        self.s.start(bpy.context.window_manager)
+
+    @property
+    def _share(self) -> float:
+        return self.SAMPLE_SHARE if self.sampler is not None else 0.0
+
+    @property
+    def fraction(self) -> float:
+        if self.s is None:
+            return self._share * self.sampler.fraction
+        return self._share + (1.0 - self._share) * self.s.fraction
+
+    @property
+    def message(self) -> str:
+        if self.s is None:
+            return f"Sampling the moving base: {self.sampler.n} of {self.sampler.times.size} frames"
+        return self.s.message
 
     def step(self) -> str:
+        if self.s is None:
+            try:
+                if self.sampler.step():
+                    obj = bpy.data.objects.get(self.obj_name)
+                    if obj is None:
+                        raise state.StaleDataError(f"Object '{self.obj_name}' was removed during the solve")
+                    self._start(obj, self.sampler.positions)
+            except USER_ERRORS as exc:
+                self.error = str(exc)
+                return "error"
+            return "running"
         st = self.s.step(bpy.context.window_manager)
+        self.error = self.s.error
         if st not in ("running", "done"):
             self.s.end()
         return st
 
     def finish(self) -> str:
+        assert self.s is not None
         try:
             return self.s.finish()
         finally:
             self.s.end()
 
     def cancel(self) -> None:
-        self.s.cancel()
-        self.s.end()
+        if self.s is not None:
+            self.s.cancel()
+            self.s.end()
 
 
 CLASSES = (CWF_OT_solve,)

@@ -336,3 +336,39 @@ def test_status_bar_and_cancel_operator_registered(bpy_ext):
     funcs = getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", [])
     assert _jobs._draw_status_bar in funcs
     assert not bpy.ops.cwf.job_cancel.poll()
+
+
+def test_deforming_solve_task_samples_in_slices(bpy_ext):
+    """The UI's solve task on a moving base: guide frames sampled a slice per tick, then the
+    worker; the result is the blocking solve's."""
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import state
+    from complex_wrinkle_fields.operators import _jobs
+    from complex_wrinkle_fields.operators.solve import _SolveTask
+
+    obj = _quad_sphere(bpy)
+    obj.modifiers.new("Twist", "SIMPLE_DEFORM").deform_method = "TWIST"
+    mod = obj.modifiers["Twist"]
+    mod.angle = 0.0
+    mod.keyframe_insert("angle", frame=1)
+    mod.angle = 1.0
+    mod.keyframe_insert("angle", frame=9)
+    obj.cwf.deforming = True
+    _authored(bpy, obj, solve=False)
+    old = _jobs.SliceSampler.SLICE_S
+    _jobs.SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
+    try:
+        task = _SolveTask(obj, 5, "THREAD")
+        assert task.s is None and task.sampler is not None
+        st, fractions = _drive(task)
+    finally:
+        _jobs.SliceSampler.SLICE_S = old
+    assert st == "done", task.error
+    assert fractions == sorted(fractions) and any(f < task.SAMPLE_SHARE for f in fractions[:2])
+    task.finish()
+    ui = state.read_solution(obj)
+    state.clear_solution(obj)
+    assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
+    direct = state.read_solution(obj)
+    np.testing.assert_allclose(ui.z, direct.z, atol=1e-8)
+    assert bpy.context.scene.frame_current == 1  # sampling restored the frame

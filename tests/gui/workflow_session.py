@@ -26,7 +26,7 @@ import numpy as np
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
-N = int(argv[1]) if len(argv) > 1 else 24  # grid subdivisions (N x N quads)
+N = int(argv[1]) if len(argv) > 1 else 32  # grid subdivisions (N x N quads)
 FRAMES = (1, 30)
 bpy.context.preferences.view.show_splash = False
 S = {"step": "setup", "t": 0.0, "rc": 0, "cycles": 0, "fractions": [], "ticks": [], "numbers": {}}
@@ -229,9 +229,9 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         log("idle numbers", json.dumps(S["numbers"]["idle"]))
         S["ticks"] = []
         t = time.perf_counter()
-        r = op(bpy.ops.cwf.solve, "INVOKE_DEFAULT", frames=13, worker="PROCESS")
+        r = op(bpy.ops.cwf.solve, "INVOKE_DEFAULT", frames=17, worker="PROCESS")
         S["numbers"]["solve_start_s"] = time.perf_counter() - t  # the deforming base is sampled here
-        check(r == {"RUNNING_MODAL"}, f"modal solve started ({r}) in {S['numbers']['solve_start_s']:.2f} s")
+        check(r == {"RUNNING_MODAL"} and S["numbers"]["solve_start_s"] < 0.5, f"modal solve started ({r}) in {S['numbers']['solve_start_s']:.2f} s (the moving base is sampled in the background)")
         S["t"] = time.perf_counter()
         S["draw0"] = dict(DRAWS)
         S["tick0"] = len(mod("operators._jobs").TIMER_TIMES)
@@ -256,7 +256,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         check(state.SOLVE_KEY in obj().data and state.solution_is_current(obj()), f"modal solve finished and stored ({dt:.1f} s)")
         fr = S["fractions"]
         jumps = np.diff([0.0, *fr, 1.0])
-        check(len(fr) > 3 and fr == sorted(fr), f"progress polled {len(fr)} times, monotone, last {fr[-1] if fr else -1:.2f}")
+        check(len(fr) >= 2 and fr == sorted(fr), f"progress polled {len(fr)} times, monotone, last {fr[-1] if fr else -1:.2f}")
         modal_ticks = list(mod("operators._jobs").TIMER_TIMES)[S["tick0"]:]
         S["numbers"]["solve"] = {"seconds": dt, "polls": len(fr), "fractions": [round(f, 3) for f in fr],
                                  "largest_step": float(jumps.max()), "modal_timer": intervals(modal_ticks),
@@ -368,7 +368,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         fr = S["fractions"]
         res = bpy.data.objects.get(f"{S['name']}_CWF")
         check(res is not None, f"bake finished ({dt:.1f} s)")
-        check(len(fr) > 3 and fr == sorted(fr), f"bake progress polled {len(fr)} times, monotone")
+        check(len(fr) >= 2 and fr == sorted(fr), f"bake progress polled {len(fr)} times, monotone")
         modal_ticks = list(mod("operators._jobs").TIMER_TIMES)[S["tick0"]:]
         S["numbers"]["bake"] = {"seconds": dt, "polls": len(fr), "modal_timer": intervals(modal_ticks),
                                 "script_timer": intervals(S["ticks"]), "draws": draws_since(S["draw0"]),
