@@ -283,13 +283,11 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         check(r == {"FINISHED"}, "visualise the solved phase at frame 15")
         S["step"] = "shot3"
         return 1.0
-    if st == "shot3":
-        obj().hide_set(True)  # the preview alone
+    if st == "shot3":  # the coarse sheet stays visible in wireframe, so its panels show
         S["step"] = "shot3b"
         return 1.0
     if st == "shot3b":
         shot("workflow_solved_phase.png")
-        obj().hide_set(False)
         bpy.context.view_layer.objects.active = obj()
         S["step"] = "cancel_start"
         return 0.3
