@@ -1,9 +1,10 @@
 """Bake operators: shape keys, PC2 point cache, remove bake, select the source.
 
 In the UI (``invoke`` with a window) a bake runs like the solve: :class:`BakeTask` samples a
-deforming base on the main thread a few frames per timer tick, a worker thread upsamples and
-writes the frames (arrays and files only, ``bake_scene.compute_frames``), and the main thread
-installs the result; progress in the status bar and the Bake panel, Esc or Cancel stop it and
+deforming base on the main thread a few frames per timer tick, a worker process upsamples and
+writes the frames (``pipeline.bake_process``: arrays and files only, the same core as
+``bake_scene.compute_frames``; a thread would share the interpreter lock with the UI), and the
+main thread installs the result; progress in the status bar and the Bake panel, Esc or Cancel stop it and
 leave the scene and files as they were.  ``execute`` (scripts, ``-b``) blocks.
 
 After a bake the baked object is selected and active, so its panel (what it is, Remove Bake,
@@ -12,8 +13,6 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
-import sys
-import threading
 import time
 
 import bpy
@@ -26,7 +25,6 @@ from . import _jobs
 from ._common import USER_ERRORS, poll_mesh, poll_not_solving
 
 SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
-GIL_SWITCH_S = 5e-4  # the interpreter's thread switch interval while the bake thread runs (default 5e-3)
 
 
 def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
@@ -56,12 +54,9 @@ class BakeTask:
         self.fraction = 0.0
         self.message = "Sampling the moving base" if self.share else "Upsampling frames"
         self.error = ""
-        self._done = 0
-        self._cancel = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._proc = None  # pipeline.bake_process.BakeProcess once the frames are being computed
+        self._t_setup = 0.0
         self._fine: bake_scene.BakeFrames | None = None
-        self._exc: BaseException | None = None
-        self._switch: float | None = None
         self.t0 = time.perf_counter()
 
     def _obj(self) -> bpy.types.Object:
@@ -82,30 +77,21 @@ class BakeTask:
             self.plan.set_positions(obj, self.sampler.positions)
 
     def _start_worker(self) -> None:
-        def progress(i: int, n: int) -> None:
-            self._done = i  # an int: read by the main thread, written only here
+        from ..pipeline.bake_process import BakeProcess
 
-        def run() -> None:
-            try:
-                self._fine = bake_scene.compute_frames(self.plan, progress, self._cancel.is_set)
-            except BaseException as exc:  # reported on the main thread
-                self._exc = exc
-
-        # Blender's UI is drawn by many short Python callbacks, each waiting for the GIL while the
-        # worker computes: a short switch interval keeps that wait small (restored at the end)
-        self._switch = sys.getswitchinterval()
-        sys.setswitchinterval(GIL_SWITCH_S)
-        self._thread = threading.Thread(target=run, name="cwf-bake", daemon=True)
-        self._thread.start()
-
-    def _restore(self) -> None:
-        if self._switch is not None:
-            sys.setswitchinterval(self._switch)
-            self._switch = None
+        plan = self.plan
+        coarse = list(plan.timeline)  # one (omega, z) per scene frame: small, cheap here
+        self._proc = BakeProcess.start(
+            V=plan.source.V, F=plan.source.F, levels=plan.levels,
+            omega=np.stack([c[0] for c in coarse]), z=np.stack([c[1] for c in coarse]),
+            scale=plan.scale, offset_only=plan.offset_only, positions=plan.positions, mode=plan.mode,
+            pc2_path=str(plan.pc2_write_path or ""), start=float(plan.timeline.frame_start),
+        )
+        self._t_setup = time.perf_counter()
 
     def step(self) -> str:
         try:
-            if self._thread is None:
+            if self._proc is None:
                 if self.plan.needs_positions:
                     self._sample_slice()
                     return "running"
@@ -114,14 +100,21 @@ class BakeTask:
             self.error = str(exc)
             return "error"
         n = self.plan.timeline.n_frames
-        self.fraction = max(self.fraction, self.share + (1.0 - self.share) * 0.99 * self._done / n)
-        self.message = f"Frame {self._done} of {n}"
-        if self._thread.is_alive():
+        done = self._proc.done
+        self.fraction = max(self.fraction, self.share + (1.0 - self.share) * 0.99 * done / n)
+        self.message = f"Frame {done} of {n}"
+        st = self._proc.poll()
+        if st == "running":
             return "running"
-        self._restore()
-        if self._exc is not None:
-            self.error = str(self._exc)
+        if st == "error":
+            self.error = self._proc.error
+            self._proc.cleanup()
             return "error"
+        rest, faces, frames = self._proc.result()
+        files = [self.plan.pc2_stored] if self.plan.mode == "PC2" else []
+        self._fine = bake_scene.BakeFrames(rest, faces, int(rest.shape[0]), files, frames, self._t_setup,
+                                           time.perf_counter())
+        self._proc.cleanup()
         self.fraction = 1.0
         return "done"
 
@@ -133,10 +126,12 @@ class BakeTask:
         return _report(res, time.perf_counter() - self.t0)
 
     def cancel(self) -> None:
-        self._cancel.set()
-        if self._thread is not None:
-            self._thread.join(timeout=60)
-        self._restore()
+        if self._proc is not None:
+            self._proc.cancel()
+            self._proc.cleanup()
+            w = self.plan.pc2_write_path
+            if w is not None:  # a killed (not terminated) child's temporary file
+                w.with_name(f".{w.name}.{self._proc.proc.pid}.tmp").unlink(missing_ok=True)
         self.plan.discard()
 
 

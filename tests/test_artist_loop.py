@@ -372,3 +372,27 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     direct = state.read_solution(obj)
     np.testing.assert_allclose(ui.z, direct.z, atol=1e-8)
     assert bpy.context.scene.frame_current == 1  # sampling restored the frame
+
+
+def test_background_bake_task_shape_keys(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.operators.bake import BakeTask
+
+    obj = _quad_sphere(bpy)
+    name = obj.name
+    _authored(bpy, obj)
+    task = BakeTask(obj, mode="SHAPE_KEYS", levels=1, frames=(1, 5), out="", scale=1.0, hide_source=True)
+    st, _ = _drive(task)
+    assert st == "done", task.error
+    task.finish()
+    res = bpy.data.objects[f"{name}_CWF"]
+    keys = res.data.shape_keys.key_blocks
+    assert len(keys) == 1 + 5
+    got = np.empty(len(res.data.vertices) * 3, dtype=np.float32)
+    keys[3].points.foreach_get("co", got)
+    bpy.context.view_layer.objects.active = bpy.data.objects[name]
+    assert bpy.ops.cwf.bake_shape_keys(levels=1, use_keyframe_range=False, frame_start=1, frame_end=5) == {"FINISHED"}
+    res = bpy.data.objects[f"{name}_CWF"]
+    want = np.empty_like(got)
+    res.data.shape_keys.key_blocks[3].points.foreach_get("co", want)
+    np.testing.assert_array_equal(got, want)
