@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Wrinkles on a twisting cylinder (the paper's twisted-cylinder example), headless (issue 7).
 
-An open cylinder (Blender's primitive, triangulated by ``cwf.make_working_copy``) is twisted
+An open cylinder of quads (triangulated inside CWF, the mesh unchanged) is twisted
 about its axis by a Simple Deform modifier whose angle is animated 0 -> ``--twist`` degrees over
 frames 1..``--frames``.  Two CWF keyframes sit inside the animation (``--keys``): axial wrinkles,
 then the same wrinkles rotated by ``--rotate`` degrees.  The object is a Deforming Base, so the
@@ -45,15 +45,11 @@ def build(bpy, args) -> None:
     quads = np.stack([a, b, b + nu, a + nu], axis=1)
     me = bpy.data.meshes.new("Tube_src")
     me.from_pydata(V.tolist(), [], quads.tolist())
-    src = bpy.data.objects.new("Tube_src", me)
-    scene.collection.objects.link(src)
-    bpy.context.view_layer.objects.active = src
-    src.select_set(True)
-    src.name = "Tube_src"
-    assert bpy.ops.cwf.make_working_copy() == {"FINISHED"}
-    obj = bpy.context.active_object
-    obj.name = "Tube"
-    src.hide_viewport = src.hide_render = True
+    me.name = "Tube"
+    obj = bpy.data.objects.new("Tube", me)  # quads: CWF triangulates them internally
+    scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
     mod = obj.modifiers.new("Twist", "SIMPLE_DEFORM")
     mod.deform_method = "TWIST"
     mod.deform_axis = "Z"

@@ -1,11 +1,12 @@
 """Property groups of the CWF workflow.
 
 ``Object.cwf`` (:class:`CWF_PG_object`) holds the keyframe list, each keyframe's patches and
-the generate/edit/solve settings; ``Object.cwf_bake`` (:class:`CWF_PG_bake`) the bake settings
+edit settings (an edit belongs to the keyframe it is made from), and the solve and preview
+settings; ``Object.cwf_bake`` (:class:`CWF_PG_bake`) the bake settings
 and the record of a bake (on the source and on the result).  The heavy arrays live as mesh attributes (see ``state``);
 these groups only hold names, frames and settings, so everything is saved with the .blend and
 restored by undo.  ``WindowManager.cwf_job`` (:class:`CWF_PG_job`) is the progress of a
-running solve: window-manager data is never saved in the .blend.
+running solve or bake: window-manager data is never saved in the .blend.
 """
 
 from __future__ import annotations
