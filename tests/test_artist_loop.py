@@ -336,6 +336,17 @@ def test_status_bar_and_cancel_operator_registered(bpy_ext):
     funcs = getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", [])
     assert _jobs._draw_status_bar in funcs
     assert not bpy.ops.cwf.job_cancel.poll()
+    wm = bpy.context.window_manager
+    _quad_sphere(bpy)
+    _jobs._ACTIVE[:] = [object()]  # a running job: the button asks the modal handler to cancel it
+    try:
+        wm.cwf_job.cancel_requested = False
+        assert bpy.ops.cwf.job_cancel() == {"FINISHED"} and wm.cwf_job.cancel_requested
+        with pytest.raises(RuntimeError, match="solve or bake is running"):
+            bpy.ops.cwf.generate(frame=1)  # and nothing else changes the data meanwhile
+    finally:
+        _jobs._ACTIVE.clear()
+        wm.cwf_job.cancel_requested = False
 
 
 def test_deforming_solve_task_samples_in_slices(bpy_ext):
