@@ -209,14 +209,15 @@ class CWF_OT_job_cancel(bpy.types.Operator):
 
 
 def draw_progress(layout: bpy.types.UILayout, job, *, cancel_text: str = "") -> None:
-    """The job's bar (``UILayout.progress``, Blender >= 4.0) and a cancel button."""
-    row = layout.row(align=True)
+    """The job's bar (``UILayout.progress``, Blender >= 4.0) and a cancel button: beside the bar
+    (status bar, icon only) or, with ``cancel_text`` (a panel), under it so the bar's text fits."""
+    box = layout.column(align=True) if cancel_text else layout.row(align=True)
     text = f"{job.label}: {100 * job.progress:.0f}%"
-    if hasattr(row, "progress"):
-        row.progress(factor=job.progress, type="BAR", text=text)
+    if hasattr(box, "progress"):
+        box.progress(factor=job.progress, type="BAR", text=text)
     else:
-        row.label(text=text)
-    row.operator(CWF_OT_job_cancel.bl_idname, text=cancel_text, icon="CANCEL")
+        box.label(text=text)
+    box.operator(CWF_OT_job_cancel.bl_idname, text=cancel_text, icon="CANCEL")
 
 
 def _draw_status_bar(self, context: bpy.types.Context) -> None:

@@ -222,7 +222,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         return 0.1
     if st == "idle":  # the same script timer with no job running: the machine's baseline
         S["ticks"].append(time.perf_counter())
-        if time.perf_counter() - S["t"] < 3.0:
+        if time.perf_counter() - S["t"] < 6.0:
             return 0.1
         S["numbers"]["idle"] = {"script_timer": intervals(S["ticks"]), "draws": draws_since(S["draw0"]),
                                 "seconds": time.perf_counter() - S["t"]}
