@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Wrinkles on a twisting cylinder (the paper's twisted-cylinder example), headless (issue 7).
 
-An open quad cylinder (CWF triangulates it internally) is twisted
+An open cylinder of quads (triangulated inside CWF, the mesh unchanged) is twisted
 about its axis by a Simple Deform modifier whose angle is animated 0 -> ``--twist`` degrees over
 frames 1..``--frames``.  Two CWF keyframes sit inside the animation (``--keys``): axial wrinkles,
 then the same wrinkles rotated by ``--rotate`` degrees.  The object is a Deforming Base, so the

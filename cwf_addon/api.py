@@ -425,13 +425,32 @@ class SolveInput:
         return "positions" in self.payload
 
 
-def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None) -> SolveInput:
-    """Validate and snapshot a solve of ``obj`` (blocking :func:`solve` and the modal operator)."""
+def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None, *,
+                  sampled: np.ndarray | None = None) -> SolveInput:
+    """Validate and snapshot a solve of ``obj`` (blocking :func:`solve` and the modal operator).
+
+    ``sampled (T, nV, 3)``: a deforming base's positions at :func:`solve_sample_times`, when the
+    caller sampled them already (the UI samples a few frames per timer tick); else sampled here.
+    """
     obj = _authorable(obj)
-    n = settings.check("guide_frames", obj.cwf.frames_per_segment if guide_frames is None else guide_frames)
+    n = _guide_frames(obj, guide_frames)
     snap = _snapshot(obj)
-    payload, kfs = workflow.build_payload(obj, snap, n)
+    payload, kfs = workflow.build_payload(obj, snap, n, sampled=sampled)
     return SolveInput(snap, payload, kfs, n)
+
+
+def solve_sample_times(obj: bpy.types.Object | str, guide_frames: int | None = None) -> tuple[int, np.ndarray]:
+    """The checked guide frame count and the distinct scene times ``(T,)`` at which a deforming
+    base is sampled for a solve of ``obj`` (for :func:`prepare_solve`'s ``sampled``)."""
+    from . import deform
+
+    obj = _authorable(obj)
+    n = _guide_frames(obj, guide_frames)
+    return n, deform.guide_sample_times([k.frame for k in workflow.solve_keyframes(obj)], n)
+
+
+def _guide_frames(obj: bpy.types.Object, guide_frames: int | None) -> int:
+    return settings.check("guide_frames", obj.cwf.frames_per_segment if guide_frames is None else guide_frames)
 
 
 # --- bake -------------------------------------------------------------------------------------

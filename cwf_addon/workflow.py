@@ -245,22 +245,29 @@ def compute_edit(obj, snap: bridge.MeshSnapshot, kf):
 
 
 # --- solve ------------------------------------------------------------------------------------
-def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> tuple[dict, list]:
-    """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
-
-    With ``obj.cwf.deforming`` the payload carries the evaluated base positions at every guide
-    frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's).
-
-    Raises :class:`SolveError` with fewer than two keyframes, :class:`StaleDataError` on stale
-    data and :class:`DeformError` when the animated base cannot be sampled.
-    """
-    state.check_fingerprint(obj, snap)
+def solve_keyframes(obj) -> list:
+    """``obj``'s keyframes in timeline order; :class:`SolveError` with fewer than two."""
     kfs = state.sorted_keyframes(obj)
     if len(kfs) < 2:
         raise SolveError(
             f"A solve needs at least two keyframes, '{obj.name}' has {len(kfs)}: generate wrinkles, then add an "
             "edited keyframe"
         )
+    return kfs
+
+
+def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None, sampled=None) -> tuple[dict, list]:
+    """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
+
+    With ``obj.cwf.deforming`` the payload carries the evaluated base positions at every guide
+    frame (``deform.sample_guide_positions``; ``scene`` defaults to the context's; ``sampled``:
+    the positions at ``deform.guide_sample_times``, when the caller sampled them already).
+
+    Raises :class:`SolveError` with fewer than two keyframes, :class:`StaleDataError` on stale
+    data and :class:`DeformError` when the animated base cannot be sampled.
+    """
+    state.check_fingerprint(obj, snap)
+    kfs = solve_keyframes(obj)
     keys = [state.read_keyframe(obj, snap, k.uid) for k in kfs]
     nF = snap.mesh.nF
     flags = np.zeros((len(kfs) - 1, nF), dtype=np.int8)
@@ -285,7 +292,7 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None) -> 
     if getattr(obj.cwf, "deforming", False):
         from . import deform
 
-        payload["positions"] = deform.sample_guide_positions(obj, [k.frame for k in kfs], int(n_frames), scene)
+        payload["positions"] = deform.sample_guide_positions(obj, [k.frame for k in kfs], int(n_frames), scene, sampled)
     return payload, kfs
 
 

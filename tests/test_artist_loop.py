@@ -344,3 +344,74 @@ def test_status_bar_and_cancel_operator_registered(bpy_ext):
     funcs = getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", [])
     assert _jobs._draw_status_bar in funcs
     assert not bpy.ops.cwf.job_cancel.poll()
+    wm = bpy.context.window_manager
+    _quad_sphere(bpy)
+    _jobs._ACTIVE[:] = [object()]  # a running job: the button asks the modal handler to cancel it
+    try:
+        wm.cwf_job.cancel_requested = False
+        assert bpy.ops.cwf.job_cancel() == {"FINISHED"} and wm.cwf_job.cancel_requested
+        with pytest.raises(RuntimeError, match="solve or bake is running"):
+            bpy.ops.cwf.generate(frame=1)  # and nothing else changes the data meanwhile
+    finally:
+        _jobs._ACTIVE.clear()
+        wm.cwf_job.cancel_requested = False
+
+
+def test_deforming_solve_task_samples_in_slices(bpy_ext):
+    """The UI's solve task on a moving base: guide frames sampled a slice per tick, then the
+    worker; the result is the blocking solve's."""
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import state
+    from complex_wrinkle_fields.operators import _jobs
+    from complex_wrinkle_fields.operators.solve import _SolveTask
+
+    obj = _quad_sphere(bpy)
+    obj.modifiers.new("Twist", "SIMPLE_DEFORM").deform_method = "TWIST"
+    mod = obj.modifiers["Twist"]
+    mod.angle = 0.0
+    mod.keyframe_insert("angle", frame=1)
+    mod.angle = 1.0
+    mod.keyframe_insert("angle", frame=9)
+    obj.cwf.deforming = True
+    _authored(bpy, obj, solve=False)
+    old = _jobs.SliceSampler.SLICE_S
+    _jobs.SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
+    try:
+        task = _SolveTask(obj, 5, "THREAD")
+        assert task.s is None and task.sampler is not None
+        st, fractions = _drive(task)
+    finally:
+        _jobs.SliceSampler.SLICE_S = old
+    assert st == "done", task.error
+    assert fractions == sorted(fractions) and any(f < task.SAMPLE_SHARE for f in fractions[:2])
+    task.finish()
+    ui = state.read_solution(obj)
+    state.clear_solution(obj)
+    assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
+    direct = state.read_solution(obj)
+    np.testing.assert_allclose(ui.z, direct.z, atol=1e-8)
+    assert bpy.context.scene.frame_current == 1  # sampling restored the frame
+
+
+def test_background_bake_task_shape_keys(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.operators.bake import BakeTask
+
+    obj = _quad_sphere(bpy)
+    name = obj.name
+    _authored(bpy, obj)
+    task = BakeTask(obj, mode="SHAPE_KEYS", levels=1, frames=(1, 5), out="", scale=1.0, hide_source=True)
+    st, _ = _drive(task)
+    assert st == "done", task.error
+    task.finish()
+    res = bpy.data.objects[f"{name}_CWF"]
+    keys = res.data.shape_keys.key_blocks
+    assert len(keys) == 1 + 5
+    got = np.empty(len(res.data.vertices) * 3, dtype=np.float32)
+    keys[3].points.foreach_get("co", got)
+    bpy.context.view_layer.objects.active = bpy.data.objects[name]
+    assert bpy.ops.cwf.bake_shape_keys(levels=1, use_keyframe_range=False, frame_start=1, frame_end=5) == {"FINISHED"}
+    res = bpy.data.objects[f"{name}_CWF"]
+    want = np.empty_like(got)
+    res.data.shape_keys.key_blocks[3].points.foreach_get("co", want)
+    np.testing.assert_array_equal(got, want)
