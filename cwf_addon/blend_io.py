@@ -81,7 +81,8 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
         try:
             bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
         except RuntimeError as exc:
-            raise SaveError(f"cannot save {target}: {' '.join(str(exc).split()).removeprefix('Error: ')}") from exc
+            why = " ".join(str(exc).split()).removeprefix("Error: ")
+            raise SaveError(f"cannot save {target}: {why}; the previous file is unchanged") from exc
         if not tmp.is_file():
             raise SaveError(f"cannot save {target}: Blender wrote no file (disk full or not writable?); "
                             "the previous file is unchanged")

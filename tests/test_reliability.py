@@ -100,7 +100,10 @@ def test_non_finite_scale_writes_nothing_in_either_mode(factory_scene, registere
     segs = [m.timeline.Segment(a, b, m.timeline.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, (1, 4))]
     src = m.timeline.SolvedSource(V, F, segs)
     before = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
-    with pytest.raises(m.bake_scene.BakeError, match="non-finite position at vertex"):
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    # refused by the bake step's one check of its settings, before any upsampling or writing
+    with pytest.raises(SettingError, match=r"Wrinkle Scale \(scale\) must be a finite number"):
         m.bake_scene.bake(obj, mode=mode, levels=1, out=str(tmp_path), source=src, scale=scale,
                           upsampler=upsampler_class()(V, F, 1))
     after = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
