@@ -20,10 +20,21 @@ def env(factory_scene, registered_extension):
 
 
 def _two_spheres(bpy):
-    """Two identical working copies; the first is active, the API works on the second."""
+    """Two identical working copies; the first is active, the API works on the second.
+
+    The second is a copy of the first's mesh: two runs of ``bmesh.ops.triangulate`` may order
+    the same triangles differently (measured: 82 of 120 faces in another order between runs), and
+    a solve on another face order differs in the last bits (the default path is deterministic
+    for the same mesh: the same payload gave the same bits with 1 and 2 BLAS threads)."""
     b = working_sphere(bpy)
-    a = working_sphere(bpy)
+    a = bpy.data.objects.new("Sphere.op", b.data.copy())
+    bpy.context.scene.collection.objects.link(a)
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    a.select_set(True)
+    bpy.context.view_layer.objects.active = a
     assert bpy.context.active_object is a and a is not b
+    assert [tuple(p.vertices) for p in a.data.polygons] == [tuple(p.vertices) for p in b.data.polygons]
     return a, b
 
 
