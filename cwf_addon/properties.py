@@ -80,12 +80,25 @@ def auto_size_property(default: bool) -> BoolProperty:
     )
 
 
+def _refresh_generate_hints(self, context: bpy.types.Context) -> None:
+    """The panel's direction changed: recompute the active mesh's Generate hints here, not in
+    ``draw()`` (an operator's copy of the setting has no hints: ``id_data`` is no Scene)."""
+    if isinstance(self.id_data, bpy.types.Scene):
+        from . import status
+
+        status.refresh_hints(self.id_data)
+
+
 class GenerateSettings:
     """Generate's settings: ``CWF_PG_generate`` (the panel's remembered values) and
     ``CWF_OT_generate`` both inherit these definitions (Blender reads annotations of mixins)."""
 
-    direction: EnumProperty(name="Direction", items=DIRECTION_ITEMS, default="AXIS")  # type: ignore[valid-type]
-    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ")  # type: ignore[valid-type]
+    direction: EnumProperty(  # type: ignore[valid-type]
+        name="Direction", items=DIRECTION_ITEMS, default="AXIS", update=_refresh_generate_hints
+    )
+    axis: FloatVectorProperty(  # type: ignore[valid-type]
+        name="Axis", size=3, default=(0.0, 0.0, 1.0), subtype="XYZ", update=_refresh_generate_hints
+    )
     wavelength: setting_property("wavelength")  # type: ignore[valid-type]
     amplitude: setting_property("amplitude")  # type: ignore[valid-type]
     mask_group: StringProperty(  # type: ignore[valid-type]
@@ -238,6 +251,12 @@ class CWF_PG_object(bpy.types.PropertyGroup):
     # panels read these instead of hashing the mesh on every redraw
     topology_changed: BoolProperty(name="Topology Changed", default=False)  # type: ignore[valid-type]
     solve_current: BoolProperty(name="Solve Is Current", default=False)  # type: ignore[valid-type]
+    # the Generate panel's hints (``hints.refresh_generate_hints``): valid while ``hint_key``
+    # matches the mesh size, transform and the scene's direction settings
+    hint_key: StringProperty(name="Hint Inputs")  # type: ignore[valid-type]
+    hint_wavelength: FloatProperty(name="Auto Wavelength", default=0.0)  # type: ignore[valid-type]
+    hint_amplitude: FloatProperty(name="Auto Amplitude", default=0.0)  # type: ignore[valid-type]
+    hint_flat_share: FloatProperty(name="Share Without Wrinkles", default=0.0)  # type: ignore[valid-type]
     preview_mode: EnumProperty(  # type: ignore[valid-type]
         name="Preview Shows",
         items=[

@@ -10,7 +10,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import state
+from . import hints, state
 
 
 def _tracked(obj: bpy.types.Object) -> bool:
@@ -22,6 +22,13 @@ def _tracked(obj: bpy.types.Object) -> bool:
     )
 
 
+def refresh_hints(scene: bpy.types.Scene) -> None:
+    """The Generate panel's hints, for the active object only (the one the panel shows)."""
+    obj = bpy.context.view_layer.objects.active if bpy.context.view_layer else None
+    if obj is not None and _tracked(obj):
+        hints.refresh_generate_hints(obj, scene)
+
+
 @persistent
 def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> None:
     for update in depsgraph.updates:
@@ -30,6 +37,9 @@ def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph)
         obj = update.id.original
         if _tracked(obj):
             state.refresh_flags(obj, digest=False)
+    # the hints' inputs are the active mesh, its transform and the scene's settings: their key is
+    # compared first, so an unrelated update costs a few lengths and a matrix
+    refresh_hints(scene)
 
 
 @persistent
@@ -37,6 +47,8 @@ def _on_load(*_args) -> None:
     for obj in bpy.data.objects:
         if _tracked(obj):
             state.refresh_flags(obj)
+    if bpy.context.scene is not None:
+        refresh_hints(bpy.context.scene)
 
 
 _HANDLERS = ((bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update), (bpy.app.handlers.load_post, _on_load))

@@ -79,6 +79,8 @@ def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
         ("CWF_PG_object", "preview_mode"): (obj.cwf, "EDIT", "TIMELINE"),
         ("CWF_PG_object", "active_keyframe"): (obj.cwf, 1, None),
         ("CWF_PG_keyframe", "frame"): (obj.cwf.keyframes[1], 12, None),
+        ("CWF_PG_generate", "direction"): (bpy.context.scene.cwf_generate, "CURVATURE", None),
+        ("CWF_PG_generate", "axis"): (bpy.context.scene.cwf_generate, (1.0, 0.0, 0.0), None),
     }
     assert {(c, n) for c, names in found.items() for n in names} == set(cases), "a callback without a test case"
     for (cls, name), (owner, value, mode) in cases.items():
@@ -100,6 +102,13 @@ def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
             obj.cwf.active_keyframe = 0
             obj.cwf.active_keyframe = value
             assert bpy.context.scene.frame_current == obj.cwf.keyframes[value].frame, name
+            continue
+        if cls == "CWF_PG_generate":  # the Generate panel's hints follow, computed here (not in draw)
+            from complex_wrinkle_fields.cwf_addon import hints
+
+            bpy.context.view_layer.objects.active = obj
+            setattr(owner, name, value)
+            assert obj.cwf.hint_key == hints.hint_key(obj, owner), name
             continue
         if name == "frame":  # a keyframe moved in the list: the panel's solve flag follows
             assert obj.cwf.solve_current

@@ -8,18 +8,15 @@ what it is in the main and Bake panels.  Text is kept short enough for the defau
 from __future__ import annotations
 
 import bpy
-import numpy as np
 
-from ..cwf_addon import bridge, state, workflow
+from ..cwf_addon import hints as hints_mod
+from ..cwf_addon import state
 from ..operators import _jobs
 from ..pipeline.solve_jobs import RUNNER
 
 #: modifiers whose presence means the base mesh moves over time (hint for Deforming Base)
 MOVING = {"CLOTH": "Cloth", "ARMATURE": "Armature", "SOFT_BODY": "Soft Body", "MESH_CACHE": "Mesh Cache",
           "SURFACE_DEFORM": "Surface Deform", "MESH_DEFORM": "Mesh Deform", "LATTICE": "Lattice"}
-
-_HINTS: dict[tuple, tuple[float, float, float]] = {}
-
 
 def _mesh_obj(context: bpy.types.Context) -> bpy.types.Object | None:
     obj = context.active_object
@@ -30,31 +27,6 @@ def _author_obj(context: bpy.types.Context) -> bpy.types.Object | None:
     """The active mesh if wrinkles can be authored on it (not a bake result)."""
     obj = _mesh_obj(context)
     return obj if obj is not None and not obj.cwf_bake.is_result else None
-
-
-def _generate_hints(obj: bpy.types.Object, g) -> tuple[float, float, float] | None:
-    """``(auto wavelength, auto amplitude, share without wrinkles)`` for the panel, cached per
-    mesh size, transform and axis (a snapshot of a big mesh is too slow for every redraw)."""
-    me = obj.data
-    key = (obj.name, len(me.vertices), len(me.edges), len(me.polygons), tuple(round(c, 6) for c in g.axis),
-           g.direction, tuple(tuple(r) for r in obj.matrix_world))
-    hit = _HINTS.get(key)
-    if hit is not None:
-        return hit
-    try:
-        snap = bridge.snapshot(obj)
-    except Exception:  # the panel shows the error when the user acts; no hint meanwhile
-        return None
-    scale = float(np.abs(np.array(obj.matrix_world.to_scale())).mean()) or 1.0
-    wl, amp = workflow.auto_size(snap.mesh, scale)
-    flat = 0.0
-    if g.direction == "AXIS" and any(g.axis):
-        local = np.array(obj.matrix_world.to_3x3().inverted_safe() @ g.axis.copy(), dtype=np.float64)
-        flat = workflow.no_wrinkle_share(snap.mesh, local)
-    if len(_HINTS) > 32:
-        _HINTS.clear()
-    _HINTS[key] = (wl, amp, flat)
-    return _HINTS[key]
 
 
 class _WrinklesPanel:
@@ -101,7 +73,7 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
         layout = self.layout
         g = context.scene.cwf_generate
         obj = _author_obj(context)
-        hints = _generate_hints(obj, g) if obj.mode != "EDIT" else None
+        hints = hints_mod.generate_hints(obj, g) if obj.mode != "EDIT" else None  # kept by status' handlers
         col = layout.column()
         col.prop(g, "direction", text="")
         if g.direction == "AXIS":

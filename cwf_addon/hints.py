@@ -1,0 +1,55 @@
+"""The Generate panel's hints, computed outside ``draw()``.
+
+``(auto wavelength, auto amplitude, share of the surface without wrinkles for the axis)`` need a
+mesh snapshot, too slow for every redraw of a big mesh.  :func:`refresh_generate_hints` stores
+them on ``Object.cwf`` (``hint_*``) with the inputs they came from (``hint_key``); ``status``'s
+handlers call it after a mesh, transform or scene-settings change and after a file load.  The
+panel shows a hint only while :func:`hint_key` still matches (cheap: counts and matrices).
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from . import bridge, workflow
+
+
+def hint_key(obj: bpy.types.Object, g) -> str:
+    """The inputs of the hints: mesh size, transform, the scene's direction and axis."""
+    me = obj.data
+    return repr((len(me.vertices), len(me.edges), len(me.polygons), tuple(round(c, 6) for c in g.axis),
+                 g.direction, tuple(tuple(round(c, 9) for c in r) for r in obj.matrix_world)))
+
+
+def refresh_generate_hints(obj: bpy.types.Object, scene: bpy.types.Scene) -> None:
+    """Recompute ``obj.cwf.hint_*`` for ``scene.cwf_generate`` when their inputs changed.
+
+    A mesh the snapshot refuses gets no hint (``hint_key`` empty): the step names the problem
+    when the user acts.  Writes only on a change (a write tags a depsgraph update)."""
+    cwf, g = obj.cwf, scene.cwf_generate
+    key = hint_key(obj, g)
+    if cwf.hint_key == key:
+        return
+    try:
+        snap = bridge.snapshot(obj)
+    except Exception:  # noqa: BLE001  (any refusal: no hint; the operator reports it)
+        if cwf.hint_key:
+            cwf.hint_key = ""
+        return
+    scale = float(np.abs(np.array(obj.matrix_world.to_scale())).mean()) or 1.0
+    wl, amp = workflow.auto_size(snap.mesh, scale)
+    flat = 0.0
+    if g.direction == "AXIS" and any(g.axis):
+        local = np.array(obj.matrix_world.to_3x3().inverted_safe() @ g.axis.copy(), dtype=np.float64)
+        flat = workflow.no_wrinkle_share(snap.mesh, local)
+    cwf.hint_wavelength, cwf.hint_amplitude, cwf.hint_flat_share = wl, amp, flat
+    cwf.hint_key = key
+
+
+def generate_hints(obj: bpy.types.Object, g) -> tuple[float, float, float] | None:
+    """The stored hints if they are current for ``obj`` and ``g``, else None (never computes)."""
+    cwf = obj.cwf
+    if not cwf.hint_key or cwf.hint_key != hint_key(obj, g):
+        return None
+    return cwf.hint_wavelength, cwf.hint_amplitude, cwf.hint_flat_share
