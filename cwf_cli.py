@@ -303,10 +303,14 @@ def run(args: argparse.Namespace, log=print) -> dict:
                 log(f"cwf: baked frame {i}/{n}")
 
         guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
-        with guards.interruptible():  # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1
+        # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1; a local bake stops at its
+        # next frame (never inside its process pool's bookkeeping), a cluster bake at once
+        local = args.scheduler is None
+        with guards.interruptible(deferred=local) as intr:
             res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
                            frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
-                           progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames)
+                           progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames,
+                           **({"cancel": intr.check} if local else {}))
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
