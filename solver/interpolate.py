@@ -606,10 +606,13 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
             escape_saddles=3 if last else 0,
             # Exact-mode systems by CG on the exact Hessian, preconditioned by a factor of the
             # projected one reused for up to 20 Newton steps (a factorisation costs ~11 solves at
-            # 2,562 vertices).  Measured: bunny_localRotation 12.6 -> 7.1 s, torus_globalRotation
-            # 77 -> 62 s, same minima and singularities.  Not on a global edit's coarse levels:
-            # there the inexact steps lead the torus into another basin (3534.2, 960 singular
-            # faces against 3523.6, 934), and those levels set the vortices of the result.
+            # 2,562 vertices).  Measured with bench/scale.py (CPU seconds, one BLAS thread):
+            # bunny_localRotation 11.7 -> 8.4, torus_globalRotation 71.8 -> 61.4, 2,562-vertex
+            # 25-frame local 421 -> 81, same minima and singularities.  Not on a global edit's
+            # coarse levels: those set the vortices of the result, and inexact steps there lead
+            # the torus into another basin (3534.2 with 960 singular faces against 3523.6, 934;
+            # reusing a shifted exact factor there instead: bunny_globalRotation 3171.9 with
+            # 4847 singular faces against 3175.4, 4840, and more CPU time).
             **(_PCG if prob.local or last else {}),
         )
         Xi = Xi[1:-1].copy()
