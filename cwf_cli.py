@@ -307,7 +307,10 @@ def _farm_main(argv: list[str]) -> int:
             bpy.ops.wm.open_mainfile(filepath=str(Path(blend).resolve()))
         except RuntimeError as exc:
             raise CLIError(f"cannot open {blend}: {_one_line(exc)}") from None
-        return load_extension(), (_pick_object(bpy, name) if pick else None)
+        ext = load_extension()
+        farm = importlib.import_module(f"{ext.__name__}.cwf_addon.farm")
+        blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
+        return types.SimpleNamespace(farm=farm, save=blend_io.save_blend, obj=_pick_object(bpy, name) if pick else None)
 
     return farm_cli.main(argv, open_scene, (CLIError,))
 

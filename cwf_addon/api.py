@@ -23,7 +23,6 @@ import bpy
 from ..pipeline.errors import BakeCancelled, BakeError, CWFError, RenderError
 from . import bake_scene
 from .bake_scene import BakeResult
-from .farm import solve_on_cluster
 
 __all__ = [
     "bake",
@@ -88,6 +87,15 @@ def bake(
         _object(obj), mode=mode, levels=levels, frames=frames, out=out, scale=scale,
         hide_source=hide_source, workers=workers, progress=progress, cancel=cancel,
     )
+
+
+def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
+                     progress: Callable[[int, int], None] | None = None):
+    """Solve every keyframe pair of ``obj`` as one task each on a Dask cluster (``scheduler``:
+    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`)."""
+    from . import farm
+
+    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress)
 
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:

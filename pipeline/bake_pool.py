@@ -34,7 +34,7 @@ import numpy as np
 
 from .guards import WorkerLostError, reset_in_child
 
-__all__ = ["supports", "iter_positions", "WorkerLostError"]
+__all__ = ["supports", "iter_positions", "iter_frames", "WorkerLostError"]
 
 _UP: Any = None
 _SCALE = 1.0
@@ -74,8 +74,8 @@ class _Pool:
         self.ex = ProcessPoolExecutor(int(processes), mp_context=ctx, initializer=_init, initargs=(upsampler, scale))
         self.seen: dict[int, Any] = {}
 
-    def submit(self, frame: tuple[np.ndarray, np.ndarray]) -> Future:
-        fut = self.ex.submit(_real_z32, frame)
+    def submit(self, frame: tuple, fn: Any = None) -> Future:
+        fut = self.ex.submit(fn or _real_z32, frame)
         self.seen.update(getattr(self.ex, "_processes", None) or {})  # workers start on demand
         return fut
 
@@ -102,6 +102,54 @@ class _Pool:
                 p.join(_STOP_TIMEOUT)
 
 
+def _frame(args: tuple[np.ndarray, np.ndarray, np.ndarray | None]) -> Any:
+    omega, z, V = args
+    return _UP.frame(omega, z, V)
+
+
+def _ordered(pool: _Pool, items: Iterator[tuple], processes: int, fn: Any = None) -> Iterator[Any]:
+    """Results of ``fn`` over ``items`` in order, at most ``2 * processes`` in flight; a dead
+    worker raises :class:`WorkerLostError`."""
+    pending: collections.deque[Future] = collections.deque()
+    for it in items:
+        pending.append(pool.submit(it, fn))
+        if len(pending) >= 2 * int(processes):
+            break
+    done = 0
+    while pending:
+        try:
+            res = pending.popleft().result()
+        except BrokenProcessPool as exc:
+            raise WorkerLostError(
+                f"a bake worker process died ({pool.dead()}) while computing frame {done + 1}: the bake was "
+                "stopped and nothing was written (out of memory? try fewer workers or levels)"
+            ) from exc
+        nxt = next(items, None)
+        if nxt is not None:
+            pending.append(pool.submit(nxt, fn))
+        done += 1
+        yield res
+
+
+def iter_frames(
+    upsampler: Any,
+    coarse_frames: Iterable[tuple[np.ndarray, np.ndarray]],
+    positions: Iterable[np.ndarray] | None,
+    *,
+    processes: int = 2,
+) -> Iterator[Any]:
+    """``upsampler.frame(omega, z, V)`` of each coarse frame (``V`` from ``positions``, a
+    deforming base's coarse positions per frame, or None), in order, by ``processes`` workers;
+    the same arrays as computing them here.  A dead worker raises :class:`WorkerLostError`."""
+    pos = iter(positions) if positions is not None else None
+    items = ((np.asarray(om), np.asarray(z), None if pos is None else np.asarray(next(pos))) for om, z in coarse_frames)
+    pool = _Pool(processes, upsampler, 1.0)
+    try:
+        yield from _ordered(pool, items, processes, _frame)
+    finally:
+        pool.stop()
+
+
 def iter_positions(
     upsampler: Any,
     coarse_frames: Iterable[tuple[np.ndarray, np.ndarray]],
@@ -123,26 +171,9 @@ def iter_positions(
     frames = ((np.asarray(om), np.asarray(z)) for om, z in coarse_frames)
     pool = _Pool(processes, upsampler, scale)
     try:
-        pending: collections.deque[Future] = collections.deque()
-        for fr in frames:
-            pending.append(pool.submit(fr))
-            if len(pending) >= 2 * int(processes):
-                break
-        done = 0
-        while pending:
-            try:
-                zr = pending.popleft().result()
-            except BrokenProcessPool as exc:
-                raise WorkerLostError(
-                    f"a bake worker process died ({pool.dead()}) while computing frame {done + 1}: the bake was "
-                    "stopped and nothing was written (out of memory? try fewer workers or levels)"
-                ) from exc
-            nxt = next(frames, None)
-            if nxt is not None:
-                pending.append(pool.submit(nxt))
+        for zr in _ordered(pool, frames, processes):
             out = np.multiply(N32, zr[:, None])
             out += P32
-            done += 1
             yield out
     finally:
         pool.stop()

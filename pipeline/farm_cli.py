@@ -15,14 +15,13 @@ cwf_cli.py -- bake-chunk ...``.  The others open the .blend (under the bpy modul
 ``bake-finish`` and ``solve-apply`` save the .blend in place (or to ``--save PATH``), verified.
 
 Exit codes as ``cwf_cli.py``: 0 done, 1 with one ``cwf: error: ...`` line (nothing changed;
-``bake-finish`` names the missing frames), 2 for bad arguments.  No bpy here: the commands that
-need the scene get it through ``open_scene`` (given by ``cwf_cli.py``).
+``bake-finish`` names the missing frames), 2 for bad arguments.  No bpy and no Blender layer here:
+the commands that need the scene get it through ``open_scene`` (given by ``cwf_cli.py``).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import re
 import sys
 import time
@@ -36,7 +35,9 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 
 COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
 
-OpenScene = Callable[[str, bool, str | None], tuple[Any, Any]]  # (blend, pick an object?, its name) -> (package, object)
+#: ``(blend, pick an object?, its name) -> scene`` with ``scene.farm`` (``cwf_addon.farm``),
+#: ``scene.obj`` (the object or None) and ``scene.save(path or None) -> path`` (a verified save)
+OpenScene = Callable[[str, bool, str | None], Any]
 
 
 def _frames(text: str) -> tuple[int, int]:
@@ -91,15 +92,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _farm(package: Any) -> Any:
-    return importlib.import_module(f"{package.__name__}.cwf_addon.farm")
-
-
-def _save(package: Any, path: str) -> str:
-    blend_io = importlib.import_module(f"{package.__name__}.cwf_addon.blend_io")
-    return str(blend_io.save_blend(path or None))
-
-
 def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], None]) -> dict:
     """Run one farm command; returns a summary.  Raises ``CWFError`` subclasses for user errors."""
     t0 = time.perf_counter()
@@ -121,8 +113,8 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
         log(f"cwf: solved keyframe pair {args.pair}: {res['iterations']} iterations, energy {res['energy']:.6g}, "
             f"in {time.perf_counter() - t0:.1f} s")
         return res
-    package, obj = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
-    farm = _farm(package)
+    scene = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
+    farm, obj = scene.farm, scene.obj
     if cmd == "bake-prepare":
         job = farm.prepare_bake(obj, levels=args.levels, frames=args.frames, out=args.out, scale=args.scale)
         log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
@@ -130,7 +122,7 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
     if cmd == "bake-finish":
         res = farm.finish_bake(args.job)
-        saved = _save(package, args.save)
+        saved = str(scene.save(args.save or None))
         log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
             f"saved {saved}")
         return {"object": res.object.name, "files": res.files, "saved": saved}
@@ -141,7 +133,7 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
         return {"job": str(job.path), "pairs": job.n_pairs}
     assert cmd == "solve-apply"
     sol = farm.apply_solve(args.job)
-    saved = _save(package, args.save)
+    saved = str(scene.save(args.save or None))
     log(f"cwf: applied {sol.n_segments} keyframe pairs; saved {saved}")
     return {"pairs": sol.n_segments, "saved": saved}
 

@@ -8,7 +8,6 @@ No bpy.
 
 from __future__ import annotations
 
-import itertools
 import os
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any, Protocol
@@ -59,8 +58,8 @@ def iter_fine_positions(
 
     One frame at a time.  ``workers > 1`` uses a process pool: on a static base
     ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it
-    along the fine normals), else the upsampler's own pool (``Upsampler.iter_frames``); frames
-    come back in order.  Threads do not help here (measured: 2 threads were 2.4x slower than one,
+    along the fine normals), else ``bake_pool.iter_frames`` (workers send back whole frames);
+    frames come back in order, and a dead worker raises ``bake_pool.WorkerLostError``.  Threads do not help here (measured: 2 threads were 2.4x slower than one,
     the per-frame work holds the GIL), and forking is unsafe inside an interactive Blender, so
     keep ``workers=1`` there.
     """
@@ -77,9 +76,8 @@ def iter_fine_positions(
             return rest32 + (displace(fr) - np.asarray(fr.positions, dtype=np.float32))
     else:
         out = displace
-    if workers > 1 and hasattr(upsampler, "iter_frames") and (V is None or positions is not None):
-        a, b = itertools.tee(coarse_frames)
-        for fr in upsampler.iter_frames((x[0] for x in a), (x[1] for x in b), positions, processes=int(workers)):
+    if workers > 1 and hasattr(upsampler, "frame") and (V is None or positions is not None):
+        for fr in bake_pool.iter_frames(upsampler, coarse_frames, positions, processes=int(workers)):
             yield out(fr)
         return
     if positions is not None:

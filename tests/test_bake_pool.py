@@ -67,3 +67,42 @@ def test_stand_in_without_static_mesh_is_not_pooled(env):
             return z
 
     assert not bake_pool.supports(NoMesh())
+
+
+def test_deforming_base_pool_matches_one_process(env):
+    _, m, _, _, Upsampler = env
+    src = _source(m)
+    up = Upsampler(src.V, src.F, 2)
+    tl = m.timeline.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
+    t = np.arange(tl.n_frames)[:, None]
+    positions = [src.V + np.c_[0.0 * src.V[:, :2], 0.1 * np.sin(src.V[:, 0] + 0.3 * k)] for k in t[:, 0]]
+    one = np.asarray(list(m.fine_positions.iter_fine_positions(up, tl, positions=positions, workers=1)))
+    two = np.asarray(list(m.fine_positions.iter_fine_positions(up, tl, positions=positions, workers=2)))
+    np.testing.assert_array_equal(two, one)
+    assert np.ptp(one[:, :, 2]) > 0.1  # the base really moves
+
+
+class _DiesOnFrame:
+    """An upsampler whose worker process is killed (as by the OOM killer) on one frame."""
+
+    def __init__(self, up, die_at: float) -> None:
+        self.up, self.die_at = up, die_at
+        self.faces, self.n_vertices = up.faces, up.n_vertices
+
+    def frame(self, omega, z, V=None):
+        import os
+        import signal
+
+        if V is not None and float(V[0, 2]) == self.die_at:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return self.up.frame(omega, z, V)
+
+
+def test_dead_worker_raises_instead_of_hanging(env):
+    _, m, bake_pool, _, Upsampler = env
+    src = _source(m)
+    tl = m.timeline.Timeline(list(src.segments), KEY_FRAMES[0], KEY_FRAMES[-1])
+    positions = [src.V + [0.0, 0.0, 0.01 * k] for k in range(tl.n_frames)]
+    up = _DiesOnFrame(Upsampler(src.V, src.F, 1), die_at=float(positions[5][0, 2]))
+    with pytest.raises(bake_pool.WorkerLostError, match=r"a bake worker process died \(pid \d+ \(killed by SIGKILL\)"):
+        list(m.fine_positions.iter_fine_positions(up, tl, positions=positions, workers=2))

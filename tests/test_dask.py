@@ -125,6 +125,12 @@ def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_p
     mod = res.object.modifiers["CWF Cache"]
     assert mod.type == "MESH_CACHE" and obj.cwf_bake.result == res.object
     assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == ["Cloth.pc2"]
+    from distributed import Client
+
+    with Client(cluster.address, timeout=30) as c:  # the workers ran the shipped bpy-free code only
+        mods = c.run(lambda: sorted({m.split(".")[0] for m in __import__("sys").modules if "cwf" in m or m == "bpy"}))
+    assert len(mods) == 2 and all("bpy" not in v and any(m.startswith("cwf_farm_") for m in v) for v in mods.values()), mods
+    assert not any(m.startswith("complex_wrinkle") for v in mods.values() for m in v)
 
 
 def test_cli_scheduler_solves_and_bakes(cluster, solved, tmp_path):
