@@ -26,7 +26,6 @@ bpy-free.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import resource
@@ -62,14 +61,6 @@ def _wait(p: subprocess.Popen) -> tuple[int, float]:
     p.returncode = os.waitstatus_to_exitcode(status)
     CPU[p.pid] = ru.ru_utime + ru.ru_stime
     return p.returncode, round(ru.ru_maxrss / 1024, 1)
-
-
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for b in iter(lambda: fh.read(1 << 22), b""):
-            h.update(b)
-    return h.hexdigest()
 
 
 def _chunk_procs(job: Path, ranges: list[tuple[int, int]]) -> dict:
@@ -178,7 +169,7 @@ def main() -> int:
             else:
                 raise SystemExit(f"unknown run {run!r}")
             missing, damaged = chunks.check_bake(job)
-            digest = _digest(job.staging)
+            digest = chunks.file_digest(job.staging)
             ref = ref or digest
             r.update(complete=not missing and not damaged, same_bytes_as_first_run=digest == ref,
                      cache_bytes_written_per_frame=n_fine * 12,

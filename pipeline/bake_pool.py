@@ -82,11 +82,15 @@ class _Pool:
     def dead(self) -> str:
         out = []
         for pid, p in self.seen.items():
+            if p.exitcode is None:  # the pool's own thread may be reaping it right now
+                p.join(1.0)
             code = p.exitcode
             if code is not None and code != 0:
                 why = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
-                out.append(f"pid {pid} ({why})")
-        return ", ".join(out) or "a worker"
+                out.append((code == -signal.SIGTERM, f"pid {pid} ({why})"))
+        # the broken pool SIGTERMs the survivors itself: name the others first, those only if alone
+        first = [t for by_pool, t in out if not by_pool] or [t for _, t in out]
+        return ", ".join(first) or "a worker"
 
     def stop(self) -> None:
         """Cancel pending frames, SIGTERM then SIGKILL every worker, and wait for them."""

@@ -40,7 +40,7 @@ import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -83,7 +83,7 @@ def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
         raise
 
 
-def _file_digest(path: Path) -> str:
+def file_digest(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -117,13 +117,28 @@ def split_frames(first: int, last: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(a + size - 1, last)) for a in range(first, last + 1, size)]
 
 
-def _read_json(path: Path, what: str) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise BakeError(f"{what} {path} does not exist: run the prepare command first") from None
-    except (OSError, ValueError) as exc:
-        raise BakeError(f"{what} {path} cannot be read: {exc}") from exc
+@dataclass(frozen=True)
+class _Job:
+    """A job folder ``path`` and its ``job.json`` (``meta``), of kind :attr:`KIND`."""
+
+    path: Path
+    meta: dict[str, Any]
+    KIND: ClassVar[str] = ""
+    ERROR: ClassVar[type[Exception]] = BakeError
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> Any:
+        path = Path(path)
+        where = path / "job.json"
+        try:
+            meta = json.loads(where.read_text())
+        except FileNotFoundError:
+            raise cls.ERROR(f"{cls.KIND} job file {where} does not exist: run the prepare command first") from None
+        except (OSError, ValueError) as exc:
+            raise cls.ERROR(f"{cls.KIND} job file {where} cannot be read: {exc}") from exc
+        if meta.get("kind") != cls.KIND or meta.get("version") != JOB_VERSION:
+            raise cls.ERROR(f"{path} is not a CWF {cls.KIND} job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
+        return cls(path, meta)
 
 
 def fine_vertex_count(V: np.ndarray, F: np.ndarray, levels: int) -> int:
@@ -140,19 +155,10 @@ def fine_vertex_count(V: np.ndarray, F: np.ndarray, levels: int) -> int:
 
 # --- bake jobs ----------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class BakeJob:
+class BakeJob(_Job):
     """A prepared bake (see the module doc); ``path`` is the job folder."""
 
-    path: Path
-    meta: dict[str, Any]
-
-    @classmethod
-    def open(cls, path: str | os.PathLike[str]) -> BakeJob:
-        path = Path(path)
-        meta = _read_json(path / "job.json", "bake job file")
-        if meta.get("kind") != "bake" or meta.get("version") != JOB_VERSION:
-            raise BakeError(f"{path} is not a CWF bake job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
-        return cls(path, meta)
+    KIND: ClassVar[str] = "bake"
 
     @property
     def target(self) -> Path:
@@ -241,7 +247,7 @@ def prepare_bake(
         "kind": "bake", "version": JOB_VERSION, "target": target.name, "staging": f".{target.name}.farm",
         "frame_start": first, "frame_end": last, "levels": int(levels), "n_verts": int(n_verts),
         "scale": float(scale), "offset_only": bool(offset_only), "deforming": positions is not None,
-        "source_sha256": _file_digest(job_dir / "source.npz"), **(info or {}),
+        "source_sha256": file_digest(job_dir / "source.npz"), **(info or {}),
     }
     job = BakeJob(job_dir, meta)
     header = job.header
@@ -311,7 +317,7 @@ def bake_chunk(
         )
     if not job.staging.is_file() or job.staging.stat().st_size != job.header.file_size:
         raise BakeError(f"the staging cache {job.staging} is missing or has the wrong size: run the prepare command again")
-    if _file_digest(job.path / "source.npz") != job.meta["source_sha256"]:
+    if file_digest(job.path / "source.npz") != job.meta["source_sha256"]:
         raise BakeError(f"{job.path / 'source.npz'} changed since the bake was prepared: prepare it again")
     source, positions = job.source()
     up = _upsampler(job, source)
@@ -418,22 +424,11 @@ def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None
 
 # --- solve jobs ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SolveJob:
+class SolveJob(_Job):
     """A prepared solve: ``payload.npz`` (all pairs) and ``job.json`` in ``path``."""
 
-    path: Path
-    meta: dict[str, Any]
-
-    @classmethod
-    def open(cls, path: str | os.PathLike[str]) -> SolveJob:
-        path = Path(path)
-        try:
-            meta = _read_json(path / "job.json", "solve job file")
-        except BakeError as exc:
-            raise SolveError(str(exc)) from exc
-        if meta.get("kind") != "solve" or meta.get("version") != JOB_VERSION:
-            raise SolveError(f"{path} is not a CWF solve job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
-        return cls(path, meta)
+    KIND: ClassVar[str] = "solve"
+    ERROR: ClassVar[type[Exception]] = SolveError
 
     @property
     def n_pairs(self) -> int:
@@ -454,7 +449,7 @@ def prepare_solve(job_dir: str | os.PathLike[str], payload: dict[str, np.ndarray
         p.unlink()
     _save_npz_atomic(job_dir / "payload.npz", {k: np.asarray(v) for k, v in payload.items()})
     meta = {"kind": "solve", "version": JOB_VERSION, "n_pairs": n_pairs,
-            "payload_sha256": _file_digest(job_dir / "payload.npz"), **(info or {})}
+            "payload_sha256": file_digest(job_dir / "payload.npz"), **(info or {})}
     _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
     return SolveJob(job_dir, meta)
 
