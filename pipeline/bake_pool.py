@@ -8,12 +8,13 @@ the 2-core development machine (loaded by other jobs): a pool of one worker retu
 array cost 53 ms wall and 20 ms of the parent's CPU per frame, returning float32 ``Re(z)`` 5 ms
 and 2.5 ms.  With two workers on two cores that parent CPU is taken from the workers.
 
-A worker that dies (``kill -9``, the kernel's out-of-memory killer) is an error, not a hang:
-``concurrent.futures.ProcessPoolExecutor`` marks the pool broken and every pending frame fails,
-so :func:`iter_positions` raises :class:`~.guards.WorkerLostError` naming the worker and its exit
-status, after stopping the other workers (``multiprocessing.Pool`` replaces a dead worker and
-waits for ever for the frame it held).  Workers ignore SIGINT and keep the default SIGTERM, so
-the parent alone decides to stop (see :func:`.guards.interruptible`).
+A worker that dies (``kill -9``, the kernel's out-of-memory killer) is an error, not a hang: the
+parent waits on each worker's pipe and its process sentinel together, so :func:`iter_positions`
+raises :class:`~.guards.WorkerLostError` naming the worker and its exit status, after stopping
+the others (``multiprocessing.Pool`` replaces a dead worker and waits for ever for the frame it
+held; ``concurrent.futures``' pool notices, but its manager thread can then keep the process
+from exiting).  Workers ignore SIGINT and keep the default SIGTERM, so the parent alone decides
+to stop (see :func:`.guards.interruptible`).
 
 The pool forks (where available; else spawns and pickles the upsampler once per worker), as
 ``iter_frames`` does, so it is for headless bakes (the bpy module or ``blender -b``): forking an
@@ -22,12 +23,11 @@ interactive Blender is not safe.  No bpy.
 
 from __future__ import annotations
 
-import collections
 import multiprocessing as mp
+import pickle
 import signal
-from collections.abc import Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from collections.abc import Callable, Iterable, Iterator
+from multiprocessing.connection import Connection, wait
 from typing import Any
 
 import numpy as np
@@ -66,73 +66,125 @@ def _real_z32(frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
 
 
 class _Pool:
-    """A process pool that remembers its workers, so a dead one can be named and the rest stopped."""
+    """Worker processes, each with its own pipe, one task at a time per worker.
 
-    def __init__(self, processes: int, upsampler: Any, scale: float) -> None:
+    The parent waits on the result pipes *and* the processes' sentinels
+    (``multiprocessing.connection.wait``), so a worker that dies is seen at once, and it runs no
+    helper threads (``concurrent.futures``' manager thread can keep an interrupted process from
+    exiting).  One task per worker keeps the pipes from deadlocking on large frames: a worker is
+    always reading when its next task is sent.
+    """
+
+    def __init__(self, processes: int, upsampler: Any, scale: float, fn: Callable[[Any], Any]) -> None:
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-        self.ex = ProcessPoolExecutor(int(processes), mp_context=ctx, initializer=_init, initargs=(upsampler, scale))
-        self.seen: dict[int, Any] = {}
+        self.procs: list[Any] = []
+        self.conns: list[Connection] = []
+        try:
+            for _ in range(int(processes)):
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=_worker_main, args=(child, upsampler, scale, fn), daemon=True)
+                p.start()
+                child.close()
+                self.procs.append(p)
+                self.conns.append(parent)
+        except BaseException:
+            self.stop()
+            raise
 
-    def submit(self, frame: tuple, fn: Any = None) -> Future:
-        fut = self.ex.submit(fn or _real_z32, frame)
-        self.seen.update(getattr(self.ex, "_processes", None) or {})  # workers start on demand
-        return fut
+    def dead(self, p: Any) -> str:
+        p.join(1.0)
+        code = p.exitcode
+        why = f"killed by {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
+        return f"pid {p.pid} ({why})"
 
-    def dead(self) -> str:
-        out = []
-        for pid, p in self.seen.items():
-            if p.exitcode is None:  # the pool's own thread may be reaping it right now
-                p.join(1.0)
-            code = p.exitcode
-            if code is not None and code != 0:
-                why = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
-                out.append((code == -signal.SIGTERM, f"pid {pid} ({why})"))
-        # the broken pool SIGTERMs the survivors itself: name the others first, those only if alone
-        first = [t for by_pool, t in out if not by_pool] or [t for _, t in out]
-        return ", ".join(first) or "a worker"
+    def ordered(self, items: Iterator[Any]) -> Iterator[Any]:
+        """Results of the workers' function over ``items``, in order; a dead worker raises
+        :class:`WorkerLostError`, a failing task re-raises its exception here."""
+        busy: dict[int, int] = {}  # worker -> index of its task
+        results: dict[int, Any] = {}
+        sent = done = 0
+        more = True
+
+        def feed(w: int) -> None:
+            nonlocal sent, more
+            item = next(items, _END) if more else _END
+            if item is _END:
+                more = False
+                return
+            self.conns[w].send((sent, item))
+            busy[w] = sent
+            sent += 1
+
+        for w in range(len(self.procs)):
+            feed(w)
+        while done < sent:
+            if done in results:
+                yield results.pop(done)
+                done += 1
+                continue
+            waiting = {self.conns[w]: w for w in busy} | {self.procs[w].sentinel: w for w in busy}
+            for ready in wait(list(waiting)):
+                w = waiting[ready]
+                if w not in busy:
+                    continue
+                if ready is self.procs[w].sentinel and not self.conns[w].poll():
+                    raise WorkerLostError(
+                        f"a bake worker process died ({self.dead(self.procs[w])}) while computing frame "
+                        f"{busy[w] + 1}: the bake was stopped and nothing was written (out of memory? try fewer "
+                        "workers or levels)"
+                    )
+                try:
+                    i, ok, value = self.conns[w].recv()
+                except EOFError:
+                    raise WorkerLostError(
+                        f"a bake worker process died ({self.dead(self.procs[w])}) while computing frame "
+                        f"{busy[w] + 1}: the bake was stopped and nothing was written"
+                    ) from None
+                if not ok:
+                    raise value
+                results[i] = value
+                del busy[w]
+                feed(w)
 
     def stop(self) -> None:
-        """Cancel pending frames, SIGTERM then SIGKILL every worker, and wait for them."""
-        self.ex.shutdown(wait=False, cancel_futures=True)
-        procs = list(self.seen.values())
-        for p in procs:
+        """SIGTERM then SIGKILL every worker, and wait for them."""
+        for c in self.conns:
+            c.close()
+        for p in self.procs:
             if p.exitcode is None:
                 p.terminate()
-        for p in procs:
+        for p in self.procs:
             p.join(_STOP_TIMEOUT)
             if p.exitcode is None:
                 p.kill()
                 p.join(_STOP_TIMEOUT)
 
 
+_END = object()
+
+
+def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[Any], Any]) -> None:
+    _init(upsampler, scale)
+    while True:
+        try:
+            i, item = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent closed the pipe: stop
+        try:
+            out = (i, True, fn(item))
+        except Exception as exc:  # the parent re-raises it (a picklable stand-in if it is not)
+            try:
+                pickle.dumps(exc)
+            except Exception:
+                exc = RuntimeError(f"{type(exc).__name__}: {exc}")
+            out = (i, False, exc)
+        conn.send(out)
+
+
 def _frame(args: tuple[np.ndarray, np.ndarray, np.ndarray | None]) -> Any:
     omega, z, V = args
     return _UP.frame(omega, z, V)
-
-
-def _ordered(pool: _Pool, items: Iterator[tuple], processes: int, fn: Any = None) -> Iterator[Any]:
-    """Results of ``fn`` over ``items`` in order, at most ``2 * processes`` in flight; a dead
-    worker raises :class:`WorkerLostError`."""
-    pending: collections.deque[Future] = collections.deque()
-    for it in items:
-        pending.append(pool.submit(it, fn))
-        if len(pending) >= 2 * int(processes):
-            break
-    done = 0
-    while pending:
-        try:
-            res = pending.popleft().result()
-        except BrokenProcessPool as exc:
-            raise WorkerLostError(
-                f"a bake worker process died ({pool.dead()}) while computing frame {done + 1}: the bake was "
-                "stopped and nothing was written (out of memory? try fewer workers or levels)"
-            ) from exc
-        nxt = next(items, None)
-        if nxt is not None:
-            pending.append(pool.submit(nxt, fn))
-        done += 1
-        yield res
 
 
 def iter_frames(
@@ -147,9 +199,9 @@ def iter_frames(
     the same arrays as computing them here.  A dead worker raises :class:`WorkerLostError`."""
     pos = iter(positions) if positions is not None else None
     items = ((np.asarray(om), np.asarray(z), None if pos is None else np.asarray(next(pos))) for om, z in coarse_frames)
-    pool = _Pool(processes, upsampler, 1.0)
+    pool = _Pool(processes, upsampler, 1.0, _frame)
     try:
-        yield from _ordered(pool, items, processes, _frame)
+        yield from pool.ordered(items)
     finally:
         pool.stop()
 
@@ -166,16 +218,16 @@ def iter_positions(
     ``(omega (nE,), z (nV,))``, in order, computed by ``processes`` worker processes.
 
     ``base`` defaults to the upsampler's fine rest positions.  Bit-identical to
-    ``fine_positions.iter_fine_positions(..., workers=1)`` for that base.  At most
-    ``2 * processes`` frames are in flight.  Raises :class:`WorkerLostError` when a worker dies;
+    ``fine_positions.iter_fine_positions(..., workers=1)`` for that base.  One frame per
+    worker is in flight.  Raises :class:`WorkerLostError` when a worker dies;
     the pool is stopped on any exit (error, signal, the consumer closing the generator).
     """
     P32 = np.asarray(upsampler.positions if base is None else base, dtype=np.float32)
     N32 = np.asarray(upsampler.normals, dtype=np.float32)
     frames = ((np.asarray(om), np.asarray(z)) for om, z in coarse_frames)
-    pool = _Pool(processes, upsampler, scale)
+    pool = _Pool(processes, upsampler, scale, _real_z32)
     try:
-        for zr in _ordered(pool, frames, processes):
+        for zr in pool.ordered(frames):
             out = np.multiply(N32, zr[:, None])
             out += P32
             yield out

@@ -33,6 +33,7 @@ which are idempotent.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -189,8 +190,17 @@ class BakeJob(_Job):
         return pc2.HEADER_SIZE + (int(frame) - self.frame_start) * self.header.frame_bytes
 
     def source(self) -> tuple[SolvedSource, np.ndarray | None]:
-        """The solved animation and (deforming base) the coarse positions of every baked frame."""
-        with np.load(self.path / "source.npz", allow_pickle=False) as d:
+        """The solved animation and (deforming base) the coarse positions of every baked frame,
+        from exactly the ``source.npz`` bytes that were prepared (else :class:`BakeError`): read
+        once, checked against the recorded hash, parsed from the same bytes."""
+        where = self.path / "source.npz"
+        try:
+            data = where.read_bytes()
+        except OSError as exc:
+            raise BakeError(f"cannot read {where}: {exc.strerror}: prepare the bake again") from exc
+        if hashlib.sha256(data).hexdigest() != self.meta["source_sha256"]:
+            raise BakeError(f"{where} changed since the bake was prepared: prepare it again")
+        with np.load(io.BytesIO(data), allow_pickle=False) as d:
             segs = [
                 Segment(int(d["frame_a"][i]), int(d["frame_b"][i]),
                         guide_frames(d[f"z_{i}"], d[f"omega_{i}"], d[f"times_{i}"]))
@@ -317,8 +327,6 @@ def bake_chunk(
         )
     if not job.staging.is_file() or job.staging.stat().st_size != job.header.file_size:
         raise BakeError(f"the staging cache {job.staging} is missing or has the wrong size: run the prepare command again")
-    if file_digest(job.path / "source.npz") != job.meta["source_sha256"]:
-        raise BakeError(f"{job.path / 'source.npz'} changed since the bake was prepared: prepare it again")
     source, positions = job.source()
     up = _upsampler(job, source)
     if int(up.n_vertices) != job.n_verts:

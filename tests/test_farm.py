@@ -21,6 +21,19 @@ def _run(*args, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=300, **kw)
 
 
+# ``python cwf_cli.py ...`` in a Python where ``import bpy`` fails, as on a farm machine without Blender
+NO_BPY = """
+import importlib.abc, runpy, sys
+class NoBpy(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "bpy" or name.startswith("bpy."):
+            raise ImportError("no bpy on this machine")
+sys.meta_path.insert(0, NoBpy())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
 def _start(*args) -> subprocess.Popen:
     return subprocess.Popen([*CLI, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -61,8 +74,10 @@ def test_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, ref
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-    r = _run("bake-chunk", "--job", job, "--frames", "11-20")  # a re-run after a (pretend) failure
-    assert r.returncode == 0, r.stderr
+    # a re-run after a (pretend) failure, on a machine without Blender
+    r = subprocess.run([sys.executable, "-c", NO_BPY, str(REPO / "cwf_cli.py"), "bake-chunk", "--job", str(job),
+                        "--frames", "11-20"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "baked frames 11-20" in r.stdout, r.stderr
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 0, r.stderr
     assert "finished 40 frames" in r.stdout and f"saved {blend}" in r.stdout
