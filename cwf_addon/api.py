@@ -48,7 +48,6 @@ from ..pipeline.settings import default
 from ..pipeline.solve_jobs import RUNNER, Progress
 from . import bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
-from .farm import solve_on_cluster
 
 __all__ = [
     "generate",
@@ -530,6 +529,14 @@ def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
     if b < a:
         raise SettingError(f"frames must be (first, last) with first <= last, got {tuple(frames)}")
     return a, b
+
+def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
+                     progress: Callable[[int, int], None] | None = None):
+    """Solve every keyframe pair of ``obj`` as one task each on a Dask cluster (``scheduler``:
+    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`)."""
+    from . import farm
+
+    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress)
 
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:
