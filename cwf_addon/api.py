@@ -82,6 +82,8 @@ __all__ = [
 ]
 
 ENGINES = {"CYCLES": "CYCLES", "WORKBENCH": "BLENDER_WORKBENCH", "EEVEE": "BLENDER_EEVEE"}
+# EEVEE's id in Blender 4.2-4.5 (back to BLENDER_EEVEE in 5.0); see _engine_id
+EEVEE_NEXT = "BLENDER_EEVEE_NEXT"
 DIRECTIONS = workflow.GENERATE_DIRECTIONS
 
 # progress-bar scale for one pair: Newton iterations summed over the solver's time levels (135 on
@@ -589,7 +591,19 @@ def pick_engine(engine: str = "AUTO") -> str:
             f"{engine.title()} needs an OpenGL/EGL context, which this machine does not provide "
             "(headless without Mesa EGL): use --engine CYCLES (or AUTO)"
         )
-    return ENGINES[engine]
+    return _engine_id(engine)
+
+
+def _engine_id(engine: str, listed: Iterable[str] | None = None) -> str:
+    """Blender's id for ``engine`` (a key of ENGINES). EEVEE is a feature test on ``listed``
+    (default: the ids of ``RenderSettings.engine``'s enum): ``BLENDER_EEVEE`` where Blender lists
+    it (5.0+), else ``BLENDER_EEVEE_NEXT`` (4.2-4.5)."""
+    ident = ENGINES[engine]
+    if engine != "EEVEE":
+        return ident
+    if listed is None:
+        listed = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+    return ident if ident in listed else EEVEE_NEXT
 
 
 def render(

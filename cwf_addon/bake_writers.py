@@ -54,7 +54,8 @@ def read_evaluated_positions(obj: bpy.types.Object, depsgraph: bpy.types.Depsgra
 
 def _fcurves_for(id_data: bpy.types.ID, action: bpy.types.Action) -> Any:
     """The F-curve collection of ``action`` for ``id_data``: a slot's channelbag (Blender 4.4+
-    slotted actions; ``Action.fcurves`` is gone in 5.0) or ``action.fcurves`` (4.2-4.3)."""
+    slotted actions; ``Action.fcurves`` is gone in 5.0) or ``action.fcurves`` (4.2-4.3, no slots).
+    Feature tests, not version checks: 4.4-4.5 have slots but not ``bpy_extras``' channelbag helper."""
     adt = id_data.animation_data
     slots = getattr(action, "slots", None)
     if slots is None:
@@ -65,7 +66,13 @@ def _fcurves_for(id_data: bpy.types.ID, action: bpy.types.Action) -> Any:
     if slot is None:
         slot = slots.new(id_type=id_data.id_type, name=id_data.name)
         adt.action_slot = slot
-    return anim_utils.action_ensure_channelbag_for_slot(action, slot).fcurves
+    ensure = getattr(anim_utils, "action_ensure_channelbag_for_slot", None)  # Blender 5.0+
+    if ensure is not None:
+        return ensure(action, slot).fcurves
+    # Blender 4.4-4.5: slotted actions without that helper: the first keyframe strip's channelbag
+    if not action.layers:
+        action.layers.new("Layer").strips.new(type="KEYFRAME")
+    return action.layers[0].strips[0].channelbag(slot, ensure=True).fcurves
 
 
 def _key_value_points(frames: np.ndarray, k: int) -> np.ndarray:

@@ -253,6 +253,21 @@ def test_render_errors_are_render_errors(env, tmp_path):
     assert [f.name for f in files] == ["frame_0001.png"]
 
 
+def test_eevee_id_is_the_one_this_blender_lists(env):
+    """EEVEE is BLENDER_EEVEE_NEXT in 4.2-4.5 (the only EEVEE id their engine enum lists, checked
+    in bpy 4.2.0-4.5.17) and BLENDER_EEVEE in 5.0+: the id comes from the enum, not a version."""
+    bpy, api, state = env
+    scene = bpy.context.scene
+    ident = api._engine_id("EEVEE")
+    assert ident in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+    before = scene.render.engine
+    scene.render.engine = ident  # raises TypeError for an id this Blender does not know
+    scene.render.engine = before
+    assert api._engine_id("EEVEE", ["BLENDER_EEVEE_NEXT"]) == "BLENDER_EEVEE_NEXT"
+    assert api._engine_id("EEVEE", ["BLENDER_EEVEE", "BLENDER_EEVEE_NEXT"]) == "BLENDER_EEVEE"
+    assert api._engine_id("CYCLES", ["BLENDER_EEVEE_NEXT"]) == "CYCLES"
+
+
 # --- mesh checks at generate -------------------------------------------------------------------
 def _grid_object(bpy, name, V, F):
     me = bpy.data.meshes.new(name)
