@@ -15,16 +15,28 @@ import numpy as np
 from ..pipeline.errors import BakeError
 from ..pipeline.fine_positions import tick
 
-__all__ = ["new_mesh", "read_evaluated_positions", "add_shape_keys"]
+__all__ = ["new_mesh", "fill_mesh", "read_evaluated_positions", "add_shape_keys"]
 
 
 def new_mesh(name: str, positions: np.ndarray, faces: np.ndarray) -> bpy.types.Mesh:
-    """A mesh datablock from ``positions (nV, 3)`` and triangles ``faces (nF, 3)`` via
-    ``foreach_set`` (about 1 s at 1M vertices; ``from_pydata`` goes through Python lists)."""
+    """A smooth-shaded mesh datablock ``name`` from ``positions (nV, 3)`` and triangles
+    ``faces (nF, 3)`` (see :func:`fill_mesh`)."""
+    me = bpy.data.meshes.new(name)
+    fill_mesh(me, positions, faces)
+    return me
+
+
+def fill_mesh(me: bpy.types.Mesh, positions: np.ndarray, faces: np.ndarray, *, smooth: bool = True) -> None:
+    """Replace ``me``'s geometry by ``positions (nV, 3)`` and triangles ``faces (nF, 3)`` via
+    ``foreach_set`` (about 1 s at 1M vertices; ``from_pydata`` goes through Python lists).
+
+    ``smooth``: shade smooth (bakes); the preview keeps Blender's flat default.
+    """
     P = np.ascontiguousarray(positions, dtype=np.float32)
     Fc = np.ascontiguousarray(faces, dtype=np.int32)
     nV, nF = P.shape[0], Fc.shape[0]
-    me = bpy.data.meshes.new(name)
+    if len(me.vertices) or len(me.polygons):  # an existing mesh (preview rebuild); a new one is empty
+        me.clear_geometry()
     me.vertices.add(nV)
     me.loops.add(3 * nF)
     me.polygons.add(nF)
@@ -32,11 +44,12 @@ def new_mesh(name: str, positions: np.ndarray, faces: np.ndarray) -> bpy.types.M
     me.loops.foreach_set("vertex_index", Fc.ravel())
     me.polygons.foreach_set("loop_start", np.arange(0, 3 * nF, 3, dtype=np.int32))
     me.update(calc_edges=True)
+    if not smooth:
+        return
     if hasattr(me, "shade_smooth"):
         me.shade_smooth()
     else:  # Blender < 4.1
         me.polygons.foreach_set("use_smooth", np.ones(nF, dtype=bool))
-    return me
 
 
 def read_evaluated_positions(obj: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None = None) -> np.ndarray:

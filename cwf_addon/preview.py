@@ -19,54 +19,34 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..pipeline.errors import KeyframeError
+from ..solver.interpolate import singularity_count
+from ..solver.mesh import TriMesh
+from ..solver.upsample import Upsampler
 from . import bridge, state
+from .bake_writers import fill_mesh, read_evaluated_positions
 
 PREVIEW_SUFFIX = "_CWF_Preview"
-_UPSAMPLERS: dict[tuple, object] = {}
+_UPSAMPLERS: dict[tuple, tuple[Upsampler, TriMesh]] = {}
 _RESAMPLED: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-
-
-class _Level0:
-    """Level-0 stand-in with the ``Upsampler`` interface (used when levels == 0)."""
-
-    def __init__(self, V: np.ndarray, F: np.ndarray) -> None:
-        from ..solver.mesh import TriMesh
-
-        self._tm = TriMesh(V, F)
-        self.faces = self._tm.F
-        self.n_vertices = self._tm.nV
-
-    def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None):
-        tm = self._tm if V is None else self._tm.with_positions(V)
-
-        class _Frame:
-            positions = tm.V
-            normals = tm.vertex_normals
-
-            def __init__(self, zz: np.ndarray) -> None:
-                self.z = zz
-
-            def displaced(self, scale: float) -> np.ndarray:
-                return self.positions + scale * self.z.real[:, None] * self.normals
-
-        return _Frame(np.asarray(z))
 
 
 def upsampler(snap: bridge.MeshSnapshot, levels: int):
     """Cached ``solver.upsample.Upsampler`` for this topology and level."""
-    key = (snap.fingerprint, int(levels))
-    up = _UPSAMPLERS.get(key)
-    if up is None:
-        if levels <= 0:
-            up = _Level0(snap.mesh.V, snap.mesh.F)
-        else:
-            from ..solver.upsample import Upsampler
+    return _cached(snap, levels)[0]
 
-            up = Upsampler(snap.mesh.V, snap.mesh.F, levels)
+
+def _cached(snap: bridge.MeshSnapshot, levels: int) -> tuple[Upsampler, TriMesh]:
+    """``(Upsampler, fine TriMesh)`` for this topology and level; the fine mesh gives the
+    edges/face-edge tables that ``singularity_count`` needs, built once per topology."""
+    key = (snap.fingerprint, int(levels))
+    hit = _UPSAMPLERS.get(key)
+    if hit is None:
+        up = Upsampler(snap.mesh.V, snap.mesh.F, levels)  # levels 0: the coarse mesh itself
+        hit = (up, TriMesh(up.positions, up.faces))
         if len(_UPSAMPLERS) > 8:
             _UPSAMPLERS.clear()
-        _UPSAMPLERS[key] = up
-    return up
+        _UPSAMPLERS[key] = hit
+    return hit
 
 
 def preview_levels(context: bpy.types.Context | None = None) -> int:
@@ -136,19 +116,14 @@ def _hue(phase: np.ndarray) -> np.ndarray:
     return np.concatenate([rgb, np.ones((h.size, 1))], axis=1)
 
 
-def face_winding(F: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``(nF,) int`` phase winding number of ``z`` around each triangle (0: no singularity)."""
-    a = np.angle(z[np.roll(F, -1, axis=1)] * np.conj(z[F]))  # wrapped phase steps, (nF, 3)
-    return np.rint(a.sum(axis=1) / (2 * np.pi)).astype(np.int64)
-
-
-def colour_arrays(F: np.ndarray, z: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-point amplitude/phase colours and per-corner singularity colours (float32, flattened)."""
+def colour_arrays(mesh: TriMesh, z: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-point amplitude/phase colours and per-corner singularity colours (float32, flattened)
+    of ``z (nV,) complex`` on the fine ``mesh`` (corners in ``mesh.F`` order)."""
     r = np.abs(z)
     amp = _ramp(r / max(float(r.max()), 1e-30))
     ph = _hue(np.angle(z))
-    w = face_winding(F, z)
-    corner = np.tile(np.array([0.35, 0.35, 0.35, 1.0]), (F.size, 1))
+    w = singularity_count(mesh, None, z)  # phase winding number per face (0: no singularity)
+    corner = np.tile(np.array([0.35, 0.35, 0.35, 1.0]), (mesh.F.size, 1))
     hot = np.repeat(w != 0, 3)
     corner[hot] = np.array([1.0, 0.05, 0.05, 1.0])
     return {
@@ -157,19 +132,6 @@ def colour_arrays(F: np.ndarray, z: np.ndarray) -> dict[str, np.ndarray]:
         "cwf_singularities": corner.astype(np.float32).ravel(),
         "_n_singular": np.array([int(np.count_nonzero(w))]),
     }
-
-
-def _build_mesh(me: bpy.types.Mesh, positions: np.ndarray, faces: np.ndarray) -> None:
-    me.clear_geometry()
-    nV, nF = positions.shape[0], faces.shape[0]
-    me.vertices.add(nV)
-    me.loops.add(3 * nF)
-    me.polygons.add(nF)
-    me.vertices.foreach_set("co", positions.astype(np.float32).ravel())
-    me.loops.foreach_set("vertex_index", faces.astype(np.int32).ravel())
-    me.polygons.foreach_set("loop_start", np.arange(0, 3 * nF, 3, dtype=np.int32))
-    me.update(calc_edges=True)
-    me.validate(clean_customdata=False)
 
 
 def ensure_preview_object(context_scene: bpy.types.Scene, obj: bpy.types.Object) -> bpy.types.Object:
@@ -188,17 +150,11 @@ def ensure_preview_object(context_scene: bpy.types.Scene, obj: bpy.types.Object)
     return prev
 
 
-def _evaluated_positions(obj: bpy.types.Object, depsgraph, n_vertices: int) -> np.ndarray | None:
-    """``(nV, 3)`` positions of ``obj`` as evaluated at the current frame (deforming base), or
-    None when the evaluated mesh does not keep the coarse topology."""
-    if depsgraph is None:
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-    me = obj.evaluated_get(depsgraph).data
-    if len(me.vertices) != n_vertices:
-        return None
-    co = np.empty(3 * n_vertices, dtype=np.float32)
-    me.vertices.foreach_get("co", co)
-    return co.reshape(-1, 3).astype(np.float64)
+def _deformed_base(obj: bpy.types.Object, depsgraph, n_vertices: int) -> np.ndarray | None:
+    """``(nV, 3) float64`` evaluated positions of ``obj`` at the current frame, or None when the
+    evaluated mesh does not keep the coarse topology (then the preview rides on the rest mesh)."""
+    co = read_evaluated_positions(obj, depsgraph)
+    return co.astype(np.float64) if co.shape[0] == n_vertices else None
 
 
 def update_preview(
@@ -222,19 +178,19 @@ def update_preview(
         omega, z, label = edit.key.omega, edit.key.z, "edit preview"
     else:
         omega, z, label = state_at_frame(obj, snap, scene.frame_current)
-    up = upsampler(snap, preview_levels())
+    up, fine = _cached(snap, preview_levels())
     # a deforming base: the wrinkles ride on this frame's evaluated surface, as in the bake
-    V_t = _evaluated_positions(obj, depsgraph, snap.mesh.nV) if getattr(obj.cwf, "deforming", False) else None
+    V_t = _deformed_base(obj, depsgraph, snap.mesh.nV) if getattr(obj.cwf, "deforming", False) else None
     fr = up.frame(omega, z, V=V_t)
     pos = fr.displaced(obj.cwf.preview_scale)
     prev = ensure_preview_object(scene, obj)
     me = prev.data
     faces = np.asarray(up.faces)
     if len(me.vertices) != pos.shape[0] or len(me.polygons) != faces.shape[0]:
-        _build_mesh(me, pos, faces)
+        fill_mesh(me, pos, faces, smooth=False)
     else:
         me.vertices.foreach_set("co", pos.astype(np.float32).ravel())
-    cols = colour_arrays(faces, np.asarray(fr.z))
+    cols = colour_arrays(fine, np.asarray(fr.z))
     for name, domain in (("cwf_amplitude", "POINT"), ("cwf_phase", "POINT"), ("cwf_singularities", "CORNER")):
         a = me.color_attributes.get(name)
         if a is None:

@@ -686,20 +686,25 @@ def _baseline(prob: InterpolationProblem, method: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- diagnostics
-def singularity_count(mesh: TriMesh, omega: np.ndarray, z: np.ndarray) -> np.ndarray:
+def singularity_count(mesh: TriMesh, omega: np.ndarray | None, z: np.ndarray) -> np.ndarray:
     """Face singularity indices: ``n_f = round(1/2pi sum_CCW (w_pq - arg(e^{i w_pq} z_p / z_q)))``.
 
     Args:
-        omega: ``(T, nE)`` or ``(nE,)``.  z: ``(T, nV)`` or ``(nV,)``.
+        omega: ``(T, nE)`` or ``(nE,)``; None: no 1-form (w = 0), the plain winding number of
+            the phase of ``z`` around each face (the preview's fine mesh has z but no omega).
+        z: ``(T, nV)`` or ``(nV,)``.
     Returns:
         ``(T, nF)`` (or ``(nF,)``) integer face indices; non-zero faces are singular.
     """
     single = np.ndim(z) == 1
-    om = np.atleast_2d(omega)
     zz = np.atleast_2d(z)
     E = mesh.E
-    r = np.angle(np.exp(1j * om) * zz[:, E[:, 0]] * np.conj(zz[:, E[:, 1]]))
-    per_edge = om - r  # low -> high
+    if omega is None:
+        per_edge = -np.angle(zz[:, E[:, 0]] * np.conj(zz[:, E[:, 1]]))  # low -> high
+    else:
+        om = np.atleast_2d(omega)
+        r = np.angle(np.exp(1j * om) * zz[:, E[:, 0]] * np.conj(zz[:, E[:, 1]]))
+        per_edge = om - r  # low -> high
     circ = per_edge[:, mesh.FE] * mesh.FE_sign[None]
     idx = np.rint(circ.sum(axis=2) / (2 * np.pi)).astype(np.int64)
     return idx[0] if single else idx

@@ -108,6 +108,24 @@ def test_singularity_count_of_a_vortex() -> None:
     assert (idx != 0).sum() == 1 and idx.sum() == 1
 
 
+def test_singularity_count_without_omega_is_the_phase_winding() -> None:
+    """omega=None (the preview's fine mesh): the winding of arg z around each CCW face, i.e. the
+    sum of wrapped phase steps F[c] -> F[c+1] over 2 pi; a vortex gives one +1 face, and on
+    random z the (T, nV) batch matches that formula face by face."""
+    mesh = grid(n=11, size=2.0)
+    c = mesh.V[:, :2] - 1.0 - 1e-3
+    vortex = (c[:, 0] + 1j * c[:, 1]) / np.abs(c[:, 0] + 1j * c[:, 1])
+    idx = singularity_count(mesh, None, vortex)
+    assert idx.shape == (mesh.nF,) and (idx != 0).sum() == 1 and idx.sum() == 1
+    rng = np.random.default_rng(3)
+    z = rng.standard_normal((2, mesh.nV)) + 1j * rng.standard_normal((2, mesh.nV))
+    F = mesh.F
+    steps = np.angle(z[:, np.roll(F, -1, axis=1)] * np.conj(z[:, F]))  # (T, nF, 3)
+    expected = np.rint(steps.sum(axis=2) / (2 * np.pi)).astype(np.int64)
+    got = singularity_count(mesh, None, z)
+    assert np.count_nonzero(expected) > 0 and np.array_equal(got, expected)
+
+
 def test_bad_input(rotated_plane_wave) -> None:
     mesh, key0, key1 = rotated_plane_wave
     with pytest.raises(ValueError, match="at least 2"):
