@@ -92,7 +92,10 @@ def generate_keyframe(
     if not amplitude >= 0:
         raise SettingError(f"amplitude must be >= 0, got {amplitude}")
     if mask is not None:
-        mask = np.clip(np.asarray(mask, dtype=np.float64), 0.0, 1.0)
+        mask = np.asarray(mask, dtype=np.float64)
+        if not (np.isfinite(mask).all() and mask.min(initial=0.0) >= 0.0 and mask.max(initial=0.0) <= 1.0):
+            raise SettingError("mask weights must be finite and in 0..1 (vertex-group weights), "
+                               f"got {np.nanmin(mask):g}..{np.nanmax(mask):g}")
         if not (mask > 0).any():
             raise SelectionError("the mask vertex group has no weights above 0: nothing to generate")
     if direction in ("AXIS", "VIEW"):
