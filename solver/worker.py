@@ -1,7 +1,7 @@
 """Solve entry point for a worker process or thread (no bpy).
 
 ``solve_segments(payload, progress, cancel)`` interpolates each consecutive keyframe pair with
-``solver.interpolate.interpolate``.  Run as a process (see ``cwf_addon.jobs``) it reads the
+``solver.interpolate.interpolate``.  Run as a process (see ``pipeline.solve_jobs``) it reads the
 payload from an ``.npz`` file, writes the result to another one and reports on stdout, one
 JSON object per line:
 

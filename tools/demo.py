@@ -7,7 +7,7 @@
 3. edits a patch facing the camera: its wrinkles rotate 90 degrees (``cwf.patch_from_selection``
    + ``cwf.edit_keyframe``), as a second keyframe;
 4. solves the CWF evolution between the two keyframes (``cwf.solve``);
-5. bakes it to a PC2 point cache on an upsampled object (``cwf_addon.bake``);
+5. bakes it to a PC2 point cache on an upsampled object (``cwf_addon.api.bake``);
 6. renders a handful of frames (Workbench when EGL works, else Cycles CPU), an MP4 preview
    (Blender's FFmpeg, from the PNGs through the sequencer) and an animated GIF (Pillow).
 
