@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--chunk-frames", type=int, default=d["chunk_frames"], help="frames per Dask bake task (with --scheduler)")
     b.add_argument("--offset-only", action="store_true",
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
+    b.add_argument("--allow-provisional", action="store_true", default=d["allow_provisional"],
+                   help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
     r = p.add_argument_group("render")
     r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
     r.add_argument("--render-out", default="//frames", help="PNG folder")
@@ -310,7 +312,7 @@ def run(args: argparse.Namespace, log=print) -> dict:
             res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
                            frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
                            progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames,
-                           **({"cancel": intr.check} if local else {}))
+                           allow_provisional=args.allow_provisional, **({"cancel": intr.check} if local else {}))
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "

@@ -37,6 +37,7 @@ from ..pipeline.errors import (
     CWFError,
     KeyframeError,
     MeshError,
+    ProvisionalSolveError,
     RenderError,
     SelectionError,
     SettingError,
@@ -74,6 +75,7 @@ __all__ = [
     "KeyframeError",
     "SolveError",
     "BakeError",
+    "ProvisionalSolveError",
     "RenderError",
     "BakeCancelled",
     "BakeResult",
@@ -470,6 +472,7 @@ def bake(
     cancel: Callable[[], bool] | None = None,
     scheduler: str | None = None,
     chunk_frames: int = default("chunk_frames"),
+    allow_provisional: bool = default("allow_provisional"),
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
 
@@ -481,8 +484,11 @@ def bake(
     after each frame; ``cancel()`` returning True raises :class:`BakeCancelled`.
     ``scheduler``: a Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose
     workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
+    A provisional solve (the best result so far of a UI solve still refining, or stopped before it
+    finished and saved so) is refused with :class:`ProvisionalSolveError` unless
+    ``allow_provisional=True``.
     """
-    obj, frames = _bake_request(obj, frames)  # levels, scale, workers: checked by the bake step itself
+    obj, frames = _bake_request(obj, frames, allow_provisional)  # levels, scale, workers: checked by the bake step
     if scheduler is not None:
         if mode.upper() != "PC2":
             raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
@@ -490,10 +496,11 @@ def bake(
 
         return farm.bake_on_cluster(obj, scheduler, levels=levels, frames=frames, out=out, scale=scale,
                                     hide_source=hide_source, offset_only=offset_only, chunk_frames=chunk_frames,
-                                    progress=progress)
+                                    progress=progress, allow_provisional=allow_provisional)
     return bake_scene.bake(
         obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
         workers=workers, offset_only=offset_only, progress=progress, cancel=cancel,
+        allow_provisional=allow_provisional,
     )
 
 
@@ -507,20 +514,25 @@ def plan_bake(
     scale: float = default("scale"),
     hide_source: bool = True,
     offset_only: bool | None = None,
+    allow_provisional: bool = default("allow_provisional"),
 ) -> bake_scene.BakePlan:
     """The first step of a bake that runs in steps (the UI's background bake): the settings
     checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
     changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
     (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
-    obj, frames = _bake_request(obj, frames)
+    obj, frames = _bake_request(obj, frames, allow_provisional)
     return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
-                                hide_source=hide_source, offset_only=offset_only, sample=False)
+                                hide_source=hide_source, offset_only=offset_only, sample=False,
+                                allow_provisional=allow_provisional)
 
 
-def _bake_request(obj, frames) -> tuple[bpy.types.Object, tuple[int, int] | None]:
-    """The object and the checked frame range every bake entry point shares (the bake step
-    checks levels, scale and workers itself, once)."""
-    return _object(obj), None if frames is None else _frame_range(frames)
+def _bake_request(obj, frames, allow_provisional: bool) -> tuple[bpy.types.Object, tuple[int, int] | None]:
+    """The object and the checked frame range every bake entry point shares, and the refusal of
+    a provisional solve (the bake step checks levels, scale and workers itself, once)."""
+    obj = _object(obj)
+    frames = None if frames is None else _frame_range(frames)
+    bake_scene.refuse_provisional(obj, allow_provisional)
+    return obj, frames
 
 
 def _frame_range(frames: Sequence[int]) -> tuple[int, int]:

@@ -52,7 +52,7 @@ import bpy
 import numpy as np
 
 from ..pipeline import settings
-from ..pipeline.errors import BakeCancelled, BakeError
+from ..pipeline.errors import BakeCancelled, BakeError, ProvisionalSolveError
 from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
@@ -61,7 +61,7 @@ from .bake_writers import add_shape_keys, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
            "load_solved", "resolve_output_dir", "ensure_folder", "BakePlan", "BakeFrames", "plan_bake",
-           "compute_frames", "install_bake"]
+           "compute_frames", "install_bake", "refuse_provisional", "ProvisionalSolveError"]
 
 MODES = ("PC2", "SHAPE_KEYS")
 RESULT_SUFFIX = "_CWF"
@@ -93,15 +93,18 @@ def _check_topology(obj: bpy.types.Object, fingerprint: str | None) -> None:
         )
 
 
-def load_solved(obj: bpy.types.Object) -> SolvedSource:
+def load_solved(obj: bpy.types.Object, *, allow_provisional: bool = False) -> SolvedSource:
     """The solved animation stored on ``obj`` by the solve step (``state.read_solution``).
 
     Raises :class:`BakeError` when there is none, or when the mesh topology or the keyframes
-    changed since the solve.
+    changed since the solve, and :class:`ProvisionalSolveError` when it is a provisional result
+    (a UI solve still refining, or one stopped before it finished: the file was saved meanwhile)
+    unless ``allow_provisional``.
     """
     sol = state.read_solution(obj)
     if sol is None or sol.n_segments == 0:
         raise BakeError(f"No solved frames on '{obj.name}': add keyframes and run Solve before baking")
+    refuse_provisional(obj, allow_provisional)
     _check_topology(obj, sol.fingerprint or "?")
     if sol.digest != state.keyframes_digest(obj):
         raise BakeError(f"The keyframes of '{obj.name}' changed since the solve: solve again before baking")
@@ -121,6 +124,17 @@ def load_solved(obj: bpy.types.Object) -> SolvedSource:
             f"{'on' if wanted else 'off'}: solve again before baking"
         )
     return SolvedSource(snap.mesh.V, snap.mesh.F, segments, sol.fingerprint, deforming)
+
+
+def refuse_provisional(obj: bpy.types.Object, allow_provisional: bool = False) -> None:
+    """Raise :class:`ProvisionalSolveError` if the stored solve of ``obj`` is provisional and
+    ``allow_provisional`` (a checked setting) is False.  Every bake path calls this first."""
+    if not settings.check("allow_provisional", allow_provisional) and state.is_provisional(obj):
+        raise ProvisionalSolveError(
+            f"The solve of '{obj.name}' is provisional (still refining, or stopped before it finished): solve again, "
+            "or bake it anyway with allow_provisional=True (API), --allow-provisional (command line) or 'Bake "
+            "Provisional' (Bake panel)"
+        )
 
 
 def resolve_output_dir(out: str) -> tuple[Path, str]:
@@ -392,6 +406,7 @@ def plan_bake(
     offset_only: bool | None = None,
     positions: np.ndarray | None = None,
     sample: bool = True,
+    allow_provisional: bool = False,
 ) -> BakePlan:
     """Validate a bake of ``obj`` (main thread; see :func:`bake` for the arguments).
 
@@ -402,7 +417,7 @@ def plan_bake(
     mode = _check_request(obj, mode, levels)
     scale, workers = settings.check("scale", scale), settings.check("workers", workers)
     if source is None:
-        source = load_solved(obj)
+        source = load_solved(obj, allow_provisional=allow_provisional)
     else:
         _check_topology(obj, source.fingerprint)
     source.check(obj.name)
@@ -527,6 +542,7 @@ def bake(
     cancel: Callable[[], bool] | None = None,
     offset_only: bool | None = None,
     positions: np.ndarray | None = None,
+    allow_provisional: bool = False,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of the coarse object ``obj`` (blocking).
 
@@ -540,11 +556,13 @@ def bake(
     Deforming base (``source.deforming``): ``positions (n_frames, nV, 3)`` are the coarse base
     positions of every baked frame, sampled from ``obj``'s evaluated shape when not given.
     ``offset_only`` (default ``obj.cwf_bake.offset_only``): see the module doc.
+    ``allow_provisional``: bake a provisional solve (see :func:`load_solved`) instead of refusing it.
 
     The three steps :func:`plan_bake` (main thread), :func:`compute_frames` (arrays only: the
     UI runs it in a worker thread) and :func:`install_bake` (main thread) are this function.
     """
     plan = plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
-                     workers=workers, source=source, upsampler=upsampler, offset_only=offset_only, positions=positions)
+                     workers=workers, source=source, upsampler=upsampler, offset_only=offset_only, positions=positions,
+                     allow_provisional=allow_provisional)
     fine = compute_frames(plan, progress, cancel)
     return install_bake(obj, plan, fine, progress, cancel)

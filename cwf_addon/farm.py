@@ -59,14 +59,16 @@ def prepare_bake(
     out: str = "//cwf_cache",
     scale: float = 1.0,
     offset_only: bool | None = None,
+    allow_provisional: bool = False,
 ) -> chunks.BakeJob:
     """Prepare a chunked PC2 bake of ``obj``; the job folder is ``<out>/<Name>.cwfbake``.
 
-    Same checks as ``bake_scene.bake`` (mode, levels, solve present and current, output folder).
+    Same checks as ``bake_scene.bake`` (mode, levels, solve present, current and not provisional
+    unless ``allow_provisional``, output folder).
     """
     bake_scene._check_request(obj, "PC2", levels)
     scale = settings.check("scale", scale)
-    source = bake_scene.load_solved(obj)
+    source = bake_scene.load_solved(obj, allow_provisional=allow_provisional)
     source.check(obj.name)
     first, last = source.frame_range if frames is None else (int(frames[0]), int(frames[1]))
     timeline = Timeline(list(source.segments), first, last)
@@ -147,6 +149,7 @@ def bake_on_cluster(
     chunk_frames: int = DEFAULT_CHUNK_FRAMES,
     progress: Callable[[int, int], None] | None = None,
     stats: Any = None,
+    allow_provisional: bool = False,
 ) -> BakeResult:
     """Bake ``obj`` as PC2 with its frames computed by the Dask cluster at ``scheduler``.
 
@@ -157,8 +160,10 @@ def bake_on_cluster(
     from ..pipeline import dask_engine
 
     chunk_frames = settings.check("chunk_frames", chunk_frames)
+    bake_scene.refuse_provisional(obj, allow_provisional)  # before connecting to anything
     client = dask_engine.connect(scheduler)
-    job = prepare_bake(obj, levels=levels, frames=frames, out=out, scale=scale, offset_only=offset_only)
+    job = prepare_bake(obj, levels=levels, frames=frames, out=out, scale=scale, offset_only=offset_only,
+                       allow_provisional=allow_provisional)
     try:
         ranges = chunks.split_frames(job.frame_start, job.frame_end, int(chunk_frames))
         n = job.frame_end - job.frame_start + 1

@@ -48,6 +48,8 @@ def setting_property(name: str, **overrides):
     default."""
     s = SETTINGS[name]
     kw: dict = {"name": s.label, "description": s.description, "default": s.default}
+    if s.kind is bool:  # a switch: no range
+        return BoolProperty(**kw, **overrides)
     soft_lo = s.soft_lo if s.soft_lo is not None else s.lo
     soft_hi = s.soft_hi if s.soft_hi is not None else s.hi
     if soft_lo is not None:
@@ -282,6 +284,8 @@ class CWF_PG_job(bpy.types.PropertyGroup):
     object_name: StringProperty(name="Object")  # type: ignore[valid-type]
     message: StringProperty(name="Message")  # type: ignore[valid-type]
     cancel_requested: BoolProperty(name="Cancel Requested", default=False)  # type: ignore[valid-type]
+    # provisional results of the running solve applied to the object so far (status bar, panel)
+    provisional: IntProperty(name="Provisional Results", default=0, min=0)  # type: ignore[valid-type]
 
 
 class CWF_PG_generate(GenerateSettings, bpy.types.PropertyGroup):
@@ -303,6 +307,7 @@ class BakeSettings:
     hide_source: BoolProperty(  # type: ignore[valid-type]
         name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
     )
+    allow_provisional: setting_property("allow_provisional")  # type: ignore[valid-type]
 
 
 class CacheFolderSetting:

@@ -23,7 +23,10 @@ The solve result (guide frames of every consecutive keyframe pair) is one hidden
 ID-property group ``mesh["_cwf_solve"]`` (names starting with "_" are hidden from the
 Custom Properties panel): ``z`` ``(n_seg, n_frames, nV, 2)``, ``omega`` ``(n_seg, n_frames, nE)``
 in solver edge order, plus the keyframe uids/frames and a digest of the keyframe data it was
-solved from, so stale results are detected; ``times`` ``(n_seg, n_frames)`` the guide times.
+solved from, so stale results are detected; ``times`` ``(n_seg, n_frames)`` the guide times;
+``provisional`` (1 while a UI solve still refines it, see ``operators.solve``; 0 or absent for a
+complete solve): stored with the data it describes, so save/reload and undo keep it and the bake
+refuses such a result unless asked (``bake_scene.load_solved``).
 
 ``mesh["_cwf_fingerprint"]`` is the topology fingerprint (``bridge.topology_fingerprint``) of
 the mesh the data was written for; readers refuse data whose fingerprint no longer matches.
@@ -361,6 +364,8 @@ class Solution:
     times: np.ndarray  # (n_seg, n_frames) float64 in [0, 1]
     digest: str
     fingerprint: str
+    #: the best result so far of a solve that is still refining (or was stopped): not a result
+    provisional: bool = False
 
     @property
     def n_segments(self) -> int:
@@ -379,6 +384,7 @@ def write_solution(obj: bpy.types.Object, sol: Solution) -> None:
         "times": np.ascontiguousarray(sol.times, dtype=np.float64).ravel(),
         "digest": sol.digest,
         "fingerprint": sol.fingerprint,
+        "provisional": int(bool(sol.provisional)),
     }
     obj.cwf.solved_digest = sol.digest
     refresh_flags(obj)
@@ -400,7 +406,53 @@ def read_solution(obj: bpy.types.Object) -> Solution | None:
         times=np.array(g["times"], dtype=np.float64).reshape(n_seg, n_fr),
         digest=str(g["digest"]),
         fingerprint=str(g["fingerprint"]),
+        provisional=bool(g.get("provisional", 0)),
     )
+
+
+def is_provisional(obj: bpy.types.Object) -> bool:
+    """Whether the stored solve of ``obj`` is a provisional one (cheap: for panels too)."""
+    g = obj.data.get(SOLVE_KEY)
+    return g is not None and bool(g.get("provisional", 0))
+
+
+@dataclass
+class SolveStash:
+    """A copy of the stored solve of an object (``None`` items: it had none), taken before a UI
+    solve writes provisional results over it, so a cancelled or failed solve puts it back."""
+
+    group: dict | None
+    solved_digest: str
+
+
+def stash_solution(obj: bpy.types.Object) -> SolveStash:
+    """Copy the stored solve (arrays copied: the ID property is replaced by the next write)."""
+    g = obj.data.get(SOLVE_KEY)
+    group = None
+    if g is not None:
+        group = {k: _plain(v) for k, v in g.items()}
+    return SolveStash(group, obj.cwf.solved_digest)
+
+
+def _plain(v: object) -> object:
+    """An ID property value as a Python/numpy value that writes back as the same type."""
+    if isinstance(v, (str, int, float)):
+        return v
+    if getattr(v, "typecode", "") in ("f", "d"):
+        return np.array(v, dtype=np.float64)  # float arrays: copied at once (a buffer)
+    return v.to_list() if hasattr(v, "to_list") else v
+
+
+def restore_solution(obj: bpy.types.Object, stash: SolveStash) -> None:
+    """Put back what :func:`stash_solution` copied (or remove the solve if there was none)."""
+    me = obj.data
+    if stash.group is None:
+        if SOLVE_KEY in me:
+            del me[SOLVE_KEY]
+    else:
+        me[SOLVE_KEY] = stash.group
+    obj.cwf.solved_digest = stash.solved_digest
+    refresh_flags(obj)
 
 
 def clear_solution(obj: bpy.types.Object) -> None:

@@ -299,10 +299,13 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None, sam
     return payload, kfs
 
 
-def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict, *, deforming: bool | None = None) -> state.Solution:
+def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict, *, deforming: bool | None = None,
+                 provisional: bool = False) -> state.Solution:
     """Store a solve result on ``obj`` (main thread only).
 
     ``deforming``: whether the payload carried per-frame positions (default: the object's setting).
+    ``provisional``: the best result so far of a solve still running (flagged as such: the bake
+    refuses it unless asked); a complete result (the default) clears the flag.
     """
     z = np.asarray(result["z"])
     om = np.asarray(result["omega"])
@@ -317,6 +320,7 @@ def apply_result(obj, snap: bridge.MeshSnapshot, kfs: list, result: dict, *, def
         times=np.asarray(result.get("times", np.tile(np.linspace(0, 1, z.shape[1]), (nseg, 1)))),
         digest=state.keyframes_digest(obj, kfs),
         fingerprint=snap.fingerprint,
+        provisional=provisional,
     )
     state.write_solution(obj, sol)
     # the bake must use the geometry the solve used: record whether it was on a deforming base

@@ -160,7 +160,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
 
     bl_options = {"REGISTER", "UNDO"}
     MODE = "PC2"
-    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source")
+    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source", "allow_provisional")
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -187,13 +187,14 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
     def _request(self) -> dict:
         frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
         return dict(mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
-                    scale=self.scale, hide_source=self.hide_source)
+                    scale=self.scale, hide_source=self.hide_source, allow_provisional=self.allow_provisional)
 
     def _remember(self, obj: bpy.types.Object) -> None:
         s = obj.cwf_bake
         s.mode = self.MODE
         for name in self.SETTINGS:
-            setattr(s, name, getattr(self, name))
+            if name != "allow_provisional":  # a decision for one bake: a script's True must not stick
+                setattr(s, name, getattr(self, name))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object

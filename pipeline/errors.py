@@ -27,6 +27,7 @@ __all__ = [
     "JobBusyError",
     "JobFailedError",
     "BakeError",
+    "ProvisionalSolveError",
     "RenderError",
     "BakeCancelled",
     "user_errors",
@@ -75,6 +76,11 @@ class JobFailedError(SolveError):
 
 class BakeError(CWFError):
     """A bake cannot run or failed (no solve, bad folder, bad frames); nothing is left behind."""
+
+
+class ProvisionalSolveError(BakeError):
+    """The stored solve is provisional (a solve still refining, or stopped before it finished):
+    a bake refuses it unless asked (``allow_provisional``)."""
 
 
 class RenderError(CWFError):

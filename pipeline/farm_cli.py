@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--frames", type=_frames, help="scene frames A-B (default: first to last keyframe)")
     bp.add_argument("--out", default="//cwf_cache", help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
     bp.add_argument("--scale", type=float, default=1.0)
+    bp.add_argument("--allow-provisional", action="store_true",
+                    help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
     bc = sub.add_parser("bake-chunk", help="bake frames A-B of a prepared job into its cache (no Blender needed)")
     bc.add_argument("--job", required=True, help="the .cwfbake folder bake-prepare printed")
     bc.add_argument("--frames", type=_frames, required=True)
@@ -116,7 +118,8 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
     scene = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
     farm, obj = scene.farm, scene.obj
     if cmd == "bake-prepare":
-        job = farm.prepare_bake(obj, levels=args.levels, frames=args.frames, out=args.out, scale=args.scale)
+        job = farm.prepare_bake(obj, levels=args.levels, frames=args.frames, out=args.out, scale=args.scale,
+                                allow_provisional=args.allow_provisional)
         log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
             f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}

@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..solver.upsample import MAX_LEVELS
 from .errors import SettingError
 
@@ -30,8 +32,8 @@ class Setting:
     name: str
     label: str
     description: str
-    default: float | int
-    kind: type = float
+    default: float | int | bool
+    kind: type = float  # float, int or bool (a switch: no range)
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
@@ -41,6 +43,8 @@ class Setting:
 
     def domain(self) -> str:
         """The allowed range as text, e.g. ``> 0``, ``0..6``, ``-360..360``, ``>= 1``."""
+        if self.kind is bool:
+            return "True or False"
         what = "an integer" if self.kind is int else "a finite number"
         if self.lo is not None and self.hi is not None:
             if self.lo_open:
@@ -54,6 +58,11 @@ class Setting:
 
     def check(self, value: object) -> float | int:
         """``value`` as ``kind`` if it lies in the domain; raise :class:`SettingError` otherwise."""
+        if self.kind is bool:
+            # a switch: only a real bool (numpy's too), so 'no' or 0.5 is refused, not read as truthy
+            if not isinstance(value, (bool, np.bool_)):
+                raise SettingError(f"{self.label} ({self.name}) must be {self.domain()}, got {value!r}")
+            return bool(value)
         v = _number(self, value)
         ok = (
             (self.lo is None or (v > self.lo if self.lo_open else v >= self.lo))
@@ -108,6 +117,9 @@ _ALL = (
     Setting("scale", "Wrinkle Scale", "Multiplier of the wrinkle displacement", 1.0, lo=0.0, soft_hi=5.0),
     Setting("workers", "Workers", "Upsampling processes (headless only; 1 inside Blender)", 1, kind=int, lo=1, hi=256),
     Setting("chunk_frames", "Chunk Frames", "Frames per task of a bake on a Dask cluster", 10, kind=int, lo=1),
+    Setting("allow_provisional", "Bake Provisional",
+            "Bake a provisional solve (the best result so far of a solve still refining or stopped before it "
+            "finished) instead of refusing it", False, kind=bool),
     # render
     Setting("samples", "Samples", "Cycles samples per pixel", 16, kind=int, lo=1, soft_hi=4096),
     Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
@@ -118,12 +130,12 @@ _ALL = (
 SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}
 
 
-def check(name: str, value: object) -> float | int:
+def check(name: str, value: object) -> float | int | bool:
     """Validate ``value`` for setting ``name`` (see :data:`SETTINGS`); returns it as its kind."""
     return SETTINGS[name].check(value)
 
 
-def default(name: str) -> float | int:
+def default(name: str) -> float | int | bool:
     return SETTINGS[name].default
 
 

@@ -343,6 +343,8 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         "guide_frames": [(T.CWF_PG_object, "frames_per_segment")],
         "levels": [(T.CWF_PG_bake, "levels"), (T.CWF_OT_bake_pc2, "levels"), (T.CWF_OT_bake_shape_keys, "levels")],
         "scale": [(T.CWF_PG_bake, "scale"), (T.CWF_OT_bake_pc2, "scale")],
+        "allow_provisional": [(T.CWF_PG_bake, "allow_provisional"), (T.CWF_OT_bake_pc2, "allow_provisional"),
+                              (T.CWF_OT_bake_shape_keys, "allow_provisional")],
     }
     for name, props in pairs.items():
         s = SETTINGS[name]

@@ -7,6 +7,7 @@ import os
 
 import bpy
 
+from ..cwf_addon import state
 from ..operators import _jobs
 
 
@@ -54,6 +55,10 @@ class CWF_PT_bake(bpy.types.Panel):
                 # only meaningful when the base moves: stack the wrinkles on its deformation
                 col.prop(rec, "offset_only")
         col.prop(rec, "hide_source")
+        if state.is_provisional(obj):  # only then does the switch change anything: shown only then
+            box = layout.box()
+            box.label(text="The solve is provisional", icon="ERROR")
+            box.prop(rec, "allow_provisional")
         row = layout.row()
         row.scale_y = 1.3
         if rec.mode == "PC2":
