@@ -9,6 +9,10 @@ Process mode runs ``python -c <boot> solver_dir in.npz out.npz``: the boot code 
 ``solver`` folder as a stand-alone package so the child never imports the add-on (nor bpy).
 The child's ``PYTHONPATH`` is the parent's ``sys.path`` so it finds the same numpy, scipy and
 libigl (inside Blender: the extension's bundled wheels).  Cancel terminates the process.
+
+Provisional results (``start(..., provisional=True)``): the worker reports the best guide frames
+so far of the pair it solves (``solver.worker``); :meth:`Job.take_provisional` hands the newest
+of each pair to the main thread, which decides what to show.
 """
 
 from __future__ import annotations
@@ -71,6 +75,9 @@ class Job:
     _tmp: str = ""
     _result: dict | None = None
     _out_path: str = ""
+    #: newest provisional report per segment not yet taken (``take_provisional``)
+    _provisional: dict[int, dict] = field(default_factory=dict)
+    provisional_received: int = 0
     started: float = field(default_factory=time.perf_counter)
     finished: float = 0.0
 
@@ -96,6 +103,9 @@ class Job:
             kind = msg.get("type")
             if kind == "progress":
                 self._on_progress(msg)
+            elif kind == "provisional" and self.state == "running":
+                self._provisional[int(msg["seg"])] = msg  # a newer one of a segment replaces the older
+                self.provisional_received += 1
             elif kind == "done" and self.state == "running":
                 self._out_path = msg.get("path", "")
                 self._result = msg.get("result")
@@ -109,6 +119,24 @@ class Job:
                 self.error = f"the solver process exited with code {code} without a result"
                 self._finish("error")
         return self.state
+
+    def take_provisional(self) -> list[dict]:
+        """The provisional results that arrived since the last call, the newest of each segment,
+        in segment order: ``{"seg", "n_seg", "stage", "index", "z" (n_frames, nV), "omega"
+        (n_frames, nE), "times" (n_frames,)}``.  Main thread (call after :meth:`poll`).  A file the
+        worker replaced or removed meanwhile is skipped (a newer report of it follows)."""
+        out = []
+        for seg in sorted(self._provisional):
+            msg = self._provisional[seg]
+            if "z" not in msg:  # a process worker's report: the arrays are in its file
+                try:
+                    with np.load(msg["path"], allow_pickle=False) as data:
+                        msg = {**msg, "z": data["z"], "omega": data["omega"], "times": data["times"]}
+                except (OSError, ValueError, KeyError):
+                    continue
+            out.append(msg)
+        self._provisional.clear()
+        return out
 
     def _finish(self, state: str) -> None:
         self.state = state
@@ -213,16 +241,18 @@ class JobRunner:
         self.active.poll()
         return self.active.running
 
-    def start(self, payload: dict, mode: str = "PROCESS", expected_iters: int = 100) -> Job:
+    def start(self, payload: dict, mode: str = "PROCESS", expected_iters: int = 100, *, provisional: bool = False) -> Job:
+        """Start a job; ``provisional``: the worker reports provisional results (see
+        :meth:`Job.take_provisional`; the final result is the same with or without them)."""
         if self.busy:
             raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
         if self.active is not None:
             self.active.cleanup()
         job = Job(mode=mode, expected_iters=expected_iters)
         if mode == "PROCESS":
-            self._start_process(job, payload)
+            self._start_process(job, {**payload, "provisional": np.array(True)} if provisional else payload)
         elif mode == "THREAD":
-            self._start_thread(job, payload)
+            self._start_thread(job, payload, provisional)
         else:
             raise SettingError(f"unknown worker mode {mode!r} (PROCESS or THREAD)")
         self.active = job
@@ -243,15 +273,20 @@ class JobRunner:
         )
         threading.Thread(target=_reader, args=(job._proc, job._queue), daemon=True).start()
 
-    def _start_thread(self, job: Job, payload: dict) -> None:
+    def _start_thread(self, job: Job, payload: dict, provisional: bool = False) -> None:
         from ..solver.worker import solve_segments
 
         def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
             job._queue.put({"type": "progress", "seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
 
+        def on_provisional(seg: int, n_seg: int, frames, info: dict) -> None:
+            # the arrays are fresh (interpolate's promise) and only read by the main thread
+            job._queue.put({"type": "provisional", "seg": seg, "n_seg": n_seg, "stage": info["stage"],
+                            "index": int(info["index"]), "z": frames.z, "omega": frames.omega, "times": frames.times})
+
         def run() -> None:
             try:
-                res = solve_segments(payload, progress, job._cancel.is_set)
+                res = solve_segments(payload, progress, job._cancel.is_set, on_provisional if provisional else None)
                 job._queue.put({"type": "done", "result": res})
             except Exception as exc:
                 if job._cancel.is_set():

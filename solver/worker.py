@@ -7,10 +7,12 @@ JSON object per line:
 
 - ``{"type": "progress", "seg": s, "n_seg": n, "it": i, "energy": e, "gnorm": g, "fraction": f}``
 - ``{"type": "provisional", "seg": s, "n_seg": n, "path": p, "stage": st, "index": i}`` when the
-  payload asks for provisional results: ``p`` (``out_npz`` + ``.provisional.npz``, replaced
-  atomically each time) holds segment ``s``'s best guide frames so far, ``z (n_frames, nV)``,
-  ``omega (n_frames, nE)``, ``times (n_frames,)`` (see ``interpolate(on_provisional=...)``);
-  the final result is the same with or without them
+  payload asks for provisional results: ``p`` (``out_npz`` + ``.provisional<s>.npz``, one file
+  per segment, replaced atomically each time) holds segment ``s``'s best guide frames so far,
+  ``z (n_frames, nV)``, ``omega (n_frames, nE)``, ``times (n_frames,)`` (see
+  ``interpolate(on_provisional=...)``); ``stage`` ``"pair"`` is a segment's final frames, sent
+  when it is done and the next one starts (not for the last: ``done`` follows); the final result
+  is the same with or without them
 - ``{"type": "done", "path": out_npz}`` or ``{"type": "error", "message": text}``
 
 Payload arrays (solver edge order):
@@ -58,7 +60,8 @@ def solve_segments(
     """Interpolate every consecutive keyframe pair.
 
     ``provisional(seg, n_seg, frames, info)`` receives segment ``seg``'s provisional guide frames
-    while it is solved (``interpolate(on_provisional=...)``); None: none are computed.
+    while it is solved (``interpolate(on_provisional=...)``), and its final frames (``info["stage"]
+    == "pair"``) when it is done and another segment follows; None: none are computed.
 
     Returns ``{"z": (K-1, n_frames, nV) complex128, "omega": (K-1, n_frames, nE) float64,
     "times": (K-1, n_frames) float64 in [0, 1], "iterations": (K-1,) int64, "energy": (K-1,)
@@ -92,6 +95,9 @@ def solve_segments(
         prov = None if provisional is None else (lambda fr, inf, _s=s: provisional(_s, n_seg, fr, inf))
         gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel, positions=pos,
                          on_provisional=prov, **interval)
+        if provisional is not None and s < n_seg - 1:  # the pairs done so far are final in a preview
+            done = int((getattr(gf, "info", {}) or {}).get("provisional_results", 0)) + 1
+            provisional(s, n_seg, gf, {"provisional": True, "stage": "pair", "index": done})
         ts.append(np.asarray(gf.times, dtype=np.float64))
         zs.append(np.asarray(gf.z))
         oms.append(np.asarray(gf.omega))
@@ -140,17 +146,22 @@ def _emit(obj: dict) -> None:
 
 
 def _provisional_writer(out_path: str) -> ProvisionalFn:
-    """Write each provisional result to ``out_path + ".provisional.npz"`` (a temporary file
-    renamed over it, so a reader never sees half a file) and report it on stdout."""
+    """Write each provisional result to ``out_path + ".provisional<seg>.npz"`` (a temporary file
+    renamed over it, so a reader never sees half a file; one file per segment, so a segment's
+    final frames are not replaced by the next segment's first guess before the reader took them)
+    and report it on stdout."""
     import os
 
-    path = out_path + ".provisional.npz"
-
     def write(seg: int, n_seg: int, frames, info: dict) -> None:
+        path = f"{out_path}.provisional{seg}.npz"
         tmp = path + ".tmp"
         with open(tmp, "wb") as fh:
             np.savez(fh, z=frames.z, omega=frames.omega, times=frames.times)
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError:  # Windows: the reader has the old file open; skip this one (a newer one follows)
+            os.remove(tmp)
+            return
         _emit({"type": "provisional", "seg": seg, "n_seg": n_seg, "path": path, "stage": info["stage"],
                "index": int(info["index"])})
 
