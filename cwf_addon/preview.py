@@ -14,6 +14,8 @@ multiple of 2 pi, grey elsewhere).
 
 from __future__ import annotations
 
+import hashlib
+
 import bpy
 import numpy as np
 from bpy.app.handlers import persistent
@@ -59,7 +61,11 @@ def _segment_states(sol: state.Solution, seg: int) -> tuple[np.ndarray, np.ndarr
     """``(z (n_out, nV), omega (n_out, nE))``: one state per timeline frame of segment ``seg``."""
     f0, f1 = sol.key_frames[seg], sol.key_frames[seg + 1]
     n_out = f1 - f0 + 1
-    key = (sol.digest, seg, n_out)
+    # keyed by the frames' content, not only the keyframes' digest: a solve's provisional results
+    # and its final one share the digest (about 1 ms for 2,562 vertices x 9 frames)
+    h = hashlib.blake2b(np.ascontiguousarray(sol.z[seg]).tobytes(), digest_size=12)
+    h.update(np.ascontiguousarray(sol.times[seg]).tobytes())
+    key = (sol.digest, seg, n_out, h.hexdigest())
     hit = _RESAMPLED.get(key)
     if hit is not None:
         return hit

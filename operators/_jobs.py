@@ -50,6 +50,8 @@ class Task(Protocol):
         """Stop the worker and discard its result; the scene stays as it was."""
         ...
 
+    # optional: ``provisional`` (int), the provisional results the task applied so far (a solve)
+
 
 _ACTIVE: list[Task] = []
 
@@ -81,8 +83,10 @@ def _show(wm: bpy.types.WindowManager, task: Task, running: bool) -> bool:
     """Copy the task's progress into ``wm.cwf_job``; True when what is drawn changed."""
     j = wm.cwf_job
     pct = round(100 * task.fraction)
-    changed = j.running != running or round(100 * j.progress) != pct or j.message != task.message
-    j.running, j.label, j.message = running, task.label, task.message
+    prov = int(getattr(task, "provisional", 0))
+    changed = (j.running != running or round(100 * j.progress) != pct or j.message != task.message
+               or j.provisional != prov)
+    j.running, j.label, j.message, j.provisional = running, task.label, task.message, prov
     j.progress = min(max(task.fraction, 0.0), 1.0)
     return changed
 
@@ -213,6 +217,8 @@ def draw_progress(layout: bpy.types.UILayout, job, *, cancel_text: str = "") -> 
     (status bar, icon only) or, with ``cancel_text`` (a panel), under it so the bar's text fits."""
     box = layout.column(align=True) if cancel_text else layout.row(align=True)
     text = f"{job.label}: {100 * job.progress:.0f}%"
+    if job.provisional:  # the object shows the best result so far, not the result
+        text += " (provisional result)"
     if hasattr(box, "progress"):
         box.progress(factor=job.progress, type="BAR", text=text)
     else:
@@ -226,7 +232,7 @@ def _draw_status_bar(self, context: bpy.types.Context) -> None:
         return
     self.layout.separator()
     row = self.layout.row()
-    row.ui_units_x = 14  # a bar long enough to read, as Blender's own job bars
+    row.ui_units_x = 18 if job.provisional else 14  # a bar long enough to read its text
     draw_progress(row, job)
 
 

@@ -5,6 +5,16 @@ runner (``_jobs``) polls it at every timer tick, shows the progress in the statu
 Solve panel, and Esc or Cancel stops the worker and leaves the scene unchanged.  Background /
 scripted (``execute``, and ``invoke`` under ``bpy.app.background``): blocks and prints progress.
 
+Provisional results (interactive only): the worker reports the best result so far of the pair it
+solves (its first guess at once, then after each coarse time level and at most once a second
+while Newton iterates; ``solver.interpolate``).  On the main thread :class:`SolveSession` stores
+each one on the object as its solve, flagged provisional (``state``: the bake refuses it unless
+asked; the panel and the status bar say so), and rebuilds the preview with it: the first at
+once, then at most one per :data:`PROVISIONAL_APPLY_INTERVAL` (a preview rebuild costs the UI
+a few tenths of a second on a big mesh).  Pairs not reached yet show a linear blend of their
+keyframes, pairs done their final frames.  The final result replaces it and clears the flag;
+a cancelled or failed solve puts back the solve stored before it (or none) and its preview.
+
 :class:`SolveSession` is the modal task without the operator, so tests can drive it headless;
 :class:`SolveProgress` turns the solver's reports into a bar that moves steadily.
 """
@@ -16,6 +26,7 @@ import sys
 import time
 
 import bpy
+import numpy as np
 from bpy.props import EnumProperty, IntProperty
 
 from ..cwf_addon import api, bridge, state, workflow
@@ -26,6 +37,8 @@ from . import _jobs
 from ._common import USER_ERRORS, fail, poll_mesh
 
 EXPECTED_ITERS = api.EXPECTED_ITERS
+#: seconds between two provisional results applied to the object (and its preview rebuilt)
+PROVISIONAL_APPLY_INTERVAL = 1.0
 GRAD_TOL = 1e-6  # the solver's gradient tolerance (solver.interpolate, NewtonOptions grad_tol)
 
 
@@ -74,11 +87,16 @@ class SolveProgress:
 
 
 class SolveSession:
-    """One solve of ``obj``: ``start()``, then ``step()`` until it returns not 'running'."""
+    """One solve of ``obj``: ``start()``, then ``step()`` until it returns not 'running'.
+
+    ``provisional``: apply the worker's provisional results to the object while it runs (see
+    the module doc); :attr:`provisional_applied` counts them, :attr:`t_first_provisional` is the
+    ``time.perf_counter()`` when the first one was applied."""
 
     label = "Wrinkle solve"
 
-    def __init__(self, obj: bpy.types.Object, n_frames: int | None, mode: str, sampled=None) -> None:
+    def __init__(self, obj: bpy.types.Object, n_frames: int | None, mode: str, sampled=None, *,
+                 provisional: bool = False) -> None:
         self.obj_name = obj.name
         self.mode = mode
         job = api.prepare_solve(obj, n_frames, sampled=sampled)
@@ -91,9 +109,20 @@ class SolveSession:
         self.message = "Starting solver"
         self.error = ""
         self.trace: list[float] = []  # the estimate after each solver report
+        self.provisional = provisional
+        # the last complete solve, put back if this one is cancelled or fails after writing
+        # provisional results over it
+        self.stash = state.stash_solution(obj)
+        self._pairs: list[dict | None] = [None] * (len(self.kfs) - 1)  # newest provisional per pair
+        self._fresh = False  # a provisional result arrived that is not applied yet
+        self.provisional_applied = 0
+        self.previews_rebuilt = 0  # preview rebuilds with a provisional result (the viewport redraws)
+        self.t_first_provisional: float | None = None
+        self._t_applied = -math.inf
 
     def start(self, wm: bpy.types.WindowManager | None = None) -> Job:
-        self.job = RUNNER.start(self.payload, mode=self.mode, expected_iters=EXPECTED_ITERS)
+        self.job = RUNNER.start(self.payload, mode=self.mode, expected_iters=EXPECTED_ITERS,
+                                provisional=self.provisional)
         job_on_progress = self.job._on_progress
 
         def on_progress(msg: dict) -> None:  # every report, not only the last before a poll: levels show
@@ -107,6 +136,7 @@ class SolveSession:
             j.running, j.progress, j.iteration, j.gnorm, j.energy = True, 0.0, 0, 0.0, 0.0
             j.segment, j.n_segments, j.object_name = 0, len(self.kfs) - 1, self.obj_name
             j.cancel_requested, j.message, j.label = False, self.message, self.label
+            j.provisional = 0
         return self.job
 
     def step(self, wm: bpy.types.WindowManager | None = None) -> str:
@@ -117,6 +147,8 @@ class SolveSession:
             self.message = f"Pair {p.seg + 1} of {max(p.n_seg, 1)}, step {p.iteration}"
         if st == "done":
             self.fraction = 1.0
+        elif st == "running" and self.provisional:
+            self._take_provisional()
         self.error = self.job.error
         if wm is not None:
             j = wm.cwf_job
@@ -125,9 +157,82 @@ class SolveSession:
             j.energy = p.energy if p.energy == p.energy else 0.0
         return st
 
+    def _take_provisional(self) -> None:
+        """Keep the newest provisional result of each pair; apply them when due (main thread)."""
+        assert self.job is not None
+        for msg in self.job.take_provisional():
+            self._pairs[int(msg["seg"])] = msg
+            self._fresh = True
+        now = time.perf_counter()
+        if self._fresh and (self.provisional_applied == 0 or now - self._t_applied >= PROVISIONAL_APPLY_INTERVAL):
+            self.apply_provisional()
+
+    def provisional_result(self) -> dict:
+        """The whole solve as it stands (``workflow.apply_result``'s ``result``): each pair's newest
+        provisional frames, or a linear blend of its keyframes for a pair not reached yet."""
+        n = int(self.payload["n_frames"])
+        t = np.linspace(0.0, 1.0, n)
+        z, om, ts = [], [], []
+        for s, msg in enumerate(self._pairs):
+            if msg is not None:
+                z.append(np.asarray(msg["z"]))
+                om.append(np.asarray(msg["omega"]))
+                ts.append(np.asarray(msg["times"], dtype=np.float64))
+                continue
+            w = t[:, None]
+            z.append((1.0 - w) * self.payload["z"][s] + w * self.payload["z"][s + 1])
+            om.append((1.0 - w) * self.payload["omega"][s] + w * self.payload["omega"][s + 1])
+            ts.append(t)
+        return {"z": np.stack(z), "omega": np.stack(om), "times": np.stack(ts)}
+
+    def apply_provisional(self) -> bool:
+        """Store the provisional solve on the object and rebuild its preview (main thread).
+        Skipped (False) when the object or its keyframes changed: the final apply reports it."""
+        self._fresh = False
+        obj = bpy.data.objects.get(self.obj_name)
+        if obj is None or obj.mode != "OBJECT":  # attribute and ID-property writes need Object Mode
+            return False
+        try:
+            snap, kfs = self._check_unchanged(obj)
+        except state.StaleDataError:
+            return False
+        workflow.apply_result(obj, snap, kfs, self.provisional_result(), deforming="positions" in self.payload,
+                              provisional=True)
+        # the preview follows if there is one showing the timeline (as after a solve; an Edit
+        # preview shows the keyframe being edited, not the solve)
+        if obj.cwf.preview_object is not None and obj.cwf.preview_mode == "TIMELINE":
+            from ..cwf_addon import preview
+
+            preview.refresh_safely(obj, bpy.context.scene)
+            self.previews_rebuilt += 1
+        self.provisional_applied += 1
+        self._t_applied = time.perf_counter()
+        if self.t_first_provisional is None:
+            self.t_first_provisional = self._t_applied
+        return True
+
+    def restore(self) -> None:
+        """Put back the solve stored before this one (or none) and its preview, if provisional
+        results were written over it (cancel, worker failure, a result that no longer fits)."""
+        if not self.provisional_applied:
+            return
+        obj = bpy.data.objects.get(self.obj_name)
+        # only where our provisional data still is (not after a file load or an undo past it)
+        if obj is None or not state.is_provisional(obj):
+            return
+        state.restore_solution(obj, self.stash)
+        if obj.cwf.preview_object is not None:
+            from ..cwf_addon import preview
+
+            preview.refresh_safely(obj, bpy.context.scene)
+
     def finish(self) -> str:
         """Apply the result (main thread) and refresh the preview once with it."""
-        self.apply()
+        try:
+            self.apply()
+        except BaseException:
+            self.restore()  # no provisional data left as if it were a result
+            raise
         obj = bpy.data.objects.get(self.obj_name)
         if obj is not None and obj.cwf.preview_object is not None:
             from ..cwf_addon import preview
@@ -141,11 +246,17 @@ class SolveSession:
         obj = bpy.data.objects.get(self.obj_name)
         if obj is None:
             raise state.StaleDataError(f"Object '{self.obj_name}' was removed during the solve")
-        snap = bridge.snapshot(obj)
-        if snap.fingerprint != self.snap.fingerprint or state.keyframes_digest(obj, self._current_kfs(obj)) != self.digest:
-            raise state.StaleDataError("The mesh or its keyframes changed during the solve: result discarded, solve again")
+        snap, kfs = self._check_unchanged(obj)
         assert self.job is not None
-        return workflow.apply_result(obj, snap, self._current_kfs(obj), self.job.result(), deforming="positions" in self.payload)
+        return workflow.apply_result(obj, snap, kfs, self.job.result(), deforming="positions" in self.payload)
+
+    def _check_unchanged(self, obj: bpy.types.Object) -> tuple[bridge.MeshSnapshot, list]:
+        """The object's snapshot and the solved keyframes, if neither changed since the start."""
+        snap = bridge.snapshot(obj)
+        kfs = self._current_kfs(obj)
+        if snap.fingerprint != self.snap.fingerprint or state.keyframes_digest(obj, kfs) != self.digest:
+            raise state.StaleDataError("The mesh or its keyframes changed during the solve: result discarded, solve again")
+        return snap, kfs
 
     def _current_kfs(self, obj: bpy.types.Object) -> list:
         by_uid = {k.uid: k for k in obj.cwf.keyframes}
@@ -154,9 +265,11 @@ class SolveSession:
         return [by_uid[u] for u in self.kf_uids]
 
     def cancel(self) -> None:
+        """Stop the worker and put back the last complete solve (see :meth:`restore`)."""
         if self.job is not None:
             self.job.cancel()
             self.job.cleanup()
+        self.restore()
 
     def end(self, wm: bpy.types.WindowManager | None = None) -> None:
         if self.job is not None:
@@ -264,8 +377,13 @@ class _SolveTask:
             self._start(obj, None)
 
     def _start(self, obj: bpy.types.Object, sampled) -> None:
-        self.s = SolveSession(obj, self.n_frames, self.mode, sampled=sampled)
+        self.s = SolveSession(obj, self.n_frames, self.mode, sampled=sampled, provisional=True)
         self.s.start(bpy.context.window_manager)
+
+    @property
+    def provisional(self) -> int:
+        """Provisional results applied to the object so far (``_jobs`` shows it)."""
+        return 0 if self.s is None else self.s.provisional_applied
 
     @property
     def _share(self) -> float:
@@ -298,6 +416,7 @@ class _SolveTask:
         st = self.s.step(bpy.context.window_manager)
         self.error = self.s.error
         if st not in ("running", "done"):
+            self.s.restore()  # a failed worker: the last complete solve is the result again
             self.s.end()
         return st
 

@@ -197,10 +197,14 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
         if job.running and job.label == "Wrinkle solve" and RUNNER.active is not None and RUNNER.active.running:
             _jobs.draw_progress(layout, job, cancel_text="Cancel")
             layout.label(text=job.message)
+            if job.provisional and job.object_name == obj.name:
+                layout.label(text="Provisional result (solving…)", icon="SORTTIME")
             return
         layout.operator("cwf.solve", icon="PLAY")
         sol = state.SOLVE_KEY in obj.data
-        if sol:
+        if sol and state.is_provisional(obj):  # e.g. saved while a solve was refining it
+            layout.label(text="Provisional result: solve again", icon="ERROR")
+        elif sol:
             current = cwf.solve_current
             layout.label(text="Solved" if current else "Solve is out of date", icon="CHECKMARK" if current else "ERROR")
 
