@@ -3,7 +3,8 @@
 A quad grid pinned at two corners with a Cloth modifier (the artist's mesh as it is, no copy):
 generate (the default Z axis on the flat grid is refused first) -> patch -> edit -> Timeline/Edit
 toggle -> modal solve with the progress in the status bar (worker process; the UI's timer
-intervals are measured) -> a solve cancelled with the Cancel button and one with Esc -> undo /
+intervals are measured; its provisional results shown on the preview and marked before the
+final one) -> a solve cancelled with the Cancel button and one with Esc -> undo /
 redo -> background bake (PC2, deforming base) with its progress in the status bar -> the scene
 after the bake (preview gone, baked object selected and active, its record, no authoring
 panels) -> play (frame-change time) -> save -> reopen.  Screenshots of the whole X screen go to
@@ -15,6 +16,7 @@ checks passed.
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -217,6 +219,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         shot("workflow_edit_preview.png")
         S["numbers"]["sidebar_width_px"] = ui.width
         obj().cwf.preview_mode = "TIMELINE"
+        bpy.context.scene.frame_set(15)  # between the keyframes: there a provisional result shows as a change
         S["ticks"], S["draw0"], S["t"] = [], dict(DRAWS), time.perf_counter()
         S["step"] = "idle"
         return 0.1
@@ -237,11 +240,33 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         S["tick0"] = len(mod("operators._jobs").TIMER_TIMES)
         task = mod("operators._jobs").active_task()
         S["session_trace"] = lambda: list(task.s.trace)
+        S["solve_task"] = task
+        S["t_op"] = t  # the operator's start: the first provisional preview is timed from here
+        S["co_before_solve"] = preview_co()
         S["step"] = "solving"
         return 0.1
     if st == "solving":
         job = bpy.context.window_manager.cwf_job
         S["ticks"].append(time.perf_counter())
+        task = S["solve_task"]
+        if job.running and getattr(task, "provisional", 0) and "prov" not in S:
+            # the first provisional result applied: on the preview, flagged, said in the status bar
+            state = mod("cwf_addon.state")
+            S["prov"] = {"after_s": task.s.t_first_provisional - S["t_op"], "flagged": state.is_provisional(obj()),
+                         "status_bar": job.provisional > 0,
+                         "preview_changed": not np.array_equal(preview_co(), S["co_before_solve"])}
+            S["shot_prov"] = "next"
+            x, y = ui.x + ui.width // 2, ui.y + ui.height // 2
+            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+            for _ in range(12):  # scroll the sidebar down to the Solve panel's label
+                win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y)
+        elif S.get("shot_prov") == "next" and job.running:  # one tick after: the panel and bar were redrawn
+            S["shot_prov"] = True
+            shot("workflow_provisional.png")
+            log("provisional at screenshot", job.provisional, job.progress, job.message)
+            x, y = ui.x + ui.width // 2, ui.y + ui.height // 2
+            for _ in range(12):  # and back, for the later screenshots
+                win.event_simulate(type="WHEELUPMOUSE", value="PRESS", x=x, y=y)
         if job.running:
             S["fractions"].append(job.progress)
             if S.get("shot2") == "next":  # one tick after: the status bar has been redrawn
@@ -267,10 +292,25 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         check(bool(tr) and tr == sorted(tr) and 1.0 - tr[-1] <= 0.3,
               f"the estimate moves steadily to done: {len(tr)} solver reports, last {tr[-1] if tr else -1:.2f} "
               f"(the bar shows it at each UI tick; last shown {fr[-1] if fr else -1:.2f})")
+        prov = S.get("prov")
+        ses = S["solve_task"].s
+        S["numbers"]["solve"]["provisional"] = {
+            "first_applied_after_s": prov and prov["after_s"], "applied": ses.provisional_applied,
+            "preview_rebuilds": ses.previews_rebuilt, "reported_by_worker": ses.job.provisional_received}
+        check(prov is not None and ses.t_first_provisional < ses.job.finished,
+              f"a provisional preview before the final result ({S['numbers']['solve']['provisional']})")
+        check(bool(prov) and prov["flagged"] and prov["status_bar"] and prov["preview_changed"],
+              f"the provisional preview was marked (stored flag, status bar) and shown ({prov})")
+        check(not state.is_provisional(obj()), "the final result cleared the provisional flag")
         d = S["numbers"]["solve"]["draws"]
         idle = S["numbers"]["idle"]
         idle_rate = idle["draws"]["WINDOW"] / idle["seconds"]
-        check(d["WINDOW"] <= idle_rate * dt + 3, f"the viewport is not redrawn for progress ({d}; idle rate {idle_rate:.2f}/s)")
+        # what the design redraws the viewport for: its idle rate over the solve, one per provisional
+        # preview rebuild, the final preview and the start and end of the modal job (3, as before)
+        allowed = math.ceil(idle_rate * dt) + ses.previews_rebuilt + 3
+        S["numbers"]["solve"]["viewport_redraws_allowed"] = allowed
+        check(d["WINDOW"] <= allowed, f"the viewport is redrawn only for the previews ({d}; allowed {allowed}: idle rate "
+              f"{idle_rate:.2f}/s x {dt:.1f} s + {ses.previews_rebuilt} provisional previews + 3)")
         bpy.context.scene.frame_set(15)
         with ctx():
             r3d = area.spaces.active.region_3d
@@ -306,7 +346,8 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
     if st == "after_cancel":
         job = bpy.context.window_manager.cwf_job
         check(not job.running, "cancelled solve stopped")
-        check(obj().data["_cwf_solve"]["digest"] == S["digest_before"], "cancel left the stored solve unchanged")
+        check(obj().data["_cwf_solve"]["digest"] == S["digest_before"] and not mod("cwf_addon.state").is_provisional(obj()),
+              "cancel left the stored solve unchanged (no provisional result left)")
         r = op(bpy.ops.cwf.solve, "INVOKE_DEFAULT", frames=9, worker="THREAD")
         check(r == {"RUNNING_MODAL"}, "third solve (thread worker) started")
         S["step"] = "esc"
@@ -320,7 +361,8 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
     if st == "after_esc":
         job = bpy.context.window_manager.cwf_job
         check(not job.running, "Esc stopped the solve")
-        check(obj().data["_cwf_solve"]["digest"] == S["digest_before"], "Esc left the stored solve unchanged")
+        check(obj().data["_cwf_solve"]["digest"] == S["digest_before"] and not mod("cwf_addon.state").is_provisional(obj()),
+              "Esc left the stored solve unchanged (no provisional result left)")
         obj().cwf.keyframes[1].frame = FRAMES[1]  # back to the solved keyframes
         check(mod("cwf_addon.state").solution_is_current(obj()), "solve current again")
         n = kf_count()
