@@ -256,17 +256,10 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
                          "status_bar": job.provisional > 0,
                          "preview_changed": not np.array_equal(preview_co(), S["co_before_solve"])}
             S["shot_prov"] = "next"
-            x, y = ui.x + ui.width // 2, ui.y + ui.height // 2
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-            for _ in range(12):  # scroll the sidebar down to the Solve panel's label
-                win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y)
-        elif S.get("shot_prov") == "next" and job.running:  # one tick after: the panel and bar were redrawn
+        elif S.get("shot_prov") == "next" and job.running:  # one tick after: the status bar was redrawn
             S["shot_prov"] = True
-            shot("workflow_provisional.png")
+            shot("workflow_provisional.png")  # the provisional preview and the status bar's text
             log("provisional at screenshot", job.provisional, job.progress, job.message)
-            x, y = ui.x + ui.width // 2, ui.y + ui.height // 2
-            for _ in range(12):  # and back, for the later screenshots
-                win.event_simulate(type="WHEELUPMOUSE", value="PRESS", x=x, y=y)
         if job.running:
             S["fractions"].append(job.progress)
             if S.get("shot2") == "next":  # one tick after: the status bar has been redrawn
