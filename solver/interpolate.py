@@ -27,6 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from .deforming import (
     check_positions,
@@ -46,10 +48,11 @@ from .geodesic_path import (
     vertex_f,
 )
 from .keyframe import Keyframe
-from .linsolve import SPDSolver
+from .linsolve import SPDSolver, SubpatternSolver
 from .mesh import TriMesh
 from .newton import NewtonOptions, NewtonResult, SolveCancelled, newton
 from .ordering import spacetime_nested_dissection
+from .starts import eigen_start
 
 __all__ = [
     "GuideFrames",
@@ -342,6 +345,12 @@ class _Reduced:
         self.slot = np.searchsorted(key_full, key_red)
         self.x_base = None
 
+    def within_frame(self) -> np.ndarray:
+        """``(nnz,) bool`` the pattern's entries that couple unknowns of one frame."""
+        frame = self.idx // (2 * self.full.nV)
+        cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        return frame[cols] == frame[self.indices]
+
     def expand(self, y: np.ndarray) -> np.ndarray:
         x = self.x_base.copy()
         x[self.idx] = y
@@ -368,19 +377,78 @@ def _solve_level(
     progress,
     cancel,
     iterate: Callable[[int, Callable[[], np.ndarray], float], None] | None = None,
+    compatible_start: bool = False,
+    on_start: Callable[[np.ndarray], None] | None = None,
+    frame_blocks: bool = False,
 ) -> tuple[np.ndarray, NewtonResult]:
     """Newton on the interior frames of ``prob`` with the vertices in ``fixed`` held at their
     values in ``X_init (M, nV)``.  ``iterate(iteration, get_X, energy)`` after every step;
-    ``get_X()`` gives the interior frames ``(M, nV)`` (built only when called)."""
+    ``get_X()`` gives the interior frames ``(M, nV)`` (built only when called).  With
+    ``compatible_start`` the free vertices start from :func:`_compatible_guess` instead of
+    ``X_init`` (``on_start(X (M, nV))`` receives it).  With ``frame_blocks`` the Newton systems
+    are solved by CG preconditioned by the factor of their within-frame blocks
+    (``SubpatternSolver``) instead of by the factor of the whole system."""
     fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
     red = _Reduced(prob, fixed)
     red.x_base = to_real(X_init)
     perm = spacetime_nested_dissection(prob.mesh, red.free_v, red.full.M)
-    solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
+    if frame_blocks and red.full.M > 1:
+        solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame(), backend, perm=perm)
+    else:
+        solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
     nV = prob.mesh.nV
+    y0 = red.x_base[red.idx]
+    if compatible_start:
+        y0 = _compatible_guess(red, solver)
+        if on_start is not None:
+            on_start(to_complex(red.expand(y0), nV))
     hook = None if iterate is None else (lambda it, y, f: iterate(it, lambda: to_complex(red.expand(y), nV), f))
-    res = newton(red.fun, red.hess_data, solver, red.x_base[red.idx], opts, progress, cancel, red.value, hook)
+    res = newton(red.fun, red.hess_data, solver, y0, opts, progress, cancel, red.value, hook)
     return to_complex(red.expand(res.x), nV), res
+
+
+def _eigen_start(lp: InterpolationProblem) -> np.ndarray:
+    """``(M, nV)`` the start of a global edit's first level (``solver.starts.eigen_start``)."""
+    if lp.geometry is not None:
+        ea, va = lp.geometry.edge_area[1:-1], lp.geometry.vert_area[1:-1]
+    else:
+        M = lp.n_frames - 2
+        ea = np.broadcast_to(lp.mesh.edge_area, (M, lp.mesh.nE))
+        va = np.broadcast_to(lp.mesh.vertex_area, (M, lp.mesh.nV))
+    return eigen_start(lp.mesh, lp.omega_hat[1:-1], ea, va, lp.kappa, lp.x0, lp.x1, lp.times)
+
+
+def _compatible_guess(red: _Reduced, solver: SPDSolver) -> np.ndarray:
+    """The start of a fast-path solve: the minimiser of the kinetic and compatibility terms
+    alone (supplement eq. 47 without U), renormalised to unit phases.
+
+    K + C is quadratic, so its minimiser with the keyframes (and the frozen vertices) held is
+    one linear solve, with the Hessian at x = 0 (where the projected unit block vanishes) in the
+    Newton systems' own pattern and symbolic analysis.  Every frame of it is as compatible
+    with its interpolated 1-form as the kinetic term allows, so its zeros sit near the vortices
+    the solution needs; the authors' start, the linear blend of the keyframe phases, has a zero
+    wherever the two keyframes' phases differ by pi (every half wavelength of an edited patch)
+    and Newton spends most of its iterations moving and removing them.  Measured with
+    bench/scale.py: ico2562-f9-local 104 -> 53 Newton iterations and energy 141.35 -> 100.80;
+    bunny_localRotation 213 -> 153 iterations, 501.54 -> 501.42.
+    """
+    zero = np.zeros(red.n)
+    _, g = red.fun(zero)
+    H = red.hess_data(zero, True)
+    solver.factor(H, 0.0)
+    if solver.exact:
+        y = -solver.solve(g)
+    else:  # a preconditioner only (``SubpatternSolver``): CG, scipy's, to a tight tolerance
+        L = sp.csc_matrix((H, red.indices, red.indptr), shape=(red.n, red.n))
+        A = (L + sp.tril(L, -1).T).tocsr()
+        y, info = spla.cg(A, -g, rtol=1e-10, maxiter=500, M=spla.LinearOperator(A.shape, solver.solve, dtype=np.float64))
+        if info < 0:
+            raise ValueError(f"the CWF start's linear solve failed (scipy cg info {info})")
+    x = to_complex(y, 1)[:, 0]
+    mag = np.abs(x)
+    # a vertex where K + C leave exactly 0 gets phase 1 (Newton moves it at once: U's gradient)
+    x = np.where(mag > 0, x / np.where(mag > 0, mag, 1.0), 1.0)
+    return to_real(x[:, None])
 
 
 #: seconds between two provisional results of one solve (``interpolate(on_provisional=...)``)
@@ -466,7 +534,8 @@ def interpolate(
             solve refines (``"fast"``, ``"authors"``, ``"exact"``): ``frames`` is a
             ``GuideFrames`` of the full ``n_frames`` (coarse levels interpolated in time; fresh
             arrays the callback may keep) and ``info`` (also ``frames.info``) has
-            ``provisional=True``, ``stage`` (``"initial_guess"`` at once, ``"level"`` after each
+            ``provisional=True``, ``stage`` (``"initial_guess"`` at once, ``"start"`` with the
+            fast path's start on its first level, ``"level"`` after each
             coarse time level, ``"iterate"`` during Newton iterations, at most one per
             ``provisional_interval`` seconds), ``index`` (1, 2, ...), ``level_frames``,
             ``iteration`` and ``level_energy`` (the energy on that level's grid).  The final
@@ -575,6 +644,22 @@ COARSEST_GLOBAL = 13
 
 #: Newton settings of the fast path's CG-on-a-reused-factor solves (``NewtonOptions``)
 _PCG = dict(exact_fallback="pcg", krylov_reuse=20, krylov_projected=True)
+#: Newton systems preconditioned by their within-frame blocks (``SubpatternSolver``), not the
+#: whole space-time factor.  Measured (bench/scale.py, the compatible start, CPU s): ico642-f9-
+#: global 1.84 -> 0.70, ico2562-f9-local 3.00 -> 2.06, ico2562-f9-global 34.1 -> 5.7
+FRAME_BLOCKS = True
+
+
+#: The first level's start.  A local edit, and a global edit solved coarse-to-fine, start from
+#: ``_compatible_guess``; a global edit solved in one level from ``solver.starts.eigen_start``.
+#: Measured (fast path, one thread, CPU s / energy / singular faces; compatible vs eigen):
+#: ico642-f9-global 1.40 / 1852.8 vs 0.70 / 1633.9; ico2562-f9-global 11.8 / 1119.0 vs
+#: 5.7 / 988.1; and with coarse levels torus_globalRotation 5.8 / 3464.9 / 908 vs 14.1 / 3477.8
+#: / 992 (more than the authors' 940), bunny_globalRotation 9.1 / 3167.5 vs 11.3 / 3167.9,
+#: ico642-f25-global 6.1 / 2157.8 vs 8.5 / 2170.4, ico2562-f25-global 55 / 1283.5 vs 99 / 1276.0.
+#: Our reading: the eigen start places each frame's vortices without regard to its
+#: neighbours, which on a coarse time grid are far apart, and the finer levels then pay for
+#: moving them.
 
 
 def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisional | None = None) -> tuple[np.ndarray, dict]:
@@ -589,6 +674,8 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
         lp = prob if nf == prob.n_frames else prob.on_times(np.linspace(0.0, 1.0, nf))
         if times_prev is None:
             Xi = initial_guess(prob.x0, prob.x1, lp.times)
+            if not prob.local and len(levels) == 1:
+                Xi[1:-1] = _eigen_start(lp)
         else:
             Xi = lerp_in_time(times_prev, X_full, lp.times)
         last = li == len(levels) - 1
@@ -604,16 +691,13 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
             exact_try_unshifted=False,
             shift_policy="sticky",
             escape_saddles=3 if last else 0,
-            # Exact-mode systems by CG on the exact Hessian, preconditioned by a factor of the
-            # projected one reused for up to 20 Newton steps (a factorisation costs ~11 solves at
-            # 2,562 vertices).  Measured with bench/scale.py (CPU seconds, one BLAS thread):
-            # bunny_localRotation 11.7 -> 8.4, torus_globalRotation 71.8 -> 61.4, 2,562-vertex
-            # 25-frame local 421 -> 81, same minima and singularities.  Not on a global edit's
-            # coarse levels: those set the vortices of the result, and inexact steps there lead
-            # the torus into another basin (3534.2 with 960 singular faces against 3523.6, 934;
-            # reusing a shifted exact factor there instead: bunny_globalRotation 3171.9 with
-            # 4847 singular faces against 3175.4, 4840, and more CPU time).
-            **(_PCG if prob.local or last else {}),
+            # Every Newton system by CG on the current (projected or exact) Hessian,
+            # preconditioned by a factor of the projected one's within-frame blocks, reused for up
+            # to 20 Newton steps (FRAME_BLOCKS; SubpatternSolver says why).  On every level: from
+            # the compatible start the global edits' coarse levels no longer need exact steps
+            # to find their basin (before, inexact steps there led the torus to 3534.2 with 960
+            # singular faces; now 3464.9 with 908, the authors 3580.3 with 940).
+            **_PCG,
         )
         Xi = Xi[1:-1].copy()
         # frozen vertices sit at their keyframe value (x0 == x1 there for a local edit)
@@ -621,7 +705,16 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
         # iterations count on across levels, so a progress bar moves from the first one on
         prog = None if progress is None else (lambda it, f, g, off=total_it: progress(off + it, f, g))
         hook = None if prov is None else prov.during(lp, total_it)
-        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel, hook)
+        first = times_prev is None
+        compatible = first and (prob.local or len(levels) > 1)
+        start = None
+        if first and prov is not None:
+            def start(Xs0, lp=lp):
+                prov.emit(np.concatenate([lp.x0[None], Xs0, lp.x1[None]]), lp.times, "start", level_frames=lp.n_frames, iteration=0)
+            if not compatible:
+                start(Xi)
+        Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel, hook, compatible_start=compatible, on_start=start,
+                                frame_blocks=FRAME_BLOCKS)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
         if prov is not None and not last:
             prov.emit(X_full, lp.times, "level", level_frames=nf, iteration=total_it + res.iterations,

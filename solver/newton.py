@@ -223,6 +223,11 @@ def _direction(hess_data, solver: SPDSolver, x: np.ndarray, g: np.ndarray, mode:
         dx = _pcg_direction(solver, H, g, mode, opts, accept_truncated=True)
         return -solver.solve(g) if dx is None else dx
     _factor_step(hess_data, solver, x, H, mode, opts)
+    if not solver.exact:
+        # the factor is only a preconditioner (``SubpatternSolver``): CG for the step
+        dx = _pcg_direction(solver, H, g, mode, opts, accept_truncated=True)
+        if dx is not None:
+            return dx
     return -solver.solve(g)
 
 
@@ -410,6 +415,8 @@ def _escape_saddle(fun, hess_data, solver: SPDSolver, x: np.ndarray, f: float, v
     """A point of lower energy along the exact Hessian's most negative eigenvector, or None
     if the Hessian is positive definite at ``x`` (a local minimum)."""
     H = hess_data(x, False)
+    if not solver.exact:
+        solver = solver.exact_solver()  # a definiteness test and shift-invert need the inverse
     try:
         solver.factor(H, 0.0)
         return None

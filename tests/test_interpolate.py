@@ -66,9 +66,16 @@ def test_global_rotation_keeps_unit_amplitude_where_linear_collapses(rotated_pla
 
 
 def test_methods_agree_on_a_small_problem(rotated_plane_wave) -> None:
+    """The authors' schedule and the exact Hessian find the same minimum from the same start;
+    the fast path starts elsewhere (a global edit in one level: one compatibility eigenvector
+    per frame) and here finds a neighbouring minimum 0.6% higher (in a sweep of 16 such global
+    edits it was lower in 9, equal in 5, higher in 2: solver.interpolate's notes on starts)."""
     mesh, key0, key1 = rotated_plane_wave
-    e = {m: interpolate(mesh, key0, key1, 5, method=m).info["energy"] for m in ("fast", "authors", "exact")}
-    assert max(e.values()) - min(e.values()) < 1e-4 * max(e.values())
+    runs = {m: interpolate(mesh, key0, key1, 5, method=m).info for m in ("fast", "authors", "exact")}
+    e = {m: r["energy"] for m, r in runs.items()}
+    assert abs(e["authors"] - e["exact"]) < 1e-9 * e["authors"]
+    assert runs["fast"]["converged"] and runs["fast"]["grad_norm"] < 1e-6
+    assert abs(e["fast"] - e["authors"]) < 0.01 * e["authors"]
 
 
 def test_progress_and_cancel(rotated_plane_wave) -> None:

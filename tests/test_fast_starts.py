@@ -1,0 +1,123 @@
+"""The fast path's pieces of issue 13: the within-frame-block preconditioner, the compatible
+start (minimiser of K + C) and the per-frame eigenvector start of a global edit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from solver.design import plane_wave_keyframe
+from solver.editing import Region, edit_keyframe
+from solver.energy import to_complex, to_real
+from solver.interpolate import _compatible_guess, _eigen_start, _Reduced, interpolate, prepare
+from solver.knoppel import knoppel_hermitian
+from solver.linsolve import SPDSolver, SubpatternSolver
+from tests._procedural import grid
+
+
+@pytest.fixture(scope="module")
+def local_edit():
+    mesh = grid(n=12, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=0.6, amplitude=1.0)
+    centres = mesh.V[mesh.F].mean(axis=1)
+    patch = np.linalg.norm(centres[:, :2] - 1.0, axis=1) < 0.5
+    edit = edit_keyframe(mesh, key0, [Region(faces=patch, dilation=1, rotate_deg=60.0)])
+    return mesh, key0, edit.key, edit.face_flag
+
+
+@pytest.fixture(scope="module")
+def global_edit():
+    mesh = grid(n=12, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=0.8, amplitude=1.0)
+    edit = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)])
+    return mesh, key0, edit.key
+
+
+def _spd_lower(n: int, seed: int) -> sp.csc_matrix:
+    rng = np.random.default_rng(seed)
+    A = sp.random(n, n, density=0.2, random_state=rng)
+    A = A + A.T + sp.identity(n) * n
+    L = sp.tril(A).tocsc()
+    L.sort_indices()
+    return L
+
+
+def test_subpattern_solver_factors_only_the_kept_entries() -> None:
+    L = _spd_lower(30, 1)
+    cols = np.repeat(np.arange(30), np.diff(L.indptr))
+    keep = (cols // 10) == (L.indices // 10)  # three 10x10 diagonal blocks
+    sub = SubpatternSolver(L.indptr, L.indices, 30, keep)
+    assert not sub.exact and SPDSolver.exact
+    sub.factor(L.data)
+    b = np.arange(30.0)
+    block = sp.csc_matrix((np.where(keep, L.data, 0.0), L.indices, L.indptr), shape=(30, 30))
+    B = (block + sp.tril(block, -1).T).toarray()
+    np.testing.assert_allclose(sub.solve(b), np.linalg.solve(B, b), rtol=1e-10)
+    full = sub.exact_solver()
+    full.factor(L.data)
+    A = (L + sp.tril(L, -1).T).toarray()
+    np.testing.assert_allclose(full.solve(b), np.linalg.solve(A, b), rtol=1e-10)
+    assert sub.n_factorizations == 2 and sub.n_solves == 2
+    with pytest.raises(ValueError, match="diagonal"):
+        SubpatternSolver(L.indptr, L.indices, 30, np.zeros_like(keep))
+
+
+def test_compatible_start_minimises_kinetic_plus_compatibility(local_edit) -> None:
+    """Before renormalisation the start is the stationary point of K + C with the keyframes and
+    the frozen vertices held: the gradient of E - U vanishes there (checked both with the exact
+    factor and with the block preconditioner + CG)."""
+    mesh, key0, key1, flag = local_edit
+    prob = prepare(mesh, key0, key1, 7, flag)
+    X0 = np.repeat(prob.x0[None], 5, axis=0)
+    for frame_blocks in (False, True):
+        red = _Reduced(prob, prob.frozen)
+        red.x_base = to_real(X0)
+        if frame_blocks:
+            solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame())
+        else:
+            solver = SPDSolver(red.indptr, red.indices, red.n)
+        y = _compatible_guess(red, solver)
+        x = to_complex(y, 1)[:, 0]
+        np.testing.assert_allclose(np.abs(x), 1.0, atol=1e-12)
+        # undo the renormalisation: the K + C minimiser is y_raw = -H0^-1 g0; check with a dense solve
+        zero = np.zeros(red.n)
+        g0 = red.fun(zero)[1]
+        Lh = sp.csc_matrix((red.hess_data(zero, True), red.indices, red.indptr), shape=(red.n, red.n))
+        H0 = (Lh + sp.tril(Lh, -1).T).toarray()
+        raw = to_complex(np.linalg.solve(H0, -g0), 1)[:, 0]
+        np.testing.assert_allclose(x, raw / np.abs(raw), atol=1e-7)
+
+
+def test_eigen_start_is_unit_compatible_and_aligned(global_edit) -> None:
+    mesh, key0, key1 = global_edit
+    prob = prepare(mesh, key0, key1, 7)
+    X = _eigen_start(prob)
+    assert X.shape == (5, mesh.nV)
+    np.testing.assert_allclose(np.abs(X), 1.0, atol=1e-12)
+    assert np.array_equal(X, _eigen_start(prob))  # deterministic
+    for n in range(5):
+        H = knoppel_hermitian(mesh, prob.omega_hat[n + 1])
+        q = X[n]
+        # far more compatible with its own frame's 1-form than the linear blend of the keyframes
+        blend = (1 - prob.times[n + 1]) * prob.x0 + prob.times[n + 1] * prob.x1
+        blend = blend / np.abs(blend)
+        assert np.real(np.vdot(q, H @ q)) < 0.5 * np.real(np.vdot(blend, H @ blend))
+    # the kinetic-weighted overlap of consecutive frames is real and positive (up to the linear
+    # spread of the last mismatch), so no frame turns against the one before
+    for a, b in zip([prob.x0, *X[:-1]], X):
+        overlap = np.sum(prob.kappa * np.conj(a) * b)
+        assert overlap.real > 0 and abs(np.angle(overlap)) < 0.5
+
+
+def test_global_single_level_and_local_solves_converge_below_the_authors_schedule(local_edit, global_edit) -> None:
+    """Both starts reach a minimum no higher than the authors' schedule from theirs here (to the
+    fast path's stopping tolerance)."""
+    mesh, key0, key1, flag = local_edit
+    fast = interpolate(mesh, key0, key1, 7, flag)
+    authors = interpolate(mesh, key0, key1, 7, flag, method="authors")
+    assert fast.info["converged"] and fast.info["energy"] <= authors.info["energy"] * (1 + 1e-6)
+    mesh, key0, key1 = global_edit
+    fast = interpolate(mesh, key0, key1, 7)
+    authors = interpolate(mesh, key0, key1, 7, method="authors")
+    assert fast.info["converged"] and fast.info["energy"] <= authors.info["energy"] * (1 + 1e-6)
