@@ -27,8 +27,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from .deforming import (
     check_positions,
@@ -434,17 +432,13 @@ def _compatible_guess(red: _Reduced, solver: SPDSolver) -> np.ndarray:
     """
     zero = np.zeros(red.n)
     _, g = red.fun(zero)
-    H = red.hess_data(zero, True)
-    solver.factor(H, 0.0)
-    if solver.exact:
-        y = -solver.solve(g)
-    else:  # a preconditioner only (``SubpatternSolver``): CG, scipy's, to a tight tolerance
-        L = sp.csc_matrix((H, red.indices, red.indptr), shape=(red.n, red.n))
-        A = (L + sp.tril(L, -1).T).tocsr()
-        y, info = spla.cg(A, -g, rtol=1e-10, maxiter=500, M=spla.LinearOperator(A.shape, solver.solve, dtype=np.float64))
-        if info < 0:
-            raise ValueError(f"the CWF start's linear solve failed (scipy cg info {info})")
-    x = to_complex(y, 1)[:, 0]
+    # the exact minimiser (one factorisation of the whole system), not CG on a preconditioner:
+    # measured, the start's round-off steers which minimum a global edit finds
+    # (bunny_globalRotation from a CG start to 1e-10: 4,868 singular faces, from this one 4,837)
+    if not solver.exact:
+        solver = solver.exact_solver()
+    solver.factor(red.hess_data(zero, True), 0.0)
+    x = to_complex(-solver.solve(g), 1)[:, 0]
     mag = np.abs(x)
     # a vertex where K + C leave exactly 0 gets phase 1 (Newton moves it at once: U's gradient)
     x = np.where(mag > 0, x / np.where(mag > 0, mag, 1.0), 1.0)
