@@ -722,10 +722,13 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
             break
     if lp is not prob:  # the budget ran out on a coarse level: bring it to the full grid
         X_full = lerp_in_time(lp.times, X_full, prob.times)
-    if prob.frozen.any() and (~prob.frozen).any():
+    en = prob.energy()
+    if prob.frozen.any() and (~prob.frozen).any() and _frozen_gradient(en, X_full, prob.frozen) >= POLISH_TOL:
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
-        # quadratic: a couple of Newton steps on a small system)
-        polish = NewtonOptions(max_iter=5, start_exact=True, grad_tol=1e-6, exact_try_unshifted=False)
+        # quadratic: a couple of Newton steps on a small system).  Skipped when their gradient
+        # is below the tolerance already: its set-up alone (pattern, ordering, factor) cost 1.2 s
+        # of 18.7 on the 10,242-vertex local edit, which then took 0 iterations
+        polish = NewtonOptions(max_iter=5, start_exact=True, grad_tol=POLISH_TOL, exact_try_unshifted=False)
         Xs, pres = _solve_level(prob, X_full[1:-1], polish, backend, ~prob.frozen, None, cancel)
         X_full = np.concatenate([prob.x0[None], Xs, prob.x1[None]])
         total_it += pres.iterations
@@ -733,7 +736,6 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
         secs += pres.seconds
         per_level.append({"frames": prob.n_frames, "polish_frozen": True, **_result_info(pres)})
     # report the energy and gradient of the full (unfrozen) problem
-    en = prob.energy()
     f, g = en.value_and_gradient(to_real(X_full[1:-1]))
     stats = _result_info(res)
     stats.update(
@@ -748,6 +750,16 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
         frozen_vertices=int(prob.frozen.sum()),
     )
     return X_full, stats
+
+
+#: gradient norm below which the frozen vertices need no polish (the Newton tolerance)
+POLISH_TOL = 1e-6
+
+
+def _frozen_gradient(en: CWFEnergy, X: np.ndarray, frozen: np.ndarray) -> float:
+    """``||dE/dx||`` over the frozen vertices' unknowns at ``X (T, nV)`` (keyframes included)."""
+    g = en.gradient(X[1:-1])
+    return float(np.linalg.norm(g[:, frozen]))
 
 
 def unit_phase_of(z: np.ndarray, amp: np.ndarray) -> np.ndarray:
