@@ -15,8 +15,8 @@ Cases (names for ``--cases``, shell-style patterns, e.g. ``--cases 'ico2562-*'``
 
 Each case runs in a fresh child process (so its peak RSS is its own) with
 ``OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = --threads`` (default 1).  Before each case the
-child runs ``../shared/tools/yardstick.py`` (with this interpreter and the same thread
-setting), so ``seconds / Y`` compares across machines; ``Y`` is null without ``../shared``.
+child runs ``../shared/tools/yardstick.py`` three times (with this interpreter and the same
+thread setting; ``Y`` is the median), so ``seconds / Y`` compares across machines; ``Y`` is null without ``../shared``.
 A line holds: ``case``, ``method``, ``threads``, ``vertices``, ``frames``, ``unknowns``,
 ``seconds`` (edit + solve, wall), ``cpu_seconds`` (user + system of the child), ``Y``,
 ``in_Y``, ``energy``, ``grad_norm``, ``iterations``, ``factorizations``, ``linear_solves``,
@@ -166,12 +166,26 @@ def _run_shared(name: str, method: str) -> dict:
     }
 
 
-def yardstick() -> float | None:
-    """``Y`` in seconds from the shared yardstick (a child with this interpreter), or None."""
+#: yardstick runs per case; ``Y`` is their median (one run varied 0.33-0.51 s in five consecutive
+#: runs on the 2-core development machine, so one run would move ``in_Y`` by a quarter)
+YARDSTICK_RUNS = 3
+
+
+def yardstick_runs(runs: int = YARDSTICK_RUNS) -> list[float]:
+    """The shared yardstick's seconds, ``runs`` times (children with this interpreter); [] without it."""
     if not os.path.isfile(YARDSTICK):
-        return None
-    out = subprocess.run([sys.executable, YARDSTICK], capture_output=True, text=True, check=True, env=os.environ)
-    return float(out.stdout.strip().splitlines()[-1])
+        return []
+    out = []
+    for _ in range(runs):
+        res = subprocess.run([sys.executable, YARDSTICK], capture_output=True, text=True, check=True, env=os.environ)
+        out.append(float(res.stdout.strip().splitlines()[-1]))
+    return out
+
+
+def yardstick() -> float | None:
+    """``Y`` in seconds: the median of :func:`yardstick_runs`, or None without the yardstick."""
+    runs = yardstick_runs()
+    return float(sorted(runs)[len(runs) // 2]) if runs else None
 
 
 def run_case(name: str, method: str, threads: int) -> dict:

@@ -637,7 +637,7 @@ COARSEST_GLOBAL = 13
 
 
 #: Newton settings of the fast path's CG-on-a-reused-factor solves (``NewtonOptions``)
-_PCG = dict(exact_fallback="pcg", krylov_reuse=20, krylov_projected=True)
+_PCG = dict(exact_fallback="pcg", krylov_reuse=4, krylov_projected=True)
 #: Newton systems preconditioned by their within-frame blocks (``SubpatternSolver``), not the
 #: whole space-time factor.  Measured (bench/scale.py, the compatible start, CPU s): ico642-f9-
 #: global 1.84 -> 0.70, ico2562-f9-local 3.00 -> 2.06, ico2562-f9-global 34.1 -> 5.7
@@ -687,7 +687,10 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
             escape_saddles=3 if last else 0,
             # Every Newton system by CG on the current (projected or exact) Hessian,
             # preconditioned by a factor of the projected one's within-frame blocks, reused for up
-            # to 20 Newton steps (FRAME_BLOCKS; SubpatternSolver says why).  On every level: from
+            # to 4 Newton steps (FRAME_BLOCKS; SubpatternSolver says why; a block factorisation
+            # costs about 9 of its solves, and an older one needs more CG steps: with reuse 20
+            # -> 4, ico10242-f9-local 838 -> 297 solves, 18.7 -> 13.6 s; ico2562-f9-global 796 ->
+            # 380, 6.7 -> 4.8 s; the shared examples' minima as good or better).  On every level: from
             # the compatible start the global edits' coarse levels no longer need exact steps
             # to find their basin (before, inexact steps there led the torus to 3534.2 with 960
             # singular faces; now 3464.9 with 908, the authors 3580.3 with 940).

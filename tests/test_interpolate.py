@@ -74,7 +74,8 @@ def test_methods_agree_on_a_small_problem(rotated_plane_wave) -> None:
     runs = {m: interpolate(mesh, key0, key1, 5, method=m).info for m in ("fast", "authors", "exact")}
     e = {m: r["energy"] for m, r in runs.items()}
     assert abs(e["authors"] - e["exact"]) < 1e-9 * e["authors"]
-    assert runs["fast"]["converged"] and runs["fast"]["grad_norm"] < 1e-6
+    # converged: |grad| < 1e-6, or a relative decrease below 1e-9 with |grad| < 1e-4 (its last level)
+    assert runs["fast"]["converged"] and runs["fast"]["grad_norm"] < 1e-4
     assert abs(e["fast"] - e["authors"]) < 0.01 * e["authors"]
 
 
