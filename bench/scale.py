@@ -16,12 +16,13 @@ Cases (names for ``--cases``, shell-style patterns, e.g. ``--cases 'ico2562-*'``
 Each case runs in a fresh child process (so its peak RSS is its own) with
 ``OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = --threads`` (default 1).  Before each case the
 child runs ``../shared/tools/yardstick.py`` three times (with this interpreter and the same
-thread setting; ``Y`` is the median), so ``seconds / Y`` compares across machines; ``Y`` is null without ``../shared``.
-A line holds: ``case``, ``method``, ``threads``, ``vertices``, ``frames``, ``unknowns``,
-``seconds`` (edit + solve, wall), ``cpu_seconds`` (user + system of the child), ``Y``,
-``in_Y``, ``energy``, ``grad_norm``, ``iterations``, ``factorizations``, ``linear_solves``,
-``cg_iterations``, ``stop_reason``, ``singular_faces`` (summed over the guide frames),
-``peak_rss_mb``.  The default case list is the issue's table plus the shared examples;
+thread setting; ``Y`` is the median), so ``seconds / Y`` compares across machines; ``Y`` is
+null without ``../shared``.  A line holds: ``case``, ``method``, ``threads``, ``vertices``,
+``frames``, ``unknowns``, ``seconds`` (edit + solve, wall: the artist's wait; the mesh and its
+first keyframe are made before the clock starts), ``cpu_seconds`` (user + system of the child's
+whole case), ``Y``, ``in_Y``, ``energy``, ``grad_norm``, ``iterations``, ``factorizations``,
+``linear_solves``, ``cg_iterations``, ``stop_reason``, ``singular_faces`` (summed over the guide
+frames), ``peak_rss_mb``.  The default case list is the issue's table plus the shared examples;
 ``--cases all`` adds the 10,242-vertex global and the 25-frame global cases.
 """
 
@@ -101,14 +102,27 @@ def icosphere(subdiv: int):
 
 def generated_problem(subdiv: int, frames: int, edit: str):
     """``(mesh, key0, key1, face_flag or None)`` of a generated case."""
+    mesh, key0 = generated_keyframe(subdiv)
+    return (mesh, key0, *generated_edit(mesh, key0, edit))
+
+
+def generated_keyframe(subdiv: int):
+    """``(mesh, key0)``: the icosphere and its plane-wave keyframe (the scene before the edit)."""
     import numpy as np
 
     from solver.design import plane_wave_keyframe
-    from solver.editing import Region, edit_keyframe
     from solver.mesh import TriMesh
 
     mesh = TriMesh(*icosphere(subdiv))
-    key0 = plane_wave_keyframe(mesh, np.array([0.0, 0.0, 1.0]), WAVELENGTH, 1.0)
+    return mesh, plane_wave_keyframe(mesh, np.array([0.0, 0.0, 1.0]), WAVELENGTH, 1.0)
+
+
+def generated_edit(mesh, key0, edit: str):
+    """``(key1, face_flag or None)``: the case's edit of ``key0``."""
+    import numpy as np
+
+    from solver.editing import Region, edit_keyframe
+
     if edit == "local":
         centres = mesh.V[mesh.F].mean(axis=1)
         faces = np.linalg.norm(centres - np.asarray(PATCH_CENTER), axis=1) <= PATCH_RADIUS
@@ -116,15 +130,16 @@ def generated_problem(subdiv: int, frames: int, edit: str):
     else:
         region = Region(select_all=True, rotate_deg=ROTATE_DEG)
     res = edit_keyframe(mesh, key0, region)
-    return mesh, key0, res.key, None if res.is_global else res.face_flag
+    return res.key, None if res.is_global else res.face_flag
 
 
 def _run_generated(name: str, method: str) -> dict:
     from solver.interpolate import interpolate
 
     subdiv, frames, edit = next(c for c in GENERATED + EXTRA if _gen_name(*c) == name)
-    t0 = time.perf_counter()
-    mesh, key0, key1, flag = generated_problem(subdiv, frames, edit)
+    mesh, key0 = generated_keyframe(subdiv)
+    t0 = time.perf_counter()  # the artist's wait: the edit and the solve (the scene exists already)
+    key1, flag = generated_edit(mesh, key0, edit)
     gf = interpolate(mesh, key0, key1, frames, flag, method=method)
     info = gf.info
     return {

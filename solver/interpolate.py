@@ -329,18 +329,18 @@ class _Reduced:
         idx = np.stack([base + 2 * self.free_v[None], base + 2 * self.free_v[None] + 1], axis=-1)
         self.idx = idx.ravel()
         self.n = self.idx.size
-        H = self.full.hessian(np.zeros((M, nV), complex) + 1.0, False)
-        Hs = H[self.idx][:, self.idx].tocsc()
-        Hs.sort_indices()
-        self.indptr, self.indices = Hs.indptr, Hs.indices
-        # map reduced CSC slots to full CSC slots
-        full_pat = self.full._pattern()
+        # the reduced pattern: the full pattern's entries between free unknowns, in their order
+        # (``idx`` is increasing, so renumbering keeps each column's rows sorted)
+        pat = self.full._pattern()
         n_full = self.full.n_unknowns
-        col_full = np.repeat(np.arange(n_full), np.diff(full_pat["indptr"]))
-        key_full = col_full * n_full + full_pat["indices"]
-        col_red = np.repeat(np.arange(self.n), np.diff(self.indptr))
-        key_red = self.idx[col_red] * n_full + self.idx[self.indices]
-        self.slot = np.searchsorted(key_full, key_red)
+        new_index = np.full(n_full, -1, dtype=np.int64)
+        new_index[self.idx] = np.arange(self.n)
+        cols = np.repeat(np.arange(n_full), np.diff(pat["indptr"]))
+        keep = (new_index[cols] >= 0) & (new_index[pat["indices"]] >= 0)
+        #: ``(nnz_reduced,)`` the full CSC slot of each reduced one
+        self.slot = np.flatnonzero(keep)
+        self.indices = new_index[pat["indices"][keep]]
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(new_index[cols[keep]], minlength=self.n))]).astype(np.int64)
         self.x_base = None
 
     def within_frame(self) -> np.ndarray:

@@ -121,3 +121,19 @@ def test_global_single_level_and_local_solves_converge_below_the_authors_schedul
     fast = interpolate(mesh, key0, key1, 7)
     authors = interpolate(mesh, key0, key1, 7, method="authors")
     assert fast.info["converged"] and fast.info["energy"] <= authors.info["energy"] * (1 + 1e-6)
+
+
+def test_reduced_hessian_is_the_full_hessians_free_block(local_edit) -> None:
+    """The reduced pattern (the full pattern's entries between free unknowns) and its data are
+    the full lower-triangular Hessian's free rows and columns."""
+    mesh, key0, key1, flag = local_edit
+    prob = prepare(mesh, key0, key1, 6, flag)
+    assert prob.frozen.any() and (~prob.frozen).any()
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(4, mesh.nV)) + 1j * rng.normal(size=(4, mesh.nV))
+    red = _Reduced(prob, prob.frozen)
+    red.x_base = to_real(X)
+    for project in (False, True):
+        Hr = sp.csc_matrix((red.hess_data(red.x_base[red.idx], project), red.indices, red.indptr), shape=(red.n, red.n))
+        Hf = red.full.hessian(X, project).tocsr()[red.idx][:, red.idx]
+        np.testing.assert_array_equal(Hr.toarray(), Hf.toarray())
