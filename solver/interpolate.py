@@ -310,60 +310,108 @@ def check_n_frames(n_frames) -> int:
 
 # ----------------------------------------------------------------------------- solving
 class _Reduced:
-    """The energy restricted to the vertices not in ``frozen``; those keep their values in
-    ``x_base``.
+    """The energy as a function of the vertices not in ``frozen``; those keep their values in
+    the base frames (:meth:`set_base`).
 
     Vertices with a large local-edit distance weight move by O(1/kappa) in the full problem;
-    holding them fixed removes over half of the bunny's unknowns (290 of 502 vertices).
+    holding them fixed removes over half of the bunny's unknowns (290 of 502 vertices).  The
+    energy is evaluated on the free vertices and their frozen neighbours only (the edges that
+    touch a free vertex): the other terms are constant, ``offset`` adds them back.  Measured:
+    on the 10,242-vertex local edit (5,158 free vertices) this halves the cost of an energy
+    and gradient evaluation.
     """
 
     def __init__(self, prob: InterpolationProblem, frozen: np.ndarray) -> None:
         mesh = prob.mesh
         self.prob = prob
-        self.full = prob.energy()
         self.free_v = np.flatnonzero(~frozen)
         self.frozen = frozen
-        M, nV = self.full.M, mesh.nV
-        # free real indices in the full layout
-        base = (np.arange(M) * 2 * nV)[:, None]
-        idx = np.stack([base + 2 * self.free_v[None], base + 2 * self.free_v[None] + 1], axis=-1)
-        self.idx = idx.ravel()
+        free = ~frozen
+        e_keep = free[mesh.E[:, 0]] | free[mesh.E[:, 1]]
+        v_keep = free.copy()
+        v_keep[mesh.E[e_keep].ravel()] = True
+        #: ``(nS,)`` the full index of each vertex of the sub-problem (increasing)
+        self.sub_v = np.flatnonzero(v_keep)
+        self.energy = _sub_energy(prob, v_keep, e_keep)
+        M, nS = self.energy.M, self.sub_v.size
+        # free real indices in the sub-problem's layout
+        free_sub = np.flatnonzero(free[self.sub_v])
+        base = (np.arange(M) * 2 * nS)[:, None]
+        self.idx = np.stack([base + 2 * free_sub[None], base + 2 * free_sub[None] + 1], axis=-1).ravel()
         self.n = self.idx.size
-        # the reduced pattern: the full pattern's entries between free unknowns, in their order
+        # the reduced pattern: the sub-problem's entries between free unknowns, in their order
         # (``idx`` is increasing, so renumbering keeps each column's rows sorted)
-        pat = self.full._pattern()
-        n_full = self.full.n_unknowns
-        new_index = np.full(n_full, -1, dtype=np.int64)
+        pat = self.energy._pattern()
+        n_sub = self.energy.n_unknowns
+        new_index = np.full(n_sub, -1, dtype=np.int64)
         new_index[self.idx] = np.arange(self.n)
-        cols = np.repeat(np.arange(n_full), np.diff(pat["indptr"]))
+        cols = np.repeat(np.arange(n_sub), np.diff(pat["indptr"]))
         keep = (new_index[cols] >= 0) & (new_index[pat["indices"]] >= 0)
-        #: ``(nnz_reduced,)`` the full CSC slot of each reduced one
+        #: ``(nnz_reduced,)`` the sub-problem's CSC slot of each reduced one
         self.slot = np.flatnonzero(keep)
         self.indices = new_index[pat["indices"][keep]]
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(new_index[cols[keep]], minlength=self.n))]).astype(np.int64)
-        self.x_base = None
+        self._X = None  # (M, nV) complex: the base frames
+        self._x_sub = None  # their sub-problem part, real layout
+        self.offset = 0.0
+
+    def set_base(self, X: np.ndarray) -> np.ndarray:
+        """Hold the frozen vertices at their values in ``X (M, nV)``; returns the free unknowns
+        ``y (n,)`` of ``X``."""
+        self._X = np.array(X, dtype=complex)
+        Xs = self._X[:, self.sub_v]
+        self._x_sub = to_real(Xs)
+        self.offset = self.prob.energy().value(self._X) - self.energy.value(Xs)
+        return self._x_sub[self.idx].copy()
+
+    def full_X(self, y: np.ndarray) -> np.ndarray:
+        """``(M, nV)`` complex frames with the free unknowns ``y``."""
+        X = self._X.copy()
+        X[:, self.sub_v] = to_complex(self.expand(y), self.sub_v.size)
+        return X
 
     def within_frame(self) -> np.ndarray:
         """``(nnz,) bool`` the pattern's entries that couple unknowns of one frame."""
-        frame = self.idx // (2 * self.full.nV)
+        frame = self.idx // (2 * self.sub_v.size)
         cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
         return frame[cols] == frame[self.indices]
 
     def expand(self, y: np.ndarray) -> np.ndarray:
-        x = self.x_base.copy()
+        """The sub-problem's real unknowns with the free ones ``y``."""
+        x = self._x_sub.copy()
         x[self.idx] = y
         return x
 
     def fun(self, y: np.ndarray) -> tuple[float, np.ndarray]:
-        f, g = self.full.value_and_gradient(self.expand(y))
-        return f, g[self.idx]
+        f, g = self.energy.value_and_gradient(self.expand(y))
+        return f + self.offset, g[self.idx]
 
     def value(self, y: np.ndarray) -> float:
-        return self.full.value(to_complex(self.expand(y), self.full.nV))
+        return self.energy.value(to_complex(self.expand(y), self.sub_v.size)) + self.offset
 
     def hess_data(self, y: np.ndarray, project: bool) -> np.ndarray:
-        X = to_complex(self.expand(y), self.full.nV)
-        return self.full.hessian_data(X, project)[self.slot]
+        X = to_complex(self.expand(y), self.sub_v.size)
+        return self.energy.hessian_data(X, project)[self.slot]
+
+
+def _sub_energy(prob: InterpolationProblem, v_keep: np.ndarray, e_keep: np.ndarray) -> CWFEnergy:
+    """``prob.energy()`` on the vertices ``v_keep`` and the edges ``e_keep`` (both ``bool``)."""
+    full = prob.energy()
+    if v_keep.all() and e_keep.all():
+        return full
+    renum = np.cumsum(v_keep) - 1
+    return CWFEnergy(
+        renum[prob.mesh.E[e_keep]],
+        full.omega[:, e_keep],
+        np.asarray(full.kappa)[..., v_keep],
+        np.asarray(full.vert_area)[..., v_keep],
+        np.asarray(full.edge_area)[..., e_keep],
+        full.x0[v_keep],
+        full.x1[v_keep],
+        full.dt,
+        full.lam_u,
+        full.lam_c,
+    )
 
 
 def _solve_level(
@@ -388,21 +436,20 @@ def _solve_level(
     (``SubpatternSolver``) instead of by the factor of the whole system."""
     fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
     red = _Reduced(prob, fixed)
-    red.x_base = to_real(X_init)
-    perm = spacetime_nested_dissection(prob.mesh, red.free_v, red.full.M)
-    if frame_blocks and red.full.M > 1:
+    y0 = red.set_base(X_init)
+    M = X_init.shape[0]
+    perm = spacetime_nested_dissection(prob.mesh, red.free_v, M)
+    if frame_blocks and M > 1:
         solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame(), backend, perm=perm)
     else:
         solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
-    nV = prob.mesh.nV
-    y0 = red.x_base[red.idx]
     if compatible_start:
         y0 = _compatible_guess(red, solver)
         if on_start is not None:
-            on_start(to_complex(red.expand(y0), nV))
-    hook = None if iterate is None else (lambda it, y, f: iterate(it, lambda: to_complex(red.expand(y), nV), f))
+            on_start(red.full_X(y0))
+    hook = None if iterate is None else (lambda it, y, f: iterate(it, lambda: red.full_X(y), f))
     res = newton(red.fun, red.hess_data, solver, y0, opts, progress, cancel, red.value, hook)
-    return to_complex(red.expand(res.x), nV), res
+    return red.full_X(res.x), res
 
 
 def _eigen_start(lp: InterpolationProblem) -> np.ndarray:

@@ -72,7 +72,7 @@ def test_compatible_start_minimises_kinetic_plus_compatibility(local_edit) -> No
     X0 = np.repeat(prob.x0[None], 5, axis=0)
     for frame_blocks in (False, True):
         red = _Reduced(prob, prob.frozen)
-        red.x_base = to_real(X0)
+        red.set_base(X0)
         if frame_blocks:
             solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame())
         else:
@@ -123,17 +123,26 @@ def test_global_single_level_and_local_solves_converge_below_the_authors_schedul
     assert fast.info["converged"] and fast.info["energy"] <= authors.info["energy"] * (1 + 1e-6)
 
 
-def test_reduced_hessian_is_the_full_hessians_free_block(local_edit) -> None:
-    """The reduced pattern (the full pattern's entries between free unknowns) and its data are
-    the full lower-triangular Hessian's free rows and columns."""
+def test_reduced_problem_is_the_full_problem_on_its_free_vertices(local_edit) -> None:
+    """Energy, gradient and Hessian of the reduced problem (free vertices, evaluated on them and
+    their frozen neighbours) are the full problem's on the free unknowns."""
     mesh, key0, key1, flag = local_edit
     prob = prepare(mesh, key0, key1, 6, flag)
     assert prob.frozen.any() and (~prob.frozen).any()
     rng = np.random.default_rng(3)
     X = rng.normal(size=(4, mesh.nV)) + 1j * rng.normal(size=(4, mesh.nV))
     red = _Reduced(prob, prob.frozen)
-    red.x_base = to_real(X)
+    assert red.sub_v.size < mesh.nV  # evaluated on part of the mesh only
+    y = red.set_base(X)
+    full = prob.energy()
+    base = (np.arange(4) * 2 * mesh.nV)[:, None]
+    free_idx = np.stack([base + 2 * red.free_v[None], base + 2 * red.free_v[None] + 1], axis=-1).ravel()
+    f_full, g_full = full.value_and_gradient(to_real(X))
+    f, g = red.fun(y)
+    assert abs(f - f_full) <= 1e-12 * abs(f_full) and abs(red.value(y) - f_full) <= 1e-12 * abs(f_full)
+    np.testing.assert_allclose(g, g_full[free_idx], rtol=1e-12, atol=1e-12 * np.abs(g_full).max())
+    np.testing.assert_array_equal(red.full_X(y), X)
     for project in (False, True):
-        Hr = sp.csc_matrix((red.hess_data(red.x_base[red.idx], project), red.indices, red.indptr), shape=(red.n, red.n))
-        Hf = red.full.hessian(X, project).tocsr()[red.idx][:, red.idx]
-        np.testing.assert_array_equal(Hr.toarray(), Hf.toarray())
+        Hr = sp.csc_matrix((red.hess_data(y, project), red.indices, red.indptr), shape=(red.n, red.n))
+        Hf = full.hessian(X, project).tocsr()[free_idx][:, free_idx]
+        np.testing.assert_allclose(Hr.toarray(), Hf.toarray(), rtol=1e-12, atol=1e-12 * abs(Hf).max())
