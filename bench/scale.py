@@ -15,9 +15,9 @@ Cases (names for ``--cases``, shell-style patterns, e.g. ``--cases 'ico2562-*'``
 
 Each case runs in a fresh child process (so its peak RSS is its own) with
 ``OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = --threads`` (default 1).  Before each case the
-child runs ``../shared/tools/yardstick.py`` three times (with this interpreter and the same
-thread setting; ``Y`` is the median), so ``seconds / Y`` compares across machines; ``Y`` is
-null without ``../shared``.  A line holds: ``case``, ``method``, ``threads``, ``vertices``,
+child runs ``../shared/tools/yardstick.py`` three times, and three times after it (with this
+interpreter and the same thread setting; ``Y`` is the median of the six), so ``seconds / Y``
+compares across machines; ``Y`` is null without ``../shared``.  A line holds: ``case``, ``method``, ``threads``, ``vertices``,
 ``frames``, ``unknowns``, ``seconds`` (edit + solve, wall: the artist's wait; the mesh and its
 first keyframe are made before the clock starts), ``cpu_seconds`` (user + system of the child's
 whole case), ``Y``, ``in_Y``, ``energy``, ``grad_norm``, ``iterations``, ``factorizations``,
@@ -197,18 +197,28 @@ def yardstick_runs(runs: int = YARDSTICK_RUNS) -> list[float]:
     return out
 
 
+def median(values: list[float]) -> float | None:
+    """The median (the mean of the middle two for an even count), None for no values."""
+    v = sorted(values)
+    if not v:
+        return None
+    mid = len(v) // 2
+    return float(v[mid]) if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
+
+
 def yardstick() -> float | None:
     """``Y`` in seconds: the median of :func:`yardstick_runs`, or None without the yardstick."""
-    runs = yardstick_runs()
-    return float(sorted(runs)[len(runs) // 2]) if runs else None
+    return median(yardstick_runs())
 
 
 def run_case(name: str, method: str, threads: int) -> dict:
-    """One case in this process (the child's side); the yardstick first."""
-    Y = yardstick()
+    """One case in this process (the child's side), between two sets of yardstick runs
+    (``Y`` is the median of both: the machine's speed drifts during a case)."""
+    before = yardstick_runs()
     r0 = resource.getrusage(resource.RUSAGE_SELF)
     body = _run_shared(name, method) if name in SHARED_EXAMPLES else _run_generated(name, method)
     r1 = resource.getrusage(resource.RUSAGE_SELF)
+    Y = median(before + yardstick_runs())
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     out = {"case": name, "method": method, "threads": threads, **body}
     out.update(
