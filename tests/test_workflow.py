@@ -81,7 +81,9 @@ def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys):
     assert bpy.ops.cwf.solve(frames=7) == {"FINISHED"}
     timings["solve"] = time.perf_counter() - t
     printed = capsys.readouterr().out
-    assert "CWF solve: pair 1/2 iteration" in printed and "CWF solve: pair 2/2" in printed
+    # pair 2 joins two identical keyframes: its start is the solution already (0 Newton
+    # iterations, so no progress line of its own)
+    assert "CWF solve: pair 1/2 iteration" in printed and "Solved 2 keyframe pair(s)" in printed
     sol = state.read_solution(obj)
     assert sol.z.shape == (2, 7, snap.mesh.nV) and sol.omega.shape == (2, 7, snap.mesh.nE)
     assert state.solution_is_current(obj)
