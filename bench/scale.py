@@ -224,7 +224,7 @@ def run_case(name: str, method: str, threads: int) -> dict:
     out.update(
         seconds=round(body["seconds"], 3),
         cpu_seconds=round(cpu, 3),
-        Y=Y,
+        Y=None if Y is None else round(Y, 4),
         in_Y=None if not Y else round(body["seconds"] / Y, 2),
         peak_rss_mb=round(r1.ru_maxrss / 1024, 1),
     )
