@@ -50,3 +50,13 @@ def compat_residual(mesh: TriMesh, omega: np.ndarray, z: np.ndarray) -> np.ndarr
     """``(nE,)`` ``|z_i exp(i omega_e) - z_j|``."""
     i, j = mesh.E[:, 0], mesh.E[:, 1]
     return np.abs(z[i] * np.exp(1j * omega) - z[j])
+
+
+def rotated_wave_grid(n: int, wavelength: float, rotate_deg: float = 90.0):
+    """``(mesh, key0, key1)``: a plane wave along x on ``grid(n)`` and its global rotation."""
+    from solver.design import plane_wave_keyframe
+    from solver.editing import Region, edit_keyframe
+
+    mesh = grid(n=n, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=wavelength, amplitude=1.0)
+    return mesh, key0, edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=rotate_deg)]).key

@@ -13,7 +13,7 @@ from solver.energy import to_complex, to_real
 from solver.interpolate import _compatible_guess, _eigen_start, _Reduced, interpolate, prepare
 from solver.knoppel import knoppel_hermitian
 from solver.linsolve import SPDSolver, SubpatternSolver
-from tests._procedural import grid
+from tests._procedural import grid, rotated_wave_grid
 
 
 @pytest.fixture(scope="module")
@@ -28,10 +28,7 @@ def local_edit():
 
 @pytest.fixture(scope="module")
 def global_edit():
-    mesh = grid(n=12, size=2.0)
-    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=0.8, amplitude=1.0)
-    edit = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)])
-    return mesh, key0, edit.key
+    return rotated_wave_grid(12, wavelength=0.8)
 
 
 def _spd_lower(n: int, seed: int) -> sp.csc_matrix:

@@ -16,17 +16,14 @@ from solver.interpolate import (
     singularity_count,
 )
 from solver.mesh import TriMesh
-from tests._procedural import grid
+from tests._procedural import grid, rotated_wave_grid
 
 
 @pytest.fixture(scope="module")
 def rotated_plane_wave():
     # 1.6 wavelengths across: a 90 degree rotation far from the pivot moves the phase too fast
     # for a vortex-free path to be cheapest on much finer waves (then CWF creates vortices).
-    mesh = grid(n=16, size=2.0)
-    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=1.25, amplitude=1.0)
-    edit = edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=90.0)])
-    return mesh, key0, edit.key
+    return rotated_wave_grid(16, wavelength=1.25)
 
 
 def _interior(mesh: TriMesh, margin: float) -> np.ndarray:
