@@ -33,6 +33,7 @@ import fnmatch
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -82,18 +83,9 @@ def icosphere(subdiv: int):
     import numpy as np
 
     from solver.loop_stencils import fine_faces, loop_S0
-    from solver.mesh import TriMesh
+    from solver.mesh import TriMesh, icosahedron
 
-    p = (1 + 5**0.5) / 2
-    V = np.array(
-        [[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-         [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float
-    )
-    F = np.array(
-        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
-    )
+    V, F = icosahedron()
     for _ in range(subdiv):
         m = TriMesh(V, F)
         V, F = loop_S0(m) @ V, fine_faces(m)
@@ -197,18 +189,10 @@ def yardstick_runs(runs: int = YARDSTICK_RUNS) -> list[float]:
     return out
 
 
-def median(values: list[float]) -> float | None:
-    """The median (the mean of the middle two for an even count), None for no values."""
-    v = sorted(values)
-    if not v:
-        return None
-    mid = len(v) // 2
-    return float(v[mid]) if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
-
-
 def yardstick() -> float | None:
     """``Y`` in seconds: the median of :func:`yardstick_runs`, or None without the yardstick."""
-    return median(yardstick_runs())
+    runs = yardstick_runs()
+    return statistics.median(runs) if runs else None
 
 
 def run_case(name: str, method: str, threads: int) -> dict:
@@ -218,7 +202,7 @@ def run_case(name: str, method: str, threads: int) -> dict:
     r0 = resource.getrusage(resource.RUSAGE_SELF)
     body = _run_shared(name, method) if name in SHARED_EXAMPLES else _run_generated(name, method)
     r1 = resource.getrusage(resource.RUSAGE_SELF)
-    Y = median(before + yardstick_runs())
+    Y = statistics.median(before + yardstick_runs()) if before else None
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     out = {"case": name, "method": method, "threads": threads, **body}
     out.update(

@@ -32,6 +32,7 @@ from bpy.props import EnumProperty, IntProperty
 from ..cwf_addon import api, bridge, state, workflow
 from ..cwf_addon.preferences import get_preferences
 from ..pipeline.solve_jobs import RUNNER, Job, JobBusyError, Progress
+from ..solver.deforming import lerp_in_time
 from ..solver.interpolate import COARSEST_GLOBAL, COARSEST_LOCAL, _time_levels
 from . import _jobs
 from ._common import USER_ERRORS, fail, poll_mesh
@@ -179,9 +180,9 @@ class SolveSession:
                 om.append(np.asarray(msg["omega"]))
                 ts.append(np.asarray(msg["times"], dtype=np.float64))
                 continue
-            w = t[:, None]
-            z.append((1.0 - w) * self.payload["z"][s] + w * self.payload["z"][s + 1])
-            om.append((1.0 - w) * self.payload["omega"][s] + w * self.payload["omega"][s + 1])
+            ends = np.array([0.0, 1.0])
+            z.append(lerp_in_time(ends, self.payload["z"][s:s + 2], t))
+            om.append(lerp_in_time(ends, self.payload["omega"][s:s + 2], t))
             ts.append(t)
         return {"z": np.stack(z), "omega": np.stack(om), "times": np.stack(ts)}
 

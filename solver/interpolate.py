@@ -332,7 +332,8 @@ class _Reduced:
         v_keep[mesh.E[e_keep].ravel()] = True
         #: ``(nS,)`` the full index of each vertex of the sub-problem (increasing)
         self.sub_v = np.flatnonzero(v_keep)
-        self.energy = _sub_energy(prob, v_keep, e_keep)
+        self._full = prob.energy()  # for the constant offset
+        self.energy = _sub_energy(self._full, prob.mesh.E, v_keep, e_keep)
         M, nS = self.energy.M, self.sub_v.size
         # free real indices in the sub-problem's layout
         free_sub = np.flatnonzero(free[self.sub_v])
@@ -361,7 +362,7 @@ class _Reduced:
         self._X = np.array(X, dtype=complex)
         Xs = self._X[:, self.sub_v]
         self._x_sub = to_real(Xs)
-        self.offset = self.prob.energy().value(self._X) - self.energy.value(Xs)
+        self.offset = self._full.value(self._X) - self.energy.value(Xs)
         return self._x_sub[self.idx].copy()
 
     def full_X(self, y: np.ndarray) -> np.ndarray:
@@ -394,14 +395,14 @@ class _Reduced:
         return self.energy.hessian_data(X, project)[self.slot]
 
 
-def _sub_energy(prob: InterpolationProblem, v_keep: np.ndarray, e_keep: np.ndarray) -> CWFEnergy:
-    """``prob.energy()`` on the vertices ``v_keep`` and the edges ``e_keep`` (both ``bool``)."""
-    full = prob.energy()
+def _sub_energy(full: CWFEnergy, E: np.ndarray, v_keep: np.ndarray, e_keep: np.ndarray) -> CWFEnergy:
+    """``full`` (on the edges ``E``) restricted to the vertices ``v_keep`` and the edges ``e_keep``
+    (both ``bool``)."""
     if v_keep.all() and e_keep.all():
         return full
     renum = np.cumsum(v_keep) - 1
     return CWFEnergy(
-        renum[prob.mesh.E[e_keep]],
+        renum[E[e_keep]],
         full.omega[:, e_keep],
         np.asarray(full.kappa)[..., v_keep],
         np.asarray(full.vert_area)[..., v_keep],

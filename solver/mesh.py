@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["TriMesh", "validate_mesh", "corner_vectors", "rotate_about"]
+__all__ = ["TriMesh", "validate_mesh", "corner_vectors", "rotate_about", "icosahedron"]
 
 
 def validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,6 +88,23 @@ def validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]
         k = ukey[np.flatnonzero(ucount > 2)]
         a, b = divmod(int(k[0]), nV)
         raise ValueError(f"{k.size} non-manifold edges with more than two faces (first: {a}-{b})")
+    return V, F
+
+
+def icosahedron() -> tuple[np.ndarray, np.ndarray]:
+    """The regular icosahedron (the base of icospheres): ``V (12, 3) float64`` (not on the unit
+    sphere: coordinates 0, +-1, +-golden ratio), ``F (20, 3) int64`` counter-clockwise seen from
+    outside."""
+    p = (1 + 5**0.5) / 2
+    V = np.array(
+        [[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
+         [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float
+    )
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    )
     return V, F
 
 

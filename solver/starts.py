@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .energy import to_real
 from .knoppel import knoppel_hermitian, park_miller_start, real_form
 
 __all__ = ["eigen_start"]
@@ -62,7 +63,7 @@ def eigen_start(
         q = q * np.exp(1j * np.angle(np.sum(kappa * np.conj(q) * prev)))
         X[n] = q
         prev = q
-        v0 = np.stack([q.real, q.imag], axis=-1).ravel()
+        v0 = to_real(q[None])
     rest = np.angle(np.sum(kappa * np.conj(X[-1]) * x1))
     X *= np.exp(1j * rest * np.asarray(times)[1:-1])[:, None]
     return X
@@ -73,6 +74,7 @@ def _smallest(S: sp.csr_matrix, m2: np.ndarray, v0: np.ndarray) -> np.ndarray:
     scale = float(S.diagonal().sum()) / max(float(m2.sum()), 1e-300)
     sigma = -1e-6 * max(scale, 1e-300)  # below the spectrum: S is positive semidefinite
     # a start guess, not a keyframe: 1e-8 relative accuracy is far below what Newton corrects
+    # (knoppel.smallest_eigvec_hermitian solves to machine precision, as keyframe rounding needs)
     _, vec = spla.eigsh(sp.csc_matrix(S), k=1, M=sp.diags(m2).tocsc(), sigma=sigma, which="LM", v0=v0, tol=1e-8)
     q = vec[0::2, 0] + 1j * vec[1::2, 0]
     mag = np.abs(q)

@@ -17,7 +17,7 @@ from solver.loop_stencils import (
     vertex_rings,
     z_samples,
 )
-from solver.mesh import TriMesh
+from solver.mesh import TriMesh, icosahedron
 from solver.upsample import Upsampler, estimate_memory
 
 # --- procedural meshes -----------------------------------------------------------------------
@@ -48,16 +48,7 @@ def torus(n: int = 12, m: int = 8, R: float = 1.0, r: float = 0.4):
 
 
 def icosphere(subdiv: int = 1):
-    p = (1 + 5**0.5) / 2
-    V = np.array(
-        [[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-         [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float
-    )
-    F = np.array(
-        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
-    )
+    V, F = icosahedron()
     for _ in range(subdiv):  # midpoint split, projected to the sphere
         m = TriMesh(V, F)
         V = np.vstack([V, 0.5 * (V[m.E[:, 0]] + V[m.E[:, 1]])])

@@ -85,6 +85,17 @@ def shot(name):
     log("screenshot", path, "rc", p.returncode, p.stderr.strip()[:200])
 
 
+def shot_next_tick(key, due, name, label, *info):
+    """Screenshot ``name`` one UI tick after ``due`` first holds (by then the status bar has been
+    redrawn); ``S[key]`` keeps the state: unset, "next", then True."""
+    if S.get(key) == "next":
+        S[key] = True
+        shot(name)
+        log(f"{label} at screenshot", *info)
+    elif due and key not in S:
+        S[key] = "next"
+
+
 def obj():
     return bpy.data.objects[S["name"]]
 
@@ -255,19 +266,13 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
             S["prov"] = {"after_s": task.s.t_first_provisional - S["t_op"], "flagged": state.is_provisional(obj()),
                          "status_bar": job.provisional > 0,
                          "preview_changed": not np.array_equal(preview_co(), S["co_before_solve"])}
-            S["shot_prov"] = "next"
-        elif S.get("shot_prov") == "next" and job.running:  # one tick after: the status bar was redrawn
-            S["shot_prov"] = True
-            shot("workflow_provisional.png")  # the provisional preview and the status bar's text
-            log("provisional at screenshot", job.provisional, job.progress, job.message)
         if job.running:
+            # the provisional preview and the status bar's text
+            shot_next_tick("shot_prov", "prov" in S, "workflow_provisional.png", "provisional",
+                           job.provisional, job.progress, job.message)
             S["fractions"].append(job.progress)
-            if S.get("shot2") == "next":  # one tick after: the status bar has been redrawn
-                S["shot2"] = True
-                shot("workflow_solving_progress.png")
-                log("progress at screenshot", job.progress, job.message)
-            if job.progress > 0.2 and "shot2" not in S:
-                S["shot2"] = "next"
+            shot_next_tick("shot2", job.progress > 0.2, "workflow_solving_progress.png", "progress",
+                           job.progress, job.message)
             return 0.1
         dt = time.perf_counter() - S["t"]
         state = mod("cwf_addon.state")
@@ -390,12 +395,8 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         S["ticks"].append(time.perf_counter())
         if job.running:
             S["fractions"].append(job.progress)
-            if S.get("shot4") == "next":
-                S["shot4"] = True
-                shot("workflow_baking_progress.png")
-                log("bake progress at screenshot", job.progress, job.message)
-            if job.progress > 0.3 and "shot4" not in S:
-                S["shot4"] = "next"
+            shot_next_tick("shot4", job.progress > 0.3, "workflow_baking_progress.png", "bake progress",
+                           job.progress, job.message)
             return 0.1
         dt = time.perf_counter() - S["t"]
         fr = S["fractions"]
