@@ -77,6 +77,7 @@ class SPDSolver:
             raise ValueError("pattern must contain the whole diagonal")
         self._symbolic = None
         self._factor = None
+        self._A = None  # the cvxopt matrix whose values each factorisation replaces
         self.n_factorizations = 0
         self.n_solves = 0
         if backend == "cholmod":
@@ -100,7 +101,18 @@ class SPDSolver:
         return self._diag_slot
 
     def _cvx_matrix(self, data: np.ndarray):
-        return self._cvx.spmatrix(self._cvx.matrix(np.ascontiguousarray(data, dtype=np.float64)), self._I, self._J, (self.n, self.n))
+        """The cvxopt matrix of ``data``: built from triplets once, then only its values replaced
+        (its column-compressed storage is our CSC order; building from triplets sorts them again,
+        18 ms a factorisation on the 10,242-vertex local edit)."""
+        values = self._cvx.matrix(np.ascontiguousarray(data, dtype=np.float64))
+        if self._A is None:
+            A = self._cvx.spmatrix(values, self._I, self._J, (self.n, self.n))
+            if len(A.V) != len(data):  # never expected: cvxopt keeps explicit zeros
+                return A
+            self._A = A
+        else:
+            self._A.V = values
+        return self._A
 
     def factor(self, data: np.ndarray, shift: float = 0.0) -> None:
         """Numeric factorisation of ``A + shift*I`` given A's CSC ``data`` (lower triangle).
