@@ -14,8 +14,8 @@ Methods:
   the next by linear interpolation in time), vertices frozen by the local-edit kinetic weight
   held out of the Newton systems (then polished alone), a nested-dissection ordering, an early
   switch to the exact Hessian, Newton systems solved by CG on a reused factorisation of the
-  projected Hessian (local edits, and a global edit's last level) and an escape from saddle
-  points.  On the authors' examples it
+  projected Hessian (local edits, and a global edit's last level), a continuation in the unit
+  weight on a local edit's first level and an escape from saddle points.  On the authors' examples it
   reaches a lower energy than their schedule (the objective is non-convex: several minima).
 """
 
@@ -355,6 +355,20 @@ class _Reduced:
         self._X = None  # (M, nV) complex: the base frames
         self._x_sub = None  # their sub-problem part, real layout
         self.offset = 0.0
+        self._unit1 = (self._full, self.energy)  # the energies at the problem's own lam_u
+
+    def scale_unit(self, s: float) -> None:
+        """Use ``s * lam_u`` as the unit term's weight from now on (``s = 1``: the problem's own).
+
+        The Hessian pattern does not depend on ``lam_u``, so the scaled energies share it."""
+        full1, sub1 = self._unit1
+        if s == 1.0:
+            self._full, self.energy = full1, sub1
+        else:
+            self._full = replace(full1, lam_u=full1.lam_u * s, _cache=full1._cache)
+            self.energy = self._full if sub1 is full1 else replace(sub1, lam_u=sub1.lam_u * s, _cache=sub1._cache)
+        if self._X is not None:
+            self.offset = self._full.value(self._X) - self.energy.value(self._X[:, self.sub_v])
 
     def set_base(self, X: np.ndarray) -> np.ndarray:
         """Hold the frozen vertices at their values in ``X (M, nV)``; returns the free unknowns
@@ -427,6 +441,7 @@ def _solve_level(
     compatible_start: bool = False,
     on_start: Callable[[np.ndarray], None] | None = None,
     frame_blocks: bool = False,
+    unit_stages: tuple[float, ...] = (),
 ) -> tuple[np.ndarray, NewtonResult]:
     """Newton on the interior frames of ``prob`` with the vertices in ``fixed`` held at their
     values in ``X_init (M, nV)``.  ``iterate(iteration, get_X, energy)`` after every step;
@@ -434,7 +449,8 @@ def _solve_level(
     ``compatible_start`` the free vertices start from :func:`_compatible_guess` instead of
     ``X_init`` (``on_start(X (M, nV))`` receives it).  With ``frame_blocks`` the Newton systems
     are solved by CG preconditioned by the factor of their within-frame blocks
-    (``SubpatternSolver``) instead of by the factor of the whole system."""
+    (``SubpatternSolver``) instead of by the factor of the whole system.  ``unit_stages``: the
+    unit weight's continuation before the final solve (:func:`_continue_unit`)."""
     fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
     red = _Reduced(prob, fixed)
     y0 = red.set_base(X_init)
@@ -449,8 +465,75 @@ def _solve_level(
         if on_start is not None:
             on_start(red.full_X(y0))
     hook = None if iterate is None else (lambda it, y, f: iterate(it, lambda: red.full_X(y), f))
+    done: list[NewtonResult] = []
+    if unit_stages:
+        y0, done = _continue_unit(red, solver, y0, opts, unit_stages, progress, cancel, hook)
+    if done:
+        off = sum(r.iterations for r in done)
+        progress = None if progress is None else (lambda it, f, g, p=progress: p(off + it, f, g))
+        hook = None if hook is None else (lambda it, y, f, h=hook: h(off + it, y, f))
+        opts = replace(opts, max_iter=max(opts.max_iter - off, 1))
     res = newton(red.fun, red.hess_data, solver, y0, opts, progress, cancel, red.value, hook)
-    return red.full_X(res.x), res
+    return red.full_X(res.x), _merged(done + [res])
+
+
+#: Newton settings of a continuation stage (``_continue_unit``): a loose stop, no saddle escapes
+_STAGE = dict(rel_decrease_tol=1e-4, rel_decrease_max_grad=1e-1, escape_saddles=0)
+
+
+def _continue_unit(red: _Reduced, solver, y: np.ndarray, opts: NewtonOptions, stages, progress, cancel, hook):
+    """Continuation in the unit term's weight: minimise with ``s * lam_u`` for each ``s`` of
+    ``stages`` in turn (loosely, ``_STAGE``), renormalising to unit phases after each, from ``y``.
+    Returns ``(y, stage results)``; ``red`` is left at the problem's own ``lam_u``.
+
+    Why: a vortex of the phase has a core of about ``sqrt(lam_c / lam_u)`` edges where the
+    unit term's Hessian is indefinite, and Newton moves a vortex by about a core per step; the
+    vortices of the start must move (and pairs annihilate) across the edited patch, which on a
+    finer mesh is more edges.  With a weaker unit term the cores are wider, the vortices travel
+    and annihilate in fewer steps, and the last solve only sharpens them.
+    """
+    done: list[NewtonResult] = []
+    try:
+        for s in stages:
+            red.scale_unit(s)
+            off = sum(r.iterations for r in done)
+            budget = opts.max_iter - off
+            if budget <= 1:
+                break
+            sopts = replace(opts, max_iter=budget, **_STAGE)
+            prog = None if progress is None else (lambda it, f, g, o=off: progress(o + it, f, g))
+            itr = None if hook is None else (lambda it, x, f, o=off: hook(o + it, x, f))
+            res = newton(red.fun, red.hess_data, solver, y, sopts, prog, cancel, red.value, itr)
+            done.append(res)
+            y = _unit_pairs(res.x)
+    finally:
+        red.scale_unit(1.0)
+    return y, done
+
+
+def _unit_pairs(y: np.ndarray) -> np.ndarray:
+    """Real unknowns ``(2k,)`` (pairs re, im) scaled to unit modulus per pair (0 -> phase 1)."""
+    p = y.reshape(-1, 2)
+    mag = np.hypot(p[:, 0], p[:, 1])
+    out = np.where(mag[:, None] > 0, p / np.where(mag > 0, mag, 1.0)[:, None], np.array([1.0, 0.0]))
+    return out.ravel()
+
+
+def _merged(results: list[NewtonResult]) -> NewtonResult:
+    """The last result with the work counts of all of them."""
+    last = results[-1]
+    if len(results) == 1:
+        return last
+    return replace(
+        last,
+        iterations=sum(r.iterations for r in results),
+        factorizations=sum(r.factorizations for r in results),
+        seconds=sum(r.seconds for r in results),
+        history=[h for r in results for h in r.history],
+        saddle_escapes=sum(r.saddle_escapes for r in results),
+        cg_iterations=sum(r.cg_iterations for r in results),
+        linear_solves=sum(r.linear_solves for r in results),
+    )
 
 
 def _eigen_start(lp: InterpolationProblem) -> np.ndarray:
@@ -686,6 +769,16 @@ COARSEST_GLOBAL = 13
 
 #: Newton settings of the fast path's CG-on-a-reused-factor solves (``NewtonOptions``)
 _PCG = dict(exact_fallback="pcg", krylov_reuse=4, krylov_projected=True)
+#: Unit-weight continuation of a local edit's first level (``_continue_unit``): the factors of
+#: lam_u solved for before the problem's own.  Measured (bench/scale.py, Newton iterations /
+#: energy, without -> with): ico10242-f9-local 101 / 43.376 -> 31 / 43.376 (11.2 -> 6.0 s),
+#: ico2562-f9-local 52 / 100.80 -> 39 / 98.80, ico642-f9-local 53 / 291.96 -> 30 / 284.89,
+#: ico2562-f25-local 133 / 117.97 -> 109 / 117.85; bunny_localRotation 145 / 501.42 -> 176 /
+#: 502.12 (another minimum, below the authors' 506.44; 5,266 singular faces against their 5,286).
+#: On seven other 9-frame local edits (icospheres of 2,562 and 10,242 vertices, the torus and
+#: the bunny; rotations and scalings of 30-90 degrees and 0.7-1.5) iterations -43% to +36%,
+#: energy lower on four, equal on two, higher on one (19.38 against 18.92).
+UNIT_STAGES: tuple[float, ...] = (0.1,)
 #: Newton systems preconditioned by their within-frame blocks (``SubpatternSolver``), not the
 #: whole space-time factor.  Measured (bench/scale.py, the compatible start, CPU s): ico642-f9-
 #: global 1.84 -> 0.70, ico2562-f9-local 3.00 -> 2.06, ico2562-f9-global 34.1 -> 5.7
@@ -758,8 +851,9 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
                 prov.emit(np.concatenate([lp.x0[None], Xs0, lp.x1[None]]), lp.times, "start", level_frames=lp.n_frames, iteration=0)
             if not compatible:
                 start(Xi)
+        stages = UNIT_STAGES if compatible and prob.local else ()
         Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel, hook, compatible_start=compatible, on_start=start,
-                                frame_blocks=FRAME_BLOCKS)
+                                frame_blocks=FRAME_BLOCKS, unit_stages=stages)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
         if prov is not None and not last:
             prov.emit(X_full, lp.times, "level", level_frames=nf, iteration=total_it + res.iterations,

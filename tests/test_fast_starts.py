@@ -3,6 +3,8 @@ start (minimiser of K + C) and the per-frame eigenvector start of a global edit.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -10,10 +12,13 @@ import scipy.sparse as sp
 from solver.design import plane_wave_keyframe
 from solver.editing import Region, edit_keyframe
 from solver.energy import to_complex, to_real
-from solver.interpolate import _compatible_guess, _eigen_start, _Reduced, interpolate, prepare
+from solver.interpolate import _compatible_guess, _eigen_start, _Reduced, _unit_pairs, interpolate, prepare
 from solver.knoppel import knoppel_hermitian
 from solver.linsolve import SPDSolver, SubpatternSolver
 from tests._procedural import grid, rotated_wave_grid
+
+# the module (``solver.interpolate`` the attribute is the function of that name)
+interpolate_mod = importlib.import_module("solver.interpolate")
 
 
 @pytest.fixture(scope="module")
@@ -143,3 +148,66 @@ def test_reduced_problem_is_the_full_problem_on_its_free_vertices(local_edit) ->
         Hr = sp.csc_matrix((red.hess_data(y, project), red.indices, red.indptr), shape=(red.n, red.n))
         Hf = full.hessian(X, project).tocsr()[free_idx][:, free_idx]
         np.testing.assert_allclose(Hr.toarray(), Hf.toarray(), rtol=1e-12, atol=1e-12 * abs(Hf).max())
+
+
+def test_reduced_scale_unit_is_the_problem_with_a_scaled_unit_weight(local_edit) -> None:
+    """``scale_unit(s)`` gives the energy, gradient and Hessian of the problem prepared with
+    ``s * lam_u`` (frozen part included in the value), and ``scale_unit(1)`` restores the own."""
+    mesh, key0, key1, flag = local_edit
+    prob = prepare(mesh, key0, key1, 6, flag)
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(4, mesh.nV)) + 1j * rng.normal(size=(4, mesh.nV))
+    red = _Reduced(prob, prob.frozen)
+    y = red.set_base(X)
+    f1, g1 = red.fun(y)
+    for s in (0.1, 3.0):
+        red.scale_unit(s)
+        other = _Reduced(prepare(mesh, key0, key1, 6, flag, lam_u=prob.lam_u * s), prob.frozen)
+        other.set_base(X)
+        f, g = red.fun(y)
+        fo, go = other.fun(y)
+        assert abs(f - fo) <= 1e-12 * abs(fo) and abs(red.value(y) - fo) <= 1e-12 * abs(fo)
+        np.testing.assert_allclose(g, go, rtol=1e-12, atol=1e-12 * np.abs(go).max())
+        np.testing.assert_allclose(red.hess_data(y, False), other.hess_data(y, False), rtol=1e-12, atol=1e-9)
+        assert f != f1  # the weight did change
+    red.scale_unit(1.0)
+    f, g = red.fun(y)
+    assert f == f1 and np.array_equal(g, g1)
+
+
+def test_unit_pairs_are_unit_and_a_zero_pair_gets_phase_one() -> None:
+    y = np.array([3.0, 4.0, 0.0, 0.0, -1e-3, 0.0])
+    out = _unit_pairs(y)
+    np.testing.assert_allclose(out, [0.6, 0.8, 1.0, 0.0, -1.0, 0.0])
+
+
+def test_unit_continuation_ends_at_a_minimum_of_the_own_energy(local_edit, monkeypatch) -> None:
+    """With the continuation (the default for a local edit) the result is a stationary point of
+    the problem's own energy (not the stage's), every stage's work is counted, and the run is
+    deterministic; without it the solve still converges (the stage is an option, not a fix)."""
+    mesh, key0, key1, flag = local_edit
+    assert interpolate_mod.UNIT_STAGES  # on by default
+    calls = []
+    orig = interpolate_mod._continue_unit
+
+    def spy(red, solver, y, opts, stages, *a):
+        y, done = orig(red, solver, y, opts, stages, *a)
+        calls.append((stages, [r.iterations for r in done], red.energy.lam_u))
+        return y, done
+
+    monkeypatch.setattr(interpolate_mod, "_continue_unit", spy)
+    a = interpolate(mesh, key0, key1, 7, flag)
+    assert len(calls) == 1 and calls[0][0] == interpolate_mod.UNIT_STAGES
+    stages, stage_its, lam_after = calls[0]
+    assert lam_after == 1000.0 and all(i > 0 for i in stage_its)
+    level = a.info["levels"][0]  # the free vertices' solve: its gradient is the own energy's
+    assert level["converged"] and level["grad_norm"] < 1e-4
+    assert level["iterations"] > sum(stage_its)  # the final solve's come on top
+    prob = prepare(mesh, key0, key1, 7, flag)
+    X = a.z / np.where(prob.amp > 0, prob.amp, 1.0)
+    assert abs(prob.energy().value(X[1:-1]) - a.info["energy"]) <= 1e-9 * a.info["energy"]
+    b = interpolate(mesh, key0, key1, 7, flag)
+    assert np.array_equal(a.z, b.z)
+    monkeypatch.setattr(interpolate_mod, "UNIT_STAGES", ())
+    c = interpolate(mesh, key0, key1, 7, flag)
+    assert c.info["converged"] and len(calls) == 2  # a and b; none for c (no stage)
