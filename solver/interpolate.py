@@ -777,7 +777,7 @@ _PCG = dict(exact_fallback="pcg", krylov_reuse=4, krylov_projected=True)
 #: 502.12 (another minimum, below the authors' 506.44; 5,266 singular faces against their 5,286).
 #: On seven other 9-frame local edits (icospheres of 2,562 and 10,242 vertices, the torus and
 #: the bunny; rotations and scalings of 30-90 degrees and 0.7-1.5) iterations -43% to +36%,
-#: energy lower on four, equal on two, higher on one (19.38 against 18.92).
+#: energy lower on three, equal on three, higher on one (19.38 against 18.92).
 UNIT_STAGES: tuple[float, ...] = (0.1,)
 #: Newton systems preconditioned by their within-frame blocks (``SubpatternSolver``), not the
 #: whole space-time factor.  Measured (bench/scale.py, the compatible start, CPU s): ico642-f9-
