@@ -391,6 +391,13 @@ class _Reduced:
         cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
         return frame[cols] == frame[self.indices]
 
+    def same_vertex(self) -> np.ndarray:
+        """``(nnz,) bool`` the pattern's entries that couple unknowns of one vertex (its 2x2
+        blocks in every frame and the kinetic coupling between frames)."""
+        vert = (self.idx % (2 * self.sub_v.size)) // 2
+        cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        return vert[cols] == vert[self.indices]
+
     def expand(self, y: np.ndarray) -> np.ndarray:
         """The sub-problem's real unknowns with the free ones ``y``."""
         x = self._x_sub.copy()
@@ -440,26 +447,32 @@ def _solve_level(
     iterate: Callable[[int, Callable[[], np.ndarray], float], None] | None = None,
     compatible_start: bool = False,
     on_start: Callable[[np.ndarray], None] | None = None,
-    frame_blocks: bool = False,
+    blocks: str | None = None,
     unit_stages: tuple[float, ...] = (),
 ) -> tuple[np.ndarray, NewtonResult]:
     """Newton on the interior frames of ``prob`` with the vertices in ``fixed`` held at their
     values in ``X_init (M, nV)``.  ``iterate(iteration, get_X, energy)`` after every step;
     ``get_X()`` gives the interior frames ``(M, nV)`` (built only when called).  With
     ``compatible_start`` the free vertices start from :func:`_compatible_guess` instead of
-    ``X_init`` (``on_start(X (M, nV))`` receives it).  With ``frame_blocks`` the Newton systems
-    are solved by CG preconditioned by the factor of their within-frame blocks
-    (``SubpatternSolver``) instead of by the factor of the whole system.  ``unit_stages``: the
-    unit weight's continuation before the final solve (:func:`_continue_unit`)."""
+    ``X_init`` (``on_start(X (M, nV))`` receives it).  With ``blocks`` the Newton systems are
+    solved by CG preconditioned by the factor of part of them (``SubpatternSolver``) instead of
+    by the factor of the whole system: ``"frame"`` their within-frame blocks, ``"vertex"`` each
+    vertex's chain through the frames (its 2x2 blocks and their kinetic coupling).
+    ``unit_stages``: the unit weight's continuation before the final solve
+    (:func:`_continue_unit`)."""
     fixed = np.zeros(prob.mesh.nV, dtype=bool) if fixed is None else fixed
     red = _Reduced(prob, fixed)
     y0 = red.set_base(X_init)
     M = X_init.shape[0]
-    perm = spacetime_nested_dissection(prob.mesh, red.free_v, M)
-    if frame_blocks and M > 1:
-        solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame(), backend, perm=perm)
+    if blocks == "vertex":
+        # independent chains: no fill in CHOLMOD's own ordering, no space-time dissection needed
+        solver = SubpatternSolver(red.indptr, red.indices, red.n, red.same_vertex(), backend)
     else:
-        solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
+        perm = spacetime_nested_dissection(prob.mesh, red.free_v, M)
+        if blocks == "frame" and M > 1:
+            solver = SubpatternSolver(red.indptr, red.indices, red.n, red.within_frame(), backend, perm=perm)
+        else:
+            solver = SPDSolver(red.indptr, red.indices, red.n, backend, perm=perm)
     if compatible_start:
         y0 = _compatible_guess(red, solver)
         if on_start is not None:
@@ -853,7 +866,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
                 start(Xi)
         stages = UNIT_STAGES if compatible and prob.local else ()
         Xs, res = _solve_level(lp, Xi, opts, backend, prob.frozen, prog, cancel, hook, compatible_start=compatible, on_start=start,
-                                frame_blocks=FRAME_BLOCKS, unit_stages=stages)
+                                blocks="frame" if FRAME_BLOCKS else None, unit_stages=stages)
         X_full = np.concatenate([lp.x0[None], Xs, lp.x1[None]])
         if prov is not None and not last:
             prov.emit(X_full, lp.times, "level", level_frames=nf, iteration=total_it + res.iterations,
@@ -870,11 +883,10 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
     en = prob.energy()
     if prob.frozen.any() and (~prob.frozen).any() and _frozen_gradient(en, X_full, prob.frozen) >= POLISH_TOL:
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
-        # quadratic: a couple of Newton steps on a small system).  Skipped when their gradient
-        # is below the tolerance already: its set-up alone (pattern, ordering, factor) cost 1.2 s
-        # of 18.7 on the 10,242-vertex local edit, which then took 0 iterations
+        # quadratic: a couple of Newton steps on a small system, POLISH_BLOCKS).  Skipped when
+        # their gradient is below the tolerance already
         polish = NewtonOptions(max_iter=5, start_exact=True, grad_tol=POLISH_TOL, exact_try_unshifted=False)
-        Xs, pres = _solve_level(prob, X_full[1:-1], polish, backend, ~prob.frozen, None, cancel)
+        Xs, pres = _solve_level(prob, X_full[1:-1], polish, backend, ~prob.frozen, None, cancel, blocks=POLISH_BLOCKS)
         X_full = np.concatenate([prob.x0[None], Xs, prob.x1[None]])
         total_it += pres.iterations
         total_fac += pres.factorizations
@@ -899,6 +911,12 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
 
 #: gradient norm below which the frozen vertices need no polish (the Newton tolerance)
 POLISH_TOL = 1e-6
+#: The polish's Newton systems by CG preconditioned by each frozen vertex's chain through the
+#: frames (``_solve_level(blocks="vertex")``): with the large kinetic weights that froze them,
+#: the time coupling dominates those systems, and the chains have no fill.  Measured (polish
+#: seconds, the factor of the whole system -> the chains, same energy to 1e-13):
+#: ico2562-f25-local 4.45 -> 0.08, bunny_localRotation 0.69 -> 0.04, ico642-f9-local 0.075 -> 0.006.
+POLISH_BLOCKS = "vertex"
 
 
 def _frozen_gradient(en: CWFEnergy, X: np.ndarray, frozen: np.ndarray) -> float:

@@ -211,3 +211,43 @@ def test_unit_continuation_ends_at_a_minimum_of_the_own_energy(local_edit, monke
     monkeypatch.setattr(interpolate_mod, "UNIT_STAGES", ())
     c = interpolate(mesh, key0, key1, 7, flag)
     assert c.info["converged"] and len(calls) == 2  # a and b; none for c (no stage)
+
+
+def test_same_vertex_blocks_are_the_chains_of_one_vertex(local_edit) -> None:
+    mesh, key0, key1, flag = local_edit
+    prob = prepare(mesh, key0, key1, 7, flag)
+    red = _Reduced(prob, prob.frozen)
+    keep = red.same_vertex()
+    cols = np.repeat(np.arange(red.n), np.diff(red.indptr))
+    sub = red.sub_v[(red.idx % (2 * red.sub_v.size)) // 2]  # the mesh vertex of each unknown
+    frame = red.idx // (2 * red.sub_v.size)
+    np.testing.assert_array_equal(keep, sub[cols] == sub[red.indices])
+    # what is kept: the 2x2 blocks (same frame) and the kinetic coupling of neighbouring frames
+    kept_df = np.abs(frame[cols] - frame[red.indices])[keep]
+    assert set(kept_df.tolist()) == {0, 1}
+    # what is dropped couples two different vertices
+    assert (sub[cols] != sub[red.indices])[~keep].all() and (~keep).any()
+
+
+def test_polish_with_vertex_chain_blocks_matches_the_exact_polish(local_edit) -> None:
+    """The frozen vertices' polish by CG on their chains through the frames lands where the
+    polish with a factorisation of the whole system does."""
+    mesh, key0, key1, flag = local_edit
+    prob = prepare(mesh, key0, key1, 9, flag)
+    assert prob.frozen.any()
+    fast = interpolate(mesh, key0, key1, 9, flag)
+    X = fast.z / np.where(prob.amp > 0, prob.amp, 1.0)
+    # move the frozen vertices off their optimum so that the polish has work to do
+    rng = np.random.default_rng(2)
+    Xp = X[1:-1].copy()
+    Xp[:, prob.frozen] *= np.exp(1j * 1e-3 * rng.normal(size=(7, int(prob.frozen.sum()))))
+    opts = interpolate_mod.NewtonOptions(max_iter=5, start_exact=True, grad_tol=1e-6, exact_try_unshifted=False)
+    out = {}
+    for blocks in (None, "vertex"):
+        Xs, res = interpolate_mod._solve_level(prob, Xp, opts, "auto", ~prob.frozen, None, None, blocks=blocks)
+        out[blocks] = (Xs, res)
+    (Xa, ra), (Xb, rb) = out[None], out["vertex"]
+    assert rb.iterations > 0 and rb.energy < prob.energy().value(Xp)
+    assert abs(ra.energy - rb.energy) <= 1e-10 * abs(ra.energy)
+    np.testing.assert_allclose(Xb, Xa, atol=1e-6)
+    np.testing.assert_array_equal(Xb[:, ~prob.frozen], Xp[:, ~prob.frozen])  # the free ones are held
