@@ -485,7 +485,7 @@ def _solve_level(
         off = sum(r.iterations for r in done)
         progress = None if progress is None else (lambda it, f, g, p=progress: p(off + it, f, g))
         hook = None if hook is None else (lambda it, y, f, h=hook: h(off + it, y, f))
-        opts = replace(opts, max_iter=max(opts.max_iter - off, 1))
+        opts = replace(opts, max_iter=opts.max_iter - off)
     res = newton(red.fun, red.hess_data, solver, y0, opts, progress, cancel, red.value, hook)
     return red.full_X(res.x), _merged(done + [res])
 
@@ -510,8 +510,8 @@ def _continue_unit(red: _Reduced, solver, y: np.ndarray, opts: NewtonOptions, st
         for s in stages:
             red.scale_unit(s)
             off = sum(r.iterations for r in done)
-            budget = opts.max_iter - off
-            if budget <= 1:
+            budget = opts.max_iter - off - 1  # at least one iteration is left for the own weight
+            if budget < 1:
                 break
             sopts = replace(opts, max_iter=budget, **_STAGE)
             prog = None if progress is None else (lambda it, f, g, o=off: progress(o + it, f, g))

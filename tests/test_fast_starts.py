@@ -251,3 +251,14 @@ def test_polish_with_vertex_chain_blocks_matches_the_exact_polish(local_edit) ->
     assert abs(ra.energy - rb.energy) <= 1e-10 * abs(ra.energy)
     np.testing.assert_allclose(Xb, Xa, atol=1e-6)
     np.testing.assert_array_equal(Xb[:, ~prob.frozen], Xp[:, ~prob.frozen])  # the free ones are held
+
+
+@pytest.mark.parametrize("max_iter", [1, 2, 5])
+def test_unit_continuation_keeps_to_the_iteration_limit(local_edit, max_iter) -> None:
+    """The stages and the final solve share ``max_iter`` (at least one iteration is left for the
+    own weight, so the result is never the stage's)."""
+    mesh, key0, key1, flag = local_edit
+    with pytest.warns(RuntimeWarning, match="iteration limit"):
+        out = interpolate(mesh, key0, key1, 9, flag, max_iter=max_iter)
+    first = out.info["levels"][0]
+    assert first["iterations"] == max_iter and out.info["stop_reason"] == "max_iter"
