@@ -515,7 +515,9 @@ def _continue_unit(red: _Reduced, solver, y: np.ndarray, opts: NewtonOptions, st
                 break
             sopts = replace(opts, max_iter=budget, **_STAGE)
             prog = None if progress is None else (lambda it, f, g, o=off: progress(o + it, f, g))
-            itr = None if hook is None else (lambda it, x, f, o=off: hook(o + it, x, f))
+            # a stage's iterates are shown (provisional results) as unit phases: the weaker unit
+            # term leaves their wrinkles faded where the final solve's are not
+            itr = None if hook is None else (lambda it, x, f, o=off: hook(o + it, _unit_pairs(x), f))
             res = newton(red.fun, red.hess_data, solver, y, sopts, prog, cancel, red.value, itr)
             done.append(res)
             y = _unit_pairs(res.x)

@@ -262,3 +262,28 @@ def test_unit_continuation_keeps_to_the_iteration_limit(local_edit, max_iter) ->
         out = interpolate(mesh, key0, key1, 9, flag, max_iter=max_iter)
     first = out.info["levels"][0]
     assert first["iterations"] == max_iter and out.info["stop_reason"] == "max_iter"
+
+
+def test_provisional_results_of_a_stage_are_unit_phases(local_edit, monkeypatch) -> None:
+    """What the preview shows during the unit-weight stage is its iterate as unit phases (the
+    stage's own |z| is faded by the weaker unit term)."""
+    mesh, key0, key1, flag = local_edit
+    stage_its = []
+    orig = interpolate_mod._continue_unit
+
+    def spy(*a):
+        y, done = orig(*a)
+        stage_its.append(sum(r.iterations for r in done))
+        return y, done
+
+    monkeypatch.setattr(interpolate_mod, "_continue_unit", spy)
+    seen = []
+    interpolate(mesh, key0, key1, 9, flag, provisional_interval=0.0,
+                on_provisional=lambda frames, info: seen.append((info, frames.z / frames.amp)))
+    during = [(info["iteration"], X) for info, X in seen if info["stage"] == "iterate"]
+    in_stage = [X for it, X in during if it <= stage_its[0]]
+    assert stage_its[0] > 0 and len(in_stage) == stage_its[0]
+    for X in in_stage:
+        np.testing.assert_allclose(np.abs(X), 1.0, atol=1e-12)
+    # after the stage: the own weight's iterates, not renormalised
+    assert any(np.abs(np.abs(X) - 1).max() > 1e-6 for it, X in during if it > stage_its[0])
