@@ -377,6 +377,8 @@ class _Reduced:
         Xs = self._X[:, self.sub_v]
         self._x_sub = to_real(Xs)
         self.offset = self._full.value(self._X) - self.energy.value(Xs)
+        full1, sub1 = self._unit1
+        self._offset1 = self.offset if sub1 is self.energy else full1.value(self._X) - sub1.value(Xs)
         return self._x_sub[self.idx].copy()
 
     def full_X(self, y: np.ndarray) -> np.ndarray:
@@ -410,6 +412,10 @@ class _Reduced:
 
     def value(self, y: np.ndarray) -> float:
         return self.energy.value(to_complex(self.expand(y), self.sub_v.size)) + self.offset
+
+    def own_value(self, y: np.ndarray) -> float:
+        """The energy at ``y`` with the problem's own unit weight (whatever ``scale_unit`` set)."""
+        return self._unit1[1].value(to_complex(self.expand(y), self.sub_v.size)) + self._offset1
 
     def hess_data(self, y: np.ndarray, project: bool) -> np.ndarray:
         X = to_complex(self.expand(y), self.sub_v.size)
@@ -514,16 +520,43 @@ def _continue_unit(red: _Reduced, solver, y: np.ndarray, opts: NewtonOptions, st
             if budget < 1:
                 break
             sopts = replace(opts, max_iter=budget, **_STAGE)
-            prog = None if progress is None else (lambda it, f, g, o=off: progress(o + it, f, g))
-            # a stage's iterates are shown (provisional results) as unit phases: the weaker unit
-            # term leaves their wrinkles faded where the final solve's are not
-            itr = None if hook is None else (lambda it, x, f, o=off: hook(o + it, _unit_pairs(x), f))
-            res = newton(red.fun, red.hess_data, solver, y, sopts, prog, cancel, red.value, itr)
+            # progress and provisional results report the iterate as unit phases (what the preview
+            # shows: the weaker unit term leaves the stage's wrinkles faded) with its energy at
+            # the own weight, not the stage's: a log's energy does not jump when the stage ends
+            shown = _Shown(red)
+            prog = None if progress is None else (lambda it, f, g, o=off, sh=shown: progress(o + it, sh.energy(), g))
+            itr = None if hook is None else (lambda it, x, f, o=off, sh=shown: hook(o + it, *sh.unit(x)))
+            res = newton(shown.fun, red.hess_data, solver, y, sopts, prog, cancel, red.value, itr)
             done.append(res)
             y = _unit_pairs(res.x)
     finally:
         red.scale_unit(1.0)
     return y, done
+
+
+class _Shown:
+    """A stage's accepted iterate as shown: unit phases and their energy at the own weight,
+    computed once per iterate (``fun`` records the point newton evaluates after each step)."""
+
+    def __init__(self, red: _Reduced) -> None:
+        self.red = red
+        self.x = self._key = None
+        self._out = (None, 0.0)
+
+    def fun(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        self.x = x
+        return self.red.fun(x)
+
+    def unit(self, x: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+        """``(unit-phase unknowns, own-weight energy)`` of ``x`` (default: the last evaluated)."""
+        x = self.x if x is None else x
+        if self._key is not x:
+            yu = _unit_pairs(x)
+            self._key, self._out = x, (yu, self.red.own_value(yu))
+        return self._out
+
+    def energy(self) -> float:
+        return self.unit()[1]
 
 
 def _unit_pairs(y: np.ndarray) -> np.ndarray:

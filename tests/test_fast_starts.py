@@ -277,13 +277,19 @@ def test_provisional_results_of_a_stage_are_unit_phases(local_edit, monkeypatch)
         return y, done
 
     monkeypatch.setattr(interpolate_mod, "_continue_unit", spy)
-    seen = []
+    seen, reported = [], {}
     interpolate(mesh, key0, key1, 9, flag, provisional_interval=0.0,
-                on_provisional=lambda frames, info: seen.append((info, frames.z / frames.amp)))
+                on_provisional=lambda frames, info: seen.append((info, frames.z / frames.amp)),
+                progress=lambda it, f, g: reported.setdefault(it, f))
     during = [(info["iteration"], X) for info, X in seen if info["stage"] == "iterate"]
-    in_stage = [X for it, X in during if it <= stage_its[0]]
+    level_energy = {info["iteration"]: info["level_energy"] for info, _ in seen if info["stage"] == "iterate"}
+    in_stage = [(it, X) for it, X in during if it <= stage_its[0]]
     assert stage_its[0] > 0 and len(in_stage) == stage_its[0]
-    for X in in_stage:
+    energy = prepare(mesh, key0, key1, 9, flag).energy()
+    for it, X in in_stage:
         np.testing.assert_allclose(np.abs(X), 1.0, atol=1e-12)
+        # the progress (and the provisional info) give the own weight's energy of what is shown
+        e = energy.value(X[1:-1])
+        assert abs(reported[it] - e) <= 1e-9 * e and abs(level_energy[it] - e) <= 1e-9 * e
     # after the stage: the own weight's iterates, not renormalised
     assert any(np.abs(np.abs(X) - 1).max() > 1e-6 for it, X in during if it > stage_its[0])
