@@ -112,7 +112,10 @@ class _Pool:
             if item is _END:
                 more = False
                 return
-            self.conns[w].send((sent, item))
+            try:
+                self.conns[w].send((sent, item))
+            except OSError:  # the worker died since its last result (broken pipe, reset)
+                raise self._lost(w, sent) from None
             busy[w] = sent
             sent += 1
 
@@ -129,23 +132,23 @@ class _Pool:
                 if w not in busy:
                     continue
                 if ready is self.procs[w].sentinel and not self.conns[w].poll():
-                    raise WorkerLostError(
-                        f"a bake worker process died ({self.dead(self.procs[w])}) while computing frame "
-                        f"{busy[w] + 1}: the bake was stopped and nothing was written (out of memory? try fewer "
-                        "workers or levels)"
-                    )
+                    raise self._lost(w, busy[w], " (out of memory? try fewer workers or levels)")
                 try:
                     i, ok, value = self.conns[w].recv()
-                except EOFError:
-                    raise WorkerLostError(
-                        f"a bake worker process died ({self.dead(self.procs[w])}) while computing frame "
-                        f"{busy[w] + 1}: the bake was stopped and nothing was written"
-                    ) from None
+                except (EOFError, OSError):  # closed, or reset by a killed worker (ECONNRESET)
+                    raise self._lost(w, busy[w]) from None
                 if not ok:
                     raise value
                 results[i] = value
                 del busy[w]
                 feed(w)
+
+    def _lost(self, w: int, frame: int, hint: str = "") -> WorkerLostError:
+        """The error of worker ``w`` found dead with task ``frame`` (0-based) on hand."""
+        return WorkerLostError(
+            f"a bake worker process died ({self.dead(self.procs[w])}) while computing frame {frame + 1}: "
+            f"the bake was stopped and nothing was written{hint}"
+        )
 
     def stop(self) -> None:
         """SIGTERM then SIGKILL every worker, and wait for them."""

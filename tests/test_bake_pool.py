@@ -106,3 +106,42 @@ def test_dead_worker_raises_instead_of_hanging(env):
     up = _DiesOnFrame(Upsampler(src.V, src.F, 1), die_at=float(positions[5][0, 2]))
     with pytest.raises(bake_pool.WorkerLostError, match=r"a bake worker process died \(pid \d+ \(killed by SIGKILL\)"):
         list(m.fine_positions.iter_fine_positions(up, tl, positions=positions, workers=2))
+
+
+class _Resetting:
+    """A worker pipe that fails as one to a SIGKILLed worker can: reset on recv or broken on send."""
+
+    def __init__(self, conn, on: str) -> None:
+        self.conn, self.on = conn, on
+
+    def fileno(self) -> int:
+        return self.conn.fileno()
+
+    def poll(self, *a) -> bool:
+        return self.conn.poll(*a)
+
+    def send(self, obj) -> None:
+        if self.on == "send":
+            raise BrokenPipeError(32, "Broken pipe")
+        self.conn.send(obj)
+
+    def recv(self):
+        self.conn.recv()
+        raise ConnectionResetError(104, "Connection reset by peer")
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+@pytest.mark.parametrize("on", ["recv", "send"])
+def test_a_reset_or_broken_worker_pipe_is_a_lost_worker(env, on):
+    """ECONNRESET / EPIPE from a killed worker's pipe are reported as the worker's death, not as
+    an OS error (seen once in the kill -9 reliability test: "[Errno 104] Connection reset by peer")."""
+    bake_pool = env[2]
+    pool = bake_pool._Pool(1, None, 1.0, abs)
+    try:
+        pool.conns[0] = _Resetting(pool.conns[0], on)
+        with pytest.raises(bake_pool.WorkerLostError, match="a bake worker process died"):
+            list(pool.ordered(iter([-1.0, -2.0])))
+    finally:
+        pool.stop()
