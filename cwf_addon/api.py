@@ -488,7 +488,7 @@ def bake(
     finished and saved so) is refused with :class:`ProvisionalSolveError` unless
     ``allow_provisional=True``.
     """
-    obj, frames = _bake_request(obj, frames, allow_provisional)  # levels, scale, workers: checked by the bake step
+    obj, frames = _bake_request(obj, frames)  # levels, scale, workers, provisional: checked by the bake step
     if scheduler is not None:
         if mode.upper() != "PC2":
             raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
@@ -520,19 +520,17 @@ def plan_bake(
     checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
     changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
     (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
-    obj, frames = _bake_request(obj, frames, allow_provisional)
+    obj, frames = _bake_request(obj, frames)
     return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
                                 hide_source=hide_source, offset_only=offset_only, sample=False,
                                 allow_provisional=allow_provisional)
 
 
-def _bake_request(obj, frames, allow_provisional: bool) -> tuple[bpy.types.Object, tuple[int, int] | None]:
-    """The object and the checked frame range every bake entry point shares, and the refusal of
-    a provisional solve (the bake step checks levels, scale and workers itself, once)."""
-    obj = _object(obj)
-    frames = None if frames is None else _frame_range(frames)
-    bake_scene.refuse_provisional(obj, allow_provisional)
-    return obj, frames
+def _bake_request(obj, frames) -> tuple[bpy.types.Object, tuple[int, int] | None]:
+    """The object and the checked frame range every bake entry point shares (the bake step
+    checks levels, scale, workers and a provisional solve itself, once: ``load_solved``, or
+    ``bake_on_cluster`` before it connects)."""
+    return _object(obj), None if frames is None else _frame_range(frames)
 
 
 def _frame_range(frames: Sequence[int]) -> tuple[int, int]:

@@ -160,7 +160,10 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
 
     bl_options = {"REGISTER", "UNDO"}
     MODE = "PC2"
-    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source", "allow_provisional")
+    #: taken from the Bake panel's record (``cwf_bake``) when not set, and remembered there
+    SETTINGS = ("levels", "use_keyframe_range", "frame_start", "frame_end", "scale", "hide_source")
+    #: taken from the panel too, but not remembered: a decision for one bake (a script's True must not stick)
+    ONCE = ("allow_provisional",)
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -168,7 +171,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         s = context.active_object.cwf_bake
-        for name in self.SETTINGS:
+        for name in (*self.SETTINGS, *self.ONCE):
             if not self.properties.is_property_set(name):
                 setattr(self, name, getattr(s, name))
         if bpy.app.background or context.window is None:
@@ -193,8 +196,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
         s = obj.cwf_bake
         s.mode = self.MODE
         for name in self.SETTINGS:
-            if name != "allow_provisional":  # a decision for one bake: a script's True must not stick
-                setattr(s, name, getattr(self, name))
+            setattr(s, name, getattr(self, name))
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object

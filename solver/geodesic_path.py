@@ -108,7 +108,8 @@ def interpolate_omega(
     phi = np.arccos(cosang) * sign  # (nF, 3)
     dirn = u0 / np.where(lin, 1.0, l0)[..., None]
     # dirn and n (nF, 3, 3) broadcast against the angles (T, nF, 3): the cross product and the
-    # dot product are computed once, not per time (0.42 -> 0.08 s at 10,242 vertices, 9 frames)
+    # dot product are computed once, not per time (interpolate_omega at 10,242 vertices and 9
+    # frames: 0.17-0.19 -> 0.11 s)
     rot = rotate_about(dirn, n, tt * phi[None])
     u = np.sqrt(np.maximum(s2, 0.0))[..., None] * rot
     ulin = (1 - tt)[..., None] * u0[None] + tt[..., None] * u1[None]

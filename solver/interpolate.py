@@ -368,18 +368,21 @@ class _Reduced:
             self._full = replace(full1, lam_u=full1.lam_u * s, _cache=full1._cache)
             self.energy = self._full if sub1 is full1 else replace(sub1, lam_u=sub1.lam_u * s, _cache=sub1._cache)
         if self._X is not None:
-            self.offset = self._full.value(self._X) - self.energy.value(self._X[:, self.sub_v])
+            self.offset = self._offset(self._full, self.energy)
 
     def set_base(self, X: np.ndarray) -> np.ndarray:
         """Hold the frozen vertices at their values in ``X (M, nV)``; returns the free unknowns
         ``y (n,)`` of ``X``."""
         self._X = np.array(X, dtype=complex)
-        Xs = self._X[:, self.sub_v]
-        self._x_sub = to_real(Xs)
-        self.offset = self._full.value(self._X) - self.energy.value(Xs)
-        full1, sub1 = self._unit1
-        self._offset1 = self.offset if sub1 is self.energy else full1.value(self._X) - sub1.value(Xs)
+        self._x_sub = to_real(self._X[:, self.sub_v])
+        self.offset = self._offset(self._full, self.energy)
+        self._offset1 = self.offset if self._unit1[1] is self.energy else self._offset(*self._unit1)
         return self._x_sub[self.idx].copy()
+
+    def _offset(self, full: CWFEnergy, sub: CWFEnergy) -> float:
+        """The terms of ``full`` at the base frames that ``sub`` (on the free vertices and their
+        neighbours) leaves out: constant while only free vertices move."""
+        return full.value(self._X) - sub.value(self._X[:, self.sub_v])
 
     def full_X(self, y: np.ndarray) -> np.ndarray:
         """``(M, nV)`` complex frames with the free unknowns ``y``."""
@@ -389,16 +392,17 @@ class _Reduced:
 
     def within_frame(self) -> np.ndarray:
         """``(nnz,) bool`` the pattern's entries that couple unknowns of one frame."""
-        frame = self.idx // (2 * self.sub_v.size)
-        cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
-        return frame[cols] == frame[self.indices]
+        return self._couples(self.idx // (2 * self.sub_v.size))
 
     def same_vertex(self) -> np.ndarray:
         """``(nnz,) bool`` the pattern's entries that couple unknowns of one vertex (its 2x2
         blocks in every frame and the kinetic coupling between frames)."""
-        vert = (self.idx % (2 * self.sub_v.size)) // 2
+        return self._couples((self.idx % (2 * self.sub_v.size)) // 2)
+
+    def _couples(self, label: np.ndarray) -> np.ndarray:
+        """``(nnz,) bool`` the pattern's entries whose row and column unknowns share ``label (n,)``."""
         cols = np.repeat(np.arange(self.n), np.diff(self.indptr))
-        return vert[cols] == vert[self.indices]
+        return label[cols] == label[self.indices]
 
     def expand(self, y: np.ndarray) -> np.ndarray:
         """The sub-problem's real unknowns with the free ones ``y``."""
@@ -617,10 +621,8 @@ def _compatible_guess(red: _Reduced, solver: SPDSolver) -> np.ndarray:
     if not solver.exact:
         solver = solver.exact_solver()
     solver.factor(red.hess_data(zero, True), 0.0)
-    x = to_complex(-solver.solve(g), 1)[:, 0]
-    mag = np.abs(x)
     # a vertex where K + C leave exactly 0 gets phase 1 (Newton moves it at once: U's gradient)
-    x = np.where(mag > 0, x / np.where(mag > 0, mag, 1.0), 1.0)
+    x = unit_phase(to_complex(-solver.solve(g), 1)[:, 0], at_zero=1.0)
     return to_real(x[:, None])
 
 
@@ -916,7 +918,10 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
     if lp is not prob:  # the budget ran out on a coarse level: bring it to the full grid
         X_full = lerp_in_time(lp.times, X_full, prob.times)
     en = prob.energy()
-    if prob.frozen.any() and (~prob.frozen).any() and _frozen_gradient(en, X_full, prob.frozen) >= POLISH_TOL:
+    # the energy and gradient of the full (unfrozen) problem: reported, and they say whether the
+    # frozen vertices need a polish (then evaluated again after it)
+    f, g = en.value_and_gradient(to_real(X_full[1:-1]))
+    if prob.frozen.any() and (~prob.frozen).any() and _frozen_gradient(g, prob.frozen) >= POLISH_TOL:
         # polish: the frozen vertices alone, the others fixed (kinetic-dominated, near
         # quadratic: a couple of Newton steps on a small system, POLISH_BLOCKS).  Skipped when
         # their gradient is below the tolerance already
@@ -927,8 +932,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
         total_fac += pres.factorizations
         secs += pres.seconds
         per_level.append({"frames": prob.n_frames, "polish_frozen": True, **_result_info(pres)})
-    # report the energy and gradient of the full (unfrozen) problem
-    f, g = en.value_and_gradient(to_real(X_full[1:-1]))
+        f, g = en.value_and_gradient(to_real(X_full[1:-1]))
     stats = _result_info(res)
     stats.update(
         energy=f,
@@ -954,10 +958,9 @@ POLISH_TOL = 1e-6
 POLISH_BLOCKS = "vertex"
 
 
-def _frozen_gradient(en: CWFEnergy, X: np.ndarray, frozen: np.ndarray) -> float:
-    """``||dE/dx||`` over the frozen vertices' unknowns at ``X (T, nV)`` (keyframes included)."""
-    g = en.gradient(X[1:-1])
-    return float(np.linalg.norm(g[:, frozen]))
+def _frozen_gradient(g: np.ndarray, frozen: np.ndarray) -> float:
+    """``||dE/dx||`` over the frozen vertices' unknowns of the real gradient ``g (2 M nV,)``."""
+    return float(np.linalg.norm(g.reshape(-1, frozen.size, 2)[:, frozen]))
 
 
 def unit_phase_of(z: np.ndarray, amp: np.ndarray) -> np.ndarray:

@@ -15,13 +15,15 @@ import numpy as np
 __all__ = ["Keyframe", "unit_phase"]
 
 
-def unit_phase(z: np.ndarray) -> np.ndarray:
-    """``z / |z|`` where ``|z| > 0``, else ``z``; complex128, same shape."""
+def unit_phase(z: np.ndarray, at_zero: complex | None = None) -> np.ndarray:
+    """``z / |z|`` where ``|z| > 0``, else ``z`` (or ``at_zero`` if given); complex128, same shape."""
     z = np.asarray(z, dtype=np.complex128)
     r = np.abs(z)
     out = z.copy()
     nz = r > 0
     out[nz] = z[nz] / r[nz]
+    if at_zero is not None:
+        out[~nz] = at_zero
     return out
 
 

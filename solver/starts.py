@@ -21,6 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .energy import to_real
+from .keyframe import unit_phase
 from .knoppel import knoppel_hermitian, park_miller_start, real_form
 
 __all__ = ["eigen_start"]
@@ -76,6 +77,4 @@ def _smallest(S: sp.csr_matrix, m2: np.ndarray, v0: np.ndarray) -> np.ndarray:
     # a start guess, not a keyframe: 1e-8 relative accuracy is far below what Newton corrects
     # (knoppel.smallest_eigvec_hermitian solves to machine precision, as keyframe rounding needs)
     _, vec = spla.eigsh(sp.csc_matrix(S), k=1, M=sp.diags(m2).tocsc(), sigma=sigma, which="LM", v0=v0, tol=1e-8)
-    q = vec[0::2, 0] + 1j * vec[1::2, 0]
-    mag = np.abs(q)
-    return np.where(mag > 0, q / np.where(mag > 0, mag, 1.0), 1.0)
+    return unit_phase(vec[0::2, 0] + 1j * vec[1::2, 0], at_zero=1.0)
