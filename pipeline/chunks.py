@@ -280,10 +280,19 @@ def discard_chunks(job_dir: Path) -> None:
 
 
 def discard_bake(job: BakeJob) -> None:
-    """Remove the job folder and its staging cache (the final cache is not touched)."""
+    """Remove the job folder and its staging cache (the final cache is not touched).
+
+    A chunk still running on a worker (a cancelled Dask task runs to its end) may write its
+    marker meanwhile: the folder is first renamed out of its way, so the chunk finds no job
+    folder and fails (its result is discarded anyway) instead of refilling the folder while it
+    is removed (seen once: an empty ``done/`` left behind by the failing-chunk test)."""
     job.staging.unlink(missing_ok=True)
-    # ignore_errors: a chunk still running on a worker may be writing its marker meanwhile
-    shutil.rmtree(job.path, ignore_errors=True)
+    gone = job.path.with_name(f".{job.path.name}.discarded-{os.getpid()}-{os.urandom(3).hex()}")
+    try:
+        os.replace(job.path, gone)
+    except OSError:  # e.g. Windows, a file of it open: remove it in place
+        gone = job.path
+    shutil.rmtree(gone, ignore_errors=True)
 
 
 _UPSAMPLERS: dict[tuple, Any] = {}

@@ -145,3 +145,26 @@ def test_solve_pairs_as_processes_equal_the_one_process_solve(solved, tmp_path):
     for key in ("z", "omega", "times"):
         np.testing.assert_array_equal(got[key], ref[key])
     assert bool(got["current"]) and got["z"].shape[0] == 2
+
+
+def test_discarding_a_bake_moves_its_folder_out_of_a_late_chunks_way(solved, tmp_path, extension, monkeypatch):
+    """A chunk still running when its bake is discarded (a cancelled Dask task runs to its end)
+    cannot write its marker into the folder being removed: the folder is renamed first."""
+    from complex_wrinkle_fields.pipeline import chunks
+
+    blend = _shot(solved, tmp_path)
+    job_dir = _prepare(blend)
+    removed = []
+    real = shutil.rmtree
+
+    def rmtree(path, ignore_errors=False):
+        # the late chunk, as bake_chunk writes its marker, while the folder is removed
+        with pytest.raises(FileNotFoundError):
+            (job_dir / "done").mkdir(exist_ok=True)
+        removed.append(Path(path))
+        real(path, ignore_errors=ignore_errors)
+
+    monkeypatch.setattr(chunks.shutil, "rmtree", rmtree)
+    chunks.discard_bake(chunks.BakeJob.open(job_dir))
+    assert len(removed) == 1 and removed[0] != job_dir and removed[0].parent == job_dir.parent
+    assert list(job_dir.parent.iterdir()) == []  # neither the job, its renamed folder, nor the staging cache
