@@ -33,20 +33,19 @@ from ..cwf_addon import api, bridge, state, workflow
 from ..cwf_addon.preferences import get_preferences
 from ..pipeline.solve_jobs import RUNNER, Job, JobBusyError, Progress
 from ..solver.deforming import lerp_in_time
-from ..solver.interpolate import COARSEST_GLOBAL, COARSEST_LOCAL, _time_levels
+from ..solver.interpolate import COARSEST_GLOBAL, COARSEST_LOCAL, GRAD_TOL, time_levels
 from . import _jobs
 from ._common import USER_ERRORS, fail, poll_mesh
 
 EXPECTED_ITERS = api.EXPECTED_ITERS
 #: seconds between two provisional results applied to the object (and its preview rebuilt)
 PROVISIONAL_APPLY_INTERVAL = 1.0
-GRAD_TOL = 1e-6  # the solver's gradient tolerance (solver.interpolate, NewtonOptions grad_tol)
 
 
 class SolveProgress:
     """A steady progress estimate from the solver's reports ``(pair, iteration, |grad|)``.
 
-    The solver runs each pair coarse-to-fine in time (``solver.interpolate._time_levels``), each
+    The solver runs each pair coarse-to-fine in time (``solver.interpolate.time_levels``), each
     level a Newton solve that ends when ``|grad|`` reaches ~1e-6.  Counting iterations against a
     fixed guess (the old bar) stopped at 57% when a solve converged early; here a level's share
     of the pair is its number of frames (its cost), and inside a level the estimate is
@@ -59,7 +58,7 @@ class SolveProgress:
     def __init__(self, n_frames: int, local: list[bool]) -> None:
         self.weights = []
         for is_local in local:
-            lv = _time_levels(int(n_frames), COARSEST_LOCAL if is_local else COARSEST_GLOBAL)
+            lv = time_levels(int(n_frames), COARSEST_LOCAL if is_local else COARSEST_GLOBAL)
             tot = float(sum(lv))
             self.weights.append([f / tot for f in lv])
         self.seg = 0

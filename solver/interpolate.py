@@ -663,7 +663,11 @@ class _Provisional:
         return hook
 
 
-def _time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
+#: the fast schedule's gradient tolerance (the progress estimate reads it too)
+GRAD_TOL = 1e-6
+
+
+def time_levels(n_frames: int, coarsest: int = 7) -> list[int]:
     """Frame counts of the coarse-to-fine schedule, finest last (e.g. 51 -> [7, 13, 26, 51])."""
     levels = [n_frames]
     while (levels[-1] - 1) // 2 + 1 >= coarsest and levels[-1] > coarsest:
@@ -848,7 +852,7 @@ FRAME_BLOCKS = True
 
 
 def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisional | None = None) -> tuple[np.ndarray, dict]:
-    levels = _time_levels(prob.n_frames, COARSEST_LOCAL if prob.local else COARSEST_GLOBAL)
+    levels = time_levels(prob.n_frames, COARSEST_LOCAL if prob.local else COARSEST_GLOBAL)
     X_full = X0
     times_prev = None
     total_it = total_fac = 0
@@ -872,7 +876,7 @@ def _solve_fast(prob, X0, max_iter, backend, progress, cancel, prov: _Provisiona
             switch_rel_decrease=1e-3,
             rel_decrease_tol=1e-9 if last else 1e-6,
             rel_decrease_max_grad=1e-4 if last else 1e-2,
-            grad_tol=1e-6,
+            grad_tol=GRAD_TOL,
             exact_try_unshifted=False,
             shift_policy="sticky",
             escape_saddles=3 if last else 0,
