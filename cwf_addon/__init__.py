@@ -2,10 +2,11 @@
 
 Everything here reads or writes bpy data on the main thread; the numerics are ``solver``'s and
 the bpy-free pipeline (formats, bake core, workers) is ``pipeline``'s.  ``api`` is the scripting
-API over the whole workflow, which the operators and ``cwf_cli.py`` call.
+API over the whole workflow, which the operators and ``cwf_cli.py`` call; ``jobs`` the one
+registry of the running solve or bake, which the API, the operators and the panels ask.
 """
 
-from . import preferences, preview, properties, status
+from . import jobs, preferences, preview, properties, status
 from .registry import register_classes, unregister_classes
 
 CLASSES = (*preferences.CLASSES, *properties.CLASSES)
@@ -19,6 +20,7 @@ def register() -> None:
 
 
 def unregister() -> None:
+    jobs.clear()  # the modal runner of a job still registered is gone with the operators
     status.unregister()
     preview.unregister()
     properties.unregister()

@@ -20,6 +20,7 @@ as they were.  Any other exception is a bug.
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -35,6 +36,7 @@ from ..pipeline.errors import (
     BakeCancelled,
     BakeError,
     CWFError,
+    JobBusyError,
     KeyframeError,
     MeshError,
     ProvisionalSolveError,
@@ -47,8 +49,9 @@ from ..pipeline.errors import (
 from ..pipeline.mesh_checks import check_mesh
 from ..pipeline.settings import default
 from ..pipeline.solve_jobs import RUNNER, Progress
-from . import bake_scene, bridge, state, workflow
+from . import bake_scene, bridge, jobs, state, workflow
 from .bake_scene import BakeResult
+from .jobs import JobKind
 
 __all__ = [
     "generate",
@@ -74,6 +77,7 @@ __all__ = [
     "SelectionError",
     "KeyframeError",
     "SolveError",
+    "JobBusyError",
     "BakeError",
     "ProvisionalSolveError",
     "RenderError",
@@ -113,16 +117,40 @@ def _object(obj: bpy.types.Object | str) -> bpy.types.Object:
     return obj
 
 
-def _authorable(obj: bpy.types.Object | str) -> bpy.types.Object:
-    """:func:`_object`, refusing bake results and linked data (the steps that write keyframes)."""
+def _editable(obj: bpy.types.Object | str) -> bpy.types.Object:
+    """:func:`_object`, refusing bake results and linked data (whose keyframes and solve cannot
+    be written)."""
     obj = _object(obj)
     if obj.cwf_bake.is_result:
         raise CWFError(f"'{obj.name}' is a bake result: work on its source '{obj.cwf_bake.source.name}'")
     if obj.library is not None or obj.data.library is not None:
         raise CWFError(f"'{obj.name}' or its mesh is linked from a library: make it local first")
-    if RUNNER.busy:
-        raise SolveError("A wrinkle solve is running: wait for it or cancel it")
     return obj
+
+
+def _authorable(obj: bpy.types.Object | str, action: str) -> bpy.types.Object:
+    """:func:`_editable`, refusing ``action`` (``'add a patch'``) with :class:`JobBusyError`
+    while a solve or bake runs (``jobs``: it reads the keyframes a step would change)."""
+    obj = _editable(obj)
+    jobs.require_idle(f"{action} on '{obj.name}'")
+    return obj
+
+
+def _registered_job(kind: JobKind, action: str):
+    """Make a blocking step on an object (its first argument, resolved by :func:`_object`) the
+    registered job ``kind`` (``jobs.running``): refused with :class:`JobBusyError` while a job
+    runs, and refusing every other job and authoring step until it returns or raises."""
+
+    def wrap(step):
+        @functools.wraps(step)
+        def run(obj, *args, **kwargs):
+            obj = _object(obj)
+            with jobs.running(kind, obj.name, f"{action} '{obj.name}'"):
+                return step(obj, *args, **kwargs)
+
+        return run
+
+    return wrap
 
 
 def _keyframe(obj: bpy.types.Object, keyframe: int | None):
@@ -195,7 +223,7 @@ def generate(
     the area without wrinkles) and ``replaced``.  Returns the keyframe (``obj.cwf.keyframes``
     item), which becomes the active one.
     """
-    obj = _authorable(obj)
+    obj = _authorable(obj, "generate wrinkles")
     wavelength = settings.check("wavelength", wavelength)
     amplitude = settings.check("amplitude", amplitude)
     if direction not in DIRECTIONS:
@@ -298,7 +326,7 @@ def add_patch(
     the falloff).  ``interface`` rings blend the edit into the surroundings.  Returns the patch
     (``keyframe.patches`` item), which becomes the active one.
     """
-    obj = _authorable(obj)
+    obj = _authorable(obj, "add a patch")
     ops = {
         "rotate_deg": settings.check("rotate_deg", rotate_deg),
         "freq_scale": settings.check("freq_scale", freq_scale),
@@ -322,7 +350,7 @@ def add_patch(
 
 def remove_patch(obj: bpy.types.Object | str, index: int | None = None, *, keyframe: int | None = None) -> None:
     """Remove patch ``index`` (default: the active one) of a keyframe (default: the active one)."""
-    obj = _authorable(obj)
+    obj = _authorable(obj, "remove a patch")
     kf = _keyframe(obj, keyframe)
     i = kf.active_patch if index is None else index
     if not len(kf.patches):
@@ -348,7 +376,7 @@ def edit(
     which ``rotate_deg``/``freq_scale``/``amp_scale`` set first: an edit's settings belong to its keyframe).
     Returns the new keyframe, which becomes the active one.
     """
-    obj = _authorable(obj)
+    obj = _authorable(obj, "create an edited keyframe")
     src = _keyframe(obj, keyframe)
     overrides = {k: v for k, v in (("rotate_deg", rotate_deg), ("freq_scale", freq_scale), ("amp_scale", amp_scale))
                  if v is not None}
@@ -372,7 +400,7 @@ def edit(
 def add_keyframe(obj: bpy.types.Object | str, frame: int | None = None, *, keyframe: int | None = None):
     """A copy of a keyframe (default: the active one) at ``frame`` (default: the current frame),
     to edit afterwards.  Returns the new keyframe, which becomes the active one."""
-    obj = _authorable(obj)
+    obj = _authorable(obj, "add a keyframe")
     src = _keyframe(obj, keyframe)
     frame = _free_frame(obj, bpy.context.scene.frame_current if frame is None else frame)
     snap = _snapshot(obj)
@@ -382,17 +410,18 @@ def add_keyframe(obj: bpy.types.Object | str, frame: int | None = None, *, keyfr
 
 def clear(obj: bpy.types.Object | str) -> None:
     """Remove all keyframes, patches and the solve of ``obj`` (a bake is kept: :func:`remove_bake`)."""
-    state.clear_object(_authorable(obj))
+    state.clear_object(_authorable(obj, "clear the wrinkles"))
 
 
 def remove_keyframe(obj: bpy.types.Object | str, keyframe: int | None = None) -> None:
     """Remove a keyframe (default: the active one) with its patches and data."""
-    obj = _authorable(obj)
+    obj = _authorable(obj, "remove a keyframe")
     kf = _keyframe(obj, keyframe)
     state.remove_keyframe(obj, list(obj.cwf.keyframes).index(kf))
 
 
 # --- solve ------------------------------------------------------------------------------------
+@_registered_job(JobKind.SOLVE, "solve")
 def solve(
     obj: bpy.types.Object | str,
     *,
@@ -405,9 +434,11 @@ def solve(
     ``guide_frames`` per pair (default: ``obj.cwf.frames_per_segment``).  ``progress(p)`` gets a
     :class:`Progress` (pair, iteration, energy, gradient norm, fraction) after each Newton
     iteration; ``cancel()`` returning True stops the solve with ``solver.SolveCancelled`` and
-    leaves the previous solve in place.  Returns the stored solution.
+    leaves the previous solve in place.  Returns the stored solution.  A registered job
+    (``jobs``): refused with :class:`JobBusyError` while a solve or bake runs, and refusing them
+    (and every authoring step) until it returns, also from ``progress`` and ``cancel``.
     """
-    obj = _authorable(obj)
+    obj = _editable(obj)
     job = prepare_solve(obj, guide_frames)
     result = RUNNER.run_blocking(job.payload, on_progress=progress, expected_iters=EXPECTED_ITERS, cancel=cancel)
     return workflow.apply_result(obj, job.snap, job.keyframes, result, deforming=job.deforming)
@@ -434,8 +465,10 @@ def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None, 
 
     ``sampled (T, nV, 3)``: a deforming base's positions at :func:`solve_sample_times`, when the
     caller sampled them already (the UI samples a few frames per timer tick); else sampled here.
+    It only reads, so a running job does not refuse it: the UI's solve prepares from inside its
+    own job (``solve_session.SolveTask``, after sampling); :func:`solve` is refused instead.
     """
-    obj = _authorable(obj)
+    obj = _editable(obj)
     n = _guide_frames(obj, guide_frames)
     snap = _snapshot(obj)
     payload, kfs = workflow.build_payload(obj, snap, n, sampled=sampled)
@@ -444,10 +477,11 @@ def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None, 
 
 def solve_sample_times(obj: bpy.types.Object | str, guide_frames: int | None = None) -> tuple[int, np.ndarray]:
     """The checked guide frame count and the distinct scene times ``(T,)`` at which a deforming
-    base is sampled for a solve of ``obj`` (for :func:`prepare_solve`'s ``sampled``)."""
+    base is sampled for a solve of ``obj`` (for :func:`prepare_solve`'s ``sampled``).  Only
+    reads, as :func:`prepare_solve`."""
     from . import deform
 
-    obj = _authorable(obj)
+    obj = _editable(obj)
     n = _guide_frames(obj, guide_frames)
     return n, deform.guide_sample_times([k.frame for k in workflow.solve_keyframes(obj)], n)
 
@@ -457,6 +491,7 @@ def _guide_frames(obj: bpy.types.Object, guide_frames: int | None) -> int:
 
 
 # --- bake -------------------------------------------------------------------------------------
+@_registered_job(JobKind.BAKE, "bake")
 def bake(
     obj: bpy.types.Object | str,
     mode: str = "PC2",
@@ -486,7 +521,7 @@ def bake(
     workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     A provisional solve (the best result so far of a UI solve still refining, or stopped before it
     finished and saved so) is refused with :class:`ProvisionalSolveError` unless
-    ``allow_provisional=True``.
+    ``allow_provisional=True``.  A registered job (``jobs``), as :func:`solve`.
     """
     obj, frames = _bake_request(obj, frames)  # levels, scale, workers, provisional: checked by the bake step
     if scheduler is not None:
@@ -542,6 +577,8 @@ def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
         raise SettingError(f"frames must be (first, last) with first <= last, got {tuple(frames)}")
     return a, b
 
+
+@_registered_job(JobKind.SOLVE, "solve")
 def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
                      progress: Callable[[int, int], None] | None = None):
     """Solve every keyframe pair of ``obj`` as one task each on a Dask cluster (``scheduler``:

@@ -12,13 +12,15 @@ that changes it (subdivision, decimate, remesh, ...) is refused with the frame w
 Positions are object space, float64, in the solver's vertex order (Blender's, unchanged).
 
 Every sampler restores the scene's frame and the modifiers' viewport switches, also on error, so
-a refused request leaves the scene as it was.
+a refused request leaves the scene as it was.  :class:`SliceSampler` samples a few frames per
+call, for the UI's background jobs (a timer tick each), so a long cloth never blocks the UI.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -245,3 +247,39 @@ def sample_guide_positions(
             msg = f"at scene frame {uniq[k]:g}" + msg[len(f"frame {k}"):]
         raise DeformError(f"The evaluated mesh of '{obj.name}' {msg}") from exc
     return P[inv].reshape(times.shape + P.shape[1:])
+
+
+class SliceSampler:
+    """The evaluated positions of a deforming base at scene ``times``, sampled on the main thread
+    a few frames per timer tick (:func:`sample_positions` restores the frame after each call),
+    so a long cloth or armature never blocks the UI.  ``positions (T, nV, 3)`` once :meth:`step`
+    returned True."""
+
+    SLICE_S = 0.05  # main-thread time per tick
+
+    def __init__(self, obj_name: str, times: np.ndarray) -> None:
+        self.obj_name = obj_name
+        self.times = np.asarray(times, dtype=np.float64)
+        self.chunks: list[np.ndarray] = []
+        self.n = 0
+        self.positions: np.ndarray | None = None
+
+    @property
+    def fraction(self) -> float:
+        return self.n / max(self.times.size, 1)
+
+    def step(self) -> bool:
+        obj = bpy.data.objects.get(self.obj_name)
+        if obj is None:
+            raise DeformError(f"Object '{self.obj_name}' was removed while its frames were sampled")
+        t_end = time.perf_counter() + self.SLICE_S
+        first = True
+        while self.n < self.times.size and (first or time.perf_counter() < t_end):  # at least one chunk
+            first = False
+            k = min(self.n + 4, self.times.size)
+            self.chunks.append(sample_positions(obj, self.times[self.n:k], require_motion=False))
+            self.n = k
+        if self.n == self.times.size and self.positions is None:
+            self.positions = np.concatenate(self.chunks)
+            self.chunks = []
+        return self.positions is not None

@@ -2,11 +2,12 @@
 
 Each operator polls (with a message saying why it is disabled), takes the active object into
 Object Mode, calls one API step and turns a ``CWFError`` into an error report; its properties are
-the property groups' definitions (``cwf_addon.properties``), so the defaults are the same.
+the property groups' definitions (``cwf_addon.properties``), so the defaults are the same.  The
+background solve and bake run on ``modal.ModalJob``, the modal runner (timer, Esc, Cancel).
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import _jobs, bake, edit, generate, keyframes, patches, solve
+from . import bake, edit, generate, keyframes, modal, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -17,15 +18,13 @@ CLASSES: tuple[type, ...] = (
     *solve.CLASSES,
     *preview_ops.CLASSES,
     *bake.CLASSES,
-    *_jobs.CLASSES,
+    *modal.CLASSES,
 )
 
 
 def register() -> None:
     register_classes(CLASSES)
-    _jobs.register()
 
 
 def unregister() -> None:
-    _jobs.unregister()
     unregister_classes(CLASSES)

@@ -7,8 +7,8 @@ from collections.abc import Iterator
 
 import bpy
 
+from ..cwf_addon import jobs
 from ..pipeline.errors import CWFError, KeyframeError
-from ..pipeline.solve_jobs import RUNNER
 
 # What an operator reports and cancels on: user errors only; anything else is a bug and keeps its
 # traceback.
@@ -27,11 +27,10 @@ def poll_mesh(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-def poll_not_solving(cls, context: bpy.types.Context) -> bool:
-    from ._jobs import busy  # (_jobs imports this module)
-
-    if RUNNER.busy or busy():
-        cls.poll_message_set("A wrinkle solve or bake is running: wait for it or cancel it")
+def poll_idle(cls, context: bpy.types.Context) -> bool:
+    """No solve or bake runs (``cwf_addon.jobs``); sets the disabled-tooltip message otherwise."""
+    if jobs.busy():
+        cls.poll_message_set(jobs.POLL_MESSAGE)
         return False
     return True
 

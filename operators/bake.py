@@ -18,11 +18,13 @@ import time
 import bpy
 import numpy as np
 
-from ..cwf_addon import api, bake_scene
+from ..cwf_addon import api, bake_scene, jobs
+from ..cwf_addon.deform import SliceSampler
+from ..cwf_addon.jobs import JobKind
 from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
 from ..pipeline.errors import BakeCancelled
-from . import _jobs
-from ._common import USER_ERRORS, object_mode, poll_mesh, poll_not_solving
+from ._common import USER_ERRORS, object_mode, poll_idle, poll_mesh
+from .modal import ModalJob
 
 SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
 
@@ -40,7 +42,7 @@ def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
 
 
 class BakeTask:
-    """One bake of ``obj`` as a ``_jobs.Task`` (see the module doc)."""
+    """One bake of ``obj`` as a ``jobs.Task`` (see the module doc)."""
 
     label = "Wrinkle bake"
 
@@ -49,7 +51,7 @@ class BakeTask:
         self.plan = api.plan_bake(obj, **settings)
         self.plan.staged = True
         self.times = self.plan.timeline.scene_frames.astype(np.float64)
-        self.sampler = _jobs.SliceSampler(obj.name, self.times)
+        self.sampler = SliceSampler(obj.name, self.times)
         self.share = SAMPLE_SHARE if self.plan.needs_positions else 0.0
         self.fraction = 0.0
         self.message = "Sampling the moving base" if self.share else "Upsampling frames"
@@ -141,7 +143,7 @@ def _report(res: bake_scene.BakeResult, seconds: float) -> str:
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
-    if not (poll_mesh(cls, context) and poll_not_solving(cls, context)):
+    if not (poll_mesh(cls, context) and poll_idle(cls, context)):
         return False
     obj = context.active_object
     if obj.cwf_bake.is_result:
@@ -153,7 +155,7 @@ def _poll_solved(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-class _BakeOp(BakeSettings, _jobs.ModalJob):
+class _BakeOp(BakeSettings, ModalJob):
     """The bake settings, with the same definitions and defaults as ``CWF_PG_bake``; ``invoke``
     takes the object's ``cwf_bake`` values for the ones the caller did not set.  In the UI the bake
     runs in the background (:class:`BakeTask`); under ``-b`` or without a window it blocks."""
@@ -185,7 +187,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self._remember(obj)
-        return self.start_job(context, task)
+        return self.start_job(context, JobKind.BAKE, task)
 
     def _request(self) -> dict:
         frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
@@ -209,8 +211,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
                 print(f"cwf bake: frame {i}/{n}", flush=True)
 
         try:
-            if _jobs.busy():
-                raise bake_scene.BakeError("A wrinkle solve or bake is running: wait for it or cancel it first")
+            jobs.require_idle("bake")
             with object_mode(obj):
                 res = api.bake(obj, progress=progress, **self._request())
         except (*USER_ERRORS, BakeCancelled) as exc:

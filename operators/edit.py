@@ -6,7 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api, state
-from ._common import USER_ERRORS, fail, object_mode, poll_keyframe, poll_not_solving
+from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_keyframe
 
 
 class CWF_OT_edit_keyframe(bpy.types.Operator):
@@ -20,7 +20,7 @@ class CWF_OT_edit_keyframe(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_not_solving(cls, context)
+        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object

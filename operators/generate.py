@@ -8,7 +8,7 @@ from bpy.props import BoolProperty, IntProperty
 from ..cwf_addon import api
 from ..cwf_addon.properties import GenerateSettings, auto_size_property
 from ..pipeline.errors import SettingError
-from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
+from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
 REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group")
@@ -44,7 +44,7 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_not_solving(cls, context)
+        return poll_mesh(cls, context) and poll_idle(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         g = getattr(context.scene, "cwf_generate", None)

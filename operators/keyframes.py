@@ -6,7 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api
-from ._common import active_keyframe, poll_keyframe, poll_mesh, poll_not_solving, run_on_active
+from ._common import active_keyframe, poll_idle, poll_keyframe, poll_mesh, run_on_active
 
 
 class CWF_OT_keyframe_add(bpy.types.Operator):
@@ -20,7 +20,7 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_not_solving(cls, context)
+        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
@@ -35,7 +35,7 @@ class CWF_OT_keyframe_remove(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_not_solving(cls, context)
+        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.remove_keyframe)
@@ -66,7 +66,7 @@ class CWF_OT_clear(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_not_solving(cls, context)
+        return poll_mesh(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.clear)

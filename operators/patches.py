@@ -8,7 +8,7 @@ from bpy.props import StringProperty
 from ..cwf_addon import api
 from ..cwf_addon.properties import PatchSettings
 from ..pipeline.errors import SelectionError
-from ._common import active_keyframe, poll_keyframe, poll_not_solving, run_on_active
+from ._common import active_keyframe, poll_idle, poll_keyframe, run_on_active
 
 
 class _PatchOp(PatchSettings):
@@ -16,7 +16,7 @@ class _PatchOp(PatchSettings):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_not_solving(cls, context)
+        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def _ops(self) -> dict:
         return {k: getattr(self, k) for k in ("rotate_deg", "freq_scale", "amp_scale", "radius", "interface")}

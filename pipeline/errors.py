@@ -66,8 +66,6 @@ class SolveError(CWFError):
     """A solve cannot start or did not finish (too few keyframes, worker failure)."""
 
 
-class JobBusyError(SolveError):
-    """A solve is already running."""
 
 
 class JobFailedError(SolveError):
@@ -76,6 +74,12 @@ class JobFailedError(SolveError):
 
 class BakeError(CWFError):
     """A bake cannot run or failed (no solve, bad folder, bad frames); nothing is left behind."""
+
+
+class JobBusyError(SolveError, BakeError):
+    """A solve or bake is already running (one job at a time: ``cwf_addon.jobs``); nothing was
+    started or changed.  The one busy error of the API, the operators and ``pipeline.solve_jobs``;
+    a ``SolveError`` and a ``BakeError`` both, as the solve's and the bake's busy errors were."""
 
 
 class ProvisionalSolveError(BakeError):

@@ -34,6 +34,9 @@ import numpy as np
 
 from .errors import JobBusyError, JobFailedError, SettingError, SolveError, user_errors
 
+#: the runner's refusal of a second solve (the form of ``cwf_addon.jobs.require_idle``'s)
+BUSY_MESSAGE = "Cannot solve: a wrinkle solve is already running: wait for it or cancel it first"
+
 SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
 
 _BOOT = (
@@ -80,10 +83,18 @@ class Job:
     provisional_received: int = 0
     started: float = field(default_factory=time.perf_counter)
     finished: float = 0.0
+    _listeners: list[Callable[[Progress], None]] = field(default_factory=list)
 
     @property
     def running(self) -> bool:
         return self.state == "running"
+
+    def add_listener(self, fn: Callable[[Progress], None]) -> None:
+        """Call ``fn(progress)`` after every progress report of the solver (one per Newton
+        iteration), not only the last before a :meth:`poll`: a listener sees every time level.
+        On the thread that reads the reports: the main thread (:meth:`poll`), or the solving
+        thread of :meth:`JobRunner.run_blocking`."""
+        self._listeners.append(fn)
 
     def _on_progress(self, msg: dict) -> None:
         p = self.progress
@@ -92,6 +103,8 @@ class Job:
         within = min(p.iteration / max(self.expected_iters, 1), 0.95)
         p.fraction = max(p.fraction, min((p.seg + within) / p.n_seg, 0.99))
         p.lines += 1
+        for fn in self._listeners:
+            fn(p)
 
     def poll(self) -> str:
         """Drain pending messages; returns :attr:`state`.  Call from the main thread only."""
@@ -245,7 +258,7 @@ class JobRunner:
         """Start a job; ``provisional``: the worker reports provisional results (see
         :meth:`Job.take_provisional`; the final result is the same with or without them)."""
         if self.busy:
-            raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+            raise JobBusyError(BUSY_MESSAGE)
         if self.active is not None:
             self.active.cleanup()
         job = Job(mode=mode, expected_iters=expected_iters)
@@ -308,15 +321,15 @@ class JobRunner:
 
         ``cancel()`` returning True stops it with ``solver.SolveCancelled``."""
         if self.busy:
-            raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+            raise JobBusyError(BUSY_MESSAGE)
         from ..solver.worker import solve_segments
 
         job = Job(mode="BLOCKING", expected_iters=expected_iters)
+        if on_progress is not None:
+            job.add_listener(on_progress)
 
         def progress(seg: int, n_seg: int, it: int, energy: float, gnorm: float) -> None:
             job._on_progress({"seg": seg, "n_seg": n_seg, "it": it, "energy": energy, "gnorm": gnorm})
-            if on_progress is not None:
-                on_progress(job.progress)
 
         with user_errors(SolveError, "The solver refused its input: "):
             res = solve_segments(payload, progress, cancel)

@@ -319,7 +319,8 @@ def test_background_bake_task_matches_blocking_bake(bpy_ext, tmp_path, deforming
 def test_solve_progress_is_steady(bpy_ext):
     """The estimate from a real solve's reports: monotone, and close to done when done."""
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.operators.solve import SolveProgress, SolveSession
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
+    from complex_wrinkle_fields.pipeline.solve_progress import SolveProgress
 
     obj = _quad_sphere(bpy, 16, 8)
     _authored(bpy, obj, solve=False)
@@ -348,21 +349,22 @@ def test_solve_progress_is_steady(bpy_ext):
 
 def test_status_bar_and_cancel_operator_registered(bpy_ext):
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.operators import _jobs
+    from complex_wrinkle_fields.cwf_addon import jobs
+    from complex_wrinkle_fields.ui import progress
 
     funcs = getattr(bpy.types.STATUSBAR_HT_header.draw, "_draw_funcs", [])
-    assert _jobs._draw_status_bar in funcs
+    assert progress.draw_status_bar in funcs
     assert not bpy.ops.cwf.job_cancel.poll()
     wm = bpy.context.window_manager
     _quad_sphere(bpy)
-    _jobs._ACTIVE[:] = [object()]  # a running job: the button asks the modal handler to cancel it
+    job = jobs.start(jobs.JobKind.SOLVE, "Sphere", task=object())  # a running job: the button asks the modal handler to cancel it
     try:
         wm.cwf_job.cancel_requested = False
         assert bpy.ops.cwf.job_cancel() == {"FINISHED"} and wm.cwf_job.cancel_requested
         with pytest.raises(RuntimeError, match="solve or bake is running"):
             bpy.ops.cwf.generate(frame=1)  # and nothing else changes the data meanwhile
     finally:
-        _jobs._ACTIVE.clear()
+        jobs.end(job)
         wm.cwf_job.cancel_requested = False
 
 
@@ -371,8 +373,8 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     worker; the result is the blocking solve's."""
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators import _jobs
-    from complex_wrinkle_fields.operators.solve import _SolveTask
+    from complex_wrinkle_fields.cwf_addon.deform import SliceSampler
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
 
     obj = _quad_sphere(bpy)
     obj.modifiers.new("Twist", "SIMPLE_DEFORM").deform_method = "TWIST"
@@ -383,14 +385,14 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     mod.keyframe_insert("angle", frame=9)
     obj.cwf.deforming = True
     _authored(bpy, obj, solve=False)
-    old = _jobs.SliceSampler.SLICE_S
-    _jobs.SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
+    old = SliceSampler.SLICE_S
+    SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
     try:
-        task = _SolveTask(obj, 5, "THREAD")
+        task = SolveTask(obj, 5, "THREAD")
         assert task.s is None and task.sampler is not None
         st, fractions = _drive(task)
     finally:
-        _jobs.SliceSampler.SLICE_S = old
+        SliceSampler.SLICE_S = old
     assert st == "done", task.error
     assert fractions == sorted(fractions) and any(f < task.SAMPLE_SHARE for f in fractions[:2])
     task.finish()

@@ -1,6 +1,6 @@
 """Results that appear while the solve refines (issue 13, item 3), headless on the bpy module.
 
-The UI's solve task (``operators.solve._SolveTask``, what the modal operator runs; a test has no
+The UI's solve task (``cwf_addon.solve_session.SolveTask``, what the modal operator runs; a test has no
 window for the modal handler itself) stores each provisional result on the object, flagged, and
 rebuilds the preview with it; the final result clears the flag and is bit for bit the result
 without provisional reporting; the bake (API, operators, command line, farm) refuses a provisional
@@ -72,8 +72,8 @@ def test_provisional_preview_appears_before_the_final_result_on_the_2562_vertex_
     final result clears the flag and is bit for bit the solve without provisional reporting."""
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators import _jobs
-    from complex_wrinkle_fields.operators.solve import SolveSession, _SolveTask
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession, SolveTask
+    from complex_wrinkle_fields.operators import modal
 
     obj = _ball(bpy, 5)
     assert len(obj.data.vertices) == 2562
@@ -81,11 +81,11 @@ def test_provisional_preview_appears_before_the_final_result_on_the_2562_vertex_
     keyframe_preview = _preview_co(obj)
     wm = bpy.context.window_manager
     t0 = time.perf_counter()  # what the operator's invoke does from here: build the task, start the worker
-    task = _SolveTask(obj, 9, "PROCESS")
+    task = SolveTask(obj, 9, "PROCESS")
     seen = []  # (provisional results applied, flag, preview changed) at each step
     while (st := task.step()) == "running":
         if task.provisional and (not seen or seen[-1][0] != task.provisional):
-            _jobs._show(wm, task, True)  # what the modal handler does at each tick
+            modal.show_progress(wm, task, True)  # what the modal handler does at each tick
             assert wm.cwf_job.provisional == task.provisional
             seen.append((task.provisional, state.is_provisional(obj),
                          not np.array_equal(_preview_co(obj), keyframe_preview)))
@@ -123,8 +123,8 @@ def test_thread_worker_reports_provisional_results_too(bpy_ext):
     """The thread worker hands its provisional arrays over the queue; several pairs: the pairs not
     reached yet show a linear blend of their keyframes, the pairs done their final frames."""
     bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import solve_session as solve_mod
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators import solve as solve_mod
 
     obj = _ball(bpy, 3)
     _authored(bpy, obj, wavelength=0.6)
@@ -163,7 +163,7 @@ def test_thread_worker_reports_provisional_results_too(bpy_ext):
 def test_cancel_puts_back_the_last_complete_solve_and_its_preview(bpy_ext, had_solve):
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators.solve import _SolveTask
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
 
     obj = _ball(bpy, 3)
     _authored(bpy, obj, wavelength=0.6)
@@ -171,7 +171,7 @@ def test_cancel_puts_back_the_last_complete_solve_and_its_preview(bpy_ext, had_s
         assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
         assert bpy.ops.cwf.preview_update() == {"FINISHED"}
     before, preview_before = cwf_snapshot(bpy, obj.name), _preview_co(obj)
-    task = _SolveTask(obj, 9, "THREAD")
+    task = SolveTask(obj, 9, "THREAD")
     _run_until_provisional(task)
     assert state.is_provisional(obj) and state.read_solution(obj).z.shape[1] == 9
     assert not np.array_equal(_preview_co(obj), preview_before)
@@ -186,21 +186,21 @@ def test_cancel_puts_back_the_last_complete_solve_and_its_preview(bpy_ext, had_s
 def test_a_failed_worker_or_a_stale_result_puts_back_the_last_complete_solve(bpy_ext):
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators.solve import _SolveTask
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
 
     obj = _ball(bpy, 3)
     _authored(bpy, obj, wavelength=0.6)
     assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
     before = cwf_snapshot(bpy, obj.name)
     # the worker fails after a provisional result was applied
-    task = _SolveTask(obj, 9, "THREAD")
+    task = SolveTask(obj, 9, "THREAD")
     _run_until_provisional(task)
     task.s.job._queue.put({"type": "error", "message": "RuntimeError: the worker died"})
     assert task.step() == "error" and "died" in task.error
     task.s.job._cancel.set()  # stop the (still running) thread
     assert_same(before, cwf_snapshot(bpy, obj.name))
     # the result arrives, but the keyframes were moved meanwhile: refused, and no provisional left
-    task = _SolveTask(obj, 9, "THREAD")
+    task = SolveTask(obj, 9, "THREAD")
     _run_until_provisional(task)
     while task.step() == "running":
         time.sleep(0.005)
@@ -221,7 +221,7 @@ def test_undo_after_a_solve_with_provisional_results_restores_the_solve_before(b
     finishes) goes from the solve before it to the final result."""
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators.solve import _SolveTask
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
 
     obj = _ball(bpy, 3)
     name = obj.name
@@ -229,7 +229,7 @@ def test_undo_after_a_solve_with_provisional_results_restores_the_solve_before(b
     assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
     bpy.ops.ed.undo_push(message="solve 5")
     before = cwf_snapshot(bpy, name)
-    task = _SolveTask(obj, 9, "THREAD")
+    task = SolveTask(obj, 9, "THREAD")
     _run_until_provisional(task)
     while task.step() == "running":
         time.sleep(0.005)
@@ -249,12 +249,12 @@ def provisional_blend(bpy_ext, tmp_path):
     """A .blend saved while a UI solve was refining (the flag is saved with the data), reopened."""
     bpy, ext = bpy_ext
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators.solve import _SolveTask
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
 
     obj = _ball(bpy, 3)
     name = obj.name
     _authored(bpy, obj, wavelength=0.6)
-    task = _SolveTask(obj, 5, "THREAD")
+    task = SolveTask(obj, 5, "THREAD")
     _run_until_provisional(task)
     path = tmp_path / "mid_solve.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
@@ -269,8 +269,7 @@ def provisional_blend(bpy_ext, tmp_path):
 def test_save_and_reload_keep_the_flag_and_the_panels_say_so(provisional_blend):
     bpy, obj, _ = provisional_blend
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators import _jobs
-    from complex_wrinkle_fields.ui import bake_panel, panels
+    from complex_wrinkle_fields.ui import bake_panel, panels, progress
 
     assert state.is_provisional(obj) and state.read_solution(obj).provisional
     assert obj.cwf.solve_current  # current (the keyframes are those it was solved from), but provisional
@@ -292,7 +291,7 @@ def test_save_and_reload_keep_the_flag_and_the_panels_say_so(provisional_blend):
         assert ("Provisional result (solving…)", "SORTTIME") in layout.labels
         assert "Wrinkle solve: 40% (provisional result)" in layout.bars
         layout = _Layout()
-        _jobs._draw_status_bar(types.SimpleNamespace(layout=layout), ctx)
+        progress.draw_status_bar(types.SimpleNamespace(layout=layout), ctx)
         assert "Wrinkle solve: 40% (provisional result)" in layout.bars
     finally:
         runner.active = None

@@ -82,7 +82,7 @@ def test_modal_session_matches_execute(flow, capsys):
     """The modal operator's logic (SolveSession) in a worker process gives the execute() result."""
     bpy, obj = flow
     from complex_wrinkle_fields.cwf_addon import state
-    from complex_wrinkle_fields.operators.solve import SolveSession
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
 
     wm = bpy.context.window_manager
     t = time.perf_counter()
@@ -115,7 +115,7 @@ def test_modal_session_matches_execute(flow, capsys):
 
 def test_modal_cancel_leaves_no_data(flow):
     bpy, obj = flow
-    from complex_wrinkle_fields.operators.solve import SolveSession
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
 
     before = cwf_snapshot(bpy, obj.name)
     wm = bpy.context.window_manager
@@ -130,7 +130,7 @@ def test_modal_cancel_leaves_no_data(flow):
 
 def test_modal_result_discarded_if_mesh_changed(flow):
     bpy, obj = flow
-    from complex_wrinkle_fields.operators.solve import SolveSession
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
 
     sess = SolveSession(obj, 5, "THREAD")
     sess.start()

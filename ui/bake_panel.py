@@ -7,8 +7,9 @@ import os
 
 import bpy
 
-from ..cwf_addon import state
-from ..operators import _jobs
+from ..cwf_addon import jobs, state
+from ..cwf_addon.jobs import JobKind
+from .progress import draw_progress
 
 
 class CWF_PT_bake(bpy.types.Panel):
@@ -36,8 +37,8 @@ class CWF_PT_bake(bpy.types.Panel):
             layout.operator("cwf.remove_bake", icon="TRASH")
             return
         job = context.window_manager.cwf_job
-        if job.running and job.label == "Wrinkle bake":
-            _jobs.draw_progress(layout, job, cancel_text="Cancel")
+        if jobs.busy(JobKind.BAKE):
+            draw_progress(layout, job, cancel_text="Cancel")
             layout.label(text=job.message)
             return
         col = layout.column()

@@ -10,9 +10,9 @@ from __future__ import annotations
 import bpy
 
 from ..cwf_addon import hints as hints_mod
-from ..cwf_addon import state
-from ..operators import _jobs
-from ..pipeline.solve_jobs import RUNNER
+from ..cwf_addon import jobs, state
+from ..cwf_addon.jobs import JobKind
+from .progress import draw_progress
 
 #: modifiers whose presence means the base mesh moves over time (hint for Deforming Base)
 MOVING = {"CLOTH": "Cloth", "ARMATURE": "Armature", "SOFT_BODY": "Soft Body", "MESH_CACHE": "Mesh Cache",
@@ -194,8 +194,8 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
         if moving and not cwf.deforming:
             layout.label(text=f"{moving[0]} moves it: turn on", icon="INFO")
             layout.label(text="Deforming Base to follow")
-        if job.running and job.label == "Wrinkle solve" and RUNNER.active is not None and RUNNER.active.running:
-            _jobs.draw_progress(layout, job, cancel_text="Cancel")
+        if jobs.busy(JobKind.SOLVE):
+            draw_progress(layout, job, cancel_text="Cancel")
             layout.label(text=job.message)
             if job.provisional and job.object_name == obj.name:
                 layout.label(text="Provisional result (solving…)", icon="SORTTIME")

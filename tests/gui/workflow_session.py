@@ -248,8 +248,8 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         check(r == {"RUNNING_MODAL"} and S["numbers"]["solve_start_s"] < 0.5, f"modal solve started ({r}) in {S['numbers']['solve_start_s']:.2f} s (the moving base is sampled in the background)")
         S["t"] = time.perf_counter()
         S["draw0"] = dict(DRAWS)
-        S["tick0"] = len(mod("operators._jobs").TIMER_TIMES)
-        task = mod("operators._jobs").active_task()
+        S["tick0"] = len(mod("operators.modal").TIMER_TIMES)
+        task = mod("cwf_addon.jobs").current().task
         S["session_trace"] = lambda: list(task.s.trace)
         S["solve_task"] = task
         S["t_op"] = t  # the operator's start: the first provisional preview is timed from here
@@ -280,7 +280,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         fr = S["fractions"]
         jumps = np.diff([0.0, *fr, 1.0])
         check(len(fr) >= 2 and fr == sorted(fr), f"progress polled {len(fr)} times, monotone, last {fr[-1] if fr else -1:.2f}")
-        modal_ticks = list(mod("operators._jobs").TIMER_TIMES)[S["tick0"]:]
+        modal_ticks = list(mod("operators.modal").TIMER_TIMES)[S["tick0"]:]
         S["numbers"]["solve"] = {"seconds": dt, "polls": len(fr), "fractions": [round(f, 3) for f in fr],
                                  "largest_step": float(jumps.max()), "modal_timer": intervals(modal_ticks),
                                  "script_timer": intervals(S["ticks"]), "draws": draws_since(S["draw0"])}
@@ -385,7 +385,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         S["ticks"] = []
         S["fractions"] = []
         S["draw0"] = dict(DRAWS)
-        S["tick0"] = len(mod("operators._jobs").TIMER_TIMES)
+        S["tick0"] = len(mod("operators.modal").TIMER_TIMES)
         r = op(bpy.ops.cwf.bake_pc2, "INVOKE_DEFAULT")
         check(r == {"RUNNING_MODAL"}, f"bake started in the background ({r})")
         S["step"] = "baking"
@@ -403,7 +403,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         res = bpy.data.objects.get(f"{S['name']}_CWF")
         check(res is not None, f"bake finished ({dt:.1f} s)")
         check(len(fr) >= 2 and fr == sorted(fr), f"bake progress polled {len(fr)} times, monotone")
-        modal_ticks = list(mod("operators._jobs").TIMER_TIMES)[S["tick0"]:]
+        modal_ticks = list(mod("operators.modal").TIMER_TIMES)[S["tick0"]:]
         S["numbers"]["bake"] = {"seconds": dt, "polls": len(fr), "modal_timer": intervals(modal_ticks),
                                 "script_timer": intervals(S["ticks"]), "draws": draws_since(S["draw0"]),
                                 "vertices": res.cwf_bake.baked_vertices if res else None}
