@@ -1,8 +1,10 @@
-"""The package's shape: solver and pipeline without bpy, the source tree loads and registers cleanly, ruff, the
-preferences fallback, and the tooling's own promises (manifest, build paths)."""
+"""The package's shape: solver and pipeline without bpy, the import graph (no ``ui -> operators``, no cycle, no
+private name across packages), the source tree loads and registers cleanly, ruff, the preferences fallback, and
+the tooling's own promises (manifest, build paths)."""
 
 from __future__ import annotations
 
+import ast
 import importlib
 import re
 import shutil
@@ -167,3 +169,165 @@ def test_every_subpackage_uses_relative_imports_only():
         offenders.append("__init__.py")
     assert not offenders, offenders
 
+
+# ------------------------------------------------------------------------------ the import graph (ast)
+#: the extension's code folders (each a layer); the root ``__init__`` and ``cwf_cli`` are modules of their own
+LAYERS = ("solver", "pipeline", "cwf_addon", "operators", "ui")
+
+
+def _modules(root: Path) -> dict[str, Path]:
+    """Dotted module name (relative to the extension root, '' for its ``__init__``) -> file."""
+    mods = {"": root / "__init__.py", "cwf_cli": root / "cwf_cli.py"}
+    for layer in LAYERS:
+        for p in (root / layer).rglob("*.py"):
+            rel = p.relative_to(root).with_suffix("")
+            mods[".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)] = p
+    return {m: p for m, p in mods.items() if p.is_file()}
+
+
+def _layer(module: str) -> str:
+    return module.split(".", 1)[0]
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _imports(module: str, path: Path, modules: dict[str, Path]) -> list[tuple[str, str | None, str, int]]:
+    """Every relative import of ``module``, also those inside functions (a deferred import is still a
+    dependency): ``(imported module, name taken from it or None when the name is a module, bound
+    name, line)``.  ``from . import x`` of a submodule ``x`` is an edge to ``x``, not to the package;
+    ``from .. import __package__`` (set by the import system, not by the package's code) is none."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if not isinstance(node, ast.ImportFrom) or not node.level:
+            continue
+        base = package.split(".") if package else []
+        assert node.level - 1 <= len(base), f"{path}:{node.lineno}: relative import beyond the extension"
+        base = base[: len(base) - (node.level - 1)]
+        target = ".".join([*base, *(node.module.split(".") if node.module else [])])
+        for alias in node.names:
+            if alias.name.startswith("__") and alias.name.endswith("__"):
+                continue
+            sub = f"{target}.{alias.name}" if target else alias.name
+            bound = alias.asname or alias.name
+            if sub in modules:
+                out.append((sub, None, bound, node.lineno))
+            else:
+                out.append((target, alias.name, bound, node.lineno))
+    return out
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """Module -> the modules it imports (relative imports only: the extension uses no others)."""
+    mods = _modules(root)
+    return {m: {t for t, _, _, _ in _imports(m, p, mods) if t != m} for m, p in mods.items()}
+
+
+def layer_violations(root: Path, forbidden: dict[str, tuple[str, ...]]) -> list[str]:
+    """Imports from a layer of ``forbidden``'s keys into one of the layers it lists."""
+    mods = _modules(root)
+    return [f"{m} imports {t} ({p.relative_to(root)}:{line})"
+            for m, p in mods.items() for t, _, _, line in _imports(m, p, mods)
+            if _layer(t) in forbidden.get(_layer(m), ())]
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return cycles
+
+
+def private_imports_across_layers(root: Path) -> list[str]:
+    """``from ..x.m import _name``, ``from ..x import _m`` and ``m._name`` (``m`` an imported module) where the
+    importer is in another layer than the module it takes the private name from."""
+    mods = _modules(root)
+    found = []
+    for m, p in mods.items():
+        bound_modules = {}
+        for t, name, bound, line in _imports(m, p, mods):
+            if _layer(t) == _layer(m):
+                continue
+            private = _private(name) if name is not None else _private(t.rpartition(".")[2])
+            if private:
+                found.append(f"{p.relative_to(root)}:{line} imports {t}{'.' + name if name else ''}")
+            if name is None:
+                bound_modules[bound] = t
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                    and node.value.id in bound_modules and _private(node.attr)):
+                found.append(f"{p.relative_to(root)}:{node.lineno} uses {bound_modules[node.value.id]}.{node.attr}")
+    return found
+
+
+def test_ui_never_imports_operators():
+    """Panels only draw: they read properties and ``cwf_addon`` (the job registry), never the operators."""
+    assert not layer_violations(REPO, {"ui": ("operators",)}), layer_violations(REPO, {"ui": ("operators",)})
+
+
+def test_no_import_cycle():
+    graph = import_graph(REPO)
+    assert {"operators.modal", "operators._common", "cwf_addon.jobs", "ui.progress"} <= set(graph)
+    assert "cwf_addon.jobs" in graph["operators._common"]  # (the graph sees the imports it checks)
+    assert not import_cycles(graph)
+
+
+def test_no_private_name_imported_across_layers():
+    assert not private_imports_across_layers(REPO), private_imports_across_layers(REPO)
+
+
+def test_the_import_graph_checks_can_fail(tmp_path):
+    """The three checks above on a small tree that breaks each rule once (including a deferred import)."""
+    files = {
+        "__init__.py": "from . import ui\n",
+        "cwf_cli.py": "",
+        "operators/__init__.py": "",
+        "operators/_jobs.py": "from ._common import fail\n\ndef busy():\n    return False\n",
+        "operators/_common.py": "def fail():\n    from ._jobs import busy\n    return busy()\n",
+        "ui/__init__.py": "from . import panels\n",
+        "ui/panels.py": "from ..operators import _jobs\nfrom ..cwf_addon.api import _object\n"
+                        "from ..cwf_addon import state\n\ndef draw():\n    return state._read()\n",
+        "cwf_addon/__init__.py": "",
+        "cwf_addon/api.py": "from . import state\n\ndef _object():\n    return state._read()\n",
+        "cwf_addon/state.py": "def _read():\n    return 0\n",
+    }
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text, encoding="utf-8")
+    assert layer_violations(tmp_path, {"ui": ("operators",)}) == ["ui.panels imports operators._jobs (ui/panels.py:1)"]
+    assert import_cycles(import_graph(tmp_path)) == [["operators._common", "operators._jobs"]]
+    assert sorted(private_imports_across_layers(tmp_path)) == [
+        "ui/panels.py:1 imports operators._jobs",
+        "ui/panels.py:2 imports cwf_addon.api._object",
+        "ui/panels.py:6 uses cwf_addon.state._read",
+    ]  # cwf_addon.api's own state._read() is within its layer: allowed
