@@ -124,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
     b.add_argument("--levels", type=int, default=d["levels"], help="CWF upsampling levels (x4 faces each)")
     b.add_argument("--frames", type=_frames, help="scene frame range A-B (default: first to last keyframe)")
-    b.add_argument("--out", default="//cwf_cache", help="PC2 folder ('//' = next to the .blend)")
+    b.add_argument("--out", default=d["out"], help="PC2 folder ('//' = next to the .blend)")
     b.add_argument("--scale", type=float, default=d["scale"], help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=d["workers"], help="upsampling processes (plain Python only)")
     b.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT: solve pairs and bake chunks on its workers")
@@ -199,14 +199,21 @@ def _check_settings(api, args: argparse.Namespace) -> None:
             raise CLIError(f"--patch-radius must be > 0, got {args.patch_radius}")
     if args.guide_frames is not None:
         check("guide_frames", args.guide_frames)
-    if args.mode != "none":
-        check("levels", args.levels)
-        check("scale", args.scale)
-        check("workers", args.workers)
-        check("chunk_frames", args.chunk_frames)
     if args.render != "none":
         check("samples", args.samples)
         check("render_every", args.render_every)
+
+
+def _bake_request(api, obj, args: argparse.Namespace):
+    """The checked bake request of the bake options (refused here, before any work), or None for
+    ``--mode none``; without ``--offset-only`` the object's own setting holds."""
+    if args.mode == "none":
+        return None
+    return api.bake_request(
+        obj, mode=args.mode.upper(), levels=args.levels, frames=args.frames, out=args.out, scale=args.scale,
+        workers=args.workers, chunk_frames=args.chunk_frames, allow_provisional=args.allow_provisional,
+        offset_only=True if args.offset_only else None,
+    )
 
 
 def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> dict:
@@ -292,6 +299,7 @@ def run(args: argparse.Namespace, log=print) -> dict:
         raise CLIError(f"'{obj.name}' is a bake result; pass its source object")
     if args.render != "none" and scene.camera is None and not args.add_camera:
         raise CLIError(f"scene '{scene.name}' has no camera to render with: add one or pass --add-camera")
+    request = _bake_request(api, obj, args)
     summary: dict = {"object": obj.name}
     if args.deforming:
         obj.cwf.deforming = True
@@ -299,7 +307,7 @@ def run(args: argparse.Namespace, log=print) -> dict:
         obj.cwf_bake.offset_only = True
     summary.update(_keyframes_and_solve(api, np, obj, scene, args, log))
     span = (scene.frame_start, scene.frame_end)
-    if args.mode != "none":
+    if request is not None:
         def progress(i: int, n: int) -> None:
             if i == n or i % 25 == 0:
                 log(f"cwf: baked frame {i}/{n}")
@@ -309,10 +317,8 @@ def run(args: argparse.Namespace, log=print) -> dict:
         # next frame (never inside its process pool's bookkeeping), a cluster bake at once
         local = args.scheduler is None
         with guards.interruptible(deferred=local) as intr:
-            res = api.bake(obj, mode="SHAPE_KEYS" if args.mode == "shape_keys" else "PC2", levels=args.levels,
-                           frames=args.frames, out=args.out, scale=args.scale, workers=args.workers,
-                           progress=progress, scheduler=args.scheduler, chunk_frames=args.chunk_frames,
-                           allow_provisional=args.allow_provisional, **({"cancel": intr.check} if local else {}))
+            res = api.bake(obj, request, progress=progress, scheduler=args.scheduler,
+                           **({"cancel": intr.check} if local else {}))
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
@@ -354,7 +360,9 @@ def _farm_main(argv: list[str]) -> int:
         ext = load_extension()
         farm = importlib.import_module(f"{ext.__name__}.cwf_addon.farm")
         blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
-        return types.SimpleNamespace(farm=farm, save=blend_io.save_blend, obj=_pick_object(bpy, name) if pick else None)
+        api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
+        return types.SimpleNamespace(farm=farm, api=api, save=blend_io.save_blend,
+                                     obj=_pick_object(bpy, name) if pick else None)
 
     return farm_cli.main(argv, open_scene, (CLIError,))
 

@@ -185,7 +185,9 @@ def main() -> int:
             sampler.start()
         cpu0 = _cpu_seconds()
         t0 = time.perf_counter()
-        res = bake_scene.bake(obj, mode=args.mode, levels=args.levels, out=str(out), source=src, workers=args.workers)
+        folder = {"out": str(out)} if args.mode == "PC2" else {}
+        request = bake_scene.BakeRequest(mode=args.mode, levels=args.levels, workers=args.workers, **folder)
+        res = bake_scene.bake(obj, request, source=src)
         seconds = time.perf_counter() - t0
         cpu = _cpu_seconds() - cpu0
         if sampler.available:

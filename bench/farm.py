@@ -132,7 +132,7 @@ def main() -> int:
     from _bake_helpers import grid, plane_wave_segments
 
     chunks = _bare_pipeline()
-    from cwf_bench.pipeline import timeline
+    from cwf_bench.pipeline import bake_request, timeline
 
     yard = None
     if YARDSTICK.is_file():
@@ -148,8 +148,8 @@ def main() -> int:
                     "load_average_before": [round(x, 2) for x in os.getloadavg()], "runs": {}}
     with tempfile.TemporaryDirectory(prefix="cwf_farm_bench_") as tmp:
         folder = Path(tmp)
-        job = chunks.prepare_bake(folder / "Bench.cwfbake", src, target=folder / "Bench.pc2", frames=(1, args.frames),
-                                  levels=args.levels, n_verts=n_fine)
+        request = bake_request.BakeRequest(levels=args.levels, frames=(1, args.frames), out=str(folder))
+        job = chunks.prepare_bake(folder / "Bench.cwfbake", src, request, target=folder / "Bench.pc2", n_verts=n_fine)
         source_bytes = (job.path / "source.npz").stat().st_size
         report["source_npz_bytes"] = source_bytes
         half = args.frames // 2

@@ -31,6 +31,7 @@ import bpy
 import numpy as np
 
 from ..pipeline import settings
+from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import (
     BakeCancelled,
     BakeError,
@@ -61,6 +62,8 @@ __all__ = [
     "solve",
     "bake",
     "plan_bake",
+    "bake_request",
+    "BakeRequest",
     "solve_on_cluster",
     "remove_bake",
     "render",
@@ -459,88 +462,56 @@ def _guide_frames(obj: bpy.types.Object, guide_frames: int | None) -> int:
 # --- bake -------------------------------------------------------------------------------------
 def bake(
     obj: bpy.types.Object | str,
-    mode: str = "PC2",
-    levels: int = default("levels"),
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
+    request: BakeRequest | None = None,
     *,
-    scale: float = default("scale"),
-    hide_source: bool = True,
-    workers: int = default("workers"),
-    offset_only: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     scheduler: str | None = None,
-    chunk_frames: int = default("chunk_frames"),
-    allow_provisional: bool = default("allow_provisional"),
+    **values,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
 
+    The settings are keywords (``values``; the fields of
+    :class:`~..pipeline.bake_request.BakeRequest`, their defaults from ``pipeline.settings``) or
+    one ``request`` (:func:`bake_request`), checked once before anything is done:
     ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
-    ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` scene frames (default
-    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend; ``workers``: upsampling
-    processes (headless only); ``offset_only`` (default ``obj.cwf_bake.offset_only``): the PC2
-    holds only the wrinkle offset, for a Mesh Cache in Integrate mode.  ``progress(done, n)``
-    after each frame; ``cancel()`` returning True raises :class:`BakeCancelled`.
-    ``scheduler``: a Dask scheduler (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose
-    workers bake ``chunk_frames`` frames a task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
-    A provisional solve (the best result so far of a UI solve still refining, or stopped before it
-    finished and saved so) is refused with :class:`ProvisionalSolveError` unless
-    ``allow_provisional=True``.
+    ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` integer scene frames (default
+    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend; ``scale``: wrinkle
+    displacement multiplier; ``workers``: upsampling processes (headless only); ``offset_only``
+    (default ``obj.cwf_bake.offset_only``): the PC2 holds only the wrinkle offset, for a Mesh
+    Cache in Integrate mode; ``hide_source``; ``chunk_frames``: frames per Dask task;
+    ``allow_provisional``: a provisional solve (the best result so far of a UI solve still
+    refining, or stopped before it finished and saved so) is refused with
+    :class:`ProvisionalSolveError` unless True.  ``progress(done, n)`` after each frame;
+    ``cancel()`` returning True raises :class:`BakeCancelled`.  ``scheduler``: a Dask scheduler
+    (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose workers bake ``chunk_frames`` frames a
+    task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).
     """
-    obj, frames = _bake_request(obj, frames)  # levels, scale, workers, provisional: checked by the bake step
+    obj = _object(obj)
+    request = bake_scene.bake_request(obj, request, **values)
     if scheduler is not None:
-        if mode.upper() != "PC2":
-            raise BakeError(f"a bake on a Dask cluster writes PC2 only, got mode {mode!r}")
         from . import farm
 
-        return farm.bake_on_cluster(obj, scheduler, levels=levels, frames=frames, out=out, scale=scale,
-                                    hide_source=hide_source, offset_only=offset_only, chunk_frames=chunk_frames,
-                                    progress=progress, allow_provisional=allow_provisional)
-    return bake_scene.bake(
-        obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
-        workers=workers, offset_only=offset_only, progress=progress, cancel=cancel,
-        allow_provisional=allow_provisional,
-    )
+        return farm.bake_on_cluster(obj, scheduler, request, progress=progress)
+    return bake_scene.bake(obj, request, progress=progress, cancel=cancel)
 
 
-def plan_bake(
-    obj: bpy.types.Object | str,
-    mode: str = "PC2",
-    levels: int = default("levels"),
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
-    *,
-    scale: float = default("scale"),
-    hide_source: bool = True,
-    offset_only: bool | None = None,
-    allow_provisional: bool = default("allow_provisional"),
-) -> bake_scene.BakePlan:
+def plan_bake(obj: bpy.types.Object | str, request: BakeRequest | None = None, **values) -> bake_scene.BakePlan:
     """The first step of a bake that runs in steps (the UI's background bake): the settings
-    checked as :func:`bake` checks them, a :class:`cwf_addon.bake_scene.BakePlan` back, nothing
-    changed.  Then ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake``
-    (main thread); a deforming base's positions are the caller's (``plan.needs_positions``)."""
-    obj, frames = _bake_request(obj, frames)
-    return bake_scene.plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale,
-                                hide_source=hide_source, offset_only=offset_only, sample=False,
-                                allow_provisional=allow_provisional)
+    (as :func:`bake` takes them) checked as :func:`bake` checks them, a
+    :class:`cwf_addon.bake_scene.BakePlan` back, nothing changed.  Then
+    ``bake_scene.compute_frames`` (any thread) and ``bake_scene.install_bake`` (main thread); a
+    deforming base's positions are the caller's (``plan.needs_positions``)."""
+    obj = _object(obj)
+    return bake_scene.plan_bake(obj, bake_scene.bake_request(obj, request, **values), sample=False)
 
 
-def _bake_request(obj, frames) -> tuple[bpy.types.Object, tuple[int, int] | None]:
-    """The object and the checked frame range every bake entry point shares (the bake step
-    checks levels, scale, workers and a provisional solve itself, once: ``load_solved``, or
-    ``bake_on_cluster`` before it connects)."""
-    return _object(obj), None if frames is None else _frame_range(frames)
+def bake_request(obj: bpy.types.Object | str, request: BakeRequest | None = None, **values) -> BakeRequest:
+    """The checked :class:`~..pipeline.bake_request.BakeRequest` of a bake of ``obj`` from the
+    settings :func:`bake` takes (what the operators and the command line build once and hand on);
+    a bad or unknown setting raises :class:`SettingError` (a ``BakeSettingError``) naming it."""
+    return bake_scene.bake_request(_object(obj), request, **values)
 
-
-def _frame_range(frames: Sequence[int]) -> tuple[int, int]:
-    try:
-        a, b = (int(f) for f in frames)
-    except (TypeError, ValueError):
-        raise SettingError(f"frames must be (first, last) scene frames, got {frames!r}") from None
-    if b < a:
-        raise SettingError(f"frames must be (first, last) with first <= last, got {tuple(frames)}")
-    return a, b
 
 def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
                      progress: Callable[[int, int], None] | None = None):

@@ -52,8 +52,9 @@ import bpy
 import numpy as np
 
 from ..pipeline import settings
-from ..pipeline.errors import BakeCancelled, BakeError, ProvisionalSolveError
-from ..pipeline.fine_positions import UpsamplerLike, bake_pc2, iter_fine_positions, tick
+from ..pipeline.bake_request import MODES, BakeRequest, build
+from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, ProvisionalSolveError
+from ..pipeline.fine_positions import BakeFrames, UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bridge, state
@@ -61,9 +62,8 @@ from .bake_writers import add_shape_keys, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
            "load_solved", "resolve_output_dir", "ensure_folder", "BakePlan", "BakeFrames", "plan_bake",
-           "compute_frames", "install_bake", "refuse_provisional", "ProvisionalSolveError"]
-
-MODES = ("PC2", "SHAPE_KEYS")
+           "compute_frames", "cached_frames", "install_bake", "refuse_provisional", "ProvisionalSolveError",
+           "bake_request", "base_positions", "BakeRequest"]
 RESULT_SUFFIX = "_CWF"
 
 
@@ -246,22 +246,37 @@ def _remove_new(result: bpy.types.Object | None, me: bpy.types.Mesh | None, acti
         bpy.data.actions.remove(action)
 
 
-def _check_request(obj: bpy.types.Object, mode: str, levels: int) -> str:
+def _check_source(obj: bpy.types.Object) -> None:
     if obj is None or obj.type != "MESH":
         raise BakeError("Bake needs a mesh object")
     if obj.cwf_bake.is_result:
         raise BakeError(f"'{obj.name}' is a bake result; bake its source '{_source_of(obj).name}' instead")
-    mode = mode.upper()
-    if mode not in MODES:
-        raise BakeError(f"Unknown bake mode '{mode}': use one of {', '.join(MODES)}")
-    settings.check("levels", levels)
-    return mode
 
 
-def _base_positions(
-    obj: bpy.types.Object, source: SolvedSource, timeline: Timeline, positions: np.ndarray | None
+def bake_request(obj: bpy.types.Object, request: BakeRequest | None = None, **values: Any) -> BakeRequest:
+    """The checked request of a bake of ``obj``: ``request`` itself, or one built from ``values``
+    (the fields of :class:`~..pipeline.bake_request.BakeRequest`, their defaults from
+    ``pipeline.settings``; ``offset_only`` left out or None: the object's Bake panel setting,
+    ``obj.cwf_bake.offset_only``).  Raises :class:`BakeSettingError` naming a bad or unknown
+    setting, or when both a request and values are given."""
+    if request is not None:
+        if values:
+            raise BakeSettingError(
+                f"give the bake settings as a request or as keywords, not both (a request and {', '.join(values)})"
+            )
+        if not isinstance(request, BakeRequest):
+            raise BakeSettingError(f"the bake request must be a BakeRequest, got {request!r}")
+        return request
+    if values.get("offset_only") is None:
+        values["offset_only"] = bool(obj.cwf_bake.offset_only)
+    return build(**values)
+
+
+def base_positions(
+    obj: bpy.types.Object, source: SolvedSource, timeline: Timeline, positions: np.ndarray | None = None
 ) -> np.ndarray | None:
-    """``(n_frames, nV, 3)`` coarse base positions per baked frame of a deforming base, or None."""
+    """``(n_frames, nV, 3)`` coarse base positions per baked frame of a deforming base (``positions``
+    checked, or sampled from ``obj``'s evaluated shape when None), or None for a static base."""
     if source.deforming and positions is None:
         from . import deform
 
@@ -298,7 +313,7 @@ def _add_mesh_cache(result: bpy.types.Object, stored: str, frame_start: int, off
     mod.deform_mode = "INTEGRATE" if offset_only else "OVERWRITE"
 
 
-def _install(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
+def _link(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
     """Link ``result`` where ``obj`` is, with its parent, transform and materials."""
     result.name = name  # free again once the old result is gone
     result.data.name = name
@@ -311,22 +326,22 @@ def _install(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None
 
 
 def _record(
-    obj: bpy.types.Object, result: bpy.types.Object, mode: str, timeline: Timeline, levels: int,
-    n_fine: int, files: list[str], action: bpy.types.Action | None, hide_source: bool,
+    obj: bpy.types.Object, result: bpy.types.Object, request: BakeRequest, timeline: Timeline, n_fine: int,
+    files: list[str], action: bpy.types.Action | None,
 ) -> None:
     """The bake record on both objects (``Object.cwf_bake``), and the source hidden if asked."""
     for rec in (result.cwf_bake, obj.cwf_bake):
-        rec.baked_mode = mode
+        rec.baked_mode = request.mode
         rec.baked_files = json.dumps(files)
         rec.baked_frame_start = timeline.frame_start
         rec.baked_frame_end = timeline.frame_end
-        rec.baked_levels = int(levels)
+        rec.baked_levels = request.levels
         rec.baked_vertices = n_fine
         rec.baked_action = action.name if action is not None else ""
     result.cwf_bake.is_result = True
     result.cwf_bake.source = obj
     obj.cwf_bake.result = result
-    if hide_source:
+    if request.hide_source:
         obj.hide_viewport = True
         obj.hide_render = True
         obj.cwf_bake.source_hidden = True
@@ -334,25 +349,23 @@ def _record(
 
 @dataclass
 class BakePlan:
-    """A validated bake request (:func:`plan_bake`): what the array core needs, no bpy objects.
+    """A planned bake (:func:`plan_bake`): the checked request and what the array core needs, no
+    bpy objects.
 
-    ``needs_positions``: a deforming base whose per-frame coarse positions are still to be
-    sampled (main thread, ``deform.sample_positions`` over ``timeline.scene_frames``) and set
-    with :meth:`set_positions` before :func:`compute_frames`.
+    ``request.frames`` is resolved (the keyframe range when it was None).  ``needs_positions``: a
+    deforming base whose per-frame coarse positions are still to be sampled (main thread,
+    ``deform.sample_positions`` over ``timeline.scene_frames``) and set with
+    :meth:`set_positions` before :func:`compute_frames`.  ``pc2_abs``/``pc2_stored``: the PC2
+    cache (absolute; as stored in the .blend), None/'' for shape keys.
     """
 
     obj_name: str
-    mode: str
-    levels: int
+    request: BakeRequest
     timeline: Timeline
     source: SolvedSource
     positions: np.ndarray | None
     pc2_abs: Path | None
     pc2_stored: str
-    scale: float
-    offset_only: bool
-    hide_source: bool
-    workers: int
     upsampler: UpsamplerLike | None
     t0: float
     #: write the PC2 file beside its final path and move it there in :func:`install_bake` (the UI
@@ -375,61 +388,44 @@ class BakePlan:
         return self.source.deforming and self.positions is None
 
     def set_positions(self, obj: bpy.types.Object, positions: np.ndarray) -> None:
-        self.positions = _base_positions(obj, self.source, self.timeline, positions)
-
-
-@dataclass
-class BakeFrames:
-    """The fine frames of a bake (:func:`compute_frames`): PC2 written, or shape-key frames."""
-
-    rest: np.ndarray  # (nV', 3) float32
-    faces: np.ndarray  # (nF', 3)
-    n_fine: int
-    files: list[str]
-    frames: list[np.ndarray] | None  # SHAPE_KEYS: (nV', 3) float32 per frame
-    t_setup: float
-    t_frames: float
+        self.positions = base_positions(obj, self.source, self.timeline, positions)
 
 
 def plan_bake(
     obj: bpy.types.Object,
+    request: BakeRequest,
     *,
-    mode: str = "PC2",
-    levels: int = 2,
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
-    scale: float = 1.0,
-    hide_source: bool = True,
-    workers: int = 1,
     source: SolvedSource | None = None,
     upsampler: UpsamplerLike | None = None,
-    offset_only: bool | None = None,
     positions: np.ndarray | None = None,
     sample: bool = True,
-    allow_provisional: bool = False,
 ) -> BakePlan:
-    """Validate a bake of ``obj`` (main thread; see :func:`bake` for the arguments).
+    """Check a bake of ``obj`` by ``request`` (main thread; see :func:`bake` for the arguments).
 
     ``sample=False`` leaves a deforming base's positions to the caller (``plan.needs_positions``).
-    Raises :class:`BakeError` on bad input; nothing is changed.
+    Raises :class:`BakeError` on bad input; nothing is changed (the PC2 folder may be created).
     """
     t0 = time.perf_counter()
-    mode = _check_request(obj, mode, levels)
-    scale, workers = settings.check("scale", scale), settings.check("workers", workers)
+    _check_source(obj)
     if source is None:
-        source = load_solved(obj, allow_provisional=allow_provisional)
+        source = load_solved(obj, allow_provisional=request.allow_provisional)
     else:
         _check_topology(obj, source.fingerprint)
     source.check(obj.name)
-    first, last = source.frame_range if frames is None else frames
-    timeline = Timeline(list(source.segments), int(first), int(last))
-    if offset_only is None:
-        offset_only = bool(obj.cwf_bake.offset_only)
+    request = request.with_frames(*(source.frame_range if request.frames is None else request.frames))
+    timeline = Timeline(list(source.segments), *request.frames)
     if positions is not None or sample:
-        positions = _base_positions(obj, source, timeline, positions)
-    pc2_abs, pc2_stored = _pc2_target(obj, out) if mode == "PC2" else (None, "")
-    return BakePlan(obj.name, mode, int(levels), timeline, source, positions, pc2_abs, pc2_stored, float(scale),
-                    bool(offset_only), bool(hide_source), int(workers), upsampler, t0)
+        positions = base_positions(obj, source, timeline, positions)
+    pc2_abs, pc2_stored = _pc2_target(obj, request.out) if request.mode == "PC2" else (None, "")
+    return BakePlan(obj.name, request, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
+
+
+def _upsampler(plan: BakePlan) -> UpsamplerLike:
+    if plan.upsampler is None:
+        from ..solver.upsample import Upsampler
+
+        plan.upsampler = Upsampler(plan.source.V, plan.source.F, plan.request.levels)
+    return plan.upsampler
 
 
 def compute_frames(
@@ -441,30 +437,34 @@ def compute_frames(
     frames.  Arrays and files only, no bpy: safe in a worker thread."""
     if plan.needs_positions:
         raise BakeError("The deforming base's positions were not sampled before the bake")
-    up = plan.upsampler
-    if up is None:
-        from ..solver.upsample import Upsampler
-
-        up = plan.upsampler = Upsampler(plan.source.V, plan.source.F, plan.levels)
+    up = _upsampler(plan)
     n_fine = int(up.n_vertices)
     t_setup = time.perf_counter()
     rest = _fine_rest(up, plan.timeline)
     fine = iter_fine_positions(
-        up, plan.timeline, scale=plan.scale, workers=plan.workers, positions=plan.positions,
-        offset_rest=rest if plan.offset_only else None,
+        up, plan.timeline, scale=plan.request.scale, workers=plan.request.workers, positions=plan.positions,
+        offset_rest=rest if plan.request.offset_only else None,
     )
-    files: list[str] = []
     kept: list[np.ndarray] | None = None
-    if plan.mode == "PC2":
+    if plan.request.mode == "PC2":
         try:
             bake_pc2(fine, n_fine, plan.pc2_write_path, n_frames=plan.timeline.n_frames,
                      start=float(plan.timeline.frame_start), progress=progress, cancel=cancel)
         except OSError as exc:
             raise BakeError(str(exc)) from exc
-        files = [plan.pc2_stored]
-    else:
+    elif plan.request.mode == "SHAPE_KEYS":
         kept = [np.array(P, dtype=np.float32) for P in tick(fine, plan.timeline.n_frames, progress, cancel)]
-    return BakeFrames(rest, np.asarray(up.faces), n_fine, files, kept, t_setup, time.perf_counter())
+    else:  # a mode of pipeline.settings without a writer here yet
+        raise BakeError(f"bake mode {plan.request.mode} has no writer in this version")
+    return BakeFrames(rest, np.asarray(up.faces), n_fine, kept, t_setup, time.perf_counter())
+
+
+def cached_frames(plan: BakePlan) -> BakeFrames:
+    """The fine mesh of a PC2 bake whose frames another process wrote into its cache (a farm or
+    cluster bake's chunks): what :func:`install_bake` needs besides the cache."""
+    up = _upsampler(plan)
+    t = time.perf_counter()
+    return BakeFrames(_fine_rest(up, plan.timeline), np.asarray(up.faces), int(up.n_vertices), None, t, t)
 
 
 def install_bake(
@@ -473,40 +473,64 @@ def install_bake(
     fine: BakeFrames,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    *,
+    commit: Callable[[], object] | None = None,
 ) -> BakeResult:
-    """Make the result object from computed frames and replace the previous bake (main thread)."""
+    """Make the result object from computed frames and replace the previous bake (main thread):
+    the one install of every bake (blocking, the UI's background bake, farm and cluster bakes).
+
+    ``commit()`` puts the cache in place once the new object is built and before the previous bake
+    is removed; by default a staged file (``plan.staged``) is renamed onto ``plan.pc2_abs``, and a
+    farm bake passes its own (``chunks.finish_bake``).  If building or ``commit`` fails, the new
+    datablocks are removed and the previous bake is untouched: the staged or new file of this bake
+    is deleted (with the default ``commit``; a given ``commit``'s files are its caller's).
+    """
+    name = f"{obj.name}{RESULT_SUFFIX}"
+    result, action, t_frames = _new_result(obj, plan, fine, name, commit, progress, cancel)
+    # the new bake is complete: replace the old one
+    if find_result(obj) is not None or obj.cwf_bake.baked_files:
+        remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else ())
+    _link(obj, result, name)
+    files = [plan.pc2_stored] if plan.pc2_abs is not None else []
+    if plan.pc2_abs is not None:
+        _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.request.offset_only)
+    _record(obj, result, plan.request, plan.timeline, fine.n_fine, files, action)
+    _drop_preview(obj)
+    t1 = time.perf_counter()
+    info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,
+            "deforming": plan.positions is not None, "offset_only": plan.request.offset_only}
+    tl = plan.timeline
+    return BakeResult(result, plan.request.mode, tl.frame_start, tl.frame_end, fine.n_fine, files, t1 - plan.t0, info)
+
+
+def _new_result(
+    obj: bpy.types.Object, plan: BakePlan, fine: BakeFrames, name: str, commit: Callable[[], object] | None,
+    progress: Callable[[int, int], None] | None, cancel: Callable[[], bool] | None,
+) -> tuple[bpy.types.Object, bpy.types.Action | None, float]:
+    """The new result object (not linked yet; shape keys added) with its cache committed, and when
+    its frames were done; on any failure nothing of it is left (see :func:`install_bake`)."""
     me: bpy.types.Mesh | None = None
     result: bpy.types.Object | None = None
     action: bpy.types.Action | None = None
     t_frames = fine.t_frames
-    name = f"{obj.name}{RESULT_SUFFIX}"
     try:
         me = new_mesh(name, fine.rest, fine.faces)
         result = bpy.data.objects.new(name, me)
-        if plan.mode == "SHAPE_KEYS":
+        if plan.request.mode == "SHAPE_KEYS":
             action = add_shape_keys(result, fine.frames or [], plan.timeline.scene_frames, progress=progress, cancel=cancel)
             t_frames = time.perf_counter()
+        if commit is not None:
+            commit()
+        elif plan.staged and plan.pc2_abs is not None:
+            os.replace(plan.pc2_write_path, plan.pc2_abs)
     except BaseException:
         _remove_new(result, me, action)
-        plan.discard()
-        if plan.pc2_abs is not None and not plan.staged and not _is_recorded(obj, plan.pc2_stored):
-            plan.pc2_abs.unlink(missing_ok=True)  # a new file of a bake that did not happen
+        if commit is None:
+            plan.discard()
+            if plan.pc2_abs is not None and not plan.staged and not _is_recorded(obj, plan.pc2_stored):
+                plan.pc2_abs.unlink(missing_ok=True)  # a new file of a bake that did not happen
         raise
-    if plan.staged and plan.pc2_abs is not None:
-        os.replace(plan.pc2_write_path, plan.pc2_abs)
-    # the new bake is complete: replace the old one
-    if find_result(obj) is not None or obj.cwf_bake.baked_files:
-        remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else ())
-    _install(obj, result, name)
-    if plan.mode == "PC2":
-        _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.offset_only)
-    _record(obj, result, plan.mode, plan.timeline, plan.levels, fine.n_fine, fine.files, action, plan.hide_source)
-    _drop_preview(obj)
-    t1 = time.perf_counter()
-    info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,
-            "deforming": plan.positions is not None, "offset_only": plan.offset_only}
-    tl = plan.timeline
-    return BakeResult(result, plan.mode, tl.frame_start, tl.frame_end, fine.n_fine, fine.files, t1 - plan.t0, info)
+    return result, action, t_frames
 
 
 def _is_recorded(obj: bpy.types.Object, stored: str) -> bool:
@@ -528,41 +552,31 @@ def _drop_preview(obj: bpy.types.Object) -> None:
 
 def bake(
     obj: bpy.types.Object,
+    request: BakeRequest,
     *,
-    mode: str = "PC2",
-    levels: int = 2,
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
-    scale: float = 1.0,
-    hide_source: bool = True,
-    workers: int = 1,
     source: SolvedSource | None = None,
     upsampler: UpsamplerLike | None = None,
+    positions: np.ndarray | None = None,
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
-    offset_only: bool | None = None,
-    positions: np.ndarray | None = None,
-    allow_provisional: bool = False,
 ) -> BakeResult:
-    """Bake the solved wrinkle animation of the coarse object ``obj`` (blocking).
+    """Bake the solved wrinkle animation of the coarse object ``obj`` by ``request`` (blocking).
 
-    ``frames=(first, last)`` scene frames (default: first to last keyframe).  ``out`` is the PC2
-    folder ('//' = next to the .blend; unused for shape keys).  ``source``/``upsampler`` default
-    to the state stored on ``obj`` and ``solver.upsample.Upsampler(V, F, levels)``.  Replaces a
-    previous bake of ``obj`` and deletes the source's preview object.  Raises :class:`BakeError`
-    (nothing changed, no file left) on bad input or I/O failure and :class:`BakeCancelled` when
-    ``cancel()`` returns True.
+    ``request`` (:class:`~..pipeline.bake_request.BakeRequest`, e.g. from :func:`bake_request`):
+    mode, levels, ``frames=(first, last)`` scene frames (None: first to last keyframe), the PC2
+    folder ``out`` ('//' = next to the .blend), scale, workers, ``offset_only`` (see the module
+    doc), ``allow_provisional`` (bake a provisional solve, see :func:`load_solved`, instead of
+    refusing it), ``hide_source``.  ``source``/``upsampler`` default to the state stored on
+    ``obj`` and ``solver.upsample.Upsampler(V, F, levels)``.  Replaces a previous bake of ``obj``
+    and deletes the source's preview object.  Raises :class:`BakeError` (nothing changed, no file
+    left) on bad input or I/O failure and :class:`BakeCancelled` when ``cancel()`` returns True.
 
     Deforming base (``source.deforming``): ``positions (n_frames, nV, 3)`` are the coarse base
     positions of every baked frame, sampled from ``obj``'s evaluated shape when not given.
-    ``offset_only`` (default ``obj.cwf_bake.offset_only``): see the module doc.
-    ``allow_provisional``: bake a provisional solve (see :func:`load_solved`) instead of refusing it.
 
     The three steps :func:`plan_bake` (main thread), :func:`compute_frames` (arrays only: the
-    UI runs it in a worker thread) and :func:`install_bake` (main thread) are this function.
+    UI runs them in a worker process) and :func:`install_bake` (main thread) are this function.
     """
-    plan = plan_bake(obj, mode=mode, levels=levels, frames=frames, out=out, scale=scale, hide_source=hide_source,
-                     workers=workers, source=source, upsampler=upsampler, offset_only=offset_only, positions=positions,
-                     allow_provisional=allow_provisional)
+    plan = plan_bake(obj, request, source=source, upsampler=upsampler, positions=positions)
     fine = compute_frames(plan, progress, cancel)
     return install_bake(obj, plan, fine, progress, cancel)

@@ -7,7 +7,8 @@ module reads the object at the start and writes the result into the scene at the
   deforming base's coarse positions) into a job folder beside the cache, allocates the cache;
 - :func:`finish_bake` refuses when a frame is missing or damaged (naming the frames) or the
   object changed since the prepare, else renames the finished cache into place and installs the
-  result object with its Mesh Cache, exactly as ``bake_scene.bake`` does;
+  result object with its Mesh Cache through ``bake_scene.install_bake``, the install every bake
+  uses;
 - :func:`prepare_solve` / :func:`apply_solve` the same for the keyframe pairs of a solve;
 - :func:`bake_on_cluster` / :func:`solve_on_cluster` do prepare, the pieces as Dask tasks
   (``pipeline.dask_engine``) and finish in one call (what ``--scheduler`` runs).
@@ -18,7 +19,6 @@ Main thread only.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,21 +26,13 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..pipeline import chunks, settings
-from ..pipeline.errors import BakeError, SolveError, StaleDataError
-from ..pipeline.fine_positions import fine_rest
-from ..pipeline.settings import default
-from ..pipeline.timeline import Timeline
+from ..pipeline import chunks
+from ..pipeline.bake_request import BakeRequest
+from ..pipeline.errors import BakeError, BakeSettingError, SolveError, StaleDataError
 from . import bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
-from .bake_writers import new_mesh
 
-__all__ = ["prepare_bake", "finish_bake", "bake_on_cluster", "prepare_solve", "apply_solve", "solve_on_cluster",
-           "DEFAULT_CHUNK_FRAMES"]
-
-#: frames per Dask task: small enough that a lost worker costs little and two workers share the
-#: end of the range, large enough that the per-task overhead (~10 ms) stays under 1% of a chunk
-DEFAULT_CHUNK_FRAMES = int(default("chunk_frames"))
+__all__ = ["prepare_bake", "finish_bake", "bake_on_cluster", "prepare_solve", "apply_solve", "solve_on_cluster"]
 
 
 def _object_named(name: str) -> bpy.types.Object:
@@ -51,38 +43,25 @@ def _object_named(name: str) -> bpy.types.Object:
 
 
 # --- bakes ----------------------------------------------------------------------------------------
-def prepare_bake(
-    obj: bpy.types.Object,
-    *,
-    levels: int = 2,
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
-    scale: float = 1.0,
-    offset_only: bool | None = None,
-    allow_provisional: bool = False,
-) -> chunks.BakeJob:
-    """Prepare a chunked PC2 bake of ``obj``; the job folder is ``<out>/<Name>.cwfbake``.
+def _farm_request(request: BakeRequest, what: str) -> None:
+    if request.mode != "PC2":
+        raise BakeSettingError(f"{what} writes PC2 only, got mode {request.mode!r}")
 
-    Same checks as ``bake_scene.bake`` (mode, levels, solve present, current and not provisional
-    unless ``allow_provisional``, output folder).
+
+def prepare_bake(obj: bpy.types.Object, request: BakeRequest) -> chunks.BakeJob:
+    """Prepare a chunked PC2 bake of ``obj`` by ``request``; the job folder is ``<out>/<Name>.cwfbake``.
+
+    The same checks as ``bake_scene.bake`` (``bake_scene.plan_bake``: solve present, current and
+    not provisional unless ``request.allow_provisional``, output folder); the job's ``job.json``
+    holds the request with its frames resolved, which every chunk and the finish read back.
     """
-    bake_scene._check_request(obj, "PC2", levels)
-    scale = settings.check("scale", scale)
-    source = bake_scene.load_solved(obj, allow_provisional=allow_provisional)
-    source.check(obj.name)
-    first, last = source.frame_range if frames is None else (int(frames[0]), int(frames[1]))
-    timeline = Timeline(list(source.segments), first, last)
-    if offset_only is None:
-        offset_only = bool(obj.cwf_bake.offset_only)
-    positions = bake_scene._base_positions(obj, source, timeline, None)
-    target, _ = bake_scene._pc2_target(obj, out)
-    n_fine = chunks.fine_vertex_count(source.V, source.F, levels)
-    info = {"object": obj.name, "fingerprint": source.fingerprint, "keyframes_digest": state.keyframes_digest(obj)}
-    return chunks.prepare_bake(
-        target.parent / f"{target.stem}{chunks.BAKE_SUFFIX}", source, target=target, frames=(first, last),
-        levels=int(levels), n_verts=n_fine, scale=float(scale), offset_only=bool(offset_only), positions=positions,
-        info=info,
-    )
+    _farm_request(request, "a farm bake")
+    plan = bake_scene.plan_bake(obj, request)
+    target = plan.pc2_abs
+    n_fine = chunks.fine_vertex_count(plan.source.V, plan.source.F, plan.request.levels)
+    info = {"object": obj.name, "fingerprint": plan.source.fingerprint, "keyframes_digest": state.keyframes_digest(obj)}
+    return chunks.prepare_bake(target.parent / f"{target.stem}{chunks.BAKE_SUFFIX}", plan.source, plan.request,
+                               target=target, n_verts=n_fine, positions=plan.positions, info=info)
 
 
 def _check_unchanged(obj: bpy.types.Object, meta: dict[str, Any], what: str) -> None:
@@ -93,65 +72,42 @@ def _check_unchanged(obj: bpy.types.Object, meta: dict[str, Any], what: str) -> 
         raise StaleDataError(f"the keyframes of '{obj.name}' changed since the {what} was prepared: prepare it again")
 
 
-def finish_bake(
-    job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = None, *, hide_source: bool = True,
-) -> BakeResult:
+def finish_bake(job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = None) -> BakeResult:
     """Verify every frame of a prepared bake, move the cache into place and attach it.
 
-    ``obj`` defaults to the object the job was prepared for.  Raises :class:`BakeError` naming
-    the missing or damaged frames (the scene and the job are left as they were, so the chunks
-    can be re-run) or :class:`StaleDataError` when the object changed since the prepare.
+    ``obj`` defaults to the object the job was prepared for.  The result is installed by
+    ``bake_scene.install_bake``, as a one-process bake's (the same object, record and Mesh Cache;
+    the source's preview removed).  Raises :class:`BakeError` naming the missing or damaged frames
+    (the scene and the job are left as they were, so the chunks can be re-run) or
+    :class:`StaleDataError` when the object changed since the prepare.
     """
-    t0 = time.perf_counter()
     job = chunks.BakeJob.open(job_dir)
     obj = obj or _object_named(job.meta["object"])
     _check_unchanged(obj, job.meta, "bake")
-    bake_scene._check_request(obj, "PC2", job.meta["levels"])
     checked = chunks.check_bake(job)  # before building anything
     if checked[0] or checked[1]:
         chunks.finish_bake(job, checked)  # raises, naming them
-    source, _ = job.source()
-    from ..solver.upsample import Upsampler
-
-    up = Upsampler(source.V, source.F, int(job.meta["levels"]))
-    timeline = Timeline(list(source.segments), job.frame_start, job.frame_end)
-    rest = fine_rest(up, timeline)
-    name = f"{obj.name}{bake_scene.RESULT_SUFFIX}"
-    me = new_mesh(name, rest, up.faces)
-    result = bpy.data.objects.new(name, me)
-    try:
-        target = chunks.finish_bake(job, checked)
-    except BaseException:
-        bake_scene._remove_new(result, me, None)
-        raise
-    stored = bake_scene._stored_path(target)
-    if bake_scene.find_result(obj) is not None or obj.cwf_bake.baked_files:
-        bake_scene.remove_bake(obj, keep_files=[target])
-    bake_scene._install(obj, result, name)
-    bake_scene._add_mesh_cache(result, stored, job.frame_start, bool(job.meta["offset_only"]))
-    bake_scene._record(obj, result, "PC2", timeline, int(job.meta["levels"]), up.n_vertices, [stored], None, hide_source)
+    source, positions = job.source()
+    plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions)
+    if plan.pc2_abs is None or plan.pc2_abs.resolve() != job.target.resolve():
+        raise BakeError(f"the bake job {job.path} fills {job.target}, but the bake of '{obj.name}' in this .blend goes "
+                        f"to {plan.pc2_abs}: finish it from the .blend it was prepared in")
+    res = bake_scene.install_bake(obj, plan, bake_scene.cached_frames(plan), commit=lambda: chunks.finish_bake(job, checked))
     chunks.discard_bake(job)
-    t1 = time.perf_counter()
-    return BakeResult(result, "PC2", job.frame_start, job.frame_end, int(up.n_vertices), [stored], t1 - t0,
-                      {"total_s": t1 - t0, "chunked": True})
+    res.info["chunked"] = True
+    return res
 
 
 def bake_on_cluster(
     obj: bpy.types.Object,
     scheduler: str | Any,
+    request: BakeRequest,
     *,
-    levels: int = 2,
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_cache",
-    scale: float = 1.0,
-    hide_source: bool = True,
-    offset_only: bool | None = None,
-    chunk_frames: int = DEFAULT_CHUNK_FRAMES,
     progress: Callable[[int, int], None] | None = None,
     stats: Any = None,
-    allow_provisional: bool = False,
 ) -> BakeResult:
-    """Bake ``obj`` as PC2 with its frames computed by the Dask cluster at ``scheduler``.
+    """Bake ``obj`` by ``request`` (PC2) with its frames computed by the Dask cluster at ``scheduler``,
+    ``request.chunk_frames`` frames a task.
 
     The cache folder must be shared with the workers (they write their frames into it).
     ``progress(frames_done, n_frames)`` runs as chunks finish.  On any failure the job and the
@@ -159,13 +115,17 @@ def bake_on_cluster(
     """
     from ..pipeline import dask_engine
 
-    chunk_frames = settings.check("chunk_frames", chunk_frames)
-    bake_scene.refuse_provisional(obj, allow_provisional)  # before connecting to anything
+    _farm_request(request, "a bake on a Dask cluster")
+    if request.workers != 1:
+        raise BakeSettingError(
+            f"Workers (workers) must be 1 for a bake on a Dask cluster (each task is one process: give the cluster "
+            f"more workers instead), got {request.workers}"
+        )
+    bake_scene.refuse_provisional(obj, request.allow_provisional)  # before connecting to anything
     client = dask_engine.connect(scheduler)
-    job = prepare_bake(obj, levels=levels, frames=frames, out=out, scale=scale, offset_only=offset_only,
-                       allow_provisional=allow_provisional)
+    job = prepare_bake(obj, request)
     try:
-        ranges = chunks.split_frames(job.frame_start, job.frame_end, int(chunk_frames))
+        ranges = chunks.split_frames(job.frame_start, job.frame_end, job.request.chunk_frames)
         n = job.frame_end - job.frame_start + 1
         done = [0]
 
@@ -176,7 +136,7 @@ def bake_on_cluster(
 
         dask_engine.run_tasks(client, "pipeline.chunks", "bake_chunk", [(str(job.path), a, b) for a, b in ranges],
                               what="bake chunk", on_result=on_result, stats=stats, error=BakeError)
-        return finish_bake(job.path, obj, hide_source=hide_source)
+        return finish_bake(job.path, obj)
     except BaseException:
         if job.path.is_dir():
             chunks.discard_bake(job)

@@ -25,17 +25,13 @@ from bpy.props import (
 
 from ..pipeline.settings import SETTINGS
 
-# The choices of Generate's direction and of the bake's target, shared by the property groups and
-# the operators (one tooltip each).
+# The choices of Generate's direction, shared by the property group and the operator (one tooltip
+# each); the bake's modes are the ``mode`` setting's choices.
 DIRECTION_ITEMS = [
     ("AXIS", "World Axis", "Wave vector along a world axis (crests across it)"),
     ("VIEW", "View", "Wave vector along the view's horizontal (crests vertical on screen)"),
     ("CURVATURE", "Principal Curvature", "Wave vector along the maximal principal curvature direction"),
     ("PICKED", "Picked Directions", "Smooth field through the selected edges' directions"),
-]
-BAKE_MODE_ITEMS = [
-    ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
-    ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
 ]
 
 
@@ -50,6 +46,12 @@ def setting_property(name: str, **overrides):
     kw: dict = {"name": s.label, "description": s.description, "default": s.default}
     if s.kind is bool:  # a switch: no range
         return BoolProperty(**kw, **overrides)
+    if s.kind is str and s.choices:  # an enum: Blender offers only the choices
+        return EnumProperty(**kw, items=list(s.choices), **overrides)
+    if s.kind is str:
+        return StringProperty(**kw, **overrides)
+    if s.kind not in (int, float):
+        raise TypeError(f"setting {name!r} of kind {s.kind.__name__} has no Blender property here yet")
     soft_lo = s.soft_lo if s.soft_lo is not None else s.lo
     soft_hi = s.soft_hi if s.soft_hi is not None else s.hi
     if soft_lo is not None:
@@ -304,33 +306,21 @@ class BakeSettings:
     frame_start: IntProperty(name="Start", description="First baked scene frame", default=1)  # type: ignore[valid-type]
     frame_end: IntProperty(name="End", description="Last baked scene frame", default=100)  # type: ignore[valid-type]
     scale: setting_property("scale")  # type: ignore[valid-type]
-    hide_source: BoolProperty(  # type: ignore[valid-type]
-        name="Hide Source", description="Hide the coarse object while the baked object exists", default=True
-    )
+    hide_source: setting_property("hide_source")  # type: ignore[valid-type]
     allow_provisional: setting_property("allow_provisional")  # type: ignore[valid-type]
 
 
 class CacheFolderSetting:
     """The PC2 cache folder (``CWF_PG_bake`` and the PC2 bake operator)."""
 
-    output_dir: StringProperty(  # type: ignore[valid-type]
-        name="Cache Folder", description="Folder of the point cache ('//' = next to the .blend)",
-        default="//cwf_cache", subtype="DIR_PATH",
-    )
+    output_dir: setting_property("out", subtype="DIR_PATH")  # type: ignore[valid-type]
 
 
 class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
     """Bake settings (on the coarse object) and the bake record (on both objects)."""
 
-    mode: EnumProperty(name="Bake To", items=BAKE_MODE_ITEMS, default="PC2")  # type: ignore[valid-type]
-    offset_only: BoolProperty(  # type: ignore[valid-type]
-        name="Wrinkle Offset Only",
-        description=(
-            "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
-            "deformation modifier above it instead of the full moving surface"
-        ),
-        default=False,
-    )
+    mode: setting_property("mode")  # type: ignore[valid-type]
+    offset_only: setting_property("offset_only")  # type: ignore[valid-type]
     # --- record
     is_result: BoolProperty(name="Is Bake Result", default=False)  # type: ignore[valid-type]
     result: PointerProperty(type=bpy.types.Object, name="Baked Object")  # type: ignore[valid-type]

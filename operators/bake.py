@@ -20,7 +20,10 @@ import numpy as np
 
 from ..cwf_addon import api, bake_scene
 from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
+from ..pipeline.bake_process import BakeProcess
+from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeCancelled
+from ..pipeline.fine_positions import BakeFrames
 from . import _jobs
 from ._common import USER_ERRORS, object_mode, poll_mesh, poll_not_solving
 
@@ -40,13 +43,15 @@ def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
 
 
 class BakeTask:
-    """One bake of ``obj`` as a ``_jobs.Task`` (see the module doc)."""
+    """One bake of ``obj`` as a ``_jobs.Task`` (see the module doc): the request (or the settings
+    of ``api.plan_bake``) planned, a deforming base sampled, the frames computed by a
+    ``pipeline.bake_process.BakeProcess``, the result installed by ``bake_scene.install_bake``."""
 
     label = "Wrinkle bake"
 
-    def __init__(self, obj: bpy.types.Object, **settings) -> None:
+    def __init__(self, obj: bpy.types.Object, request: BakeRequest | None = None, **values) -> None:
         self.obj_name = obj.name
-        self.plan = api.plan_bake(obj, **settings)
+        self.plan = api.plan_bake(obj, request, **values)
         self.plan.staged = True
         self.times = self.plan.timeline.scene_frames.astype(np.float64)
         self.sampler = _jobs.SliceSampler(obj.name, self.times)
@@ -54,9 +59,8 @@ class BakeTask:
         self.fraction = 0.0
         self.message = "Sampling the moving base" if self.share else "Upsampling frames"
         self.error = ""
-        self._proc = None  # pipeline.bake_process.BakeProcess once the frames are being computed
-        self._t_setup = 0.0
-        self._fine: bake_scene.BakeFrames | None = None
+        self._proc: BakeProcess | None = None  # once the frames are being computed
+        self._fine: BakeFrames | None = None
         self.t0 = time.perf_counter()
 
     def _obj(self) -> bpy.types.Object:
@@ -76,30 +80,19 @@ class BakeTask:
             deform.check_motion(obj, self.times, self.sampler.positions)
             self.plan.set_positions(obj, self.sampler.positions)
 
-    def _start_worker(self) -> None:
-        from ..pipeline.bake_process import BakeProcess
-
-        plan = self.plan
-        coarse = list(plan.timeline)  # one (omega, z) per scene frame: small, cheap here
-        self._proc = BakeProcess.start(
-            V=plan.source.V, F=plan.source.F, levels=plan.levels,
-            omega=np.stack([c[0] for c in coarse]), z=np.stack([c[1] for c in coarse]),
-            scale=plan.scale, offset_only=plan.offset_only, positions=plan.positions, mode=plan.mode,
-            pc2_path=str(plan.pc2_write_path or ""), start=float(plan.timeline.frame_start),
-        )
-        self._t_setup = time.perf_counter()
-
     def step(self) -> str:
+        plan = self.plan
         try:
             if self._proc is None:
-                if self.plan.needs_positions:
+                if plan.needs_positions:
                     self._sample_slice()
                     return "running"
-                self._start_worker()
+                self._proc = BakeProcess.start(plan.request, plan.timeline, plan.source.V, plan.source.F,
+                                               plan.positions, plan.pc2_write_path)
         except USER_ERRORS as exc:
             self.error = str(exc)
             return "error"
-        n = self.plan.timeline.n_frames
+        n = plan.timeline.n_frames
         done = self._proc.done
         self.fraction = max(self.fraction, self.share + (1.0 - self.share) * 0.99 * done / n)
         self.message = f"Frame {done} of {n}"
@@ -110,10 +103,7 @@ class BakeTask:
             self.error = self._proc.error
             self._proc.cleanup()
             return "error"
-        rest, faces, frames = self._proc.result()
-        files = [self.plan.pc2_stored] if self.plan.mode == "PC2" else []
-        self._fine = bake_scene.BakeFrames(rest, faces, int(rest.shape[0]), files, frames, self._t_setup,
-                                           time.perf_counter())
+        self._fine = self._proc.result()
         self._proc.cleanup()
         self.fraction = 1.0
         return "done"
@@ -128,11 +118,8 @@ class BakeTask:
 
     def cancel(self) -> None:
         if self._proc is not None:
-            self._proc.cancel()
+            self._proc.cancel()  # also removes a killed child's temporary file
             self._proc.cleanup()
-            w = self.plan.pc2_write_path
-            if w is not None:  # a killed (not terminated) child's temporary file
-                w.with_name(f".{w.name}.{self._proc.proc.pid}.tmp").unlink(missing_ok=True)
         self.plan.discard()
 
 
@@ -180,17 +167,20 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
         try:
             if obj.mode == "EDIT":  # the bake reads the mesh and adds objects: Object Mode, as a solve
                 bpy.ops.object.mode_set(mode="OBJECT")
-            task = BakeTask(obj, **self._request())
+            task = BakeTask(obj, self._request(obj))
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         self._remember(obj)
         return self.start_job(context, task)
 
-    def _request(self) -> dict:
+    def _request(self, obj: bpy.types.Object) -> BakeRequest:
+        """The checked request of this bake from the operator's properties (``CacheFolderSetting``'s
+        folder on the PC2 bake only); ``offset_only`` is the object's Bake panel setting."""
         frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
-        return dict(mode=self.MODE, levels=self.levels, frames=frames, out=getattr(self, "output_dir", ""),
-                    scale=self.scale, hide_source=self.hide_source, allow_provisional=self.allow_provisional)
+        folder = {"out": self.output_dir} if isinstance(self, CacheFolderSetting) else {}
+        return api.bake_request(obj, mode=self.MODE, levels=self.levels, frames=frames, scale=self.scale,
+                                hide_source=self.hide_source, allow_provisional=self.allow_provisional, **folder)
 
     def _remember(self, obj: bpy.types.Object) -> None:
         s = obj.cwf_bake
@@ -212,7 +202,7 @@ class _BakeOp(BakeSettings, _jobs.ModalJob):
             if _jobs.busy():
                 raise bake_scene.BakeError("A wrinkle solve or bake is running: wait for it or cancel it first")
             with object_mode(obj):
-                res = api.bake(obj, progress=progress, **self._request())
+                res = api.bake(obj, self._request(obj), progress=progress)
         except (*USER_ERRORS, BakeCancelled) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

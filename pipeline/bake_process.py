@@ -3,7 +3,8 @@
 A thread in Blender's process shares the interpreter lock with the UI: every panel is drawn by
 Python, and the upsampler's long library calls (libigl, scipy) hold the lock, so the UI stalled
 for seconds (measured in the real UI: timer gaps up to 7.8 s with a bake thread).  In a separate
-process nothing is shared.  The parent writes the request (coarse frames, mesh, options) to an
+process nothing is shared.  The parent writes the bake's input (the checked
+``bake_request.BakeRequest`` as JSON, the coarse mesh, one coarse frame per scene frame) to an
 ``.npz``, the child (``python -c BOOT ext_root in.npz out_dir``) upsamples and displaces every
 frame (``fine_positions.iter_fine_positions``) and writes the PC2 file (atomically,
 ``pc2.PC2Writer``) or the shape-key frames, printing one JSON line per frame.  SIGTERM (cancel)
@@ -20,11 +21,16 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 
+from . import pc2
+from .bake_request import BakeRequest
 from .errors import BakeError
+from .fine_positions import BakeFrames
+from .timeline import Timeline
 
 ROOT = Path(__file__).resolve().parent.parent  # the extension folder (pipeline/ and solver/ inside)
 
@@ -39,16 +45,18 @@ BOOT = (
 
 
 def write_request(
-    path: str | os.PathLike[str], *, V: np.ndarray, F: np.ndarray, levels: int, omega: np.ndarray, z: np.ndarray,
-    scale: float, offset_only: bool, positions: np.ndarray | None, mode: str, pc2_path: str, start: float,
+    path: str | os.PathLike[str], request: BakeRequest, timeline: Timeline, V: np.ndarray, F: np.ndarray,
+    positions: np.ndarray | None, pc2_path: str | os.PathLike[str] | None,
 ) -> None:
-    """The request file: ``omega (n, nE)``, ``z (n, nV)`` coarse frames; ``positions (n, nV, 3)``
-    of a deforming base or None; ``mode`` 'PC2' (write ``pc2_path``) or 'SHAPE_KEYS'."""
-    z = np.asarray(z, dtype=np.complex128)
+    """The child's input file: the checked ``request`` (as JSON), the coarse mesh ``V (nV, 3)``,
+    ``F (nF, 3)``, one coarse ``omega (nE,)``, ``z (nV,)`` per scene frame of ``timeline``, a
+    deforming base's ``positions (n, nV, 3)`` (or None) and the PC2 file to write (a PC2 bake)."""
+    coarse = list(timeline)  # one (omega, z) per scene frame: small, cheap here
+    z = np.stack([c[1] for c in coarse]).astype(np.complex128)
     extra = {} if positions is None else {"positions": np.asarray(positions, dtype=np.float64)}
-    np.savez(path, V=V, F=F, levels=np.array(int(levels)), omega=omega, z_re=z.real, z_im=z.imag,
-             scale=np.array(float(scale)), offset_only=np.array(bool(offset_only)), mode=np.array(mode),
-             pc2_path=np.array(str(pc2_path)), start=np.array(float(start)), **extra)
+    np.savez(path, request=np.array(request.canonical()), V=V, F=F, omega=np.stack([c[0] for c in coarse]),
+             z_re=z.real, z_im=z.imag, pc2_path=np.array(str(pc2_path or "")), start=np.array(float(timeline.frame_start)),
+             **extra)
 
 
 def _emit(msg: dict) -> None:
@@ -68,7 +76,8 @@ def main(argv: list[str]) -> int:
     req = np.load(argv[0], allow_pickle=False)
     out = Path(argv[1])
     try:
-        up = Upsampler(req["V"], req["F"], int(req["levels"]))
+        request = BakeRequest.from_json(json.loads(str(req["request"])), where=argv[0])
+        up = Upsampler(req["V"], req["F"], request.levels)
         omega, z = req["omega"], req["z_re"] + 1j * req["z_im"]
         n = omega.shape[0]
         positions = req["positions"] if "positions" in req.files else None
@@ -77,13 +86,13 @@ def main(argv: list[str]) -> int:
             rest = up.frame(omega[0], z[0]).positions
         rest = np.asarray(rest, dtype=np.float32)
         np.savez(out / "mesh.npz", rest=rest, faces=np.asarray(up.faces))
-        fine = iter_fine_positions(up, zip(omega, z, strict=True), scale=float(req["scale"]), positions=positions,
-                                   offset_rest=rest if bool(req["offset_only"]) else None)
+        fine = iter_fine_positions(up, zip(omega, z, strict=True), scale=request.scale, positions=positions,
+                                   offset_rest=rest if request.offset_only else None)
 
         def progress(i: int, total: int) -> None:
             _emit({"type": "progress", "i": i, "n": total})
 
-        if str(req["mode"]) == "PC2":
+        if request.mode == "PC2":
             bake_pc2(fine, int(up.n_vertices), str(req["pc2_path"]), n_frames=n, start=float(req["start"]),
                      progress=progress)
         else:
@@ -98,27 +107,37 @@ def main(argv: list[str]) -> int:
 class BakeProcess:
     """One bake child.  ``done``/``total`` frames; :meth:`poll` -> 'running' | 'done' | 'error'."""
 
-    def __init__(self, request: str | os.PathLike[str], tmp: str) -> None:
-        from .solve_jobs import _child_env, python_executable
+    def __init__(self, inputs: str | os.PathLike[str], tmp: str, pc2_path: str | os.PathLike[str] | None = None) -> None:
+        from .solve_jobs import child_env, python_executable
 
         self.tmp = tmp
+        self.pc2_path = Path(pc2_path) if pc2_path else None
+        self.t_start = time.perf_counter()
         self.done = 0
         self.total = 0
         self.error = ""
         self._state = "running"
         self._lock = threading.Lock()
         self.proc = subprocess.Popen(
-            [python_executable(), "-c", BOOT, str(ROOT), str(request), tmp],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=_child_env(),
+            [python_executable(), "-c", BOOT, str(ROOT), str(inputs), tmp],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=child_env(),
         )
         threading.Thread(target=self._read, daemon=True).start()
 
     @classmethod
-    def start(cls, **request) -> BakeProcess:
+    def start(
+        cls, request: BakeRequest, timeline: Timeline, V: np.ndarray, F: np.ndarray, positions: np.ndarray | None,
+        pc2_path: str | os.PathLike[str] | None,
+    ) -> BakeProcess:
+        """Start the child on a planned bake (see :func:`write_request` for the arguments)."""
         tmp = tempfile.mkdtemp(prefix="cwf_bake_")
         path = os.path.join(tmp, "in.npz")
-        write_request(path, **request)
-        return cls(path, tmp)
+        try:
+            write_request(path, request, timeline, V, F, positions, pc2_path)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return cls(path, tmp, pc2_path)
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
@@ -147,17 +166,19 @@ class BakeProcess:
         with self._lock:
             return self._state
 
-    def result(self) -> tuple[np.ndarray, np.ndarray, list[np.ndarray] | None]:
-        """``(rest (nV', 3) float32, faces (nF', 3), shape-key frames or None)``."""
+    def result(self) -> BakeFrames:
+        """The finished bake's fine mesh and (shape keys) frames; the PC2 file is written."""
         if self.poll() != "done":
             raise BakeError(self.error or "the bake is not done")
         with np.load(os.path.join(self.tmp, "mesh.npz")) as m:
             rest, faces = m["rest"], m["faces"]
         fpath = os.path.join(self.tmp, "frames.npy")
         frames = list(np.load(fpath)) if os.path.exists(fpath) else None
-        return rest, faces, frames
+        return BakeFrames(rest, faces, int(rest.shape[0]), frames, self.t_start, time.perf_counter())
 
     def cancel(self) -> None:
+        """Stop the child; no file of it is left (a child that had to be killed leaves its PC2
+        writer's temporary file, removed here by the writer's naming rule)."""
         if self.proc.poll() is None:
             self.proc.terminate()  # SIGTERM: the child's writer deletes its temporary file
             try:
@@ -165,6 +186,8 @@ class BakeProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self.pc2_path is not None:
+            pc2.temporary_path(self.pc2_path, self.proc.pid).unlink(missing_ok=True)
 
     def cleanup(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)

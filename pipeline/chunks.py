@@ -2,10 +2,13 @@
 
 A *bake job* is a folder (``<cache>/<Name>.cwfbake/``) written once by :func:`prepare_bake`:
 
-- ``job.json``: what the cache must hold (frames, fine vertex count, levels, scale, the object
-  and the fingerprints of its mesh and keyframes at prepare time);
+- ``job.json``: what the cache must hold: the bake's ``bake_request.BakeRequest`` (its frames
+  resolved; every chunk, Dask task and the finish read it back, checked field by field), the fine
+  vertex count, the object and the fingerprints of its mesh and keyframes at prepare time;
 - ``source.npz``: the solved coarse animation (``timeline.SolvedSource`` arrays; a deforming
-  base's coarse positions for every baked frame), a few MB: all a chunk needs, no .blend;
+  base's coarse positions for every baked frame) and the request again, a few MB: all a chunk
+  needs, no .blend.  Its hash is in ``job.json``, so a ``job.json`` whose request was changed
+  after the prepare is refused, naming the fields;
 - ``done/<first>-<last>.json``: one marker per finished chunk with a hash of every frame it wrote.
 
 and a staging cache ``.<Name>.pc2.farm`` beside the final ``<Name>.pc2``: the PC2 file at its full
@@ -39,23 +42,22 @@ import os
 import shutil
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from . import pc2
+from . import pc2, settings
+from .bake_request import BakeRequest
 from .errors import BakeError, SolveError, user_errors
 from .timeline import Segment, SolvedSource, Timeline, guide_frames
 
 __all__ = [
     "BakeJob", "prepare_bake", "bake_chunk", "check_bake", "finish_bake", "discard_bake", "split_frames",
     "format_frames", "SolveJob", "prepare_solve", "pair_payload", "solve_arrays", "solve_pair", "gather_solve",
-    "fine_vertex_count", "JOB_VERSION",
+    "fine_vertex_count",
 ]
-
-JOB_VERSION = 1
 BAKE_SUFFIX = ".cwfbake"
 SOLVE_SUFFIX = ".cwfsolve"
 
@@ -125,6 +127,8 @@ class _Job:
     path: Path
     meta: dict[str, Any]
     KIND: ClassVar[str] = ""
+    #: the job format's version (a job of another version is refused: prepare it again)
+    VERSION: ClassVar[int] = 1
     ERROR: ClassVar[type[Exception]] = BakeError
 
     @classmethod
@@ -137,8 +141,9 @@ class _Job:
             raise cls.ERROR(f"{cls.KIND} job file {where} does not exist: run the prepare command first") from None
         except (OSError, ValueError) as exc:
             raise cls.ERROR(f"{cls.KIND} job file {where} cannot be read: {exc}") from exc
-        if meta.get("kind") != cls.KIND or meta.get("version") != JOB_VERSION:
-            raise cls.ERROR(f"{path} is not a CWF {cls.KIND} job of version {JOB_VERSION} (kind {meta.get('kind')!r})")
+        if not isinstance(meta, dict) or meta.get("kind") != cls.KIND or meta.get("version") != cls.VERSION:
+            got = f"kind {meta.get('kind')!r}, version {meta.get('version')!r}" if isinstance(meta, dict) else repr(meta)
+            raise cls.ERROR(f"{path} is not a CWF {cls.KIND} job of version {cls.VERSION} ({got}): run the prepare command again")
         return cls(path, meta)
 
 
@@ -159,7 +164,22 @@ def fine_vertex_count(V: np.ndarray, F: np.ndarray, levels: int) -> int:
 class BakeJob(_Job):
     """A prepared bake (see the module doc); ``path`` is the job folder."""
 
+    #: the checked request of ``job.json`` (set by :meth:`open`)
+    request: BakeRequest = BakeRequest()
     KIND: ClassVar[str] = "bake"
+    VERSION: ClassVar[int] = 2  # 2: the bake request in job.json and source.npz
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> BakeJob:
+        """The job in folder ``path``, its request checked (a malformed or out-of-domain field is
+        refused naming it; a request that is not a PC2 bake of resolved frames too)."""
+        job = super().open(path)
+        where = f"bake job file {job.path / 'job.json'}"
+        request = BakeRequest.from_json(job.meta.get("request"), where)
+        if request.mode != "PC2" or request.frames is None:
+            raise BakeError(f"{where}: a farm bake is a PC2 bake of given frames, got mode {request.mode!r}, "
+                            f"frames {request.frames!r}: run the prepare command again")
+        return replace(job, request=request)
 
     @property
     def target(self) -> Path:
@@ -171,11 +191,11 @@ class BakeJob(_Job):
 
     @property
     def frame_start(self) -> int:
-        return int(self.meta["frame_start"])
+        return self.request.frames[0]
 
     @property
     def frame_end(self) -> int:
-        return int(self.meta["frame_end"])
+        return self.request.frames[1]
 
     @property
     def n_verts(self) -> int:
@@ -201,6 +221,7 @@ class BakeJob(_Job):
         if hashlib.sha256(data).hexdigest() != self.meta["source_sha256"]:
             raise BakeError(f"{where} changed since the bake was prepared: prepare it again")
         with np.load(io.BytesIO(data), allow_pickle=False) as d:
+            self._check_request(BakeRequest.from_json(json.loads(str(d["request"])), str(where)))
             segs = [
                 Segment(int(d["frame_a"][i]), int(d["frame_b"][i]),
                         guide_frames(d[f"z_{i}"], d[f"omega_{i}"], d[f"times_{i}"]))
@@ -210,36 +231,42 @@ class BakeJob(_Job):
             src = SolvedSource(d["V"], d["F"], segs, None, positions is not None)
         return src, positions
 
+    def _check_request(self, prepared: BakeRequest) -> None:
+        """Refuse a ``job.json`` whose request is not the one prepared (kept in ``source.npz``)."""
+        changed = self.request.differences(prepared)
+        if changed:
+            was = ", ".join(f"{n} is {getattr(self.request, n)!r}, was {getattr(prepared, n)!r}" for n in changed)
+            raise BakeError(f"the bake request in {self.path / 'job.json'} changed since the bake was prepared ({was}): "
+                            "prepare it again")
+
 
 def prepare_bake(
     job_dir: str | os.PathLike[str],
     source: SolvedSource,
+    request: BakeRequest,
     *,
     target: str | os.PathLike[str],
-    frames: tuple[int, int],
-    levels: int,
     n_verts: int,
-    scale: float = 1.0,
-    offset_only: bool = False,
     positions: np.ndarray | None = None,
     info: dict[str, Any] | None = None,
 ) -> BakeJob:
     """Write the job folder and allocate the staging cache; returns the job.
 
-    ``target``: the final ``.pc2`` (the job folder and the staging file sit beside it);
-    ``n_verts``: fine vertex count of ``levels`` levels; ``positions (n_frames, nV, 3)``: a
-    deforming base's coarse positions per baked frame; ``info``: extra JSON fields (the
-    Blender side stores the object name and fingerprints there).  Re-preparing a job discards
-    its finished chunks.
+    ``request``: a PC2 bake of given ``frames`` (checked when it was made); ``target``: the final
+    ``.pc2`` (the job folder and the staging file sit beside it); ``n_verts``: fine vertex count
+    of ``request.levels`` levels; ``positions (n_frames, nV, 3)``: a deforming base's coarse
+    positions per baked frame; ``info``: extra JSON fields (the Blender side stores the object
+    name and fingerprints there).  Re-preparing a job discards its finished chunks.
     """
     job_dir, target = Path(job_dir), Path(target)
-    first, last = int(frames[0]), int(frames[1])
+    if request.mode != "PC2" or request.frames is None:
+        raise BakeError(f"a farm bake is a PC2 bake of given frames, got mode {request.mode!r}, frames {request.frames!r}")
+    first, last = request.frames
     Timeline(list(source.segments), first, last)  # refuses an empty range or bad segments
     if job_dir.parent != target.parent:
         raise BakeError(f"the bake job {job_dir} must be in the cache's folder {target.parent}")
-    if not np.isfinite(scale):
-        raise BakeError(f"the wrinkle scale must be finite, got {scale}")
     arrays: dict[str, np.ndarray] = {
+        "request": np.array(request.canonical()),
         "V": np.asarray(source.V, dtype=np.float64), "F": np.asarray(source.F, dtype=np.int64),
         "frame_a": np.array([s.frame_a for s in source.segments], dtype=np.int64),
         "frame_b": np.array([s.frame_b for s in source.segments], dtype=np.int64),
@@ -254,12 +281,11 @@ def prepare_bake(
     discard_chunks(job_dir)
     _save_npz_atomic(job_dir / "source.npz", arrays)
     meta = {
-        "kind": "bake", "version": JOB_VERSION, "target": target.name, "staging": f".{target.name}.farm",
-        "frame_start": first, "frame_end": last, "levels": int(levels), "n_verts": int(n_verts),
-        "scale": float(scale), "offset_only": bool(offset_only), "deforming": positions is not None,
+        "kind": "bake", "version": BakeJob.VERSION, "target": target.name, "staging": f".{target.name}.farm",
+        "request": request.to_json(), "n_verts": int(n_verts), "deforming": positions is not None,
         "source_sha256": file_digest(job_dir / "source.npz"), **(info or {}),
     }
-    job = BakeJob(job_dir, meta)
+    job = BakeJob(job_dir, meta, request)
     header = job.header
     try:
         with open(job.staging, "wb") as fh:
@@ -301,14 +327,14 @@ _UP_LOCK = threading.Lock()
 
 def _upsampler(job: BakeJob, source: SolvedSource) -> Any:
     """One upsampler per job and process (a Dask worker runs many chunks of one job)."""
-    key = (str(job.path.resolve()), job.meta["source_sha256"], int(job.meta["levels"]))
+    key = (str(job.path.resolve()), job.meta["source_sha256"], job.request.levels)
     with _UP_LOCK:
         if key not in _UPSAMPLERS:
             from ..solver.upsample import Upsampler
 
             _UPSAMPLERS.clear()  # keep one: a fine mesh can be GBs
             with user_errors(BakeError, "cannot upsample on this machine: "):
-                _UPSAMPLERS[key] = Upsampler(source.V, source.F, int(job.meta["levels"]))
+                _UPSAMPLERS[key] = Upsampler(source.V, source.F, job.request.levels)
         return _UPSAMPLERS[key]
 
 
@@ -317,18 +343,20 @@ def bake_chunk(
     first: int,
     last: int,
     *,
-    workers: int = 1,
+    workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Compute frames ``first..last`` of a prepared bake and write them at their place.
 
     Returns the chunk's marker (also written to ``done/``): ``{"frames": [first, last],
-    "hashes": [...], "bytes": n, "host": ..., "pid": ...}``.  ``workers > 1`` upsamples with
-    local processes (``bake_pool``).  Raises :class:`BakeError` for frames outside the job.
+    "hashes": [...], "bytes": n, "host": ..., "pid": ...}``.  ``workers`` (default: the
+    request's) > 1 upsamples with local processes (``bake_pool``).  Raises :class:`BakeError` for
+    frames outside the job.
     """
     from .fine_positions import iter_fine_positions, tick
 
     job = BakeJob.open(job_dir)
+    workers = job.request.workers if workers is None else settings.check("workers", workers)
     first, last = int(first), int(last)
     if not job.frame_start <= first <= last <= job.frame_end:
         raise BakeError(
@@ -342,12 +370,12 @@ def bake_chunk(
         raise BakeError(f"the upsampler gives {up.n_vertices} fine vertices, the job expects {job.n_verts}")
     timeline = Timeline(list(source.segments), first, last)
     rest = None
-    if job.meta["offset_only"]:
+    if job.request.offset_only:
         from .fine_positions import fine_rest
 
         rest = fine_rest(up, Timeline(list(source.segments), job.frame_start, job.frame_end))
     pos = None if positions is None else positions[first - job.frame_start : last - job.frame_start + 1]
-    frames = iter_fine_positions(up, timeline, scale=float(job.meta["scale"]), workers=workers, positions=pos,
+    frames = iter_fine_positions(up, timeline, scale=job.request.scale, workers=workers, positions=pos,
                                  offset_rest=rest)
     hashes = []
     fd = os.open(job.staging, os.O_WRONLY)
@@ -465,7 +493,7 @@ def prepare_solve(job_dir: str | os.PathLike[str], payload: dict[str, np.ndarray
     for p in job_dir.glob("pair_*.npz"):
         p.unlink()
     _save_npz_atomic(job_dir / "payload.npz", {k: np.asarray(v) for k, v in payload.items()})
-    meta = {"kind": "solve", "version": JOB_VERSION, "n_pairs": n_pairs,
+    meta = {"kind": "solve", "version": SolveJob.VERSION, "n_pairs": n_pairs,
             "payload_sha256": file_digest(job_dir / "payload.npz"), **(info or {})}
     _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
     return SolveJob(job_dir, meta)

@@ -27,6 +27,7 @@ __all__ = [
     "JobBusyError",
     "JobFailedError",
     "BakeError",
+    "BakeSettingError",
     "ProvisionalSolveError",
     "RenderError",
     "BakeCancelled",
@@ -76,6 +77,11 @@ class JobFailedError(SolveError):
 
 class BakeError(CWFError):
     """A bake cannot run or failed (no solve, bad folder, bad frames); nothing is left behind."""
+
+
+class BakeSettingError(SettingError, BakeError):
+    """A field of a bake request (``pipeline.bake_request.BakeRequest``) is malformed or outside its
+    domain: both a setting error and a bake error, so a caller catching either sees it."""
 
 
 class ProvisionalSolveError(BakeError):

@@ -30,13 +30,15 @@ from typing import Any
 
 from . import chunks
 from .guards import interruptible
+from .settings import default
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
 
 #: ``(blend, pick an object?, its name) -> scene`` with ``scene.farm`` (``cwf_addon.farm``),
-#: ``scene.obj`` (the object or None) and ``scene.save(path or None) -> path`` (a verified save)
+#: ``scene.api`` (``cwf_addon.api``), ``scene.obj`` (the object or None) and
+#: ``scene.save(path or None) -> path`` (a verified save)
 OpenScene = Callable[[str, bool, str | None], Any]
 
 
@@ -63,16 +65,16 @@ def build_parser() -> argparse.ArgumentParser:
     bp = sub.add_parser("bake-prepare", help="snapshot the solve, allocate the cache, write the bake job")
     bp.add_argument("--blend", required=True)
     bp.add_argument("--object", help="coarse object (default: as cwf_cli.py picks it)")
-    bp.add_argument("--levels", type=int, default=2)
+    bp.add_argument("--levels", type=int, default=default("levels"))
     bp.add_argument("--frames", type=_frames, help="scene frames A-B (default: first to last keyframe)")
-    bp.add_argument("--out", default="//cwf_cache", help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
-    bp.add_argument("--scale", type=float, default=1.0)
+    bp.add_argument("--out", default=default("out"), help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
+    bp.add_argument("--scale", type=float, default=default("scale"))
     bp.add_argument("--allow-provisional", action="store_true",
                     help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
     bc = sub.add_parser("bake-chunk", help="bake frames A-B of a prepared job into its cache (no Blender needed)")
     bc.add_argument("--job", required=True, help="the .cwfbake folder bake-prepare printed")
     bc.add_argument("--frames", type=_frames, required=True)
-    bc.add_argument("--workers", type=_positive, default=1, help="upsampling processes on this machine")
+    bc.add_argument("--workers", type=_positive, help="upsampling processes on this machine (default: the prepared bake's)")
     bf = sub.add_parser("bake-finish", help="verify every frame, attach the Mesh Cache, save the .blend")
     bf.add_argument("--blend", required=True)
     bf.add_argument("--job", required=True)
@@ -118,8 +120,9 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
     scene = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
     farm, obj = scene.farm, scene.obj
     if cmd == "bake-prepare":
-        job = farm.prepare_bake(obj, levels=args.levels, frames=args.frames, out=args.out, scale=args.scale,
-                                allow_provisional=args.allow_provisional)
+        request = scene.api.bake_request(obj, mode="PC2", levels=args.levels, frames=args.frames, out=args.out,
+                                         scale=args.scale, allow_provisional=args.allow_provisional)
+        job = farm.prepare_bake(obj, request)
         log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
             f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from . import bake_pool, pc2
 from .errors import BakeCancelled
 
-__all__ = ["UpsamplerLike", "iter_fine_positions", "fine_rest", "tick", "bake_pc2"]
+__all__ = ["UpsamplerLike", "BakeFrames", "iter_fine_positions", "fine_rest", "tick", "bake_pc2"]
 
 
 class UpsamplerLike(Protocol):
@@ -28,6 +29,21 @@ class UpsamplerLike(Protocol):
     n_vertices: int
 
     def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None) -> Any: ...
+
+
+@dataclass
+class BakeFrames:
+    """The computed fine frames of a bake, ready to install: the baked object's mesh (``rest``
+    ``(nV', 3) float32``, triangles ``faces (nF', 3)``, ``n_fine`` = nV'), the shape-key frames
+    (``frames``: one ``(nV', 3) float32`` per scene frame) or None when they are in a PC2 cache
+    already, and when the setup and the frames ended (``time.perf_counter()`` seconds)."""
+
+    rest: np.ndarray
+    faces: np.ndarray
+    n_fine: int
+    frames: list[np.ndarray] | None
+    t_setup: float
+    t_frames: float
 
 
 def fine_rest(upsampler: UpsamplerLike, timeline: Any) -> np.ndarray:

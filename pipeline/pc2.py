@@ -28,7 +28,7 @@ import numpy as np
 
 from .errors import BakeError
 
-__all__ = ["PC2Header", "PC2Writer", "write_pc2", "read_pc2_header", "read_pc2", "HEADER_SIZE"]
+__all__ = ["PC2Header", "PC2Writer", "write_pc2", "read_pc2_header", "read_pc2", "temporary_path", "HEADER_SIZE"]
 
 MAGIC = b"POINTCACHE2\0"
 _HEADER = struct.Struct("<12siiffi")
@@ -57,6 +57,14 @@ class PC2Header:
 
     def pack(self) -> bytes:
         return _HEADER.pack(MAGIC, self.version, self.n_verts, self.start, self.sampling, self.n_frames)
+
+
+def temporary_path(path: str | os.PathLike[str], pid: int | None = None) -> Path:
+    """The hidden temporary file beside ``path`` that the :class:`PC2Writer` of process ``pid``
+    (default: this one) writes before renaming it onto ``path``: ``.<name>.<pid>.tmp``.  A process
+    that was killed (not terminated) leaves it behind; its parent removes it by this name."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.{os.getpid() if pid is None else int(pid)}.tmp")
 
 
 class PC2Writer:
@@ -96,7 +104,7 @@ class PC2Writer:
         self.expected_frames = expected_frames
         self.fsync = fsync
         self.n_frames = 0
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._tmp = temporary_path(self.path)
         folder = self.path.parent
         if not folder.is_dir():
             kind = "is not a folder" if folder.exists() else "does not exist"

@@ -21,30 +21,48 @@ import numpy as np
 from ..solver.upsample import MAX_LEVELS
 from .errors import SettingError
 
-__all__ = ["Setting", "SETTINGS", "check", "default", "domain"]
+__all__ = ["Setting", "SETTINGS", "check", "default", "domain", "choice_ids", "MAX_FRAME"]
+
+#: Blender's scene frame limits (``MINAFRAME``/``MAXFRAME`` in ``DNA_scene_types.h``)
+MAX_FRAME = 1048574
+
+
+Value = float | int | bool | str | tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class Setting:
     """One setting: ``lo``/``hi`` bound the domain (``None``: unbounded), ``lo_open`` excludes
-    ``lo`` itself; ``soft_lo``/``soft_hi`` are the UI slider range (default: the domain)."""
+    ``lo`` itself; ``soft_lo``/``soft_hi`` are the UI slider range (default: the domain).
+
+    ``kind``: ``float``, ``int``, ``bool`` (a switch: no range), ``str`` (with ``choices``: one
+    of them, an enum; without: any non-empty text, e.g. a folder) or ``tuple`` (a non-empty set
+    of ``choices``, given as a sequence of ids, kept in the order of ``choices``).  ``choices``
+    are ``(id, label, description)``, Blender's enum items (``cwf_addon.properties`` builds the
+    ``EnumProperty`` from them).
+    """
 
     name: str
     label: str
     description: str
-    default: float | int | bool
-    kind: type = float  # float, int or bool (a switch: no range)
+    default: Value
+    kind: type = float
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
     soft_lo: float | None = None
     soft_hi: float | None = None
     unit: str = ""
+    choices: tuple[tuple[str, str, str], ...] = ()
 
     def domain(self) -> str:
         """The allowed range as text, e.g. ``> 0``, ``0..6``, ``-360..360``, ``>= 1``."""
         if self.kind is bool:
             return "True or False"
+        if self.kind is str:
+            return f"one of {', '.join(choice_ids(self))}" if self.choices else "a non-empty text"
+        if self.kind is tuple:
+            return f"one or more of {', '.join(choice_ids(self))}"
         what = "an integer" if self.kind is int else "a finite number"
         if self.lo is not None and self.hi is not None:
             if self.lo_open:
@@ -56,13 +74,17 @@ class Setting:
             return f"{what} <= {_fmt(self.hi)}"
         return what
 
-    def check(self, value: object) -> float | int:
+    def check(self, value: object) -> Value:
         """``value`` as ``kind`` if it lies in the domain; raise :class:`SettingError` otherwise."""
         if self.kind is bool:
             # a switch: only a real bool (numpy's too), so 'no' or 0.5 is refused, not read as truthy
             if not isinstance(value, (bool, np.bool_)):
                 raise SettingError(f"{self.label} ({self.name}) must be {self.domain()}, got {value!r}")
             return bool(value)
+        if self.kind is str:
+            return _text(self, value)
+        if self.kind is tuple:
+            return _subset(self, value)
         v = _number(self, value)
         ok = (
             (self.lo is None or (v > self.lo if self.lo_open else v >= self.lo))
@@ -74,7 +96,37 @@ class Setting:
 
 
 def _fmt(x: float) -> str:
-    return f"{x:g}"
+    return f"{int(x)}" if float(x).is_integer() else f"{x:g}"
+
+
+def choice_ids(s: Setting) -> tuple[str, ...]:
+    """The ids of a choice setting's ``choices``."""
+    return tuple(c[0] for c in s.choices)
+
+
+def _choice(s: Setting, value: object) -> str:
+    """``value`` as one of ``s``'s choice ids; case does not matter (``'pc2'`` is ``'PC2'``)."""
+    ids = choice_ids(s)
+    if isinstance(value, str):
+        for i in ids:
+            if i.casefold() == value.casefold():
+                return i
+    raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+
+
+def _text(s: Setting, value: object) -> str:
+    if s.choices:
+        return _choice(s, value)
+    if not isinstance(value, str) or not value.strip():
+        raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+    return value
+
+
+def _subset(s: Setting, value: object) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, (tuple, list, set, frozenset)) or not value:
+        raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
+    picked = {_choice(s, v) for v in value}
+    return tuple(i for i in choice_ids(s) if i in picked)
 
 
 def _number(s: Setting, value: object) -> float | int:
@@ -111,12 +163,24 @@ _ALL = (
     # solve
     Setting("guide_frames", "Guide Frames", "Solver frames per keyframe pair (including both ends)", 9,
             kind=int, lo=3, hi=400),
-    # bake
+    # bake (the fields of pipeline.bake_request.BakeRequest)
+    Setting("mode", "Bake To", "What the bake writes", "PC2", kind=str, choices=(
+        ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
+        ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
+    )),
+    Setting("frame", "Frame", "A scene frame", 1, kind=int, lo=-MAX_FRAME, hi=MAX_FRAME),
+    Setting("out", "Cache Folder", "Folder of the point cache ('//' = next to the .blend)", "//cwf_cache", kind=str),
     Setting("levels", "Levels", "CWF (Loop) upsampling levels of the baked mesh (x4 faces per level)", 2,
             kind=int, lo=0, hi=MAX_LEVELS),
     Setting("scale", "Wrinkle Scale", "Multiplier of the wrinkle displacement", 1.0, lo=0.0, soft_hi=5.0),
     Setting("workers", "Workers", "Upsampling processes (headless only; 1 inside Blender)", 1, kind=int, lo=1, hi=256),
+    # small enough that a lost Dask worker costs little and two workers share the end of the range,
+    # large enough that the per-task overhead (~10 ms) stays under 1% of a chunk
     Setting("chunk_frames", "Chunk Frames", "Frames per task of a bake on a Dask cluster", 10, kind=int, lo=1),
+    Setting("offset_only", "Wrinkle Offset Only",
+            "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
+            "deformation modifier above it instead of the full moving surface", False, kind=bool),
+    Setting("hide_source", "Hide Source", "Hide the coarse object while the baked object exists", True, kind=bool),
     Setting("allow_provisional", "Bake Provisional",
             "Bake a provisional solve (the best result so far of a solve still refining or stopped before it "
             "finished) instead of refusing it", False, kind=bool),
@@ -130,12 +194,12 @@ _ALL = (
 SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}
 
 
-def check(name: str, value: object) -> float | int | bool:
+def check(name: str, value: object) -> Value:
     """Validate ``value`` for setting ``name`` (see :data:`SETTINGS`); returns it as its kind."""
     return SETTINGS[name].check(value)
 
 
-def default(name: str) -> float | int | bool:
+def default(name: str) -> Value:
     return SETTINGS[name].default
 
 

@@ -205,7 +205,9 @@ def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
     q.put({"type": "eof"})
 
 
-def _child_env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
+    """The environment of a worker process: this one's, with this interpreter's ``sys.path`` as
+    ``PYTHONPATH`` (Blender's bundled packages) and unbuffered output (one line per report)."""
     env = dict(os.environ)
     paths = [p for p in sys.path if p and os.path.isdir(p)]
     env["PYTHONPATH"] = os.pathsep.join(paths)
@@ -269,7 +271,7 @@ class JobRunner:
             stderr=subprocess.DEVNULL,
             stdin=subprocess.DEVNULL,
             text=True,
-            env=_child_env(),
+            env=child_env(),
         )
         threading.Thread(target=_reader, args=(job._proc, job._queue), daemon=True).start()
 

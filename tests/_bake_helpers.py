@@ -187,3 +187,65 @@ def read_state(blend, out_npz) -> dict:
         out = {k: d[k] for k in d.files}
     out["mods"] = json.loads(str(out["mods"]))
     return out
+
+
+def installed_bake(bpy, source_name: str) -> dict:
+    """What a finished bake of ``source_name`` installed, for comparing the install paths (a
+    one-process bake, a farm finish, a cluster bake): the result object (mesh size, transform,
+    modifiers, materials), the record on both objects, the source's visibility and preview, and
+    the cache's bytes.  Paths are as stored in the .blend; the cache's name is relative to it."""
+    import json
+    from pathlib import Path
+
+    src = bpy.data.objects[source_name]
+    res = src.cwf_bake.result
+    assert res is not None and res.cwf_bake.source == src, "no bake installed"
+    fields = ("is_result", "baked_mode", "baked_files", "baked_frame_start", "baked_frame_end", "baked_levels",
+              "baked_vertices", "baked_action", "source_hidden")
+    files = json.loads(src.cwf_bake.baked_files)
+    mods = [(m.name, m.type, m.cache_format, m.filepath, m.time_mode, m.play_mode, m.frame_start, m.frame_scale,
+             m.interpolation, m.deform_mode) for m in res.modifiers]
+    return {
+        "name": res.name, "mesh": res.data.name, "vertices": len(res.data.vertices), "faces": len(res.data.polygons),
+        "collections": sorted(c.name for c in res.users_collection), "parent": res.parent,
+        "matrix": [list(r) for r in res.matrix_world], "materials": [m.name for m in res.data.materials],
+        "modifiers": mods, "result_record": {f: getattr(res.cwf_bake, f) for f in fields},
+        "source_record": {f: getattr(src.cwf_bake, f) for f in fields},
+        "source_hidden": (src.hide_viewport, src.hide_render), "preview": src.cwf.preview_object,
+        "preview_objects": sorted(o.name for o in bpy.data.objects if o.name.endswith("_CWF_Preview")),
+        "cache": [Path(bpy.path.abspath(f)).read_bytes() for f in files],
+    }
+
+
+def open_with_preview(bpy, blend, folder):
+    """A copy of ``blend`` in the new ``folder``, opened, with the preview of ``Cloth``'s current
+    frame shown (a bake must remove it); returns the object."""
+    import shutil
+    from pathlib import Path
+
+    from complex_wrinkle_fields.cwf_addon import preview
+
+    Path(folder).mkdir()
+    copy = Path(folder) / "shot.blend"
+    shutil.copy(blend, copy)
+    bpy.ops.wm.open_mainfile(filepath=str(copy))
+    obj = bpy.data.objects["Cloth"]
+    preview.update_preview(obj, bpy.context.scene)
+    assert obj.cwf.preview_object is not None and not obj.hide_viewport
+    return obj
+
+
+def bare_module(dotted: str):
+    """Module ``dotted`` (e.g. ``'pipeline.settings'``) of the source tree, imported from the tree as
+    a bare package ``cwf_bare_tree`` (its ``__init__``, which registers bpy classes, is not run):
+    the bpy-free layers as a farm machine without Blender imports them."""
+    import sys
+    import types
+    from pathlib import Path
+
+    name = "cwf_bare_tree"
+    if name not in sys.modules:
+        root = types.ModuleType(name)
+        root.__path__ = [str(Path(__file__).resolve().parent.parent)]
+        sys.modules[name] = root
+    return __import__(f"{name}.{dotted}", fromlist=["_"])

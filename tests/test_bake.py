@@ -53,7 +53,7 @@ def test_pc2_bake_plays_through_mesh_cache(env, tmp_path):
     bpy, m, pc2 = env
     obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "cache"), source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path / "cache")), source=src, upsampler=up)
     expected = _expected(m, src, up)
     n = KEY_FRAMES[-1] - KEY_FRAMES[0] + 1
     assert expected.shape == (n, up.n_vertices, 3)
@@ -83,12 +83,12 @@ def test_shape_keys_match_pc2_and_rebake_replaces(env, tmp_path):
     bpy, m, pc2 = env
     obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    first = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    first = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path)), source=src, upsampler=up)
     cache = Path(first.files[0])
     _, pc2_data = pc2.read_pc2(cache, mmap=False)
     n_objects = len(bpy.data.objects)
 
-    res = m.bake_scene.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="SHAPE_KEYS", levels=LEVELS), source=src, upsampler=up)
     assert not cache.exists()  # the replaced bake's file is gone
     assert len(bpy.data.objects) == n_objects
     assert [o.name for o in bpy.data.objects if o.cwf_bake.is_result] == ["Cloth_CWF"] == [res.object.name]
@@ -115,8 +115,8 @@ def test_save_reload_keeps_bakes_playable(env, tmp_path):
     a, src_a = _coarse(bpy, m, "A")
     b, src_b = _coarse(bpy, m, "B")
     up = upsampler_class()(src_a.V, src_a.F, LEVELS)
-    ra = m.bake_scene.bake(a, mode="PC2", levels=LEVELS, out="//cwf_cache", source=src_a, upsampler=up)
-    rb = m.bake_scene.bake(b, mode="SHAPE_KEYS", levels=LEVELS, source=src_b, upsampler=up)
+    ra = m.bake_scene.bake(a, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out="//cwf_cache"), source=src_a, upsampler=up)
+    rb = m.bake_scene.bake(b, m.bake_scene.BakeRequest(mode="SHAPE_KEYS", levels=LEVELS), source=src_b, upsampler=up)
     assert ra.files == ["//cwf_cache/A.pc2"] and (tmp_path / "cwf_cache" / "A.pc2").is_file()
     names = (ra.object.name, rb.object.name)
     expected = _expected(m, src_a, up)
@@ -135,14 +135,14 @@ def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
     bpy, m, _ = env
     obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path)), source=src, upsampler=up)
     mesh_name = res.object.data.name
     removed = m.bake_scene.remove_bake(res.object)  # from the result side
     assert removed == [str(tmp_path / "Cloth.pc2")] and list(tmp_path.iterdir()) == []
     assert f"{obj.name}_CWF" not in bpy.data.objects and mesh_name not in bpy.data.meshes
     assert not obj.hide_viewport and not obj.hide_render and obj.cwf_bake.result is None
 
-    res = m.bake_scene.bake(obj, mode="SHAPE_KEYS", levels=LEVELS, source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="SHAPE_KEYS", levels=LEVELS), source=src, upsampler=up)
     action = res.object.cwf_bake.baked_action
     assert action in bpy.data.actions
     m.bake_scene.remove_bake(obj)  # from the source side
@@ -162,17 +162,17 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
     before = _snapshot_ids(bpy)
 
     with pytest.raises(m.bake_scene.BakeError, match="No solved frames"):
-        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path), upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path)), upsampler=up)
     with pytest.raises(m.bake_scene.BakeError, match="No solved frames"):
-        m.bake_scene.bake(obj, source=m.timeline.SolvedSource(src.V, src.F, []), out=str(tmp_path), upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(out=str(tmp_path)), source=m.timeline.SolvedSource(src.V, src.F, []), upsampler=up)
     with pytest.raises(m.bake_scene.BakeError, match="never been saved"):
-        m.bake_scene.bake(obj, mode="PC2", out="//cwf_cache", source=src, upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out="//cwf_cache"), source=src, upsampler=up)
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("x")  # root ignores permission bits; a path under a file fails for anyone
     with pytest.raises(m.bake_scene.BakeError, match="Cannot create the output folder"):
-        m.bake_scene.bake(obj, mode="PC2", out=str(blocker / "cache"), source=src, upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(blocker / "cache")), source=src, upsampler=up)
     with pytest.raises(m.bake_scene.BakeError, match="Unknown bake mode"):
-        m.bake_scene.bake(obj, mode="ALEMBIC", source=src, upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="ALEMBIC"), source=src, upsampler=up)
 
     calls = []
 
@@ -181,9 +181,9 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
         return len(calls) > 3
 
     with pytest.raises(m.bake_scene.BakeCancelled):
-        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up, cancel=cancel)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path / "c")), source=src, upsampler=up, cancel=cancel)
     with pytest.raises(m.bake_scene.BakeCancelled):
-        m.bake_scene.bake(obj, mode="SHAPE_KEYS", source=src, upsampler=up, cancel=cancel)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="SHAPE_KEYS"), source=src, upsampler=up, cancel=cancel)
     assert list((tmp_path / "c").iterdir()) == []
 
     def exploding():
@@ -200,7 +200,7 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
     me.vertices[-1].co = (5.0, 5.0, 0.0)
     me.update()
     with pytest.raises(m.bake_scene.BakeError, match="topology of 'Cloth' changed since the solve"):
-        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path / "c"), source=src, upsampler=up)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path / "c")), source=src, upsampler=up)
     assert _snapshot_ids(bpy) == before and not obj.hide_viewport
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "not_a_folder"]
 
@@ -209,9 +209,9 @@ def test_failed_rebake_keeps_previous_bake(env, tmp_path):
     bpy, m, pc2 = env
     obj, src = _coarse(bpy, m)
     up = upsampler_class()(src.V, src.F, LEVELS)
-    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path), source=src, upsampler=up)
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path)), source=src, upsampler=up)
     raw = Path(res.files[0]).read_bytes()
     with pytest.raises(m.bake_scene.BakeCancelled):
-        m.bake_scene.bake(obj, mode="PC2", out=str(tmp_path), source=src, upsampler=up, cancel=lambda: True)
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path)), source=src, upsampler=up, cancel=lambda: True)
     assert Path(res.files[0]).read_bytes() == raw and obj.cwf_bake.result == res.object
     assert sorted(p.name for p in tmp_path.iterdir()) == ["Cloth.pc2"]

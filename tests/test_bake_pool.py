@@ -50,7 +50,7 @@ def test_pc2_bake_with_workers_is_identical(env, tmp_path):
         obj = bpy.data.objects.new(name, m.bake_writers.new_mesh(name, src.V, src.F))
         bpy.context.scene.collection.objects.link(obj)
         up = Upsampler(src.V, src.F, 2)
-        res = m.bake_scene.bake(obj, mode="PC2", levels=2, out=str(tmp_path / name), source=src, upsampler=up, workers=workers)
+        res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=2, out=str(tmp_path / name), workers=workers), source=src, upsampler=up)
         header, frames = pc2.read_pc2(res.files[0], mmap=False)
         assert header.n_frames == 9 and header.n_verts == up.n_vertices
         data.append(frames)

@@ -105,7 +105,7 @@ def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
     frames = np.arange(ANIM[0], ANIM[1] + 1)
     base = deform.sample_positions(obj, frames.astype(float))
     assert np.ptp(base[:, :, 2]) > 0.3  # it really twists out of its plane
-    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache"))
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache")))
     assert res.info["deforming"] and res.n_frames == len(frames)
     played = _played(bpy, m, res.object, frames)
     # the same frames computed here: each output frame upsampled on its own base
@@ -126,7 +126,7 @@ def test_twisted_cloth_wrinkles_ride_on_the_moving_surface(env, tmp_path):
     assert worst_play < 2e-6
 
     # offset only: rest + offset, Mesh Cache in INTEGRATE mode (exact without upstream motion)
-    res2 = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache2"), offset_only=True)
+    res2 = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "cache2"), offset_only=True))
     assert res2.object.modifiers["CWF Cache"].deform_mode == "INTEGRATE"
     rest = np.asarray(up.positions)
     got = np.array(pc2.read_pc2(res2.files[0], mmap=False)[1])
@@ -189,8 +189,8 @@ def test_rigid_motion_of_the_cloth_gives_the_static_result_moved_rigidly(env, tm
         worst = max(worst, float(np.abs(fm.displaced(1.0) - (fs.displaced(1.0) @ Rk.T + bk)).max()))
     print(f"rigid vs static moved rigidly: max position difference {worst:.2e}")
     assert worst < 1e-6
-    rs = m.bake_scene.bake(static, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "s"), hide_source=False)
-    rm = m.bake_scene.bake(moving, mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "m"), hide_source=False)
+    rs = m.bake_scene.bake(static, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "s"), hide_source=False))
+    rm = m.bake_scene.bake(moving, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, frames=ANIM, out=str(tmp_path / "m"), hide_source=False))
     ps, pm = _played(bpy, m, rs.object, frames), _played(bpy, m, rm.object, frames)
     diff = max(float(np.abs(pm[k] - (ps[k] @ R[k].T + b[k])).max()) for k in range(n))
     print(f"baked caches: rigid vs static moved rigidly {diff:.2e}")
@@ -260,7 +260,7 @@ def test_bake_refuses_a_toggled_deforming_setting(env, tmp_path):
     obj.cwf.deforming = True
     n_obj = len(bpy.data.objects)
     with pytest.raises(m.bake_scene.BakeError, match="solved without a deforming base"):
-        m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, out=str(tmp_path / "c"))
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path / "c")))
     assert len(bpy.data.objects) == n_obj and not (tmp_path / "c").exists()
 
 

@@ -95,7 +95,7 @@ def scene(registered_extension, solved, tmp_path):
 
 
 def _one_process_pc2(bpy, bake_scene, obj, out: Path, levels: int) -> bytes:
-    res = bake_scene.bake(obj, mode="PC2", levels=levels, frames=(1, 40), out=str(out))
+    res = bake_scene.bake(obj, bake_scene.BakeRequest(mode="PC2", levels=levels, frames=(1, 40), out=str(out)))
     data = Path(bpy.path.abspath(res.files[0])).read_bytes()
     bake_scene.remove_bake(obj)
     return data
@@ -117,8 +117,8 @@ def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_p
     from complex_wrinkle_fields.pipeline.dask_engine import TaskStats
 
     stats = TaskStats()
-    res = farm.bake_on_cluster(obj, cluster.address, levels=3, frames=(1, 40), out=str(tmp_path / "dask"),
-                               chunk_frames=7, progress=lambda i, n: seen.append(i), stats=stats)
+    request = bake_scene.BakeRequest(levels=3, frames=(1, 40), out=str(tmp_path / "dask"), chunk_frames=7)
+    res = farm.bake_on_cluster(obj, cluster.address, request, progress=lambda i, n: seen.append(i), stats=stats)
     assert Path(bpy.path.abspath(res.files[0])).read_bytes() == want
     assert seen == sorted(seen) and seen[-1] == 40 and len(seen) == 6  # 6 chunks of <= 7 frames, as they finished
     assert stats.tasks == 6 and stats.received_bytes < 10_000  # frames go to the shared cache, not the client
@@ -131,6 +131,34 @@ def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_p
         mods = c.run(lambda: sorted({m.split(".")[0] for m in __import__("sys").modules if "cwf" in m or m == "bpy"}))
     assert len(mods) == 2 and all("bpy" not in v and any(m.startswith("cwf_farm_") for m in v) for v in mods.values()), mods
     assert not any(m.startswith("complex_wrinkle") for v in mods.values() for m in v)
+
+
+def test_a_cluster_bake_installs_what_a_one_process_bake_installs(cluster, solved, tmp_path, registered_extension):
+    """One install path: ``bake_on_cluster`` ends in ``bake_scene.install_bake`` as a one-process
+    bake does (object, record, Mesh Cache, cache bytes; the preview removed)."""
+    import bpy
+    from _bake_helpers import installed_bake, open_with_preview
+    from complex_wrinkle_fields.cwf_addon import api
+
+    settings = dict(levels=1, frames=(3, 37), out="//cache", scale=0.8)
+    api.bake(open_with_preview(bpy, solved, tmp_path / "local"), **settings)
+    local = installed_bake(bpy, "Cloth")
+    assert local["preview"] is None and local["preview_objects"] == []
+    res = api.bake(open_with_preview(bpy, solved, tmp_path / "dask"), scheduler=cluster.address, chunk_frames=8,
+                   **settings)
+    assert installed_bake(bpy, "Cloth") == local and res.info["chunked"]
+    assert sorted(p.name for p in (tmp_path / "dask" / "cache").iterdir()) == ["Cloth.pc2"]
+
+
+def test_a_cluster_bake_refuses_local_workers_and_shape_keys(scene, tmp_path):
+    bpy, obj, api, bake_scene, farm, state = scene
+    from complex_wrinkle_fields.pipeline.errors import BakeSettingError
+
+    with pytest.raises(BakeSettingError, match=r"Workers \(workers\) must be 1 for a bake on a Dask cluster .*got 2"):
+        api.bake(obj, levels=1, workers=2, out=str(tmp_path / "c"), scheduler="tcp://127.0.0.1:1")  # before connecting
+    with pytest.raises(BakeSettingError, match=r"a bake on a Dask cluster writes PC2 only, got mode 'SHAPE_KEYS'"):
+        api.bake(obj, mode="SHAPE_KEYS", levels=1, scheduler="tcp://127.0.0.1:1")
+    assert obj.cwf_bake.result is None and not (tmp_path / "c").exists()
 
 
 def test_cli_scheduler_solves_and_bakes(cluster, solved, tmp_path):

@@ -168,3 +168,28 @@ def test_discarding_a_bake_moves_its_folder_out_of_a_late_chunks_way(solved, tmp
     chunks.discard_bake(chunks.BakeJob.open(job_dir))
     assert len(removed) == 1 and removed[0] != job_dir and removed[0].parent == job_dir.parent
     assert list(job_dir.parent.iterdir()) == []  # neither the job, its renamed folder, nor the staging cache
+
+
+def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_path, registered_extension):
+    """One install path (``bake_scene.install_bake``): the same object, record, Mesh Cache and cache
+    bytes from a one-process bake and from prepare + chunks + finish, the preview removed by both."""
+    import bpy
+    from _bake_helpers import installed_bake, open_with_preview
+    from complex_wrinkle_fields.cwf_addon import api, farm
+    from complex_wrinkle_fields.pipeline import chunks
+
+    settings = dict(levels=1, frames=(3, 37), out="//cache", scale=0.8)
+    obj = open_with_preview(bpy, solved, tmp_path / "local")
+    api.bake(obj, **settings)
+    local = installed_bake(bpy, "Cloth")
+    assert local["preview"] is None and local["preview_objects"] == [] and local["source_hidden"] == (True, True)
+    assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth.pc2")
+
+    obj = open_with_preview(bpy, solved, tmp_path / "farm")
+    job = farm.prepare_bake(obj, api.bake_request(obj, **settings))
+    for a, b in reversed(chunks.split_frames(3, 37, 10)):
+        chunks.bake_chunk(job.path, a, b)
+    res = farm.finish_bake(job.path)
+    assert installed_bake(bpy, "Cloth") == local
+    assert res.info["chunked"] and (res.n_frames, res.files) == (35, ["//cache/Cloth.pc2"])
+    assert sorted(p.name for p in (tmp_path / "farm" / "cache").iterdir()) == ["Cloth.pc2"]  # job and staging gone

@@ -312,7 +312,7 @@ def test_bake_refuses_a_provisional_solve_unless_asked(provisional_blend, tmp_pa
         lambda: api.bake(name, mode="PC2", levels=0, out=str(tmp_path / "c")),
         lambda: api.plan_bake(name, mode="SHAPE_KEYS", levels=0),
         lambda: api.bake(name, levels=0, scheduler="tcp://127.0.0.1:1"),  # refused before connecting
-        lambda: farm.prepare_bake(obj, levels=0, out=str(tmp_path / "f")),
+        lambda: farm.prepare_bake(obj, api.BakeRequest(levels=0, out=str(tmp_path / "f"))),
     ):
         with pytest.raises(ProvisionalSolveError, match=msg):
             call()

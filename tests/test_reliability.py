@@ -103,8 +103,9 @@ def test_non_finite_scale_writes_nothing_in_either_mode(factory_scene, registere
     from complex_wrinkle_fields.pipeline.errors import SettingError
 
     # refused by the bake step's one check of its settings, before any upsampling or writing
+    folder = {"out": str(tmp_path)} if mode == "PC2" else {}  # a shape-key bake has no folder
     with pytest.raises(SettingError, match=r"Wrinkle Scale \(scale\) must be a finite number"):
-        m.bake_scene.bake(obj, mode=mode, levels=1, out=str(tmp_path), source=src, scale=scale,
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode=mode, levels=1, scale=scale, **folder), source=src,
                           upsampler=upsampler_class()(V, F, 1))
     after = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
     assert after == before and list(tmp_path.iterdir()) == []
