@@ -27,6 +27,7 @@ __all__ = [
     "JobBusyError",
     "JobFailedError",
     "BakeError",
+    "BakeSettingError",
     "ProvisionalSolveError",
     "RenderError",
     "BakeCancelled",
@@ -80,6 +81,11 @@ class JobBusyError(SolveError, BakeError):
     """A solve or bake is already running (one job at a time: ``cwf_addon.jobs``); nothing was
     started or changed.  The one busy error of the API, the operators and ``pipeline.solve_jobs``;
     a ``SolveError`` and a ``BakeError`` both, as the solve's and the bake's busy errors were."""
+
+
+class BakeSettingError(SettingError, BakeError):
+    """A field of a bake request (``pipeline.bake_request.BakeRequest``) is malformed or outside its
+    domain: both a setting error and a bake error, so a caller catching either sees it."""
 
 
 class ProvisionalSolveError(BakeError):
