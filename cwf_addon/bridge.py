@@ -16,7 +16,10 @@ adds inside quads and n-gons, which are no Blender edges.  :class:`EdgeMap` conv
 Blender's edge ``b`` runs low -> high, and ``omega_solver[inner]`` are the diagonals' values.
 
 All reads use ``foreach_get`` (no Python loop over elements) except vertex-group weights, for
-which Blender has no bulk accessor.
+which Blender has no bulk accessor.  Positions, face corners and edges are read from the mesh's
+attributes (``position``, ``.corner_vert``, ``.edge_verts``) when Blender has them, a plain copy
+(0.01 ms for a 10,242-vertex mesh, against 0.5-10 ms through ``vertices``/``loops``/``edges``,
+which convert item by item); in Edit Mode (no attributes there) through the element collections.
 """
 
 from __future__ import annotations
@@ -65,18 +68,55 @@ def mesh_counts(me: bpy.types.Mesh) -> tuple[int, int, int]:
     return len(me.vertices), len(me.edges), len(me.polygons)
 
 
+def _attribute(me: bpy.types.Mesh, name: str, n: int, width: int, dtype: type, field: str) -> np.ndarray | None:
+    """Attribute ``name`` as a flat ``(n * width,)`` array, or None when the mesh has no such
+    attribute of ``n`` items (Edit Mode, where attributes live in the edit-mesh, or an older Blender)."""
+    a = me.attributes.get(name)
+    if a is None or len(a.data) != n:
+        return None
+    out = np.empty(n * width, dtype=dtype)
+    a.data.foreach_get(field, out)
+    return out
+
+
+def read_positions_f32(me: bpy.types.Mesh) -> np.ndarray:
+    """``(nV * 3,) float32`` object-space vertex positions as Blender stores them (flat)."""
+    n = len(me.vertices)
+    co = _attribute(me, "position", n, 3, np.float32, "vector")
+    if co is None:
+        co = np.empty(n * 3, dtype=np.float32)
+        me.vertices.foreach_get("co", co)
+    return co
+
+
 def read_positions(me: bpy.types.Mesh) -> np.ndarray:
     """``(nV, 3) float64`` object-space vertex positions."""
-    co = np.empty(len(me.vertices) * 3, dtype=np.float64)
-    me.vertices.foreach_get("co", co)
-    return co.reshape(-1, 3)
+    return read_positions_f32(me).astype(np.float64).reshape(-1, 3)
+
+
+def read_corner_verts(me: bpy.types.Mesh) -> np.ndarray:
+    """``(nLoops,) int32`` vertex of each face corner (``MeshLoop.vertex_index``)."""
+    n = len(me.loops)
+    cv = _attribute(me, ".corner_vert", n, 1, np.int32, "value")
+    if cv is None:
+        cv = np.empty(n, dtype=np.int32)
+        me.loops.foreach_get("vertex_index", cv)
+    return cv
+
+
+def read_edges_i32(me: bpy.types.Mesh) -> np.ndarray:
+    """``(nE * 2,) int32`` Blender edges as stored (``MeshEdge.vertices``), flat."""
+    n = len(me.edges)
+    ev = _attribute(me, ".edge_verts", n, 2, np.int32, "value")
+    if ev is None:
+        ev = np.empty(n * 2, dtype=np.int32)
+        me.edges.foreach_get("vertices", ev)
+    return ev
 
 
 def read_edges(me: bpy.types.Mesh) -> np.ndarray:
     """``(nE, 2) int64`` Blender edges as stored (``MeshEdge.vertices``)."""
-    ev = np.empty(len(me.edges) * 2, dtype=np.int64)
-    me.edges.foreach_get("vertices", ev)
-    return ev.reshape(-1, 2)
+    return read_edges_i32(me).astype(np.int64).reshape(-1, 2)
 
 
 def non_triangle_count(me: bpy.types.Mesh) -> int:
@@ -94,11 +134,10 @@ def read_faces(me: bpy.types.Mesh) -> np.ndarray:
     bad = non_triangle_count(me)
     if bad:
         raise MeshError(f"Mesh '{me.name}' has {bad} faces that are not triangles")
-    start = np.empty(nF, dtype=np.int64)
+    start = np.empty(nF, dtype=np.int32)
     me.polygons.foreach_get("loop_start", start)
-    cv = np.empty(len(me.loops), dtype=np.int64)
-    me.loops.foreach_get("vertex_index", cv)
-    return cv[start[:, None] + np.arange(3)]
+    cv = read_corner_verts(me).astype(np.int64)
+    return cv[start.astype(np.int64)[:, None] + np.arange(3)]
 
 
 def triangulate(me: bpy.types.Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -130,8 +169,7 @@ def topology_fingerprint(me: bpy.types.Mesh) -> str:
     h = hashlib.sha1()
     nV, nE, nF = mesh_counts(me)
     h.update(np.array([nV, nE, nF], dtype=np.int64).tobytes())
-    cv = np.empty(len(me.loops), dtype=np.int64)
-    me.loops.foreach_get("vertex_index", cv)
+    cv = read_corner_verts(me).astype(np.int64)  # hashed as int64, as always (stored fingerprints)
     h.update(cv.tobytes())
     if cv.size != 3 * nF:  # quads/n-gons: the polygon sizes too (a triangle mesh's hash is unchanged)
         tot = np.empty(nF, dtype=np.int64)

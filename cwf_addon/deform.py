@@ -3,23 +3,36 @@
 A "deforming" CWF object (``Object.cwf.deforming``) is solved and baked on its *evaluated*
 geometry: shape keys, armature, cloth or soft body, Mesh Cache and deform modifiers, evaluated by
 the depsgraph at every guide frame (``frame_set`` with a subframe for guide times between scene
-frames) and at every baked frame.  The modifier stack is used up to, not including, a CWF bake
-modifier (a Mesh Cache named ``CWF...``): it and the modifiers after it are switched off while
-sampling.
+frames) and at every baked frame.
 
-The topology must stay that of ``obj.data`` (same vertex count and face corners); a modifier
-that changes it (subdivision, decimate, remesh, ...) is refused with the frame where it happened.
-Positions are object space, float64, in the solver's vertex order (Blender's, unchanged).
+Character stacks (issue 24): the stack is sampled *up to the first modifier that changes the
+topology* (Subdivision, Multires, Mirror, ...) or a CWF bake modifier (a Mesh Cache named
+``CWF...``), whichever comes first: that modifier and every one after it are *replaced* (CWF
+subdivides by itself, and the bake result plays in place of the whole stack), so they are
+switched off (``show_viewport``) while sampling and switched back on in a ``finally``, as
+Blender's own Alembic and USD exporters switch a trailing Subdivision off while they export.
+:func:`stack_split` says which modifiers are sampled and which replaced.  A deforming modifier
+after a topology change cannot be sampled on the coarse mesh: refused, naming both and the fix.
+Switching a modifier makes Blender discard an unbaked cloth or soft-body cache (only a baked one
+survives): that combination is refused too, asking for the cache to be baked first.
+
+The sampled topology must stay that of ``obj.data`` (same vertex count and face corners); a
+modifier that changes it at some frame is refused with the frame where it happened.  Positions
+are object space, float64, in the solver's vertex order (Blender's, unchanged).
 
 Every sampler restores the scene's frame and the modifiers' viewport switches, also on error, so
-a refused request leaves the scene as it was.
+a refused request leaves the scene as it was.  While one samples, :func:`is_sampling` is True:
+the preview's handlers then do nothing (they would otherwise rebuild the preview at every
+sampled frame).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
@@ -36,18 +49,173 @@ DEFORM_ONLY = frozenset({
 })
 
 
+#: modifier types that keep the topology but move no vertex (weights, UVs, normals): sampled
+KEEPS_TOPOLOGY = frozenset({
+    "DATA_TRANSFER", "NORMAL_EDIT", "PARTICLE_SYSTEM", "UV_PROJECT", "UV_WARP", "VERTEX_WEIGHT_EDIT",
+    "VERTEX_WEIGHT_MIX", "VERTEX_WEIGHT_PROXIMITY", "WEIGHTED_NORMAL",
+})
+#: modifiers that move vertices and normally keep the topology (checked at every sampled frame)
+DEFORMERS = DEFORM_ONLY | {"DYNAMIC_PAINT", "MESH_SEQUENCE_CACHE"}
+#: physics whose point cache Blender discards (unless baked) when a modifier of the object changes
+POINT_CACHED = frozenset({"CLOTH", "SOFT_BODY"})
+
+
 def is_cwf_bake_modifier(mod: bpy.types.Modifier) -> bool:
     return mod.type == "MESH_CACHE" and mod.name.startswith("CWF")
 
 
-def active_stack(obj: bpy.types.Object) -> list[bpy.types.Modifier]:
-    """The modifiers evaluated for CWF: those before the first CWF bake modifier."""
-    out = []
+def _label(mod: bpy.types.Modifier) -> str:
+    """``'Name' (Type)`` with the type as Blender's UI names it (e.g. Subdivision Surface)."""
+    item = bpy.types.Modifier.bl_rna.properties["type"].enum_items.get(mod.type)
+    return f"'{mod.name}' ({item.name if item is not None else mod.type.replace('_', ' ').title()})"
+
+
+@dataclass(frozen=True)
+class StackSplit:
+    """Which modifiers of an object CWF samples and which it replaces (names, stack order).
+
+    ``sampled``: the enabled modifiers evaluated on the coarse mesh (its deformation);
+    ``replaced``: the enabled modifiers from the first topology change (or CWF bake modifier)
+    on, switched off while sampling (the bake result plays in their place); ``cut``: the first
+    of those (None: nothing replaced); ``problem``: why the stack cannot be sampled ('' if it
+    can).  Modifiers switched off in the viewport are in neither list.
+    """
+
+    object_name: str
+    sampled: tuple[str, ...]
+    replaced: tuple[str, ...]
+    cut: str | None
+    problem: str = ""
+
+    def check(self) -> None:
+        """Raise :class:`DeformError` with :attr:`problem` if there is one."""
+        if self.problem:
+            raise DeformError(self.problem)
+
+    def describe(self) -> str:
+        """One line for the panel and the reports."""
+        if self.problem:
+            return self.problem
+        sampled = ", ".join(self.sampled) if self.sampled else "none (shape keys only)"
+        if not self.replaced:
+            return f"CWF samples the whole stack: {sampled}"
+        return (f"CWF samples {sampled}; {', '.join(self.replaced)} (from '{self.cut}' on) is replaced by the "
+                "CWF subdivision and the bake")
+
+
+def _enabled_stack(obj: bpy.types.Object) -> tuple[list[bpy.types.Modifier], list[bpy.types.Modifier]]:
+    """``(before, cwf)``: the enabled modifiers before the first CWF bake modifier, and the enabled
+    ones from it on."""
+    before, cwf, cut = [], [], False
     for mod in obj.modifiers:
-        if is_cwf_bake_modifier(mod):
-            break
-        out.append(mod)
-    return out
+        cut = cut or is_cwf_bake_modifier(mod)
+        if mod.show_viewport:
+            (cwf if cut else before).append(mod)
+    return before, cwf
+
+
+def _cut_index(obj: bpy.types.Object, mods: list[bpy.types.Modifier]) -> int:
+    """Index in ``mods`` of the first modifier that changes the topology (``len(mods)``: none).
+    A Geometry Nodes modifier followed by a deformer is evaluated once to see whether it does."""
+    for i, mod in enumerate(mods):
+        if mod.type in DEFORMERS or mod.type in KEEPS_TOPOLOGY:
+            continue
+        later_deform = any(m.type in DEFORMERS for m in mods[i + 1:])
+        if mod.type == "NODES" and later_deform and _keeps_topology(obj, mods, i):
+            continue
+        return i
+    return len(mods)
+
+
+def _keeps_topology(obj: bpy.types.Object, mods: list[bpy.types.Modifier], i: int) -> bool:
+    """Whether the stack through ``mods[i]`` keeps ``obj.data``'s topology at the current frame
+    (the modifiers after it switched off for the look; not tried over an unbaked point cache,
+    which the switch would discard)."""
+    if any(m.type in POINT_CACHED and not m.point_cache.is_baked for m in mods[:i]):
+        return False
+    base = _topology(obj.data)
+    with _switched_off(obj, [m for m in obj.modifiers[obj.modifiers.find(mods[i].name) + 1:] if m.show_viewport]):
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = obj.evaluated_get(dg)
+        me = ev.to_mesh()
+        try:
+            n, cv = _topology(me)
+        finally:
+            ev.to_mesh_clear()
+    return n == base[0] and np.array_equal(cv, base[1])
+
+
+def stack_split(obj: bpy.types.Object) -> StackSplit:
+    """Which enabled modifiers of ``obj`` CWF samples and which it replaces (see the module doc).
+
+    Never raises for a stack it cannot use: :attr:`StackSplit.problem` says why and what to do
+    (a deforming modifier after the topology change; an unbaked cloth or soft-body cache that
+    switching the replaced modifiers would discard).
+    """
+    mods, cwf = _enabled_stack(obj)
+    k = _cut_index(obj, mods)
+    sampled, replaced = mods[:k], mods[k:] + cwf
+    cut = replaced[0] if replaced else None
+    problem = ""
+    late = [m for m in mods[k + 1:] if m.type in DEFORMERS]
+    if late and cut is not None:
+        moved = ", ".join(_label(m) for m in late)
+        problem = (
+            f"On '{obj.name}', {moved} deforms the mesh after {_label(cut)} changed its topology. CWF samples the "
+            f"modifier stack up to the first modifier that changes the topology and subdivides by itself, so every "
+            f"deformation must come before it: move '{cut.name}' below '{late[-1].name}' in the modifier stack "
+            f"(or apply '{cut.name}'), then solve again"
+        )
+    elif replaced:
+        unbaked = [m for m in sampled if m.type in POINT_CACHED and not m.point_cache.is_baked]
+        if unbaked:
+            m = unbaked[0]
+            kind = "cloth" if m.type == "CLOTH" else "soft body"
+            problem = (
+                f"The {kind} cache of '{m.name}' on '{obj.name}' is not baked: CWF switches {_label(cut)} and the "
+                f"modifiers after it off while it samples the stack up to it, and Blender discards an unbaked cache "
+                f"when a modifier changes. Bake the cache first (Physics properties > {kind.title()} > Cache > Bake), "
+                "then solve or bake the wrinkles again"
+            )
+    return StackSplit(obj.name, tuple(m.name for m in sampled), tuple(m.name for m in replaced),
+                      cut.name if cut is not None else None, problem)
+
+
+# --------------------------------------------------------------------------- sampling state
+_SAMPLING = 0
+
+
+def is_sampling() -> bool:
+    """True while a sampler evaluates an object's stack (frames and modifier switches move):
+    handlers that follow frame changes or depsgraph updates skip their work then."""
+    return _SAMPLING > 0
+
+
+@contextlib.contextmanager
+def sampling() -> Iterator[None]:
+    """Mark a block that moves frames or switches modifiers for sampling (see :func:`is_sampling`)."""
+    global _SAMPLING
+    _SAMPLING += 1
+    try:
+        yield
+    finally:
+        _SAMPLING -= 1
+
+
+@contextlib.contextmanager
+def _switched_off(obj: bpy.types.Object, mods: list[bpy.types.Modifier]) -> Iterator[None]:
+    """Switch ``mods`` off in the viewport for the block; on again afterwards, also on error.
+    Only switches that change are written (a write tags the object for re-evaluation)."""
+    changed = [m for m in mods if m.show_viewport]
+    try:
+        with sampling():
+            for m in changed:
+                m.show_viewport = False
+            yield
+    finally:
+        with sampling():
+            for m in changed:
+                m.show_viewport = True
 
 
 def guide_scene_times(key_frames: Iterable[int], n_frames: int) -> np.ndarray:
@@ -80,7 +248,7 @@ def _cache_frames(mod: bpy.types.Modifier) -> int:
         raise DeformError(f"The Mesh Cache modifier '{mod.name}' cannot read {path}: {exc}") from exc
 
 
-def check_cache_ranges(obj: bpy.types.Object, first: float, last: float) -> None:
+def check_cache_ranges(obj: bpy.types.Object, first: float, last: float, split: StackSplit | None = None) -> None:
     """Refuse caches of the evaluated stack that do not cover scene frames ``first..last``.
 
     Mesh Cache modifiers (PC2/MDD in FRAME time mode, played by the scene) cover
@@ -88,9 +256,8 @@ def check_cache_ranges(obj: bpy.types.Object, first: float, last: float) -> None
     their ``point_cache`` range.  Outside, Blender holds the last cached shape, so the solve
     would see a frozen base: that is an error, not a silent freeze.
     """
-    for mod in active_stack(obj):
-        if not mod.show_viewport:
-            continue
+    names = set((split or stack_split(obj)).sampled)
+    for mod in (m for m in obj.modifiers if m.name in names):
         cover = None
         if mod.type == "MESH_CACHE" and mod.time_mode == "FRAME" and mod.play_mode == "SCENE":
             n = _cache_frames(mod)
@@ -116,10 +283,45 @@ def _topology(me: bpy.types.Mesh) -> tuple[int, np.ndarray]:
     return len(me.vertices), cv
 
 
-def _suspects(obj: bpy.types.Object) -> str:
-    names = [f"'{m.name}' ({m.type.replace('_', ' ').title()})" for m in active_stack(obj)
-             if m.show_viewport and m.type not in DEFORM_ONLY]
+def _suspects(obj: bpy.types.Object, split: StackSplit) -> str:
+    names = [_label(obj.modifiers[n]) for n in split.sampled if obj.modifiers[n].type not in DEFORM_ONLY]
     return f" (modifiers that can change it: {', '.join(names)})" if names else ""
+
+
+def _check_topology(obj: bpy.types.Object, me: bpy.types.Mesh, base: tuple[int, np.ndarray], t: float,
+                    split: StackSplit) -> None:
+    n, cv = _topology(me)
+    if n != base[0] or cv.shape != base[1].shape or not np.array_equal(cv, base[1]):
+        raise DeformError(
+            f"The evaluated mesh of '{obj.name}' at frame {t:g} has {n} vertices and {len(me.polygons)} "
+            f"faces but its mesh has {base[0]} vertices and {len(obj.data.polygons)} faces (or the faces differ): "
+            f"the topology must stay fixed over the animation{_suspects(obj, split)}"
+        )
+
+
+@contextlib.contextmanager
+def sampled_stack(obj: bpy.types.Object, split: StackSplit | None = None) -> Iterator[StackSplit]:
+    """The block sees ``obj`` evaluated up to its first topology change (``split``, default
+    :func:`stack_split`): the replaced modifiers switched off, the object shown (a bake may have
+    hidden it); both put back afterwards, also on error.  Raises :class:`DeformError` for a stack
+    it cannot sample."""
+    split = split or stack_split(obj)
+    split.check()
+    names = set(split.replaced)
+    hidden = obj.hide_viewport  # a disabled object is not evaluated (e.g. hidden by a previous bake)
+    with sampling():
+        try:
+            if hidden:
+                obj.hide_viewport = False
+            with _switched_off(obj, [m for m in obj.modifiers if m.name in names]):
+                yield split
+        finally:
+            if hidden:
+                obj.hide_viewport = True
+
+
+def _depsgraph(scene: bpy.types.Scene) -> bpy.types.Depsgraph:
+    return bpy.context.evaluated_depsgraph_get() if scene == bpy.context.scene else scene.view_layers[0].depsgraph
 
 
 def sample_positions(
@@ -129,12 +331,13 @@ def sample_positions(
     *,
     require_motion: bool = True,
 ) -> np.ndarray:
-    """``(T, nV, 3) float64`` object-space evaluated positions of ``obj`` at scene ``times``.
+    """``(T, nV, 3) float64`` object-space positions of ``obj``'s sampled stack at scene ``times``.
 
-    ``times`` may be fractional (subframes).  Raises :class:`DeformError` when the evaluated
-    topology differs from ``obj.data`` at some frame (naming it), when a cache is shorter than
-    the range, or (``require_motion``) when the shape does not change over the samples.  The
-    scene's current frame and every modifier switch are restored, also on error.
+    ``times`` may be fractional (subframes).  Raises :class:`DeformError` when the stack cannot
+    be sampled (:func:`stack_split`), when the evaluated topology differs from ``obj.data`` at
+    some frame (naming it), when a cache is shorter than the range, or (``require_motion``) when
+    the shape does not change over the samples.  The scene's current frame and every modifier
+    switch are restored, also on error; the preview's handlers are idle meanwhile.
     """
     scene = scene or bpy.context.scene
     if obj is None or obj.type != "MESH":
@@ -144,52 +347,61 @@ def sample_positions(
     times = np.asarray(list(times), dtype=np.float64)
     if times.size == 0:
         raise DeformError("No frames to sample")
-    check_cache_ranges(obj, float(times.min()), float(times.max()))
-    base = obj.data
-    nV, corners = _topology(base)
-    after = []
-    cut = False
-    for mod in obj.modifiers:
-        cut = cut or is_cwf_bake_modifier(mod)
-        if cut and mod.show_viewport:
-            after.append(mod)
+    split = stack_split(obj)
+    split.check()
+    check_cache_ranges(obj, float(times.min()), float(times.max()), split)
+    base = _topology(obj.data)
+    nV = base[0]
     frame0, sub0 = scene.frame_current, scene.frame_subframe
-    hidden = obj.hide_viewport  # a disabled object is not evaluated (e.g. hidden by a previous bake)
     out = np.empty((times.size, nV, 3), dtype=np.float64)
     co = np.empty(nV * 3, dtype=np.float64)
-    try:
-        for mod in after:
-            mod.show_viewport = False
-        obj.hide_viewport = False
-        for i, t in enumerate(times):
-            f = math.floor(t + 1e-9)
-            scene.frame_set(int(f), subframe=float(max(t - f, 0.0)))
-            dg = bpy.context.evaluated_depsgraph_get() if scene == bpy.context.scene else scene.view_layers[0].depsgraph
-            ev = obj.evaluated_get(dg)
-            me = ev.to_mesh()
-            try:
-                n, cv = _topology(me)
-                if n != nV or cv.shape != corners.shape or not np.array_equal(cv, corners):
-                    raise DeformError(
-                        f"The evaluated mesh of '{obj.name}' at frame {t:g} has {n} vertices and {len(me.polygons)} "
-                        f"faces but its mesh has {nV} vertices and {len(base.polygons)} faces (or the faces differ): "
-                        f"the topology must stay fixed over the animation{_suspects(obj)}"
-                    )
-                me.vertices.foreach_get("co", co)
-                out[i] = co.reshape(-1, 3)
-            finally:
-                ev.to_mesh_clear()
-    finally:
-        for mod in after:
-            mod.show_viewport = True
-        obj.hide_viewport = hidden
-        scene.frame_set(frame0, subframe=sub0)
+    with sampling():
+        try:
+            with sampled_stack(obj, split):
+                for i, t in enumerate(times):
+                    f = math.floor(t + 1e-9)
+                    scene.frame_set(int(f), subframe=float(max(t - f, 0.0)))
+                    ev = obj.evaluated_get(_depsgraph(scene))
+                    me = ev.to_mesh()
+                    try:
+                        _check_topology(obj, me, base, float(t), split)
+                        me.vertices.foreach_get("co", co)
+                        out[i] = co.reshape(-1, 3)
+                    finally:
+                        ev.to_mesh_clear()
+        finally:
+            scene.frame_set(frame0, subframe=sub0)
     if not np.isfinite(out).all():
         i = int(np.flatnonzero(~np.isfinite(out).all(axis=(1, 2)))[0])
         raise DeformError(f"The evaluated mesh of '{obj.name}' at frame {times[i]:g} has NaN or infinite positions")
     if require_motion:
         check_motion(obj, times, out)
     return out
+
+
+def evaluated_base(obj: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None = None) -> np.ndarray:
+    """``(nV, 3) float64`` positions of ``obj``'s sampled stack at the current frame (the preview's
+    moving base).  Without replaced modifiers it is the evaluated mesh as it stands (no
+    re-evaluation); otherwise they are switched off for one evaluation and back on.  Raises
+    :class:`DeformError` like :func:`sample_positions` (no frame change, no motion check)."""
+    split = stack_split(obj)
+    split.check()
+    base = _topology(obj.data)
+    frame = float(bpy.context.scene.frame_current) if bpy.context.scene else 0.0
+
+    def read(dg: bpy.types.Depsgraph) -> np.ndarray:
+        ev = obj.evaluated_get(dg)
+        me = ev.to_mesh()
+        try:
+            _check_topology(obj, me, base, frame, split)
+            return bridge.read_positions(me)
+        finally:
+            ev.to_mesh_clear()
+
+    if not split.replaced and not obj.hide_viewport:
+        return read(depsgraph or bpy.context.evaluated_depsgraph_get())
+    with sampled_stack(obj, split):
+        return read(bpy.context.evaluated_depsgraph_get())
 
 
 def check_motion(obj: bpy.types.Object, times: np.ndarray, positions: np.ndarray) -> None:

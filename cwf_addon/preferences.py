@@ -5,23 +5,26 @@ from __future__ import annotations
 import inspect
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import EnumProperty
 
 from .. import __package__ as _base_package
+from .properties import setting_property
 
 ADDON_ID = _base_package
+
+
+def _preview_budget_changed(self, context: bpy.types.Context) -> None:
+    """A new vertex budget: the previews shown are rebuilt at their new level."""
+    from . import preview
+
+    preview.refresh_all(context.scene if context is not None else None)
 
 
 class CWF_AddonPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_ID
 
-    preview_levels: IntProperty(  # type: ignore[valid-type]
-        name="Preview Levels",
-        description="Upsampling levels of the viewport preview object",
-        default=2,
-        min=0,
-        max=4,
-    )
+    # the preview's level follows from this budget (pipeline.preview_budget)
+    preview_vertices: setting_property("preview_vertices", update=_preview_budget_changed)  # type: ignore[valid-type]
     worker_mode: EnumProperty(  # type: ignore[valid-type]
         name="Solver Worker",
         description="Where interactive solves run",
@@ -34,7 +37,7 @@ class CWF_AddonPreferences(bpy.types.AddonPreferences):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        layout.prop(self, "preview_levels")
+        layout.prop(self, "preview_vertices")
         layout.prop(self, "worker_mode")
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, IntProperty
 
-from ..cwf_addon import api
+from ..cwf_addon import api, preview
 from ..cwf_addon.properties import GenerateSettings, auto_size_property
 from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
@@ -65,6 +65,7 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
                     auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
                     replace=self.replace, info=info,
                 )
+                preview.refresh_safely(obj, context.scene)  # a shown preview follows (Regenerate too)
         except USER_ERRORS as exc:
             return fail(self, exc)
         verb = "Regenerated" if info["replaced"] else "Keyframe"

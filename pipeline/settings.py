@@ -125,6 +125,11 @@ _ALL = (
     Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
     # preview
     Setting("preview_scale", "Wrinkle Scale", "Displacement scale of the preview", 1.0, lo=0.0, soft_hi=5.0),
+    # preview budget (add-on preference; pipeline.preview_budget picks the level)
+    Setting("preview_vertices", "Preview Vertices",
+            "Vertex budget of the viewport preview: it is upsampled by the most levels whose mesh has at most this "
+            "many vertices (the coarse mesh itself when even that has more). More vertices show finer wrinkles but "
+            "make every frame change slower", 50_000, kind=int, lo=0, soft_lo=1_000, soft_hi=1_000_000),
 )
 
 SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}

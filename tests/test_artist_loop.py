@@ -56,7 +56,7 @@ def _update_props(ext) -> dict[str, list[str]]:
     return out
 
 
-def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
+def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys, caplog):
     bpy, ext = bpy_ext
     obj = _quad_sphere(bpy)
     _authored(bpy, obj)
@@ -116,8 +116,9 @@ def test_every_update_callback_runs_and_refreshes(bpy_ext, capsys):
             assert not obj.cwf.solve_current, name
             continue
         before = _preview_co(obj)
+        caplog.clear()
         setattr(owner, name, value)
-        assert "CWF preview:" not in capsys.readouterr().out, name
+        assert not [r for r in caplog.records if "CWF preview" in r.getMessage()], name  # refresh_safely logs failures
         assert not np.array_equal(before, _preview_co(obj)), f"{cls}.{name} did not refresh the preview"
     # the degree proxies write the stored degrees (and so run their callbacks)
     p = kf_src.patches[0]

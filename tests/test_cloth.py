@@ -224,19 +224,35 @@ def test_no_animation_is_refused(env):
     _refused(bpy, obj, state, "does not change over frames 3..11")
 
 
+def _vanishing_nodes(bpy, obj, after: float):
+    """A Geometry Nodes modifier deleting the whole mesh after scene frame ``after``: it keeps the
+    topology at the frames before (so CWF samples it) and changes it later."""
+    ng = bpy.data.node_groups.new("Vanish", "GeometryNodeTree")
+    ng.interface.new_socket(name="Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    ng.interface.new_socket(name="Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    n_in, n_out = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
+    delete, clock = ng.nodes.new("GeometryNodeDeleteGeometry"), ng.nodes.new("GeometryNodeInputSceneTime")
+    late = ng.nodes.new("FunctionNodeCompare")
+    late.data_type, late.operation = "FLOAT", "GREATER_THAN"
+    late.inputs[1].default_value = after
+    ng.links.new(clock.outputs["Frame"], late.inputs[0])
+    ng.links.new(late.outputs[0], delete.inputs["Selection"])
+    ng.links.new(n_in.outputs[0], delete.inputs["Geometry"])
+    ng.links.new(delete.outputs["Geometry"], n_out.inputs[0])
+    mod = obj.modifiers.new("Vanish", "NODES")
+    mod.node_group = ng
+    return mod
+
+
 def test_topology_change_is_refused_naming_the_frame(env):
     bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
-    _bend(obj)
-    mod = obj.modifiers.new("Sub", "SUBSURF")
-    mod.levels = 0
-    obj.keyframe_insert('modifiers["Sub"].levels', frame=1)
-    mod.levels = 1
-    obj.keyframe_insert('modifiers["Sub"].levels', frame=7)
-    mod.levels = 0
+    _vanishing_nodes(bpy, obj, after=6.5)
+    _bend(obj)  # after the nodes: CWF samples them (they keep the topology at the current frame)
+    assert deform.stack_split(obj).sampled == ("Vanish", "Bend")
     obj.cwf.deforming = True
-    _refused(bpy, obj, state, r"at frame 4 has 361 vertices .* topology must stay fixed .*'Sub'")  # levels rounds to 1 at 4
+    _refused(bpy, obj, state, r"at frame 7 has 0 vertices .* topology must stay fixed .*'Vanish'")
 
 
 def test_short_cache_is_refused(env, tmp_path):
