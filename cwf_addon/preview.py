@@ -17,7 +17,8 @@ handler refreshes a preview whose object's mesh changed outside Edit Mode (e.g. 
 
 Light (issue 24, item 4): the level follows a vertex budget (the add-on preference *Preview
 Vertices*, ``pipeline.settings``; default 50,000): the most levels whose mesh stays within it
-(``pipeline.preview_budget``).  The preview object records what it shows in its ID property
+(``pipeline.preview_budget``; a third of it on a moving base, whose geometry is upsampled anew
+every frame).  The preview object records what it shows in its ID property
 ``cwf_preview`` (``levels``, ``vertices``, ``budget``) for the panel.  A solve's provisional
 results go through :func:`refresh_in_background`: the frame's positions and colours are computed
 in a worker thread (numpy only) and written on the main thread (:func:`apply_pending`).  While a
@@ -159,11 +160,12 @@ def preview_budget(context: bpy.types.Context | None = None) -> int:
     return int(settings.check("preview_vertices", get_preferences(context).preview_vertices))
 
 
-def levels_for(snap: bridge.MeshSnapshot, budget: int | None = None) -> int:
-    """The preview's level for ``snap`` under ``budget`` vertices (default: the preference)."""
+def levels_for(snap: bridge.MeshSnapshot, budget: int | None = None, *, moving: bool = False) -> int:
+    """The preview's level for ``snap`` under ``budget`` vertices (default: the preference);
+    ``moving``: on a moving base (a third of the budget, ``pipeline.preview_budget``)."""
     budget = preview_budget() if budget is None else int(settings.check("preview_vertices", budget))
     m = snap.mesh
-    return levels_for_budget(m.nV, m.nE, m.nF, budget)
+    return levels_for_budget(m.nV, m.nE, m.nF, budget, moving=moving)
 
 
 def preview_info(obj: bpy.types.Object) -> dict | None:
@@ -359,9 +361,10 @@ def _inputs(obj: bpy.types.Object, scene: bpy.types.Scene, mode: str | None, edi
     else:
         omega, z, label = state_at_frame(obj, b.snap, scene.frame_current)
     budget = preview_budget() if budget is None else int(settings.check("preview_vertices", budget))
-    fine = fine_mesh(b, levels_for(b.snap, budget))
+    moving = bool(getattr(obj.cwf, "deforming", False))
+    fine = fine_mesh(b, levels_for(b.snap, budget, moving=moving))
     # a deforming base: the wrinkles ride on this frame's sampled stack, as in the bake
-    V_t = deform.evaluated_base(obj) if getattr(obj.cwf, "deforming", False) else None
+    V_t = deform.evaluated_base(obj) if moving else None
     return b, fine, omega, z, label, V_t, budget
 
 
@@ -494,10 +497,10 @@ def _poll() -> float | None:
 
 
 # --------------------------------------------------------------------------- handlers
-def _previewed(scene: bpy.types.Scene, *modes: str):
-    """Objects of ``scene`` whose visible preview shows one of ``modes``."""
+def _previewed(scene: bpy.types.Scene, *modes: str, among=None):
+    """Objects of ``scene`` (or of ``among``) whose visible preview shows one of ``modes``."""
     view_layer = bpy.context.view_layer
-    for obj in scene.objects:
+    for obj in scene.objects if among is None else among:
         if obj.type != "MESH" or not hasattr(obj, "cwf"):
             continue
         cwf = obj.cwf
@@ -522,14 +525,13 @@ def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph)
     """A previewed object's mesh changed (outside Edit Mode): refresh its preview once."""
     if deform.is_sampling():
         return
-    changed = set()
+    changed = {}
     for update in depsgraph.updates:
         if update.is_updated_geometry and isinstance(update.id, bpy.types.Object):
-            changed.add(update.id.original.name)
-    if not changed:
-        return
-    for obj in list(_previewed(scene, "TIMELINE", "EDIT")):
-        if obj.name not in changed or obj.mode == "EDIT":
+            obj = update.id.original
+            changed[obj.name] = obj
+    for obj in list(_previewed(scene, "TIMELINE", "EDIT", among=changed.values())):
+        if obj.mode == "EDIT":
             continue
         me = obj.data
         hit = _BASES.get(me.session_uid)

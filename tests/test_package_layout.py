@@ -133,7 +133,7 @@ def test_preferences_fall_back_to_declared_defaults(factory_scene, extension):
             else:
                 assert hasattr(prefs, name), name
     with pytest.raises(AttributeError):
-        prefs.preview_levels = 3
+        prefs.preview_vertices = 3
     # Registered but still not an enabled add-on: still the defaults, no crash.
     extension.register()
     try:

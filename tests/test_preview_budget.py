@@ -35,3 +35,8 @@ def test_the_most_levels_within_the_budget(budget) -> None:
     assert levels_for_budget(*ball, 10_000) == 0  # even the coarse mesh is over: the coarse mesh
     assert levels_for_budget(12, 30, 20, 10**12) == 6  # never past solver.upsample.MAX_LEVELS
     assert levels_for_budget(12, 30, 20, 10**12, max_levels=3) == 3
+    # a moving base: a third of the budget (its geometry is upsampled anew every frame)
+    sleeve = (192, 552, 360)  # tests/_rigs.py's open tube, triangulated (V - E + F = 0): 4 levels, 46,272
+    assert fine_counts(*sleeve, 4)[0] == 46_272
+    assert levels_for_budget(*sleeve, 50_000) == 4 and levels_for_budget(*sleeve, 50_000, moving=True) == 3
+    assert levels_for_budget(*sleeve, 3 * 46_272, moving=True) == 4
