@@ -26,7 +26,9 @@ upsampling's geometry recomputed on every frame).  Operations:
   preview: write the provisional solve on the object);
 - ``sampling`` (``--sampling``): ``deform.sample_positions`` of 48 frames of the twisting ball
   with the preview shown (handlers idle), with the handlers not told (the old behaviour), and
-  with the preview removed.
+  with the preview hidden; ``stack``: sampling the Armature + Subdivision sleeve (its
+  Subdivision switched off and on) against the same sleeve without a Subdivision, 48 frames and
+  one ``deform.evaluated_base`` (the preview's).
 
 The solve is synthetic (each keyframe pair's guide frames blended linearly, as a solve that has
 not reached a pair shows it): the preview's costs do not depend on how the frames were solved.
@@ -193,6 +195,25 @@ def sampling(bpy, repeat: int) -> dict:
         deform.is_sampling = real
     obj.cwf.preview_object.hide_viewport = True
     out["no_preview"] = timed(lambda: deform.sample_positions(obj, times), repeat)
+    out["stack"] = stack_switch(bpy, repeat)
+    return out
+
+
+def stack_switch(bpy, repeat: int) -> dict:
+    """What switching the replaced modifiers costs: the 192-vertex sleeve (Armature +
+    Subdivision, the Subdivision switched off and on) against the same sleeve without one."""
+    import _rigs
+    import numpy as np
+    from complex_wrinkle_fields.cwf_addon import deform
+
+    sub, _rig = _rigs.sleeve(bpy, name="Sub", frames=(1, 49))
+    plain, _rig2 = _rigs.sleeve(bpy, name="Plain", frames=(1, 49), subdivision=False)
+    times = np.arange(1.0, 49.0)
+    out = {"sample_48_switched": timed(lambda: deform.sample_positions(sub, times), repeat),
+           "sample_48_plain": timed(lambda: deform.sample_positions(plain, times), repeat)}
+    bpy.context.scene.frame_set(20)
+    out["evaluated_base_switched"] = timed(lambda: deform.evaluated_base(sub), 5 * repeat)
+    out["evaluated_base_plain"] = timed(lambda: deform.evaluated_base(plain), 5 * repeat)
     return out
 
 
@@ -218,7 +239,7 @@ def main() -> int:
             bpy.context.preferences.addons.new().module = preferences.ADDON_ID  # real, writable preferences
 
     cases = {}
-    for name in args.cases.split(","):
+    for name in filter(None, args.cases.split(",")):
         factory()
         if name == "ball":
             bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=6)  # 10,242 vertices

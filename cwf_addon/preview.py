@@ -36,6 +36,7 @@ import hashlib
 import logging
 import time
 from collections import OrderedDict
+from concurrent import futures
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -410,6 +411,7 @@ def refresh_all(scene: bpy.types.Scene | None = None) -> int:
 @dataclass(eq=False)
 class _Request:
     obj_name: str
+    scene_name: str
     frame: int
     base: Base
     fine: Fine
@@ -448,7 +450,7 @@ def refresh_in_background(obj: bpy.types.Object, scene: bpy.types.Scene) -> bool
     if old is not None:
         old.future.cancel()  # a newer result replaces one not started yet
     fut = _EXECUTOR.submit(compute, fine, omega, z, V_t, float(obj.cwf.preview_scale))
-    _PENDING[obj.name] = _Request(obj.name, scene.frame_current, b, fine, budget, _SEQ.get(obj.name, 0), fut)
+    _PENDING[obj.name] = _Request(obj.name, scene.name, scene.frame_current, b, fine, budget, _SEQ.get(obj.name, 0), fut)
     if not bpy.app.timers.is_registered(_poll):
         bpy.app.timers.register(_poll, first_interval=0.02)
     LAST_COST["request_s"] = time.perf_counter() - t0
@@ -462,10 +464,7 @@ def apply_pending(wait: bool = False) -> int:
     written = 0
     for name, req in list(_PENDING.items()):
         if wait:
-            try:
-                req.future.result()
-            except Exception:  # reported below
-                pass
+            futures.wait([req.future])  # never raises (a failure is reported below)
         if not req.future.done():
             continue
         del _PENDING[name]
@@ -476,7 +475,7 @@ def apply_pending(wait: bool = False) -> int:
         if exc is not None:
             log.warning("CWF preview of '%s': %s", name, exc)
             continue
-        scene = bpy.context.scene
+        scene = bpy.data.scenes.get(req.scene_name)
         if _SEQ.get(name, 0) != req.seq or scene is None or scene.frame_current != req.frame:
             continue  # the preview was written since (a frame change, an edit): that one is newer
         try:
@@ -492,7 +491,11 @@ def apply_pending(wait: bool = False) -> int:
 
 
 def _poll() -> float | None:
-    apply_pending()
+    try:
+        apply_pending()
+    except Exception:  # a timer must not raise into Blender's event loop; the next refresh shows the state
+        log.exception("CWF preview: writing a background result failed")
+        _PENDING.clear()
     return 0.02 if _PENDING else None
 
 

@@ -160,6 +160,30 @@ def test_cloth_then_subdivision_solves_bakes_and_plays(env, tmp_path):
     assert pc.is_baked and pc.info == info
 
 
+def test_blender_drops_an_unbaked_cloth_cache_when_a_modifier_switches(env):
+    """Why an unbaked cache under a replaced modifier is refused: Blender outdates it (keeping the
+    frames up to the current one) when any modifier of the object changes; a baked one stays."""
+    bpy, m, deform, state = env
+    frames = (1, 12)
+    obj = cloth(bpy, frames=frames, bake=False)
+    for f in range(frames[0], frames[1] + 1):
+        bpy.context.scene.frame_set(f)
+    bpy.context.scene.frame_set(6)
+    pc = obj.modifiers["Cloth"].point_cache
+    assert pc.info.startswith("12 frames in memory") and not pc.is_outdated
+    sub = obj.modifiers["Subdivision"]
+    sub.show_viewport = False
+    bpy.context.scene.frame_set(6)
+    sub.show_viewport = True
+    assert pc.is_outdated and pc.info.startswith("6 frames in memory")
+    with bpy.context.temp_override(point_cache=pc, scene=bpy.context.scene, active_object=obj, object=obj):
+        assert bpy.ops.ptcache.bake(bake=True) == {"FINISHED"}
+    info = pc.info
+    with deform.sampled_stack(obj):
+        bpy.context.scene.frame_set(9)
+    assert pc.is_baked and pc.info == info and sub.show_viewport
+
+
 def test_unbaked_cloth_under_a_subdivision_is_refused_and_keeps_its_cache(env):
     bpy, m, deform, state = env
     frames = (1, 12)
