@@ -68,25 +68,24 @@ def mesh_counts(me: bpy.types.Mesh) -> tuple[int, int, int]:
     return len(me.vertices), len(me.edges), len(me.polygons)
 
 
-def _attribute(me: bpy.types.Mesh, name: str, n: int, width: int, dtype: type, field: str) -> np.ndarray | None:
-    """Attribute ``name`` as a flat ``(n * width,)`` array, or None when the mesh has no such
-    attribute of ``n`` items (Edit Mode, where attributes live in the edit-mesh, or an older Blender)."""
-    a = me.attributes.get(name)
-    if a is None or len(a.data) != n:
-        return None
+def _read(me: bpy.types.Mesh, attribute: str, items: str, prop: str, width: int, dtype: type) -> np.ndarray:
+    """A flat ``(n * width,)`` array of the mesh's ``items`` (``vertices``, ``loops``, ``edges``):
+    attribute ``attribute`` (one copy) when the mesh has it with one value per item, else
+    ``items.foreach_get(prop)`` (Edit Mode, where attributes live in the edit-mesh)."""
+    coll = getattr(me, items)
+    n = len(coll)
     out = np.empty(n * width, dtype=dtype)
-    a.data.foreach_get(field, out)
+    a = me.attributes.get(attribute)
+    if a is not None and len(a.data) == n:
+        a.data.foreach_get("vector" if a.data_type == "FLOAT_VECTOR" else "value", out)
+    else:
+        coll.foreach_get(prop, out)
     return out
 
 
 def read_positions_f32(me: bpy.types.Mesh) -> np.ndarray:
     """``(nV * 3,) float32`` object-space vertex positions as Blender stores them (flat)."""
-    n = len(me.vertices)
-    co = _attribute(me, "position", n, 3, np.float32, "vector")
-    if co is None:
-        co = np.empty(n * 3, dtype=np.float32)
-        me.vertices.foreach_get("co", co)
-    return co
+    return _read(me, "position", "vertices", "co", 3, np.float32)
 
 
 def read_positions(me: bpy.types.Mesh) -> np.ndarray:
@@ -96,22 +95,12 @@ def read_positions(me: bpy.types.Mesh) -> np.ndarray:
 
 def read_corner_verts(me: bpy.types.Mesh) -> np.ndarray:
     """``(nLoops,) int32`` vertex of each face corner (``MeshLoop.vertex_index``)."""
-    n = len(me.loops)
-    cv = _attribute(me, ".corner_vert", n, 1, np.int32, "value")
-    if cv is None:
-        cv = np.empty(n, dtype=np.int32)
-        me.loops.foreach_get("vertex_index", cv)
-    return cv
+    return _read(me, ".corner_vert", "loops", "vertex_index", 1, np.int32)
 
 
 def read_edges_i32(me: bpy.types.Mesh) -> np.ndarray:
     """``(nE * 2,) int32`` Blender edges as stored (``MeshEdge.vertices``), flat."""
-    n = len(me.edges)
-    ev = _attribute(me, ".edge_verts", n, 2, np.int32, "value")
-    if ev is None:
-        ev = np.empty(n * 2, dtype=np.int32)
-        me.edges.foreach_get("vertices", ev)
-    return ev
+    return _read(me, ".edge_verts", "edges", "vertices", 2, np.int32)
 
 
 def read_edges(me: bpy.types.Mesh) -> np.ndarray:

@@ -92,13 +92,19 @@ def test_same_topology_meshes_of_different_sizes_each_show_their_own_shape(env):
     assert preview.base(twin).key == preview.base(small).key
 
 
-def test_moving_vertices_after_a_preview_rebuilds_it(env):
-    bpy, preview, bridge, state, deform = env
-    import bmesh
+def _grid_with_preview(bpy):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, size=2.0)
     obj = bpy.context.active_object
     _generate(bpy, obj)
     assert bpy.ops.cwf.preview_update() == {"FINISHED"}
+    return obj
+
+
+def test_moving_vertices_after_a_preview_rebuilds_it(env):
+    bpy, preview, bridge, state, deform = env
+    import bmesh
+
+    obj = _grid_with_preview(bpy)
     _assert_current(bpy, obj, preview, bridge)
     # Object Mode: stretch along x (a script, a sculpt): the depsgraph handler rebuilds the preview
     co = bridge.read_positions(obj.data)
@@ -126,10 +132,8 @@ def test_moving_vertices_after_a_preview_rebuilds_it(env):
 def test_regenerate_after_an_edit_mode_stretch_shows_the_stretched_mesh(env):
     bpy, preview, bridge, state, deform = env
     import bmesh
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, size=2.0)
-    obj = bpy.context.active_object
-    _generate(bpy, obj)
-    assert bpy.ops.cwf.preview_update() == {"FINISHED"}
+
+    obj = _grid_with_preview(bpy)
     before = _shown(obj).copy()
     bpy.ops.object.mode_set(mode="EDIT")
     bm = bmesh.from_edit_mesh(obj.data)
