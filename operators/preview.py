@@ -28,7 +28,8 @@ class CWF_OT_preview_update(bpy.types.Operator):
                 info = preview.update_preview(obj, context.scene)
         except USER_ERRORS as exc:
             return fail(self, exc)
-        self.report({"INFO"}, f"Preview: {info['label']}, {info['levels']} levels, {info['n_vertices']:,} vertices, "
+        levels = f"{info['levels']} level" + ("" if info["levels"] == 1 else "s")
+        self.report({"INFO"}, f"Preview: {info['label']}, {levels}, {info['n_vertices']:,} vertices, "
                     f"{info['n_singular']} singular faces")
         return {"FINISHED"}
 
