@@ -151,9 +151,11 @@ class SolveSession:
                               provisional=True)
         # the preview follows if there is one showing the timeline (as after a solve; an Edit
         # preview shows the keyframe being edited, not the solve)
+        # (computed in a worker thread, written by a timer: a few ms of main-thread work per
+        # result instead of a whole rebuild)
         if obj.cwf.preview_object is not None and obj.cwf.preview_mode == "TIMELINE":
-            preview.refresh_safely(obj, bpy.context.scene)
-            self.previews_rebuilt += 1
+            if preview.refresh_in_background(obj, bpy.context.scene):
+                self.previews_rebuilt += 1
         self.provisional_applied += 1
         self._t_applied = time.perf_counter()
         if self.t_first_provisional is None:
