@@ -51,13 +51,15 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..pipeline import settings
+from ..pipeline import cache_files, settings
 from ..pipeline.bake_request import MODES, BakeRequest, build
+from ..pipeline.cache_files import Owner
 from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, ProvisionalSolveError
 from ..pipeline.fine_positions import BakeFrames, UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
-from . import bridge, state
+from . import bake_files, bridge, state
+from .bake_files import ensure_folder, resolve_output_dir
 from .bake_writers import add_shape_keys, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
@@ -137,48 +139,13 @@ def refuse_provisional(obj: bpy.types.Object, allow_provisional: bool = False) -
         )
 
 
-def resolve_output_dir(out: str) -> tuple[Path, str]:
-    """``(absolute folder, path to store)`` for ``out``; '//' means next to the .blend.
-
-    The stored path is '//'-relative when the .blend is saved (so a moved project keeps working).
-    Raises :class:`BakeError` for a relative path in a never-saved .blend.
-    """
-    if not out:
-        raise BakeError("No output folder given")
-    blend = bpy.data.filepath
-    if out.startswith("//") and not blend:
-        raise BakeError(
-            f"Output folder '{out}' is relative to the .blend, but this .blend has never been saved: "
-            "save it first or give an absolute folder"
-        )
-    absolute = Path(bpy.path.abspath(out)).resolve() if out.startswith("//") else Path(out).expanduser().resolve()
-    return absolute, _stored_path(absolute)
-
-
-def _stored_path(path: Path) -> str:
-    if bpy.data.filepath:
-        try:
-            return bpy.path.relpath(str(path))
-        except ValueError:  # another drive (Windows)
-            pass
-    return str(path)
-
-
-def ensure_folder(folder: Path) -> None:
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise BakeError(f"Cannot create the output folder {folder}: {exc.strerror or exc}") from exc
-    if not os.access(folder, os.W_OK):
-        raise BakeError(f"The output folder {folder} is not writable")
-
-
 def find_result(obj: bpy.types.Object) -> bpy.types.Object | None:
-    """The baked object of ``obj`` (or ``obj`` itself when it is a bake result)."""
+    """The baked object of ``obj`` (or ``obj`` itself when it is a bake result); None for a copied
+    record (a duplicate of a baked object points at the original's result)."""
     rec = obj.cwf_bake
     if rec.is_result:
         return obj
-    return rec.result
+    return rec.result if rec.result is not None and rec.result.cwf_bake.source == obj else None
 
 
 def _source_of(obj: bpy.types.Object) -> bpy.types.Object:
@@ -199,19 +166,8 @@ def remove_bake(obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike
             files.extend(json.loads(rec.baked_files))
     if result is None and not files:
         raise BakeError(f"'{obj.name}' has no bake to remove")
-    keep = {os.path.normcase(str(Path(p).resolve())) for p in keep_files}
-    removed = []
-    for f in dict.fromkeys(files):
-        p = Path(bpy.path.abspath(f)) if f.startswith("//") else Path(f)
-        if os.path.normcase(str(p.resolve())) in keep:
-            continue
-        try:
-            p.unlink()
-            removed.append(str(p))
-        except FileNotFoundError:
-            pass
-        except OSError as exc:
-            raise BakeError(f"Cannot delete baked file {p}: {exc.strerror or exc}") from exc
+    others = [o for o in bpy.data.objects if o != source and o != result]
+    removed = bake_files.delete_owned(source, others, files, keep_files)  # only what this bake owns
     if result is not None and result != source:
         action_name = result.cwf_bake.baked_action
         me = result.data
@@ -231,10 +187,6 @@ def remove_bake(obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike
     rec.baked_mode = ""
     rec.baked_action = ""
     return removed
-
-
-def _safe_name(name: str) -> str:
-    return bpy.path.clean_name(name) or "object"
 
 
 def _remove_new(result: bpy.types.Object | None, me: bpy.types.Mesh | None, action: bpy.types.Action | None) -> None:
@@ -293,14 +245,6 @@ def base_positions(
     return positions
 
 
-def _pc2_target(obj: bpy.types.Object, out: str) -> tuple[Path, str]:
-    """Absolute path of the object's cache in ``out`` and the path stored in the .blend."""
-    folder, _ = resolve_output_dir(out)
-    ensure_folder(folder)
-    path = folder / f"{_safe_name(obj.name)}.pc2"
-    return path, _stored_path(path)
-
-
 def _add_mesh_cache(result: bpy.types.Object, stored: str, frame_start: int, offset_only: bool) -> None:
     mod = result.modifiers.new("CWF Cache", "MESH_CACHE")
     mod.cache_format = "PC2"
@@ -326,8 +270,8 @@ def _link(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
 
 
 def _record(
-    obj: bpy.types.Object, result: bpy.types.Object, request: BakeRequest, timeline: Timeline, n_fine: int,
-    files: list[str], action: bpy.types.Action | None,
+    obj: bpy.types.Object, result: bpy.types.Object, request: BakeRequest, owner: Owner, timeline: Timeline,
+    n_fine: int, files: list[str], action: bpy.types.Action | None,
 ) -> None:
     """The bake record on both objects (``Object.cwf_bake``), and the source hidden if asked."""
     for rec in (result.cwf_bake, obj.cwf_bake):
@@ -338,6 +282,7 @@ def _record(
         rec.baked_levels = request.levels
         rec.baked_vertices = n_fine
         rec.baked_action = action.name if action is not None else ""
+        rec.cache_id = owner.cache_id
     result.cwf_bake.is_result = True
     result.cwf_bake.source = obj
     obj.cwf_bake.result = result
@@ -361,6 +306,7 @@ class BakePlan:
 
     obj_name: str
     request: BakeRequest
+    owner: Owner
     timeline: Timeline
     source: SolvedSource
     positions: np.ndarray | None
@@ -371,6 +317,19 @@ class BakePlan:
     #: write the PC2 file beside its final path and move it there in :func:`install_bake` (the UI
     #: does, so a bake cancelled after its frames were computed never replaced the old cache)
     staged: bool = False
+    #: this bake wrote the cache's owner record (no record was there): removed if it fails
+    claimed: bool = False
+
+    def claim(self) -> None:
+        """Record the owner beside the PC2 cache before the cache reaches its final path."""
+        if self.pc2_abs is not None:
+            self.claimed = cache_files.write_owner(self.pc2_abs, self.owner) or self.claimed
+
+    def release(self) -> None:
+        """Undo :meth:`claim` of a bake that did not happen."""
+        if self.claimed and self.pc2_abs is not None:
+            cache_files.owner_path(self.pc2_abs).unlink(missing_ok=True)
+            self.claimed = False
 
     @property
     def pc2_write_path(self) -> Path | None:
@@ -379,9 +338,10 @@ class BakePlan:
         return self.pc2_abs.with_name(self.pc2_abs.name + ".new") if self.staged else self.pc2_abs
 
     def discard(self) -> None:
-        """Delete a staged file left by a computed but not installed bake."""
+        """Delete a staged file (and a new owner record) left by a computed but not installed bake."""
         if self.staged and self.pc2_write_path is not None:
             self.pc2_write_path.unlink(missing_ok=True)
+        self.release()
 
     @property
     def needs_positions(self) -> bool:
@@ -399,10 +359,14 @@ def plan_bake(
     upsampler: UpsamplerLike | None = None,
     positions: np.ndarray | None = None,
     sample: bool = True,
+    cache_id: str | None = None,
+    target: Path | None = None,
 ) -> BakePlan:
     """Check a bake of ``obj`` by ``request`` (main thread; see :func:`bake` for the arguments).
 
     ``sample=False`` leaves a deforming base's positions to the caller (``plan.needs_positions``).
+    The PC2 cache is ``<out>/<name>-<owner key>.pc2`` (``bake_files.pc2_target``; ``cache_id``
+    and ``target``: a farm job's, fixed at its prepare) and must be free or this object's.
     Raises :class:`BakeError` on bad input; nothing is changed (the PC2 folder may be created).
     """
     t0 = time.perf_counter()
@@ -416,8 +380,14 @@ def plan_bake(
     timeline = Timeline(list(source.segments), *request.frames)
     if positions is not None or sample:
         positions = base_positions(obj, source, timeline, positions)
-    pc2_abs, pc2_stored = _pc2_target(obj, request.out) if request.mode == "PC2" else (None, "")
-    return BakePlan(obj.name, request, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
+    owner = bake_files.cache_owner(obj, cache_id)
+    pc2_abs, pc2_stored = None, ""
+    if request.mode == "PC2":
+        pc2_abs, pc2_stored = bake_files.pc2_target(obj, request.out, owner)
+        if target is not None:
+            pc2_abs, pc2_stored = Path(target).resolve(), bake_files.stored_path(Path(target).resolve())
+        bake_files.check_target(obj, pc2_abs, owner)
+    return BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
 
 
 def _upsampler(plan: BakePlan) -> UpsamplerLike:
@@ -447,11 +417,17 @@ def compute_frames(
     )
     kept: list[np.ndarray] | None = None
     if plan.request.mode == "PC2":
+        if not plan.staged:
+            plan.claim()  # the cache appears at its final path: its owner is recorded first
         try:
             bake_pc2(fine, n_fine, plan.pc2_write_path, n_frames=plan.timeline.n_frames,
                      start=float(plan.timeline.frame_start), progress=progress, cancel=cancel)
         except OSError as exc:
+            plan.release()
             raise BakeError(str(exc)) from exc
+        except BaseException:
+            plan.release()
+            raise
     elif plan.request.mode == "SHAPE_KEYS":
         kept = [np.array(P, dtype=np.float32) for P in tick(fine, plan.timeline.n_frames, progress, cancel)]
     else:  # a mode of pipeline.settings without a writer here yet
@@ -494,7 +470,7 @@ def install_bake(
     files = [plan.pc2_stored] if plan.pc2_abs is not None else []
     if plan.pc2_abs is not None:
         _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.request.offset_only)
-    _record(obj, result, plan.request, plan.timeline, fine.n_fine, files, action)
+    _record(obj, result, plan.request, plan.owner, plan.timeline, fine.n_fine, files, action)
     _drop_preview(obj)
     t1 = time.perf_counter()
     info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,
@@ -519,12 +495,15 @@ def _new_result(
         if plan.request.mode == "SHAPE_KEYS":
             action = add_shape_keys(result, fine.frames or [], plan.timeline.scene_frames, progress=progress, cancel=cancel)
             t_frames = time.perf_counter()
+        if commit is not None or plan.staged:
+            plan.claim()  # before the cache reaches its final path
         if commit is not None:
             commit()
         elif plan.staged and plan.pc2_abs is not None:
             os.replace(plan.pc2_write_path, plan.pc2_abs)
     except BaseException:
         _remove_new(result, me, action)
+        plan.release()
         if commit is None:
             plan.discard()
             if plan.pc2_abs is not None and not plan.staged and not _is_recorded(obj, plan.pc2_stored):

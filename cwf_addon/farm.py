@@ -59,7 +59,8 @@ def prepare_bake(obj: bpy.types.Object, request: BakeRequest) -> chunks.BakeJob:
     plan = bake_scene.plan_bake(obj, request)
     target = plan.pc2_abs
     n_fine = chunks.fine_vertex_count(plan.source.V, plan.source.F, plan.request.levels)
-    info = {"object": obj.name, "fingerprint": plan.source.fingerprint, "keyframes_digest": state.keyframes_digest(obj)}
+    info = {"object": obj.name, "fingerprint": plan.source.fingerprint, "keyframes_digest": state.keyframes_digest(obj),
+            "cache_id": plan.owner.cache_id}
     return chunks.prepare_bake(target.parent / f"{target.stem}{chunks.BAKE_SUFFIX}", plan.source, plan.request,
                                target=target, n_verts=n_fine, positions=plan.positions, info=info)
 
@@ -88,10 +89,8 @@ def finish_bake(job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = 
     if checked[0] or checked[1]:
         chunks.finish_bake(job, checked)  # raises, naming them
     source, positions = job.source()
-    plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions)
-    if plan.pc2_abs is None or plan.pc2_abs.resolve() != job.target.resolve():
-        raise BakeError(f"the bake job {job.path} fills {job.target}, but the bake of '{obj.name}' in this .blend goes "
-                        f"to {plan.pc2_abs}: finish it from the .blend it was prepared in")
+    plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions,
+                                cache_id=str(job.meta.get("cache_id") or "") or None, target=job.target)
     res = bake_scene.install_bake(obj, plan, bake_scene.cached_frames(plan), commit=lambda: chunks.finish_bake(job, checked))
     chunks.discard_bake(job)
     res.info["chunked"] = True

@@ -333,6 +333,9 @@ class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
     baked_vertices: IntProperty(name="Baked Vertices")  # type: ignore[valid-type]
     baked_action: StringProperty(name="Baked Action")  # type: ignore[valid-type]
     source_hidden: BoolProperty(name="Source Hidden By Bake", default=False)  # type: ignore[valid-type]
+    # the object's persistent id in its caches' names and owner records (pipeline.cache_files),
+    # drawn at its first bake; a duplicate that shares it gets its own at its first bake
+    cache_id: StringProperty(name="Cache Id")  # type: ignore[valid-type]
 
 
 

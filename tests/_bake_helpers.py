@@ -105,6 +105,23 @@ def bake_modules():
 
 
 
+def coarse_object(bpy, m, name: str, key_frames, *, n: int = 6, fingerprint: bool = True):
+    """A linked ``n x n`` grid object ``name`` and its solved plane-wave animation over
+    ``key_frames`` (a ``SolvedSource``: bake it with ``source=``); ``m`` from :func:`bake_modules`."""
+    V, F = grid(n)
+    me = m.bake_writers.new_mesh(name, V, F)
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    segs = [m.timeline.Segment(fa, fb, m.timeline.guide_frames(z, om))
+            for fa, fb, z, om in plane_wave_segments(V, F, key_frames)]
+    fp = None
+    if fingerprint:
+        from complex_wrinkle_fields.cwf_addon.bridge import topology_fingerprint
+
+        fp = topology_fingerprint(me)
+    return obj, m.timeline.SolvedSource(V, F, segs, fp)
+
+
 MAKE_SOLVED_GRID = """
 import sys
 sys.path[:0] = [sys.argv[1]]
@@ -193,9 +210,14 @@ def installed_bake(bpy, source_name: str) -> dict:
     """What a finished bake of ``source_name`` installed, for comparing the install paths (a
     one-process bake, a farm finish, a cluster bake): the result object (mesh size, transform,
     modifiers, materials), the record on both objects, the source's visibility and preview, and
-    the cache's bytes.  Paths are as stored in the .blend; the cache's name is relative to it."""
+    the cache's bytes.  Paths are as stored in the .blend, the owner key in a cache's name
+    (``<name>-<key>.pc2``: each shot's own) as ``<key>``."""
     import json
+    import re
     from pathlib import Path
+
+    def key(text: str) -> str:
+        return re.sub(r"-[0-9a-f]{8}\.pc2", "-<key>.pc2", text)
 
     src = bpy.data.objects[source_name]
     res = src.cwf_bake.result
@@ -203,17 +225,19 @@ def installed_bake(bpy, source_name: str) -> dict:
     fields = ("is_result", "baked_mode", "baked_files", "baked_frame_start", "baked_frame_end", "baked_levels",
               "baked_vertices", "baked_action", "source_hidden")
     files = json.loads(src.cwf_bake.baked_files)
-    mods = [(m.name, m.type, m.cache_format, m.filepath, m.time_mode, m.play_mode, m.frame_start, m.frame_scale,
+    mods = [(m.name, m.type, m.cache_format, key(m.filepath), m.time_mode, m.play_mode, m.frame_start, m.frame_scale,
              m.interpolation, m.deform_mode) for m in res.modifiers]
     return {
         "name": res.name, "mesh": res.data.name, "vertices": len(res.data.vertices), "faces": len(res.data.polygons),
         "collections": sorted(c.name for c in res.users_collection), "parent": res.parent,
         "matrix": [list(r) for r in res.matrix_world], "materials": [m.name for m in res.data.materials],
-        "modifiers": mods, "result_record": {f: getattr(res.cwf_bake, f) for f in fields},
-        "source_record": {f: getattr(src.cwf_bake, f) for f in fields},
+        "modifiers": mods, "result_record": {f: key(str(getattr(res.cwf_bake, f))) for f in fields},
+        "source_record": {f: key(str(getattr(src.cwf_bake, f))) for f in fields},
+        "cache_id": (bool(src.cwf_bake.cache_id), src.cwf_bake.cache_id == res.cwf_bake.cache_id),
         "source_hidden": (src.hide_viewport, src.hide_render), "preview": src.cwf.preview_object,
         "preview_objects": sorted(o.name for o in bpy.data.objects if o.name.endswith("_CWF_Preview")),
         "cache": [Path(bpy.path.abspath(f)).read_bytes() for f in files],
+        "owned": [Path(bpy.path.abspath(f)).with_name(f".{Path(f).name}.owner").is_file() for f in files],
     }
 
 
@@ -249,3 +273,18 @@ def bare_module(dotted: str):
         root.__path__ = [str(Path(__file__).resolve().parent.parent)]
         sys.modules[name] = root
     return __import__(f"{name}.{dotted}", fromlist=["_"])
+
+
+def cache_of(folder, name: str = "Cloth"):
+    """The one point cache of object ``name`` in ``folder`` (``<name>-<owner key>.pc2``,
+    ``pipeline.cache_files``), which must exist."""
+    from pathlib import Path
+
+    found = sorted(Path(folder).glob(f"{name}-" + "[0-9a-f]" * 8 + ".pc2"))
+    assert len(found) == 1, f"{len(found)} caches of {name} in {folder}: {sorted(p.name for p in Path(folder).iterdir())}"
+    return found[0]
+
+
+def cache_files_of(cache) -> list[str]:
+    """The names a finished cache leaves in its folder: itself and its hidden owner record."""
+    return sorted([cache.name, f".{cache.name}.owner"])

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from _bake_helpers import cache_of
 from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces, working_sphere
 
 
@@ -69,12 +70,13 @@ def test_whole_workflow_through_the_api_leaves_the_active_object_alone(env, tmp_
     assert seen and all(0.0 <= p.fraction <= 1.0 for p in seen) and obj.cwf.solve_current
 
     res = api.bake(obj, mode="PC2", levels=1, out="//cache")
-    assert res.mode == "PC2" and res.n_frames == 9 and (tmp_path / "cache" / f"{obj.name}.pc2").is_file()
+    cache = cache_of(tmp_path / "cache", obj.name)
+    assert res.mode == "PC2" and res.n_frames == 9 and res.files == [f"//cache/{cache.name}"]
     res2 = api.bake(obj.name, mode="SHAPE_KEYS", levels=1, frames=(1, 4))
     assert res2.object.data.shape_keys is not None and len(res2.object.data.shape_keys.key_blocks) == 5
     removed = api.remove_bake(obj)
     assert obj.cwf_bake.result is None and removed == []  # the PC2 went with the shape-key re-bake
-    assert not (tmp_path / "cache" / f"{obj.name}.pc2").exists()
+    assert not cache.exists() and list(cache.parent.iterdir()) == []
 
     assert_same(before_active, cwf_snapshot(bpy, active.name))
     assert bpy.context.active_object is active

@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from _bake_helpers import cache_of
 from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces
 
 
@@ -306,13 +307,13 @@ def test_background_bake_task_matches_blocking_bake(bpy_ext, tmp_path, deforming
     task.finish()
     res = bpy.data.objects[f"{name}_CWF"]
     assert bpy.context.active_object == res
-    a = (tmp_path / "a" / f"{name}.pc2").read_bytes()
+    a = cache_of(tmp_path / "a", name).read_bytes()
     assert not list((tmp_path / "a").glob("*.new"))
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.cwf.bake_pc2(levels=1, output_dir="//b") == {"FINISHED"}
-    b = (tmp_path / "b" / f"{name}.pc2").read_bytes()
+    b = cache_of(tmp_path / "b", name).read_bytes()
     assert a == b
-    assert pc2.read_pc2_header(tmp_path / "b" / f"{name}.pc2").n_frames == 9
+    assert pc2.read_pc2_header(cache_of(tmp_path / "b", name)).n_frames == 9
 
 
 # ------------------------------------------------------------------------------ progress

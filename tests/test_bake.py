@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import bake_modules, grid, plane_wave_segments, upsampler_class
+from _bake_helpers import bake_modules, cache_files_of, cache_of, coarse_object, upsampler_class
 
 KEY_FRAMES = (3, 6, 10)  # 8 output frames over two segments, starting off frame 1
 LEVELS = 2
@@ -21,19 +21,7 @@ def env(factory_scene, registered_extension):
 
 
 def _coarse(bpy, m, name="Cloth", n=6, fingerprint=True):
-    V, F = grid(n)
-    me = m.bake_writers.new_mesh(name, V, F)
-    obj = bpy.data.objects.new(name, me)
-    bpy.context.scene.collection.objects.link(obj)
-    segs = [
-        m.timeline.Segment(fa, fb, m.timeline.guide_frames(z, om)) for fa, fb, z, om in plane_wave_segments(V, F, KEY_FRAMES)
-    ]
-    fp = None
-    if fingerprint:
-        from complex_wrinkle_fields.cwf_addon.bridge import topology_fingerprint
-
-        fp = topology_fingerprint(me)
-    return obj, m.timeline.SolvedSource(V, F, segs, fp)
+    return coarse_object(bpy, m, name, KEY_FRAMES, n=n, fingerprint=fingerprint)
 
 
 def _expected(m, src, up, scale=1.0):
@@ -117,7 +105,8 @@ def test_save_reload_keeps_bakes_playable(env, tmp_path):
     up = upsampler_class()(src_a.V, src_a.F, LEVELS)
     ra = m.bake_scene.bake(a, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out="//cwf_cache"), source=src_a, upsampler=up)
     rb = m.bake_scene.bake(b, m.bake_scene.BakeRequest(mode="SHAPE_KEYS", levels=LEVELS), source=src_b, upsampler=up)
-    assert ra.files == ["//cwf_cache/A.pc2"] and (tmp_path / "cwf_cache" / "A.pc2").is_file()
+    cache = cache_of(tmp_path / "cwf_cache", "A")
+    assert ra.files == [f"//cwf_cache/{cache.name}"]
     names = (ra.object.name, rb.object.name)
     expected = _expected(m, src_a, up)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
@@ -127,8 +116,8 @@ def test_save_reload_keeps_bakes_playable(env, tmp_path):
     for name in names:
         obj = bpy.data.objects[name]
         np.testing.assert_allclose(_played(bpy, m, obj, frames), expected, atol=1e-5, err_msg=name)
-    assert bpy.data.objects[names[0]].modifiers["CWF Cache"].filepath == "//cwf_cache/A.pc2"
-    assert json.loads(bpy.data.objects["A"].cwf_bake.baked_files) == ["//cwf_cache/A.pc2"]
+    assert bpy.data.objects[names[0]].modifiers["CWF Cache"].filepath == f"//cwf_cache/{cache.name}"
+    assert json.loads(bpy.data.objects["A"].cwf_bake.baked_files) == [f"//cwf_cache/{cache.name}"]
 
 
 def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
@@ -138,7 +127,7 @@ def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
     res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path)), source=src, upsampler=up)
     mesh_name = res.object.data.name
     removed = m.bake_scene.remove_bake(res.object)  # from the result side
-    assert removed == [str(tmp_path / "Cloth.pc2")] and list(tmp_path.iterdir()) == []
+    assert removed == [res.files[0]] and list(tmp_path.iterdir()) == []  # the cache and its owner record
     assert f"{obj.name}_CWF" not in bpy.data.objects and mesh_name not in bpy.data.meshes
     assert not obj.hide_viewport and not obj.hide_render and obj.cwf_bake.result is None
 
@@ -214,4 +203,4 @@ def test_failed_rebake_keeps_previous_bake(env, tmp_path):
     with pytest.raises(m.bake_scene.BakeCancelled):
         m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path)), source=src, upsampler=up, cancel=lambda: True)
     assert Path(res.files[0]).read_bytes() == raw and obj.cwf_bake.result == res.object
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["Cloth.pc2"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == cache_files_of(Path(res.files[0]))

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _bake_helpers import cache_of
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = REPO / "cwf_cli.py"
@@ -48,7 +49,7 @@ def test_full_job_generate_edit_solve_bake_render(shot):
              "--samples", "1", "--resolution", "32x24", "--render-every", "11", "--add-camera", "--save", str(blend))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "cwf: baked 12 frames" in r.stdout
-    cache = shot.parent / "cwf_cache" / "Cloth.pc2"
+    cache = cache_of(shot.parent / "cwf_cache")
     frames = sorted(p.name for p in (shot.parent / "frames").iterdir())
     assert cache.is_file() and frames == ["frame_0001.png", "frame_0012.png"]
     # the saved file plays the bake: check with a fresh process
@@ -69,7 +70,7 @@ print("RESULT", json.dumps([float(np.abs(np.array(out[0]) - raw[0]).max()), floa
     c = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=120)
     line = next(ln for ln in c.stdout.splitlines() if ln.startswith("RESULT"))
     e0, e1, path = json.loads(line[len("RESULT"):])
-    assert e0 < 1e-6 and e1 < 1e-6 and path == "//cwf_cache/Cloth.pc2"
+    assert e0 < 1e-6 and e1 < 1e-6 and path == f"//cwf_cache/{cache.name}"
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import read_state, solved_grid_blend
+from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blend
 
 pytest.importorskip("distributed", reason="dask/distributed are development requirements (tools/requirements-dev.txt)")
 
@@ -124,7 +124,7 @@ def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_p
     assert stats.tasks == 6 and stats.received_bytes < 10_000  # frames go to the shared cache, not the client
     mod = res.object.modifiers["CWF Cache"]
     assert mod.type == "MESH_CACHE" and obj.cwf_bake.result == res.object
-    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == ["Cloth.pc2"]
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == cache_files_of(cache_of(tmp_path / "dask"))
     from distributed import Client
 
     with Client(cluster.address, timeout=30) as c:  # the workers ran the shipped bpy-free code only
@@ -147,7 +147,8 @@ def test_a_cluster_bake_installs_what_a_one_process_bake_installs(cluster, solve
     res = api.bake(open_with_preview(bpy, solved, tmp_path / "dask"), scheduler=cluster.address, chunk_frames=8,
                    **settings)
     assert installed_bake(bpy, "Cloth") == local and res.info["chunked"]
-    assert sorted(p.name for p in (tmp_path / "dask" / "cache").iterdir()) == ["Cloth.pc2"]
+    cache = cache_of(tmp_path / "dask" / "cache")
+    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)
 
 
 def test_a_cluster_bake_refuses_local_workers_and_shape_keys(scene, tmp_path):
@@ -174,7 +175,7 @@ def test_cli_scheduler_solves_and_bakes(cluster, solved, tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "solved keyframe pair 2/2" in r.stdout and "baked frame 40/40" in r.stdout
-    assert (tmp_path / "dask" / "Cloth.pc2").read_bytes() == (ref / "Cloth.pc2").read_bytes()
+    assert cache_of(tmp_path / "dask").read_bytes() == cache_of(ref).read_bytes()
     st = read_state(blend, tmp_path / "st.npz")
     assert bool(st["current"]) and st["mods"][0][0] == "MESH_CACHE"
     r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth",
@@ -188,8 +189,7 @@ def test_failing_chunk_fails_the_bake_clearly_with_nothing_attached(cluster, sce
     ids = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes")}
 
     def progress(i: int, n: int) -> None:
-        src = out / "Cloth.cwfbake" / "source.npz"  # another process re-prepares the job meanwhile
-        if src.is_file():
+        for src in out.glob("Cloth-*.cwfbake/source.npz"):  # another process re-prepares the job meanwhile
             src.write_bytes(src.read_bytes() + b"\0")
 
     with pytest.raises(api.BakeError, match=r"bake chunk \d+ of 20 failed on a worker: .*changed since the bake was prepared"):
@@ -226,4 +226,4 @@ def test_worker_killed_mid_bake_costs_only_its_task(cluster, scene, tmp_path):
     assert lost, "the killed worker held no task: the test did not test a lost task"
     assert seen[-1] == 40 and len(seen) == 20
     assert Path(bpy.path.abspath(res.files[0])).read_bytes() == want
-    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == ["Cloth.pc2"]
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == cache_files_of(cache_of(tmp_path / "dask"))

@@ -3,6 +3,7 @@ process; a missing chunk or pair makes finish/apply fail naming it (issue 15).""
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import read_state, solved_grid_blend
+from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blend
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, str(REPO / "cwf_cli.py")]
@@ -50,7 +51,7 @@ def reference(solved) -> Path:
     out = solved.parent / "reference"
     r = _run("--blend", solved, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", out, "--quiet")
     assert r.returncode == 0, r.stderr
-    return out / "Cloth.pc2"
+    return cache_of(out)
 
 
 def _shot(solved: Path, tmp_path: Path) -> Path:
@@ -62,8 +63,8 @@ def _shot(solved: Path, tmp_path: Path) -> Path:
 def _prepare(blend: Path) -> Path:
     r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", "//cache")
     assert r.returncode == 0, r.stderr
-    job = blend.parent / "cache" / "Cloth.cwfbake"
-    assert f"prepared {job}" in r.stdout and (job / "job.json").is_file()
+    job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])  # <cache folder>/<name>-<owner key>.cwfbake
+    assert job.parent == blend.parent / "cache" and job.name.startswith("Cloth-") and (job / "job.json").is_file()
     return job
 
 
@@ -81,11 +82,11 @@ def test_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, ref
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 0, r.stderr
     assert "finished 40 frames" in r.stdout and f"saved {blend}" in r.stdout
-    cache = blend.parent / "cache" / "Cloth.pc2"
+    cache = job.with_suffix(".pc2")
     assert cache.read_bytes() == reference.read_bytes()
-    assert sorted(p.name for p in cache.parent.iterdir()) == ["Cloth.pc2"]  # job and staging file gone
+    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging file gone
     st = read_state(blend, tmp_path / "state.npz")
-    assert st["mods"] == [["MESH_CACHE", "//cache/Cloth.pc2", 1.0]]
+    assert st["mods"] == [["MESH_CACHE", f"//cache/{cache.name}", 1.0]]
 
 
 def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tmp_path):
@@ -97,11 +98,11 @@ def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tm
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 1
     assert "frames 11-30 are missing" in r.stderr and r.stderr.startswith("cwf: error:"), r.stderr
-    cache = blend.parent / "cache"
-    assert not (cache / "Cloth.pc2").exists() and blend.read_bytes() == before  # nothing attached, nothing saved
+    cache = job.with_suffix(".pc2")
+    assert not cache.exists() and blend.read_bytes() == before  # nothing attached, nothing saved
     for fr in ("11-20", "21-30"):
         assert _run("bake-chunk", "--job", job, "--frames", fr).returncode == 0
-    staging = cache / ".Cloth.pc2.farm"
+    staging = cache.with_name(f".{cache.name}.farm")
     n_verts = int(np.frombuffer(staging.read_bytes()[16:20], "<i4")[0])
     with open(staging, "r+b") as fh:  # a chunk machine wrote frame 5 wrongly (or a disk flipped a bit)
         fh.seek(32 + 4 * n_verts * 12 + 100)
@@ -111,7 +112,7 @@ def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tm
     assert _run("bake-chunk", "--job", job, "--frames", "1-10").returncode == 0
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 0, r.stderr
-    assert (cache / "Cloth.pc2").read_bytes() == reference.read_bytes()
+    assert cache.read_bytes() == reference.read_bytes()
 
 
 def test_bad_chunk_requests_are_refused(solved, tmp_path):
@@ -183,7 +184,8 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
     api.bake(obj, **settings)
     local = installed_bake(bpy, "Cloth")
     assert local["preview"] is None and local["preview_objects"] == [] and local["source_hidden"] == (True, True)
-    assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth.pc2")
+    assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth-<key>.pc2")
+    assert local["owned"] == [True] and local["cache_id"] == (True, True)
 
     obj = open_with_preview(bpy, solved, tmp_path / "farm")
     job = farm.prepare_bake(obj, api.bake_request(obj, **settings))
@@ -191,5 +193,6 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
         chunks.bake_chunk(job.path, a, b)
     res = farm.finish_bake(job.path)
     assert installed_bake(bpy, "Cloth") == local
-    assert res.info["chunked"] and (res.n_frames, res.files) == (35, ["//cache/Cloth.pc2"])
-    assert sorted(p.name for p in (tmp_path / "farm" / "cache").iterdir()) == ["Cloth.pc2"]  # job and staging gone
+    cache = cache_of(tmp_path / "farm" / "cache")
+    assert res.info["chunked"] and (res.n_frames, res.files) == (35, [f"//cache/{cache.name}"])
+    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging gone

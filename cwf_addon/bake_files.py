@@ -1,0 +1,151 @@
+"""The files of a bake on scene data: where they go, whose they are, which ones Remove Bake deletes.
+
+The naming and owner records are ``pipeline.cache_files`` (bpy-free); this module supplies what
+only the scene knows: the output folder relative to the .blend, the object's persistent cache id
+(``Object.cwf_bake.cache_id``) and which other objects record a file.  Main thread only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import bpy
+
+from ..pipeline import cache_files
+from ..pipeline.cache_files import Owner
+from ..pipeline.errors import BakeError
+
+__all__ = ["resolve_output_dir", "stored_path", "absolute_path", "ensure_folder", "cache_owner", "pc2_target",
+           "check_target", "delete_owned", "holds_record"]
+
+
+def resolve_output_dir(out: str) -> tuple[Path, str]:
+    """``(absolute folder, path to store)`` for ``out``; '//' means next to the .blend.
+
+    The stored path is '//'-relative when the .blend is saved (so a moved project keeps working).
+    Raises :class:`BakeError` for a relative path in a never-saved .blend.
+    """
+    if not out:
+        raise BakeError("No output folder given")
+    blend = bpy.data.filepath
+    if out.startswith("//") and not blend:
+        raise BakeError(
+            f"Output folder '{out}' is relative to the .blend, but this .blend has never been saved: "
+            "save it first or give an absolute folder"
+        )
+    absolute = Path(bpy.path.abspath(out)).resolve() if out.startswith("//") else Path(out).expanduser().resolve()
+    return absolute, stored_path(absolute)
+
+
+def stored_path(path: Path) -> str:
+    """``path`` as a bake records it: '//'-relative in a saved .blend."""
+    if bpy.data.filepath:
+        try:
+            return bpy.path.relpath(str(path))
+        except ValueError:  # another drive (Windows)
+            pass
+    return str(path)
+
+
+def absolute_path(stored: str) -> Path:
+    """The absolute path of a recorded file ('//' = next to the .blend)."""
+    return Path(bpy.path.abspath(stored)).resolve() if stored.startswith("//") else Path(stored).resolve()
+
+
+def ensure_folder(folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BakeError(f"Cannot create the output folder {folder}: {exc.strerror or exc}") from exc
+    if not os.access(folder, os.W_OK):
+        raise BakeError(f"The output folder {folder} is not writable")
+
+
+def _blend() -> str:
+    return str(Path(bpy.data.filepath).resolve()) if bpy.data.filepath else ""
+
+
+def holds_record(obj: bpy.types.Object) -> bool:
+    """False when ``obj``'s bake record is a copy (a duplicated baked object): its result object
+    names another source, or another object holds a bake under the same cache id."""
+    rec = obj.cwf_bake
+    if rec.result is not None:
+        return rec.result.cwf_bake.source == obj
+    return not rec.cache_id or not any(
+        o != obj and o.cwf_bake.cache_id == rec.cache_id and o.cwf_bake.result is not None
+        and o.cwf_bake.result.cwf_bake.source == o for o in bpy.data.objects
+    )
+
+
+def cache_owner(obj: bpy.types.Object, cache_id: str | None = None) -> Owner:
+    """The owner of ``obj``'s caches in this .blend: ``cache_id``, else the object's persistent id,
+    else (none yet, or one it shares with another object: a duplicate) a new one, which the
+    install records on the object."""
+    cid = cache_id or obj.cwf_bake.cache_id
+    if cid and cache_id is None:
+        shared = [o for o in bpy.data.objects if o != obj and o.cwf_bake.cache_id == cid]
+        if shared and not (holds_record(obj) and obj.cwf_bake.result is not None):
+            cid = ""
+    return Owner(cid or cache_files.new_cache_id(), obj.name, _blend())
+
+
+def pc2_target(obj: bpy.types.Object, out: str, owner: Owner) -> tuple[Path, str]:
+    """Absolute path of ``obj``'s point cache in ``out`` (folder made) and the path to record."""
+    folder, _ = resolve_output_dir(out)
+    ensure_folder(folder)
+    path = folder / cache_files.cache_name(bpy.path.clean_name(obj.name) or "object", owner, ".pc2")
+    return path, stored_path(path)
+
+
+def _recorded_by(obj: bpy.types.Object) -> set[Path]:
+    return {absolute_path(f) for f in json.loads(obj.cwf_bake.baked_files or "[]")}
+
+
+def check_target(obj: bpy.types.Object, target: Path, owner: Owner) -> None:
+    """Refuse to write ``target`` unless it is free or ``owner``'s (a re-bake): a cache of another
+    object or another .blend, or a file no CWF bake of ``obj`` wrote, is never written over."""
+    if not (target.exists() or cache_files.owner_path(target).exists()):
+        return
+    if cache_files.owned_by(target, owner):
+        return
+    theirs = cache_files.read_owner(target)
+    if theirs is None and target.resolve() in _recorded_by(obj) and holds_record(obj):
+        return  # written by this object's bake before its owner record (an interrupted bake)
+    whose = f"belongs to {theirs.describe()}" if theirs else "was not written by a bake of this object"
+    raise BakeError(
+        f"Cannot bake {owner.describe()} to {target}: that file {whose}; move it away or bake to another folder"
+    )
+
+
+def delete_owned(
+    source: bpy.types.Object, others: Iterable[bpy.types.Object], files: Iterable[str],
+    keep: Iterable[str | os.PathLike[str]] = (),
+) -> list[str]:
+    """Delete the recorded ``files`` that ``source``'s bake owns (with their owner records); ``keep``
+    (absolute) and files another object or .blend owns stay.  A file without an owner record
+    (baked by version 0.1) is deleted unless another object of this .blend records it.  Returns
+    the deleted paths."""
+    if not holds_record(source):
+        return []
+    owner = Owner(source.cwf_bake.cache_id, source.name, _blend())
+    keep_set = {Path(p).resolve() for p in keep}
+    others_files: set[Path] = set()
+    for o in others:
+        others_files |= _recorded_by(o)
+    removed = []
+    for f in dict.fromkeys(files):
+        p = absolute_path(f)
+        if p in keep_set:
+            continue
+        known = cache_files.read_owner(p)
+        if not (cache_files.owned_by(p, owner) if known else p not in others_files):
+            continue
+        try:
+            if cache_files.remove(p):
+                removed.append(str(p))
+        except OSError as exc:
+            raise BakeError(f"Cannot delete baked file {p}: {exc.strerror or exc}") from exc
+    return removed
