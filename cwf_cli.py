@@ -291,6 +291,8 @@ def run(args: argparse.Namespace, log=print) -> dict:
     ext = load_extension()
     api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
     _check_settings(api, args)
+    if args.save is not None and (args.save or bpy.data.filepath):  # a folder or a read-only one: before any work
+        importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io").check_save_target(args.save or None)
     scene = bpy.context.scene
     obj = _pick_object(bpy, args.object)
     if obj.type != "MESH":
@@ -361,7 +363,7 @@ def _farm_main(argv: list[str]) -> int:
         farm = importlib.import_module(f"{ext.__name__}.cwf_addon.farm")
         blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
         api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
-        return types.SimpleNamespace(farm=farm, api=api, save=blend_io.save_blend,
+        return types.SimpleNamespace(farm=farm, api=api, save=blend_io.save_blend, check_save=blend_io.check_save_target,
                                      obj=_pick_object(bpy, name) if pick else None)
 
     return farm_cli.main(argv, open_scene, (CLIError,))

@@ -19,7 +19,7 @@ from ..pipeline.cache_files import Owner
 from ..pipeline.errors import BakeError
 
 __all__ = ["resolve_output_dir", "stored_path", "absolute_path", "ensure_folder", "cache_owner", "pc2_target",
-           "check_target", "delete_owned", "holds_record"]
+           "check_target", "owned_files", "delete", "holds_record"]
 
 
 def resolve_output_dir(out: str) -> tuple[Path, str]:
@@ -120,14 +120,13 @@ def check_target(obj: bpy.types.Object, target: Path, owner: Owner) -> None:
     )
 
 
-def delete_owned(
+def owned_files(
     source: bpy.types.Object, others: Iterable[bpy.types.Object], files: Iterable[str],
     keep: Iterable[str | os.PathLike[str]] = (),
-) -> list[str]:
-    """Delete the recorded ``files`` that ``source``'s bake owns (with their owner records); ``keep``
-    (absolute) and files another object or .blend owns stay.  A file without an owner record
-    (baked by version 0.1) is deleted unless another object of this .blend records it.  Returns
-    the deleted paths."""
+) -> list[Path]:
+    """The recorded ``files`` that ``source``'s bake owns (absolute), but ``keep``; a file another
+    object or .blend owns is not among them, and one without an owner record (baked by version
+    0.1) only when no other object of this .blend records it."""
     if not holds_record(source):
         return []
     owner = Owner(source.cwf_bake.cache_id, source.name, _blend())
@@ -135,14 +134,19 @@ def delete_owned(
     others_files: set[Path] = set()
     for o in others:
         others_files |= _recorded_by(o)
-    removed = []
+    owned = []
     for f in dict.fromkeys(files):
         p = absolute_path(f)
-        if p in keep_set:
-            continue
-        known = cache_files.read_owner(p)
-        if not (cache_files.owned_by(p, owner) if known else p not in others_files):
-            continue
+        known = cache_files.read_owner(p) is not None
+        if p not in keep_set and (cache_files.owned_by(p, owner) if known else p not in others_files):
+            owned.append(p)
+    return owned
+
+
+def delete(paths: Iterable[Path]) -> list[str]:
+    """Delete cache files and their owner records; returns those that were there."""
+    removed = []
+    for p in paths:
         try:
             if cache_files.remove(p):
                 removed.append(str(p))

@@ -152,11 +152,15 @@ def _source_of(obj: bpy.types.Object) -> bpy.types.Object:
     return obj.cwf_bake.source if obj.cwf_bake.is_result and obj.cwf_bake.source else obj
 
 
-def remove_bake(obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike[str]] = ()) -> list[str]:
-    """Delete the bake of ``obj`` (a source or a result): object, mesh, action and files.
+def remove_bake(
+    obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike[str]] = (), defer: list[Path] | None = None,
+) -> list[str]:
+    """Delete the bake of ``obj`` (a source or a result): object, mesh, action and the files it
+    owns (``bake_files.owned_files``: never a file of another object or another .blend).
 
-    Returns the files deleted.  Files in ``keep_files`` (absolute) are not deleted.  Raises
-    :class:`BakeError` if ``obj`` has no bake.
+    Returns the files deleted.  Files in ``keep_files`` (absolute) are not deleted; with a list
+    ``defer`` the files are added to it instead of deleted (a farm finish deletes them once the
+    .blend is saved).  Raises :class:`BakeError` if ``obj`` has no bake.
     """
     source = _source_of(obj)
     result = find_result(obj)
@@ -167,7 +171,12 @@ def remove_bake(obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike
     if result is None and not files:
         raise BakeError(f"'{obj.name}' has no bake to remove")
     others = [o for o in bpy.data.objects if o != source and o != result]
-    removed = bake_files.delete_owned(source, others, files, keep_files)  # only what this bake owns
+    owned = bake_files.owned_files(source, others, files, keep_files)  # only what this bake owns
+    if defer is not None:
+        defer.extend(owned)
+        removed = []
+    else:
+        removed = bake_files.delete(owned)
     if result is not None and result != source:
         action_name = result.cwf_bake.baked_action
         me = result.data
@@ -451,6 +460,7 @@ def install_bake(
     cancel: Callable[[], bool] | None = None,
     *,
     commit: Callable[[], object] | None = None,
+    defer: list[Path] | None = None,
 ) -> BakeResult:
     """Make the result object from computed frames and replace the previous bake (main thread):
     the one install of every bake (blocking, the UI's background bake, farm and cluster bakes).
@@ -460,12 +470,13 @@ def install_bake(
     farm bake passes its own (``chunks.finish_bake``).  If building or ``commit`` fails, the new
     datablocks are removed and the previous bake is untouched: the staged or new file of this bake
     is deleted (with the default ``commit``; a given ``commit``'s files are its caller's).
+    ``defer``: see :func:`remove_bake` (the previous bake's files).
     """
     name = f"{obj.name}{RESULT_SUFFIX}"
     result, action, t_frames = _new_result(obj, plan, fine, name, commit, progress, cancel)
     # the new bake is complete: replace the old one
     if find_result(obj) is not None or obj.cwf_bake.baked_files:
-        remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else ())
+        remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else (), defer=defer)
     _link(obj, result, name)
     files = [plan.pc2_stored] if plan.pc2_abs is not None else []
     if plan.pc2_abs is not None:

@@ -22,7 +22,7 @@ import bpy
 
 from ..pipeline.errors import CWFError
 
-__all__ = ["SaveError", "save_blend", "check_blend_file"]
+__all__ = ["SaveError", "save_blend", "check_blend_file", "check_save_target"]
 
 _ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 
@@ -62,6 +62,23 @@ def check_blend_file(path: str | os.PathLike[str]) -> None:
         raise SaveError(f"the written copy {path.name} holds no scenes, objects or meshes")
 
 
+def check_save_target(target: str | os.PathLike[str] | None = None) -> Path:
+    """The absolute path :func:`save_blend` would write (default: the open .blend's), checked
+    before any work: :class:`SaveError` when there is none, when it is a folder, or when its folder
+    is missing or not writable (a read-only mount included)."""
+    target = Path(target or bpy.data.filepath)
+    if not str(target) or str(target) == ".":
+        raise SaveError("this .blend was never saved: give a path to save it to")
+    target = target.expanduser().resolve()
+    if target.is_dir():
+        raise SaveError(f"cannot save to {target}: it is a folder; give the path of a .blend file")
+    if not target.parent.is_dir():
+        raise SaveError(f"cannot save {target}: the folder {target.parent} does not exist")
+    if not os.access(target.parent, os.W_OK | os.X_OK):
+        raise SaveError(f"cannot save {target}: the folder {target.parent} is not writable (read-only?)")
+    return target
+
+
 def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
     """Save the open .blend to ``target`` (default: its own path), verified; return the path.
 
@@ -70,12 +87,7 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
     :class:`SaveError` (nothing changed) when the folder is missing, the write fails or the
     written file does not check out.
     """
-    target = Path(target or bpy.data.filepath)
-    if not str(target):
-        raise SaveError("this .blend was never saved: give a path to save it to")
-    target = target.expanduser().resolve()
-    if not target.parent.is_dir():
-        raise SaveError(f"cannot save {target}: the folder {target.parent} does not exist")
+    target = check_save_target(target)
     tmp = target.with_name(f".{target.name}.{os.getpid()}.saving.blend")
     try:
         try:
@@ -92,8 +104,14 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
             raise SaveError(f"cannot save {target}: {exc}; the previous file is unchanged") from exc
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())  # the bytes are on the disk before the rename makes them the file
-        os.replace(tmp, target)
+        try:
+            os.replace(tmp, target)
+        except OSError as exc:
+            raise SaveError(f"cannot save {target}: {exc.strerror or exc}; the previous file is unchanged") from exc
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:  # e.g. a read-only folder: keep the error that stopped the save
+            pass
         raise
     return target

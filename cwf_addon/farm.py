@@ -18,21 +18,23 @@ Main thread only.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import bpy
 import numpy as np
 
-from ..pipeline import chunks
+from ..pipeline import chunks, settings
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeError, BakeSettingError, SolveError, StaleDataError
-from . import bake_scene, bridge, state, workflow
+from . import bake_files, bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
 
-__all__ = ["prepare_bake", "finish_bake", "bake_on_cluster", "prepare_solve", "apply_solve", "solve_on_cluster"]
+__all__ = ["prepare_bake", "finish_bake", "finishing_bake", "bake_on_cluster", "prepare_solve", "apply_solve",
+           "solve_on_cluster"]
 
 
 def _object_named(name: str) -> bpy.types.Object:
@@ -74,27 +76,60 @@ def _check_unchanged(obj: bpy.types.Object, meta: dict[str, Any], what: str) -> 
 
 
 def finish_bake(job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = None) -> BakeResult:
-    """Verify every frame of a prepared bake, move the cache into place and attach it.
+    """Verify every frame of a prepared bake, move the cache into place, attach it, remove the job.
 
     ``obj`` defaults to the object the job was prepared for.  The result is installed by
     ``bake_scene.install_bake``, as a one-process bake's (the same object, record and Mesh Cache;
     the source's preview removed).  Raises :class:`BakeError` naming the missing or damaged frames
     (the scene and the job are left as they were, so the chunks can be re-run) or
-    :class:`StaleDataError` when the object changed since the prepare.
+    :class:`StaleDataError` when the object changed since the prepare.  :func:`finishing_bake`
+    keeps the job until the .blend is saved.
     """
     job = chunks.BakeJob.open(job_dir)
+    res, _ = _finish(job, obj, keep=False, defer=None)
+    chunks.discard_bake(job)
+    return res
+
+
+@contextlib.contextmanager
+def finishing_bake(job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = None) -> Iterator[BakeResult]:
+    """:func:`finish_bake` as a transaction: the block saves the .blend (``bake-finish``).
+
+    Until the block ends without an exception the job stays whole: a cache the finish replaced is
+    kept in the job folder and the previous bake's other files are not deleted.  Then the job and
+    those files go.  On an exception the cache goes back into the job's staging file, a cache it
+    replaced back to its place and a new owner record away, so the same command can simply run
+    again (the open scene is not restored: the .blend on disk, unchanged, is what counts).
+    """
+    job = chunks.BakeJob.open(job_dir)
+    stale: list[Path] = []
+    res, plan = _finish(job, obj, keep=True, defer=stale)
+    try:
+        yield res
+    except BaseException:
+        chunks.unfinish_bake(job)
+        plan.release()
+        raise
+    chunks.discard_bake(job)
+    bake_files.delete(stale)
+
+
+def _finish(
+    job: chunks.BakeJob, obj: bpy.types.Object | None, *, keep: bool, defer: list[Path] | None
+) -> tuple[BakeResult, bake_scene.BakePlan]:
+    job.require("object", "fingerprint", "keyframes_digest", "cache_id")
     obj = obj or _object_named(job.meta["object"])
     _check_unchanged(obj, job.meta, "bake")
     checked = chunks.check_bake(job)  # before building anything
     if checked[0] or checked[1]:
         chunks.finish_bake(job, checked)  # raises, naming them
     source, positions = job.source()
-    plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions,
-                                cache_id=str(job.meta.get("cache_id") or "") or None, target=job.target)
-    res = bake_scene.install_bake(obj, plan, bake_scene.cached_frames(plan), commit=lambda: chunks.finish_bake(job, checked))
-    chunks.discard_bake(job)
+    plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions, cache_id=job.meta["cache_id"],
+                                target=job.target)
+    res = bake_scene.install_bake(obj, plan, bake_scene.cached_frames(plan), defer=defer,
+                                  commit=lambda: chunks.finish_bake(job, checked, keep=keep))
     res.info["chunked"] = True
-    return res
+    return res, plan
 
 
 def bake_on_cluster(
@@ -147,7 +182,8 @@ def bake_on_cluster(
 
 # --- solves ---------------------------------------------------------------------------------------
 def _n_frames(obj: bpy.types.Object, n_frames: int | None) -> int:
-    return int(n_frames) if n_frames else int(obj.cwf.frames_per_segment)
+    """The guide frames of a solve (``n_frames``, else the object's setting), checked."""
+    return int(settings.check("guide_frames", obj.cwf.frames_per_segment if n_frames is None else n_frames))
 
 
 def prepare_solve(obj: bpy.types.Object, job_dir: str | os.PathLike[str], *, n_frames: int | None = None) -> chunks.SolveJob:
@@ -179,6 +215,7 @@ def apply_solve(job_dir: str | os.PathLike[str], obj: bpy.types.Object | None = 
     the mesh or the keyframes changed since the prepare (nothing is written then).
     """
     job = chunks.SolveJob.open(job_dir)
+    job.require("object", "fingerprint", "keyframes_digest", "key_uids", "deforming")
     obj = obj or _object_named(job.meta["object"])
     return _apply(obj, job.meta, chunks.gather_solve(job))
 
@@ -198,10 +235,11 @@ def solve_on_cluster(
     """
     from ..pipeline import dask_engine
 
+    n_frames = _n_frames(obj, n_frames)  # before connecting to anything
     client = dask_engine.connect(scheduler)
     try:
         snap = bridge.snapshot(obj)
-        payload, kfs = workflow.build_payload(obj, snap, _n_frames(obj, n_frames))
+        payload, kfs = workflow.build_payload(obj, snap, n_frames)
         n = len(kfs) - 1
         meta = {"fingerprint": snap.fingerprint, "keyframes_digest": state.keyframes_digest(obj, kfs),
                 "key_uids": [int(k.uid) for k in kfs], "deforming": "positions" in payload}

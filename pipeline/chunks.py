@@ -35,13 +35,15 @@ which are idempotent.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import os
 import shutil
 import threading
-from collections.abc import Callable, Iterable
+import zipfile
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -50,7 +52,7 @@ import numpy as np
 
 from . import pc2, settings
 from .bake_request import BakeRequest
-from .errors import BakeError, SolveError, user_errors
+from .errors import BakeError, CWFError, SettingError, SolveError, user_errors
 from .timeline import Segment, SolvedSource, Timeline, guide_frames
 
 __all__ = [
@@ -59,6 +61,9 @@ __all__ = [
     "fine_vertex_count",
 ]
 BAKE_SUFFIX = ".cwfbake"
+#: the arrays every solve payload has (``solver.worker``'s format; ``positions``, a moving base's,
+#: is optional)
+PAYLOAD_ARRAYS = ("task", "V", "F", "n_frames", "omega", "amp", "z", "face_flag", "has_flag")
 SOLVE_SUFFIX = ".cwfsolve"
 
 
@@ -120,6 +125,35 @@ def split_frames(first: int, last: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(a + size - 1, last)) for a in range(first, last + 1, size)]
 
 
+def _is_name(v: Any) -> bool:
+    return isinstance(v, str) and v not in ("", ".", "..") and Path(v).name == v
+
+
+def _is_count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+
+def _is_sha256(v: Any) -> bool:
+    return isinstance(v, str) and len(v) == 64 and all(c in "0123456789abcdef" for c in v)
+
+
+#: a ``job.json`` field's check and what it must be (the message of a malformed field)
+_FIELDS: dict[str, tuple[Any, str]] = {
+    "target": (lambda v: _is_name(v) and v.endswith(".pc2"), "the file name of a .pc2 cache"),
+    "staging": (_is_name, "a file name"),
+    "n_verts": (_is_count, "a whole number >= 1"),
+    "n_pairs": (_is_count, "a whole number >= 1"),
+    "source_sha256": (_is_sha256, "a SHA-256 hex digest"),
+    "payload_sha256": (_is_sha256, "a SHA-256 hex digest"),
+    "deforming": (lambda v: isinstance(v, bool), "true or false"),
+    "object": (lambda v: isinstance(v, str) and v != "", "an object name"),
+    "cache_id": (lambda v: isinstance(v, str) and v != "", "a cache id"),
+    "fingerprint": (lambda v: v is None or isinstance(v, str), "a fingerprint or null"),
+    "keyframes_digest": (lambda v: isinstance(v, str), "a digest"),
+    "key_uids": (lambda v: isinstance(v, list) and all(_is_count(u) or u == 0 for u in v), "a list of keyframe ids"),
+}
+
+
 @dataclass(frozen=True)
 class _Job:
     """A job folder ``path`` and its ``job.json`` (``meta``), of kind :attr:`KIND`."""
@@ -130,6 +164,8 @@ class _Job:
     #: the job format's version (a job of another version is refused: prepare it again)
     VERSION: ClassVar[int] = 1
     ERROR: ClassVar[type[Exception]] = BakeError
+    #: the ``job.json`` fields (see ``_FIELDS``) every job of this kind has, checked by :meth:`open`
+    FIELDS: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Any:
@@ -144,7 +180,45 @@ class _Job:
         if not isinstance(meta, dict) or meta.get("kind") != cls.KIND or meta.get("version") != cls.VERSION:
             got = f"kind {meta.get('kind')!r}, version {meta.get('version')!r}" if isinstance(meta, dict) else repr(meta)
             raise cls.ERROR(f"{path} is not a CWF {cls.KIND} job of version {cls.VERSION} ({got}): run the prepare command again")
-        return cls(path, meta)
+        job = cls(path, meta)
+        job.require(*cls.FIELDS)
+        return job
+
+    def require(self, *keys: str) -> None:
+        """Refuse a ``job.json`` without the fields ``keys`` or with one malformed (see ``_FIELDS``),
+        naming it (the Blender side requires the fields it added, ``object`` and so on)."""
+        where = self.path / "job.json"
+        for key in keys:
+            ok, what = _FIELDS[key]
+            if key not in self.meta:
+                raise self.ERROR(f"{self.KIND} job file {where} has no field {key!r}: run the prepare command again")
+            if not ok(self.meta[key]):
+                raise self.ERROR(f"{self.KIND} job file {where}: field {key!r} must be {what}, got {self.meta[key]!r}: "
+                                 "run the prepare command again")
+
+
+@contextlib.contextmanager
+def _checked_npz(where: Path, sha256: str, error: type[Exception], kind: str) -> Iterator[Any]:
+    """The arrays of ``where`` read from exactly the bytes the prepare wrote (their SHA-256 is
+    ``sha256``), parsed from those bytes; a missing, changed, truncated or incomplete file raises
+    ``error`` naming it (and the missing array)."""
+    try:
+        data = where.read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read {where}: {exc.strerror}: prepare the {kind} again") from exc
+    if hashlib.sha256(data).hexdigest() != sha256:
+        raise error(f"{where} changed since the {kind} was prepared (its hash differs from job.json's): "
+                    f"prepare it again")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as d:
+            yield d
+    except CWFError:
+        raise
+    except KeyError as exc:  # numpy: "<name> is not a file in the archive"
+        name = str(exc.args[0]).split(" is not a file")[0]
+        raise error(f"{where} has no array {name!r}: prepare the {kind} again") from exc
+    except (ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise error(f"{where} cannot be read ({exc}): prepare the {kind} again") from exc
 
 
 def fine_vertex_count(V: np.ndarray, F: np.ndarray, levels: int) -> int:
@@ -168,6 +242,7 @@ class BakeJob(_Job):
     request: BakeRequest = BakeRequest()
     KIND: ClassVar[str] = "bake"
     VERSION: ClassVar[int] = 2  # 2: the bake request in job.json and source.npz
+    FIELDS: ClassVar[tuple[str, ...]] = ("target", "staging", "n_verts", "source_sha256", "deforming")
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> BakeJob:
@@ -188,6 +263,11 @@ class BakeJob(_Job):
     @property
     def staging(self) -> Path:
         return self.path.parent / self.meta["staging"]
+
+    @property
+    def previous(self) -> Path:
+        """Where a finish that keeps its job puts the cache it replaces (see :func:`finish_bake`)."""
+        return self.path / "previous.pc2"
 
     @property
     def frame_start(self) -> int:
@@ -214,13 +294,7 @@ class BakeJob(_Job):
         from exactly the ``source.npz`` bytes that were prepared (else :class:`BakeError`): read
         once, checked against the recorded hash, parsed from the same bytes."""
         where = self.path / "source.npz"
-        try:
-            data = where.read_bytes()
-        except OSError as exc:
-            raise BakeError(f"cannot read {where}: {exc.strerror}: prepare the bake again") from exc
-        if hashlib.sha256(data).hexdigest() != self.meta["source_sha256"]:
-            raise BakeError(f"{where} changed since the bake was prepared: prepare it again")
-        with np.load(io.BytesIO(data), allow_pickle=False) as d:
+        with _checked_npz(where, self.meta["source_sha256"], BakeError, "bake") as d:
             self._check_request(BakeRequest.from_json(json.loads(str(d["request"])), str(where)))
             segs = [
                 Segment(int(d["frame_a"][i]), int(d["frame_b"][i]),
@@ -229,6 +303,9 @@ class BakeJob(_Job):
             ]
             positions = d["positions"] if "positions" in d.files else None
             src = SolvedSource(d["V"], d["F"], segs, None, positions is not None)
+        if (positions is not None) != self.meta["deforming"]:
+            raise BakeError(f"{where} {'has' if positions is not None else 'lacks'} the moving base's positions, but "
+                            f"job.json says deforming={self.meta['deforming']}: prepare the bake again")
         return src, positions
 
     def _check_request(self, prepared: BakeRequest) -> None:
@@ -313,12 +390,22 @@ def discard_bake(job: BakeJob) -> None:
     folder and fails (its result is discarded anyway) instead of refilling the folder while it
     is removed (seen once: an empty ``done/`` left behind by the failing-chunk test)."""
     job.staging.unlink(missing_ok=True)
-    gone = job.path.with_name(f".{job.path.name}.discarded-{os.getpid()}-{os.urandom(3).hex()}")
+    _remove_folder(job.path)
+
+
+def _remove_folder(path: Path) -> None:
+    """Remove a job folder, renamed first (see :func:`discard_bake`)."""
+    gone = path.with_name(f".{path.name}.discarded-{os.getpid()}-{os.urandom(3).hex()}")
     try:
-        os.replace(job.path, gone)
+        os.replace(path, gone)
     except OSError:  # e.g. Windows, a file of it open: remove it in place
-        gone = job.path
+        gone = path
     shutil.rmtree(gone, ignore_errors=True)
+
+
+def discard_solve(job: SolveJob) -> None:
+    """Remove a solve job's folder (its payload and pair results), once they are applied and saved."""
+    _remove_folder(job.path)
 
 
 _UPSAMPLERS: dict[tuple, Any] = {}
@@ -407,6 +494,19 @@ def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
         data, offset = data[n:], offset + n
 
 
+def _marker(path: Path, job: BakeJob) -> dict[str, Any] | None:
+    """The chunk marker at ``path`` if it is well formed and of this job's source, else None."""
+    try:
+        m = json.loads(path.read_text())
+        a, b = m["frames"]
+        ok = (m["source_sha256"] == job.meta["source_sha256"] and all(isinstance(f, int) and not isinstance(f, bool) for f in (a, b))
+              and isinstance(m["hashes"], list) and len(m["hashes"]) == b - a + 1
+              and all(isinstance(h, str) for h in m["hashes"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return m if ok else None
+
+
 def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[int]]:
     """``(missing, damaged)`` frames: not covered by a chunk marker / bytes differ from the hash.
 
@@ -415,14 +515,10 @@ def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[in
     hashes: dict[int, str] = {}
     done = job.path / "done"
     for p in sorted(done.glob("*.json")) if done.is_dir() else ():
-        try:
-            m = json.loads(p.read_text())
-        except (OSError, ValueError):
-            continue  # a marker is written atomically; an unreadable one counts as not there
-        if m.get("source_sha256") != job.meta["source_sha256"]:
-            continue
-        a, b = m["frames"]
-        hashes.update({a + k: h for k, h in enumerate(m["hashes"][: b - a + 1])})
+        m = _marker(p, job)
+        if m is not None:  # a marker is written atomically; an unreadable or malformed one counts as not there
+            a, b = m["frames"]
+            hashes.update({a + k: h for k, h in enumerate(m["hashes"])})
     wanted = range(job.frame_start, job.frame_end + 1)
     missing = [f for f in wanted if f not in hashes]
     damaged: list[int] = []
@@ -439,12 +535,14 @@ def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[in
     return missing, damaged
 
 
-def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None) -> Path:
+def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None, *, keep: bool = False) -> Path:
     """Check every frame (:func:`check_bake`, or its result ``checked``) and rename the staging
     cache onto the target.
 
     Raises :class:`BakeError` naming the missing or damaged frames (nothing renamed, the job
-    kept so the chunks can be re-run).  Returns the final cache path.
+    kept so the chunks can be re-run).  Returns the final cache path.  ``keep``: a cache already
+    at the target is moved into the job folder first (``previous.pc2``), so that
+    :func:`unfinish_bake` can put everything back until the job is discarded.
     """
     if not job.staging.is_file():
         raise BakeError(f"the staging cache {job.staging} is missing: run the prepare command again")
@@ -463,8 +561,19 @@ def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None
         raise BakeError(f"the staging cache {job.staging} has header {header}, expected {job.header}")
     with open(job.staging, "rb") as fh:
         os.fsync(fh.fileno())
+    if keep and job.target.exists():
+        os.replace(job.target, job.previous)
     os.replace(job.staging, job.target)
     return job.target
+
+
+def unfinish_bake(job: BakeJob) -> None:
+    """Undo :func:`finish_bake` with ``keep``: the cache back to the staging file and a cache it
+    replaced back to the target, so the job can be finished again (nothing else of the job moved)."""
+    if job.target.exists() and not job.staging.exists():
+        os.replace(job.target, job.staging)
+    if job.previous.exists():
+        os.replace(job.previous, job.target)
 
 
 # --- solve jobs ---------------------------------------------------------------------------------
@@ -474,6 +583,7 @@ class SolveJob(_Job):
 
     KIND: ClassVar[str] = "solve"
     ERROR: ClassVar[type[Exception]] = SolveError
+    FIELDS: ClassVar[tuple[str, ...]] = ("n_pairs", "payload_sha256")
 
     @property
     def n_pairs(self) -> int:
@@ -481,6 +591,26 @@ class SolveJob(_Job):
 
     def pair_path(self, k: int) -> Path:
         return self.path / f"pair_{int(k):04d}.npz"
+
+    def payload(self) -> dict[str, np.ndarray]:
+        """The solver input of every pair from exactly the ``payload.npz`` bytes prepared (their
+        hash is in ``job.json``), its arrays and its guide frames checked (a malformed or changed
+        payload is refused naming what is wrong, before any solving)."""
+        where = self.path / "payload.npz"
+        with _checked_npz(where, self.meta["payload_sha256"], SolveError, "solve") as d:
+            payload = {key: d[key] for key in d.files}
+        lacking = [key for key in PAYLOAD_ARRAYS if key not in payload]
+        if lacking:
+            raise SolveError(f"{where} has no array {', '.join(map(repr, lacking))}: prepare the solve again")
+        try:
+            settings.check("guide_frames", payload["n_frames"].item() if payload["n_frames"].size == 1 else None)
+        except SettingError as exc:
+            raise SolveError(f"{where}: {exc}: prepare the solve again") from None
+        n_keys = int(np.asarray(payload["omega"]).shape[0])
+        if n_keys != self.n_pairs + 1:
+            raise SolveError(f"{where} holds {n_keys} keyframes, but job.json says {self.n_pairs} pairs: "
+                             "prepare the solve again")
+        return payload
 
 
 def prepare_solve(job_dir: str | os.PathLike[str], payload: dict[str, np.ndarray], info: dict[str, Any] | None = None) -> SolveJob:
@@ -526,12 +656,12 @@ def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., 
     one-process ``solver.worker.solve_segments`` of the whole payload (each pair is solved on
     its own there too).
     """
-    from ..solver.worker import load_payload, solve_segments
+    from ..solver.worker import solve_segments
 
     job = SolveJob.open(job_dir)
     if not 1 <= int(k) <= job.n_pairs:
         raise SolveError(f"pair {k} is not in 1..{job.n_pairs} (the job has {job.n_pairs} keyframe pairs)")
-    payload = load_payload(str(job.path / "payload.npz"))
+    payload = job.payload()
     try:
         res = solve_segments(pair_payload(payload, int(k) - 1), progress)
     except ValueError as exc:
@@ -551,11 +681,14 @@ def gather_solve(job: SolveJob) -> dict[str, np.ndarray]:
         if not p.is_file():
             missing.append(k)
             continue
-        with np.load(p, allow_pickle=False) as d:
-            if str(d["payload_sha256"]) != job.meta["payload_sha256"]:
-                missing.append(k)
-                continue
-            parts.append({key: d[key] for key in d.files if key != "payload_sha256"})
+        try:
+            with np.load(p, allow_pickle=False) as d:
+                if str(d["payload_sha256"]) != job.meta["payload_sha256"]:
+                    missing.append(k)
+                    continue
+                parts.append({key: d[key] for key in d.files if key != "payload_sha256"})
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):  # written atomically: damaged = not there
+            missing.append(k)
     if missing:
         raise SolveError(
             f"the solve is incomplete: keyframe pair(s) {format_frames(missing)} of {job.n_pairs} have no result: "

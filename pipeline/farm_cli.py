@@ -12,7 +12,9 @@
 ``bake-chunk`` and ``solve-pair`` need no .blend and no Blender: plain Python with numpy, scipy
 and libigl runs them (``python cwf_cli.py bake-chunk ...``), as does ``blender -b --python
 cwf_cli.py -- bake-chunk ...``.  The others open the .blend (under the bpy module or Blender).
-``bake-finish`` and ``solve-apply`` save the .blend in place (or to ``--save PATH``), verified.
+``bake-finish`` and ``solve-apply`` save the .blend in place (or to ``--save PATH``), verified, and
+keep their job (staging cache, chunks, job folder) until the save is done and read back: a failed
+save leaves everything as it was, so the same command can simply be run again.
 
 Exit codes as ``cwf_cli.py``: 0 done, 1 with one ``cwf: error: ...`` line (nothing changed;
 ``bake-finish`` names the missing frames), 2 for bad arguments.  No bpy and no Blender layer here:
@@ -37,7 +39,8 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
 
 #: ``(blend, pick an object?, its name) -> scene`` with ``scene.farm`` (``cwf_addon.farm``),
-#: ``scene.api`` (``cwf_addon.api``), ``scene.obj`` (the object or None) and
+#: ``scene.api`` (``cwf_addon.api``), ``scene.obj`` (the object or None),
+#: ``scene.check_save(path or None) -> path`` (refuses a path a save would fail on) and
 #: ``scene.save(path or None) -> path`` (a verified save)
 OpenScene = Callable[[str, bool, str | None], Any]
 
@@ -82,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("solve-prepare", help="write the solve input of every keyframe pair")
     sp.add_argument("--blend", required=True)
     sp.add_argument("--object")
-    sp.add_argument("--guide-frames", type=int, default=0, help="solver frames per pair (0: the object's setting)")
+    sp.add_argument("--guide-frames", type=int, help="solver frames per pair (default: the object's setting)")
     sp.add_argument("--job", help="job folder (default: <Name>.cwfsolve next to the .blend)")
     sq = sub.add_parser("solve-pair", help="solve one keyframe pair of a prepared solve (no Blender needed)")
     sq.add_argument("--job", required=True)
@@ -127,19 +130,22 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
             f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
     if cmd == "bake-finish":
-        res = farm.finish_bake(args.job)
-        saved = str(scene.save(args.save or None))
+        target = scene.check_save(args.save or None)  # a folder, a missing or read-only folder: before any work
+        with farm.finishing_bake(args.job) as res:  # the job stays until the .blend is saved and read back
+            saved = str(scene.save(target))
         log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
             f"saved {saved}")
         return {"object": res.object.name, "files": res.files, "saved": saved}
     if cmd == "solve-prepare":
-        job = farm.prepare_solve(obj, farm.job_folder_for_solve(obj, args.job), n_frames=args.guide_frames or None)
+        job = farm.prepare_solve(obj, farm.job_folder_for_solve(obj, args.job), n_frames=args.guide_frames)
         log(f"cwf: prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {job.path} --pair K "
             f"for K in 1..{job.n_pairs}, then solve-apply")
         return {"job": str(job.path), "pairs": job.n_pairs}
     assert cmd == "solve-apply"
+    target = scene.check_save(args.save or None)
     sol = farm.apply_solve(args.job)
-    saved = str(scene.save(args.save or None))
+    saved = str(scene.save(target))
+    chunks.discard_solve(chunks.SolveJob.open(args.job))  # only once the .blend is saved and read back
     log(f"cwf: applied {sol.n_segments} keyframe pairs; saved {saved}")
     return {"pairs": sol.n_segments, "saved": saved}
 

@@ -3,6 +3,8 @@ process; a missing chunk or pair makes finish/apply fail naming it (issue 15).""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import shutil
 import subprocess
@@ -196,3 +198,140 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
     cache = cache_of(tmp_path / "farm" / "cache")
     assert res.info["chunked"] and (res.n_frames, res.files) == (35, [f"//cache/{cache.name}"])
     assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging gone
+
+
+# --- farm steps are transactions (issue 25 item 2) ---------------------------------------------------
+@contextlib.contextmanager
+def _tmpfs(where: Path, size: str = "16m"):
+    """A tmpfs mounted at ``where`` (root only: skipped otherwise), unmounted at the end."""
+    where.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {r.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], capture_output=True)
+
+
+def _remount(where: Path, mode: str) -> None:
+    subprocess.run(["mount", "-o", f"remount,{mode}", str(where)], check=True, capture_output=True)
+
+
+def _fill(where: Path) -> Path:
+    """Fill the filesystem of ``where`` to the last byte; returns the filler file."""
+    filler = where / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:
+        for block in (65536, 1):
+            try:
+                while os.write(fd, b"\0" * block):
+                    pass
+            except OSError:  # no space left
+                pass
+    finally:
+        os.close(fd)
+    return filler
+
+
+def _snapshot(*folders: Path) -> dict[str, bytes]:
+    """Every file under ``folders`` (hidden ones too) and its bytes."""
+    return {str(p): p.read_bytes() for f in folders for p in sorted(f.rglob("*")) if p.is_file() and p.name != "filler"}
+
+
+def _finish_fails(args: list, snap: dict, folders: tuple[Path, ...], message: str) -> None:
+    r = _run(*args)
+    assert r.returncode == 1 and r.stderr.startswith("cwf: error:") and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert _snapshot(*folders) == snap  # the job, the caches and the .blend exactly as they were
+
+
+def test_bake_finish_keeps_its_job_until_the_blend_is_saved(solved, reference, tmp_path):
+    cache_dir = tmp_path / "cache"
+    with _tmpfs(tmp_path / "mnt") as mnt:
+        blend = mnt / "shot.blend"
+        shutil.copy(solved, blend)
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40",
+                 "--out", cache_dir)
+        assert r.returncode == 0, r.stderr
+        job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])
+        assert _run("bake-chunk", "--job", job, "--frames", "1-40").returncode == 0
+        folders = (cache_dir, mnt)
+        snap = _snapshot(*folders)
+        finish = ["bake-finish", "--blend", blend, "--job", job]
+        (tmp_path / "a_folder").mkdir()
+        _finish_fails([*finish, "--save", tmp_path / "a_folder"], snap, folders, "it is a folder")
+        _finish_fails([*finish, "--save", tmp_path / "nowhere" / "x.blend"], snap, folders, "does not exist")
+        _remount(mnt, "ro")
+        _finish_fails(finish, snap, folders, f"the folder {mnt} is not writable")
+        _remount(mnt, "rw")
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")  # the disk fills while the .blend is written
+        filler.unlink()
+        r = _run(*finish)  # the same command again, with room
+        assert r.returncode == 0, r.stderr
+        cache = job.with_suffix(".pc2")
+        assert cache.read_bytes() == reference.read_bytes() and not job.exists()
+        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+        assert read_state(blend, tmp_path / "s.npz")["mods"] == [["MESH_CACHE", f"//../cache/{cache.name}", 1.0]]
+
+        # a re-bake over that cache: a failed save puts the old cache back under the saved .blend
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40",
+                 "--out", cache_dir, "--scale", "0.5")
+        assert r.returncode == 0 and f"prepared {job} " in r.stdout, r.stderr  # the object's own cache again
+        assert _run("bake-chunk", "--job", job, "--frames", "1-40").returncode == 0
+        snap = _snapshot(*folders)
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")
+        assert cache.read_bytes() == reference.read_bytes()
+        filler.unlink()
+        assert _run(*finish).returncode == 0
+        assert cache.read_bytes() != reference.read_bytes() and not job.exists()
+        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+
+
+def test_solve_apply_keeps_its_job_until_the_blend_is_saved(solved, tmp_path):
+    ref = read_state(solved, tmp_path / "ref.npz")
+    job = tmp_path / "Cloth.cwfsolve"
+    with _tmpfs(tmp_path / "mnt") as mnt:
+        blend = mnt / "shot.blend"
+        shutil.copy(solved, blend)
+        r = _run("solve-prepare", "--blend", blend, "--object", "Cloth", "--guide-frames", "5", "--job", job)
+        assert r.returncode == 0, r.stderr
+        for k in ("1", "2"):
+            assert _run("solve-pair", "--job", job, "--pair", k).returncode == 0
+        folders = (job, mnt)
+        snap = _snapshot(*folders)
+        apply = ["solve-apply", "--blend", blend, "--job", job]
+        (tmp_path / "a_folder").mkdir()
+        _finish_fails([*apply, "--save", tmp_path / "a_folder"], snap, folders, "it is a folder")
+        _remount(mnt, "ro")
+        _finish_fails(apply, snap, folders, f"the folder {mnt} is not writable")
+        _remount(mnt, "rw")
+        filler = _fill(mnt)
+        _finish_fails(apply, snap, folders, f"cannot save {blend}")
+        filler.unlink()
+        r = _run(*apply)
+        assert r.returncode == 0, r.stderr
+        assert not job.exists()  # applied and saved: the job is done
+        got = read_state(blend, tmp_path / "got.npz")
+        for key in ("z", "omega", "times"):
+            np.testing.assert_array_equal(got[key], ref[key])
+
+
+@pytest.mark.parametrize(("frames", "message"), [
+    ("2", "Guide Frames (guide_frames) must be an integer in 3..400, got 2"),
+    ("-5", "Guide Frames (guide_frames) must be an integer in 3..400, got -5"),
+])
+def test_solve_prepare_checks_its_settings(solved, tmp_path, frames, message):
+    blend = _shot(solved, tmp_path)
+    r = _run("solve-prepare", "--blend", blend, "--object", "Cloth", "--guide-frames", frames, "--job", tmp_path / "j")
+    assert r.returncode == 1 and message in r.stderr and not (tmp_path / "j").exists(), r.stderr
+
+
+def test_bake_prepare_checks_its_settings(solved, tmp_path):
+    blend = _shot(solved, tmp_path)
+    for args, message in ((["--levels", "9"], "Levels (levels) must be an integer in 0..6, got 9"),
+                          (["--scale", "nan"], "Wrinkle Scale (scale) must be a finite number >= 0, got nan")):
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--out", tmp_path / "c", *args)
+        assert r.returncode == 1 and message in r.stderr and not (tmp_path / "c").exists(), r.stderr
