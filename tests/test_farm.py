@@ -3,6 +3,9 @@ process; a missing chunk or pair makes finish/apply fail naming it (issue 15).""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -10,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import read_state, solved_grid_blend
+from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blend
 
 REPO = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, str(REPO / "cwf_cli.py")]
@@ -50,7 +53,7 @@ def reference(solved) -> Path:
     out = solved.parent / "reference"
     r = _run("--blend", solved, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", out, "--quiet")
     assert r.returncode == 0, r.stderr
-    return out / "Cloth.pc2"
+    return cache_of(out)
 
 
 def _shot(solved: Path, tmp_path: Path) -> Path:
@@ -62,8 +65,8 @@ def _shot(solved: Path, tmp_path: Path) -> Path:
 def _prepare(blend: Path) -> Path:
     r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40", "--out", "//cache")
     assert r.returncode == 0, r.stderr
-    job = blend.parent / "cache" / "Cloth.cwfbake"
-    assert f"prepared {job}" in r.stdout and (job / "job.json").is_file()
+    job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])  # <cache folder>/<name>-<owner key>.cwfbake
+    assert job.parent == blend.parent / "cache" and job.name.startswith("Cloth-") and (job / "job.json").is_file()
     return job
 
 
@@ -81,11 +84,11 @@ def test_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, ref
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 0, r.stderr
     assert "finished 40 frames" in r.stdout and f"saved {blend}" in r.stdout
-    cache = blend.parent / "cache" / "Cloth.pc2"
+    cache = job.with_suffix(".pc2")
     assert cache.read_bytes() == reference.read_bytes()
-    assert sorted(p.name for p in cache.parent.iterdir()) == ["Cloth.pc2"]  # job and staging file gone
+    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging file gone
     st = read_state(blend, tmp_path / "state.npz")
-    assert st["mods"] == [["MESH_CACHE", "//cache/Cloth.pc2", 1.0]]
+    assert st["mods"] == [["MESH_CACHE", f"//cache/{cache.name}", 1.0]]
 
 
 def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tmp_path):
@@ -97,11 +100,11 @@ def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tm
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 1
     assert "frames 11-30 are missing" in r.stderr and r.stderr.startswith("cwf: error:"), r.stderr
-    cache = blend.parent / "cache"
-    assert not (cache / "Cloth.pc2").exists() and blend.read_bytes() == before  # nothing attached, nothing saved
+    cache = job.with_suffix(".pc2")
+    assert not cache.exists() and blend.read_bytes() == before  # nothing attached, nothing saved
     for fr in ("11-20", "21-30"):
         assert _run("bake-chunk", "--job", job, "--frames", fr).returncode == 0
-    staging = cache / ".Cloth.pc2.farm"
+    staging = cache.with_name(f".{cache.name}.farm")
     n_verts = int(np.frombuffer(staging.read_bytes()[16:20], "<i4")[0])
     with open(staging, "r+b") as fh:  # a chunk machine wrote frame 5 wrongly (or a disk flipped a bit)
         fh.seek(32 + 4 * n_verts * 12 + 100)
@@ -111,7 +114,7 @@ def test_missing_or_damaged_frames_fail_finish_naming_them(solved, reference, tm
     assert _run("bake-chunk", "--job", job, "--frames", "1-10").returncode == 0
     r = _run("bake-finish", "--blend", blend, "--job", job)
     assert r.returncode == 0, r.stderr
-    assert (cache / "Cloth.pc2").read_bytes() == reference.read_bytes()
+    assert cache.read_bytes() == reference.read_bytes()
 
 
 def test_bad_chunk_requests_are_refused(solved, tmp_path):
@@ -183,7 +186,8 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
     api.bake(obj, **settings)
     local = installed_bake(bpy, "Cloth")
     assert local["preview"] is None and local["preview_objects"] == [] and local["source_hidden"] == (True, True)
-    assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth.pc2")
+    assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth-<key>.pc2")
+    assert local["owned"] == [True] and local["cache_id"] == (True, True)
 
     obj = open_with_preview(bpy, solved, tmp_path / "farm")
     job = farm.prepare_bake(obj, api.bake_request(obj, **settings))
@@ -191,5 +195,143 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
         chunks.bake_chunk(job.path, a, b)
     res = farm.finish_bake(job.path)
     assert installed_bake(bpy, "Cloth") == local
-    assert res.info["chunked"] and (res.n_frames, res.files) == (35, ["//cache/Cloth.pc2"])
-    assert sorted(p.name for p in (tmp_path / "farm" / "cache").iterdir()) == ["Cloth.pc2"]  # job and staging gone
+    cache = cache_of(tmp_path / "farm" / "cache")
+    assert res.info["chunked"] and (res.n_frames, res.files) == (35, [f"//cache/{cache.name}"])
+    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging gone
+
+
+# --- farm steps are transactions (issue 25 item 2) ---------------------------------------------------
+@contextlib.contextmanager
+def _tmpfs(where: Path, size: str = "16m"):
+    """A tmpfs mounted at ``where`` (root only: skipped otherwise), unmounted at the end."""
+    where.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root): {r.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], capture_output=True)
+
+
+def _remount(where: Path, mode: str) -> None:
+    subprocess.run(["mount", "-o", f"remount,{mode}", str(where)], check=True, capture_output=True)
+
+
+def _fill(where: Path) -> Path:
+    """Fill the filesystem of ``where`` to the last byte; returns the filler file."""
+    filler = where / "filler"
+    fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+    try:
+        for block in (65536, 1):
+            try:
+                while os.write(fd, b"\0" * block):
+                    pass
+            except OSError:  # no space left
+                pass
+    finally:
+        os.close(fd)
+    return filler
+
+
+def _snapshot(*folders: Path) -> dict[str, bytes]:
+    """Every file under ``folders`` (hidden ones too) and its bytes."""
+    return {str(p): p.read_bytes() for f in folders for p in sorted(f.rglob("*")) if p.is_file() and p.name != "filler"}
+
+
+def _finish_fails(args: list, snap: dict, folders: tuple[Path, ...], message: str) -> None:
+    r = _run(*args)
+    assert r.returncode == 1 and r.stderr.startswith("cwf: error:") and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert _snapshot(*folders) == snap  # the job, the caches and the .blend exactly as they were
+
+
+def test_bake_finish_keeps_its_job_until_the_blend_is_saved(solved, reference, tmp_path):
+    cache_dir = tmp_path / "cache"
+    with _tmpfs(tmp_path / "mnt") as mnt:
+        blend = mnt / "shot.blend"
+        shutil.copy(solved, blend)
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40",
+                 "--out", cache_dir)
+        assert r.returncode == 0, r.stderr
+        job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])
+        assert _run("bake-chunk", "--job", job, "--frames", "1-40").returncode == 0
+        folders = (cache_dir, mnt)
+        snap = _snapshot(*folders)
+        finish = ["bake-finish", "--blend", blend, "--job", job]
+        (tmp_path / "a_folder").mkdir()
+        _finish_fails([*finish, "--save", tmp_path / "a_folder"], snap, folders, "it is a folder")
+        _finish_fails([*finish, "--save", tmp_path / "nowhere" / "x.blend"], snap, folders, "does not exist")
+        _remount(mnt, "ro")
+        _finish_fails(finish, snap, folders, f"the folder {mnt} is not writable")
+        _remount(mnt, "rw")
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")  # the disk fills while the .blend is written
+        filler.unlink()
+        r = _run(*finish)  # the same command again, with room
+        assert r.returncode == 0, r.stderr
+        cache = job.with_suffix(".pc2")
+        assert cache.read_bytes() == reference.read_bytes() and not job.exists()
+        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+        assert read_state(blend, tmp_path / "s.npz")["mods"] == [["MESH_CACHE", f"//../cache/{cache.name}", 1.0]]
+
+        # a re-bake over that cache: a failed save puts the old cache back under the saved .blend
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--levels", LEVELS, "--frames", "1-40",
+                 "--out", cache_dir, "--scale", "0.5")
+        assert r.returncode == 0 and f"prepared {job} " in r.stdout, r.stderr  # the object's own cache again
+        assert _run("bake-chunk", "--job", job, "--frames", "1-40").returncode == 0
+        snap = _snapshot(*folders)
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")
+        assert cache.read_bytes() == reference.read_bytes()
+        filler.unlink()
+        assert _run(*finish).returncode == 0
+        assert cache.read_bytes() != reference.read_bytes() and not job.exists()
+        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+
+
+def test_solve_apply_keeps_its_job_until_the_blend_is_saved(solved, tmp_path):
+    ref = read_state(solved, tmp_path / "ref.npz")
+    job = tmp_path / "Cloth.cwfsolve"
+    with _tmpfs(tmp_path / "mnt") as mnt:
+        blend = mnt / "shot.blend"
+        shutil.copy(solved, blend)
+        r = _run("solve-prepare", "--blend", blend, "--object", "Cloth", "--guide-frames", "5", "--job", job)
+        assert r.returncode == 0, r.stderr
+        for k in ("1", "2"):
+            assert _run("solve-pair", "--job", job, "--pair", k).returncode == 0
+        folders = (job, mnt)
+        snap = _snapshot(*folders)
+        apply = ["solve-apply", "--blend", blend, "--job", job]
+        (tmp_path / "a_folder").mkdir()
+        _finish_fails([*apply, "--save", tmp_path / "a_folder"], snap, folders, "it is a folder")
+        _remount(mnt, "ro")
+        _finish_fails(apply, snap, folders, f"the folder {mnt} is not writable")
+        _remount(mnt, "rw")
+        filler = _fill(mnt)
+        _finish_fails(apply, snap, folders, f"cannot save {blend}")
+        filler.unlink()
+        r = _run(*apply)
+        assert r.returncode == 0, r.stderr
+        assert not job.exists()  # applied and saved: the job is done
+        got = read_state(blend, tmp_path / "got.npz")
+        for key in ("z", "omega", "times"):
+            np.testing.assert_array_equal(got[key], ref[key])
+
+
+@pytest.mark.parametrize(("frames", "message"), [
+    ("2", "Guide Frames (guide_frames) must be an integer in 3..400, got 2"),
+    ("-5", "Guide Frames (guide_frames) must be an integer in 3..400, got -5"),
+])
+def test_solve_prepare_checks_its_settings(solved, tmp_path, frames, message):
+    blend = _shot(solved, tmp_path)
+    r = _run("solve-prepare", "--blend", blend, "--object", "Cloth", "--guide-frames", frames, "--job", tmp_path / "j")
+    assert r.returncode == 1 and message in r.stderr and not (tmp_path / "j").exists(), r.stderr
+
+
+def test_bake_prepare_checks_its_settings(solved, tmp_path):
+    blend = _shot(solved, tmp_path)
+    for args, message in ((["--levels", "9"], "Levels (levels) must be an integer in 0..6, got 9"),
+                          (["--scale", "nan"], "Wrinkle Scale (scale) must be a finite number >= 0, got nan")):
+        r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--out", tmp_path / "c", *args)
+        assert r.returncode == 1 and message in r.stderr and not (tmp_path / "c").exists(), r.stderr
