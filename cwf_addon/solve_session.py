@@ -100,6 +100,7 @@ class SolveSession:
             self.fraction = 1.0
         elif st == "running" and self.provisional:
             self._take_provisional()
+            preview.apply_pending()  # a finished background preview refresh (also where no timer runs)
         self.error = self.job.error
         if wm is not None:
             j = wm.cwf_job

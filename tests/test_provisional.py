@@ -58,6 +58,9 @@ def _run_until_provisional(task, n: int = 1) -> None:
         assert task.step() == "running", task.error
         assert time.perf_counter() < t_end, "no provisional result"
         time.sleep(0.005)
+    from complex_wrinkle_fields.cwf_addon import preview
+
+    preview.apply_pending(wait=True)  # the preview follows in a worker thread: let it land
 
 
 def _solved_arrays(state, obj):
@@ -71,7 +74,7 @@ def test_provisional_preview_appears_before_the_final_result_on_the_2562_vertex_
     to the object and its preview long before the final one; every applied one is flagged; the
     final result clears the flag and is bit for bit the solve without provisional reporting."""
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.cwf_addon import state
+    from complex_wrinkle_fields.cwf_addon import preview, state
     from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession, SolveTask
     from complex_wrinkle_fields.operators import modal
 
@@ -87,6 +90,7 @@ def test_provisional_preview_appears_before_the_final_result_on_the_2562_vertex_
         if task.provisional and (not seen or seen[-1][0] != task.provisional):
             modal.show_progress(wm, task, True)  # what the modal handler does at each tick
             assert wm.cwf_job.provisional == task.provisional
+            preview.apply_pending(wait=True)  # the preview is refreshed in a worker thread
             seen.append((task.provisional, state.is_provisional(obj),
                          not np.array_equal(_preview_co(obj), keyframe_preview)))
         time.sleep(0.01)
