@@ -8,6 +8,7 @@ import bpy
 from bpy.props import EnumProperty
 
 from .. import __package__ as _base_package
+from . import events
 from .properties import setting_property
 
 ADDON_ID = _base_package
@@ -15,9 +16,7 @@ ADDON_ID = _base_package
 
 def _preview_budget_changed(self, context: bpy.types.Context) -> None:
     """A new vertex budget: the previews shown are rebuilt at their new level."""
-    from . import preview
-
-    preview.refresh_all(context.scene if context is not None else None)
+    events.emit(events.PREVIEW_BUDGET_CHANGED, context.scene if context is not None else None)
 
 
 class CWF_AddonPreferences(bpy.types.AddonPreferences):

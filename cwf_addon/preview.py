@@ -49,7 +49,7 @@ from ..pipeline.errors import KeyframeError
 from ..pipeline.preview_budget import levels_for_budget
 from ..solver.deforming import lerp_in_time
 from ..solver.upsample import Upsampler
-from . import bridge, deform, state
+from . import bridge, deform, events, state
 from .bake_writers import fill_mesh
 
 log = logging.getLogger(__name__)
@@ -553,10 +553,14 @@ def register() -> None:
     for handlers, fn in _HANDLERS:
         if fn not in handlers:
             handlers.append(fn)
+    events.subscribe(events.PREVIEW_SETTING_CHANGED, refresh_safely)
+    events.subscribe(events.PREVIEW_BUDGET_CHANGED, refresh_all)
 
 
 def unregister() -> None:
     global _EXECUTOR
+    events.unsubscribe(events.PREVIEW_SETTING_CHANGED, refresh_safely)
+    events.unsubscribe(events.PREVIEW_BUDGET_CHANGED, refresh_all)
     for handlers, fn in _HANDLERS:
         if fn in handlers:
             handlers.remove(fn)

@@ -24,6 +24,7 @@ from bpy.props import (
 )
 
 from ..pipeline.settings import SETTINGS
+from . import events
 
 # The choices of Generate's direction, shared by the property group and the operator (one tooltip
 # each); the bake's modes are the ``mode`` setting's choices.
@@ -128,11 +129,9 @@ def _keyframes_changed(self: bpy.types.PropertyGroup, context: bpy.types.Context
 
 def _refresh_preview(self: bpy.types.PropertyGroup, context: bpy.types.Context) -> None:
     """Live preview: re-show the preview after a setting changed (never raises into the UI)."""
-    from . import preview
-
     obj = self.id_data if isinstance(self.id_data, bpy.types.Object) else None
     if obj is not None:
-        preview.refresh_safely(obj, context.scene)
+        events.emit(events.PREVIEW_SETTING_CHANGED, obj, context.scene)
 
 
 def _degrees_proxy(attr: str, name: str, description: str) -> FloatProperty:

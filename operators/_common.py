@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
-
 import bpy
 
 from ..cwf_addon import jobs
+from ..cwf_addon.modes import object_mode  # noqa: F401 (the operators' import of it)
 from ..pipeline.errors import CWFError, KeyframeError
 
 # What an operator reports and cancels on: user errors only; anything else is a bug and keeps its
@@ -50,19 +48,6 @@ def active_keyframe(obj: bpy.types.Object):
     if not (0 <= cwf.active_keyframe < len(cwf.keyframes)):
         raise KeyframeError("No active keyframe: generate wrinkles first")
     return cwf.keyframes[cwf.active_keyframe]
-
-
-@contextlib.contextmanager
-def object_mode(obj: bpy.types.Object) -> Iterator[None]:
-    """Work in Object Mode (attribute writes in Edit Mode would be lost), then restore the mode."""
-    mode = obj.mode
-    if mode != "OBJECT":
-        bpy.ops.object.mode_set(mode="OBJECT")
-    try:
-        yield
-    finally:
-        if mode != "OBJECT" and bpy.context.active_object is obj:
-            bpy.ops.object.mode_set(mode=mode)
 
 
 def fail(op: bpy.types.Operator, exc: BaseException) -> set[str]:

@@ -13,120 +13,17 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
-import time
-
 import bpy
-import numpy as np
 
 from ..cwf_addon import api, bake_scene, jobs
-from ..cwf_addon.deform import SliceSampler
+from ..cwf_addon.bake_session import BakeTask, bake_report
 from ..cwf_addon.jobs import JobKind
+from ..cwf_addon.modes import select_only
 from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
-from ..pipeline.bake_process import BakeProcess
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeCancelled
-from ..pipeline.fine_positions import BakeFrames
 from ._common import USER_ERRORS, object_mode, poll_idle, poll_mesh
 from .modal import ModalJob
-
-SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
-
-
-def show_result(context: bpy.types.Context, result: bpy.types.Object) -> None:
-    """Make the baked object the selected, active object."""
-    vl = context.view_layer
-    vl.update()  # a just-linked object gets its base in the view layer here
-    if result.name not in vl.objects:
-        return
-    for o in context.selected_objects:
-        o.select_set(False)
-    result.select_set(True)
-    vl.objects.active = result
-
-
-class BakeTask:
-    """One bake of ``obj`` as a ``jobs.Task`` (see the module doc): the request (or the settings
-    of ``api.plan_bake``) planned, a deforming base sampled, the frames computed by a
-    ``pipeline.bake_process.BakeProcess``, the result installed by ``bake_scene.install_bake``."""
-
-    label = "Wrinkle bake"
-
-    def __init__(self, obj: bpy.types.Object, request: BakeRequest | None = None, **values) -> None:
-        self.obj_name = obj.name
-        self.plan = api.plan_bake(obj, request, **values)
-        self.plan.staged = True
-        self.times = self.plan.timeline.scene_frames.astype(np.float64)
-        self.sampler = SliceSampler(obj.name, self.times)
-        self.share = SAMPLE_SHARE if self.plan.needs_positions else 0.0
-        self.fraction = 0.0
-        self.message = "Sampling the moving base" if self.share else "Upsampling frames"
-        self.error = ""
-        self._proc: BakeProcess | None = None  # once the frames are being computed
-        self._fine: BakeFrames | None = None
-        self.t0 = time.perf_counter()
-
-    def _obj(self) -> bpy.types.Object:
-        obj = bpy.data.objects.get(self.obj_name)
-        if obj is None:
-            raise bake_scene.BakeError(f"Object '{self.obj_name}' was removed during the bake")
-        return obj
-
-    def _sample_slice(self) -> None:
-        from ..cwf_addon import deform
-
-        done = self.sampler.step()
-        self.fraction = self.share * self.sampler.fraction
-        self.message = f"Sampling the moving base: frame {self.sampler.n} of {self.times.size}"
-        if done:
-            obj = self._obj()
-            deform.check_motion(obj, self.times, self.sampler.positions)
-            self.plan.set_positions(obj, self.sampler.positions)
-
-    def step(self) -> str:
-        plan = self.plan
-        try:
-            if self._proc is None:
-                if plan.needs_positions:
-                    self._sample_slice()
-                    return "running"
-                self._proc = BakeProcess.start(plan.request, plan.timeline, plan.source.V, plan.source.F,
-                                               plan.positions, plan.pc2_write_path)
-        except USER_ERRORS as exc:
-            self.error = str(exc)
-            return "error"
-        n = plan.timeline.n_frames
-        done = self._proc.done
-        self.fraction = max(self.fraction, self.share + (1.0 - self.share) * 0.99 * done / n)
-        self.message = f"Frame {done} of {n}"
-        st = self._proc.poll()
-        if st == "running":
-            return "running"
-        if st == "error":
-            self.error = self._proc.error
-            self._proc.cleanup()
-            return "error"
-        self._fine = self._proc.result()
-        self._proc.cleanup()
-        self.fraction = 1.0
-        return "done"
-
-    def finish(self) -> str:
-        obj = self._obj()
-        assert self._fine is not None
-        with object_mode(obj):  # the user may have entered Edit Mode during the bake
-            res = bake_scene.install_bake(obj, self.plan, self._fine)
-        show_result(bpy.context, res.object)
-        return _report(res, time.perf_counter() - self.t0)
-
-    def cancel(self) -> None:
-        if self._proc is not None:
-            self._proc.cancel()  # also removes a killed child's temporary file
-            self._proc.cleanup()
-        self.plan.discard()
-
-
-def _report(res: bake_scene.BakeResult, seconds: float) -> str:
-    return f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {seconds:.1f} s"
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -210,8 +107,8 @@ class _BakeOp(BakeSettings, ModalJob):
         finally:
             wm.progress_end()
         self._remember(obj)
-        show_result(context, res.object)
-        self.report({"INFO"}, _report(res, res.seconds))
+        select_only(context, res.object)
+        self.report({"INFO"}, bake_report(res, res.seconds))
         return {"FINISHED"}
 
 
@@ -295,7 +192,7 @@ class CWF_OT_select_source(bpy.types.Operator):
         src = context.active_object.cwf_bake.source
         src.hide_viewport = False  # a bake hides its source; to edit it again it must show
         src.hide_set(False)
-        show_result(context, src)
+        select_only(context, src)
         return {"FINISHED"}
 
 

@@ -268,7 +268,7 @@ def _drive(task, cancel_after: int | None = None) -> tuple[str, list[float]]:
 @pytest.mark.parametrize("deforming", [False, True])
 def test_background_bake_task_matches_blocking_bake(bpy_ext, tmp_path, deforming):
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.operators.bake import BakeTask
+    from complex_wrinkle_fields.cwf_addon.bake_session import BakeTask
     from complex_wrinkle_fields.pipeline import pc2
 
     obj = _quad_sphere(bpy)
@@ -408,7 +408,7 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
 
 def test_background_bake_task_shape_keys(bpy_ext):
     bpy, ext = bpy_ext
-    from complex_wrinkle_fields.operators.bake import BakeTask
+    from complex_wrinkle_fields.cwf_addon.bake_session import BakeTask
 
     obj = _quad_sphere(bpy)
     name = obj.name

@@ -37,12 +37,12 @@ def ball(factory_scene, registered_extension, tmp_path):
 
 @pytest.fixture
 def m(registered_extension):
-    from complex_wrinkle_fields.cwf_addon import api, jobs, solve_session
+    from complex_wrinkle_fields.cwf_addon import api, bake_session, jobs, solve_session
     from complex_wrinkle_fields.operators import bake, modal
     from complex_wrinkle_fields.pipeline import errors, solve_jobs
     from complex_wrinkle_fields.ui import bake_panel, panels
 
-    return types.SimpleNamespace(api=api, jobs=jobs, solve_session=solve_session, bake=bake, modal=modal,
+    return types.SimpleNamespace(api=api, jobs=jobs, solve_session=solve_session, bake_session=bake_session, bake=bake, modal=modal,
                                  errors=errors, solve_jobs=solve_jobs, panels=panels, bake_panel=bake_panel)
 
 
@@ -125,12 +125,12 @@ def test_one_busy_error_everywhere(ball, m):
 
 def test_a_ui_bake_is_busy_for_the_api_the_polls_and_the_panels(ball, m):
     """A background bake registered as the modal runner registers it (``jobs.start`` with the
-    operator's real ``BakeTask``): ``_authorable`` sees it (it used to see the solve runner only),
+    operator's real ``bake_session.BakeTask``): ``_authorable`` sees it (it used to see the solve runner only),
     every authoring operator's poll is off with the message, the bake panel draws the bar and the
     solve panel its Solve button, by the kind, whatever the bar's label says."""
     bpy, obj = ball
     jobs, api = m.jobs, m.api
-    task = m.bake.BakeTask(obj, mode="SHAPE_KEYS", levels=0, frames=None, out="", scale=1.0, hide_source=True,
+    task = m.bake_session.BakeTask(obj, mode="SHAPE_KEYS", levels=0, frames=None, out="", scale=1.0, hide_source=True,
                            allow_provisional=False)
     before = cwf_snapshot(bpy, obj.name)
     job = jobs.start(jobs.JobKind.BAKE, task.obj_name, task)
