@@ -42,16 +42,11 @@ def _tangent_unit(mesh: TriMesh, d: np.ndarray) -> np.ndarray:
 
 
 def omega_from_line_field(mesh: TriMesh, d: np.ndarray, k: float) -> np.ndarray:
-    """``(nE,)`` 1-form ``k * mean(d_i, +-d_j) . (x_j - x_i)`` of a per-vertex unit field.
+    """``(nE,)`` 1-form of a per-vertex unit line field (``solver.design.edge_omega_from_line_field``:
+    curvature directions have no sign, so ``d_j`` is flipped to agree with ``d_i`` on each edge)."""
+    from ..solver.design import edge_omega_from_line_field
 
-    The field may be a line field (curvature directions have no sign): ``d_j`` is flipped to
-    agree with ``d_i`` on each edge; the phase rounding absorbs the resulting singularities.
-    """
-    E = mesh.E
-    di, dj = d[E[:, 0]], d[E[:, 1]]
-    s = np.where(np.sum(di * dj, axis=1) < 0, -1.0, 1.0)
-    mid = 0.5 * (di + s[:, None] * dj)
-    return k * np.sum(mid * (mesh.V[E[:, 1]] - mesh.V[E[:, 0]]), axis=1)
+    return edge_omega_from_line_field(mesh, d, k)
 
 
 def curvature_directions(mesh: TriMesh) -> np.ndarray:

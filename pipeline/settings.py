@@ -125,6 +125,20 @@ _ALL = (
     Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
     # preview
     Setting("preview_scale", "Wrinkle Scale", "Displacement scale of the preview", 1.0, lo=0.0, soft_hi=5.0),
+    # wrinkles from the compression of a deforming mesh (solver.compression) and parallel pairs
+    Setting("compression_threshold", "Compression Threshold",
+            "Faces compressed by less than this share of their rest length get no wrinkles", 0.02,
+            lo=0.0, hi=0.95, soft_hi=0.3),
+    Setting("compression_gain", "Compression Gain",
+            "Amplitude ramp: the full amplitude from the threshold plus 1/gain compression on (10: 10% more)", 10.0,
+            lo=0.0, lo_open=True, soft_lo=0.5, soft_hi=100.0),
+    Setting("compression_smoothing", "Smoothing",
+            "Smoothing length of the compression direction, in wavelengths", 0.5,
+            lo=0.0, lo_open=True, hi=20.0, soft_lo=0.05, soft_hi=4.0),
+    Setting("keyframe_every", "Every", "Frames between the keyframes generated from the deformation", 10,
+            kind=int, lo=1, soft_hi=100),
+    Setting("solve_workers", "Solve Processes",
+            "Keyframe pairs solved at once, one worker process each (0: one per CPU core)", 0, kind=int, lo=0, hi=256),
 )
 
 SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}

@@ -7,6 +7,8 @@ bpy, so :class:`JobRunner` is testable in plain Python.
 
 Process mode runs ``python -c <boot> solver_dir in.npz out.npz``: the boot code loads the
 ``solver`` folder as a stand-alone package so the child never imports the add-on (nor bpy).
+A payload with several keyframe pairs is solved by a ``pipeline.pair_pool.PairPool`` instead (the
+pairs in parallel worker processes, one Job, one progress and one cancel for all of them).
 The child's ``PYTHONPATH`` is the parent's ``sys.path`` so it finds the same numpy, scipy and
 libigl (inside Blender: the extension's bundled wheels).  Cancel terminates the process.
 
@@ -75,6 +77,8 @@ class Job:
     _tmp: str = ""
     _result: dict | None = None
     _out_path: str = ""
+    #: the ``pair_pool.PairPool`` solving the pairs in parallel (None: one worker)
+    _pool: object | None = None
     #: newest provisional report per segment not yet taken (``take_provisional``)
     _provisional: dict[int, dict] = field(default_factory=dict)
     provisional_received: int = 0
@@ -89,8 +93,11 @@ class Job:
         p = self.progress
         p.seg, p.n_seg = int(msg["seg"]), max(int(msg["n_seg"]), 1)
         p.iteration, p.energy, p.gnorm = int(msg["it"]), float(msg["energy"]), float(msg["gnorm"])
-        within = min(p.iteration / max(self.expected_iters, 1), 0.95)
-        p.fraction = max(p.fraction, min((p.seg + within) / p.n_seg, 0.99))
+        if "fraction" in msg:  # the pair pool's mean over pairs solved at once
+            p.fraction = max(p.fraction, min(float(msg["fraction"]), 0.99))
+        else:
+            within = min(p.iteration / max(self.expected_iters, 1), 0.95)
+            p.fraction = max(p.fraction, min((p.seg + within) / p.n_seg, 0.99))
         p.lines += 1
 
     def poll(self) -> str:
@@ -142,11 +149,16 @@ class Job:
         self.state = state
         self.finished = time.perf_counter()
 
-    def wait(self, timeout: float | None = None, interval: float = 0.05, on_progress: Callable[[Progress], None] | None = None) -> str:
-        """Block until the job ends (background mode); ``on_progress`` after each poll with news."""
+    def wait(self, timeout: float | None = None, interval: float = 0.05, on_progress: Callable[[Progress], None] | None = None,
+             cancel: Callable[[], bool] | None = None) -> str:
+        """Block until the job ends (background mode); ``on_progress`` after each poll with news;
+        ``cancel()`` returning True cancels it."""
         t_end = None if timeout is None else time.perf_counter() + timeout
         seen = -1
         while self.poll() == "running":
+            if cancel is not None and cancel():
+                self.cancel()
+                break
             if on_progress is not None and self.progress.lines != seen:
                 seen = self.progress.lines
                 on_progress(self.progress)
@@ -171,6 +183,8 @@ class Job:
         if self.state != "running":
             return
         self._cancel.set()
+        if self._pool is not None:
+            self._pool.cancel()
         if self._proc is not None and self._proc.poll() is None:
             self._proc.terminate()
             try:
@@ -183,6 +197,8 @@ class Job:
         self._finish("cancelled")
 
     def cleanup(self) -> None:
+        if self._pool is not None:
+            self._pool.cleanup()
         if self._tmp:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = ""
@@ -241,15 +257,19 @@ class JobRunner:
         self.active.poll()
         return self.active.running
 
-    def start(self, payload: dict, mode: str = "PROCESS", expected_iters: int = 100, *, provisional: bool = False) -> Job:
+    def start(self, payload: dict, mode: str = "PROCESS", expected_iters: int = 100, *, provisional: bool = False,
+              workers: int = 0) -> Job:
         """Start a job; ``provisional``: the worker reports provisional results (see
-        :meth:`Job.take_provisional`; the final result is the same with or without them)."""
+        :meth:`Job.take_provisional`; the final result is the same with or without them).
+        ``workers``: processes for a payload of several pairs (``pair_pool``; 0: one per core)."""
         if self.busy:
             raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
         if self.active is not None:
             self.active.cleanup()
         job = Job(mode=mode, expected_iters=expected_iters)
-        if mode == "PROCESS":
+        if mode == "PROCESS" and _pairs(payload) > 1:
+            _start_pool(job, payload, workers, provisional)
+        elif mode == "PROCESS":
             self._start_process(job, {**payload, "provisional": np.array(True)} if provisional else payload)
         elif mode == "THREAD":
             self._start_thread(job, payload, provisional)
@@ -303,12 +323,16 @@ class JobRunner:
         on_progress: Callable[[Progress], None] | None = None,
         expected_iters: int = 100,
         cancel: Callable[[], bool] | None = None,
+        workers: int = 0,
     ) -> dict:
-        """Solve in this thread (background mode): same code path as the worker, no process.
+        """Solve in this thread (background mode): same code path as the worker, no process; a
+        payload of several pairs in a ``pair_pool`` of ``workers`` processes (0: one per core).
 
         ``cancel()`` returning True stops it with ``solver.SolveCancelled``."""
         if self.busy:
             raise JobBusyError("A wrinkle solve is already running: wait for it or cancel it first")
+        if _pairs(payload) > 1:
+            return _run_pool_blocking(payload, on_progress, expected_iters, cancel, workers)
         from ..solver.worker import solve_segments
 
         job = Job(mode="BLOCKING", expected_iters=expected_iters)
@@ -322,6 +346,36 @@ class JobRunner:
             res = solve_segments(payload, progress, cancel)
         job.progress.fraction = 1.0
         return res
+
+
+def _pairs(payload: dict) -> int:
+    from .pair_pool import n_pairs
+
+    return n_pairs(payload)
+
+
+def _start_pool(job: Job, payload: dict, workers: int, provisional: bool) -> None:
+    from .pair_pool import PairPool
+
+    job._pool = PairPool(payload, job._queue, workers=workers, provisional=provisional,
+                         expected_iters=job.expected_iters).start()
+
+
+def _run_pool_blocking(payload: dict, on_progress: Callable[[Progress], None] | None, expected_iters: int,
+                       cancel: Callable[[], bool] | None, workers: int) -> dict:
+    """:meth:`JobRunner.run_blocking` for several pairs: a pool polled here until it ends."""
+    job = Job(mode="POOL", expected_iters=expected_iters)
+    _start_pool(job, payload, workers, False)
+    try:
+        if job.wait(interval=0.05, on_progress=on_progress, cancel=cancel) == "cancelled":
+            from ..solver.newton import SolveCancelled
+
+            raise SolveCancelled("the solve was cancelled")
+        if job.state == "error":
+            raise JobFailedError(f"The wrinkle solve failed: {job.error}")
+        return job.result()
+    finally:
+        job.cleanup()
 
 
 RUNNER = JobRunner()

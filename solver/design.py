@@ -34,6 +34,8 @@ from .mesh import rotate_about
 
 __all__ = [
     "edge_omega_from_vectors",
+    "edge_omega_from_line_field",
+    "transport_angles",
     "tangent_frames",
     "project_tangent",
     "plane_wave_keyframe",
@@ -80,6 +82,21 @@ def edge_omega_from_vectors(mesh, vectors: np.ndarray) -> np.ndarray:
     return 0.5 * np.einsum("ed,ed->e", v[i] + v[j], mesh.V[j] - mesh.V[i])
 
 
+def edge_omega_from_line_field(mesh, d: np.ndarray, k: float) -> np.ndarray:
+    """``(nE,)`` 1-form ``k * mean(d_i, +-d_j) . (x_j - x_i)`` of a per-vertex unit *line* field ``d (nV, 3)``.
+
+    A line field has no sign (principal curvature or compression directions): ``d_j`` is flipped
+    to agree with ``d_i`` on each edge, so the 1-form is consistent wherever the field can be
+    oriented; around a half-turn singularity of the field it cannot, and the phase rounding
+    (``knoppel.round_phase_global``) puts a phase singularity there.
+    """
+    E = mesh.E
+    di, dj = d[E[:, 0]], d[E[:, 1]]
+    s = np.where(np.sum(di * dj, axis=1) < 0, -1.0, 1.0)
+    mid = 0.5 * (di + s[:, None] * dj)
+    return k * np.sum(mid * (mesh.V[E[:, 1]] - mesh.V[E[:, 0]]), axis=1)
+
+
 def project_tangent(mesh, vectors: np.ndarray) -> np.ndarray:
     """Project ``(nV, 3)`` (or one ``(3,)``) vectors onto the vertex tangent planes."""
     n = mesh.vertex_normals
@@ -107,6 +124,14 @@ def _transport_angles(mesh, b1: np.ndarray, b2: np.ndarray, n: np.ndarray) -> np
     axis = np.divide(axis, s[:, None], out=np.zeros_like(axis), where=s[:, None] > 1e-14)
     t = rotate_about(b1[i], axis, ang)  # b1_i carried into the tangent plane of j
     return np.arctan2(np.einsum("ed,ed->e", t, b2[j]), np.einsum("ed,ed->e", t, b1[j]))
+
+
+def transport_angles(mesh) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex frames ``(b1, b2, n)`` (each ``(nV, 3)``, :func:`tangent_frames`) and ``rho (nE,)``:
+    a tangent vector at angle ``phi`` in vertex i's frame is carried (minimal rotation) to angle
+    ``phi + rho_e`` in vertex j's, ``e = (i, j)``, ``i < j``."""
+    b1, b2, n = tangent_frames(mesh)
+    return b1, b2, n, _transport_angles(mesh, b1, b2, n)
 
 
 def smooth_direction_field(mesh, constraints) -> np.ndarray:

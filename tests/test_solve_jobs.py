@@ -47,8 +47,8 @@ def test_runner_cancel_and_busy(jobs, mode):
     job.cancel()
     assert time.perf_counter() - t < 5
     assert job.state == "cancelled" and not runner.busy
-    if mode == "PROCESS":
-        assert job._proc.poll() is not None  # the worker process is gone
+    if mode == "PROCESS":  # two pairs: the pair pool's worker processes are gone
+        assert job._pool is not None and job._pool.pids and not job._pool.alive()
     with pytest.raises(jobs.JobFailedError):
         job.result()
     job.cleanup()
