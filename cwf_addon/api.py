@@ -35,6 +35,7 @@ from ..pipeline.errors import (
     BakeCancelled,
     BakeError,
     CWFError,
+    DeformError,
     KeyframeError,
     MeshError,
     ProvisionalSolveError,
@@ -47,11 +48,13 @@ from ..pipeline.errors import (
 from ..pipeline.mesh_checks import check_mesh
 from ..pipeline.settings import default
 from ..pipeline.solve_jobs import RUNNER, Progress
+from ..solver.keyframe import Keyframe
 from . import bake_scene, bridge, state, workflow
 from .bake_scene import BakeResult
 
 __all__ = [
     "generate",
+    "keyframes_from_deformation",
     "add_patch",
     "remove_patch",
     "edit",
@@ -69,6 +72,7 @@ __all__ = [
     "add_camera_and_light",
     "CWFError",
     "MeshError",
+    "DeformError",
     "StaleDataError",
     "SettingError",
     "SelectionError",
@@ -178,12 +182,23 @@ def generate(
     frame: int | None = None,
     replace: bool = False,
     info: dict | None = None,
+    rest: str | int | bpy.types.Object = "MESH",
+    threshold: float = default("compression_threshold"),
+    gain: float = default("compression_gain"),
+    smoothing: float = default("compression_smoothing"),
 ):
     """Generate the first keyframe: waves of ``wavelength`` and ``amplitude`` (scene units).
 
     ``direction``: ``AXIS`` (wave vector along the world ``axis``), ``VIEW`` (``axis`` is then
     the view's horizontal in world space, as the operator passes it), ``CURVATURE`` (maximal
-    principal curvature) or ``PICKED`` (smooth field through the mesh's selected edges).
+    principal curvature), ``PICKED`` (smooth field through the mesh's selected edges) or
+    ``COMPRESSION`` (``solver.compression``: across the direction in which the evaluated mesh at
+    ``frame`` is most compressed against ``rest``, ``"MESH"`` the mesh before modifiers, a scene
+    frame or a mesh object with the same vertices; amplitude ramped by the compression from
+    ``threshold`` over ``1/gain``; the direction smoothed over ``smoothing`` wavelengths; the
+    wavelength and amplitude measured on the evaluated surface; a simulation must be baked; a
+    frame with no compression is refused; turns on Deforming Base: the keyframe is made for that
+    frame's shape).
     ``auto_size``: wavelength and amplitude from the mesh's size (``workflow.auto_size``: a few
     median edges) instead of the values given.  ``mask_group``: a vertex group whose weights
     scale the amplitude.  ``frame``: the scene frame (default: the current one).  ``replace``
@@ -192,7 +207,9 @@ def generate(
     mesh is checked here for everything a later step would refuse (non-manifold edges, loose
     vertices, near-degenerate faces; quads and n-gons are triangulated internally).  ``info``,
     if given, receives ``wavelength`` (scene units), ``edges_per_wave``, ``flat_share`` (0..1 of
-    the area without wrinkles) and ``replaced``.  Returns the keyframe (``obj.cwf.keyframes``
+    the area without wrinkles), ``replaced`` and for COMPRESSION ``max_compression`` (0..1) and
+    ``deforming_set`` (Deforming Base was turned on).  The keyframe's ``generated`` records how it
+    was made (direction, frame, sizes, rest, compression settings).  Returns the keyframe (``obj.cwf.keyframes``
     item), which becomes the active one.
     """
     obj = _authorable(obj)
@@ -212,21 +229,221 @@ def generate(
     mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
     local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
     flat = _check_direction(obj, snap, direction, axis, local_axis)
-    picks = None
-    if direction == "PICKED":
-        picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
-        picks = workflow.picked_directions(snap.mesh.V, picked)
-    key = workflow.generate_keyframe(
-        snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
-    )
+    record = dict(direction=direction, frame=int(frame), wavelength=float(wavelength), amplitude=float(amplitude),
+                  auto_size=bool(auto_size), axis=tuple(float(c) for c in axis) if local_axis is not None else (0, 0, 0))
+    extra: dict = {}
+    if direction == "COMPRESSION":
+        comp = _compression_settings(threshold, gain, smoothing)
+        rest_arg = _rest(obj, rest)
+        res = workflow.compression_keyframes(obj, snap, [int(frame)], rest_arg, wavelength / scale, amplitude / scale,
+                                             mask=mask, reference=_neighbour_omega(obj, snap, int(frame)), **comp)[0]
+        if isinstance(res, Exception):
+            raise DeformError(f"'{obj.name}' is not compressed at frame {frame}: {res}: no wrinkles to generate. Pick a "
+                              "frame where it bunches up, lower the Compression Threshold (compression_threshold), or "
+                              "check its rest shape (rest)") from res
+        key = res.key
+        record.update(_rest_record(rest_arg), **comp, max_compression=float(res.compression.compression.max()))
+        extra = dict(max_compression=record["max_compression"], deforming_set=not obj.cwf.deforming)
+    else:
+        picks = None
+        if direction == "PICKED":
+            picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
+            picks = workflow.picked_directions(snap.mesh.V, picked)
+        key = workflow.generate_keyframe(
+            snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
+        )
     if info is not None:
         info.update(wavelength=wavelength, edges_per_wave=wavelength / scale / workflow.median_edge_length(snap.mesh),
-                    flat_share=flat, replaced=old is not None)
+                    flat_share=flat, replaced=old is not None, **extra)
+    if direction == "COMPRESSION":
+        obj.cwf.deforming = True  # the keyframe is made for the evaluated shape of its frame
     if old is not None:
         state.write_keyframe_data(obj, snap, old.uid, key)
+        _record(old, record)
         state.refresh_flags(obj)
         return old
-    return state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
+    kf = state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
+    _record(kf, record)
+    return kf
+
+
+def _neighbour_omega(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: int) -> np.ndarray | None:
+    """The 1-form of the keyframe nearest before ``frame`` (else after it), or None: a new
+    Compression keyframe's wave vectors agree with it in sign."""
+    others = [k for k in obj.cwf.keyframes if k.frame != frame]
+    if not others:
+        return None
+    near = min(others, key=lambda k: (k.frame > frame, abs(k.frame - frame)))
+    return state.read_keyframe(obj, snap, near.uid).omega
+
+
+def _compression_settings(threshold: float, gain: float, smoothing: float) -> dict:
+    return dict(threshold=settings.check("compression_threshold", threshold),
+                gain=settings.check("compression_gain", gain),
+                smoothing=settings.check("compression_smoothing", smoothing))
+
+
+def _rest(obj: bpy.types.Object, rest: object):
+    """The Compression rest as ``workflow.compression_rest`` takes it: ``"MESH"``, a frame, an object."""
+    if isinstance(rest, str) and rest != "MESH":
+        found = bpy.data.objects.get(rest)
+        if found is None:
+            raise SettingError(f"Rest (rest) must be 'MESH', a scene frame or a mesh object: there is no object named "
+                               f"{rest!r}")
+        rest = found
+    if isinstance(rest, bpy.types.Object) and rest == obj:
+        return "MESH"  # its own mesh before modifiers
+    return rest
+
+
+def _rest_record(rest) -> dict:
+    if isinstance(rest, str):
+        return dict(rest="MESH")
+    if isinstance(rest, (int, np.integer)):
+        return dict(rest="FRAME", rest_frame=int(rest))
+    return dict(rest="OBJECT", rest_object=rest.name)
+
+
+def _record(kf, record: dict) -> None:
+    """Store how keyframe ``kf`` was generated (``CWF_PG_generated``: saved, undone with it)."""
+    g = kf.generated
+    g.rest, g.rest_frame, g.rest_object, g.empty, g.direction_frame = "", 0, "", False, 0
+    g.threshold = g.gain = g.smoothing = g.max_compression = 0.0
+    for k, v in record.items():
+        setattr(g, k, v)
+
+
+def keyframes_from_deformation(
+    obj: bpy.types.Object | str,
+    frames: tuple[int, int] | None = None,
+    every: int = default("keyframe_every"),
+    *,
+    rest: str | int | bpy.types.Object = "MESH",
+    wavelength: float = default("wavelength"),
+    amplitude: float = default("amplitude"),
+    auto_size: bool = False,
+    threshold: float = default("compression_threshold"),
+    gain: float = default("compression_gain"),
+    smoothing: float = default("compression_smoothing"),
+    mask_group: str = "",
+    replace: bool = False,
+    solve: bool = True,
+    guide_frames: int | None = None,
+    workers: int = default("solve_workers"),
+    progress: Callable[[Progress], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+    info: dict | None = None,
+) -> list:
+    """Compression keyframes (:func:`generate`'s COMPRESSION) every ``every`` frames of the shot,
+    then (``solve``) one solve over all of them (:func:`solve` with ``guide_frames``, ``workers``,
+    ``progress`` and ``cancel``).
+
+    ``frames``: ``(first, last)`` scene frames (default: the cloth or soft-body cache's range, else
+    the scene's); the keyframes go on ``first, first + every, ...`` and on ``last``.  Evenly spaced
+    keyframes, not the frames where the compression changes most: the artist knows where they are,
+    every pair costs about the same (the pairs solve in parallel), and the solve interpolates the
+    wrinkles between them whether the compression moves or not.  A frame where nothing is
+    compressed (the rest frame of a falling sheet) gets a keyframe without wrinkles (amplitude 0)
+    and the wave direction of the nearest frame with some, so the wrinkles fade in or out; if no
+    frame has any compression the step is refused.  Keyframes already on those frames are refused
+    unless ``replace`` (generated ones only; their patches are kept).  Each keyframe is an ordinary
+    one afterwards and records how it was made (``keyframe.generated``).  ``info``, if given,
+    receives ``frames``, ``empty`` (the frames without compression), ``max_compression`` per frame
+    and ``wavelength`` (scene units).  Returns the keyframes in frame order; turns on Deforming Base.
+    """
+    obj = _authorable(obj)
+    wavelength = settings.check("wavelength", wavelength)
+    amplitude = settings.check("amplitude", amplitude)
+    every = settings.check("keyframe_every", every)
+    comp = _compression_settings(threshold, gain, smoothing)
+    workers = settings.check("solve_workers", workers)
+    key_frames = _every(obj, frames, every)
+    guide = _guide_frames(obj, guide_frames) if solve else None
+    old = _replaced_many(obj, key_frames, replace)
+    snap = _snapshot(obj)
+    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    scale = _object_scale(obj)
+    if auto_size:
+        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
+    mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
+    rest_arg = _rest(obj, rest)
+    res = workflow.compression_keyframes(obj, snap, key_frames, rest_arg, wavelength / scale, amplitude / scale,
+                                         mask=mask, **comp)
+    made = [i for i, r in enumerate(res) if not isinstance(r, Exception)]
+    if not made:
+        raise DeformError(f"'{obj.name}' is not compressed on any of the frames {key_frames[0]}..{key_frames[-1]} "
+                          f"(every {every}): {res[0]}. No wrinkles to generate: check the rest shape (rest) or "
+                          "lower the Compression Threshold (compression_threshold)") from res[0]
+    base = dict(direction="COMPRESSION", wavelength=float(wavelength), amplitude=float(amplitude),
+                auto_size=bool(auto_size), **_rest_record(rest_arg), **comp)
+    uids = []
+    for f, r in zip(key_frames, res, strict=True):
+        rec = dict(base, frame=f)
+        if isinstance(r, Exception):  # no wrinkles here: the direction of the nearest frame with some
+            j = min(made, key=lambda m: (abs(key_frames[m] - f), -key_frames[m]))
+            key = Keyframe(omega=res[j].key.omega.copy(), amp=np.zeros(snap.mesh.nV), z=np.zeros(snap.mesh.nV, complex))
+            rec.update(empty=True, direction_frame=key_frames[j], max_compression=float(r.largest))
+        else:
+            key = r.key
+            rec.update(max_compression=float(r.compression.compression.max()))
+        uids.append(_write_generated(obj, snap, key, f, old.get(f), rec))
+    obj.cwf.deforming = True  # the keyframes are made for the evaluated shapes of their frames
+    state.refresh_flags(obj)
+    if info is not None:
+        info.update(frames=key_frames, empty=[f for f, r in zip(key_frames, res, strict=True) if isinstance(r, Exception)],
+                    max_compression=[obj.cwf.keyframes[_index(obj, u)].generated.max_compression for u in uids],
+                    wavelength=wavelength)
+    if solve:
+        _solve_after(obj, guide_frames=guide, progress=progress, cancel=cancel, workers=workers)
+    return [obj.cwf.keyframes[_index(obj, u)] for u in uids]
+
+
+def _every(obj: bpy.types.Object, frames, every: int) -> list[int]:
+    """The keyframes' frames: ``first, first + every, ...`` and ``last`` of ``frames`` (default: the
+    simulation's cache range, else the scene's)."""
+    from . import deform
+
+    if frames is None:
+        sc = bpy.context.scene
+        first, last = deform.simulation_range(obj) or (sc.frame_start, sc.frame_end)
+    else:
+        first, last = _frame_range(frames)
+    out = list(range(first, last + 1, every))
+    if out[-1] != last:
+        out.append(last)
+    if len(out) < 2:
+        raise SettingError(f"frames {first}..{last} give one keyframe: the keyframes from the deformation need a range "
+                           "of at least two frames (frames=(first, last))")
+    return out
+
+
+def _replaced_many(obj: bpy.types.Object, frames: list[int], replace: bool) -> dict[int, int]:
+    """``{frame: uid}`` of the generated keyframes on ``frames`` that ``replace`` lets be replaced."""
+    there = {k.frame: k for k in obj.cwf.keyframes if k.frame in frames}
+    if there and not replace:
+        raise KeyframeError(f"'{obj.name}' already has keyframes at frames {', '.join(map(str, sorted(there)))}: "
+                            "remove them, replace them (replace=True: generated keyframes only), or pick other frames")
+    edited = sorted(f for f, k in there.items() if k.source_uid >= 0)
+    if edited:
+        raise KeyframeError(f"The keyframes at frames {', '.join(map(str, edited))} are edited keyframes: remove them "
+                            "first (replace=True replaces generated keyframes only)")
+    return {f: k.uid for f, k in there.items()}
+
+
+def _index(obj: bpy.types.Object, uid: int) -> int:
+    return next(i for i, k in enumerate(obj.cwf.keyframes) if k.uid == uid)
+
+
+def _write_generated(obj: bpy.types.Object, snap: bridge.MeshSnapshot, key, frame: int, uid: int | None,
+                     record: dict) -> int:
+    """Write a generated keyframe (new, or over keyframe ``uid``) with its record; returns its uid."""
+    if uid is not None:
+        state.write_keyframe_data(obj, snap, uid, key)
+        kf = obj.cwf.keyframes[_index(obj, uid)]
+    else:
+        kf = state.add_keyframe(obj, snap, key, frame=frame, name=f"Cloth @{frame}")
+    _record(kf, record)
+    return kf.uid
 
 
 def _replaced(obj: bpy.types.Object, frame: object, replace: bool):
@@ -399,18 +616,29 @@ def solve(
     guide_frames: int | None = None,
     progress: Callable[[Progress], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    workers: int = default("solve_workers"),
 ) -> state.Solution:
     """Solve the wrinkle evolution between every consecutive keyframe pair, blocking.
 
     ``guide_frames`` per pair (default: ``obj.cwf.frames_per_segment``).  ``progress(p)`` gets a
     :class:`Progress` (pair, iteration, energy, gradient norm, fraction) after each Newton
-    iteration; ``cancel()`` returning True stops the solve with ``solver.SolveCancelled`` and
-    leaves the previous solve in place.  Returns the stored solution.
+    iteration (with several pairs: after each poll of their worker processes, the fraction their
+    mean); ``cancel()`` returning True stops the solve with ``solver.SolveCancelled`` and
+    leaves the previous solve in place.  Several pairs are solved at once in ``workers`` worker
+    processes (``pipeline.pair_pool``; 0: one per CPU core; the result is the same bit for bit
+    with any number).  Returns the stored solution.
     """
     obj = _authorable(obj)
+    workers = settings.check("solve_workers", workers)
     job = prepare_solve(obj, guide_frames)
-    result = RUNNER.run_blocking(job.payload, on_progress=progress, expected_iters=EXPECTED_ITERS, cancel=cancel)
+    result = RUNNER.run_blocking(job.payload, on_progress=progress, expected_iters=EXPECTED_ITERS, cancel=cancel,
+                                 workers=workers)
     return workflow.apply_result(obj, job.snap, job.keyframes, result, deforming=job.deforming)
+
+
+def _solve_after(obj: bpy.types.Object, **kw) -> state.Solution:
+    """:func:`solve` (for a step whose ``solve`` argument hides it)."""
+    return solve(obj, **kw)
 
 
 @dataclass

@@ -109,6 +109,66 @@ def check_cache_ranges(obj: bpy.types.Object, first: float, last: float) -> None
             )
 
 
+SIMULATIONS = {"CLOTH": "cloth", "SOFT_BODY": "soft body"}
+
+
+def _simulations(obj: bpy.types.Object) -> list[bpy.types.Modifier]:
+    return [m for m in active_stack(obj) if m.show_viewport and m.type in SIMULATIONS]
+
+
+def simulation_range(obj: bpy.types.Object) -> tuple[int, int] | None:
+    """The scene frames ``(first, last)`` the first cloth or soft-body cache of the evaluated stack
+    covers, or None without one."""
+    sims = _simulations(obj)
+    if not sims:
+        return None
+    pc = sims[0].point_cache
+    return int(pc.frame_start), int(pc.frame_end)
+
+
+def check_simulations_baked(obj: bpy.types.Object, times: Iterable[float]) -> None:
+    """Refuse a cloth or soft-body simulation of the evaluated stack whose cache is not baked.
+
+    Blender simulates a cloth frame after frame from its cache's first frame; reading a frame that
+    is not in the cache (a jump, as sampling a keyframe's frame does) runs one step from wherever
+    the simulation is and gives a wrong shape, so the frames read must come from a baked cache (or
+    an external one).  The message says how to bake it.
+    """
+    times = sorted(float(t) for t in times)
+    for mod in _simulations(obj):
+        pc = mod.point_cache
+        if pc.is_baked or pc.use_external:
+            continue
+        what = SIMULATIONS[mod.type]
+        panel = "Cloth" if mod.type == "CLOTH" else "Soft Body"
+        raise DeformError(
+            f"The {what} simulation '{mod.name}' of '{obj.name}' is not baked: reading frame {times[0]:g}"
+            f"{f'..{times[-1]:g}' if len(times) > 1 else ''} would need a re-simulation from frame "
+            f"{pc.frame_start} (a frame that is not cached gives a wrong shape). Bake it first: Physics Properties > "
+            f"{panel} > Cache > Bake (frames {pc.frame_start}..{pc.frame_end}), or in Python: with "
+            f"bpy.context.temp_override(point_cache=bpy.data.objects['{obj.name}'].modifiers['{mod.name}'].point_cache): "
+            "bpy.ops.ptcache.bake(bake=True)"
+        )
+
+
+def same_topology(obj: bpy.types.Object, me: bpy.types.Mesh) -> str:
+    """Why mesh ``me`` cannot stand for ``obj``'s vertices (another count, or its faces use them in
+    another order: the first polygon that differs), or '' when it can."""
+    n0, c0 = _topology(obj.data)
+    n1, c1 = _topology(me)
+    if n1 != n0:
+        return f"it has {n1} vertices, '{obj.name}' has {n0}"
+    if c1.shape != c0.shape or len(me.polygons) != len(obj.data.polygons):
+        return f"its faces differ ({len(me.polygons)} faces, {c1.size} corners; '{obj.name}': {len(obj.data.polygons)}, {c0.size})"
+    diff = np.flatnonzero(c1 != c0)
+    if diff.size:
+        start = np.empty(len(me.polygons), dtype=np.int64)
+        me.polygons.foreach_get("loop_start", start)
+        p = int(np.searchsorted(start, diff[0], side="right") - 1)
+        return f"its faces use the vertices in another order (first difference: face {p})"
+    return ""
+
+
 # --------------------------------------------------------------------------- sampling
 def _topology(me: bpy.types.Mesh) -> tuple[int, np.ndarray]:
     cv = np.empty(len(me.loops), dtype=np.int64)

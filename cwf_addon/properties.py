@@ -32,6 +32,14 @@ DIRECTION_ITEMS = [
     ("VIEW", "View", "Wave vector along the view's horizontal (crests vertical on screen)"),
     ("CURVATURE", "Principal Curvature", "Wave vector along the maximal principal curvature direction"),
     ("PICKED", "Picked Directions", "Smooth field through the selected edges' directions"),
+    ("COMPRESSION", "Compression",
+     "Wave vector along the direction in which the deforming mesh is most compressed at this frame (crests across it)"),
+]
+# Compression's rest shape (what the deformation is measured from)
+REST_ITEMS = [
+    ("MESH", "Mesh", "The mesh before modifiers (the cloth's rest shape)"),
+    ("FRAME", "Frame", "The evaluated shape at the rest frame"),
+    ("OBJECT", "Object", "Another mesh object with the same vertices and faces in the same order (e.g. the pattern)"),
 ]
 BAKE_MODE_ITEMS = [
     ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
@@ -91,7 +99,22 @@ def _refresh_generate_hints(self, context: bpy.types.Context) -> None:
         status.refresh_hints(self.id_data)
 
 
-class GenerateSettings:
+class CompressionSettings:
+    """The Compression direction's settings: Generate's (below) and Keyframes from Cloth's."""
+
+    rest: EnumProperty(  # type: ignore[valid-type]
+        name="Rest", description="The shape the compression is measured from", items=REST_ITEMS, default="MESH"
+    )
+    rest_frame: IntProperty(name="Rest Frame", description="Scene frame of the rest shape (Rest: Frame)", default=1)  # type: ignore[valid-type]
+    rest_object: StringProperty(  # type: ignore[valid-type]
+        name="Rest Object", description="Mesh object whose shape is the rest (Rest: Object); same vertices and faces"
+    )
+    compression_threshold: setting_property("compression_threshold", subtype="FACTOR")  # type: ignore[valid-type]
+    compression_gain: setting_property("compression_gain")  # type: ignore[valid-type]
+    compression_smoothing: setting_property("compression_smoothing")  # type: ignore[valid-type]
+
+
+class GenerateSettings(CompressionSettings):
     """Generate's settings: ``CWF_PG_generate`` (the panel's remembered values) and
     ``CWF_OT_generate`` both inherit these definitions (Blender reads annotations of mixins)."""
 
@@ -190,6 +213,30 @@ class CWF_PG_patch(PatchSettings, bpy.types.PropertyGroup):
     )
 
 
+class CWF_PG_generated(bpy.types.PropertyGroup):
+    """How a generated keyframe was made (``CWF_PG_keyframe.generated``), so it can be made again:
+    saved with the .blend, restored by undo.  ``direction`` empty: not recorded (an edited or
+    copied keyframe, or one from before this record existed)."""
+
+    direction: StringProperty(name="Direction", description="Generate's direction (AXIS, VIEW, ..., COMPRESSION)")  # type: ignore[valid-type]
+    frame: IntProperty(name="Frame", description="Scene frame the keyframe was generated on")  # type: ignore[valid-type]
+    wavelength: FloatProperty(name="Wavelength", description="Wavelength used (scene units)")  # type: ignore[valid-type]
+    amplitude: FloatProperty(name="Amplitude", description="Amplitude used (scene units)")  # type: ignore[valid-type]
+    auto_size: BoolProperty(name="Size from Mesh", description="The wavelength and amplitude came from the mesh")  # type: ignore[valid-type]
+    axis: FloatVectorProperty(name="Axis", size=3, description="The world axis (AXIS, VIEW)")  # type: ignore[valid-type]
+    rest: StringProperty(name="Rest", description="Compression: MESH, FRAME or OBJECT")  # type: ignore[valid-type]
+    rest_frame: IntProperty(name="Rest Frame")  # type: ignore[valid-type]
+    rest_object: StringProperty(name="Rest Object")  # type: ignore[valid-type]
+    threshold: FloatProperty(name="Compression Threshold")  # type: ignore[valid-type]
+    gain: FloatProperty(name="Compression Gain")  # type: ignore[valid-type]
+    smoothing: FloatProperty(name="Smoothing")  # type: ignore[valid-type]
+    max_compression: FloatProperty(name="Largest Compression", description="The most compressed face's compression")  # type: ignore[valid-type]
+    # a frame of a Keyframes from Cloth run where nothing was compressed: no wrinkles (amplitude 0),
+    # with the direction of the keyframe at ``direction_frame``, so the wrinkles fade in or out
+    empty: BoolProperty(name="No Compression", description="Nothing was compressed on this frame: amplitude 0")  # type: ignore[valid-type]
+    direction_frame: IntProperty(name="Direction From", description="Frame whose wave direction an empty keyframe has")  # type: ignore[valid-type]
+
+
 class CWF_PG_keyframe(bpy.types.PropertyGroup):
     """A CWF keyframe: (omega, a, z) in mesh attributes ``cwf_k<uid>_*`` at a timeline frame."""
 
@@ -202,6 +249,7 @@ class CWF_PG_keyframe(bpy.types.PropertyGroup):
         name="Edited From", description="Id of the keyframe this one was edited from (-1: generated)", default=-1
     )
     is_global: BoolProperty(name="Global Edit", default=True)  # type: ignore[valid-type]
+    generated: PointerProperty(type=CWF_PG_generated)  # type: ignore[valid-type]
     patches: CollectionProperty(type=CWF_PG_patch)  # type: ignore[valid-type]
     active_patch: IntProperty(name="Active Patch", default=0)  # type: ignore[valid-type]
     # the global edit to make from this keyframe (used when it has no patches); a new keyframe
@@ -292,6 +340,7 @@ class CWF_PG_generate(GenerateSettings, bpy.types.PropertyGroup):
     """Remembered settings of Generate Wrinkles (``Scene.cwf_generate``), shown in the panel."""
 
     auto_size: auto_size_property(True)  # type: ignore[valid-type]
+    keyframe_every: setting_property("keyframe_every")  # type: ignore[valid-type]
 
 
 class BakeSettings:
@@ -346,7 +395,7 @@ class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
 
 
 
-CLASSES = (CWF_PG_patch, CWF_PG_keyframe, CWF_PG_object, CWF_PG_job, CWF_PG_generate, CWF_PG_bake)
+CLASSES = (CWF_PG_patch, CWF_PG_generated, CWF_PG_keyframe, CWF_PG_object, CWF_PG_job, CWF_PG_generate, CWF_PG_bake)
 
 _POINTERS = (
     (bpy.types.Object, "cwf", CWF_PG_object),

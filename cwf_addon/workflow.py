@@ -12,6 +12,8 @@ import numpy as np
 
 from ..pipeline import settings
 from ..pipeline.errors import (
+    DeformError,
+    MeshError,
     SelectionError,
     SettingError,
     SolveError,
@@ -22,7 +24,7 @@ from ..solver.keyframe import Keyframe
 from ..solver.mesh import TriMesh
 from . import bridge, state
 
-GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED")
+GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED", "COMPRESSION")
 #: "Size from Mesh": a wavelength of this many median edges (the upsampler resolves it well),
 #: and an amplitude of AUTO_AMPLITUDE wavelengths
 AUTO_EDGES_PER_WAVE = 4.0
@@ -102,14 +104,79 @@ def generate_keyframe(
         cons = list(zip(picks[0].tolist(), picks[1], strict=True))
         with user_errors(SelectionError):
             return design.constrained_direction_keyframe(mesh, cons, wavelength, amplitude, mask)
-    if direction != "CURVATURE":
-        raise SettingError(f"unknown direction {direction!r}, expected one of {GENERATE_DIRECTIONS}")
+    if direction != "CURVATURE":  # COMPRESSION: compression_keyframes (it needs the object)
+        raise SettingError(f"unknown direction {direction!r}, expected one of {GENERATE_DIRECTIONS[:4]}")
     # Principal directions are a line field (no sign): design's vector-field formula would
     # cancel across sign flips, so the edge 1-form aligns signs per edge here.
     omega = omega_from_line_field(mesh, _tangent_unit(mesh, curvature_directions(mesh)), 2.0 * np.pi / wavelength)
     amp = np.full(mesh.nV, float(amplitude)) * (mask if mask is not None else 1.0)
     z = knoppel.round_phase_global(mesh, omega, amp)
     return Keyframe(omega=omega, amp=amp, z=z)
+
+
+def compression_rest(obj, snap: bridge.MeshSnapshot, rest) -> tuple[np.ndarray, str]:
+    """Rest positions ``(nV, 3)`` for the Compression direction and how to name them.
+
+    ``rest``: ``"MESH"`` (the mesh before modifiers), a scene frame (``int``: the evaluated shape
+    there) or a mesh object (its mesh before modifiers: same vertices and faces in the same order).
+    """
+    from . import deform
+
+    if isinstance(rest, str) and rest == "MESH":
+        return snap.mesh.V, "the mesh before modifiers"
+    if isinstance(rest, (int, np.integer)) and not isinstance(rest, bool):
+        deform.check_simulations_baked(obj, [float(rest)])
+        return deform.sample_positions(obj, [float(rest)], require_motion=False)[0], f"the shape at frame {int(rest)}"
+    if getattr(rest, "type", None) != "MESH":
+        raise SettingError(f"Rest (rest) must be 'MESH', a scene frame or a mesh object, got {rest!r}")
+    why = deform.same_topology(obj, rest.data)
+    if why:
+        raise MeshError(
+            f"The mesh of '{rest.name}' cannot be the rest shape of '{obj.name}': {why}. The rest (rest) must have "
+            "the same vertices in the same order and the same faces (a copy of the mesh, e.g. its flat pattern)"
+        )
+    return bridge.read_positions(rest.data), f"the mesh of '{rest.name}'"
+
+
+def compression_keyframes(obj, snap: bridge.MeshSnapshot, frames: list[int], rest, wavelength: float, amplitude: float,
+                          *, threshold: float, gain: float, smoothing: float, mask: np.ndarray | None = None,
+                          reference: np.ndarray | None = None) -> list:
+    """Compression keyframes of ``obj`` at scene ``frames`` (``solver.compression``), one item per
+    frame: a ``CompressionKeyframe``, or the ``NotCompressedError`` of a frame where nothing is
+    compressed (the caller decides).  ``wavelength``/``amplitude`` in object units; ``rest`` as
+    :func:`compression_rest`.  Each keyframe's wave vectors agree in sign with those of the one
+    before it in ``frames`` (the first: with ``reference (nE,)``, a neighbouring keyframe's 1-form),
+    so the solve between them does not turn them through 180 degrees.  The evaluated shapes are read from a baked simulation only
+    (``deform.check_simulations_baked``); raises :class:`MeshError` / :class:`DeformError` naming
+    a degenerate rest or evaluated face (the mesh's polygon), nothing changed.
+    """
+    from ..solver import compression
+    from . import deform
+
+    rest_V, rest_what = compression_rest(obj, snap, rest)
+    deform.check_simulations_baked(obj, frames)
+    P = deform.sample_positions(obj, [float(f) for f in frames], require_motion=False)
+    out = []
+    for f, V in zip(frames, P, strict=True):  # one keyframe per frame: a handful, each vectorised
+        try:
+            res = compression.compression_keyframe(rest_V, V, snap.mesh.F, wavelength, amplitude, threshold=threshold,
+                                                   gain=gain, smoothing=smoothing, mask=mask, reference=reference)
+            out.append(res)
+            reference = res.key.omega
+        except compression.NotCompressedError as exc:
+            out.append(exc)
+        except compression.DegenerateFaceError as exc:
+            poly = int(snap.tri_poly[exc.face])
+            where = f"in the rest shape ({rest_what})" if exc.which == "rest" else f"in its evaluated shape at frame {f}"
+            kind = MeshError if exc.which == "rest" else DeformError
+            raise kind(
+                f"Face {poly} of '{obj.name}' is degenerate {where}: area {exc.area:.3g}, below "
+                f"{compression.MIN_AREA_RATIO:g} x the median face area ({exc.count} such faces): the compression "
+                "there is undefined. Fix the face (Mesh > Clean Up > Degenerate Dissolve) or pick another rest"
+            ) from exc
+        except ValueError as exc:
+            raise SettingError(f"Compression: {exc}") from exc
+    return out
 
 
 def picked_directions(V: np.ndarray, E_picked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

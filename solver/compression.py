@@ -78,6 +78,7 @@ __all__ = [
     "deformation_gradients",
     "face_wave_vectors",
     "orient_line_field",
+    "vertex_wave_vectors",
     "smooth_line_field",
     "vertex_mean",
 ]
@@ -90,13 +91,12 @@ _EPS = 1e-6
 
 
 class DegenerateFaceError(ValueError):
-    """A rest or deformed triangle has (near) zero area; ``face`` is its index, ``which``
-    ``"rest"`` or ``"deformed"``."""
+    """A rest or deformed triangle has (near) zero area: ``face`` the smallest one's index, ``area``
+    its area, ``count`` how many there are, ``which`` ``"rest"`` or ``"deformed"``."""
 
-    def __init__(self, message: str, face: int, which: str) -> None:
+    def __init__(self, message: str, face: int, which: str, area: float = 0.0, count: int = 1) -> None:
         super().__init__(message)
-        self.face = int(face)
-        self.which = which
+        self.face, self.which, self.area, self.count = int(face), which, float(area), int(count)
 
 
 class NotCompressedError(ValueError):
@@ -124,7 +124,7 @@ def _face_frames(V: np.ndarray, F: np.ndarray, which: str) -> tuple[np.ndarray, 
         f = int(bad[np.argmin(dbl[bad])]) if bad.size else 0
         raise DegenerateFaceError(
             f"{bad.size} {which} faces are degenerate (area below {MIN_AREA_RATIO:g} x the median "
-            f"{0.5 * med:.3g}; smallest: face {f}, area {0.5 * dbl[f]:.3g})", f, which)
+            f"{0.5 * med:.3g}; smallest: face {f}, area {0.5 * dbl[f]:.3g})", f, which, 0.5 * dbl[f], max(bad.size, 1))
     l1 = np.linalg.norm(e1, axis=1)
     a1 = e1 / l1[:, None]
     a2 = np.cross(nrm / dbl[:, None], a1)
@@ -231,14 +231,24 @@ def smooth_line_field(mesh: TriMesh, face_dir: np.ndarray, face_weight: np.ndarr
     return np.where(keep, np.cos(half)[:, None] * b1 + np.sin(half)[:, None] * b2, 0.0)
 
 
-def orient_line_field(mesh: TriMesh, d: np.ndarray) -> np.ndarray:
+def orient_line_field(mesh: TriMesh, d: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
     """``d (nV, 3)`` with signs flipped so neighbouring vertices agree wherever the field allows.
 
-    The signs are propagated from a root per connected piece along the minimum spanning tree of
-    the edge weights ``1 - |d_i . d_j|`` (the best-aligned edges first, so the tree avoids the
-    field's singularities); a vertex's sign is the product of the relative signs on its tree path,
-    computed by pointer jumping (``log2(depth)`` vectorised rounds, no loop over vertices).
+    Without ``reference`` the signs are propagated from a root per connected piece along the
+    minimum spanning tree of the edge weights ``1 - |d_i . d_j|`` (the best-aligned edges first,
+    so the tree avoids the field's singularities); a vertex's sign is the product of the relative
+    signs on its tree path, computed by pointer jumping (``log2(depth)`` vectorised rounds).
+
+    With ``reference (nV, 3)`` (the wave vectors of the keyframe before, on this surface) the
+    signs also agree with it wherever it is clear: a wave vector that flips sign between two
+    keyframes would be turned through 180 degrees by the interpolation, crossing the compression at
+    the pair's middle.  That is a sign synchronisation, relaxed to one sparse solve:
+    ``(L_s + C) s = C p`` with ``L_s`` the signed graph Laplacian of the weights ``w_e (d_i . d_j)``
+    (``w_e`` the positive cotan weights), ``p_v = sign(d_v . r_v)`` and ``C`` its confidence
+    ``|d_v . r_v| |r_v| / max |r|``; the signs are those of ``s``.
     """
+    if reference is not None:
+        return _orient_to(mesh, d, np.asarray(reference, dtype=np.float64))
     E = mesh.E
     dot = np.einsum("ed,ed->e", d[E[:, 0]], d[E[:, 1]])
     w = 1.0 - np.abs(dot) + 1e-9  # > 0: the spanning tree ignores zero weights
@@ -258,6 +268,31 @@ def orient_line_field(mesh: TriMesh, d: np.ndarray) -> np.ndarray:
         rel = rel * rel[parent]
         parent = up
     return d * (rel * rel[parent])[:, None]
+
+
+def _orient_to(mesh: TriMesh, d: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """:func:`orient_line_field` against a reference field (see there)."""
+    i, j = mesh.E[:, 0], mesh.E[:, 1]
+    cot = mesh.cotan_weights
+    w = np.maximum(cot, 1e-3 * np.abs(cot).mean()) * np.einsum("ed,ed->e", d[i], d[j])
+    n = mesh.nV
+    lap = sp.coo_matrix((np.r_[-w, -w], (np.r_[i, j], np.r_[j, i])), shape=(n, n)).tocsr()
+    lap = lap + sp.diags(np.bincount(np.r_[i, j], weights=np.r_[np.abs(w), np.abs(w)], minlength=n))
+    dr = np.einsum("vd,vd->v", d, ref)
+    rn = np.linalg.norm(ref, axis=1)
+    conf = np.abs(dr) / max(float(rn.max(initial=0.0)), 1e-300)
+    if not (conf > 1e-9).any():
+        return orient_line_field(mesh, d)
+    A = (lap + sp.diags(conf + 1e-9 * float(np.abs(w).mean()))).tocsc()
+    sgn = spla.spsolve(A, conf * np.sign(dr))
+    return d * np.where(sgn < 0, -1.0, 1.0)[:, None]
+
+
+def vertex_wave_vectors(mesh: TriMesh, omega: np.ndarray) -> np.ndarray:
+    """``(nV, 3)`` area-weighted vertex means of :func:`face_wave_vectors` (a reference field)."""
+    k = face_wave_vectors(mesh, omega) * mesh.face_area[:, None]
+    out = np.stack([np.bincount(mesh.F.ravel(), weights=np.repeat(k[:, c], 3), minlength=mesh.nV) for c in range(3)], axis=1)
+    return out / np.maximum(np.bincount(mesh.F.ravel(), weights=np.repeat(mesh.face_area, 3), minlength=mesh.nV), 1e-300)[:, None]
 
 
 @dataclass(frozen=True)
@@ -283,13 +318,15 @@ def compression_keyframe(
     gain: float,
     smoothing: float,
     mask: np.ndarray | None = None,
+    reference: np.ndarray | None = None,
 ) -> CompressionKeyframe:
     """Keyframe of wrinkles across the compression of ``rest (nV, 3) -> V (nV, 3)`` (module doc).
 
     ``wavelength`` and ``amplitude`` in mesh units (measured on the deformed surface ``V``),
     ``threshold`` and ``gain`` the amplitude response (:func:`compression_response`),
     ``smoothing`` the line-field smoothing length in wavelengths, ``mask (nV,)`` in [0, 1] a
-    factor of the amplitude.  The keyframe's 1-form and phase live on the deformed surface (the
+    factor of the amplitude, ``reference (nE,)`` the 1-form of the keyframe before (or after) it in
+    time, whose wave vectors the new ones agree with in sign where they can (:func:`orient_line_field`).  The keyframe's 1-form and phase live on the deformed surface (the
     frame it is made for); they are intrinsic (per edge and vertex), so they can be stored on the
     rest mesh.  Raises :class:`NotCompressedError` when no face is compressed by more than
     ``threshold`` (nothing to make), :class:`DegenerateFaceError` for a degenerate rest or
@@ -310,7 +347,8 @@ def compression_keyframe(
             f"no face is compressed by more than the threshold {100 * threshold:g}% (the most compressed face: "
             f"{100 * big:.2g}%{', every face is stretched' if big < 0 else ''})", big)
     mesh = TriMesh(V, F)
-    d = orient_line_field(mesh, smooth_line_field(mesh, comp.direction, mesh.face_area * resp, smoothing * wl))
+    ref = None if reference is None else vertex_wave_vectors(mesh, reference)
+    d = orient_line_field(mesh, smooth_line_field(mesh, comp.direction, mesh.face_area * resp, smoothing * wl), ref)
     omega = edge_omega_from_line_field(mesh, d, 2.0 * np.pi / wl)
     rv = vertex_mean(mesh, resp)
     amp = float(amplitude) * rv
