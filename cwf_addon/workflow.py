@@ -160,7 +160,8 @@ def compression_keyframes(obj, snap: bridge.MeshSnapshot, frames: list[int], res
     for f, V in zip(frames, P, strict=True):  # one keyframe per frame: a handful, each vectorised
         try:
             res = compression.compression_keyframe(rest_V, V, snap.mesh.F, wavelength, amplitude, threshold=threshold,
-                                                   gain=gain, smoothing=smoothing, mask=mask, reference=reference)
+                                                   gain=gain, smoothing=smoothing, mask=mask, reference=reference,
+                                                   groups=snap.tri_poly if snap.is_triangulated else None)
             out.append(res)
             reference = res.key.omega
         except compression.NotCompressedError as exc:

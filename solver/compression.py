@@ -9,21 +9,23 @@ Given the rest shape ``X`` and the deformed shape ``x`` of one triangle mesh (sa
   rest tangent vectors to deformed ones.  Both ``D`` are upper triangular with a positive
   diagonal, so ``det G > 0``: a triangle folded over in 3D carries its own normal and is no
   inverted element.
-- **Principal stretches** ``s1 >= s2 > 0`` are the singular values of ``G = U diag(s) V^T``
-  (the polar decomposition's stretch): the material fibre along ``V[:, 1]`` is shortened most,
-  to ``s2`` times its rest length, and lies along ``U[:, 1]`` on the deformed surface.
-  The face's **compression** is ``c = 1 - s2`` (the share of its rest length that fibre lost;
-  negative where the face is stretched in every direction).
-- **Wave vector** along ``U[:, 1]`` (deformed space): the crests run across the compression.
+- **Principal stretches** ``s1 >= s2 > 0`` are the singular values of ``G``, the square roots
+  of the eigenvalues of the right Cauchy-Green tensor ``C = G^T G`` (the polar decomposition's
+  stretch): the material fibre along ``C``'s smallest eigenvector ``v`` is shortened most, to
+  ``s2`` times its rest length, and lies along ``G v`` on the deformed surface.  On a mesh of
+  quads (n-gons) ``C`` is averaged over each face's triangles (:func:`compression_field`'s
+  ``groups``).  The face's **compression** is ``c = 1 - s2`` (the share of its rest length that
+  fibre lost; 0 where nothing shortens, negative where the face is stretched in every direction).
+- **Wave vector** along ``G v`` (deformed space): the crests run across the compression.
   Pulled back to the rest as a covector (``G^T k``, what ``solver.deforming`` does with keyframe
-  1-forms) it lies along ``V[:, 1]``: the crests are the same material lines on either surface.
+  1-forms) it lies along ``v``: the crests are the same material lines on either surface.
 - **Amplitude** ``a_f = amplitude * clip(gain * (c_f - threshold), 0, 1)``: zero where the face
   is stretched, unchanged or compressed less than ``threshold``, the full amplitude from
   ``threshold + 1/gain`` on (the tension-map convention of a threshold and a gain); per vertex the
   area-weighted mean of its faces'.
 
-The compression direction is a line field (``U[:, 1]`` has no sign) and is noisy from face to
-face on a simulated cloth.  It is smoothed as a line field with the same connection-Laplacian
+The compression direction is a line field (``v`` has no sign) and is noisy from face to face on
+a simulated cloth.  It is smoothed as a line field with the same connection-Laplacian
 machinery as the picked directions (``solver.design``): a tangent line at angle ``phi`` in a
 vertex frame is the complex number ``y = exp(2 i phi)`` (doubling the angle removes the sign), the
 Levi-Civita transport along an edge multiplies it by ``exp(2 i rho_e)``
@@ -34,15 +36,21 @@ Levi-Civita transport along an edge multiplies it by ``exp(2 i rho_e)``
 is minimised (one sparse Hermitian solve): ``w_e`` the positive cotan weights of
 ``design.smooth_direction_field``, ``t_v`` the faces' doubled directions averaged at the vertex
 with the weights ``A_f r_f`` (area times amplitude response), ``m_v = sum_f A_f r_f / 3`` their
-total, ``mu = 1 / length^2`` with the smoothing ``length`` (a share of the wavelength: crests
-cannot turn much faster than a wavelength), and a tiny ``eps`` term that makes the form definite
+total, ``mu = 1 / length^2`` with the smoothing ``length`` (a share of the wavelength), and a
+tiny ``eps`` term that makes the form definite
 on pieces of the mesh without compression (the field is zero there; so is the amplitude).  Away
 from the compressed faces the field is the smooth (harmonic) extension of theirs, so the 1-form
 a keyframe carries there, which the interpolation blends in time where a later keyframe has
-wrinkles, turns smoothly too.  The vertex lines ``exp(i arg(y) / 2)`` are then oriented
-(:func:`orient_line_field`: signs propagated along a spanning tree of the best-aligned edges; the
-half angle alone flips sign wherever ``arg y`` crosses its branch cut, and the per-edge alignment
-of the next step cannot repair a face whose three vertices disagree) and give the edge 1-form by
+wrinkles, turns smoothly too.  The default length, 0.05 wavelengths (``pipeline.settings``
+``compression_smoothing``), was measured on Blender cloth (a falling sheet, three bending
+sleeves; ``docs/notes/cloth.md``): the field must follow the compression closely for the crests
+to run across it face by face, and longer lengths (0.5 wavelengths) lost up to a third of the
+faces on the sleeves while the analytic noise test below still gains a factor four at 0.05.
+The vertex lines ``exp(i arg(y) / 2)`` are then oriented (:func:`orient_line_field`: signs
+propagated along a spanning tree of the best-aligned edges, or synchronised with the keyframe
+before in time; the half angle alone flips sign wherever ``arg y`` crosses its branch cut, the
+per-edge alignment of the next step cannot repair a face whose three vertices disagree, and two
+keyframes of opposite signs would be interpolated through a half turn) and give the edge 1-form by
 ``design.edge_omega_from_line_field`` (the sign aligned per edge, as for curvature
 directions) and the phase by the Knöppel eigenproblem on the amplitude's support
 (``knoppel.round_phase_global``: vertices of zero amplitude drop out, so the phase outside the
@@ -142,18 +150,24 @@ def deformation_gradients(rest: np.ndarray, V: np.ndarray, F: np.ndarray) -> tup
     ``a1, a2 (nF, 3)`` (deformed space, unit) are returned with it.  Raises
     :class:`DegenerateFaceError` naming the first degenerate rest (or deformed) face.
     """
+    G, _, (a1, a2) = _gradients(rest, V, F)
+    return G, a1, a2
+
+
+def _gradients(rest: np.ndarray, V: np.ndarray, F: np.ndarray):
+    """``G``, the rest frames ``(r1, r2)`` and the deformed frames ``(a1, a2)`` (each ``(nF, 3)``)."""
     rest = np.asarray(rest, dtype=np.float64)
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     if rest.shape != V.shape:
         raise ValueError(f"rest positions have shape {rest.shape}, the deformed ones {V.shape}: the same vertices are needed")
-    Dm, _, _ = _face_frames(rest, F, "rest")
+    Dm, r1, r2 = _face_frames(rest, F, "rest")
     Ds, a1, a2 = _face_frames(V, F, "deformed")
     # Dm is upper triangular [[p, q], [0, r]]: its inverse in closed form
     p, q, r = Dm[:, 0, 0], Dm[:, 0, 1], Dm[:, 1, 1]
     inv = np.zeros_like(Dm)
     inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1] = 1.0 / p, -q / (p * r), 1.0 / r
-    return Ds @ inv, a1, a2
+    return Ds @ inv, (r1, r2), (a1, a2)
 
 
 @dataclass(frozen=True)
@@ -170,13 +184,38 @@ class Compression:
         return 1.0 - self.stretch[:, 1]
 
 
-def compression_field(rest: np.ndarray, V: np.ndarray, F: np.ndarray) -> Compression:
-    """:class:`Compression` of the deformation ``rest (nV, 3) -> V (nV, 3)`` of faces ``F (nF, 3)``
-    (batched SVD of :func:`deformation_gradients`)."""
-    G, a1, a2 = deformation_gradients(rest, V, F)
-    U, s, _ = np.linalg.svd(G)
-    u2 = U[:, :, 1]
-    d = u2[:, 0, None] * a1 + u2[:, 1, None] * a2
+def compression_field(rest: np.ndarray, V: np.ndarray, F: np.ndarray, groups: np.ndarray | None = None) -> Compression:
+    """:class:`Compression` of the deformation ``rest (nV, 3) -> V (nV, 3)`` of faces ``F (nF, 3)``.
+
+    The principal stretches are the square roots of the eigenvalues of the right Cauchy-Green
+    tensor ``C = G^T G`` (rest space; the squared singular values of
+    :func:`deformation_gradients`' ``G``); the most compressed material fibre is its smallest
+    eigenvector ``v``, which lies along ``G v`` on the deformed face.  ``groups (nF,) int``: the
+    mesh face (quad, n-gon) each triangle belongs to: ``C`` is averaged over each group (as a
+    3 x 3 rest-space tensor, weighted by rest area) and seen in each triangle's rest plane, so a
+    quad has one compression (a cloth solver's springs run along a quad's edges and both
+    diagonals), not two triangles whose piecewise-linear strains differ where the quad is not
+    deformed affinely (on an analytic bent tube: 5.4 deg median error per triangle, 1.1 per
+    quad).  Averaging in rest space, not deformed: a folded quad's triangles lie in different
+    deformed planes, and their embedded tensors would not add up.
+    """
+    G, (r1, r2), (a1, a2) = _gradients(rest, V, F)
+    C = np.transpose(G, (0, 2, 1)) @ G
+    if groups is not None:
+        g = np.asarray(groups, dtype=np.int64)
+        if g.shape != (F.shape[0],):
+            raise ValueError(f"groups must have one entry per face ({F.shape[0]}), got shape {g.shape}")
+        R = np.stack([r1, r2], axis=2)  # (nF, 3, 2): the rest face frames
+        x = np.asarray(rest, dtype=np.float64)[F]
+        w = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+        C3 = np.zeros((int(g.max()) + 1, 3, 3))
+        np.add.at(C3, g, w[:, None, None] * (R @ C @ np.transpose(R, (0, 2, 1))))
+        C3 /= np.maximum(np.bincount(g, weights=w), 1e-300)[:, None, None]
+        C = np.transpose(R, (0, 2, 1)) @ C3[g] @ R  # the group's tensor in each triangle's rest plane
+    lam, vec = np.linalg.eigh(C)  # ascending
+    s = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
+    u = np.einsum("fij,fj->fi", G, vec[:, :, 0])  # the fibre on the deformed face (its frame's coordinates)
+    d = u[:, 0, None] * a1 + u[:, 1, None] * a2
     return Compression(stretch=s, direction=d / np.linalg.norm(d, axis=1, keepdims=True))
 
 
@@ -319,6 +358,7 @@ def compression_keyframe(
     smoothing: float,
     mask: np.ndarray | None = None,
     reference: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
 ) -> CompressionKeyframe:
     """Keyframe of wrinkles across the compression of ``rest (nV, 3) -> V (nV, 3)`` (module doc).
 
@@ -326,7 +366,8 @@ def compression_keyframe(
     ``threshold`` and ``gain`` the amplitude response (:func:`compression_response`),
     ``smoothing`` the line-field smoothing length in wavelengths, ``mask (nV,)`` in [0, 1] a
     factor of the amplitude, ``reference (nE,)`` the 1-form of the keyframe before (or after) it in
-    time, whose wave vectors the new ones agree with in sign where they can (:func:`orient_line_field`).  The keyframe's 1-form and phase live on the deformed surface (the
+    time, whose wave vectors the new ones agree with in sign where they can (:func:`orient_line_field`),
+    ``groups (nF,)`` the mesh face of each triangle (:func:`compression_field`).  The keyframe's 1-form and phase live on the deformed surface (the
     frame it is made for); they are intrinsic (per edge and vertex), so they can be stored on the
     rest mesh.  Raises :class:`NotCompressedError` when no face is compressed by more than
     ``threshold`` (nothing to make), :class:`DegenerateFaceError` for a degenerate rest or
@@ -339,13 +380,13 @@ def compression_keyframe(
         raise ValueError(f"amplitude must be finite and >= 0, got {amplitude!r}")
     if not (np.isfinite(smoothing) and smoothing > 0):
         raise ValueError(f"compression smoothing must be > 0 wavelengths, got {smoothing!r}")
-    comp = compression_field(rest, V, F)
+    comp = compression_field(rest, V, F, groups)
     resp = compression_response(comp.compression, threshold, gain)
     if not (resp > 0).any():
         big = float(comp.compression.max())
         raise NotCompressedError(
             f"no face is compressed by more than the threshold {100 * threshold:g}% (the most compressed face: "
-            f"{100 * big:.2g}%{', every face is stretched' if big < 0 else ''})", big)
+            f"{100 * big:.1f}%{', every face is stretched' if big < 0 else ''})", big)
     mesh = TriMesh(V, F)
     ref = None if reference is None else vertex_wave_vectors(mesh, reference)
     d = orient_line_field(mesh, smooth_line_field(mesh, comp.direction, mesh.face_area * resp, smoothing * wl), ref)

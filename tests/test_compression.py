@@ -22,7 +22,7 @@ from solver.compression import (
 )
 from solver.mesh import TriMesh
 
-SETTINGS = dict(threshold=0.02, gain=10.0, smoothing=0.5)
+SETTINGS = dict(threshold=0.02, gain=10.0, smoothing=0.05)
 
 
 def _angles_deg(k: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -79,7 +79,7 @@ def test_sheet_stretched_uniformly_gives_no_wrinkles():
     with pytest.raises(NotCompressedError, match="every face is stretched") as exc:
         compression_keyframe(sheet.V, sheet.V * 1.2, sheet.F, 0.3, 0.02, **SETTINGS)
     assert exc.value.largest == pytest.approx(-0.2)
-    with pytest.raises(NotCompressedError, match=r"most compressed face: 0%"):  # no deformation at all
+    with pytest.raises(NotCompressedError, match=r"most compressed face: 0.0%"):  # no deformation at all
         compression_keyframe(sheet.V, sheet.V.copy(), sheet.F, 0.3, 0.02, **SETTINGS)
 
 
@@ -132,12 +132,15 @@ def test_smoothing_removes_face_noise_from_the_direction():
     V = sheet.V * [0.8, 1.0, 1.0]
     rng = np.random.default_rng(3)
     V = V + rng.normal(scale=0.006, size=V.shape) * [1, 1, 0]
-    res, k = _generated(sheet, V)
     ex = np.tile([1.0, 0, 0], (sheet.nF, 1))
+    res, k = _generated(sheet, V)  # the default smoothing (0.05 wavelengths)
     raw = np.median(_angles_deg(res.compression.direction, ex))
     smooth = np.median(_angles_deg(k, ex))
-    print(f"noisy: raw face directions {raw:.2f} deg, smoothed wave vectors {smooth:.2f} deg")
-    assert smooth < 0.5 * raw and smooth <= 5.0
+    res, k = compression_keyframe(sheet.V, V, sheet.F, 0.3, 0.02, **{**SETTINGS, "smoothing": 0.5}), None
+    longer = np.median(_angles_deg(face_wave_vectors(TriMesh(V, sheet.F), res.key.omega), ex))
+    print(f"noisy: raw face directions {raw:.2f} deg, smoothed wave vectors {smooth:.2f} deg (0.05 wavelengths), "
+          f"{longer:.2f} deg (0.5)")
+    assert smooth < 0.5 * raw and longer < 0.1 * raw
 
 
 def test_amplitude_response_threshold_and_gain():
@@ -158,3 +161,44 @@ def test_degenerate_faces_are_named():
     assert exc.value.face == f and exc.value.which == "rest"
     with pytest.raises(ValueError, match="same vertices"):
         compression_field(sheet.V[:-1], sheet.V, sheet.F)
+
+
+def test_quads_are_measured_as_one_face():
+    """A tube bent into an arc (the inside shortened along the axis): per triangle, the strain of
+    a quad that is not deformed affinely is biased; the quad's averaged tensor is not."""
+    t = cylinder(nu=24, nv=10, radius=0.5)
+    quad = np.r_[np.arange(t.nF // 2), np.arange(t.nF // 2)]  # _procedural splits quad i into i and i + nF/2
+    R = 2.0
+    th, r = t.V[:, 2] / R, R - t.V[:, 0]
+    V = np.c_[R - r * np.cos(th), t.V[:, 1], r * np.sin(th)]
+    c = t.V[t.F].mean(axis=1)[:, 2] / R
+    axial = np.c_[np.sin(c), np.zeros(t.nF), np.cos(c)]  # the bent axis' tangent at the face
+    per_tri = compression_field(t.V, V, t.F)
+    per_quad = compression_field(t.V, V, t.F, groups=quad)
+    sel = per_quad.compression > 0.05
+    a_tri = _angles_deg(per_tri.direction[sel], axial[sel])
+    a_quad = _angles_deg(per_quad.direction[sel], axial[sel])
+    print(f"bent tube: per triangle median {np.median(a_tri):.2f} max {a_tri.max():.2f} deg, per quad median "
+          f"{np.median(a_quad):.2f} max {a_quad.max():.2f} deg")
+    assert np.median(a_quad) < 2.0 and a_quad.max() < 5.0 and np.median(a_tri) > 3.0
+    assert np.allclose(per_quad.stretch[: t.nF // 2], per_quad.stretch[t.nF // 2:])  # one compression per quad
+    # an affine map: the grouping changes nothing
+    W = t.V * [1.0, 1.0, 0.8]
+    a, b = compression_field(t.V, W, t.F), compression_field(t.V, W, t.F, groups=quad)
+    assert np.allclose(a.stretch, b.stretch) and np.allclose(np.abs(np.sum(a.direction * b.direction, axis=1)), 1.0)
+
+
+def test_wave_vectors_agree_in_sign_with_the_keyframe_before():
+    """The orientation of a line field is arbitrary; a keyframe's is synchronised with its
+    reference, so consecutive keyframes are not interpolated through a half turn."""
+    sheet = grid(n=20, size=2.0)
+    first = compression_keyframe(sheet.V, sheet.V * [0.8, 1.0, 1.0], sheet.F, 0.3, 0.02, **SETTINGS).key
+    a = np.radians(30.0)
+    Rm = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    V = sheet.V @ Rm.T @ np.diag([0.8, 1.0, 1.0]) @ Rm  # compressed 30 degrees further round
+    mesh = TriMesh(V, sheet.F)
+    k_ref = face_wave_vectors(mesh, first.omega)
+    for sign in (1.0, -1.0):
+        nxt = compression_keyframe(sheet.V, V, sheet.F, 0.3, 0.02, **SETTINGS, reference=sign * first.omega).key
+        agree = np.sum(face_wave_vectors(mesh, nxt.omega) * sign * k_ref, axis=1)
+        assert (agree > 0).all(), sign
