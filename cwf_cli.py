@@ -111,6 +111,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--wavelength", type=float, default=d["wavelength"], help="generated wrinkle wavelength (scene units)")
     g.add_argument("--amplitude", type=float, default=d["amplitude"], help="generated wrinkle amplitude (scene units)")
     g.add_argument("--axis", type=_vec3, default=(0.0, 0.0, 1.0), help="generated wave direction x,y,z")
+    g.add_argument("--direction", choices=("axis", "compression"), default="axis",
+                   help="--generate along --axis, or across the deforming mesh's compression at --key-frame")
+    g.add_argument("--keyframes-every", type=int, metavar="N",
+                   help="compression keyframes every N frames of --frames (default: the cloth cache's range), then solve")
+    g.add_argument("--rest", default="mesh", help="compression rest: mesh (before modifiers), a frame, or a mesh object's name")
+    g.add_argument("--compression-threshold", type=float, default=d["compression_threshold"])
+    g.add_argument("--compression-gain", type=float, default=d["compression_gain"])
+    g.add_argument("--compression-smoothing", type=float, default=d["compression_smoothing"], help="in wavelengths")
+    g.add_argument("--auto-size", action="store_true", help="wavelength and amplitude from the mesh's edges")
     g.add_argument("--key-frame", type=int, help="frame of the generated keyframe (default: start of --frames)")
     g.add_argument("--edit-rotate", type=float, help="add an edited keyframe rotating the wrinkles by DEG")
     g.add_argument("--edit-frame", type=int, help="frame of the edited keyframe (default: end of --frames)")
@@ -190,9 +199,17 @@ def _check_settings(api, args: argparse.Namespace) -> None:
     """Refuse out-of-domain options up front (``pipeline.settings``, as the API and operators do),
     before the file is changed or any work is done."""
     check = api.settings.check
-    if args.generate:
+    if args.generate or args.keyframes_every is not None:
         check("wavelength", args.wavelength)
         check("amplitude", args.amplitude)
+    if args.direction == "compression" or args.keyframes_every is not None:
+        check("compression_threshold", args.compression_threshold)
+        check("compression_gain", args.compression_gain)
+        check("compression_smoothing", args.compression_smoothing)
+    if args.keyframes_every is not None:
+        check("keyframe_every", args.keyframes_every)
+        if args.generate:
+            raise CLIError("--keyframes-every makes all the keyframes: give it or --generate, not both")
     if args.edit_rotate is not None:
         check("rotate_deg", args.edit_rotate)
         if args.patch_center is not None and not args.patch_radius > 0:
@@ -213,13 +230,24 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
     """The optional generate / edit / solve steps, through ``cwf_addon.api``."""
     summary: dict = {}
     first, last = args.frames if args.frames else (None, None)
+    size = dict(wavelength=args.wavelength, amplitude=args.amplitude, auto_size=args.auto_size)
+    comp = dict(rest=_rest(args.rest), threshold=args.compression_threshold, gain=args.compression_gain,
+                smoothing=args.compression_smoothing)
     if args.generate:
         if len(obj.cwf.keyframes):
             api.clear(obj)
         frame = args.key_frame if args.key_frame is not None else (first if first is not None else scene.frame_start)
-        api.generate(obj, direction="AXIS", axis=args.axis, wavelength=args.wavelength, amplitude=args.amplitude,
-                     frame=frame)
+        if args.direction == "compression":
+            api.generate(obj, direction="COMPRESSION", frame=frame, **size, **comp)
+        else:
+            api.generate(obj, direction="AXIS", axis=args.axis, frame=frame, **size)
         log(f"cwf: generated a keyframe at frame {frame}")
+    if args.keyframes_every is not None:
+        if len(obj.cwf.keyframes):  # as --generate: the keyframes are made anew
+            api.clear(obj)
+        kfs = api.keyframes_from_deformation(obj, frames=args.frames, every=args.keyframes_every, solve=False,
+                                             **size, **comp)
+        log(f"cwf: {len(kfs)} compression keyframes at frames {', '.join(str(k.frame) for k in kfs)}")
     if args.edit_rotate is not None:
         if not len(obj.cwf.keyframes):
             raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
@@ -233,7 +261,7 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
         else:
             api.edit(obj, frame=frame, keyframe=latest, rotate_deg=args.edit_rotate)
         log(f"cwf: edited keyframe at frame {frame}")
-    if args.solve or args.generate or args.edit_rotate is not None:
+    if args.solve or args.generate or args.edit_rotate is not None or args.keyframes_every is not None:
         t = time.perf_counter()
         if args.scheduler:  # one Dask task per keyframe pair
             api.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None,
@@ -243,6 +271,13 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
         summary["solve_s"] = round(time.perf_counter() - t, 2)
         log(f"cwf: solved in {summary['solve_s']} s")
     return summary
+
+
+def _rest(text: str):
+    """``--rest``: ``mesh``, a frame number, or a mesh object's name (the API's ``rest``)."""
+    if text.lower() == "mesh":
+        return "MESH"
+    return int(text) if re.fullmatch(r"-?\d+", text.strip()) else text
 
 
 def _solve_progress(api):

@@ -55,6 +55,7 @@ from .bake_scene import BakeResult
 __all__ = [
     "generate",
     "keyframes_from_deformation",
+    "rest_choice",
     "add_patch",
     "remove_patch",
     "edit",
@@ -267,6 +268,20 @@ def generate(
     return kf
 
 
+def rest_choice(kind: str, frame: int = 1, object_name: str = "") -> str | int:
+    """The ``rest`` argument of :func:`generate` / :func:`keyframes_from_deformation` from the
+    panel's choice (``properties.REST_ITEMS``): ``"MESH"``, the frame, or the object's name."""
+    if kind == "MESH":
+        return "MESH"
+    if kind == "FRAME":
+        return int(frame)
+    if kind == "OBJECT":
+        if not object_name:
+            raise SettingError("Rest: Object needs a Rest Object (a mesh with the same vertices and faces)")
+        return object_name
+    raise SettingError(f"Rest (rest) must be one of MESH, FRAME, OBJECT, got {kind!r}")
+
+
 def _neighbour_omega(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: int) -> np.ndarray | None:
     """The 1-form of the keyframe nearest before ``frame`` (else after it), or None: a new
     Compression keyframe's wave vectors agree with it in sign."""
@@ -344,12 +359,15 @@ def keyframes_from_deformation(
     every pair costs about the same (the pairs solve in parallel), and the solve interpolates the
     wrinkles between them whether the compression moves or not.  A frame where nothing is
     compressed (the rest frame of a falling sheet) gets a keyframe without wrinkles (amplitude 0)
-    and the wave direction of the nearest frame with some, so the wrinkles fade in or out; if no
-    frame has any compression the step is refused.  Keyframes already on those frames are refused
+    and the wave direction of the nearest frame with some, so the wrinkles fade in or out; of a run
+    of such frames only one gets a keyframe (the last of a run at the start, else the first: two
+    keyframes without wrinkles are no pair to solve); if no frame has any compression the step is
+    refused.  Keyframes already on those frames are refused
     unless ``replace`` (generated ones only; their patches are kept).  Each keyframe is an ordinary
     one afterwards and records how it was made (``keyframe.generated``).  ``info``, if given,
-    receives ``frames``, ``empty`` (the frames without compression), ``max_compression`` per frame
-    and ``wavelength`` (scene units).  Returns the keyframes in frame order; turns on Deforming Base.
+    receives ``frames`` (those with a keyframe), ``empty`` (those of them without compression),
+    ``skipped`` (frames without compression and without a keyframe), ``max_compression`` per
+    keyframe and ``wavelength`` (scene units).  Returns the keyframes in frame order; turns on Deforming Base.
     """
     obj = _authorable(obj)
     wavelength = settings.check("wavelength", wavelength)
@@ -376,8 +394,11 @@ def keyframes_from_deformation(
                           "lower the Compression Threshold (compression_threshold)") from res[0]
     base = dict(direction="COMPRESSION", wavelength=float(wavelength), amplitude=float(amplitude),
                 auto_size=bool(auto_size), **_rest_record(rest_arg), **comp)
+    skipped = _lone_empties(key_frames, [isinstance(r, Exception) for r in res], old)
     uids = []
     for f, r in zip(key_frames, res, strict=True):
+        if f in skipped:
+            continue
         rec = dict(base, frame=f)
         if isinstance(r, Exception):  # no wrinkles here: the direction of the nearest frame with some
             j = min(made, key=lambda m: (abs(key_frames[m] - f), -key_frames[m]))
@@ -390,12 +411,34 @@ def keyframes_from_deformation(
     obj.cwf.deforming = True  # the keyframes are made for the evaluated shapes of their frames
     state.refresh_flags(obj)
     if info is not None:
-        info.update(frames=key_frames, empty=[f for f, r in zip(key_frames, res, strict=True) if isinstance(r, Exception)],
+        made_frames = [f for f in key_frames if f not in skipped]
+        info.update(frames=made_frames, skipped=sorted(skipped),
+                    empty=[f for f, r in zip(key_frames, res, strict=True) if isinstance(r, Exception) and f not in skipped],
                     max_compression=[obj.cwf.keyframes[_index(obj, u)].generated.max_compression for u in uids],
                     wavelength=wavelength)
     if solve:
         _solve_after(obj, guide_frames=guide, progress=progress, cancel=cancel, workers=workers)
     return [obj.cwf.keyframes[_index(obj, u)] for u in uids]
+
+
+def _lone_empties(frames: list[int], empty: list[bool], existing: dict) -> set[int]:
+    """The frames without compression that get no keyframe: all but one of each run of them (two
+    keyframes without wrinkles side by side are no pair to solve).  A run at the start keeps its
+    last frame (the wrinkles fade in just before the compression), any other its first (they fade
+    out just after it).  A frame that has a keyframe to replace is kept."""
+    out: set[int] = set()
+    i = 0
+    while i < len(frames):
+        if not empty[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < len(frames) and empty[j + 1]:
+            j += 1
+        keep = frames[j] if i == 0 else frames[i]
+        out.update(f for f in frames[i:j + 1] if f != keep and f not in existing)
+        i = j + 1
+    return out
 
 
 def _every(obj: bpy.types.Object, frames, every: int) -> list[int]:

@@ -6,12 +6,13 @@ the property groups' definitions (``cwf_addon.properties``), so the defaults are
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import _jobs, bake, edit, generate, keyframes, patches, solve
+from . import _jobs, bake, cloth, edit, generate, keyframes, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
     *keyframes.CLASSES,
     *generate.CLASSES,
+    *cloth.CLASSES,
     *patches.CLASSES,
     *edit.CLASSES,
     *solve.CLASSES,

@@ -11,7 +11,8 @@ from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
-REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group")
+REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest", "rest_frame",
+              "rest_object", "compression_threshold", "compression_gain", "compression_smoothing")
 
 
 def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
@@ -58,17 +59,26 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
         obj = context.active_object
         try:
             axis = _view_horizontal(context) if self.direction == "VIEW" else tuple(self.axis)
+            compression = {}
+            if self.direction == "COMPRESSION":
+                compression = dict(rest=api.rest_choice(self.rest, self.rest_frame, self.rest_object),
+                                   threshold=self.compression_threshold, gain=self.compression_gain,
+                                   smoothing=self.compression_smoothing)
             with object_mode(obj):
                 info: dict = {}
                 kf = api.generate(
                     obj, direction=self.direction, axis=axis, wavelength=self.wavelength, amplitude=self.amplitude,
                     auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
-                    replace=self.replace, info=info,
+                    replace=self.replace, info=info, **compression,
                 )
         except USER_ERRORS as exc:
             return fail(self, exc)
         verb = "Regenerated" if info["replaced"] else "Keyframe"
         msg = f"{verb} at frame {kf.frame}: wavelength {info['wavelength']:.3g} (about {info['edges_per_wave']:.1f} edges)"
+        if "max_compression" in info:
+            msg += f", compressed up to {100 * info['max_compression']:.0f}%"
+            if info["deforming_set"]:
+                msg += "; Deforming Base turned on (the keyframe is made for this frame's shape)"
         if info["flat_share"] > 0.05:
             self.report({"WARNING"}, f"{msg}; no wrinkles on {100 * info['flat_share']:.0f}% of the surface, where the "
                         "direction is across it (perpendicular)")

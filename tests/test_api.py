@@ -328,7 +328,8 @@ def test_property_groups_and_operators_share_each_settings_default(env):
 
     T = types.SimpleNamespace(**{n: rna(n) for n in (
         "CWF_PG_generate", "CWF_PG_patch", "CWF_PG_keyframe", "CWF_PG_object", "CWF_PG_bake", "CWF_OT_generate",
-        "CWF_OT_patch_from_selection", "CWF_OT_patch_from_vertex_group", "CWF_OT_bake_pc2", "CWF_OT_bake_shape_keys")})
+        "CWF_OT_patch_from_selection", "CWF_OT_patch_from_vertex_group", "CWF_OT_bake_pc2", "CWF_OT_bake_shape_keys",
+        "CWF_OT_keyframes_from_cloth")})
     pairs = {
         "wavelength": [(T.CWF_PG_generate, "wavelength"), (T.CWF_OT_generate, "wavelength")],
         "amplitude": [(T.CWF_PG_generate, "amplitude"), (T.CWF_OT_generate, "amplitude")],
@@ -345,6 +346,12 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         "scale": [(T.CWF_PG_bake, "scale"), (T.CWF_OT_bake_pc2, "scale")],
         "allow_provisional": [(T.CWF_PG_bake, "allow_provisional"), (T.CWF_OT_bake_pc2, "allow_provisional"),
                               (T.CWF_OT_bake_shape_keys, "allow_provisional")],
+        "compression_threshold": [(T.CWF_PG_generate, "compression_threshold"), (T.CWF_OT_generate, "compression_threshold"),
+                                  (T.CWF_OT_keyframes_from_cloth, "compression_threshold")],
+        "compression_gain": [(T.CWF_PG_generate, "compression_gain"), (T.CWF_OT_keyframes_from_cloth, "compression_gain")],
+        "compression_smoothing": [(T.CWF_PG_generate, "compression_smoothing"),
+                                  (T.CWF_OT_generate, "compression_smoothing")],
+        "keyframe_every": [(T.CWF_PG_generate, "keyframe_every"), (T.CWF_OT_keyframes_from_cloth, "every")],
     }
     for name, props in pairs.items():
         s = SETTINGS[name]
@@ -412,7 +419,7 @@ def test_status_flags_follow_the_steps(env):
 def test_api_module_lists_what_it_offers(env):
     bpy, api, state = env
     for name in ("generate", "add_patch", "remove_patch", "edit", "add_keyframe", "remove_keyframe", "clear",
-                 "solve", "bake", "remove_bake", "render"):
+                 "solve", "bake", "remove_bake", "render", "keyframes_from_deformation"):
         assert name in api.__all__ and callable(getattr(api, name)), name
         assert getattr(api, name).__doc__, name
     assert json.dumps(sorted(api.__all__))

@@ -10,6 +10,7 @@ moved rigidly over time by a Mesh Cache gives the static result moved rigidly.  
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,3 +284,517 @@ def test_preview_rides_on_the_moving_surface(env):
         extents[f] = float(np.ptp(co.reshape(-1, 3)[:, 2]))
     # flat plane with 0.03 wrinkles at the start, twisted by 120 degrees at the end
     assert extents[ANIM[0]] < 0.1 and extents[ANIM[1]] > 0.3, extents
+
+
+# --------------------------------------------------------------------------- keyframes from the cloth (issue 21)
+def _bake_simulation(bpy, obj, mod) -> None:
+    """Bake the point cache of ``mod`` (Cloth) over its frame range."""
+    with bpy.context.temp_override(scene=bpy.context.scene, active_object=obj, point_cache=mod.point_cache):
+        assert bpy.ops.ptcache.bake(bake=True) == {"FINISHED"}
+    assert mod.point_cache.is_baked
+
+
+def _falling_sheet(bpy, n: int = 24, frames: int = 40, *, bake: bool = True, name: str = "Sheet"):
+    """A quad sheet pinned at two corners falling under gravity (Blender Cloth, in-plane compression
+    stiffness 1: the coarse cloth compresses where real cloth would wrinkle)."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n, y_subdivisions=n, size=2.0)
+    obj = bpy.context.active_object
+    obj.name = name
+    co = np.array([v.co[:] for v in obj.data.vertices])
+    pins = [int(np.argmin(np.linalg.norm(co[:, :2] - c, axis=1))) for c in ((-1, 1), (1, 1))]
+    obj.vertex_groups.new(name="pin").add(pins, 1.0, "REPLACE")
+    mod = obj.modifiers.new("Cloth", "CLOTH")
+    mod.settings.vertex_group_mass = "pin"
+    mod.settings.compression_stiffness = 1.0
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    if bake:
+        _bake_simulation(bpy, obj, mod)
+    return obj
+
+
+def _sleeve(bpy, frames: int = 30, *, name: str = "Sleeve"):
+    """A tube of quads skinned to a two-bone armature whose elbow bends 100 degrees, with a Cloth
+    on top held to the skinned shape (pin weight 1 at the ends, 0.3 between; no gravity)."""
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    nu, nv = 24, 33
+    th = 2 * np.pi * np.arange(nu) / nu
+    xs = np.linspace(-1.0, 1.0, nv)
+    V = np.stack([np.repeat(xs, nu), np.tile(0.25 * np.cos(th), nv), np.tile(0.25 * np.sin(th), nv)], axis=1)
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv - 1))
+    a, b = (j * nu + i).ravel(), (j * nu + (i + 1) % nu).ravel()
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], np.stack([a, b, b + nu, a + nu], axis=1).tolist())
+    obj = bpy.data.objects.new(name, me)
+    scene.collection.objects.link(obj)
+    arm = bpy.data.armatures.new("Arm")
+    rig = bpy.data.objects.new("Arm", arm)
+    scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    upper, fore = arm.edit_bones.new("upper"), arm.edit_bones.new("fore")
+    upper.head, upper.tail, fore.head, fore.tail = (-1.2, 0, 0), (0, 0, 0), (0, 0, 0), (1.2, 0, 0)
+    fore.parent, fore.use_connect = upper, True
+    bpy.ops.object.mode_set(mode="OBJECT")
+    t = np.clip((V[:, 0] + 0.15) / 0.3, 0.0, 1.0)
+    w = t * t * (3 - 2 * t)  # a smooth blend over the elbow
+    pin = np.maximum(np.clip((np.abs(V[:, 0]) - 0.5) / 0.3, 0.0, 1.0), 0.3)
+    groups = {g: obj.vertex_groups.new(name=g) for g in ("upper", "fore", "pin")}
+    for k in range(len(V)):  # a test fixture's few hundred vertices (vertex groups have no bulk setter)
+        groups["upper"].add([k], float(1 - w[k]), "REPLACE")
+        groups["fore"].add([k], float(w[k]), "REPLACE")
+        groups["pin"].add([k], float(pin[k]), "REPLACE")
+    obj.modifiers.new("Armature", "ARMATURE").object = rig
+    cloth = obj.modifiers.new("Cloth", "CLOTH")
+    cloth.settings.vertex_group_mass = "pin"
+    cloth.settings.effector_weights.gravity = 0.0
+    cloth.point_cache.frame_start, cloth.point_cache.frame_end = 1, frames
+    bone = rig.pose.bones["fore"]
+    bone.rotation_mode = "XYZ"
+    for f, ang in ((1, 0.0), (frames, math.radians(100.0))):
+        bone.rotation_euler = (0.0, 0.0, ang)
+        bone.keyframe_insert("rotation_euler", frame=f)
+    _bake_simulation(bpy, obj, cloth)
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def _crests_across_compression(obj, frames, omegas, *, limit: float = 20.0, least: float = 0.05) -> dict:
+    """Per scene frame: ``(share, n)`` of the ``n`` faces compressed by more than ``least`` whose
+    wave vector (from the 1-form ``omegas[f]``) is within ``limit`` degrees of that frame's
+    direction of compression, i.e. whose crests run within ``limit`` of perpendicular to it.
+    Compression per mesh face (a quad's triangles together), as the generator measures it."""
+    from complex_wrinkle_fields.cwf_addon import bridge, deform
+    from complex_wrinkle_fields.solver.compression import compression_field, face_wave_vectors
+    from complex_wrinkle_fields.solver.mesh import TriMesh
+
+    snap = bridge.snapshot(obj)
+    P = deform.sample_positions(obj, [float(f) for f in frames], require_motion=False)
+    out = {}
+    for f, V in zip(frames, P, strict=True):
+        comp = compression_field(snap.mesh.V, V, snap.mesh.F, snap.tri_poly)
+        sel = comp.compression > least
+        k = face_wave_vectors(TriMesh(V, snap.mesh.F), omegas[f])[sel]
+        cos = np.abs(np.sum(k * comp.direction[sel], axis=1)) / np.maximum(np.linalg.norm(k, axis=1), 1e-300)
+        ok = np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))) <= limit
+        out[f] = (float(ok.mean()) if sel.any() else float("nan"), int(sel.sum()))
+    return out
+
+
+def _solved_omegas(m, obj, first: int, last: int) -> dict:
+    src = m.bake_scene.load_solved(obj)
+    return {first + i: om for i, (om, _) in enumerate(m.timeline.Timeline(src.segments, first, last))}
+
+
+def _check_follows_the_compression(m, state, obj, kfs: list, first: int, last: int, what: str) -> None:
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    snap = bridge.snapshot(obj)
+    keys = {k.frame: state.read_keyframe(obj, snap, k.uid).omega for k in kfs}
+    at_keys = _crests_across_compression(obj, sorted(keys), keys)
+    frames = list(range(first, last + 1))
+    between = _crests_across_compression(obj, frames, _solved_omegas(m, obj, first, last))
+    print(f"{what}: keyframes {at_keys}")
+    print(f"{what}: solved frames " + " ".join(f"{f}:{s:.2f}/{n}" for f, (s, n) in between.items() if n))
+    for f, (share, n) in at_keys.items():  # a keyframe without compression has no face to measure
+        assert n == 0 or share >= 0.8, (what, "keyframe", f, share, n)
+    for f, (share, n) in between.items():
+        # frames with fewer than 10 compressed faces: a share of a handful says little; they count
+        # in the share over all frames
+        assert n < 10 or share >= 0.8, (what, "frame", f, share, n)
+    pooled = sum(s * n for s, n in between.values() if n) / max(sum(n for _, n in between.values()), 1)
+    print(f"{what}: over all frames {pooled:.3f} of {sum(n for _, n in between.values())} compressed faces")
+    assert pooled >= 0.8
+    # the measure can fail: the same keyframes' waves turned 90 degrees about the normal miss
+    turned = {f: _turned(obj, f, om) for f, om in keys.items()}
+    miss = _crests_across_compression(obj, sorted(turned), turned)
+    print(f"{what}: keyframes turned 90 degrees {miss}")
+    assert all(n == 0 or share < 0.2 for share, n in miss.values())
+
+
+def _turned(obj, frame: int, omega: np.ndarray) -> np.ndarray:
+    """``omega``'s waves turned 90 degrees about the normals of ``obj``'s surface at ``frame``."""
+    from complex_wrinkle_fields.cwf_addon import bridge, deform
+    from complex_wrinkle_fields.solver.compression import vertex_wave_vectors
+    from complex_wrinkle_fields.solver.design import edge_omega_from_line_field
+    from complex_wrinkle_fields.solver.mesh import TriMesh
+
+    mesh = TriMesh(deform.sample_positions(obj, [float(frame)], require_motion=False)[0], bridge.snapshot(obj).mesh.F)
+    k = vertex_wave_vectors(mesh, omega)
+    return edge_omega_from_line_field(mesh, np.cross(mesh.vertex_normals, k), 1.0)
+
+
+@pytest.fixture
+def cloth_env(factory_scene, registered_extension):
+    from complex_wrinkle_fields.cwf_addon import api, state
+
+    return factory_scene, bake_modules(), api, state
+
+
+def test_keyframes_from_a_falling_sheet_follow_its_compression(cloth_env):
+    bpy, m, api, state = cloth_env
+    obj = _falling_sheet(bpy)
+    info: dict = {}
+    kfs = api.keyframes_from_deformation(obj, every=10, auto_size=True, guide_frames=11, info=info)
+    assert [k.frame for k in kfs] == [1, 11, 21, 31, 40] == info["frames"]
+    assert info["empty"] == [1]  # the rest frame: no compression, a keyframe without wrinkles
+    assert obj.cwf.deforming and state.read_solution(obj).z.shape[:2] == (4, 11)
+    assert kfs[0].generated.empty and kfs[0].generated.direction_frame == 11
+    assert max(info["max_compression"]) > 0.1
+    _check_follows_the_compression(m, state, obj, kfs, 1, 40, "falling sheet")
+
+
+def test_keyframes_from_a_sleeve_on_a_bending_armature_follow_its_compression(cloth_env):
+    bpy, m, api, state = cloth_env
+    obj = _sleeve(bpy)
+    kfs = api.keyframes_from_deformation(obj, every=10, auto_size=True, guide_frames=11)
+    assert [k.frame for k in kfs] == [1, 11, 21, 30]
+    _check_follows_the_compression(m, state, obj, kfs, 1, 30, "sleeve")
+
+
+def _cwf_state(bpy, obj) -> tuple:
+    """What a refused step must leave as it was: the CWF data, the settings, frame and modifiers."""
+    from workflow_helpers import cwf_snapshot
+
+    snap = cwf_snapshot(bpy, obj.name)
+    gen = [(k.generated.direction, k.generated.frame, k.generated.rest) for k in obj.cwf.keyframes]
+    return (repr(snap["keyframes"]), sorted(snap["attrs"]), obj.cwf.deforming, gen, bpy.context.scene.frame_current,
+            [(md.name, md.show_viewport) for md in obj.modifiers])
+
+
+def test_bad_input_is_refused_naming_the_problem_and_changes_nothing(cloth_env):
+    bpy, m, api, state = cloth_env
+    sheet = _falling_sheet(bpy, n=8, frames=20)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=2.0)
+    still = bpy.context.active_object
+    still.name = "Still"
+    cases = [
+        # a mesh that does not deform: no compression anywhere
+        (still, lambda: api.generate(still, direction="COMPRESSION", frame=1), api.DeformError,
+         r"'Still' is not compressed at frame 1: no face is compressed by more than the threshold 2% \(the most "
+         r"compressed face: 0.0%\)"),
+        (still, lambda: api.keyframes_from_deformation(still, frames=(1, 20), every=5), api.DeformError,
+         r"'Still' is not compressed on any of the frames 1\.\.20"),
+        # a frame outside the cached simulation
+        (sheet, lambda: api.keyframes_from_deformation(sheet, frames=(1, 30), every=10), api.DeformError,
+         r"cloth cache of 'Cloth' on 'Sheet' covers scene frames 1\.\.20, shorter than the frame range 1\.\.30"),
+        (sheet, lambda: api.generate(sheet, direction="COMPRESSION", frame=25), api.DeformError, r"covers scene frames 1\.\.20"),
+        # settings outside their domain
+        (sheet, lambda: api.generate(sheet, direction="COMPRESSION", frame=10, threshold=1.5), api.SettingError,
+         r"Compression Threshold \(compression_threshold\) must be a finite number in 0\.\.0\.95, got 1\.5"),
+        (sheet, lambda: api.keyframes_from_deformation(sheet, every=0), api.SettingError,
+         r"Every \(keyframe_every\) must be an integer >= 1, got 0"),
+        (sheet, lambda: api.keyframes_from_deformation(sheet, smoothing=0.0), api.SettingError, r"compression_smoothing"),
+        (sheet, lambda: api.generate(sheet, direction="COMPRESSION", frame=10, rest="Nothing"), api.SettingError,
+         r"Rest \(rest\) must be 'MESH', a scene frame or a mesh object: there is no object named 'Nothing'"),
+        (sheet, lambda: api.keyframes_from_deformation(sheet, frames=(5, 5)), api.SettingError, r"frames 5\.\.5 give one keyframe"),
+    ]
+    for obj, call, error, message in cases:
+        before = _cwf_state(bpy, obj)
+        with pytest.raises(error, match=message):
+            call()
+        assert _cwf_state(bpy, obj) == before, message
+
+
+def test_rest_shapes_with_other_vertices_or_degenerate_faces_are_refused(cloth_env):
+    bpy, m, api, state = cloth_env
+    sheet = _falling_sheet(bpy, n=8, frames=20)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=7, y_subdivisions=8, size=2.0)
+    fewer = bpy.context.active_object
+    fewer.name = "Fewer"
+    other = sheet.copy()
+    other.data = sheet.data.copy()
+    other.modifiers.clear()
+    other.name = "Reordered"
+    bpy.context.scene.collection.objects.link(other)
+    flat = sheet.copy()
+    flat.data = sheet.data.copy()
+    flat.modifiers.clear()
+    flat.name = "Collapsed"
+    bpy.context.scene.collection.objects.link(flat)
+    p = flat.data.polygons[5]
+    v = [flat.data.vertices[i] for i in p.vertices]
+    for x in v[1:]:  # face 5 collapsed onto its first corner... and its edges with it
+        x.co = v[0].co + (x.co - v[0].co) * 1e-5
+    # the same vertices, another order: two vertices' indices swapped in every face using them
+    me = other.data
+    cv = np.empty(len(me.loops), dtype=np.int64)
+    me.loops.foreach_get("vertex_index", cv)
+    swap = {10: 11, 11: 10}
+    me2 = bpy.data.meshes.new("Reordered")
+    co = np.array([vv.co[:] for vv in me.vertices])
+    co[[10, 11]] = co[[11, 10]]
+    faces = [[swap.get(i, i) for i in pp.vertices] for pp in me.polygons]
+    me2.from_pydata(co.tolist(), [], faces)
+    other.data = me2
+    cases = [
+        ("Fewer", r"The mesh of 'Fewer' cannot be the rest shape of 'Sheet': it has 72 vertices, 'Sheet' has 81"),
+        ("Reordered", r"The mesh of 'Reordered' cannot be the rest shape of 'Sheet': its faces use the vertices in "
+                      r"another order \(first difference: face \d+\)"),
+        ("Collapsed", r"Face 5 of 'Sheet' is degenerate in the rest shape \(the mesh of 'Collapsed'\): area .*Mesh > "
+                      r"Clean Up > Degenerate Dissolve"),
+    ]
+    for rest, message in cases:
+        before = _cwf_state(bpy, sheet)
+        with pytest.raises(api.MeshError, match=message):
+            api.generate(sheet, direction="COMPRESSION", frame=15, rest=rest)
+        with pytest.raises(api.MeshError, match=message):
+            api.keyframes_from_deformation(sheet, rest=bpy.data.objects[rest], solve=False)
+        assert _cwf_state(bpy, sheet) == before, rest
+    # a rest frame works (here the first, the cloth's own rest), and another mesh with the same
+    # vertices too (the sheet's own mesh, copied)
+    flat.data = sheet.data.copy()
+    a = api.generate(sheet, direction="COMPRESSION", frame=15, rest=1, info=(info := {}))
+    assert a.generated.rest == "FRAME" and a.generated.rest_frame == 1 and info["deforming_set"]
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    key_frame = state.read_keyframe(sheet, bridge.snapshot(sheet), a.uid)
+    b = api.generate(sheet, direction="COMPRESSION", frame=15, rest=flat, replace=True)
+    assert b.generated.rest == "OBJECT" and b.generated.rest_object == "Collapsed"
+    key_obj = state.read_keyframe(sheet, bridge.snapshot(sheet), b.uid)
+    assert np.allclose(key_frame.amp, key_obj.amp, atol=1e-6)  # frame 1 of a cloth is its rest mesh
+
+
+def test_an_unbaked_cloth_is_refused_with_how_to_bake_it(cloth_env):
+    bpy, m, api, state = cloth_env
+    sheet = _falling_sheet(bpy, n=8, frames=20, bake=False)
+    before = _cwf_state(bpy, sheet)
+    how = (r"The cloth simulation 'Cloth' of 'Sheet' is not baked: reading frame 1\.\.20 would need a re-simulation "
+           r"from frame 1 .*Physics Properties > Cloth > Cache > Bake .*bpy\.ops\.ptcache\.bake\(bake=True\)")
+    with pytest.raises(api.DeformError, match=how):
+        api.keyframes_from_deformation(sheet, every=10)
+    with pytest.raises(api.DeformError, match=r"not baked: reading frame 12 would need a re-simulation"):
+        api.generate(sheet, direction="COMPRESSION", frame=12)
+    assert _cwf_state(bpy, sheet) == before
+    _bake_simulation(bpy, sheet, sheet.modifiers["Cloth"])
+    assert api.generate(sheet, direction="COMPRESSION", frame=12).frame == 12
+
+
+def _keyframe_data(state, obj) -> dict:
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    snap = bridge.snapshot(obj)
+    return {k.frame: state.read_keyframe(obj, snap, k.uid) for k in obj.cwf.keyframes}
+
+
+def _record(kf) -> tuple:
+    g = kf.generated
+    return (g.direction, g.frame, g.rest, g.rest_frame, g.rest_object, round(g.wavelength, 6), round(g.amplitude, 6),
+            g.auto_size, round(g.threshold, 6), round(g.gain, 6), round(g.smoothing, 6), g.empty, g.direction_frame)
+
+
+def test_cloth_keyframes_are_ordinary_keyframes_and_keep_their_source(cloth_env, tmp_path):
+    bpy, m, api, state = cloth_env
+    obj = _falling_sheet(bpy, n=12, frames=30)
+    kfs = api.keyframes_from_deformation(obj, every=10, wavelength=0.4, amplitude=0.02, threshold=0.01, gain=5.0,
+                                         smoothing=0.1, solve=False)
+    assert [k.name for k in kfs] == ["Cloth @1", "Cloth @11", "Cloth @21", "Cloth @30"]
+    assert _record(kfs[1]) == ("COMPRESSION", 11, "MESH", 0, "", 0.4, 0.02, False, 0.01, 5.0, 0.1, False, 0)
+    assert kfs[0].generated.empty and kfs[0].generated.direction_frame == 11
+    data = _keyframe_data(state, obj)
+    assert (data[1].amp == 0).all() and np.array_equal(data[1].omega, data[11].omega.astype(np.float32))
+    # refused on frames that have keyframes, unless replace (generated keyframes only)
+    with pytest.raises(api.KeyframeError, match=r"already has keyframes at frames 1, 11, 21, 30"):
+        api.keyframes_from_deformation(obj, every=10, solve=False)
+    # regenerate one from its record: the same data, to the float32 of the record's settings and
+    # of the stored neighbour it agrees in sign with (the run used its float64 1-form)
+    i21 = next(i for i, k in enumerate(obj.cwf.keyframes) if k.frame == 21)
+    g = obj.cwf.keyframes[i21].generated
+    api.generate(obj, direction="COMPRESSION", frame=21, replace=True, wavelength=g.wavelength, amplitude=g.amplitude,
+                 threshold=g.threshold, gain=g.gain, smoothing=g.smoothing)
+    again = _keyframe_data(state, obj)
+    for f in data:
+        assert np.allclose(again[f].omega, data[f].omega, rtol=1e-5, atol=1e-6), f
+        assert np.allclose(again[f].z, data[f].z, rtol=1e-4, atol=1e-7), f
+    # a patch and an edit on it, like any keyframe
+    api.add_patch(obj, faces=np.arange(10), rotate_deg=45.0, keyframe=i21)
+    edited = api.edit(obj, frame=25, keyframe=i21)
+    assert edited.source_uid == obj.cwf.keyframes[i21].uid and edited.generated.direction == ""
+    with pytest.raises(api.KeyframeError, match=r"frames 25 are edited keyframes"):
+        api.keyframes_from_deformation(obj, frames=(5, 25), every=10, replace=True, solve=False)
+    api.remove_keyframe(obj, next(i for i, k in enumerate(obj.cwf.keyframes) if k.frame == 25))
+    # replaced: the generated ones on those frames keep their patches
+    api.keyframes_from_deformation(obj, every=10, threshold=0.02, replace=True, solve=False)
+    kf21 = next(k for k in obj.cwf.keyframes if k.frame == 21)
+    assert len(kf21.patches) == 1 and kf21.generated.threshold == pytest.approx(0.02)
+    # saved and reloaded: keyframes, data and records
+    records = {k.frame: _record(k) for k in obj.cwf.keyframes}
+    data = _keyframe_data(state, obj)
+    path = tmp_path / "cloth.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    obj = bpy.data.objects["Sheet"]
+    assert {k.frame: _record(k) for k in obj.cwf.keyframes} == records and obj.cwf.deforming
+    back = _keyframe_data(state, obj)
+    for f in data:
+        assert np.array_equal(back[f].omega, data[f].omega) and np.array_equal(back[f].amp, data[f].amp), f
+    assert obj.modifiers["Cloth"].point_cache.is_baked  # the baked simulation is saved with it
+    api.remove_keyframe(obj, 0)
+    assert [k.frame for k in obj.cwf.keyframes] == [11, 21, 30]
+    # of a run of frames without compression one keeps a keyframe: at the start the last, else the first
+    e = [True, True, False, True, True, False, True]
+    assert api._lone_empties([1, 6, 11, 16, 21, 26, 31], e, {}) == {1, 21}
+    assert api._lone_empties([1, 6, 11, 16, 21, 26, 31], e, {1: 0}) == {21}  # a keyframe to replace stays
+
+
+def test_undo_after_each_cloth_step(cloth_env):
+    bpy, m, api, state = cloth_env
+    from workflow_helpers import assert_same, cwf_snapshot
+
+    obj = _falling_sheet(bpy, n=10, frames=20)
+    name = obj.name
+    bpy.ops.ed.undo_push(message="baked sheet")
+
+    def records():
+        return [_record(k) for k in bpy.data.objects[name].cwf.keyframes]
+
+    steps = [
+        ("keyframes_from_cloth", lambda: bpy.ops.cwf.keyframes_from_cloth(every=10, solve=False, auto_size=True)),
+        ("regenerate", lambda: bpy.ops.cwf.generate(direction="COMPRESSION", frame=11, replace=True, auto_size=True,
+                                                    compression_gain=4.0)),
+        ("solve", lambda: bpy.ops.cwf.solve(frames=5)),
+        ("keyframe_remove", lambda: bpy.ops.cwf.keyframe_remove()),
+    ]
+    for label, run in steps:
+        bpy.context.view_layer.objects.active = bpy.data.objects[name]
+        before, rec_before = cwf_snapshot(bpy, name), records()
+        assert run() == {"FINISHED"}, label
+        bpy.ops.ed.undo_push(message=label)
+        after, rec_after = cwf_snapshot(bpy, name), records()
+        changed = rec_after != rec_before
+        try:
+            assert_same(before, after)
+        except AssertionError:
+            changed = True
+        assert changed, label  # the step changed something (else its undo check proves nothing)
+        assert bpy.ops.ed.undo() == {"FINISHED"}, label
+        assert_same(before, cwf_snapshot(bpy, name))
+        assert records() == rec_before, label
+        assert bpy.ops.ed.redo() == {"FINISHED"}, label
+        assert_same(after, cwf_snapshot(bpy, name))
+        assert records() == rec_after, label
+    assert records()[0][0] == "COMPRESSION"
+
+
+class _Layout:
+    """Records what a panel draws: property names and operator ids."""
+
+    def __init__(self, root=None) -> None:
+        self.root = root or self
+        if root is None:
+            self.props, self.ops = [], []
+
+    def __getattr__(self, name: str):
+        if name in ("row", "column", "box", "split"):
+            return lambda *a, **k: _Layout(self.root)
+        return lambda *a, **k: None
+
+    def __setattr__(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+
+    def prop(self, data, name: str, **_) -> None:
+        self.root.props.append(name)
+
+    def prop_search(self, data, name: str, *a, **_) -> None:
+        self.root.props.append(name)
+
+    def operator(self, idname: str, **_):
+        self.root.ops.append(idname)
+        import types
+
+        return types.SimpleNamespace()
+
+
+def test_operators_and_the_generate_panel(cloth_env):
+    bpy, m, api, state = cloth_env
+    import types
+
+    from complex_wrinkle_fields.ui import panels
+
+    obj = _falling_sheet(bpy, n=10, frames=20)
+    g = bpy.context.scene.cwf_generate
+    ctx = types.SimpleNamespace(active_object=obj, scene=bpy.context.scene, window_manager=bpy.context.window_manager)
+    layout = _Layout()
+    panels.CWF_PT_generate.draw(types.SimpleNamespace(layout=layout), ctx)
+    assert "rest" not in layout.props and "cwf.keyframes_from_cloth" not in layout.ops
+    g.direction, g.rest = "COMPRESSION", "FRAME"
+    layout = _Layout()
+    panels.CWF_PT_generate.draw(types.SimpleNamespace(layout=layout), ctx)
+    for p in ("rest", "rest_frame", "compression_threshold", "compression_gain", "compression_smoothing", "keyframe_every"):
+        assert p in layout.props, p
+    assert layout.ops == ["cwf.generate", "cwf.keyframes_from_cloth"]
+    g.rest = "OBJECT"
+    layout = _Layout()
+    panels.CWF_PT_generate.draw(types.SimpleNamespace(layout=layout), ctx)
+    assert "rest_object" in layout.props
+    # the operators' invoke (a window's click; headless Blender calls execute) copies the panel's
+    # settings: each remembered name is a setting of both
+    from complex_wrinkle_fields.operators import cloth, generate
+
+    ops = {"generate": bpy.ops.cwf.generate.get_rna_type(), "cloth": bpy.ops.cwf.keyframes_from_cloth.get_rna_type()}
+    for name in generate.REMEMBERED:
+        assert name in ops["generate"].properties and hasattr(g, name), name
+    for name, panel in cloth.REMEMBERED.items():
+        assert name in ops["cloth"].properties and hasattr(g, panel), name
+    # Generate: a Compression keyframe from frame 1's shape
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.scene.frame_set(15)
+    assert bpy.ops.cwf.generate(direction="COMPRESSION", rest="FRAME", rest_frame=1, compression_gain=4.0) == {"FINISHED"}
+    kf = obj.cwf.keyframes[0]
+    assert (kf.frame, kf.generated.direction, kf.generated.rest, kf.generated.gain) == (15, "COMPRESSION", "FRAME", 4.0)
+    # Keyframes from Cloth every 5 frames; headless, the solve blocks
+    assert bpy.ops.cwf.keyframes_from_cloth(every=5, compression_gain=4.0, replace=True, guide_frames=6) == {"FINISHED"}
+    # frames 1 and 6 have no compression: a keyframe without wrinkles on 6 only (they fade in from there)
+    assert sorted(k.frame for k in obj.cwf.keyframes) == [6, 11, 15, 16, 20]  # 15 was there already
+    assert [k.generated.empty for k in sorted(obj.cwf.keyframes, key=lambda k: k.frame)] == [True] + [False] * 4
+    assert all(k.generated.gain == pytest.approx(4.0) for k in obj.cwf.keyframes)
+    sol = state.read_solution(obj)
+    assert sol is not None and sol.z.shape[:2] == (4, 6) and obj.cwf.solve_current
+    # an error is reported, nothing changes
+    before = _cwf_state(bpy, obj)
+    with pytest.raises(RuntimeError, match=r"Rest: Object needs a Rest Object"):
+        bpy.ops.cwf.keyframes_from_cloth(rest="OBJECT", replace=True)
+    with pytest.raises(RuntimeError, match=r"covers scene frames 1\.\.20, shorter than the frame range 1\.\.25"):
+        bpy.ops.cwf.keyframes_from_cloth(use_simulation_range=False, frame_start=1, frame_end=25, replace=True)
+    assert _cwf_state(bpy, obj) == before
+
+
+def test_command_line_makes_keyframes_from_the_cloth(cloth_env, tmp_path):
+    bpy, m, api, state = cloth_env
+    import subprocess
+    import sys
+
+    cli = Path(__file__).resolve().parent.parent / "cwf_cli.py"
+    _falling_sheet(bpy, n=8, frames=20)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=6, y_subdivisions=6, size=2.0)
+    bpy.context.active_object.name = "Still"
+    blend, out = tmp_path / "sheet.blend", tmp_path / "keys.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(cli), "--blend", str(blend), *args], capture_output=True, text=True,
+                              timeout=300)
+
+    r = run("--object", "Sheet", "--keyframes-every", "10", "--frames", "1-20", "--auto-size", "--guide-frames", "5",
+            "--compression-gain", "5", "--mode", "none", "--save", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "cwf: 3 compression keyframes at frames 1, 11, 20" in r.stdout and "cwf: solved in" in r.stdout
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    obj = bpy.data.objects["Sheet"]
+    assert [(k.frame, k.generated.direction, k.generated.gain) for k in obj.cwf.keyframes] == [
+        (1, "COMPRESSION", 5.0), (11, "COMPRESSION", 5.0), (20, "COMPRESSION", 5.0)]
+    assert state.read_solution(obj).z.shape[:2] == (2, 5)
+    for args, message in [
+        (("--object", "Still", "--generate", "--direction", "compression", "--key-frame", "3", "--mode", "none"),
+         "cwf: error: 'Still' is not compressed at frame 3"),
+        (("--object", "Sheet", "--keyframes-every", "10", "--compression-threshold", "2", "--mode", "none"),
+         r"cwf: error: Compression Threshold (compression_threshold) must be a finite number in 0..0.95, got 2.0"),
+        (("--object", "Sheet", "--keyframes-every", "10", "--generate", "--mode", "none"),
+         "cwf: error: --keyframes-every makes all the keyframes: give it or --generate, not both"),
+        (("--object", "Sheet", "--keyframes-every", "10", "--rest", "Still", "--mode", "none"),
+         "cwf: error: The mesh of 'Still' cannot be the rest shape of 'Sheet': it has 49 vertices, 'Sheet' has 81"),
+    ]:
+        r = run(*args)
+        assert r.returncode == 1 and message in r.stderr, (args, r.stderr[-1500:])

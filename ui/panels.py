@@ -80,6 +80,8 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
             col.prop(g, "axis", text="")
         elif g.direction == "PICKED":
             col.label(text="Select edges along the waves", icon="INFO")
+        elif g.direction == "COMPRESSION":
+            _draw_compression(col, context, g)
         if hints is not None and hints[2] > 0.05:
             box = col.box()
             box.label(text=f"No wrinkles on {100 * hints[2]:.0f}% of the", icon="ERROR")
@@ -98,6 +100,24 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
         op = layout.operator("cwf.generate", icon="FILE_REFRESH" if regenerate else "MOD_OCEAN",
                              text="Regenerate Wrinkles" if regenerate else "Generate Wrinkles")
         op.replace = regenerate  # the other settings: its invoke reads them from Scene.cwf_generate
+        if g.direction == "COMPRESSION":
+            box = layout.box()
+            box.label(text="Keyframes from the cloth", icon="MOD_CLOTH")
+            box.prop(g, "keyframe_every", text="Every (frames)")
+            box.operator("cwf.keyframes_from_cloth", icon="KEYFRAME")
+
+
+def _draw_compression(col: bpy.types.UILayout, context: bpy.types.Context, g) -> None:
+    """The Compression direction's fields: its rest shape and the amplitude and smoothing settings."""
+    col.prop(g, "rest")
+    if g.rest == "FRAME":
+        col.prop(g, "rest_frame")
+    elif g.rest == "OBJECT":
+        col.prop_search(g, "rest_object", context.scene, "objects", text="")
+    sub = col.column(align=True)
+    sub.prop(g, "compression_threshold", text="Threshold")
+    sub.prop(g, "compression_gain", text="Gain")
+    sub.prop(g, "compression_smoothing")
 
 
 class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
