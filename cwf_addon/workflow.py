@@ -161,7 +161,8 @@ def compression_keyframes(obj, snap: bridge.MeshSnapshot, frames: list[int], res
         try:
             res = compression.compression_keyframe(rest_V, V, snap.mesh.F, wavelength, amplitude, threshold=threshold,
                                                    gain=gain, smoothing=smoothing, mask=mask, reference=reference,
-                                                   groups=snap.tri_poly if snap.is_triangulated else None)
+                                                   groups=snap.tri_poly if snap.is_triangulated else None,
+                                                   topology=snap.mesh)
             out.append(res)
             reference = res.key.omega
         except compression.NotCompressedError as exc:

@@ -66,12 +66,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.sparse import csgraph
 
 from .design import edge_omega_from_line_field, transport_angles
 from .keyframe import Keyframe
-from .knoppel import knoppel_hermitian, round_phase_global
+from .knoppel import knoppel_hermitian, real_form, round_phase_global
+from .linsolve import SPDSolver
 from .mesh import TriMesh
 
 __all__ = [
@@ -208,9 +208,10 @@ def compression_field(rest: np.ndarray, V: np.ndarray, F: np.ndarray, groups: np
         R = np.stack([r1, r2], axis=2)  # (nF, 3, 2): the rest face frames
         x = np.asarray(rest, dtype=np.float64)[F]
         w = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-        C3 = np.zeros((int(g.max()) + 1, 3, 3))
-        np.add.at(C3, g, w[:, None, None] * (R @ C @ np.transpose(R, (0, 2, 1))))
-        C3 /= np.maximum(np.bincount(g, weights=w), 1e-300)[:, None, None]
+        nG = int(g.max()) + 1
+        Cw = (w[:, None, None] * (R @ C @ np.transpose(R, (0, 2, 1)))).reshape(-1, 9)
+        C3 = np.stack([np.bincount(g, weights=Cw[:, k], minlength=nG) for k in range(9)], axis=1).reshape(nG, 3, 3)
+        C3 /= np.maximum(np.bincount(g, weights=w, minlength=nG), 1e-300)[:, None, None]
         C = np.transpose(R, (0, 2, 1)) @ C3[g] @ R  # the group's tensor in each triangle's rest plane
     lam, vec = np.linalg.eigh(C)  # ascending
     s = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
@@ -226,6 +227,18 @@ def compression_response(compression: np.ndarray, threshold: float, gain: float)
     if not (np.isfinite(gain) and gain > 0.0):
         raise ValueError(f"compression gain must be > 0, got {gain!r}")
     return np.clip(gain * (np.asarray(compression, dtype=np.float64) - threshold), 0.0, 1.0)
+
+
+def _spd_solve(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
+    """``A^-1 b`` for a sparse symmetric positive-definite ``A`` (``linsolve.SPDSolver``: CHOLMOD when
+    cvxopt is there; scipy's ``spsolve`` took 5.8 s on a 10,000-vertex smoothing system, CHOLMOD a
+    few ms)."""
+    L = sp.tril(A).tocsc()
+    L.sum_duplicates()
+    L.sort_indices()
+    solver = SPDSolver(L.indptr, L.indices, L.shape[0])
+    solver.factor(L.data)
+    return solver.solve(b)
 
 
 def vertex_mean(mesh: TriMesh, per_face: np.ndarray) -> np.ndarray:
@@ -262,8 +275,9 @@ def smooth_line_field(mesh: TriMesh, face_dir: np.ndarray, face_weight: np.ndarr
     w_e = np.maximum(cot, 1e-3 * np.abs(cot).mean())  # positive: the form stays definite
     H = knoppel_hermitian(mesh, 2.0 * rho, None, weights=w_e)
     m = tot / 3.0
-    A = (H + sp.diags(mu * m + _EPS * mu * mesh.vertex_area)).tocsc()
-    y = spla.spsolve(A, mu * m * target)
+    rhs = mu * m * target
+    x = _spd_solve(real_form(H + sp.diags(mu * m + _EPS * mu * mesh.vertex_area)), np.c_[rhs.real, rhs.imag].ravel())
+    y = x[0::2] + 1j * x[1::2]
     mag = np.abs(y)
     half = np.angle(y) / 2.0
     keep = (mag > 1e-9 * max(float(mag.max(initial=0.0)), 1e-300))[:, None]
@@ -322,8 +336,7 @@ def _orient_to(mesh: TriMesh, d: np.ndarray, ref: np.ndarray) -> np.ndarray:
     conf = np.abs(dr) / max(float(rn.max(initial=0.0)), 1e-300)
     if not (conf > 1e-9).any():
         return orient_line_field(mesh, d)
-    A = (lap + sp.diags(conf + 1e-9 * float(np.abs(w).mean()))).tocsc()
-    sgn = spla.spsolve(A, conf * np.sign(dr))
+    sgn = _spd_solve(lap + sp.diags(conf + 1e-9 * float(np.abs(w).mean())), conf * np.sign(dr))
     return d * np.where(sgn < 0, -1.0, 1.0)[:, None]
 
 
@@ -359,6 +372,7 @@ def compression_keyframe(
     mask: np.ndarray | None = None,
     reference: np.ndarray | None = None,
     groups: np.ndarray | None = None,
+    topology: TriMesh | None = None,
 ) -> CompressionKeyframe:
     """Keyframe of wrinkles across the compression of ``rest (nV, 3) -> V (nV, 3)`` (module doc).
 
@@ -367,9 +381,10 @@ def compression_keyframe(
     ``smoothing`` the line-field smoothing length in wavelengths, ``mask (nV,)`` in [0, 1] a
     factor of the amplitude, ``reference (nE,)`` the 1-form of the keyframe before (or after) it in
     time, whose wave vectors the new ones agree with in sign where they can (:func:`orient_line_field`),
-    ``groups (nF,)`` the mesh face of each triangle (:func:`compression_field`).  The keyframe's 1-form and phase live on the deformed surface (the
-    frame it is made for); they are intrinsic (per edge and vertex), so they can be stored on the
-    rest mesh.  Raises :class:`NotCompressedError` when no face is compressed by more than
+    ``groups (nF,)`` the mesh face of each triangle (:func:`compression_field`), ``topology`` a
+    ``TriMesh`` of faces ``F`` whose checked topology the deformed mesh shares (``with_positions``).
+    The keyframe's 1-form and phase live on the deformed surface (the frame it is made for); they
+    are intrinsic (per edge and vertex), so they can be stored on the rest mesh.  Raises :class:`NotCompressedError` when no face is compressed by more than
     ``threshold`` (nothing to make), :class:`DegenerateFaceError` for a degenerate rest or
     deformed face, ``ValueError`` for bad settings.
     """
@@ -387,7 +402,7 @@ def compression_keyframe(
         raise NotCompressedError(
             f"no face is compressed by more than the threshold {100 * threshold:g}% (the most compressed face: "
             f"{100 * big:.1f}%{', every face is stretched' if big < 0 else ''})", big)
-    mesh = TriMesh(V, F)
+    mesh = TriMesh(V, F) if topology is None else topology.with_positions(V)
     ref = None if reference is None else vertex_wave_vectors(mesh, reference)
     d = orient_line_field(mesh, smooth_line_field(mesh, comp.direction, mesh.face_area * resp, smoothing * wl), ref)
     omega = edge_omega_from_line_field(mesh, d, 2.0 * np.pi / wl)
