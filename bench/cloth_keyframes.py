@@ -84,19 +84,21 @@ def bench_keyframes(bpy, args) -> dict:
     bake_s = sheet_blend(bpy, path, args.n, args.frames)
     obj, api = _open(bpy, path)
     every = (args.frames - args.first) // (args.keys - 1)
-    times, info = [], {}
+    times, cpu, info = [], [], {}
     y0, load0 = yardstick_runs(), _load()
     for _ in range(args.repeat):
         api.clear(obj)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         kfs = api.keyframes_from_deformation(obj, frames=(args.first, args.frames), every=every, auto_size=True,
                                              solve=False, info=info)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     y = y0 + yardstick_runs()
     Y = statistics.median(y) if y else None
     sec = statistics.median(times)
     return {"case": "keyframes", "vertices": len(obj.data.vertices), "frames": args.frames,
             "keyframes": [k.frame for k in kfs], "empty": info["empty"], "seconds": [round(t, 3) for t in times],
+            "cpu_seconds": [round(t, 3) for t in cpu],
             "median_s": round(sec, 3), "Y": Y, "Y_runs": y, "in_Y": round(sec / Y, 2) if Y else None, "target_Y": 5,
             "bake_s_not_counted": round(bake_s, 1), "load_before": load0, "load_after": _load()}
 
@@ -112,15 +114,21 @@ def bench_pairs(bpy, args) -> dict:
     ext = cwf_cli.load_extension()
     jobs = import_module(f"{ext.__name__}.pipeline.solve_jobs")
     payload = api.prepare_solve(obj, args.guide_frames).payload
+    import resource
+
     runs: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[float]] = {1: [], 2: []}  # the workers' CPU seconds (reaped children)
     loads, ref = [], None
     y = yardstick_runs()
     for _ in range(args.repeat):
         for w in (1, 2):
             loads.append(_load())
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t = time.perf_counter()
             res = jobs.RUNNER.run_blocking(payload, workers=w)
             runs[w].append(time.perf_counter() - t)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu[w].append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
             if ref is None:
                 ref = res
             same = all(np.array_equal(res[k], ref[k]) for k in ref)
@@ -133,6 +141,9 @@ def bench_pairs(bpy, args) -> dict:
     return {"case": "pairs", "vertices": len(obj.data.vertices), "pairs": int(payload["omega"].shape[0]) - 1,
             "guide_frames": args.guide_frames, "iterations": ref["iterations"].tolist(),
             "one_worker_s": [round(t, 2) for t in runs[1]], "two_workers_s": [round(t, 2) for t in runs[2]],
+            "one_worker_cpu_s": [round(t, 2) for t in cpu[1]], "two_workers_cpu_s": [round(t, 2) for t in cpu[2]],
+            # CPU seconds per wall second of the two workers: 2 on two free cores
+            "two_workers_cores_used": [round(c / t, 2) for c, t in zip(cpu[2], runs[2], strict=True)],
             "speedup": round(one / two, 3), "target": 1.6, "bit_identical": True, "Y": Y, "Y_runs": y,
             "one_worker_in_Y": round(one / Y, 1) if Y else None, "loads": loads, "cpu_count": os.cpu_count()}
 

@@ -213,9 +213,13 @@ def compression_field(rest: np.ndarray, V: np.ndarray, F: np.ndarray, groups: np
         C3 = np.stack([np.bincount(g, weights=Cw[:, k], minlength=nG) for k in range(9)], axis=1).reshape(nG, 3, 3)
         C3 /= np.maximum(np.bincount(g, weights=w, minlength=nG), 1e-300)[:, None, None]
         C = np.transpose(R, (0, 2, 1)) @ C3[g] @ R  # the group's tensor in each triangle's rest plane
-    lam, vec = np.linalg.eigh(C)  # ascending
-    s = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
-    u = np.einsum("fij,fj->fi", G, vec[:, :, 0])  # the fibre on the deformed face (its frame's coordinates)
+    # the symmetric 2 x 2 eigenproblem in closed form (numpy's batched eigh: 3x slower here)
+    a, b, c = C[:, 0, 0], 0.5 * (C[:, 0, 1] + C[:, 1, 0]), C[:, 1, 1]
+    mid, rad = 0.5 * (a + c), np.hypot(0.5 * (a - c), b)
+    s = np.sqrt(np.maximum(np.stack([mid + rad, mid - rad], axis=1), 0.0))
+    th = 0.5 * np.arctan2(2.0 * b, a - c)  # the largest eigenvalue's eigenvector is at th
+    v = np.stack([-np.sin(th), np.cos(th)], axis=1)  # the smallest's
+    u = np.einsum("fij,fj->fi", G, v)  # the fibre on the deformed face (its frame's coordinates)
     d = u[:, 0, None] * a1 + u[:, 1, None] * a2
     return Compression(stretch=s, direction=d / np.linalg.norm(d, axis=1, keepdims=True))
 
@@ -229,14 +233,27 @@ def compression_response(compression: np.ndarray, threshold: float, gain: float)
     return np.clip(gain * (np.asarray(compression, dtype=np.float64) - threshold), 0.0, 1.0)
 
 
+#: the last few ``SPDSolver`` by sparsity pattern: the keyframes of one mesh share their systems'
+#: patterns, so each keyframe after the first reuses the symbolic analysis
+_SOLVERS: dict[bytes, SPDSolver] = {}
+
+
 def _spd_solve(A: sp.spmatrix, b: np.ndarray) -> np.ndarray:
     """``A^-1 b`` for a sparse symmetric positive-definite ``A`` (``linsolve.SPDSolver``: CHOLMOD when
     cvxopt is there; scipy's ``spsolve`` took 5.8 s on a 10,000-vertex smoothing system, CHOLMOD a
     few ms)."""
+    import hashlib
+
     L = sp.tril(A).tocsc()
     L.sum_duplicates()
     L.sort_indices()
-    solver = SPDSolver(L.indptr, L.indices, L.shape[0])
+    key = hashlib.sha1(np.r_[L.shape[0], L.indptr, L.indices].astype(np.int64).tobytes()).digest()
+    solver = _SOLVERS.get(key)
+    if solver is None:
+        solver = SPDSolver(L.indptr, L.indices, L.shape[0])
+        if len(_SOLVERS) >= 4:
+            _SOLVERS.pop(next(iter(_SOLVERS)))
+        _SOLVERS[key] = solver
     solver.factor(L.data)
     return solver.solve(b)
 
