@@ -210,8 +210,8 @@ def generate(
     if given, receives ``wavelength`` (scene units), ``edges_per_wave``, ``flat_share`` (0..1 of
     the area without wrinkles), ``replaced`` and for COMPRESSION ``max_compression`` (0..1) and
     ``deforming_set`` (Deforming Base was turned on).  The keyframe's ``generated`` records how it
-    was made (direction, frame, sizes, rest, compression settings).  Returns the keyframe (``obj.cwf.keyframes``
-    item), which becomes the active one.
+    was made (direction, frame, sizes, rest, compression settings).  Returns the keyframe
+    (``obj.cwf.keyframes`` item), which becomes the active one.
     """
     obj = _authorable(obj)
     wavelength = settings.check("wavelength", wavelength)
@@ -234,38 +234,18 @@ def generate(
                   auto_size=bool(auto_size), axis=tuple(float(c) for c in axis) if local_axis is not None else (0, 0, 0))
     extra: dict = {}
     if direction == "COMPRESSION":
-        comp = _compression_settings(threshold, gain, smoothing)
-        rest_arg = _rest(obj, rest)
-        res = workflow.compression_keyframes(obj, snap, [int(frame)], rest_arg, wavelength / scale, amplitude / scale,
-                                             mask=mask, reference=_neighbour_omega(obj, snap, int(frame)), **comp)[0]
-        if isinstance(res, Exception):
-            raise DeformError(f"'{obj.name}' is not compressed at frame {frame}: {res}: no wrinkles to generate. Pick a "
-                              "frame where it bunches up, lower the Compression Threshold (compression_threshold), or "
-                              "check its rest shape (rest)") from res
-        key = res.key
-        record.update(_rest_record(rest_arg), **comp, max_compression=float(res.compression.compression.max()))
+        key, more = _compression_key(obj, snap, int(frame), rest, wavelength / scale, amplitude / scale, mask,
+                                     _compression_settings(threshold, gain, smoothing))
+        record.update(more)
         extra = dict(max_compression=record["max_compression"], deforming_set=not obj.cwf.deforming)
+        obj.cwf.deforming = True  # the keyframe is made for the evaluated shape of its frame
     else:
-        picks = None
-        if direction == "PICKED":
-            picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
-            picks = workflow.picked_directions(snap.mesh.V, picked)
-        key = workflow.generate_keyframe(
-            snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
-        )
+        key = _direction_key(obj, snap, direction, wavelength / scale, amplitude / scale, local_axis, mask)
     if info is not None:
         info.update(wavelength=wavelength, edges_per_wave=wavelength / scale / workflow.median_edge_length(snap.mesh),
                     flat_share=flat, replaced=old is not None, **extra)
-    if direction == "COMPRESSION":
-        obj.cwf.deforming = True  # the keyframe is made for the evaluated shape of its frame
-    if old is not None:
-        state.write_keyframe_data(obj, snap, old.uid, key)
-        _record(old, record)
-        state.refresh_flags(obj)
-        return old
-    kf = state.add_keyframe(obj, snap, key, frame=frame, name=f"Wrinkles @{frame}")
-    _record(kf, record)
-    return kf
+    uid = _write_generated(obj, snap, key, frame, None if old is None else old.uid, record, f"Wrinkles @{frame}")
+    return obj.cwf.keyframes[_index(obj, uid)]
 
 
 def rest_choice(kind: str, frame: int = 1, object_name: str = "") -> str | int:
@@ -290,6 +270,30 @@ def _neighbour_omega(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: in
         return None
     near = min(others, key=lambda k: (k.frame > frame, abs(k.frame - frame)))
     return state.read_keyframe(obj, snap, near.uid).omega
+
+
+def _direction_key(obj: bpy.types.Object, snap: bridge.MeshSnapshot, direction: str, wavelength: float,
+                   amplitude: float, local_axis, mask):
+    """Generate's keyframe for the AXIS, VIEW, CURVATURE and PICKED directions (object units)."""
+    picks = None
+    if direction == "PICKED":
+        picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
+        picks = workflow.picked_directions(snap.mesh.V, picked)
+    return workflow.generate_keyframe(snap.mesh, direction, wavelength, amplitude, axis=local_axis, mask=mask, picks=picks)
+
+
+def _compression_key(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: int, rest, wavelength: float,
+                     amplitude: float, mask, comp: dict):
+    """Generate's COMPRESSION keyframe (object units) and what its record adds; refuses a frame
+    without compression.  Its wave vectors agree in sign with the nearest keyframe's."""
+    rest_arg = _rest(obj, rest)
+    res = workflow.compression_keyframes(obj, snap, [frame], rest_arg, wavelength, amplitude, mask=mask,
+                                         reference=_neighbour_omega(obj, snap, frame), **comp)[0]
+    if isinstance(res, Exception):
+        raise DeformError(f"'{obj.name}' is not compressed at frame {frame}: {res}: no wrinkles to generate. Pick a "
+                          "frame where it bunches up, lower the Compression Threshold (compression_threshold), or "
+                          "check its rest shape (rest)") from res
+    return res.key, dict(_rest_record(rest_arg), **comp, max_compression=float(res.compression.compression.max()))
 
 
 def _compression_settings(threshold: float, gain: float, smoothing: float) -> dict:
@@ -387,27 +391,15 @@ def keyframes_from_deformation(
     rest_arg = _rest(obj, rest)
     res = workflow.compression_keyframes(obj, snap, key_frames, rest_arg, wavelength / scale, amplitude / scale,
                                          mask=mask, **comp)
-    made = [i for i, r in enumerate(res) if not isinstance(r, Exception)]
-    if not made:
+    if all(isinstance(r, Exception) for r in res):
         raise DeformError(f"'{obj.name}' is not compressed on any of the frames {key_frames[0]}..{key_frames[-1]} "
                           f"(every {every}): {res[0]}. No wrinkles to generate: check the rest shape (rest) or "
                           "lower the Compression Threshold (compression_threshold)") from res[0]
     base = dict(direction="COMPRESSION", wavelength=float(wavelength), amplitude=float(amplitude),
                 auto_size=bool(auto_size), **_rest_record(rest_arg), **comp)
     skipped = _lone_empties(key_frames, [isinstance(r, Exception) for r in res], old)
-    uids = []
-    for f, r in zip(key_frames, res, strict=True):
-        if f in skipped:
-            continue
-        rec = dict(base, frame=f)
-        if isinstance(r, Exception):  # no wrinkles here: the direction of the nearest frame with some
-            j = min(made, key=lambda m: (abs(key_frames[m] - f), -key_frames[m]))
-            key = Keyframe(omega=res[j].key.omega.copy(), amp=np.zeros(snap.mesh.nV), z=np.zeros(snap.mesh.nV, complex))
-            rec.update(empty=True, direction_frame=key_frames[j], max_compression=float(r.largest))
-        else:
-            key = r.key
-            rec.update(max_compression=float(r.compression.compression.max()))
-        uids.append(_write_generated(obj, snap, key, f, old.get(f), rec))
+    uids = [_write_generated(obj, snap, key, f, old.get(f), dict(base, **rec), f"Cloth @{f}")
+            for f, key, rec in _cloth_keys(snap, key_frames, res) if f not in skipped]
     obj.cwf.deforming = True  # the keyframes are made for the evaluated shapes of their frames
     state.refresh_flags(obj)
     if info is not None:
@@ -419,6 +411,19 @@ def keyframes_from_deformation(
     if solve:
         _solve_after(obj, guide_frames=guide, progress=progress, cancel=cancel, workers=workers)
     return [obj.cwf.keyframes[_index(obj, u)] for u in uids]
+
+
+def _cloth_keys(snap: bridge.MeshSnapshot, frames: list[int], res: list):
+    """``(frame, Keyframe, record)`` per frame of :func:`keyframes_from_deformation`: a frame
+    without compression gets no wrinkles and the wave direction of the nearest frame with some."""
+    made = [i for i, r in enumerate(res) if not isinstance(r, Exception)]
+    for f, r in zip(frames, res, strict=True):
+        if isinstance(r, Exception):
+            j = min(made, key=lambda m: (abs(frames[m] - f), -frames[m]))
+            key = Keyframe(omega=res[j].key.omega.copy(), amp=np.zeros(snap.mesh.nV), z=np.zeros(snap.mesh.nV, complex))
+            yield f, key, dict(frame=f, empty=True, direction_frame=frames[j], max_compression=float(r.largest))
+        else:
+            yield f, r.key, dict(frame=f, max_compression=float(r.compression.compression.max()))
 
 
 def _lone_empties(frames: list[int], empty: list[bool], existing: dict) -> set[int]:
@@ -478,13 +483,15 @@ def _index(obj: bpy.types.Object, uid: int) -> int:
 
 
 def _write_generated(obj: bpy.types.Object, snap: bridge.MeshSnapshot, key, frame: int, uid: int | None,
-                     record: dict) -> int:
-    """Write a generated keyframe (new, or over keyframe ``uid``) with its record; returns its uid."""
+                     record: dict, name: str) -> int:
+    """Write a generated keyframe (new, named ``name``, or over keyframe ``uid``: Regenerate) with
+    its record; returns its uid."""
     if uid is not None:
         state.write_keyframe_data(obj, snap, uid, key)
         kf = obj.cwf.keyframes[_index(obj, uid)]
+        state.refresh_flags(obj)
     else:
-        kf = state.add_keyframe(obj, snap, key, frame=frame, name=f"Cloth @{frame}")
+        kf = state.add_keyframe(obj, snap, key, frame=frame, name=name)
     _record(kf, record)
     return kf.uid
 
