@@ -32,6 +32,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
+sys.path.insert(0, str(REPO / "tests"))
 
 import numpy as np  # noqa: E402
 from scale import yardstick_runs  # noqa: E402
@@ -50,21 +51,8 @@ def sheet_blend(bpy, path: Path, n: int, frames: int) -> float:
         return 0.0
     bpy.ops.wm.read_factory_settings(use_empty=True)
     cwf_cli.load_extension()
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n - 1, y_subdivisions=n - 1, size=2.0)
-    obj = bpy.context.active_object
-    obj.name = "Sheet"
-    co = np.array([v.co[:] for v in obj.data.vertices])
-    pins = [int(np.argmin(np.linalg.norm(co[:, :2] - c, axis=1))) for c in ((-1, 1), (1, 1))]
-    obj.vertex_groups.new(name="pin").add(pins, 1.0, "REPLACE")
-    mod = obj.modifiers.new("Cloth", "CLOTH")
-    mod.settings.vertex_group_mass = "pin"
-    mod.settings.compression_stiffness = 1.0
-    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
-    scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, frames
     t = time.perf_counter()
-    with bpy.context.temp_override(scene=scene, active_object=obj, point_cache=mod.point_cache):
-        bpy.ops.ptcache.bake(bake=True)
+    falling_sheet(bpy, n - 1, frames)
     dt = time.perf_counter() - t
     path.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(path))

@@ -222,12 +222,7 @@ def generate(
     old = _replaced(obj, frame, replace)
     if old is None:
         frame = _free_frame(obj, frame)
-    snap = _snapshot(obj)
-    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
-    scale = _object_scale(obj)
-    if auto_size:
-        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
-    mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
+    snap, scale, wavelength, amplitude, mask = _generate_inputs(obj, wavelength, amplitude, auto_size, mask_group)
     local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
     flat = _check_direction(obj, snap, direction, axis, local_axis)
     record = dict(direction=direction, frame=int(frame), wavelength=float(wavelength), amplitude=float(amplitude),
@@ -270,6 +265,18 @@ def _neighbour_omega(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: in
         return None
     near = min(others, key=lambda k: (k.frame > frame, abs(k.frame - frame)))
     return state.read_keyframe(obj, snap, near.uid).omega
+
+
+def _generate_inputs(obj: bpy.types.Object, wavelength: float, amplitude: float, auto_size: bool, mask_group: str):
+    """The checked snapshot, the object's scale, the sizes (from the mesh with ``auto_size``) and the
+    mask weights (or None) a generate step starts from."""
+    snap = _snapshot(obj)
+    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    scale = _object_scale(obj)
+    if auto_size:
+        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
+    mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
+    return snap, scale, wavelength, amplitude, mask
 
 
 def _direction_key(obj: bpy.types.Object, snap: bridge.MeshSnapshot, direction: str, wavelength: float,
@@ -382,12 +389,7 @@ def keyframes_from_deformation(
     key_frames = _every(obj, frames, every)
     guide = _guide_frames(obj, guide_frames) if solve else None
     old = _replaced_many(obj, key_frames, replace)
-    snap = _snapshot(obj)
-    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
-    scale = _object_scale(obj)
-    if auto_size:
-        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
-    mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
+    snap, scale, wavelength, amplitude, mask = _generate_inputs(obj, wavelength, amplitude, auto_size, mask_group)
     rest_arg = _rest(obj, rest)
     res = workflow.compression_keyframes(obj, snap, key_frames, rest_arg, wavelength / scale, amplitude / scale,
                                          mask=mask, **comp)

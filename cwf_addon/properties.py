@@ -90,6 +90,15 @@ def auto_size_property(default: bool) -> BoolProperty:
     )
 
 
+def copy_remembered(op: bpy.types.Operator, context: bpy.types.Context, names: dict[str, str]) -> None:
+    """An operator's ``invoke``: the Generate panel's remembered settings (``Scene.cwf_generate``)
+    for the properties the caller did not set (``names``: the operator's property -> the panel's)."""
+    group = getattr(context.scene, "cwf_generate", None)
+    for name, panel in names.items() if group is not None else ():
+        if not op.properties.is_property_set(name):
+            setattr(op, name, getattr(group, panel))
+
+
 def _refresh_generate_hints(self, context: bpy.types.Context) -> None:
     """The panel's direction changed: recompute the active mesh's Generate hints here, not in
     ``draw()`` (an operator's copy of the setting has no hints: ``id_data`` is no Scene)."""

@@ -6,7 +6,7 @@ import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..cwf_addon import api
-from ..cwf_addon.properties import CompressionSettings, auto_size_property, setting_property
+from ..cwf_addon.properties import CompressionSettings, auto_size_property, copy_remembered, setting_property
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
 # the Generate panel's remembered settings (``Scene.cwf_generate``) this operator takes when the
@@ -51,11 +51,7 @@ shape keys), then solve the wrinkle animation over all of them"""
         return poll_mesh(cls, context) and poll_not_solving(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        g = getattr(context.scene, "cwf_generate", None)
-        if g is not None:  # the panel's remembered settings, unless the caller set one
-            for name, panel in REMEMBERED.items():
-                if not self.properties.is_property_set(name):
-                    setattr(self, name, getattr(g, panel))
+        copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
         # in the UI the solve runs in the background (its own undo step, its own bar and cancel)
         return self._run(context, background_solve=not bpy.app.background and context.window is not None)
 

@@ -6,13 +6,14 @@ import bpy
 from bpy.props import BoolProperty, IntProperty
 
 from ..cwf_addon import api
-from ..cwf_addon.properties import GenerateSettings, auto_size_property
+from ..cwf_addon.properties import GenerateSettings, auto_size_property, copy_remembered
 from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
-REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest", "rest_frame",
-              "rest_object", "compression_threshold", "compression_gain", "compression_smoothing")
+REMEMBERED = {name: name for name in ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest",
+                                      "rest_frame", "rest_object", "compression_threshold", "compression_gain",
+                                      "compression_smoothing")}
 
 
 def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
@@ -48,11 +49,7 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
         return poll_mesh(cls, context) and poll_not_solving(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        g = getattr(context.scene, "cwf_generate", None)
-        if g is not None:  # the panel's remembered settings, unless the caller set one
-            for name in REMEMBERED:
-                if not self.properties.is_property_set(name):
-                    setattr(self, name, getattr(g, name))
+        copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
         return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:

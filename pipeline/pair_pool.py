@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SettingError
+from .solve_jobs import BOOT_SOLVER, SOLVER_DIR, _child_env, json_lines, python_executable
 
 __all__ = ["PairPool", "n_pairs", "pair_payload", "worker_count", "THREAD_VARS"]
 
@@ -48,11 +49,7 @@ WORKER_FILE = Path(__file__).resolve().parent / "pair_worker.py"
 #: environment variables pinned to 1 in the workers (when not set): BLAS thread counts
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
-_BOOT = (
-    "import sys, importlib.util as u\n"
-    "d = sys.argv[1]\n"
-    "s = u.spec_from_file_location('cwf_solver', d + '/__init__.py', submodule_search_locations=[d])\n"
-    "m = u.module_from_spec(s); sys.modules['cwf_solver'] = m; s.loader.exec_module(m)\n"
+_BOOT = BOOT_SOLVER + (
     "import cwf_solver.worker as w\n"
     "s = u.spec_from_file_location('cwf_pair_worker', sys.argv[2])\n"
     "p = u.module_from_spec(s); s.loader.exec_module(p)\n"
@@ -116,8 +113,6 @@ class PairPool:
 
     # --- start ------------------------------------------------------------------------------------
     def _env(self) -> dict[str, str]:
-        from .solve_jobs import _child_env
-
         env = _child_env()
         for var in THREAD_VARS:
             env.setdefault(var, "1")
@@ -125,8 +120,6 @@ class PairPool:
 
     def start(self) -> PairPool:
         """Write each pair's payload and start the workers (they ask for tasks when ready)."""
-        from .solve_jobs import SOLVER_DIR, python_executable
-
         for s in range(self.n_pairs):
             np.savez(os.path.join(self.tmp, f"in{s}.npz"), **pair_payload(self.payload, s))
         env, exe = self._env(), python_executable()
@@ -146,18 +139,9 @@ class PairPool:
 
     # --- the workers' reports (one reader thread each) ----------------------------------------------
     def _read(self, w: int) -> None:
-        import json
-
         proc = self._procs[w]
         assert proc.stdout is not None
-        for line in proc.stdout:
-            line = line.strip()
-            if not line.startswith("{"):
-                continue  # stray prints from libraries
-            try:
-                msg = json.loads(line)
-            except json.JSONDecodeError:
-                continue
+        for msg in json_lines(proc.stdout):
             self._handle(w, msg)
         self._ended(w, proc.wait())
 
@@ -167,11 +151,11 @@ class PairPool:
             self._dispatch(w)
         elif kind == "progress":
             s = int(msg["pair"])
-            with self._lock:
+            with self._lock:  # queued under the lock: the fractions arrive in the order they grow
                 self._frac[s] = max(self._frac[s], min(int(msg["it"]) / self.expected_iters, 0.95))
-                frac = min(float(self._frac.mean()), 0.99)
-            self.out.put({"type": "progress", "seg": s, "n_seg": self.n_pairs, "it": int(msg["it"]),
-                          "energy": float(msg["energy"]), "gnorm": float(msg["gnorm"]), "fraction": frac})
+                self.out.put({"type": "progress", "seg": s, "n_seg": self.n_pairs, "it": int(msg["it"]),
+                              "energy": float(msg["energy"]), "gnorm": float(msg["gnorm"]),
+                              "fraction": min(float(self._frac.mean()), 0.99)})
         elif kind == "provisional":
             self.out.put({**msg, "seg": int(msg["pair"]), "n_seg": self.n_pairs})
         elif kind == "done":
@@ -267,13 +251,17 @@ class PairPool:
         for proc in self._procs:
             if proc.poll() is None:
                 proc.terminate()
+        self._reap()
+        self._close_all()
+
+    def _reap(self) -> None:
+        """Wait for every worker to end (5 s each, then killed)."""
         for proc in self._procs:
             try:
                 proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        self._close_all()
 
     def alive(self) -> list[int]:
         """The pids of the workers still running."""
@@ -284,10 +272,5 @@ class PairPool:
         if self.state == "running":
             self.cancel()
         self._close_all()
-        for proc in self._procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        self._reap()
         shutil.rmtree(self.tmp, ignore_errors=True)

@@ -28,7 +28,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,14 +38,14 @@ from .errors import JobBusyError, JobFailedError, SettingError, SolveError, user
 
 SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
 
-_BOOT = (
+#: the child's first lines: ``sys.argv[1]``'s ``solver`` folder as the package ``cwf_solver``
+BOOT_SOLVER = (
     "import sys, importlib.util as u\n"
     "d = sys.argv[1]\n"
     "s = u.spec_from_file_location('cwf_solver', d + '/__init__.py', submodule_search_locations=[d])\n"
     "m = u.module_from_spec(s); sys.modules['cwf_solver'] = m; s.loader.exec_module(m)\n"
-    "import cwf_solver.worker as w\n"
-    "sys.exit(w.main(sys.argv[2:]))\n"
 )
+_BOOT = BOOT_SOLVER + "import cwf_solver.worker as w\nsys.exit(w.main(sys.argv[2:]))\n"
 
 
 @dataclass
@@ -208,16 +208,23 @@ class Job:
         return (self.finished or time.perf_counter()) - self.started
 
 
-def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
-    assert proc.stdout is not None
-    for line in proc.stdout:
+def json_lines(stream) -> Iterator[dict]:
+    """The JSON objects a worker writes, one a line, until its stdout closes (other lines skipped:
+    stray prints from libraries)."""
+    for line in stream:
         line = line.strip()
         if not line.startswith("{"):
-            continue  # stray prints from libraries
+            continue
         try:
-            q.put(json.loads(line))
+            yield json.loads(line)
         except json.JSONDecodeError:
             continue
+
+
+def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
+    assert proc.stdout is not None
+    for msg in json_lines(proc.stdout):
+        q.put(msg)
     q.put({"type": "eof"})
 
 

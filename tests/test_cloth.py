@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _bake_helpers import bake_modules
+from _cloth_helpers import bake_simulation, falling_sheet
 
 KEYS = (3, 11)  # keyframes inside the animation 1..15
 ANIM = (1, 15)
@@ -287,31 +288,8 @@ def test_preview_rides_on_the_moving_surface(env):
 
 
 # --------------------------------------------------------------------------- keyframes from the cloth (issue 21)
-def _bake_simulation(bpy, obj, mod) -> None:
-    """Bake the point cache of ``mod`` (Cloth) over its frame range."""
-    with bpy.context.temp_override(scene=bpy.context.scene, active_object=obj, point_cache=mod.point_cache):
-        assert bpy.ops.ptcache.bake(bake=True) == {"FINISHED"}
-    assert mod.point_cache.is_baked
-
-
 def _falling_sheet(bpy, n: int = 24, frames: int = 40, *, bake: bool = True, name: str = "Sheet"):
-    """A quad sheet pinned at two corners falling under gravity (Blender Cloth, in-plane compression
-    stiffness 1: the coarse cloth compresses where real cloth would wrinkle)."""
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n, y_subdivisions=n, size=2.0)
-    obj = bpy.context.active_object
-    obj.name = name
-    co = np.array([v.co[:] for v in obj.data.vertices])
-    pins = [int(np.argmin(np.linalg.norm(co[:, :2] - c, axis=1))) for c in ((-1, 1), (1, 1))]
-    obj.vertex_groups.new(name="pin").add(pins, 1.0, "REPLACE")
-    mod = obj.modifiers.new("Cloth", "CLOTH")
-    mod.settings.vertex_group_mass = "pin"
-    mod.settings.compression_stiffness = 1.0
-    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
-    scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, frames
-    if bake:
-        _bake_simulation(bpy, obj, mod)
-    return obj
+    return falling_sheet(bpy, n, frames, bake=bake, name=name)
 
 
 def _sleeve(bpy, frames: int = 30, *, name: str = "Sleeve"):
@@ -356,7 +334,7 @@ def _sleeve(bpy, frames: int = 30, *, name: str = "Sleeve"):
     for f, ang in ((1, 0.0), (frames, math.radians(100.0))):
         bone.rotation_euler = (0.0, 0.0, ang)
         bone.keyframe_insert("rotation_euler", frame=f)
-    _bake_simulation(bpy, obj, cloth)
+    bake_simulation(bpy, obj, cloth)
     bpy.context.view_layer.objects.active = obj
     return obj
 
@@ -568,7 +546,7 @@ def test_an_unbaked_cloth_is_refused_with_how_to_bake_it(cloth_env):
     with pytest.raises(api.DeformError, match=r"not baked: reading frame 12 would need a re-simulation"):
         api.generate(sheet, direction="COMPRESSION", frame=12)
     assert _cwf_state(bpy, sheet) == before
-    _bake_simulation(bpy, sheet, sheet.modifiers["Cloth"])
+    bake_simulation(bpy, sheet, sheet.modifiers["Cloth"])
     assert api.generate(sheet, direction="COMPRESSION", frame=12).frame == 12
 
 

@@ -98,7 +98,9 @@ def test_progress_is_one_merged_bar():
     last_of = {s: max(i for i, m in enumerate(prog) if m["seg"] == s) for s in range(4)}
     assert first_of[1] < last_of[0] and first_of[3] < last_of[2]
     fr = [m["fraction"] for m in prog]
-    assert fr == sorted(fr) and fr[-1] == pytest.approx(0.95 * 3 / 4 + 0.25 * 0.95 / 20 * 20, abs=0.25)
+    # each pair counts 20 / 100 expected iterations while it runs and 1 when done: the last report
+    # comes with at least two pairs done and one at its end
+    assert fr == sorted(fr) and (2 + 0.2) / 4 - 1e-9 <= fr[-1] <= 0.99
 
 
 def test_provisional_reports_name_their_pair():
