@@ -378,7 +378,9 @@ def keyframes_from_deformation(
     one afterwards and records how it was made (``keyframe.generated``).  ``info``, if given,
     receives ``frames`` (those with a keyframe), ``empty`` (those of them without compression),
     ``skipped`` (frames without compression and without a keyframe), ``max_compression`` per
-    keyframe and ``wavelength`` (scene units).  Returns the keyframes in frame order; turns on Deforming Base.
+    keyframe and ``wavelength`` (scene units).  Returns the keyframes in frame order; turns on
+    Deforming Base.  The keyframes are written before the solve starts: a failed or cancelled solve
+    leaves them (and the previous solve), as a solve after :func:`generate` would.
     """
     obj = _authorable(obj)
     wavelength = settings.check("wavelength", wavelength)

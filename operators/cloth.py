@@ -52,13 +52,12 @@ shape keys), then solve the wrinkle animation over all of them"""
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
-        # in the UI the solve runs in the background (its own undo step, its own bar and cancel)
-        return self._run(context, background_solve=not bpy.app.background and context.window is not None)
+        return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        return self._run(context, background_solve=False)
-
-    def _run(self, context: bpy.types.Context, *, background_solve: bool) -> set[str]:
+        # with a window (a click, the redo panel, a script in the UI) the solve runs as a background
+        # job (its own undo step, bar and cancel); headless it blocks
+        background_solve = not bpy.app.background and context.window is not None
         obj = context.active_object
         info: dict = {}
         try:
