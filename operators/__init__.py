@@ -7,12 +7,13 @@ background solve and bake run on ``modal.ModalJob``, the modal runner (timer, Es
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import bake, edit, generate, keyframes, modal, patches, solve
+from . import bake, cloth, edit, generate, keyframes, modal, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
     *keyframes.CLASSES,
     *generate.CLASSES,
+    *cloth.CLASSES,
     *patches.CLASSES,
     *edit.CLASSES,
     *solve.CLASSES,

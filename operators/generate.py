@@ -6,12 +6,14 @@ import bpy
 from bpy.props import BoolProperty, IntProperty
 
 from ..cwf_addon import api, preview
-from ..cwf_addon.properties import GenerateSettings, auto_size_property
+from ..cwf_addon.properties import GenerateSettings, auto_size_property, copy_remembered
 from ..pipeline.errors import SettingError
 from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
-REMEMBERED = ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group")
+REMEMBERED = {name: name for name in ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest",
+                                      "rest_frame", "rest_object", "compression_threshold", "compression_gain",
+                                      "compression_smoothing")}
 
 
 def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
@@ -47,29 +49,34 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
         return poll_mesh(cls, context) and poll_idle(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        g = getattr(context.scene, "cwf_generate", None)
-        if g is not None:  # the panel's remembered settings, unless the caller set one
-            for name in REMEMBERED:
-                if not self.properties.is_property_set(name):
-                    setattr(self, name, getattr(g, name))
+        copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
         return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
         try:
             axis = _view_horizontal(context) if self.direction == "VIEW" else tuple(self.axis)
+            compression = {}
+            if self.direction == "COMPRESSION":
+                compression = dict(rest=api.rest_choice(self.rest, self.rest_frame, self.rest_object),
+                                   threshold=self.compression_threshold, gain=self.compression_gain,
+                                   smoothing=self.compression_smoothing)
             with object_mode(obj):
                 info: dict = {}
                 kf = api.generate(
                     obj, direction=self.direction, axis=axis, wavelength=self.wavelength, amplitude=self.amplitude,
                     auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
-                    replace=self.replace, info=info,
+                    replace=self.replace, info=info, **compression,
                 )
                 preview.refresh_safely(obj, context.scene)  # a shown preview follows (Regenerate too)
         except USER_ERRORS as exc:
             return fail(self, exc)
         verb = "Regenerated" if info["replaced"] else "Keyframe"
         msg = f"{verb} at frame {kf.frame}: wavelength {info['wavelength']:.3g} (about {info['edges_per_wave']:.1f} edges)"
+        if "max_compression" in info:
+            msg += f", compressed up to {100 * info['max_compression']:.0f}%"
+            if info["deforming_set"]:
+                msg += "; Deforming Base turned on (the keyframe is made for this frame's shape)"
         if info["flat_share"] > 0.05:
             self.report({"WARNING"}, f"{msg}; no wrinkles on {100 * info['flat_share']:.0f}% of the surface, where the "
                         "direction is across it (perpendicular)")

@@ -194,6 +194,20 @@ _ALL = (
             "Vertex budget of the viewport preview: it is upsampled by the most levels whose mesh has at most this "
             "many vertices (the coarse mesh itself when even that has more). More vertices show finer wrinkles but "
             "make every frame change slower", 50_000, kind=int, lo=0, soft_lo=1_000, soft_hi=1_000_000),
+    # wrinkles from the compression of a deforming mesh (solver.compression) and parallel pairs
+    Setting("compression_threshold", "Compression Threshold",
+            "Faces compressed by less than this share of their rest length get no wrinkles", 0.02,
+            lo=0.0, hi=0.95, soft_hi=0.3),
+    Setting("compression_gain", "Compression Gain",
+            "Amplitude ramp: the full amplitude from the threshold plus 1/gain compression on (10: 10% more)", 10.0,
+            lo=0.0, lo_open=True, soft_lo=0.5, soft_hi=100.0),
+    Setting("compression_smoothing", "Smoothing",
+            "Smoothing length of the compression direction, in wavelengths", 0.05,
+            lo=0.0, lo_open=True, hi=20.0, soft_lo=0.01, soft_hi=2.0),
+    Setting("keyframe_every", "Every", "Frames between the keyframes generated from the deformation", 10,
+            kind=int, lo=1, soft_hi=100),
+    Setting("solve_workers", "Solve Processes",
+            "Keyframe pairs solved at once, one worker process each (0: one per CPU core)", 0, kind=int, lo=0, hi=256),
 )
 
 SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}
