@@ -28,7 +28,7 @@ import bpy
 import numpy as np
 
 from ..pipeline.errors import CWFError
-from ..pipeline.solve_jobs import RUNNER, Job, Progress
+from ..pipeline.solve_jobs import RUNNER, Job, Progress, pairs_at_once
 from ..pipeline.solve_progress import SolveProgress
 from ..solver.deforming import lerp_in_time
 from . import api, bridge, preview, state, workflow
@@ -58,7 +58,8 @@ class SolveSession:
         self.kf_uids = [k.uid for k in self.kfs]
         self.digest = state.keyframes_digest(obj, self.kfs)
         self.job: Job | None = None
-        self.estimate = SolveProgress(job.n_frames, [bool(h) for h in self.payload["has_flag"]])
+        self.estimate = SolveProgress(job.n_frames, [bool(h) for h in self.payload["has_flag"]],
+                                      concurrent=pairs_at_once(self.payload, mode))
         self.fraction = 0.0
         self.message = "Starting solver"
         self.error = ""

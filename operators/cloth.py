@@ -7,7 +7,7 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..cwf_addon import api
 from ..cwf_addon.properties import CompressionSettings, auto_size_property, copy_remembered, setting_property
-from ._common import USER_ERRORS, fail, object_mode, poll_mesh, poll_not_solving
+from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
 
 # the Generate panel's remembered settings (``Scene.cwf_generate``) this operator takes when the
 # caller did not set them: its own name -> the panel's
@@ -48,7 +48,7 @@ shape keys), then solve the wrinkle animation over all of them"""
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_not_solving(cls, context)
+        return poll_mesh(cls, context) and poll_idle(cls, context)
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one

@@ -31,6 +31,7 @@ from .bake_request import BakeRequest
 from .errors import BakeError
 from .fine_positions import BakeFrames
 from .timeline import Timeline
+from .worker_process import child_env, python_executable
 
 ROOT = Path(__file__).resolve().parent.parent  # the extension folder (pipeline/ and solver/ inside)
 
@@ -108,8 +109,6 @@ class BakeProcess:
     """One bake child.  ``done``/``total`` frames; :meth:`poll` -> 'running' | 'done' | 'error'."""
 
     def __init__(self, inputs: str | os.PathLike[str], tmp: str, pc2_path: str | os.PathLike[str] | None = None) -> None:
-        from .solve_jobs import child_env, python_executable
-
         self.tmp = tmp
         self.pc2_path = Path(pc2_path) if pc2_path else None
         self.t_start = time.perf_counter()

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SettingError
-from .solve_jobs import BOOT_SOLVER, SOLVER_DIR, _child_env, json_lines, python_executable
+from .worker_process import BOOT_SOLVER, SOLVER_DIR, child_env, json_lines, python_executable
 
 __all__ = ["PairPool", "n_pairs", "pair_payload", "worker_count", "THREAD_VARS"]
 
@@ -113,7 +113,7 @@ class PairPool:
 
     # --- start ------------------------------------------------------------------------------------
     def _env(self) -> dict[str, str]:
-        env = _child_env()
+        env = child_env()
         for var in THREAD_VARS:
             env.setdefault(var, "1")
         return env

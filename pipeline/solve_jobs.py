@@ -19,35 +19,25 @@ of each pair to the main thread, which decides what to show.
 
 from __future__ import annotations
 
-import json
 import os
 import queue
 import shutil
 import subprocess
-import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from .errors import JobBusyError, JobFailedError, SettingError, SolveError, user_errors
+from .pair_pool import PairPool, n_pairs
+from .worker_process import BOOT_SOLVER, SOLVER_DIR, child_env, json_lines, python_executable
 
 #: the runner's refusal of a second solve (the form of ``cwf_addon.jobs.require_idle``'s)
 BUSY_MESSAGE = "Cannot solve: a wrinkle solve is already running: wait for it or cancel it first"
 
-SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
-
-#: the child's first lines: ``sys.argv[1]``'s ``solver`` folder as the package ``cwf_solver``
-BOOT_SOLVER = (
-    "import sys, importlib.util as u\n"
-    "d = sys.argv[1]\n"
-    "s = u.spec_from_file_location('cwf_solver', d + '/__init__.py', submodule_search_locations=[d])\n"
-    "m = u.module_from_spec(s); sys.modules['cwf_solver'] = m; s.loader.exec_module(m)\n"
-)
 _BOOT = BOOT_SOLVER + "import cwf_solver.worker as w\nsys.exit(w.main(sys.argv[2:]))\n"
 
 
@@ -221,49 +211,11 @@ class Job:
         return (self.finished or time.perf_counter()) - self.started
 
 
-def json_lines(stream) -> Iterator[dict]:
-    """The JSON objects a worker writes, one a line, until its stdout closes (other lines skipped:
-    stray prints from libraries)."""
-    for line in stream:
-        line = line.strip()
-        if not line.startswith("{"):
-            continue
-        try:
-            yield json.loads(line)
-        except json.JSONDecodeError:
-            continue
-
-
 def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
     assert proc.stdout is not None
     for msg in json_lines(proc.stdout):
         q.put(msg)
     q.put({"type": "eof"})
-
-
-def child_env() -> dict[str, str]:
-    """The environment of a worker process: this one's, with this interpreter's ``sys.path`` as
-    ``PYTHONPATH`` (Blender's bundled packages) and unbuffered output (one line per report)."""
-    env = dict(os.environ)
-    paths = [p for p in sys.path if p and os.path.isdir(p)]
-    env["PYTHONPATH"] = os.pathsep.join(paths)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def python_executable() -> str:
-    """The Python that runs the worker: Blender's own (``sys.executable``) when usable."""
-    exe = sys.executable
-    if exe and os.path.basename(exe).lower().startswith("python") and os.path.exists(exe):
-        return exe
-    # Some builds report the Blender binary: find the bundled interpreter next to the stdlib.
-    cand = Path(sys.prefix) / "bin" / f"python{sys.version_info.major}.{sys.version_info.minor}"
-    if cand.exists():
-        return str(cand)
-    found = shutil.which(f"python{sys.version_info.major}.{sys.version_info.minor}")
-    if found:
-        return found
-    raise JobFailedError("no Python interpreter found for the solver process; use the Thread worker")
 
 
 class JobRunner:
@@ -289,7 +241,7 @@ class JobRunner:
         if self.active is not None:
             self.active.cleanup()
         job = Job(mode=mode, expected_iters=expected_iters)
-        if mode == "PROCESS" and _pairs(payload) > 1:
+        if pairs_at_once(payload, mode):
             _start_pool(job, payload, workers, provisional)
         elif mode == "PROCESS":
             self._start_process(job, {**payload, "provisional": np.array(True)} if provisional else payload)
@@ -370,15 +322,17 @@ class JobRunner:
         return res
 
 
-def _pairs(payload: dict) -> int:
-    from .pair_pool import n_pairs
+def pairs_at_once(payload: dict, mode: str) -> bool:
+    """Whether :meth:`JobRunner.start` solves the pairs of ``payload`` at once (the pair pool: a
+    process worker and more than one pair), so their progress reports interleave."""
+    return mode == "PROCESS" and _pairs(payload) > 1
 
+
+def _pairs(payload: dict) -> int:
     return n_pairs(payload)
 
 
 def _start_pool(job: Job, payload: dict, workers: int, provisional: bool) -> None:
-    from .pair_pool import PairPool
-
     job._pool = PairPool(payload, job._queue, workers=workers, provisional=provisional,
                          expected_iters=job.expected_iters).start()
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from _procedural import grid
 
-from pipeline import pair_pool, solve_jobs
+from pipeline import pair_pool, solve_jobs, worker_process
 from pipeline.errors import SettingError
 from solver.design import plane_wave_keyframe
 
@@ -47,9 +47,9 @@ def _one_process_reference(payload: dict, tmp_path: Path) -> dict:
     """The pairs solved one by one in one worker process (``solver.worker``'s main), one BLAS thread."""
     inp, out = tmp_path / "ref_in.npz", tmp_path / "ref_out.npz"
     np.savez(inp, **payload)
-    env = solve_jobs._child_env()
+    env = worker_process.child_env()
     env.update({v: "1" for v in pair_pool.THREAD_VARS})
-    subprocess.run([solve_jobs.python_executable(), "-c", solve_jobs._BOOT, str(solve_jobs.SOLVER_DIR), str(inp), str(out)],
+    subprocess.run([worker_process.python_executable(), "-c", solve_jobs._BOOT, str(worker_process.SOLVER_DIR), str(inp), str(out)],
                    env=env, check=True, capture_output=True, timeout=600)
     with np.load(out) as d:
         return {k: d[k] for k in d.files}

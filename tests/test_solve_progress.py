@@ -66,6 +66,31 @@ def test_never_decreases_and_stays_below_one(bare):
     assert sp.SolveProgress(5, [False]).update(0, 10**6, 0.0) == sp.CAP  # one level converged: not done
 
 
+def test_pairs_solved_at_once_each_keep_their_own_estimate(bare):
+    """Interleaved reports of pairs solved at once (the pair pool): a report of pair 1 does not
+    count pair 0 as done, each pair keeps its own level, and the fraction is the mean of the
+    pairs' shares (the serial estimate would have jumped to past one half at pair 1's first
+    report)."""
+    sp = bare.progress
+    serial = sp.SolveProgress(5, [False, False])  # one level per pair
+    serial.update(0, 1, 1.0)
+    assert serial.update(1, 1, 1.0) > 0.5  # one after another: pair 0 is done
+    est = sp.SolveProgress(5, [False, False], concurrent=True)
+    a = est.update(0, 1, 1.0)
+    b = est.update(1, 1, 1.0)
+    assert 0.0 < a < b < 0.5  # both started, neither done
+    assert b == pytest.approx((est.pairs[0].share + est.pairs[1].share) / 2)
+    for it in range(2, 30):  # pair 1 converges, pair 0 waits
+        c = est.update(1, it, 10.0 ** -it)
+    assert est.pairs[1].share == pytest.approx(1.0, abs=0.05) and est.pairs[0].share < 0.5
+    assert 0.5 < c < 0.8
+    two = sp.SolveProgress(51, [False, False], concurrent=True)  # several levels: each pair its own
+    two.update(0, 1, 1e-3)
+    two.update(1, 1, 1e-3)
+    two.update(0, 2, 1.0)  # pair 0's level 2 begins (the gradient jumps), pair 1 stays on level 0
+    assert (two.pairs[0].level, two.pairs[1].level) == (1, 0)
+
+
 def test_levels_follow_the_gradient_jump(bare):
     """A new level shows as the gradient jumping up by over 100x from below 1e-2; the bar is then
     past the levels done; a jump from higher up, or past the last level, is not a new level."""
