@@ -1,0 +1,77 @@
+"""Shared builders for the wrinkle-map tests (not a test module): meshes with UVs and tangent
+frames, and the accuracy measures of issue 20 (height RMS in amplitudes, normal angles)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cylinder(nu: int = 24, nv: int = 10, radius: float = 0.5, height: float = 1.6):
+    """An open cylinder of quads (triangulated) with a UV seam at theta = 0.
+
+    Returns ``V (nV, 3)``, ``F (nF, 3)`` (outward CCW), per-corner ``uv (nF, 3, 2)`` (u = theta /
+    2 pi in 0.05..0.95, v = height, seam corners at u = 0.95 on one side and 0.05 on the other)
+    and the analytic MikkTSpace-like frames ``T, sign, N (nF, 3, ...)`` (T along +u, B along +v).
+    """
+    th = 2 * np.pi * np.arange(nu) / nu
+    zz = np.linspace(-height / 2, height / 2, nv)
+    V = np.stack([np.tile(radius * np.cos(th), nv), np.tile(radius * np.sin(th), nv), np.repeat(zz, nu)], 1)
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv - 1), indexing="xy")
+    i, j = i.ravel(), j.ravel()
+    a, b = j * nu + i, j * nu + (i + 1) % nu
+    c, d = b + nu, a + nu
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    # corner u: the column index (i + 1 wraps to nu at the seam, never to 0)
+    ci = np.concatenate([np.stack([i, i + 1, i + 1], 1), np.stack([i, i + 1, i], 1)])
+    cj = np.concatenate([np.stack([j, j, j + 1], 1), np.stack([j, j + 1, j + 1], 1)])
+    uv = np.stack([0.05 + 0.9 * ci / nu, 0.05 + 0.9 * cj / (nv - 1)], -1)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    assert (np.einsum("fd,fd->f", n, V[F].mean(1) * [1, 1, 0]) > 0).all()  # outward
+    ang = 2 * np.pi * ci / nu
+    T = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
+    N = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], -1)
+    sign = np.ones(F.shape)
+    return V, F.astype(np.int64), uv, T, sign, N
+
+
+def vertex_uvs(fine_uv: np.ndarray, faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-corner fine UVs ``(nF', 3, 2)`` -> ``(corner vertex (nC,), corner uv (nC, 2))``: every
+    corner once (a seam vertex appears with each of its UVs)."""
+    return faces.ravel(), fine_uv.reshape(-1, 2)
+
+
+def height_rms_in_amplitudes(sampled: np.ndarray, want: np.ndarray, amplitude: float) -> float:
+    return float(np.sqrt(np.mean((sampled - want) ** 2)) / amplitude)
+
+
+def decode_normals(code: np.ndarray, depth: int, convention: str = "OPENGL") -> np.ndarray:
+    t = code.astype(np.float64) / (2**depth - 1) * 2 - 1
+    if convention == "DIRECTX":
+        t[..., 1] *= -1
+    return t
+
+
+def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.einsum("nd,nd->n", a, b), -1, 1)))
+
+
+def tangent_to_object(ts: np.ndarray, T: np.ndarray, sign: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """What the Normal Map node does: ``normalize(x T + y B + z N)``, ``B = sign N x T``."""
+    T = T / np.linalg.norm(T, axis=-1, keepdims=True)
+    N = N / np.linalg.norm(N, axis=-1, keepdims=True)
+    B = np.where(sign < 0, -1.0, 1.0)[..., None] * np.cross(N, T)
+    n = ts[..., :1] * T + ts[..., 1:2] * B + ts[..., 2:] * N
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def corner_frames_at_fine_corners(T, sign, N, levels):
+    """Base frames interpolated at every fine corner: ``(nC, 3)`` T, ``(nC,)`` sign, ``(nC, 3)`` N."""
+    from complex_wrinkle_fields.pipeline.maps.uv import fine_barycentrics
+
+    W = fine_barycentrics(levels)
+    t = np.einsum("jck,fkd->fjcd", W, T).reshape(-1, 3)
+    n = np.einsum("jck,fkd->fjcd", W, N).reshape(-1, 3)
+    s = np.einsum("jck,fk->fjc", W, sign).reshape(-1)
+    return t, s, n

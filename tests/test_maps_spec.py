@@ -1,0 +1,55 @@
+"""pipeline.maps.spec: MapSpec validates every field with a message naming setting, value and domain."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def spec(extension):
+    from complex_wrinkle_fields.pipeline.maps import spec
+
+    return spec
+
+
+def test_defaults_and_normalised_fields(spec):
+    s = spec.MapSpec()
+    assert (s.resolution, s.maps, s.uv_map, s.margin) == (2048, ("height", "normal"), None, 16)
+    assert (s.normal_convention, s.normal_depth, s.height_precision) == ("OPENGL", 8, "HALF")
+    s = spec.MapSpec(resolution=512.0, maps="normal, HEIGHT", normal_convention="directx", normal_depth=16,
+                     height_precision="full", uv_map="Unwrap")
+    assert (s.resolution, s.maps, s.normal_convention, s.height_precision) == (512, ("height", "normal"), "DIRECTX",
+                                                                               "FULL")
+    assert s.replace(maps=("normal",)).maps == ("normal",)
+    assert s.as_dict()["maps"] == ["height", "normal"]
+    names = {x.name for x in spec.MAP_SETTINGS}
+    assert names == {"map_resolution", "map_margin"}
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"resolution": 63}, r"Resolution \(map_resolution\) must be an integer in 64\.\.16384, got 63"),
+        ({"resolution": 16385}, r"map_resolution.*got 16385"),
+        ({"resolution": 1024.5}, r"map_resolution.*an integer.*got 1024\.5"),
+        ({"resolution": "2048"}, r"map_resolution.*got '2048'"),
+        ({"resolution": True}, r"map_resolution"),
+        ({"margin": -1}, r"Margin \(map_margin\) must be an integer >= 0, got -1"),
+        ({"margin": 2.5}, r"map_margin.*got 2\.5"),
+        ({"maps": ("height", "roughness")}, r"Unknown map 'roughness' in maps: the maps are height, normal"),
+        ({"maps": ()}, r"maps\) is empty"),
+        ({"maps": "height,height"}, r"names a map twice"),
+        ({"maps": 3}, r"Maps \(maps\) must be names"),
+        ({"normal_convention": "VULKAN"}, r"Normal Convention \(normal_convention\) must be one of 'OPENGL', 'DIRECTX'"),
+        ({"normal_depth": 12}, r"normal_depth\) must be one of 8, 16, got 12"),
+        ({"normal_depth": "8"}, r"normal_depth.*got '8'"),
+        ({"height_precision": "DOUBLE"}, r"height_precision.*'HALF', 'FULL'"),
+        ({"uv_map": ""}, r"UV Map \(uv_map\)"),
+        ({"uv_map": 3}, r"UV Map \(uv_map\)"),
+    ],
+)
+def test_bad_values_are_refused_naming_setting_value_and_domain(spec, kwargs, match):
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    with pytest.raises(SettingError, match=match):
+        spec.MapSpec(**kwargs)
