@@ -719,3 +719,50 @@ def add_camera_and_light(target: bpy.types.Object, scene: bpy.types.Scene | None
         scene.collection.objects.link(ob)
     scene.camera = cam
     return cam
+
+
+# --- wrinkle maps and export (issue 20) -------------------------------------------------------
+def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None) -> list[bpy.types.Material]:
+    """Use Wrinkle Maps: wire the object's baked wrinkle maps into its material(s).
+
+    ``sidecar``: the maps' JSON sidecar (default: the last map bake recorded on ``obj``).  Adds per
+    map an image-sequence texture (frame offset, auto refresh, Non-Color), a Normal Map node into
+    the shader's Normal input and a Displacement node into the Material Output (Displacement and
+    Bump); the rest of each node tree is left as it was, and an object without a material gets
+    one.  Re-applying replaces the previous wrinkle-map nodes.  Returns the materials changed.
+    Raises :class:`BakeError` when there are no maps or their files are missing.
+    """
+    from . import maps, material_maps
+
+    obj = _object(obj)
+    if sidecar is None:
+        rec = maps.maps_record(obj)
+        if rec is None:
+            raise BakeError(f"'{obj.name}' has no wrinkle maps: bake them first (mode MAPS)")
+        sidecar = rec["sidecar"]
+    return material_maps.apply(obj, maps.read_sidecar(sidecar))
+
+
+def remove_maps(obj: bpy.types.Object | str) -> list[bpy.types.Material]:
+    """Remove Wrinkle Maps: take exactly the nodes :func:`apply_maps` added out of the object's
+    materials and restore the links and displacement method they replaced (a material made for
+    the maps is removed).  The map files stay.  Raises :class:`CWFError` when there are none."""
+    from . import material_maps
+
+    obj = _object(obj)
+    if not material_maps.has_maps(obj):
+        raise CWFError(f"'{obj.name}' has no wrinkle maps in its materials")
+    return material_maps.remove(obj)
+
+
+def export(obj: bpy.types.Object | str, path: str) -> Path:
+    """Write the bake of ``obj`` (PC2 or shape keys) as USD (``.usd``/``.usda``/``.usdc``) or
+    Alembic (``.abc``) with Blender's own exporters: time-sampled points over the bake's frames,
+    the wrinkle maps' files referenced as user properties (and USD materials).  Returns the
+    absolute path; a failed export keeps a previous file."""
+    from . import export as export_mod
+
+    return export_mod.export(_object(obj), path)
+
+
+__all__ += ["apply_maps", "remove_maps", "export"]

@@ -6,7 +6,7 @@ the property groups' definitions (``cwf_addon.properties``), so the defaults are
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import _jobs, bake, edit, generate, keyframes, patches, solve
+from . import _jobs, bake, edit, generate, keyframes, maps, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -17,6 +17,7 @@ CLASSES: tuple[type, ...] = (
     *solve.CLASSES,
     *preview_ops.CLASSES,
     *bake.CLASSES,
+    *maps.CLASSES,
     *_jobs.CLASSES,
 )
 

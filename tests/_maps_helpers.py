@@ -75,3 +75,58 @@ def corner_frames_at_fine_corners(T, sign, N, levels):
     n = np.einsum("jck,fkd->fjcd", W, N).reshape(-1, 3)
     s = np.einsum("jck,fk->fjc", W, sign).reshape(-1)
     return t, s, n
+
+
+def smart_unwrap(bpy, obj) -> None:
+    """Smart UV Project on ``obj`` (all faces), as an artist would: seams included."""
+    vl = bpy.context.view_layer
+    vl.objects.active = obj
+    obj.select_set(True)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.uv.smart_project(angle_limit=1.15192, island_margin=0.01)
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def demo_ball(bpy, api, *, last_frame: int = 9, guide_frames: int = 5):
+    """The demo's shot (tools/demo.py's scene: a 2,562-vertex icosphere, its camera and lights,
+    horizontal wrinkles and a patch turned 90 degrees at ``last_frame``), unwrapped with Smart UV
+    Project and solved.  Returns the object."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("cwf_demo", Path(__file__).resolve().parent.parent / "tools" / "demo.py")
+    demo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(demo)
+    obj = demo.build_scene(bpy, 5)
+    smart_unwrap(bpy, obj)
+    bpy.context.view_layer.objects.active = None
+    api.generate(obj, axis=(0, 0, 1), wavelength=0.25, amplitude=0.012, frame=1)
+    c = np.array([p.center[:] for p in obj.data.polygons])
+    facing = np.flatnonzero(np.linalg.norm(c - (0.0, -1.0, 0.2), axis=1) <= 0.65)
+    api.add_patch(obj, faces=facing.tolist(), rotate_deg=90)
+    api.edit(obj, frame=last_frame)
+    api.solve(obj, guide_frames=guide_frames)
+    return obj
+
+
+def quad_sheet(bpy, n: int = 24, name: str = "Sheet"):
+    """A bent sheet of n x n quads with hand-made UVs (u = x, v = y, inside 0.05..0.95), smooth
+    shaded; returns the object."""
+    t = np.linspace(-1.0, 1.0, n + 1)
+    X, Y = np.meshgrid(t, t, indexing="xy")
+    V = np.stack([X.ravel(), Y.ravel(), 0.25 * np.cos(1.2 * X.ravel()) + 0.1 * Y.ravel() ** 2], 1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    a = (j * (n + 1) + i).ravel()
+    quads = np.stack([a, a + 1, a + n + 2, a + n + 1], 1)
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], quads.tolist())
+    me.update()
+    uv = me.uv_layers.new(name="Hand")
+    vert = np.empty(len(me.loops), dtype=np.int64)
+    me.loops.foreach_get("vertex_index", vert)
+    uv.data.foreach_set("uv", (0.05 + 0.45 * (V[vert, :2] + 1.0)).ravel())
+    me.shade_smooth()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj

@@ -54,6 +54,21 @@ __all__ = ["MapInputs", "MapBaker"]
 
 log = logging.getLogger(__name__)
 
+#: margin texels this close to their island (pixels) continue the island's triangle linearly
+EXTRAPOLATE = 2.0
+
+
+def _barycentric(tri_uv: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` barycentric coordinates (any sign) of points ``p (n, 2)`` in ``tri_uv (n, 3, 2)``."""
+    a = tri_uv[:, 0]
+    v0, v1, v2 = tri_uv[:, 1] - a, tri_uv[:, 2] - a, p - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    return np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+
 
 
 @dataclass
@@ -132,12 +147,14 @@ class MapBaker:
         if self.faces.shape != (nF * 4 ** int(inputs.levels), 3):
             raise ValueError(f"fine faces {self.faces.shape} do not fit {nF} base faces at {inputs.levels} levels")
         check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}'")
-        r = self.raster = rasterise(fine_corner_uvs(inputs.base_corner_uv, inputs.levels), spec.resolution)
+        fine_uv = fine_corner_uvs(inputs.base_corner_uv, inputs.levels)
+        r = self.raster = rasterise(fine_uv, spec.resolution)
         if r.n_covered == 0:
             raise MeshError(f"UV map '{inputs.uv_name}' covers no texel of a {spec.resolution} x {spec.resolution} map "
                             f"({r.n_degenerate} of its faces have zero UV area): unwrap the mesh")
         self.dst, self.src = margin_index(r.mask(), spec.margin)
-        self._build_weights()
+        self._build_weights(fine_uv)
+        del fine_uv
         self.inverse = None
         if "normal" in spec.maps and inputs.frames is not None:
             self.inverse = fine_inverse_frames(inputs.frames, inputs.levels)
@@ -157,38 +174,52 @@ class MapBaker:
                         "(overlapping islands); the lowest-numbered face's value is kept there",
                         inputs.uv_name, inputs.object_name, 100 * r.overlap_share)
 
-    def _build_weights(self) -> None:
+    def _build_weights(self, fine_uv: np.ndarray) -> None:
         """The per-frame work as two sparse ``(R*R, .)`` interpolation matrices sharing their rows.
 
         Row ``t`` of an image holds the 3 barycentric weights of the fine triangle covering
-        texel ``t`` (a margin texel: those of its nearest covered texel; the background: no
-        entry), over the fine vertices (:attr:`W_vertex`, for the height) or over the fine
+        texel ``t`` over the fine vertices (:attr:`W_vertex`, for the height) or over the fine
         corners (:attr:`W_corner`, for the tangent-space normals, which are per corner at
-        seams).  A frame is then one sparse product per map straight into image order: measured
-        at 2048 x 2048 (3.4M covered texels) 0.6 s for scatter-free row gathers, normalisation
-        and scatter into the image against about 0.1 s this way.
+        seams); the background has no entry.  A margin texel takes the triangle of its nearest
+        covered texel: within :data:`EXTRAPOLATE` pixels of the island (every texel a bilinear
+        sample inside the island can reach) with the texel's own barycentrics in it, i.e. the
+        triangle's linear function continued across the island's border, so a sample on a seam
+        reads the surface's value from both sides (measured on the demo's Smart UV ball at
+        2048: 4.4% of the amplitude RMS across seams with the plain nearest-texel copy, see
+        ``docs/notes/maps.md``); farther out it copies the nearest texel (Blender's *Extend*).
+        A frame is then one sparse product per map straight into image order (measured at
+        2048 x 2048, 3.4M covered texels: about 0.1 s against 0.6 s for row gathers, strided
+        normalisation and a scatter into the image).
         """
         r = self.raster
-        R2 = self.spec.resolution ** 2
-        pos = np.full(R2, -1, dtype=np.int64)
-        pos[r.texels] = np.arange(r.n_covered)
+        R = self.spec.resolution
+        R2 = R * R
+        rows, tri, w = r.texels.astype(np.int64), r.tri, r.bary
         if self.dst.size:
-            pos[self.dst] = pos[self.src]
-        rows = np.flatnonzero(pos >= 0)
-        take = pos[rows]
-        del pos
+            k = np.searchsorted(r.texels, self.src)  # the covered texel each margin texel copies
+            mtri, mw = r.tri[k], r.bary[k].astype(np.float64)
+            dy, dx = np.divmod(self.dst.astype(np.int64), R)
+            sy, sx = np.divmod(self.src.astype(np.int64), R)
+            near = (dy - sy) ** 2 + (dx - sx) ** 2 <= EXTRAPOLATE**2
+            p = (np.stack([dx[near], dy[near]], axis=1) + 0.5) / R
+            mw[near] = _barycentric(fine_uv[mtri[near]], p)
+            rows = np.concatenate([rows, self.dst])
+            tri = np.concatenate([tri, mtri])
+            w = np.concatenate([w, mw.astype(np.float32)])
+            order = np.argsort(rows, kind="stable")
+            rows, tri, w = rows[order], tri[order], w[order]
         idt = np.int32 if 3 * rows.size < 2**31 else np.int64
-        indptr = np.zeros(R2 + 1, dtype=idt)
         has = np.zeros(R2, dtype=idt)
         has[rows] = 3
+        indptr = np.zeros(R2 + 1, dtype=idt)
         np.cumsum(has, out=indptr[1:])
         self._empty = (has == 0).astype(np.float32)  # 1 on background texels (no triangle, no margin)
         del has
-        data = r.bary[take].ravel()
-        tri = r.tri[take].astype(np.int64)
+        data = np.ascontiguousarray(w).ravel()
+        tri = tri.astype(np.int64)
         vert = self.faces[tri].astype(idt).ravel()
         corner = (3 * tri[:, None] + np.arange(3)).astype(idt).ravel()
-        del tri, take
+        del tri, rows
         nV = int(self.faces.max()) + 1
         self.W_vertex = sp.csr_matrix((data, vert, indptr), shape=(R2, nV))
         self.W_corner = sp.csr_matrix((data, corner, indptr), shape=(R2, 3 * self.faces.shape[0]))

@@ -1,0 +1,245 @@
+"""The wrinkle maps wired into an object's materials, and taken out again exactly.
+
+:func:`apply` adds to every material of the object (one is made for an object without any):
+
+- a UV Map node naming the maps' UV map, and an Image Texture per map playing its image sequence
+  (``source = 'SEQUENCE'``, ``frame_start``/``frame_offset`` so scene frame ``f`` shows the file
+  numbered ``f``, ``frame_duration`` = the baked frames, auto refresh on, Non-Color, linear
+  interpolation, extend at the border);
+- a Normal Map node (tangent space, the same UV map) into the ``Normal`` input of the surface
+  shader(s) (every node with a ``Normal`` input reached from the Material Output's Surface
+  through shader links, e.g. both BSDFs of a Mix Shader);
+- a Displacement node (height in scene units: World space, midlevel 0, scale 1, since the map
+  already holds the bake's scale) into the Material Output's Displacement, and the material's
+  displacement method set to *Displacement and Bump* (Cycles; EEVEE uses the same setting).
+
+Everything else of each node tree is left as it was.  Every node added carries the ID property
+:data:`TAG`; a link it replaced (an existing normal or displacement input) and the previous
+displacement method are kept on the material (:data:`PREV_KEY`), so :func:`remove` takes out
+exactly the tagged nodes and puts those back.  No file is read or written here besides Blender
+loading the images.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import bpy
+
+from ..pipeline.errors import BakeError
+
+__all__ = ["TAG", "PREV_KEY", "apply", "remove", "has_maps", "added_nodes"]
+
+log = logging.getLogger(__name__)
+
+TAG = "cwf_maps"  # ID property on every node, image and material the maps added
+PREV_KEY = "_cwf_maps_prev"  # on a material: what apply() replaced (JSON)
+NODE_NAMES = {"uv": "CWF UV Map", "height": "CWF Height", "normal": "CWF Normal", "normal_map": "CWF Normal Map",
+              "displacement": "CWF Displacement", "output": "CWF Material Output"}
+
+
+def added_nodes(mat: bpy.types.Material) -> list[bpy.types.Node]:
+    """The nodes of ``mat`` that :func:`apply` added (tagged)."""
+    nt = mat.node_tree
+    return [n for n in nt.nodes if n.get(TAG)] if nt is not None else []
+
+
+def has_maps(obj: bpy.types.Object) -> bool:
+    return any(added_nodes(m) for m in _materials(obj))
+
+
+def _materials(obj: bpy.types.Object) -> list[bpy.types.Material]:
+    out: list[bpy.types.Material] = []
+    for slot in obj.material_slots:
+        if slot.material is not None and slot.material not in out:
+            out.append(slot.material)
+    return out
+
+
+def _sequence(doc: dict, kind: str) -> bpy.types.Image:
+    """The image sequence of map ``kind`` (its first file), Non-Color, tagged."""
+    folder = Path(doc["_folder"])
+    first = int(doc["frame_start"])
+    name = next(f for f in doc["files"] if f.startswith(f"{_file_stem(doc)}_{kind}.") and f".{first:04d}." in f)
+    path = folder / name
+    if not path.is_file():
+        raise BakeError(f"The {kind} map {path} is missing: bake the maps again")
+    img = bpy.data.images.load(str(path), check_existing=False)
+    img.source = "SEQUENCE"
+    img.colorspace_settings.name = "Non-Color"
+    img.name = f"{doc['object']}_{kind}"
+    img[TAG] = 1
+    return img
+
+
+def _file_stem(doc: dict) -> str:
+    return doc["files"][0].split("_height.")[0].split("_normal.")[0]
+
+
+def _texture(nt: bpy.types.NodeTree, name: str, img: bpy.types.Image, doc: dict, loc: tuple[float, float]):
+    node = _node(nt, "ShaderNodeTexImage", name, loc)
+    node.image = img
+    node.interpolation = "Linear"
+    node.extension = "EXTEND"
+    iu = node.image_user
+    first = int(doc["frame_start"])
+    iu.frame_start = first
+    iu.frame_offset = first - 1  # the file numbered f plays at scene frame f
+    iu.frame_duration = int(doc["frame_end"]) - first + 1
+    iu.use_auto_refresh = True
+    iu.use_cyclic = False
+    return node
+
+
+def _node(nt: bpy.types.NodeTree, kind: str, name: str, loc: tuple[float, float]) -> bpy.types.Node:
+    node = nt.nodes.new(kind)
+    node.name = node.label = name
+    node.location = loc
+    node[TAG] = 1
+    return node
+
+
+def _output(nt: bpy.types.NodeTree, added: list) -> bpy.types.Node:
+    outs = [n for n in nt.nodes if n.type == "OUTPUT_MATERIAL"]
+    for n in outs:
+        if n.is_active_output:
+            return n
+    if outs:
+        return outs[0]
+    out = _node(nt, "ShaderNodeOutputMaterial", NODE_NAMES["output"], (300.0, 0.0))
+    added.append(out)
+    return out
+
+
+def _shaders_with_normal(output: bpy.types.Node) -> list[bpy.types.Node]:
+    """Nodes with a ``Normal`` input reached from the output's Surface through shader links."""
+    found: list[bpy.types.Node] = []
+    stack = [lk.from_node for lk in output.inputs["Surface"].links]
+    seen: set[str] = set()
+    while stack:
+        node = stack.pop()
+        if node.name in seen:
+            continue
+        seen.add(node.name)
+        if "Normal" in node.inputs and node.inputs["Normal"].enabled:
+            found.append(node)
+        for sock in node.inputs:
+            if sock.type == "SHADER":
+                stack.extend(lk.from_node for lk in sock.links)
+    return found
+
+
+def _link_into(nt: bpy.types.NodeTree, src, node: bpy.types.Node, socket: str, prev: list) -> None:
+    """Link ``src`` into ``node.inputs[socket]``, remembering a link it replaces."""
+    dst = node.inputs[socket]
+    for lk in dst.links:
+        prev.append({"to": node.name, "socket": socket, "from": lk.from_node.name,
+                     "from_socket": lk.from_socket.identifier})
+    nt.links.new(src, dst)
+
+
+def _displacement_method(mat: bpy.types.Material) -> tuple[object, str]:
+    """The struct holding the material's displacement method (Material in 4.1+) and the value."""
+    holder = mat if hasattr(mat, "displacement_method") else mat.cycles
+    return holder, holder.displacement_method
+
+
+def apply(obj: bpy.types.Object, doc: dict) -> list[bpy.types.Material]:
+    """Wire the maps of sidecar ``doc`` (``maps.read_sidecar``) into ``obj``'s materials.
+
+    Re-applying replaces the previous CWF nodes.  Returns the materials changed.
+    """
+    remove(obj, keep_material=True)
+    maps = list(doc["maps"])
+    images = {k: _sequence(doc, k) for k in maps}
+    mats = _materials(obj)
+    if not mats:
+        mat = bpy.data.materials.new(f"{obj.name} Wrinkles")
+        if hasattr(mat, "use_nodes") and not mat.use_nodes:
+            mat.use_nodes = True
+        mat[TAG] = 1
+        obj.data.materials.append(mat)
+        mats = [mat]
+    for mat in mats:
+        _wire(mat, images, doc)
+    return mats
+
+
+def _wire(mat: bpy.types.Material, images: dict, doc: dict) -> None:
+    prev: dict = {"links": [], "use_nodes": bool(getattr(mat, "use_nodes", True))}
+    if hasattr(mat, "use_nodes") and not mat.use_nodes:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    added: list = []
+    out = _output(nt, added)
+    x, y = out.location.x - 900.0, out.location.y - 300.0
+    uv = _node(nt, "ShaderNodeUVMap", NODE_NAMES["uv"], (x - 250.0, y))
+    uv.uv_map = doc["uv_map"]
+    if "height" in images:
+        tex = _texture(nt, NODE_NAMES["height"], images["height"], doc, (x, y - 150.0))
+        nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        disp = _node(nt, "ShaderNodeDisplacement", NODE_NAMES["displacement"], (x + 450.0, y - 150.0))
+        disp.space = "WORLD"  # the map is in scene units
+        disp.inputs["Midlevel"].default_value = 0.0
+        disp.inputs["Scale"].default_value = 1.0  # the map holds the bake's scale already
+        nt.links.new(tex.outputs["Color"], disp.inputs["Height"])
+        _link_into(nt, disp.outputs["Displacement"], out, "Displacement", prev["links"])
+        holder, method = _displacement_method(mat)
+        prev["displacement_method"] = method
+        holder.displacement_method = "BOTH"
+    if "normal" in images:
+        tex = _texture(nt, NODE_NAMES["normal"], images["normal"], doc, (x, y + 150.0))
+        nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+        nm = _node(nt, "ShaderNodeNormalMap", NODE_NAMES["normal_map"], (x + 300.0, y + 150.0))
+        nm.space = "TANGENT"
+        nm.uv_map = doc["uv_map"]
+        nt.links.new(tex.outputs["Color"], nm.inputs["Color"])
+        shaders = _shaders_with_normal(out)
+        if not shaders:
+            log.warning("Material '%s' has no shader with a Normal input on its surface: the normal map is not wired",
+                        mat.name)
+        for sh in shaders:
+            _link_into(nt, nm.outputs["Normal"], sh, "Normal", prev["links"])
+    mat[PREV_KEY] = json.dumps(prev)
+
+
+def remove(obj: bpy.types.Object, *, keep_material: bool = False) -> list[bpy.types.Material]:
+    """Take out exactly what :func:`apply` added to ``obj``'s materials and restore what it
+    replaced; a material it made is removed too (unless ``keep_material``, for a re-apply).
+    Returns the materials changed."""
+    changed = []
+    for mat in _materials(obj):
+        nodes = added_nodes(mat)
+        if not nodes and PREV_KEY not in mat:
+            continue
+        changed.append(mat)
+        nt = mat.node_tree
+        for n in nodes:
+            nt.nodes.remove(n)
+        prev = json.loads(mat.get(PREV_KEY, "{}"))
+        for lk in prev.get("links", []):
+            src, dst = nt.nodes.get(lk["from"]), nt.nodes.get(lk["to"])
+            if src is None or dst is None:
+                continue
+            out = next((s for s in src.outputs if s.identifier == lk["from_socket"]), None)
+            if out is not None and lk["socket"] in dst.inputs:
+                nt.links.new(out, dst.inputs[lk["socket"]])
+        if "displacement_method" in prev:
+            holder, _ = _displacement_method(mat)
+            holder.displacement_method = prev["displacement_method"]
+        if hasattr(mat, "use_nodes") and not prev.get("use_nodes", True):
+            mat.use_nodes = False
+        if PREV_KEY in mat:
+            del mat[PREV_KEY]
+        if mat.get(TAG) and not keep_material:
+            slots = obj.data.materials
+            for i in reversed(range(len(slots))):
+                if slots[i] == mat:
+                    slots.pop(index=i)
+            if mat.users == 0:
+                bpy.data.materials.remove(mat)
+    for img in [i for i in bpy.data.images if i.get(TAG) and i.users == 0]:
+        bpy.data.images.remove(img)
+    return changed
