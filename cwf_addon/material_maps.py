@@ -67,6 +67,11 @@ def _sequence(doc: dict, kind: str) -> bpy.types.Image:
     if not path.is_file():
         raise BakeError(f"The {kind} map {path} is missing: bake the maps again")
     img = bpy.data.images.load(str(path), check_existing=False)
+    if bpy.data.filepath:  # '//'-relative, so the project folder can move
+        try:
+            img.filepath = bpy.path.relpath(str(path))
+        except ValueError:  # another drive (Windows)
+            pass
     img.source = "SEQUENCE"
     img.colorspace_settings.name = "Non-Color"
     img.name = f"{doc['object']}_{kind}"
@@ -157,7 +162,7 @@ def apply(obj: bpy.types.Object, doc: dict) -> list[bpy.types.Material]:
     mats = _materials(obj)
     if not mats:
         mat = bpy.data.materials.new(f"{obj.name} Wrinkles")
-        if hasattr(mat, "use_nodes") and not mat.use_nodes:
+        if mat.node_tree is None:  # Blender < 5.0: no node tree until use_nodes (deprecated in 5.0)
             mat.use_nodes = True
         mat[TAG] = 1
         obj.data.materials.append(mat)
@@ -168,8 +173,10 @@ def apply(obj: bpy.types.Object, doc: dict) -> list[bpy.types.Material]:
 
 
 def _wire(mat: bpy.types.Material, images: dict, doc: dict) -> None:
-    prev: dict = {"links": [], "use_nodes": bool(getattr(mat, "use_nodes", True))}
-    if hasattr(mat, "use_nodes") and not mat.use_nodes:
+    # Blender < 5.0: a material can have nodes switched off (or none yet); 5.0+ always uses them
+    off = mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes)
+    prev: dict = {"links": [], "nodes_were_off": off}
+    if off:
         mat.use_nodes = True
     nt = mat.node_tree
     added: list = []
@@ -229,7 +236,7 @@ def remove(obj: bpy.types.Object, *, keep_material: bool = False) -> list[bpy.ty
         if "displacement_method" in prev:
             holder, _ = _displacement_method(mat)
             holder.displacement_method = prev["displacement_method"]
-        if hasattr(mat, "use_nodes") and not prev.get("use_nodes", True):
+        if prev.get("nodes_were_off"):
             mat.use_nodes = False
         if PREV_KEY in mat:
             del mat[PREV_KEY]

@@ -194,7 +194,7 @@ class MapBaker:
         r = self.raster
         R = self.spec.resolution
         R2 = R * R
-        rows, tri, w = r.texels.astype(np.int64), r.tri, r.bary
+        rows, tri, w = r.texels, r.tri, r.bary  # int32 texels: R * R < 2**31 for R <= 16384
         if self.dst.size:
             k = np.searchsorted(r.texels, self.src)  # the covered texel each margin texel copies
             mtri, mw = r.tri[k], r.bary[k].astype(np.float64)
@@ -203,7 +203,7 @@ class MapBaker:
             near = (dy - sy) ** 2 + (dx - sx) ** 2 <= EXTRAPOLATE**2
             p = (np.stack([dx[near], dy[near]], axis=1) + 0.5) / R
             mw[near] = _barycentric(fine_uv[mtri[near]], p)
-            rows = np.concatenate([rows, self.dst])
+            rows = np.concatenate([rows, self.dst.astype(rows.dtype)])
             tri = np.concatenate([tri, mtri])
             w = np.concatenate([w, mw.astype(np.float32)])
             order = np.argsort(rows, kind="stable")

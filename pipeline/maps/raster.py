@@ -26,8 +26,8 @@ __all__ = ["Raster", "rasterise", "sample_bilinear", "SUB"]
 
 #: sub-texel steps of the fixed-point UV grid (8 bits, as graphics hardware uses)
 SUB = 256
-#: candidate texels per block (bounds the temporaries at about 0.4 GB)
-BLOCK = 1 << 22
+#: candidate texels per block (bounds the temporaries at about 0.1 GB)
+BLOCK = 1 << 20
 
 
 @dataclass(frozen=True)

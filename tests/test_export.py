@@ -1,0 +1,138 @@
+"""cwf_addon.export (``api.export``): the bake leaves Blender as USD or Alembic with the cache's
+positions at every frame; USD is read back by the ``usd-core`` package in a plain Python process
+(no bpy: two USD libraries in one process is asking for trouble), Alembic by Blender's importer."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from _maps_helpers import smart_unwrap
+
+FRAMES = (1, 5, 9)
+READ_USD = r"""
+import json, sys
+from pxr import Usd, UsdGeom
+stage = Usd.Stage.Open(sys.argv[1])
+meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+mesh = UsdGeom.Mesh(meshes[0])
+pts = mesh.GetPointsAttr()
+out = {"n_meshes": len(meshes), "path": str(meshes[0].GetPath()), "samples": pts.GetTimeSamples(),
+       "points": {str(f): [list(map(float, p)) for p in pts.Get(f)] for f in map(int, sys.argv[2].split(","))},
+       "xform": [list(map(float, r)) for r in UsdGeom.Xformable(meshes[0]).ComputeLocalToWorldTransform(1)],
+       "user": {a.GetName(): a.Get() for p in stage.Traverse() for a in p.GetAttributes()
+                if a.GetName().startswith("userProperties:cwf_maps")}}
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture
+def baked(registered_extension, factory_scene, tmp_path):
+    """A solved 642-vertex ball (Smart UV), baked to PC2 at one level over frames 1..9, with maps."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, maps
+    from complex_wrinkle_fields.pipeline.maps import MapSpec
+
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=4)
+    ball = bpy.context.active_object
+    ball.name = "Ball"
+    ball.location = (0.3, -0.2, 0.5)
+    smart_unwrap(bpy, ball)
+    bpy.context.view_layer.objects.active = None
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    api.generate(ball, axis=(0, 0, 1), wavelength=0.3, amplitude=0.02, frame=1)
+    api.edit(ball, frame=9, rotate_deg=90)
+    api.solve(ball, guide_frames=5)
+    maps.bake_maps(ball, MapSpec(resolution=128), levels=1, frames=(1, 9), out="//maps")
+    return bpy, api, ball
+
+
+def _cache(bpy, res):
+    from complex_wrinkle_fields.pipeline import pc2
+
+    _h, P = pc2.read_pc2(bpy.path.abspath(res.files[0]))
+    return np.asarray(P, dtype=np.float64)
+
+
+def _rel(a, b):
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+@pytest.mark.parametrize("ext", [".usdc", ".usda"])
+def test_usd_holds_the_cache_positions_at_every_frame(baked, tmp_path, ext):
+    bpy, api, ball = baked
+    res = api.bake(ball, mode="PC2", levels=1, frames=(1, 9), out="//cache")
+    P = _cache(bpy, res)
+    selected = [o.name for o in bpy.context.view_layer.objects if o.select_get()]
+    frame = bpy.context.scene.frame_current
+    path = api.export(ball, str(tmp_path / f"wrinkles{ext}"))
+    assert path.is_file() and not list(tmp_path.glob(".*partial*"))
+    assert [o.name for o in bpy.context.view_layer.objects if o.select_get()] == selected
+    assert bpy.context.scene.frame_current == frame and "cwf_maps_height" not in res.object
+    proc = subprocess.run([sys.executable, "-c", READ_USD, str(path), ",".join(map(str, FRAMES))],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["n_meshes"] == 1 and "Ball_CWF" in got["path"]
+    assert len(got["samples"]) == 9  # time-sampled points, one per baked frame
+    for k, f in enumerate(FRAMES):
+        pts = np.array(got["points"][str(f)])
+        assert _rel(pts, P[f - 1]) < 1e-5, f
+    np.testing.assert_allclose(np.array(got["xform"])[3, :3], (0.3, -0.2, 0.5), atol=1e-6)
+    assert got["user"]["userProperties:cwf_maps_height"].endswith("maps/Ball_height.####.exr")
+    assert got["user"]["userProperties:cwf_maps_sidecar"].endswith("maps/Ball_maps.json")
+    assert k == 2
+
+
+def test_alembic_holds_the_cache_positions_and_shape_keys_export_too(baked, tmp_path):
+    bpy, api, ball = baked
+    res = api.bake(ball, mode="SHAPE_KEYS", levels=1, frames=(1, 9))
+    played = {}
+    for f in FRAMES:
+        bpy.context.scene.frame_set(f)
+        ev = res.object.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        played[f] = np.array([res.object.matrix_world @ v.co for v in ev.data.vertices])
+    path = api.export(res.object, str(tmp_path / "wrinkles.abc"))
+    names = {o.name for o in bpy.data.objects}
+    bpy.ops.wm.alembic_import(filepath=str(path))
+    (imported,) = [o for o in bpy.data.objects if o.name not in names]
+    for f in FRAMES:
+        bpy.context.scene.frame_set(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = imported.evaluated_get(dg)
+        got = np.array([imported.matrix_world @ v.co for v in ev.data.vertices])
+        assert got.shape == played[f].shape
+        assert _rel(got - (0.3, -0.2, 0.5), played[f] - (0.3, -0.2, 0.5)) < 1e-5, f
+
+
+def test_bad_export_requests(baked, tmp_path, monkeypatch):
+    bpy, api, ball = baked
+    from complex_wrinkle_fields.cwf_addon import export as mod
+    from complex_wrinkle_fields.pipeline.errors import BakeError, SettingError
+
+    with pytest.raises(BakeError, match="'Ball' has no bake to export: bake it first"):
+        api.export(ball, str(tmp_path / "a.usdc"))
+    api.bake(ball, mode="PC2", levels=1, frames=(1, 3), out="//cache")
+    with pytest.raises(SettingError, match=r"must end in \.usd, \.usda, \.usdc, \.abc, got 'a\.obj'"):
+        api.export(ball, str(tmp_path / "a.obj"))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BakeError, match="Cannot create the output folder"):
+        api.export(ball, str(tmp_path / "file" / "a.abc"))
+    target = tmp_path / "keep.usdc"
+    target.write_bytes(b"previous")
+
+    def broken(kind, tmp, frames):
+        tmp.write_bytes(b"half")
+        raise BakeError("Blender's USD exporter failed: boom")
+
+    monkeypatch.setattr(mod, "_run", broken)
+    with pytest.raises(BakeError, match="boom"):
+        api.export(ball, str(target))
+    assert target.read_bytes() == b"previous" and not list(tmp_path.glob(".*partial*"))
+    args = mod.operator_arguments(bpy.ops.wm.usd_export, {"filepath": "x", "no_such_argument": 1}, ("filepath",))
+    assert args == {"filepath": "x"}
+    with pytest.raises(BakeError, match="has no no_such_argument"):
+        mod.operator_arguments(bpy.ops.wm.usd_export, {}, ("no_such_argument",))

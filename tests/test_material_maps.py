@@ -1,0 +1,178 @@
+"""cwf_addon.material_maps and the cwf.apply_maps / cwf.remove_maps operators: the maps wired into
+the materials and taken out exactly; headless Cycles and EEVEE renders with maps against the PC2
+bake's renders of the same frames."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from _maps_helpers import demo_ball
+
+FRAMES = (1, 9)
+
+
+@pytest.fixture(scope="module")
+def maps_blend(tmp_path_factory, extension):
+    """The demo's ball, solved, with maps of frames 1..9 at 512 x 512 (levels 2), saved."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import maps
+    from complex_wrinkle_fields.pipeline.maps import MapSpec
+
+    extension.register()
+    try:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        from complex_wrinkle_fields.cwf_addon import api
+
+        folder = tmp_path_factory.mktemp("maps_shot")
+        obj = demo_ball(bpy, api)
+        bpy.ops.wm.save_as_mainfile(filepath=str(folder / "shot.blend"))
+        maps.bake_maps(obj, MapSpec(resolution=1024), levels=2, frames=FRAMES, out="//maps")
+        bpy.ops.wm.save_mainfile()
+    finally:
+        extension.unregister()
+    return folder / "shot.blend"
+
+
+@pytest.fixture
+def ball(maps_blend, registered_extension):
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=str(maps_blend))
+    return bpy.data.objects["Ball"]
+
+
+def _tree(mat):
+    nt = mat.node_tree
+    nodes = sorted((n.name, n.bl_idname, tuple(round(c, 3) for c in n.location)) for n in nt.nodes)
+    links = sorted((lk.from_node.name, lk.from_socket.identifier, lk.to_node.name, lk.to_socket.identifier)
+                   for lk in nt.links)
+    return nodes, links, mat.displacement_method
+
+
+def test_apply_wires_the_maps_and_remove_takes_out_exactly_that(ball):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, material_maps
+
+    mat = ball.data.materials[0]
+    nt = mat.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    bump = nt.nodes.new("ShaderNodeBump")  # an existing normal input: replaced, then put back
+    nt.links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    before = _tree(mat)
+    changed = api.apply_maps(ball)
+    assert changed == [mat] and material_maps.has_maps(ball)
+    added = {n.name: n for n in material_maps.added_nodes(mat)}
+    assert set(added) == {"CWF UV Map", "CWF Height", "CWF Normal", "CWF Normal Map", "CWF Displacement"}
+    assert all(n.get(material_maps.TAG) == 1 for n in added.values())
+    out = nt.nodes["Material Output"]
+    assert out.inputs["Displacement"].links[0].from_node == added["CWF Displacement"]
+    assert bsdf.inputs["Normal"].links[0].from_node == added["CWF Normal Map"]
+    assert added["CWF Normal Map"].uv_map == "UVMap" and added["CWF Normal Map"].space == "TANGENT"
+    assert added["CWF UV Map"].uv_map == "UVMap"
+    disp = added["CWF Displacement"]
+    assert disp.space == "WORLD" and disp.inputs["Midlevel"].default_value == 0.0
+    assert disp.inputs["Scale"].default_value == 1.0 and mat.displacement_method == "BOTH"
+    for kind, ext in (("Height", "exr"), ("Normal", "png")):
+        tex = added[f"CWF {kind}"]
+        img, iu = tex.image, tex.image_user
+        assert img.source == "SEQUENCE" and img.colorspace_settings.name == "Non-Color"
+        assert img.filepath.endswith(f"Ball_{kind.lower()}.0001.{ext}") and img.filepath.startswith("//")
+        assert (iu.frame_start, iu.frame_offset, iu.frame_duration) == (1, 0, 9) and iu.use_auto_refresh
+        assert tex.interpolation == "Linear" and tex.inputs["Vector"].links[0].from_node == added["CWF UV Map"]
+    # that the file numbered f plays at scene frame f: the renders below (frame 9 against the PC2's)
+    api.apply_maps(ball)  # again: replaces, does not stack
+    assert len(material_maps.added_nodes(mat)) == 5
+    api.remove_maps(ball)
+    assert _tree(mat) == before
+    assert not [i for i in bpy.data.images if i.get(material_maps.TAG)]
+    from complex_wrinkle_fields.pipeline.errors import CWFError
+
+    with pytest.raises(CWFError, match="has no wrinkle maps in its materials"):
+        api.remove_maps(ball)
+
+
+def test_an_object_without_material_gets_one_and_loses_it_again(ball):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, material_maps
+
+    ball.data.materials.clear()
+    n_mats = len(bpy.data.materials)
+    (mat,) = api.apply_maps(ball)
+    assert mat.get(material_maps.TAG) == 1 and list(ball.data.materials) == [mat]
+    assert mat.node_tree.nodes["Principled BSDF"].inputs["Normal"].links
+    api.remove_maps(ball)
+    assert len(ball.data.materials) == 0 and len(bpy.data.materials) == n_mats
+
+
+def test_maps_survive_save_and_reload(ball, tmp_path):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, material_maps
+
+    api.apply_maps(ball)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "saved.blend"))  # remaps the '//' image paths
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "saved.blend"))
+    ball = bpy.data.objects["Ball"]
+    assert len(material_maps.added_nodes(ball.data.materials[0])) == 5
+    img = bpy.data.images["Ball_normal"]
+    bpy.context.scene.frame_set(3)
+    assert img.has_data or img.size[0] in (0, 1024)
+    api.remove_maps(ball)
+    assert not material_maps.has_maps(ball)
+
+
+def test_operators_and_their_polls(ball):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import maps
+
+    vl = bpy.context.view_layer
+    vl.objects.active = ball
+    assert not bpy.ops.cwf.remove_maps.poll()
+    assert bpy.ops.cwf.apply_maps.poll()
+    assert bpy.ops.cwf.apply_maps() == {"FINISHED"}
+    assert bpy.ops.cwf.remove_maps.poll()
+    assert bpy.ops.cwf.remove_maps() == {"FINISHED"}
+    assert not bpy.ops.cwf.remove_maps.poll()
+    del ball[maps.MAPS_KEY]
+    assert not bpy.ops.cwf.apply_maps.poll()
+    ball[maps.MAPS_KEY] = {"sidecar": "//nowhere/Ball_maps.json"}
+    with pytest.raises(RuntimeError, match="Cannot read the wrinkle-map sidecar"):
+        bpy.ops.cwf.apply_maps()  # reported as an error, the material unchanged
+    assert not bpy.ops.cwf.remove_maps.poll()
+
+
+def _read_png(path):
+    from PIL import Image
+
+    return np.asarray(Image.open(path).convert("RGB"), dtype=np.float64) / 255.0
+
+
+def render_pair(bpy, api, ball, folder, engine, samples=16, resolution=(320, 240)):
+    """PNG renders of FRAMES with the PC2 bake (levels 2) and with the maps on the base."""
+    api.bake(ball, mode="PC2", levels=2, frames=FRAMES, out=str(folder / "cache"))
+    result = bpy.data.objects["Ball_CWF"]
+    pc2 = api.render(FRAMES, out=str(folder / f"pc2_{engine}"), engine=engine, resolution=resolution, samples=samples)
+    result.hide_render = True
+    ball.hide_render = False
+    api.apply_maps(ball)
+    mp = api.render(FRAMES, out=str(folder / f"maps_{engine}"), engine=engine, resolution=resolution, samples=samples)
+    return [_read_png(p) for p in pc2], [_read_png(p) for p in mp], pc2, mp
+
+
+@pytest.mark.parametrize("engine", ["CYCLES", "EEVEE"])
+def test_renders_with_maps_look_like_the_pc2_bake(ball, tmp_path, engine):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api
+
+    if engine == "EEVEE" and not api.egl_available():
+        pytest.skip("EEVEE needs a GPU context (EGL) here")
+    pc2, mp, *_ = render_pair(bpy, api, ball, tmp_path, engine)
+    obj_px = (pc2[0].sum(axis=2) > 0.02) | (mp[0].sum(axis=2) > 0.02)  # the ball, not the black background
+    diff = [float(np.abs(a - b)[obj_px].mean()) for a, b in zip(pc2, mp, strict=True)]
+    moved = float(np.abs(mp[0] - mp[1])[obj_px].mean())
+    moved_pc2 = float(np.abs(pc2[0] - pc2[1])[obj_px].mean())
+    print(f"{engine}: mean |maps - pc2| per frame {diff}, maps frame 1 vs 9 {moved:.4f}, pc2 frame 1 vs 9 {moved_pc2:.4f}")
+    assert moved > 0.5 * moved_pc2  # the wrinkles move between the frames, as in the PC2 bake
+    assert max(diff) < 0.5 * moved  # each maps frame is much closer to its PC2 frame than to the other frame
+    json.dumps(diff)
