@@ -7,6 +7,9 @@ frames 1..``--frames``.  Two CWF keyframes sit inside the animation (``--keys``)
 then the same wrinkles rotated by ``--rotate`` degrees.  The object is a Deforming Base, so the
 solve and the PC2 bake run on the twisted shape of every frame, and the wrinkles ride on it.
 Renders every ``--every``-th frame (Workbench when EGL works, else Cycles CPU) to ``out/cloth/``.
+``--maps``: also bakes wrinkle maps (``--maps-resolution``) of the same frames and renders the
+tube itself with them on its live Simple Deform modifier (no vertex cache) to ``out/cloth/maps/``
+with Cycles (the same frames; the PC2 bake hidden).
 
     .venv/bin/python bench/cloth_demo.py            # or: blender -b --python bench/cloth_demo.py --
 
@@ -45,6 +48,11 @@ def build(bpy, args) -> None:
     quads = np.stack([a, b, b + nu, a + nu], axis=1)
     me = bpy.data.meshes.new("Tube")
     me.from_pydata(V.tolist(), [], quads.tolist())
+    # hand-made UVs for --maps: u around (a seam where the tube closes), v along, inside 0.02..0.98
+    col = np.stack([i.ravel(), i.ravel() + 1, i.ravel() + 1, i.ravel()], axis=1)  # i + 1 = nu at the seam
+    row = np.stack([j.ravel(), j.ravel(), j.ravel() + 1, j.ravel() + 1], axis=1)
+    uv = np.stack([0.02 + 0.96 * col / nu, 0.02 + 0.96 * row / (nv - 1)], axis=-1)
+    me.uv_layers.new(name="UVMap").data.foreach_set("uv", uv.reshape(-1).astype(np.float32))
     obj = bpy.data.objects.new("Tube", me)
     scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
@@ -61,6 +69,26 @@ def build(bpy, args) -> None:
     obj.cwf.frames_per_segment = args.guide_frames
 
 
+def render_with_maps(bpy, ext, args, out: Path) -> dict:
+    """Bake maps of the tube and render it with them on its live modifier stack (Cycles)."""
+    maps = ext.cwf_addon.maps
+    api = ext.cwf_addon.api
+    MapSpec = ext.pipeline.maps.MapSpec
+    tube = bpy.data.objects["Tube"]
+    t = time.perf_counter()
+    res = maps.bake_maps(tube, MapSpec(resolution=args.maps_resolution), levels=args.levels, frames=(1, args.frames),
+                         out="//cwf_maps")
+    t_bake = time.perf_counter() - t
+    result = ext.cwf_addon.bake_scene.find_result(tube)
+    if result is not None:
+        result.hide_render = True
+    tube.hide_render = False
+    api.apply_maps(tube)
+    frames = list(range(1, args.frames + 1, args.every))
+    files = api.render(frames, out=str(out / "maps"), engine="CYCLES", resolution=(480, 360), samples=8)
+    return {"bake_s": round(t_bake, 2), "sidecar": str(res.sidecar), "renders": [str(f) for f in files]}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=48)
@@ -74,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--engine", default="auto")
     ap.add_argument("--out", default=str(REPO / "out" / "cloth"))
+    ap.add_argument("--maps", action="store_true", help="also bake wrinkle maps and render the live tube with them")
+    ap.add_argument("--maps-resolution", type=int, default=1024)
     args = ap.parse_args(cwf_cli._argv(argv))
     import bpy
 
@@ -92,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         "--resolution", "480x360", "--samples", "8", "--add-camera", "--save", "--quiet",
     ])
     summary = cwf_cli.run(cli, log=print)
+    if args.maps:
+        summary["maps"] = render_with_maps(bpy, ext, args, out)
     summary.update(build_s=round(t_build, 2), total_s=round(time.perf_counter() - t0, 2), extension=ext.__name__)
     print(json.dumps(summary, indent=1, default=str))
     return 0

@@ -722,14 +722,19 @@ def add_camera_and_light(target: bpy.types.Object, scene: bpy.types.Scene | None
 
 
 # --- wrinkle maps and export (issue 20) -------------------------------------------------------
-def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None) -> list[bpy.types.Material]:
+def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None, *, displacement: str = "BOTH"
+               ) -> list[bpy.types.Material]:
     """Use Wrinkle Maps: wire the object's baked wrinkle maps into its material(s).
 
     ``sidecar``: the maps' JSON sidecar (default: the last map bake recorded on ``obj``).  Adds per
     map an image-sequence texture (frame offset, auto refresh, Non-Color), a Normal Map node into
-    the shader's Normal input and a Displacement node into the Material Output (Displacement and
-    Bump); the rest of each node tree is left as it was, and an object without a material gets
-    one.  Re-applying replaces the previous wrinkle-map nodes.  Returns the materials changed.
+    the shader's Normal input and a Displacement node into the Material Output; ``displacement``
+    is the materials' displacement method meanwhile: ``BOTH`` (default: Displacement and Bump,
+    Cycles on a smooth-shaded base), ``BUMP`` (Bump Only: a flat-shaded base, whose faces true
+    displacement would pull apart), ``NONE`` (the node not linked: EEVEE, whose bump adds to the
+    normal map) or ``DISPLACEMENT``.  The rest of each node tree is left as it was, and an object without a
+    material gets one.  Re-applying replaces the previous wrinkle-map nodes.  Returns the
+    materials changed.
     Raises :class:`BakeError` when there are no maps or their files are missing.
     """
     from . import maps, material_maps
@@ -740,7 +745,7 @@ def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None) -> list[
         if rec is None:
             raise BakeError(f"'{obj.name}' has no wrinkle maps: bake them first (mode MAPS)")
         sidecar = rec["sidecar"]
-    return material_maps.apply(obj, maps.read_sidecar(sidecar))
+    return material_maps.apply(obj, maps.read_sidecar(sidecar), displacement)
 
 
 def remove_maps(obj: bpy.types.Object | str) -> list[bpy.types.Material]:

@@ -11,7 +11,16 @@
   through shader links, e.g. both BSDFs of a Mix Shader);
 - a Displacement node (height in scene units: World space, midlevel 0, scale 1, since the map
   already holds the bake's scale) into the Material Output's Displacement, and the material's
-  displacement method set to *Displacement and Bump* (Cycles; EEVEE uses the same setting).
+  displacement method set to ``displacement``: *Displacement and Bump* (``BOTH``) by default,
+  *Bump Only* (``BUMP``), *Displacement Only*, or (``NONE``) the node left unlinked.
+
+Which one, measured (mean pixel difference to the PC2 bake's render of the same frame,
+tests/test_cloth.py and tests/test_material_maps.py, docs/notes/maps.md): Cycles, the 14 x 14
+hanging cloth shaded smooth: BOTH 0.21%, BUMP 0.74-0.86% (the same as no displacement at all:
+Cycles' Normal Map node reads the unbumped normal, so nothing is counted twice; true displacement
+also moves the silhouette as the PC2 bake does); the same cloth shaded flat: BOTH 3.3-3.8% (true
+displacement pulls the flat faces apart), BUMP 0.74%.  EEVEE on the demo ball: BOTH 2.1% with
+cracks along the UV seams, BUMP 2.1% (EEVEE's bump adds to the normal map), NONE 0.58%.
 
 Everything else of each node tree is left as it was.  Every node added carries the ID property
 :data:`TAG`; a link it replaced (an existing normal or displacement input) and the previous
@@ -151,11 +160,16 @@ def _displacement_method(mat: bpy.types.Material) -> tuple[object, str]:
     return holder, holder.displacement_method
 
 
-def apply(obj: bpy.types.Object, doc: dict) -> list[bpy.types.Material]:
+def apply(obj: bpy.types.Object, doc: dict, displacement: str = "BOTH") -> list[bpy.types.Material]:
     """Wire the maps of sidecar ``doc`` (``maps.read_sidecar``) into ``obj``'s materials.
 
-    Re-applying replaces the previous CWF nodes.  Returns the materials changed.
+    ``displacement``: the materials' displacement method while the maps are on (``BOTH``,
+    ``BUMP``, ``DISPLACEMENT``) or ``NONE`` (not linked), checked: ``MAP_CHOICES["map_displacement"]``.  Re-applying
+    replaces the previous CWF nodes.  Returns the materials changed.
     """
+    from ..pipeline.maps.spec import MAP_CHOICES
+
+    displacement = MAP_CHOICES["map_displacement"].check(displacement)
     remove(obj, keep_material=True)
     maps = list(doc["maps"])
     images = {k: _sequence(doc, k) for k in maps}
@@ -168,11 +182,11 @@ def apply(obj: bpy.types.Object, doc: dict) -> list[bpy.types.Material]:
         obj.data.materials.append(mat)
         mats = [mat]
     for mat in mats:
-        _wire(mat, images, doc)
+        _wire(mat, images, doc, displacement)
     return mats
 
 
-def _wire(mat: bpy.types.Material, images: dict, doc: dict) -> None:
+def _wire(mat: bpy.types.Material, images: dict, doc: dict, displacement: str) -> None:
     # Blender < 5.0: a material can have nodes switched off (or none yet); 5.0+ always uses them
     off = mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes)
     prev: dict = {"links": [], "nodes_were_off": off}
@@ -192,10 +206,11 @@ def _wire(mat: bpy.types.Material, images: dict, doc: dict) -> None:
         disp.inputs["Midlevel"].default_value = 0.0
         disp.inputs["Scale"].default_value = 1.0  # the map holds the bake's scale already
         nt.links.new(tex.outputs["Color"], disp.inputs["Height"])
-        _link_into(nt, disp.outputs["Displacement"], out, "Displacement", prev["links"])
-        holder, method = _displacement_method(mat)
-        prev["displacement_method"] = method
-        holder.displacement_method = "BOTH"
+        if displacement != "NONE":
+            _link_into(nt, disp.outputs["Displacement"], out, "Displacement", prev["links"])
+            holder, method = _displacement_method(mat)
+            prev["displacement_method"] = method
+            holder.displacement_method = displacement
     if "normal" in images:
         tex = _texture(nt, NODE_NAMES["normal"], images["normal"], doc, (x, y + 150.0))
         nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])

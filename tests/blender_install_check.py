@@ -28,7 +28,7 @@ import warnings
 import bpy  # isort: skip  (bpy first: it puts Blender's script modules on sys.path)
 import addon_utils  # isort: skip
 
-BUNDLED = ("scipy", "igl", "cvxopt")
+BUNDLED = ("scipy", "igl", "cvxopt", "OpenEXR", "png")
 
 
 class OnlyFrom(importlib.abc.MetaPathFinder):
@@ -45,6 +45,24 @@ class OnlyFrom(importlib.abc.MetaPathFinder):
         if spec is None:
             raise ModuleNotFoundError(f"{fullname} is not in the extension's site-packages {self.folder}")
         return spec
+
+
+def map_files_round_trip(pkg) -> dict:
+    """The wrinkle maps' writers (bundled OpenEXR and pypng) write and read back a small map."""
+    import tempfile
+
+    import numpy as np
+
+    w = pkg.pipeline.maps.writers
+    h = np.linspace(-0.01, 0.01, 64, dtype=np.float32).reshape(8, 8)
+    rgb = (np.arange(8 * 8 * 3) % 256).astype(np.uint8).reshape(8, 8, 3)
+    with tempfile.TemporaryDirectory() as tmp:
+        w.write_exr(os.path.join(tmp, "h.exr"), h, half=False)
+        w.write_png(os.path.join(tmp, "n.png"), rgb)
+        w.write_png(os.path.join(tmp, "n16.png"), rgb.astype(np.uint16) * 257)
+        return {"exr": bool((w.read_exr(os.path.join(tmp, "h.exr")) == h).all()),
+                "png8": bool((w.read_png(os.path.join(tmp, "n.png")) == rgb).all()),
+                "png16": bool((w.read_png(os.path.join(tmp, "n16.png")) == rgb.astype(np.uint16) * 257).all())}
 
 
 def cwf_leftovers(package: str) -> dict[str, list[str]]:
@@ -249,6 +267,7 @@ def main() -> dict:
         cv = __import__("cvxopt")
         res["compute"] = {"cot_rowsum": float(abs(L.sum(axis=1)).max()), "solve": x.tolist(),
                           "cvxopt_sum": float(sum(cv.matrix([1.0, 2.0, 3.0])))}
+        res["compute"]["maps"] = map_files_round_trip(pkg)
     except Exception:
         res["compute"] = {"error": traceback.format_exc(limit=3)}
     res["wheels"] = wheels

@@ -283,3 +283,94 @@ def test_preview_rides_on_the_moving_surface(env):
         extents[f] = float(np.ptp(co.reshape(-1, 3)[:, 2]))
     # flat plane with 0.03 wrinkles at the start, twisted by 120 degrees at the end
     assert extents[ANIM[0]] < 0.1 and extents[ANIM[1]] > 0.3, extents
+
+
+def _pinned_cloth(bpy, n: int = 14):
+    """A quad sheet (its own UVs) hanging from two pinned corners under a live Cloth modifier."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=n, y_subdivisions=n, size=2.0, rotation=(math.pi / 2, 0, 0))
+    obj = bpy.context.active_object
+    obj.name = "Sheet"
+    obj.data.shade_smooth()  # cloth is shaded smooth (flat faces: apply the maps with displacement="BUMP")
+    co = np.array([v.co[:] for v in obj.data.vertices])
+    top = co[:, 1] > 0.99  # object space: the grid's +y edge, up after the rotation
+    pins = np.flatnonzero(top & (np.abs(co[:, 0]) > 0.99))
+    group = obj.vertex_groups.new(name="Pin")
+    group.add(pins.tolist(), 1.0, "REPLACE")
+    mod = obj.modifiers.new("Cloth", "CLOTH")
+    mod.settings.vertex_group_mass = "Pin"
+    mod.settings.quality = 4
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = ANIM
+    mod.point_cache.frame_start, mod.point_cache.frame_end = ANIM
+    obj.cwf.frames_per_segment = KEYS[1] - KEYS[0] + 1
+    return obj
+
+
+def test_maps_ride_on_the_live_cloth_modifier(env, tmp_path):
+    """The maps baked on a deforming base, in its tangent frames of every frame: turned back with
+    the frames of the *live* Cloth modifier's mesh, the normal map gives the wrinkled normals of the
+    PC2 bake of the same frames; and a Cycles render with the maps on the live cloth looks like the
+    PC2 bake's render (the image differences printed)."""
+    bpy, m, deform, pc2, state = env
+    from _maps_helpers import angles_deg, corner_frames_at_fine_corners, decode_normals, tangent_to_object
+    from complex_wrinkle_fields.cwf_addon import api, maps
+    from complex_wrinkle_fields.pipeline.maps import MapSpec
+    from complex_wrinkle_fields.pipeline.maps.raster import sample_bilinear
+    from complex_wrinkle_fields.pipeline.maps.uv import fine_corner_uvs
+    from complex_wrinkle_fields.pipeline.maps.writers import read_png
+    from complex_wrinkle_fields.solver.upsample import Upsampler, vertex_normals
+
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "cloth.blend"))
+    obj = _pinned_cloth(bpy)
+    _keyframes(bpy, obj)
+    obj.cwf.deforming = True
+    _solve(bpy, obj)
+    res = maps.bake_maps(obj, MapSpec(resolution=512), levels=LEVELS, frames=ANIM, out="//maps")
+    assert res.frame_start == ANIM[0] and res.frame_end == ANIM[1]
+    cache = api.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out="//cache")
+    _h, P = pc2.read_pc2(bpy.path.abspath(cache.files[0]))
+    src = m.bake_scene.load_solved(obj)
+    up = Upsampler(src.V, src.F, LEVELS)
+    me = obj.data
+    me.calc_loop_triangles()
+    loops = np.array([lt.loops[:] for lt in me.loop_triangles])
+    uv = np.array([d.uv[:] for d in me.uv_layers.active.data])[loops]
+    fuv = fine_corner_uvs(uv, LEVELS).reshape(-1, 2)
+    vert = up.faces.ravel()
+    inside = np.all((fuv > 0.02) & (fuv < 0.98), axis=1)
+    obj.hide_viewport = False
+    worst = []
+    for f in (ANIM[0], 8, ANIM[1]):
+        bpy.context.scene.frame_set(f)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        live = ev.to_mesh()  # the live Cloth modifier's mesh of this frame
+        try:
+            live.calc_tangents(uvmap=live.uv_layers.active.name)
+            T = np.array([lp.tangent[:] for lp in live.loops])[loops]
+            S = np.array([lp.bitangent_sign for lp in live.loops])[loops]
+            N = np.array([c.vector[:] for c in live.corner_normals])[loops]
+        finally:
+            ev.to_mesh_clear()
+        t, s, n = corner_frames_at_fine_corners(T, S, N, LEVELS)
+        C = read_png(tmp_path / "maps" / f"Sheet_normal.{f:04d}.png")
+        got = tangent_to_object(sample_bilinear(decode_normals(C, 8), fuv), t, s, n)
+        want = vertex_normals(np.asarray(P[f - ANIM[0]], dtype=np.float64), up.faces)[vert]
+        worst.append(float(np.median(angles_deg(got[inside], want[inside]))))
+    print("cloth: median angle between the maps on the live cloth and the PC2 normals (deg):", worst)
+    assert max(worst) < 2.0
+    # renders: the PC2 bake, then the maps on the live cloth (source shown, bake hidden)
+    cam = api.add_camera_and_light(cache.object)
+    assert cam is not None
+    kw = {"engine": "CYCLES", "resolution": (200, 150), "samples": 8}
+    a = api.render([8, ANIM[1]], out=str(tmp_path / "pc2"), **kw)
+    cache.object.hide_render = True
+    obj.hide_render = False
+    api.apply_maps(obj)
+    b = api.render([8, ANIM[1]], out=str(tmp_path / "maps_r"), **kw)
+    from PIL import Image
+
+    img = [[np.asarray(Image.open(p).convert("RGB"), float) / 255 for p in ps] for ps in (a, b)]
+    diff = [float(np.abs(x - y).mean()) for x, y in zip(img[0], img[1], strict=True)]
+    moved = float(np.abs(img[1][0] - img[1][1]).mean())
+    print(f"cloth renders: mean |maps - pc2| {diff}, maps frame 8 vs {ANIM[1]}: {moved:.4f}")
+    assert max(diff) < 0.5 * moved

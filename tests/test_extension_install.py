@@ -133,7 +133,7 @@ def test_build_without_wheels_names_what_is_missing(tmp_path):
         timeout=120,
     )  # fmt: skip
     assert proc.returncode == 2, proc.stdout + proc.stderr
-    for package in ("scipy==1.16.3", "libigl==2.6.3", "cvxopt==1.3.3"):
+    for package in ("scipy==1.16.3", "libigl==2.6.3", "cvxopt==1.3.3", "OpenEXR==3.5.3", "pypng==0.20220715.0"):
         assert f"{package} for windows-x64" in proc.stderr, proc.stderr
     assert not (tmp_path / "dist").exists()
 
@@ -167,7 +167,9 @@ def test_every_zip_holds_its_platforms_wheels_only(all_zips):
         assert build.zip_problems(path, build.VARIANTS[python], platform) == []
         with zipfile.ZipFile(path) as zf:
             wheels = [n for n in zf.namelist() if n.endswith(".whl")]
-        assert len(wheels) == 3 and all(build.WHEEL_OS[platform] in w for w in wheels), wheels
+        assert len(wheels) == 5, wheels
+        assert all(build.WHEEL_OS[platform] in w for w in wheels if not w.endswith("-py3-none-any.whl")), wheels
+        assert [w for w in wheels if w.endswith("-py3-none-any.whl")] == ["wheels/pypng-0.20220715.0-py3-none-any.whl"]
 
 
 def _doctored(src: Path, dst: Path, *, drop: str | None = None, add: tuple[str, bytes] | None = None,

@@ -60,6 +60,7 @@ def test_apply_wires_the_maps_and_remove_takes_out_exactly_that(ball):
     bsdf = nt.nodes["Principled BSDF"]
     bump = nt.nodes.new("ShaderNodeBump")  # an existing normal input: replaced, then put back
     nt.links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    mat.displacement_method = "DISPLACEMENT"  # the artist's own setting: put back by remove
     before = _tree(mat)
     changed = api.apply_maps(ball)
     assert changed == [mat] and material_maps.has_maps(ball)
@@ -82,8 +83,16 @@ def test_apply_wires_the_maps_and_remove_takes_out_exactly_that(ball):
         assert (iu.frame_start, iu.frame_offset, iu.frame_duration) == (1, 0, 9) and iu.use_auto_refresh
         assert tex.interpolation == "Linear" and tex.inputs["Vector"].links[0].from_node == added["CWF UV Map"]
     # that the file numbered f plays at scene frame f: the renders below (frame 9 against the PC2's)
-    api.apply_maps(ball)  # again: replaces, does not stack
+    api.apply_maps(ball, displacement="BUMP")  # again: replaces, does not stack
+    assert len(material_maps.added_nodes(mat)) == 5 and mat.displacement_method == "BUMP"
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    with pytest.raises(SettingError, match=r"Displacement \(map_displacement\) must be one of 'BOTH', 'BUMP', 'NONE', "):
+        api.apply_maps(ball, displacement="TRUE")
     assert len(material_maps.added_nodes(mat)) == 5
+    api.apply_maps(ball, displacement="NONE")  # the node is there, the output's Displacement is not linked
+    assert not out.inputs["Displacement"].links and mat.displacement_method == "DISPLACEMENT"
+    assert nt.nodes["CWF Displacement"].inputs["Height"].links
     api.remove_maps(ball)
     assert _tree(mat) == before
     assert not [i for i in bpy.data.images if i.get(material_maps.TAG)]
@@ -149,13 +158,17 @@ def _read_png(path):
 
 
 def render_pair(bpy, api, ball, folder, engine, samples=16, resolution=(320, 240)):
-    """PNG renders of FRAMES with the PC2 bake (levels 2) and with the maps on the base."""
+    """PNG renders of FRAMES with the PC2 bake (levels 2) and with the maps on the base
+    (Displacement and Bump in Cycles, the Displacement node unlinked in EEVEE: see
+    cwf_addon/material_maps.py)."""
+    if hasattr(bpy.context.scene, "eevee"):
+        bpy.context.scene.eevee.taa_render_samples = samples
     api.bake(ball, mode="PC2", levels=2, frames=FRAMES, out=str(folder / "cache"))
     result = bpy.data.objects["Ball_CWF"]
     pc2 = api.render(FRAMES, out=str(folder / f"pc2_{engine}"), engine=engine, resolution=resolution, samples=samples)
     result.hide_render = True
     ball.hide_render = False
-    api.apply_maps(ball)
+    api.apply_maps(ball, displacement="BOTH" if engine == "CYCLES" else "NONE")
     mp = api.render(FRAMES, out=str(folder / f"maps_{engine}"), engine=engine, resolution=resolution, samples=samples)
     return [_read_png(p) for p in pc2], [_read_png(p) for p in mp], pc2, mp
 

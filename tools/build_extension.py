@@ -61,6 +61,10 @@ PACKAGES: dict[str, str] = {
     "scipy": "1.16.3",
     "libigl": "2.6.3",
     "cvxopt": "1.3.3",
+    # the wrinkle maps' image writers (pipeline/maps/writers.py): the ASWF OpenEXR bindings and
+    # pypng, a pure-Python PNG writer (one py3-none-any wheel for every platform and Python)
+    "OpenEXR": "3.5.3",
+    "pypng": "0.20220715.0",
 }
 # Packages a bundled wheel may depend on without being bundled itself.
 PROVIDED_BY_BLENDER = {"numpy"}
@@ -150,10 +154,17 @@ def pip_download(package: str, version: str, variant: Variant, platform: str, de
     return " | ".join(lines[-3:]) or f"pip exited {proc.returncode}"
 
 
+def is_pure(py_tag: str, abi_tag: str, plat_tag: str) -> bool:
+    """A pure-Python wheel (``py3-none-any``): it fits every platform and Python 3."""
+    return py_tag.startswith("py3") and abi_tag == "none" and plat_tag == "any"
+
+
 def check_wheel(path: Path, package: str, variant: Variant, platform: str, bundled: set[str]) -> None:
     """Refuse a wheel whose tags or dependencies do not fit the variant."""
     _name, _version, py_tag, abi_tag, plat_tag = wheel_tags(path)
-    if abi_tag not in variant.abi_ok:
+    if is_pure(py_tag, abi_tag, plat_tag):
+        pass
+    elif abi_tag not in variant.abi_ok:
         raise BuildError(
             f"{path.name}: ABI {abi_tag!r} does not fit Python {variant.python} "
             f"(expected one of {variant.abi_ok}); remove it from {path.parent}"
@@ -162,7 +173,7 @@ def check_wheel(path: Path, package: str, variant: Variant, platform: str, bundl
         floor = int(py_tag.removeprefix("cp")[1:])
         if floor > int(variant.python.split(".")[1]):
             raise BuildError(f"{path.name}: abi3 wheel needs Python >= 3.{floor}")
-    if WHEEL_OS[platform] not in plat_tag:
+    if WHEEL_OS[platform] not in plat_tag and not is_pure(py_tag, abi_tag, plat_tag):
         raise BuildError(f"{path.name}: platform tag {plat_tag!r} is not {platform}")
     with zipfile.ZipFile(path) as zf:
         meta_name = next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))
@@ -248,6 +259,8 @@ def zip_problems(zip_path: Path, variant: Variant, platform: str) -> list[str]:
     for w in sorted(inside):
         name, _v, py_tag, abi_tag, plat_tag = wheel_tags(Path(w))
         packages[normalized(name)] = packages.get(normalized(name), 0) + 1
+        if is_pure(py_tag, abi_tag, plat_tag):
+            continue
         if WHEEL_OS[platform] not in plat_tag:
             p.append(f"{w}: platform tag {plat_tag!r} is not {platform}")
         if abi_tag not in variant.abi_ok or (abi_tag == "abi3" and int(py_tag[3:]) > int(variant.python.split(".")[1])):
@@ -448,6 +461,8 @@ def build_variant(
     stage_sources(stage, exclude_patterns(manifest))
     wheel_rel = []
     for wheel in wheels:
+        if f"./wheels/{wheel.name}" in wheel_rel:  # a pure-Python wheel: once for every platform
+            continue
         dst = stage / "wheels" / wheel.name
         dst.parent.mkdir(parents=True, exist_ok=True)
         try:

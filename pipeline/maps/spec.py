@@ -72,6 +72,11 @@ MAP_CHOICES: dict[str, Choice] = {
                "Green channel up (OPENGL: Blender, Unity) or down (DIRECTX: Unreal)", "OPENGL", CONVENTIONS),
         Choice("normal_depth", "Normal Bit Depth", "Bits per channel of the normal map PNG", 8, (8, 16)),
         Choice("height_precision", "Height Precision", "Float type of the height map EXR", "HALF", ("HALF", "FULL")),
+        Choice("map_displacement", "Displacement",
+               "How the material uses the height map: BOTH (Displacement and Bump, Cycles: the silhouette moves "
+               "too; a smooth-shaded base), BUMP (Bump Only: flat-shaded bases), NONE (the Displacement node is "
+               "added but not linked to the output: EEVEE, whose bump adds to the normal map) or DISPLACEMENT "
+               "(Displacement Only)", "BOTH", ("BOTH", "BUMP", "NONE", "DISPLACEMENT")),
     )
 }
 
@@ -130,7 +135,7 @@ class MapSpec:
         put(self, "maps", check_maps(self.maps))
         if self.uv_map is not None and (not isinstance(self.uv_map, str) or not self.uv_map):
             raise SettingError(f"UV Map (uv_map) must be a UV map's name or None (the active one), got {self.uv_map!r}")
-        for name in MAP_CHOICES:
+        for name in ("normal_convention", "normal_depth", "height_precision"):
             put(self, name, MAP_CHOICES[name].check(getattr(self, name)))
 
     def replace(self, **changes: object) -> MapSpec:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import re
 
-BUNDLED_VERSIONS = {"scipy": "1.16.3", "cvxopt": "1.3.3"}  # igl has no __version__
+BUNDLED_VERSIONS = {"scipy": "1.16.3", "cvxopt": "1.3.3", "OpenEXR": "3.5.3", "png": "0.20220715.0"}  # igl has no __version__
 EMPTY = {"types": [], "props": [], "handlers": []}
 
 
@@ -52,6 +52,8 @@ def install_problems(res: dict, user_dir: str, expected_classes: set[str] | None
         p.append(f"bundled wheels failed to compute: {compute['error']}")
     elif not (compute.get("cot_rowsum", 1.0) < 1e-12 and compute.get("cvxopt_sum") == 6.0):
         p.append(f"bundled wheels computed wrong values: {compute}")
+    elif compute.get("maps") != {"exr": True, "png8": True, "png16": True}:
+        p.append(f"the bundled map writers (OpenEXR, pypng) did not round-trip: {compute.get('maps')}")
     disabled = res.get("disabled", {})
     still = [n for n, c in disabled.get("classes", {}).items() if c["is_registered"] or c["in_bpy_types"]]
     if disabled.get("in_addons") or still:
