@@ -255,7 +255,7 @@ def bake_maps(
     timeline = Timeline(list(source.segments), int(first), int(last))
     snap = bridge.snapshot(obj)
     inputs = map_inputs(obj, spec, levels=levels, scale=scale, snap=snap, static_frames=not source.deforming)
-    folder, _stored = bake_scene.resolve_output_dir(out)
+    folder, _ = bake_scene.resolve_output_dir(out)
     bake_scene.ensure_folder(folder)
     positions = None
     if source.deforming:
@@ -279,7 +279,7 @@ def bake_maps(
         baker.discard()
         raise
     sidecar = files[-1]
-    obj[MAPS_KEY] = {"sidecar": bake_scene._stored_path(sidecar)}
+    obj[MAPS_KEY] = {"sidecar": bake_scene.resolve_output_dir(str(sidecar))[1]}  # '//'-relative when saved
     rep = dict(baker.report)
     log.info("maps of '%s': %d frames at %d x %d into %s", obj.name, len(scene_frames), spec.resolution,
              spec.resolution, folder)

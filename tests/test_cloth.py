@@ -367,9 +367,7 @@ def test_maps_ride_on_the_live_cloth_modifier(env, tmp_path):
     obj.hide_render = False
     api.apply_maps(obj)
     b = api.render([8, ANIM[1]], out=str(tmp_path / "maps_r"), **kw)
-    from PIL import Image
-
-    img = [[np.asarray(Image.open(p).convert("RGB"), float) / 255 for p in ps] for ps in (a, b)]
+    img = [[read_png(p)[..., :3].astype(float) / 255 for p in ps] for ps in (a, b)]
     diff = [float(np.abs(x - y).mean()) for x, y in zip(img[0], img[1], strict=True)]
     moved = float(np.abs(img[1][0] - img[1][1]).mean())
     print(f"cloth renders: mean |maps - pc2| {diff}, maps frame 8 vs {ANIM[1]}: {moved:.4f}")

@@ -307,7 +307,12 @@ def test_chunks_in_other_processes_write_the_same_bytes_as_one_process(shot, tmp
         proc = subprocess.run([sys.executable, "-c", CHUNK, link, str(tmp_path / "maps.npz"), str(tmp_path / "chunk.npz"),
                                str(tmp_path / "farm"), str(staging), frames], capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
-    fin = MapBaker(inp, shot["up"].faces, tmp_path / "farm", staging=staging)
-    fin.commit([1, 2, 3, 4])
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+    from complex_wrinkle_fields.pipeline.maps.bake import finish
+
+    with pytest.raises(BakeError, match=r"incomplete: 2 files missing \(first: Tube_height.0005.exr\)"):
+        finish(tmp_path / "farm", "Tube", inp.spec.maps, [1, 2, 3, 4, 5], staging=staging)
+    finish(tmp_path / "farm", "Tube", inp.spec.maps, [1, 2, 3, 4], staging=staging)  # no baker: no rasterising
+    assert not staging.exists()
     for p in sorted((tmp_path / "one").iterdir()):
         assert (tmp_path / "farm" / p.name).read_bytes() == p.read_bytes(), p.name

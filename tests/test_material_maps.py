@@ -152,9 +152,10 @@ def test_operators_and_their_polls(ball):
 
 
 def _read_png(path):
-    from PIL import Image
+    """A render as ``(H, W, 3)`` floats in 0..1 (pypng, bundled: Pillow is not in every test venv)."""
+    from complex_wrinkle_fields.pipeline.maps.writers import read_png
 
-    return np.asarray(Image.open(path).convert("RGB"), dtype=np.float64) / 255.0
+    return read_png(path)[..., :3].astype(np.float64) / 255.0
 
 
 def render_pair(bpy, api, ball, folder, engine, samples=16, resolution=(320, 240)):

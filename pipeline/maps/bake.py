@@ -22,11 +22,12 @@ Per frame, on the fine mesh of the PC2 bake (same levels, same scale):
 
 Why rasterise the fine triangles rather than evaluate the wrinkle field at texel centres: the
 maps must reproduce the PC2 bake, which *is* the fine mesh (linear over its triangles in the
-renderer), and the per-layout work is then a fixed gather per frame.  Measured at 2048 x 2048 on
-the 2,562-vertex icosphere at 3 levels (``bench/maps.py``, ``docs/notes/maps.md``): the two
-height and normal gathers cost less than a third of a frame, while evaluating the field's
-``cos``/``sin`` at the texel centres alone (3 corners x 2.5M texels) took longer than a whole
-rasterised frame.  No bpy.
+renderer), and the per-layout work then leaves a fixed sparse product per map and frame.
+Measured at 2048 x 2048 on the 2,562-vertex icosphere at 3 levels (2.6M covered texels, one run,
+load 6, Y 2.49 s): only the ``cos``/``sin`` and corner sum of the field's extension at the texel
+centres (3 corners each, height only, without the phases, positions or the normal's gradient)
+took 1.50 s, the whole rasterised height and normal images 1.32 s (``docs/notes/maps.md``).
+No bpy.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ...solver.upsample import vertex_normals
-from ..errors import MeshError
+from ..errors import BakeError, MeshError
 from .margin import margin_index
 from .raster import rasterise
 from .spec import MapSpec
@@ -50,7 +51,7 @@ from .tangent import CornerFrames, fine_inverse_frames, to_tangent_space
 from .uv import check_uv_range, fine_corner_uvs
 from .writers import MapSequence, write_exr, write_png
 
-__all__ = ["MapInputs", "MapBaker"]
+__all__ = ["MapInputs", "MapBaker", "finish"]
 
 log = logging.getLogger(__name__)
 
@@ -169,6 +170,7 @@ class MapBaker:
             "degenerate_uv_faces": r.n_degenerate,
             "setup_s": time.perf_counter() - t0,
         }
+        self.files.write_json(self.files.staging / STAGED_SIDECAR, self.sidecar([]))  # for finish()
         if r.n_twice:
             log.warning("UV map '%s' of '%s': %.2f%% of the covered texels are covered by more than one face "
                         "(overlapping islands); the lowest-numbered face's value is kept there",
@@ -187,9 +189,11 @@ class MapBaker:
         reads the surface's value from both sides (measured on the demo's Smart UV ball at
         2048: 4.4% of the amplitude RMS across seams with the plain nearest-texel copy, see
         ``docs/notes/maps.md``); farther out it copies the nearest texel (Blender's *Extend*).
-        A frame is then one sparse product per map straight into image order (measured at
-        2048 x 2048, 3.4M covered texels: about 0.1 s against 0.6 s for row gathers, strided
-        normalisation and a scatter into the image).
+        A frame is then one sparse product per map straight into image order (the normal map at
+        2048 x 2048, 3.4M covered texels, two runs a minute apart, load 2-5: 0.75 s with row
+        gathers (0.40 s), strided normalisation (0.20 s) and a scatter into the image (0.15 s),
+        0.20 s with three per-component products (0.11 s), then contiguous normalisation and
+        encoding).
         """
         r = self.raster
         R = self.spec.resolution
@@ -288,7 +292,7 @@ class MapBaker:
         i, s = self.inputs, self.spec
         return {
             "format": "cwf-wrinkle-maps", "version": 1, "object": i.object_name, "uv_map": i.uv_name,
-            "frames": frames, "frame_start": min(frames), "frame_end": max(frames),
+            "frames": frames, "frame_start": min(frames, default=None), "frame_end": max(frames, default=None),
             "resolution": s.resolution, "maps": list(s.maps), "margin": s.margin, "levels": int(i.levels),
             "scale": float(i.scale), "units": "scene", "unit_scale": float(i.unit_scale),
             "height": {"encoding": "EXR Y " + ("float16" if s.height_precision == "HALF" else "float32"),
@@ -306,3 +310,25 @@ class MapBaker:
 
     def discard(self) -> None:
         self.files.discard()
+
+
+#: the sidecar fields a baker leaves in its staging folder, for :func:`finish`
+STAGED_SIDECAR = ".sidecar.json"
+
+
+def finish(out: str | os.PathLike[str], object_name: str, maps: tuple[str, ...], frames: list[int], *,
+           staging: str | os.PathLike[str] | None = None) -> list[Path]:
+    """Commit a sequence staged by bakers in other processes (farm chunks, Dask tasks) without
+    building a baker: checks every frame's files, writes the sidecar (from the fields the first
+    baker staged) and swaps the sequence in (:meth:`MapSequence.commit`).  Raises
+    :class:`BakeError` naming the missing files while frames are missing."""
+    import json
+
+    seq = MapSequence(out, object_name, maps, staging=staging)
+    try:
+        doc = json.loads((seq.staging / STAGED_SIDECAR).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BakeError(f"No staged map bake of '{object_name}' in {seq.staging}: {exc}") from exc
+    frames = sorted(int(f) for f in frames)
+    doc.update(frames=frames, frame_start=min(frames), frame_end=max(frames))
+    return seq.commit(frames, doc)

@@ -108,7 +108,7 @@ def write_png(path: str | os.PathLike[str], rgb: np.ndarray, *, compression: int
 
 
 def read_png(path: str | os.PathLike[str]) -> np.ndarray:
-    """``(R, C, 3) uint8 | uint16`` an RGB PNG, bottom row first."""
+    """``(R, C, planes) uint8 | uint16`` a PNG (RGB: 3 planes; RGBA 4, grey 1), bottom row first."""
     png = _pypng()
     width, height, rows, info = png.Reader(filename=str(path)).asDirect()
     dt = np.uint16 if info["bitdepth"] > 8 else np.uint8
