@@ -53,7 +53,8 @@ def test_fine_corner_uvs_split_at_seams(mod):
     assert (fuv[:16].max(axis=(0, 1)) <= 0.4 + 1e-12).all() and (fuv[16:].min(axis=(0, 1)) >= 0.6 - 1e-12).all()
 
     def area(t):
-        return 0.5 * np.abs(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+        a, b = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
 
     np.testing.assert_allclose(area(fuv[:16]).sum(), area(uv[:1]).sum())
     np.testing.assert_allclose(area(fuv[:16]), area(uv[:1])[0] / 16)
