@@ -53,6 +53,7 @@ def build(bpy, args) -> None:
     row = np.stack([j.ravel(), j.ravel(), j.ravel() + 1, j.ravel() + 1], axis=1)
     uv = np.stack([0.02 + 0.96 * col / nu, 0.02 + 0.96 * row / (nv - 1)], axis=-1)
     me.uv_layers.new(name="UVMap").data.foreach_set("uv", uv.reshape(-1).astype(np.float32))
+    me.shade_smooth()  # (the PC2 bake is smooth anyway; --maps' true displacement needs it: see material_maps)
     obj = bpy.data.objects.new("Tube", me)
     scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj

@@ -67,6 +67,14 @@ def _materials(obj: bpy.types.Object) -> list[bpy.types.Material]:
     return out
 
 
+def _has_flat_faces(me: bpy.types.Mesh) -> bool:
+    import numpy as np
+
+    smooth = np.zeros(len(me.polygons), dtype=bool)
+    me.polygons.foreach_get("use_smooth", smooth)
+    return not smooth.all()
+
+
 def _sequence(doc: dict, kind: str) -> bpy.types.Image:
     """The image sequence of map ``kind`` (its first file), Non-Color, tagged."""
     folder = Path(doc["_folder"])
@@ -170,6 +178,9 @@ def apply(obj: bpy.types.Object, doc: dict, displacement: str = "BOTH") -> list[
     from ..pipeline.maps.spec import MAP_CHOICES
 
     displacement = MAP_CHOICES["map_displacement"].check(displacement)
+    if displacement in ("BOTH", "DISPLACEMENT") and _has_flat_faces(obj.data):
+        log.warning("'%s' has flat-shaded faces: true displacement pulls them apart (use displacement='BUMP' or "
+                    "shade it smooth)", obj.name)
     remove(obj, keep_material=True)
     maps = list(doc["maps"])
     images = {k: _sequence(doc, k) for k in maps}
