@@ -110,9 +110,10 @@ def write_png(path: str | os.PathLike[str], rgb: np.ndarray, *, compression: int
 def read_png(path: str | os.PathLike[str]) -> np.ndarray:
     """``(R, C, planes) uint8 | uint16`` a PNG (RGB: 3 planes; RGBA 4, grey 1), bottom row first."""
     png = _pypng()
-    width, height, rows, info = png.Reader(filename=str(path)).asDirect()
-    dt = np.uint16 if info["bitdepth"] > 8 else np.uint8
-    a = np.vstack([np.asarray(r, dtype=dt) for r in rows]).reshape(height, width, info["planes"])
+    with open(path, "rb") as fh:  # pypng's Reader(filename=) leaves its file open
+        width, height, rows, info = png.Reader(file=fh).asDirect()
+        dt = np.uint16 if info["bitdepth"] > 8 else np.uint8
+        a = np.vstack([np.asarray(r, dtype=dt) for r in rows]).reshape(height, width, info["planes"])
     return a[::-1].copy()
 
 
