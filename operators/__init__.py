@@ -7,7 +7,7 @@ background solve and bake run on ``modal.ModalJob``, the modal runner (timer, Es
 """
 
 from ..cwf_addon.registry import register_classes, unregister_classes
-from . import bake, cloth, edit, generate, keyframes, modal, patches, solve
+from . import bake, cloth, edit, generate, keyframes, maps, modal, patches, solve
 from . import preview as preview_ops
 
 CLASSES: tuple[type, ...] = (
@@ -19,6 +19,7 @@ CLASSES: tuple[type, ...] = (
     *solve.CLASSES,
     *preview_ops.CLASSES,
     *bake.CLASSES,
+    *maps.CLASSES,
     *modal.CLASSES,
 )
 
