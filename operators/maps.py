@@ -6,7 +6,7 @@ import bpy
 
 from ..cwf_addon import api, material_maps
 from ..cwf_addon.maps import MAPS_KEY
-from ._common import poll_mesh, poll_not_solving, run_on_active
+from ._common import poll_idle, poll_mesh, run_on_active
 
 
 class CWF_OT_apply_maps(bpy.types.Operator):
@@ -18,7 +18,7 @@ class CWF_OT_apply_maps(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        if not (poll_mesh(cls, context) and poll_not_solving(cls, context)):
+        if not (poll_mesh(cls, context) and poll_idle(cls, context)):
             return False
         if context.active_object.get(MAPS_KEY) is None:
             cls.poll_message_set("The active object has no baked wrinkle maps: bake them first")
