@@ -35,6 +35,7 @@ sys.path.insert(0, str(REPO / "bench"))
 sys.path.insert(0, str(REPO / "tests"))
 
 import numpy as np  # noqa: E402
+from _cloth_helpers import falling_sheet  # noqa: E402  (tests/: the test's own shot)
 from scale import yardstick_runs  # noqa: E402
 
 import cwf_cli  # noqa: E402

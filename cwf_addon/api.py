@@ -490,7 +490,7 @@ def _every(obj: bpy.types.Object, frames, every: int) -> list[int]:
         sc = bpy.context.scene
         first, last = deform.simulation_range(obj) or (sc.frame_start, sc.frame_end)
     else:
-        first, last = _frame_range(frames)
+        first, last = settings.frame_range(frames)
     out = list(range(first, last + 1, every))
     if out[-1] != last:
         out.append(last)

@@ -282,7 +282,7 @@ SIMULATIONS = {"CLOTH": "cloth", "SOFT_BODY": "soft body"}
 
 
 def _simulations(obj: bpy.types.Object) -> list[bpy.types.Modifier]:
-    return [m for m in active_stack(obj) if m.show_viewport and m.type in SIMULATIONS]
+    return [m for m in (obj.modifiers[n] for n in stack_split(obj).sampled) if m.type in SIMULATIONS]
 
 
 def simulation_range(obj: bpy.types.Object) -> tuple[int, int] | None:

@@ -72,18 +72,10 @@ def _frames(name: str, setting: str, value: Any) -> tuple[int, int] | None:
     """``None`` (the keyframe range) or ``(first, last)`` integer scene frames, ``first <= last``."""
     if value is None:
         return None
-    what = f"{name} must be (first, last) scene frames, each {settings.domain(setting)}"
     try:
-        first, last = value
-    except (TypeError, ValueError):
-        raise BakeSettingError(f"{what}, got {value!r}") from None
-    try:
-        first, last = settings.check(setting, first), settings.check(setting, last)
-    except SettingError:
-        raise BakeSettingError(f"{what}, got {_shown(value)}") from None
-    if last < first:
-        raise BakeSettingError(f"{name} must be (first, last) with first <= last, got {(first, last)}")
-    return int(first), int(last)
+        return settings.frame_range(value, name)
+    except SettingError as exc:
+        raise BakeSettingError(str(exc)) from None
 
 
 def _shown(value: Any) -> str:

@@ -21,7 +21,7 @@ import numpy as np
 from ..solver.upsample import MAX_LEVELS
 from .errors import SettingError
 
-__all__ = ["Setting", "SETTINGS", "check", "default", "domain", "choice_ids", "MAX_FRAME"]
+__all__ = ["Setting", "SETTINGS", "check", "default", "domain", "choice_ids", "frame_range", "MAX_FRAME"]
 
 #: Blender's scene frame limits (``MINAFRAME``/``MAXFRAME`` in ``DNA_scene_types.h``)
 MAX_FRAME = 1048574
@@ -216,6 +216,23 @@ SETTINGS: dict[str, Setting] = {s.name: s for s in _ALL}
 def check(name: str, value: object) -> Value:
     """Validate ``value`` for setting ``name`` (see :data:`SETTINGS`); returns it as its kind."""
     return SETTINGS[name].check(value)
+
+
+def frame_range(value: object, name: str = "frames") -> tuple[int, int]:
+    """``value`` as ``(first, last)`` integer scene frames (each in the ``frame`` setting's domain,
+    ``first <= last``); a :class:`SettingError` naming ``name`` otherwise (non-integers refused)."""
+    what = f"{name} must be (first, last) scene frames, each {domain('frame')}"
+    try:
+        first, last = value  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise SettingError(f"{what}, got {value!r}") from None
+    try:
+        first, last = check("frame", first), check("frame", last)
+    except SettingError:
+        raise SettingError(f"{what}, got {tuple(value)!r}") from None  # type: ignore[arg-type]
+    if last < first:
+        raise SettingError(f"{name} must be (first, last) with first <= last, got {(first, last)}")
+    return int(first), int(last)
 
 
 def default(name: str) -> Value:

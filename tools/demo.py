@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 import cwf_cli  # noqa: E402  (the CLI's pipeline, from the repository root)
 
 
-def build_scene(bpy, subdivisions: int) -> bpy.types.Object:
+def build_scene(bpy, subdivisions: int):  # -> bpy.types.Object
     import bmesh
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
