@@ -102,29 +102,32 @@ class MemorySampler(threading.Thread):
 
 def profile(src, levels: int, n: int) -> dict:
     """Median seconds per frame of each stage of the PC2 bake loop, over ``n`` frames: the CWF
-    upsampling (``Upsampler.frame``), the float32 displacement, the writer's finite check and the
-    write itself (into a temporary file)."""
+    upsampling as the bake runs it (``Upsampler.heights``, float32), the float32 displacement,
+    the writer's finite check and the write itself (into a temporary file); and, for comparison,
+    the float64 ``Upsampler.frame``.  ``upsampler_setup_s`` includes ``prepare(float32)``."""
     import statistics
 
     import numpy as np
-    from complex_wrinkle_fields.pipeline import fine_positions, timeline
+    from complex_wrinkle_fields.pipeline import timeline
 
     from solver.upsample import Upsampler
 
     t0 = time.perf_counter()
-    up = Upsampler(src.V, src.F, levels)
+    up = Upsampler(src.V, src.F, levels).prepare(np.float32)
     setup = time.perf_counter() - t0
     frames = timeline.Timeline(list(src.segments), src.segments[0].frame_a, src.segments[-1].frame_b)
-    displace = fine_positions._Displacer(1.0)
+    P32, N32 = up.positions.astype(np.float32), up.normals.astype(np.float32)
     stages: dict[str, list[float]] = {"upsample": [], "displace_float32": [], "finite_check": [], "write": []}
+    f64: list[float] = []
     with tempfile.TemporaryFile() as fh:
         for k, (omega, z) in enumerate(frames):
             if k == n:
                 break
             t = [time.perf_counter()]
-            fr = up.frame(omega, z)
+            h = up.heights(omega, z)
             t.append(time.perf_counter())
-            P = displace(fr)
+            P = np.multiply(N32, h[:, None])
+            P += P32
             t.append(time.perf_counter())
             np.isfinite(P).all()
             t.append(time.perf_counter())
@@ -132,11 +135,16 @@ def profile(src, levels: int, n: int) -> dict:
             t.append(time.perf_counter())
             for i, name in enumerate(stages):
                 stages[name].append(t[i + 1] - t[i])
+            if k < 3:
+                t0 = time.perf_counter()
+                up.frame(omega, z)
+                f64.append(time.perf_counter() - t0)
     return {
         "profile_frames": len(stages["upsample"]),
         "fine_vertices": up.n_vertices,
         "upsampler_setup_s": round(setup, 3),
         **{f"{name}_s": round(statistics.median(v), 4) for name, v in stages.items()},
+        "frame_float64_s": round(statistics.median(f64[1:] or f64), 4),
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from .guards import WorkerLostError, reset_in_child
 
-__all__ = ["supports", "iter_positions", "iter_frames", "WorkerLostError"]
+__all__ = ["supports", "has_heights", "heights32", "iter_positions", "iter_frames", "WorkerLostError"]
 
 _UP: Any = None
 _SCALE = 1.0
@@ -53,6 +53,27 @@ def supports(upsampler: Any) -> bool:
     )
 
 
+def has_heights(upsampler: Any) -> bool:
+    """True when ``upsampler`` computes the float32 offsets along the normals itself
+    (``solver.upsample.Upsampler.heights``) and has a static fine mesh."""
+    return callable(getattr(upsampler, "heights", None)) and supports(upsampler)
+
+
+def heights32(upsampler: Any, omega: np.ndarray, z: np.ndarray, scale: float) -> np.ndarray:
+    """``(nV',) float32`` ``scale * Re z'`` of one coarse frame: ``upsampler.heights`` (computed
+    in float32) where it exists, else the float64 ``upsample_z`` rounded.  The one-process and
+    the worker bakes both call this, so they give the same bits."""
+    if callable(getattr(upsampler, "heights", None)):
+        return upsampler.heights(omega, z, scale=scale, dtype=np.float32)
+    return (scale * upsampler.upsample_z(omega, z).real).astype(np.float32)
+
+
+def _prepare(upsampler: Any) -> None:
+    """Build the upsampler's float32 arrays in the parent, so forked workers share them."""
+    if callable(getattr(upsampler, "prepare", None)) and callable(getattr(upsampler, "heights", None)):
+        upsampler.prepare(np.float32)
+
+
 def _init(upsampler: Any, scale: float) -> None:
     global _UP, _SCALE
     reset_in_child()
@@ -61,8 +82,7 @@ def _init(upsampler: Any, scale: float) -> None:
 
 def _real_z32(frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     omega, z = frame
-    zf = _UP.upsample_z(omega, z)
-    return (_SCALE * zf.real).astype(np.float32)  # as fine_positions._Displacer rounds it: same bits
+    return heights32(_UP, omega, z, _SCALE)  # as fine_positions computes it: same bits
 
 
 class _Pool:
@@ -201,6 +221,8 @@ def iter_frames(
     deforming base's coarse positions per frame, or None), in order, by ``processes`` workers;
     the same arrays as computing them here.  A dead worker raises :class:`WorkerLostError`."""
     pos = iter(positions) if positions is not None else None
+    if positions is None and callable(getattr(upsampler, "prepare", None)):
+        upsampler.prepare(np.float64)  # the static frames' arrays, shared by the forked workers
     items = ((np.asarray(om), np.asarray(z), None if pos is None else np.asarray(next(pos))) for om, z in coarse_frames)
     pool = _Pool(processes, upsampler, 1.0, _frame)
     try:
@@ -228,6 +250,7 @@ def iter_positions(
     P32 = np.asarray(upsampler.positions if base is None else base, dtype=np.float32)
     N32 = np.asarray(upsampler.normals, dtype=np.float32)
     frames = ((np.asarray(om), np.asarray(z)) for om, z in coarse_frames)
+    _prepare(upsampler)
     pool = _Pool(processes, upsampler, scale, _real_z32)
     try:
         for zr in pool.ordered(frames):

@@ -9,12 +9,18 @@ One level maps (mesh, omega, z) to (mesh', omega', z'):
   sample-averaged cotangent vector ``gbar = (1/K) sum_k sum_c b_{k,c} u_{f_k,c}``.
 
 :class:`Upsampler` does all topology work once (fine faces, S0, S1, the sample layout) and, for a
-static base mesh, all geometry too (fine positions and normals, the per-corner Gram-inverse
-coefficients that make the corner vectors linear in omega, the offsets P - P_k).  A frame is then
-a handful of gathers, one sparse product per level for gbar, one cos/sin over the sample terms and
-a segmented sum; ``omega_{l+1} = S1 omega_l`` is skipped at the last level (not needed for z).
-A deforming base mesh passes ``V`` per frame: positions are pushed through S0 and the geometry
-dependent arrays are recomputed for that frame (still vectorised).
+static base mesh, all geometry on the first frame (or :meth:`Upsampler.prepare`): the transport
+phases ``gbar . (P - P_k)`` of every sample are linear in omega for a fixed geometry, so the
+corner vectors, the sample average and the dot product are composed into one sparse operator per
+level.  What is not linear in omega (the phases enter through cos/sin, and z' at one level is the
+input of the next; supplement §3) runs per frame, per level: one sparse product for the transport
+phases, a block loop over faces for the sample terms (z in polar form, standard barycentrics as
+constants), one sparse sum into the fine vertices, ``omega_{l+1} = S1 omega_l`` (skipped at the
+last level).  :meth:`Upsampler.frame` runs it in float64; :meth:`Upsampler.heights` (the bake's
+``scale * Re z'``) in float32 by default (numpy's float32 cos/sin are vectorised, about 4x faster
+overall; error measured in ``tests/test_upsample.py``).  A deforming base mesh passes ``V`` per
+frame: positions are pushed through S0 and the transport phases computed step by step from that
+frame's geometry (still vectorised).
 
 The fine topology (vertex order supplement §2, 4 children per face, lexicographic edges at every level) is
 deterministic and the same for every frame.
@@ -57,7 +63,7 @@ DEFAULT_MEMORY_BUDGET = None  # bytes; None: sysmem.upsample_budget(), from the 
 # interpreter and libraries included) and 287 MB at level 4; rounded up.
 BYTES_PER_FINE_VERTEX = 2048
 BASE_BYTES = 128 * 1024**2
-_CHUNK = 4096  # faces per block in the per-frame loop (temporaries of ~0.6 MB stay in cache)
+_BLOCK = 2048  # faces per block in the per-frame loop (its work arrays stay in the L2 cache)
 
 
 def estimate_memory(n_vertices: int, levels: int) -> int:
@@ -108,38 +114,156 @@ class UpsampledFrame:
         return self.positions + (float(scale) * self.z.real)[:, None] * self.normals
 
 
+# --- float64 cosine and sine -----------------------------------------------------------------
+# numpy's float64 cos/sin are scalar libm calls (about 20 ns a value on the development machine,
+# more than half of a level's time), its float32 ones are vectorised (0.6 ns).  A 1024-entry
+# table of exp(2 pi i j / 1024) and a short Taylor series of exp(i delta), |delta| <= pi / 1024,
+# give both in float64 in under half of libm's time, within 7e-16 of it (|theta| < 1e3; see
+# tests/test_upsample.py).
+_TAB_N = 1024
+_TAB_COS = np.cos(np.arange(_TAB_N) * (2.0 * np.pi / _TAB_N))
+_TAB_SIN = np.sin(np.arange(_TAB_N) * (2.0 * np.pi / _TAB_N))
+_TAB_INV = _TAB_N / (2.0 * np.pi)
+# 2 pi / 1024 in three parts: 2 pi = hi + lo (hi the float64 nearest) and 1024 a power of two, so
+# both divide exactly; hi / 1024 is split once more so that j * part is exact for |j| < 2**29.
+_STEP_A = float(np.float32(6.283185307179586 / _TAB_N))
+_STEP_B = 6.283185307179586 / _TAB_N - _STEP_A
+_STEP_C = 2.4492935982947064e-16 / _TAB_N
+
+
+def _cos_sin64(theta: np.ndarray, cos_out: np.ndarray, sin_out: np.ndarray | None, work: list[np.ndarray]) -> None:
+    """``cos(theta)`` (and ``sin(theta)`` unless ``sin_out`` is None) of a float64 array.
+
+    ``work``: four float64 arrays and one int64 array shaped like ``theta`` (scratch).
+    ``theta`` itself is left unchanged.
+    """
+    j, d, d2, tmp, ji = work
+    np.multiply(theta, _TAB_INV, out=j)
+    np.rint(j, out=j)
+    np.multiply(j, _STEP_A, out=tmp)
+    np.subtract(theta, tmp, out=d)  # exact (Sterbenz): theta and j * A are within one step
+    np.multiply(j, _STEP_B, out=tmp)
+    d -= tmp
+    np.multiply(j, _STEP_C, out=tmp)
+    d -= tmp  # delta = theta - 2 pi j / 1024, |delta| <= pi / 1024
+    np.copyto(ji, j, casting="unsafe")
+    np.bitwise_and(ji, _TAB_N - 1, out=ji)
+    np.multiply(d, d, out=d2)
+    # sin(delta) = delta (1 - delta^2/6 + delta^4/120) (next term < 6e-22),
+    # cos(delta) - 1 = delta^2 (-1/2 + delta^2/24)      (next term < 1.2e-18)
+    np.multiply(d2, 1.0 / 120.0, out=tmp)
+    tmp -= 1.0 / 6.0
+    tmp *= d2
+    tmp *= d
+    d += tmp  # d = sin(delta)
+    np.multiply(d2, 1.0 / 24.0, out=tmp)
+    tmp -= 0.5
+    tmp *= d2  # tmp = cos(delta) - 1
+    tc = np.take(_TAB_COS, ji, out=j)
+    ts = np.take(_TAB_SIN, ji, out=d2)
+    # sin(theta) = ts + ts (cos d - 1) + tc sin d;  cos(theta) = tc + tc (cos d - 1) - ts sin d
+    if sin_out is not None:
+        np.multiply(ts, tmp, out=sin_out)
+        sin_out += ts
+        np.multiply(tc, d, out=cos_out)
+        sin_out += cos_out
+    np.multiply(ts, d, out=cos_out)
+    tmp *= tc
+    tmp += tc
+    np.subtract(tmp, cos_out, out=cos_out)
+
+
+def _cos_sin(theta: np.ndarray, cos_out: np.ndarray, sin_out: np.ndarray | None, work: list[np.ndarray]) -> None:
+    """cos (and sin) of ``theta`` in its own dtype: numpy's vectorised float32 functions, the
+    table above for float64."""
+    if theta.dtype == np.float32:
+        np.cos(theta, out=cos_out)
+        if sin_out is not None:
+            np.sin(theta, out=sin_out)
+    else:
+        _cos_sin64(theta, cos_out, sin_out, work)
+
+
+@dataclass(eq=False)
+class _Geometry:
+    """Position-dependent arrays of one level (see :meth:`_Level.geometry`)."""
+
+    Au: np.ndarray  # (3 xyz, 3 corners, nF): u_{f,c} = Au W1 + Bu W2 (see _Level.step)
+    Bu: np.ndarray
+    D: np.ndarray  # (3 xyz, 6 slots, nF): P - P_k of the regular samples (0 in unused slots)
+    D_irr: np.ndarray  # (nI, 3): P - P_k of the irregular samples
+    X_next: np.ndarray  # (nV + nE, 3) fine positions S0 X
+
+
+# Barycentrics of the regular samples (supplement §3) over the corners (0, 1, 2) of their face,
+# per slot: the vertex sample of corner k (slots 0-2) at 1 - 2 beta on k and beta = n alpha_n / 2
+# = 3/16 on the others (every valence but 3), the edge sample of the edge opposite k (slots 3-5)
+# at 1/4 on k and 3/8 on the others (interior edges).  Slots that differ (valence-3 vertices,
+# boundary edges) are the level's "exceptions", recomputed after the main pass.
+_B_STD = np.array(
+    [[5 / 8, 3 / 16, 3 / 16, 1 / 4, 3 / 8, 3 / 8],
+     [3 / 16, 5 / 8, 3 / 16, 3 / 8, 1 / 4, 3 / 8],
+     [3 / 16, 3 / 16, 5 / 8, 3 / 8, 3 / 8, 1 / 4]]
+)  # (3 corners, 6 slots)
+
+
+@dataclass(eq=False)
+class _Kernel:
+    """One level's per-frame arrays in one float dtype (built on first use).
+
+    ``B1``, ``B2``, ``B0``: ``(3 corners, 6 slots, 1)`` the standard weights of ``W1``, ``W2``
+    in a sample's phase and the barycentric of its own corner (see :meth:`_Level.step`);
+    ``FS``: ``(3, nF)`` CCW edge directions; ``R``: ``(nV + nE, 6 nF)`` the mean of each fine
+    vertex's used slots (``1 / K``); ``S1``: the 1-form stencil (None at the last level);
+    ``T`` ``(6 nF, nE)`` and ``T_irr`` ``(nI, nE)`` float64: the transport phases
+    ``gbar . (P - P_k)`` as linear maps of omega for the static geometry (None until built).
+    """
+
+    B1: np.ndarray
+    B2: np.ndarray
+    B0: np.ndarray
+    FS: np.ndarray
+    R: sp.csr_matrix
+    S1: sp.csr_matrix | None
+    T: sp.csr_matrix | None = None
+    T_irr: sp.csr_matrix | None = None
+
+
 class _Level:
-    """Precomputed data of one subdivision step (coarse mesh ``mesh`` -> next level).
+    """Precomputed topology of one subdivision step (coarse mesh ``mesh`` -> next level).
 
     The supplement §3 samples are split in two groups:
 
     - *regular*, laid out per coarse face as 6 slots: slot k < 3 is the vertex sample of corner k
-      (an interior vertex; weight 0 when that vertex is on the boundary), slot 3 + k the edge
+      (an interior vertex; unused when that vertex is on the boundary), slot 3 + k the edge
       sample of the edge opposite corner k (every face holds exactly one per edge).  Arrays over
-      these are ``(3, nF, 6)`` = (corner of the face, face, slot), so a frame needs no gathers of
-      sample size and the corner sum is three contiguous slab operations;
+      these are ``(3, 6, nF)`` = (corner of the face, slot, face): a frame needs no gathers of
+      sample size, the corner sum is three contiguous slabs, and per-corner or per-slot factors
+      broadcast along the contiguous face axis.  Almost all slots have the barycentrics of
+      ``_B_STD``, so a frame streams no weight arrays; the others are a short list;
     - *irregular*: the boundary-vertex samples (few), kept as a flat list.
     """
 
     def __init__(self, mesh: TriMesh, boundary: str, need_S1: bool) -> None:
         self.mesh = mesh
-        nV, nE, nF = mesh.nV, mesh.nE, mesh.nF
-        F, FE = mesh.F, mesh.FE
         rings = vertex_rings(mesh)
         self.S0 = loop_S0(mesh, boundary)
         self.S1 = loop_S1(mesh, boundary, rings) if need_S1 else None
         self.faces_fine = fine_faces(mesh)
-        smp = z_samples(mesh, boundary, rings)
+        self.n_new = mesh.nV + mesh.nE
+        self.FE = np.ascontiguousarray(mesh.FE.T, dtype=np.intp)  # (3, nF) edge opposite corner c
+        self.FT = np.ascontiguousarray(mesh.F.T, dtype=np.intp)  # (3, nF) vertex at corner c
+        self._slots(z_samples(mesh, boundary, rings))
+        self._kernels: dict[np.dtype, _Kernel] = {}
+        self._work: dict[tuple, list[np.ndarray]] = {}
+
+    def _slots(self, smp: dict[str, np.ndarray]) -> None:
+        """Split the samples into the regular slots and the irregular list (see the class doc)."""
+        mesh = self.mesh
+        nV, nF = mesh.nV, mesh.nF
+        F, FE = mesh.F, mesh.FE
         fs, b, tg = smp["face"], smp["bary"], smp["target"]
-        K = smp["count"][tg].astype(np.float64)
-        bw = b / K[:, None]
-        self.n_new = nV + nE
-        # gbar_t = sum_{k in t} sum_c (b_{k,c} / K) u_{f_k, c}: one (nNew, 3 nF) sparse product.
-        self.Gavg = sp.csr_matrix(
-            (bw.ravel(), (np.repeat(tg, 3), (3 * fs[:, None] + np.arange(3)).ravel())),
-            shape=(self.n_new, 3 * nF),
-        )
-        # Regular slots.
+        K = smp["count"][tg]
         is_v = tg < nV
         irr = is_v & mesh.boundary_vertices[np.minimum(tg, nV - 1)]
         reg = ~irr
@@ -149,43 +273,72 @@ class _Level:
         slot[vpos] = np.argmax(fv[vpos] == tg[vpos, None], axis=1)
         ep = ~is_v
         slot[ep] = 3 + np.argmax(FE[fs[ep]] == (tg[ep] - nV)[:, None], axis=1)
-        r_f, r_s = fs[reg], slot[reg]
-        if np.unique(r_f * 6 + r_s).size != r_f.size:
+        lin = slot[reg] * nF + fs[reg]  # flat (slot, face) index
+        if np.bincount(lin, minlength=6 * nF).max(initial=0) > 1:
             raise ValueError("internal error: two regular samples share a face slot")
-        self.reg_target = np.empty((nF, 6), dtype=np.int64)
-        self.reg_target[:, :3] = F  # unused vertex slots (boundary corners) add 0 to their vertex
-        self.reg_target[:, 3:] = nV + FE
-        self.reg_target[r_f, r_s] = tg[reg]
-        reg_b = np.zeros((3, nF, 6))
-        reg_b[:, r_f, r_s] = b[reg].T
-        reg_K = np.ones((nF, 6))
-        reg_K[r_f, r_s] = K[reg]
-        self.reg_b = reg_b
-        self.reg_bw = reg_b / reg_K
-        self.reg_B1 = reg_b[[1, 2, 0]]  # b_{c+1}: weight of w(c -> c+1)
-        self.reg_B2 = reg_b[[2, 0, 1]]  # b_{c+2}: weight of w(c -> c+2)
-        self.reg_tflat = self.reg_target.ravel()
+        order = np.argsort(lin)
+        idt = np.int32 if max(6 * nF, self.n_new) < 2**31 else np.int64
+        self.lin = lin[order].astype(idt)
+        self.lin_target = tg[reg][order].astype(idt)
+        self.lin_K = K[reg][order].astype(np.int32)
+        self.R = sp.csr_matrix((1.0 / self.lin_K, (self.lin_target, self.lin)), shape=(self.n_new, 6 * nF))
+        target = np.empty((6, nF), dtype=np.intp)
+        target[:3] = F.T  # unused vertex slots (boundary corners) are not summed by R
+        target[3:] = nV + FE.T
+        target.reshape(-1)[lin] = tg[reg]
+        self.target = target
+        used = np.zeros(6 * nF, dtype=bool)
+        used[lin] = True
+        self.used = used.reshape(6, nF)
+        breg = b[reg]
+        exc = np.flatnonzero((breg != _B_STD.T[slot[reg]]).any(axis=1))
+        self.exc_s, self.exc_f = lin[exc] // nF, lin[exc] % nF
+        self.exc_b = breg[exc]  # (nX, 3) barycentrics of the exception slots
+        self.exc_lin = lin[exc]
         # Irregular samples (boundary vertices).
         self.irr_face = fs[irr]
         self.irr_target = tg[irr]
         self.irr_b = b[irr]
-        self.irr_bw = bw[irr]
+        self.irr_bw = b[irr] / K[irr, None]
         self.irr_Fv = fv[irr]
-        idt = np.int32 if 3 * self.n_new < 2**31 else np.int64
-        self._td_indices = (3 * self.reg_target[..., None] + np.arange(3)).ravel().astype(idt)
-        self._td_indptr = np.arange(0, 18 * nF + 1, 3, dtype=idt if 18 * nF < 2**31 else np.int64)
-        self._td_shape = (6 * nF, 3 * self.n_new)
-        self._buf: dict[str, np.ndarray] = {}
 
-    def geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def bary(self) -> np.ndarray:
+        """``(3, 6, nF) float64`` barycentrics of every slot (0 in unused slots)."""
+        nF = self.mesh.nF
+        b = np.empty((3, 6, nF))
+        b[:] = _B_STD[:, :, None]
+        b[:, ~self.used] = 0.0
+        b[:, self.exc_s, self.exc_f] = self.exc_b.T
+        return b
+
+    def kernel(self, dtype: np.dtype) -> _Kernel:
+        """The per-frame arrays in ``dtype`` (float32 or float64), built on first use."""
+        dt = np.dtype(dtype)
+        k = self._kernels.get(dt)
+        if k is None:
+            k = _Kernel(
+                B1=_B_STD[[1, 2, 0], :, None].astype(dt),  # b_{c+1}, the weight of w(c -> c+1) = W1[c]
+                B2=-_B_STD[[2, 0, 1], :, None].astype(dt),  # b_{c+2}, of w(c -> c+2) = -W2[c]
+                B0=_B_STD[:, :, None].astype(dt),
+                FS=np.ascontiguousarray(self.mesh.FE_sign.T, dtype=dt),
+                R=self.R.astype(dt),
+                S1=None if self.S1 is None else self.S1.astype(dt),
+            )
+            self._kernels[dt] = k
+        return k
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_work"] = {}  # scratch arrays are rebuilt on first use (smaller pickles for workers)
+        return state
+
+    def geometry(self, X: np.ndarray) -> _Geometry:
         """Position-dependent arrays for coarse positions ``X (nV, 3)``.
 
-        Returns ``(Aco, Bco, TD, D_irr, X_next)``: ``u_{f,c} = w(c->c+1) Aco[f,c] +
-        w(c->c+2) Bco[f,c]`` (``(nF, 3, 3)`` each: supplement eq. 52's Gram inverse folded with
-        the edge vectors, so corner vectors are linear in omega); ``D = P - P_k`` of the regular
-        samples as a sparse ``(6 nF, 3 nNew)`` matrix ``TD`` (so ``TD @ gbar.ravel()`` is the
-        transport phase of every regular sample) and of the irregular ones as ``(nI, 3)``; and
-        the fine positions ``S0 X``.
+        ``u_{f,c} = w(c->c+1) Aco[f,c] + w(c->c+2) Bco[f,c]`` (supplement eq. 52's Gram inverse
+        folded with the edge vectors, so corner vectors are linear in omega), stored as
+        :class:`_Geometry` ``Au = Aco``, ``Bu = -Bco`` over ``W1``, ``W2`` (:meth:`step`); ``D =
+        P - P_k`` of the samples; the fine positions ``S0 X``.
         """
         F = self.mesh.F
         x = X[F]
@@ -203,86 +356,191 @@ class _Level:
                 f"(first: face {f} of a mesh with {F.shape[0]} faces)"
             )
         det = det[..., None]
-        Aco = (g22[..., None] * e1 - g12[..., None] * e2) / det
-        Bco = (g11[..., None] * e2 - g12[..., None] * e1) / det
+        Au = np.ascontiguousarray(((g22[..., None] * e1 - g12[..., None] * e2) / det).transpose(2, 1, 0))
+        Bu = np.ascontiguousarray(((g12[..., None] * e1 - g11[..., None] * e2) / det).transpose(2, 1, 0))
         X_next = self.S0 @ X
-        Pk = np.einsum("cfs,fcd->fsd", self.reg_b, x)
-        D_reg = X_next[self.reg_target] - Pk
+        D = X_next.T[:, self.target] - np.einsum("csf,fcd->dsf", self.bary(), x)
+        D[:, ~self.used] = 0.0
         D_irr = X_next[self.irr_target] - np.einsum("sc,scd->sd", self.irr_b, X[self.irr_Fv])
-        # t = gbar . D as one sparse product: row (f, s) holds D_reg[f, s] at gbar[target] x/y/z.
-        TD = sp.csr_matrix((D_reg.ravel(), self._td_indices, self._td_indptr), shape=self._td_shape)
-        return Aco, Bco, TD, D_irr, X_next
+        return _Geometry(Au, Bu, D, D_irr, X_next)
 
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_buf"] = {}  # work arrays are rebuilt on first use (smaller pickles for workers)
-        return state
+    def transport_matrices(self, geo: _Geometry, dtype: np.dtype) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """``T (6 nF, nE)`` in ``dtype`` and ``T_irr (nI, nE)`` float64 with ``t = T @ omega`` the
+        transport phases ``gbar . (P - P_k)`` of the regular slots (row ``s nF + f``) and of the
+        irregular samples: the corner vectors, the sample average and the dot product composed
+        (all linear in omega for a fixed geometry), one sparse product a frame instead of three
+        steps (about 50 nonzeros a face; 2.8x faster at 250K faces).
 
-    def _buffer(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
-        # Persistent work arrays: first-touch page faults of fresh 10-100 MB temporaries cost
-        # more than the arithmetic at level 5.
-        buf = self._buf.get(name)
-        if buf is None:
-            buf = self._buf[name] = np.empty(shape)
-        return buf
+        Built without sparse products: ``gbar_d = M_d @ omega`` with the three ``M_d`` on one
+        pattern (the same COO indices, zeros kept), so that row ``(s, f)`` of ``T`` is
+        ``sum_d D[d, s, f] M_d[target]``: a gather of ``M``'s rows.
+        """
+        nF, nE, nN = self.mesh.nF, self.mesh.nE, self.n_new
+        lin, used = self.lin, self.used
+        K = np.ones(6 * nF)
+        K[lin] = self.lin_K
+        bw = self.bary() / K.reshape(6, nF)  # (3, 6, nF) b_c / K
+        FS = self.mesh.FE_sign.T
+        fi = self.irr_face
+        idt = np.int32 if max(nN, nE) < 2**31 else np.int64
+        rows = np.tile(np.concatenate([self.lin_target, self.irr_target]).astype(idt), 3)
+        cols = np.concatenate(
+            [np.concatenate([np.broadcast_to(self.FE[k], (6, nF))[used], self.FE[k, fi]]) for k in range(3)]
+        ).astype(idt)
+        M = []
+        for d in range(3):  # edge k of a face is W1 of corner k+1 and W2 of corner k+2
+            coef = []
+            for k in range(3):
+                c1, c2 = (k + 1) % 3, (k + 2) % 3
+                reg = (FS[k] * (bw[c1] * geo.Au[d, c1] + bw[c2] * geo.Bu[d, c2]))[used]
+                irr = FS[k, fi] * (self.irr_bw[:, c1] * geo.Au[d, c1, fi] + self.irr_bw[:, c2] * geo.Bu[d, c2, fi])
+                coef += [reg, irr]
+            Md = sp.csr_matrix((np.concatenate(coef), (rows, cols)), shape=(nN, nE))  # duplicates summed, zeros kept
+            M.append(sp.csr_matrix((Md.data.copy(), Md.indices.copy(), Md.indptr), shape=(nN, nE)))  # compact
+            del coef, Md
+        del rows, cols, bw
+        T = _rows_of(M, self.lin_target, geo.D.reshape(3, -1)[:, lin], lin, 6 * nF, np.dtype(dtype))
+        nI = self.irr_target.size
+        T_irr = _rows_of(M, self.irr_target, geo.D_irr.T, np.arange(nI), nI, np.dtype(np.float64))
+        return T, T_irr
 
-    def upsample_z(
-        self,
-        omega: np.ndarray,
-        z: np.ndarray,
-        Aco: np.ndarray,
-        Bco: np.ndarray,
-        TD: sp.csr_matrix,
-        D_irr: np.ndarray,
-    ) -> np.ndarray:
-        """supplement §3 for one level: ``(nV + nE,) complex128`` fine z from coarse ``omega``, ``z``."""
-        mesh = self.mesh
-        nF = mesh.nF
-        # Same as mesh.corner_edge_omega (tested against it), without np.roll's overhead.
-        w = omega[mesh.FE] * mesh.FE_sign  # CCW value of the edge opposite each corner
-        oij = w[:, [2, 0, 1]]  # w(c -> c+1): the edge opposite c+2
-        oik = -w[:, [1, 2, 0]]  # w(c -> c+2): minus the CCW edge opposite c+1
-        u = oij[..., None] * Aco + oik[..., None] * Bco  # corner vectors (nF, 3, 3)
-        gbar = self.Gavg @ u.reshape(-1, 3)  # (nNew, 3) sample-averaged cotangent vectors
-        t = (TD @ gbar.ravel()).reshape(nF, 6)  # transport phases gbar . (P - P_k)
-        zc = z[mesh.F]  # (nF, 3)
-        re = np.empty((nF, 6))
-        im = np.empty((nF, 6))
-        # Blocks of faces keep every temporary in cache (a plain whole-array version is
-        # memory-bound at level 5 and about 25% slower).
-        ch = min(_CHUNK, nF)
-        th_b, c_b, p_b, q_b, x_b = (self._buffer(k, (3, ch, 6)) for k in ("th", "cos", "p", "q", "x"))
-        B1, B2, BW = self.reg_B1, self.reg_B2, self.reg_bw
+    def _corner_omega(self, k: _Kernel, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(W1, W2)``, ``(3, nF)`` each: ``w(c -> c+1) = W1[c]`` and ``w(c -> c+2) = -W2[c]``
+        (the CCW values of the edges opposite c+2 and c+1)."""
+        W = np.take(om, self.FE, mode="clip")
+        W *= k.FS
+        return W[[2, 0, 1]], W[[1, 2, 0]]
+
+    def chain_transport(self, geo: _Geometry, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The transport phases ``(6, nF)`` and ``(nI,)`` step by step (float64; for per-frame
+        geometry, where composing :meth:`transport_matrices` would cost more than it saves)."""
+        k = self.kernel(np.float64)
+        W1, W2 = self._corner_omega(k, om)
+        u = geo.Au * W1 + geo.Bu * W2  # (3 xyz, 3 corners, nF) corner vectors
+        g = np.einsum("csf,dcf->dsf", self.bary(), u)  # each slot's b_c-weighted sum of its face's u
+        gbar = np.stack([k.R @ g[d].ravel() for d in range(3)])  # (3, nNew) sample-averaged
+        if self.irr_target.size:
+            gi = np.einsum("sc,dcs->ds", self.irr_bw, u[:, :, self.irr_face])
+            for d in range(3):
+                np.add.at(gbar[d], self.irr_target, gi[d])
+        t = np.einsum("dsf,dsf->sf", geo.D, gbar[:, self.target])
+        t_irr = np.einsum("sd,ds->s", geo.D_irr, gbar[:, self.irr_target])
+        return t, t_irr
+
+    def _scratch(self, dt: np.dtype, n: int) -> list[np.ndarray]:
+        # Persistent work arrays (first-touch page faults of fresh temporaries cost more than the
+        # arithmetic): theta, weights, cos, sin, then the float64 table's scratch.
+        key = (dt, n)
+        bufs = self._work.get(key)
+        if bufs is None:
+            bufs = self._work[key] = [np.empty((3, 6, n), dtype=dt) for _ in range(4)]
+            if dt == np.float64:
+                bufs += [np.empty((3, 6, n)) for _ in range(4)] + [np.empty((3, 6, n), dtype=np.int64)]
+        return bufs
+
+    def step(
+        self, k: _Kernel, om: np.ndarray, A: np.ndarray, psi: np.ndarray, t: np.ndarray, t_irr: np.ndarray,
+        imag: bool, amp: float,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """supplement §3 for one level in the kernel's dtype.
+
+        Coarse ``om (nE,)``, ``z = A exp(i psi)`` (``(nV,)`` each), transport phases ``t (6, nF)``
+        and ``t_irr (nI,)``; returns ``amp`` times the fine ``(Re z', Im z')`` (``(nV + nE,)``;
+        ``Im`` None unless ``imag``).  Sample k of fine vertex t adds ``b_c |z_c| exp(i theta) / K``
+        over its face's corners c, ``theta = b_{c+1} w(c->c+1) + b_{c+2} w(c->c+2) + arg z_c +
+        gbar . (P - P_k)``: z in polar form makes the corner sum two products instead of four.
+        """
+        nF = self.mesh.nF
+        W1, W2 = self._corner_omega(k, om)
+        Ac, Pc = np.take(A, self.FT, mode="clip"), np.take(psi, self.FT, mode="clip")
+        if amp != 1.0:
+            Ac *= amp
+        dt = k.FS.dtype
+        re = np.empty((6, nF), dtype=dt)
+        im = np.empty((6, nF), dtype=dt) if imag else None
+        ch = min(_BLOCK, nF)
         for a in range(0, nF, ch):
             b = min(a + ch, nF)
-            n = b - a
-            T, C, P, Q, X = th_b[:, :n], c_b[:, :n], p_b[:, :n], q_b[:, :n], x_b[:, :n]
-            np.multiply(B1[:, a:b], oij[a:b].T[:, :, None], out=T)
-            np.multiply(B2[:, a:b], oik[a:b].T[:, :, None], out=X)
-            T += X
-            T += t[None, a:b]
-            np.cos(T, out=C)
-            S = np.sin(T, out=T)
-            zz = zc[a:b].T
-            np.multiply(BW[:, a:b], zz.real[:, :, None], out=P)  # b_c / K * Re z_c
-            np.multiply(BW[:, a:b], zz.imag[:, :, None], out=Q)
-            r = re[a:b]
-            i = im[a:b]
-            np.sum(np.multiply(P, C, out=X), axis=0, out=r)
-            r -= np.multiply(Q, S, out=X).sum(axis=0)
-            np.sum(np.multiply(P, S, out=X), axis=0, out=i)
-            i += np.multiply(Q, C, out=X).sum(axis=0)
-        nn = self.n_new
-        zr_new = np.bincount(self.reg_tflat, weights=re.ravel(), minlength=nn)
-        zi_new = np.bincount(self.reg_tflat, weights=im.ravel(), minlength=nn)
+            TH, X, C, S, *work = self._scratch(dt, b - a)
+            np.multiply(k.B1, W1[:, None, a:b], out=TH)
+            np.multiply(k.B2, W2[:, None, a:b], out=X)
+            TH += X
+            TH += Pc[:, None, a:b]
+            TH += t[None, :, a:b]
+            _cos_sin(TH, C, S if imag else None, work)
+            np.multiply(k.B0, Ac[:, None, a:b], out=X)
+            C *= X
+            np.add(C[0], C[1], out=re[:, a:b])
+            re[:, a:b] += C[2]
+            if im is not None:
+                S *= X
+                np.add(S[0], S[1], out=im[:, a:b])
+                im[:, a:b] += S[2]
+        if self.exc_f.size:  # the slots whose barycentrics are not _B_STD's
+            f, b = self.exc_f, self.exc_b
+            th = b[:, [1, 2, 0]] * W1[:, f].T - b[:, [2, 0, 1]] * W2[:, f].T + Pc[:, f].T + t[self.exc_s, f][:, None]
+            val = b * Ac[:, f].T
+            re.reshape(-1)[self.exc_lin] = (val * np.cos(th)).sum(axis=1)
+            if im is not None:
+                im.reshape(-1)[self.exc_lin] = (val * np.sin(th)).sum(axis=1)
+        zr = k.R @ re.reshape(-1)
+        zi = None if im is None else k.R @ im.reshape(-1)
         if self.irr_target.size:
-            fi = self.irr_face
-            th = self.irr_b[:, [1, 2, 0]] * oij[fi] + self.irr_b[:, [2, 0, 1]] * oik[fi]
-            th += np.einsum("sd,sd->s", gbar[self.irr_target], D_irr)[:, None]
-            val = (self.irr_bw * z[self.irr_Fv] * np.exp(1j * th)).sum(axis=1)
-            zr_new += np.bincount(self.irr_target, weights=val.real, minlength=nn)
-            zi_new += np.bincount(self.irr_target, weights=val.imag, minlength=nn)
-        return zr_new + 1j * zi_new
+            self._irregular(k, W1, W2, A, psi, t_irr, amp, zr, zi)
+        return zr, zi
+
+    def _irregular(self, k, W1, W2, A, psi, t_irr, amp, zr, zi) -> None:  # noqa: ANN001
+        """Add the boundary-vertex samples (float64) to ``zr``/``zi`` in place."""
+        fi, Fv, b = self.irr_face, self.irr_Fv, self.irr_b
+        W1i, W2i = W1[:, fi].T.astype(np.float64), W2[:, fi].T.astype(np.float64)
+        th = b[:, [1, 2, 0]] * W1i - b[:, [2, 0, 1]] * W2i + psi[Fv] + t_irr[:, None]
+        val = (amp * self.irr_bw) * A[Fv]
+        np.add.at(zr, self.irr_target, (val * np.cos(th)).sum(axis=1).astype(zr.dtype))
+        if zi is not None:
+            np.add.at(zi, self.irr_target, (val * np.sin(th)).sum(axis=1).astype(zi.dtype))
+
+
+def _rows_of(
+    M: list[sp.csr_matrix], targets: np.ndarray, D: np.ndarray, rows: np.ndarray, n_rows: int, dt: np.dtype
+) -> sp.csr_matrix:
+    """``(n_rows, nE)`` CSR in ``dt`` whose row ``rows[i]`` (increasing) is
+    ``sum_d D[d, i] M[d][targets[i]]`` (the three ``M[d]`` share one pattern; other rows empty).
+    Filled in blocks of rows with scipy's row gather, so the work arrays stay a fraction of the
+    result."""
+    M0 = M[0]
+    length = np.diff(M0.indptr)[targets]
+    counts = np.zeros(n_rows, dtype=np.int64)
+    counts[rows] = length
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    nnz = int(indptr[-1])
+    indices = np.empty(nnz, dtype=np.int32 if max(nnz, M0.shape[1]) < 2**31 else np.int64)
+    data = np.empty(nnz, dtype=dt)
+    step = max(1, (rows.size + 11) // 12)
+    for a in range(0, rows.size, step):
+        b = min(a + step, rows.size)
+        lo, hi = int(indptr[rows[a]]), int(indptr[rows[b - 1] + 1])  # one contiguous run of the result
+        if hi == lo:
+            continue
+        ln = length[a:b]
+        S = [m[targets[a:b]] for m in M]
+        indices[lo:hi] = S[0].indices
+        val = np.repeat(D[0, a:b], ln) * S[0].data
+        for d in (1, 2):
+            val += np.repeat(D[d, a:b], ln) * S[d].data
+        data[lo:hi] = val
+    return sp.csr_matrix((data, indices, indptr), shape=(n_rows, M0.shape[1]))
+
+
+def _polar(zr: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(|z|, arg z)`` of ``z = zr + i zi`` in their dtype (``np.hypot`` is 5x slower here)."""
+    return np.sqrt(zr * zr + zi * zi), np.arctan2(zi, zr)
+
+
+def _float_dtype(dtype: type | np.dtype) -> np.dtype:
+    dt = np.dtype(dtype)
+    if dt not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dt}")
+    return dt
 
 
 def _as_int_levels(levels: int) -> int:
@@ -342,15 +600,13 @@ class Upsampler:
         self.boundary = boundary
         self.base = TriMesh(V, F)
         self._levels: list[_Level] = []
-        self._geom: list[tuple[np.ndarray, ...]] = []
         mesh = self.base
         X = mesh.V
         faces = mesh.F
         for lv in range(levels):
             L = _Level(mesh, boundary, need_S1=lv < levels - 1)
-            *geo, X = L.geometry(mesh.V)
+            X = L.S0 @ X
             self._levels.append(L)
-            self._geom.append(tuple(geo))
             faces = L.faces_fine
             if lv < levels - 1:
                 mesh = TriMesh(X, faces)
@@ -361,6 +617,18 @@ class Upsampler:
         self.positions.setflags(write=False)
         self.normals.setflags(write=False)
         self._lock = threading.Lock()  # the levels' work buffers are shared between calls
+
+    def prepare(self, dtype: type | np.dtype = np.float64) -> Upsampler:
+        """Build the static-geometry arrays of the per-frame step in ``dtype`` now (float64:
+        :meth:`frame`, :meth:`upsample_z`; float32: :meth:`heights`) instead of on the first
+        frame; e.g. before forking workers, which then share them.  Returns ``self``."""
+        dt = _float_dtype(dtype)
+        with self._lock:
+            for L in self._levels:
+                k = L.kernel(dt)
+                if k.T is None:
+                    k.T, k.T_irr = L.transport_matrices(L.geometry(L.mesh.V), dt)
+        return self
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -404,24 +672,56 @@ class Upsampler:
         omega, z, V = self._check(omega, z, V)
         return self._run(omega, z, V)[0]
 
-    def _run(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
+    def heights(
+        self, omega: np.ndarray, z: np.ndarray, *, scale: float = 1.0, dtype: type | np.dtype = np.float32
+    ) -> np.ndarray:
+        """``(nV',)`` ``scale * Re z'``, the wrinkle's offset along the fine normals
+        (:attr:`normals`; the bake's displacement), computed in ``dtype`` (default float32: about
+        4x faster than float64 at 500K fine vertices; measured against float64 in
+        ``tests/test_upsample.py``).  Static base mesh only (the rest positions)."""
+        omega, z, _ = self._check(omega, z, None)
+        scale = float(scale)
+        if not np.isfinite(scale):
+            raise ValueError(f"scale must be finite, got {scale}")
+        dt = _float_dtype(dtype)
+        if not self._levels:
+            return (scale * z.real).astype(dt)
         with self._lock:
-            return self._run_unlocked(omega, z, V)
+            return self._levels_run(omega, z, None, dt, imag=False, scale=scale)[0]
 
-    def _run_unlocked(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None):
+    def _run(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(z' (nV',) complex128, fine positions or None)`` in float64."""
+        if not self._levels:
+            return z.copy(), V
+        with self._lock:
+            zr, zi, X = self._levels_run(omega, z, V, np.dtype(np.float64), imag=True, scale=1.0)
+        out = np.empty(zr.size, dtype=np.complex128)
+        out.real, out.imag = zr, zi
+        return out, X
+
+    def _levels_run(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None, dt: np.dtype, imag: bool, scale: float):
+        om = omega.astype(dt)
+        A, psi = np.abs(z).astype(dt), np.angle(z).astype(dt)
         X = V
+        last = len(self._levels) - 1
         for lv, L in enumerate(self._levels):
+            k = L.kernel(dt)
             if V is None:
-                geo = self._geom[lv]
+                if k.T is None:
+                    k.T, k.T_irr = L.transport_matrices(L.geometry(L.mesh.V), dt)
+                t, t_irr = (k.T @ om).reshape(6, -1), k.T_irr @ om.astype(np.float64, copy=False)
             else:
-                *geo, X = L.geometry(X)
-            z = L.upsample_z(omega, z, *geo)
-            if L.S1 is not None:
-                omega = L.S1 @ omega
-        return z, X
+                geo = L.geometry(X)
+                X = geo.X_next
+                t, t_irr = L.chain_transport(geo, om)
+            zr, zi = L.step(k, om, A, psi, t, t_irr, imag or lv < last, scale if lv == last else 1.0)
+            if lv < last:
+                A, psi = _polar(zr, zi)
+                om = k.S1 @ om
+        return zr, zi, X
 
     def frame(self, omega: np.ndarray, z: np.ndarray, V: np.ndarray | None = None) -> UpsampledFrame:
-        """Upsample one frame.
+        """Upsample one frame (float64).
 
         Args:
             omega: ``(nE,) float64`` radians per base edge (low -> high, lexicographic edges).

@@ -389,3 +389,127 @@ def test_pickle_roundtrip_for_spawned_workers() -> None:
     ref = up.frame(om, z).z
     up2 = pickle.loads(pickle.dumps(up))
     np.testing.assert_array_equal(up2.frame(om, z).z, ref)
+
+
+# --- the per-frame kernel: composed transport, float32 heights, the float64 sine table -----------
+
+
+def test_cos_sin64_table_matches_libm() -> None:
+    """solver.upsample's float64 cos/sin (table + short series, used because numpy's float64
+    sin/cos are scalar libm calls): within 7e-16 of numpy's up to |theta| = 1000 (measured
+    6.7e-16), the cos-only call gives the same bits, the input is left alone."""
+    from solver.upsample import _cos_sin64
+
+    rng = np.random.default_rng(3)
+    theta = np.concatenate([rng.uniform(-r, r, 20_000) for r in (0.01, 1, 10, 100, 1000)])
+    theta = np.concatenate([theta, np.arange(-8, 9) * np.pi / 512, [0.0, np.pi, -np.pi, 2 * np.pi]])
+    keep = theta.copy()
+    work = [np.empty_like(theta) for _ in range(4)] + [np.empty(theta.shape, np.int64)]
+    c, s, c2 = np.empty_like(theta), np.empty_like(theta), np.empty_like(theta)
+    _cos_sin64(theta, c, s, work)
+    _cos_sin64(theta, c2, None, work)
+    np.testing.assert_array_equal(theta, keep)
+    np.testing.assert_array_equal(c2, c)
+    assert np.abs(c - np.cos(theta)).max() < 7e-16
+    assert np.abs(s - np.sin(theta)).max() < 7e-16
+
+
+@pytest.mark.parametrize("boundary", ["free", "fixed"])
+@pytest.mark.parametrize("name", ["grid", "icosphere", "boundary_fan2", "interior_fan3"])
+def test_composed_transport_equals_step_by_step(name: str, boundary: str) -> None:
+    """The static path's precomputed ``T`` (corner vectors, sample average and dot product
+    composed into one sparse operator of omega) gives the transport phases of applying the three
+    steps one after the other (the deforming path's ``chain_transport``), on every level."""
+    V, F = MESHES[name]()
+    up = Upsampler(V, F, 3, boundary)
+    rng = np.random.default_rng(7)
+    om = rng.standard_normal(up.base.nE)
+    for L in up._levels:
+        geo = L.geometry(L.mesh.V)
+        T, T_irr = L.transport_matrices(geo, np.float64)
+        t, t_irr = L.chain_transport(geo, om)
+        scale = max(1.0, np.abs(t).max())
+        np.testing.assert_allclose((T @ om).reshape(6, -1), t, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(T_irr @ om, t_irr, rtol=0, atol=1e-13 * scale)
+        assert T.shape == (6 * L.mesh.nF, L.mesh.nE)
+        if L.S1 is not None:
+            om = L.S1 @ om
+
+
+# Measured float32 error of Upsampler.heights relative to max |z'| (float64 frame()): at most
+# 4.0e-7 on the procedural meshes below (levels 1-3, omega scales 1-10), 3.1e-7 on the bunny
+# oracle frame (levels 2-3) and 4.6e-7 on the bunny keyframe at level 4.
+F32_REL_BOUND = 2e-6
+
+
+@pytest.mark.parametrize("boundary", ["free", "fixed"])
+@pytest.mark.parametrize("name", ["grid", "torus", "icosphere", "boundary_fan2", "interior_fan3"])
+def test_heights_float32_within_bound_of_float64(name: str, boundary: str) -> None:
+    V, F = MESHES[name]()
+    for L in (1, 3):
+        up = Upsampler(V, F, L, boundary)
+        for field_scale in (1.0, 10.0):
+            om, z = random_field(up.base, seed=L, scale=field_scale)
+            ref = up.frame(om, z).z
+            h = up.heights(om, z, scale=2.5)
+            assert h.dtype == np.float32 and h.shape == (up.n_vertices,)
+            assert np.abs(h - 2.5 * ref.real).max() <= F32_REL_BOUND * 2.5 * np.abs(ref).max()
+            # float64 heights are frame()'s real part (the same arithmetic; the scale applied inside)
+            np.testing.assert_array_equal(up.heights(om, z, dtype=np.float64), ref.real)
+            h64 = up.heights(om, z, scale=2.5, dtype=np.float64)
+            np.testing.assert_allclose(h64, 2.5 * ref.real, rtol=0, atol=1e-15 * np.abs(ref).max())
+
+
+@pytest.mark.shared
+def test_heights_float32_on_the_authors_oracle(shared_dir) -> None:
+    """float32 heights against the authors' upsampled bunny frame (level 3): within the float32
+    bound of max |z| (the float64 path matches to 1e-10, test_authors_oracle)."""
+    from scipy.spatial import cKDTree
+
+    from solver.io import read_obj, read_omega, read_zvals
+
+    d = shared_dir / "data" / "bunny_localRotation_frame25"
+    V, F = read_obj(d / "mesh.obj")
+    omega = read_omega(d / "omega.txt", TriMesh(V, F).nE)
+    z = read_zvals(d / "zvals.txt", V.shape[0])
+    Va, _ = read_obj(d / "authors_wrinkled_L3.obj")
+    za = np.loadtxt(d / "authors_z_L3.txt")
+    up = Upsampler(V, F, 3, "free")
+    _, idx = cKDTree(up.frame(omega, z).displaced(1.0)).query(Va)
+    h = up.heights(omega, z)
+    err = np.abs(h[idx] - za[:, 0]).max()
+    print(f"float32 heights vs the authors' Re z (L3): {err:.2e} (max |z| {np.abs(za[:, 0] + 1j * za[:, 1]).max():.3g})")
+    assert err <= F32_REL_BOUND * np.abs(za[:, 0] + 1j * za[:, 1]).max()
+
+
+def test_heights_input_checks_and_level_zero() -> None:
+    V, F = grid(4, 4)
+    up0 = Upsampler(V, F, 0)
+    om, z = random_field(up0.base)
+    np.testing.assert_array_equal(up0.heights(om, z, scale=2.0), (2.0 * z.real).astype(np.float32))
+    up = Upsampler(V, F, 1)
+    with pytest.raises(ValueError, match="dtype must be float32 or float64"):
+        up.heights(om, z, dtype=np.float16)
+    with pytest.raises(ValueError, match="scale must be finite"):
+        up.heights(om, z, scale=np.inf)
+    with pytest.raises(ValueError, match="omega must have shape"):
+        up.heights(om[:-1], z)
+    with pytest.raises(ValueError, match="dtype must be float32 or float64"):
+        up.prepare(np.int32)
+
+
+def test_prepare_and_pickle_keep_results() -> None:
+    """prepare() only moves work earlier; a pickled upsampler (spawned workers) gives the same
+    bits in both precisions."""
+    import pickle
+
+    V, F = torus(10, 6)
+    om, z = random_field(Upsampler(V, F, 0).base, seed=9)
+    lazy = Upsampler(V, F, 2)
+    ref, ref32 = lazy.frame(om, z).z, lazy.heights(om, z)
+    eager = Upsampler(V, F, 2).prepare(np.float64).prepare(np.float32)
+    np.testing.assert_array_equal(eager.frame(om, z).z, ref)
+    np.testing.assert_array_equal(eager.heights(om, z), ref32)
+    again = pickle.loads(pickle.dumps(eager))
+    np.testing.assert_array_equal(again.frame(om, z).z, ref)
+    np.testing.assert_array_equal(again.heights(om, z), ref32)
