@@ -444,23 +444,28 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
     )
 
 
-def z_samples(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -> dict[str, np.ndarray]:
+def z_samples(
+    mesh: TriMesh, boundary: str = "free", rings: Rings | None = None, *, ordered: bool = True
+) -> dict[str, np.ndarray]:
     """The supplement §3 sample layout of one level, sorted by target fine vertex.
 
     Returns a dict of arrays over samples ``s`` (``nS`` of them):
     ``face (nS,) int64``: the coarse face holding the sample; ``bary (nS, 3) float64``:
     barycentrics over that face's corners 0, 1, 2; ``target (nS,) int64``: the fine vertex it
-    contributes to (non-decreasing); ``count (nV + nE,) int64``: K per fine vertex;
-    ``start (nV + nE,) int64``: first sample of each fine vertex.
+    contributes to (non-decreasing); ``slot (nS,) int64``: the corner of the face at the sample's
+    old vertex (0-2), or 3 + the corner opposite its edge (3-5); ``count (nV + nE,) int64``: K
+    per fine vertex; ``start (nV + nE,) int64``: first sample of each fine vertex.
+    ``ordered=False`` skips the sort by target (``target`` is then in no particular order and
+    ``start`` is not returned): for callers that only scatter by target.
     """
     fixed = _check_mode(boundary)
     if rings is None:
         rings = vertex_rings(mesh)
     R = rings
     nV, nE = mesh.nV, mesh.nE
-    faces, barys, targets = [], [], []
+    faces, barys, targets, slots = [], [], [], []
 
-    def put(t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray) -> None:
+    def put(t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray, slot: np.ndarray) -> None:
         """Samples in faces f; w (n, 3) barycentrics relative to corner (corner, +1, +2)."""
         b = np.zeros((f.size, 3))
         r = np.arange(f.size)
@@ -469,6 +474,7 @@ def z_samples(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None)
         faces.append(f)
         barys.append(b)
         targets.append(t)
+        slots.append(slot)
 
     # Interior old vertices: one sample per incident face, 1-2b* at v and b* = n alpha_n / 2.
     iv = np.flatnonzero(~R.boundary)
@@ -477,16 +483,18 @@ def z_samples(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None)
     sel = kk[None, :] < R.nf[iv, None]
     vv = np.broadcast_to(iv[:, None], sel.shape)[sel]
     bs = (R.nf[vv] * loop_alpha(R.nf[vv]) / 2.0)[:, None]
-    put(vv, R.face[iv][sel], R.corner[iv][sel], np.hstack([1 - 2 * bs, bs, bs]))
+    cv = R.corner[iv][sel]
+    put(vv, R.face[iv][sel], cv, np.hstack([1 - 2 * bs, bs, bs]), cv)
     # Boundary old vertices.
     bvi = np.flatnonzero(R.boundary)
     f0, c0 = R.face[bvi, 0], R.corner[bvi, 0]  # F_0 = (v, a_0, a_1): boundary edge v-a_0
     if fixed:
-        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)))
+        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)), c0)
     else:
-        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)))
+        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)), c0)
         last = R.nf[bvi] - 1  # F_{m-1} = (v, a_{m-1}, a_m): boundary edge v-a_m
-        put(bvi, R.face[bvi, last], R.corner[bvi, last], np.tile([0.75, 0.0, 0.25], (bvi.size, 1)))
+        cl = R.corner[bvi, last]
+        put(bvi, R.face[bvi, last], cl, np.tile([0.75, 0.0, 0.25], (bvi.size, 1)), cl)
     # Edge vertices: 3/8, 3/8, 1/4 in both faces; boundary edges their midpoint.
     EFc = edge_face_corners(mesh)
     be = mesh.boundary_edges
@@ -494,17 +502,21 @@ def z_samples(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None)
     for s in (0, 1):
         es = eidx if s == 0 else eidx[~be]
         w = np.where(be[es, None], [[0.0, 0.5, 0.5]], [[0.25, 0.375, 0.375]])
-        put(nV + es, mesh.EF[es, s], EFc[es, s], w)
+        put(nV + es, mesh.EF[es, s], EFc[es, s], w, 3 + EFc[es, s])
     face = np.concatenate(faces)
     bary = np.concatenate(barys)
     target = np.concatenate(targets)
-    order = np.argsort(target, kind="stable")
+    slot = np.concatenate(slots)
     count = np.bincount(target, minlength=nV + nE)
+    if not ordered:
+        return {"face": face, "bary": bary, "target": target, "slot": slot, "count": count}
+    order = np.argsort(target, kind="stable")
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
     return {
         "face": face[order],
         "bary": bary[order],
         "target": target[order],
+        "slot": slot[order],
         "count": count,
         "start": start,
     }
