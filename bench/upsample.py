@@ -1,13 +1,19 @@
 """Benchmark CWF upsampling (solver/upsample.py) on an example folder in the authors' format.
 
     python bench/upsample.py [EXAMPLE_DIR] [--levels 2 3 4 5] [--frames N] [--out DIR]
-        [--boundary free|fixed] [--processes P]
+        [--boundary free|fixed] [--processes P] [--threads T] [--yardstick]
 
 EXAMPLE_DIR (default ``../shared/data/bunny_localRotation`` next to the repository) holds
 ``mesh.obj``, ``omega.txt``, ``zvals.txt``.  The keyframe is upsampled N times per level and one
-JSON line per level is printed: levels, fine vertices/faces, precompute seconds, median and min
-seconds per frame (wall; and CPU seconds of this process), peak RSS of the process so far (MB; ru_maxrss, monotone over the run, so run
-one level per process to isolate a level's peak).  ``--out DIR`` writes ``DIR/wrinkled_L<l>.obj``
+JSON line per level is printed: levels, fine vertices/faces, precompute seconds (the constructor,
+then ``prepare`` of the float64 and of the float32 arrays), median and min seconds per frame
+(wall; and CPU seconds of this process) of ``Upsampler.frame`` (float64, complex z) and of
+``Upsampler.heights`` (float32 ``Re z'``, what a static bake computes), the authors' C++ seconds
+per frame where known (the figures the README quotes: 0.26 s, 1.46 s, about 8 s at levels 3, 4,
+5) and the ratio, peak RSS of the process so far (MB; ru_maxrss, monotone over the
+run, so run one level per process to isolate a level's peak).  ``--yardstick`` runs
+``../shared/tools/yardstick.py`` before and after each level and reports its median as ``Y``
+(seconds) and the per-frame times in Y.  ``--out DIR`` writes ``DIR/wrinkled_L<l>.obj``
 (displaced fine mesh, scale 1) and ``DIR/z_L<l>.txt`` ("re im" per fine vertex).
 """
 
@@ -16,11 +22,15 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
 import resource
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -28,9 +38,27 @@ sys.path.insert(0, str(REPO))
 from solver.io import read_obj, read_omega, read_zvals, write_obj, write_zvals  # noqa: E402
 from solver.upsample import Upsampler  # noqa: E402
 
+CPP_SECONDS = {3: 0.26, 4: 1.46, 5: 8.0}  # the authors' C++ per frame, as the README quotes them
+YARDSTICK = REPO.parent / "shared" / "tools" / "yardstick.py"
+
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def yardstick() -> float:
+    out = subprocess.run([sys.executable, str(YARDSTICK)], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def timed(fn, n: int) -> tuple[list[float], list[float]]:
+    wall, cpu = [], []
+    for _ in range(n):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return wall, cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--boundary", choices=["free", "fixed"], default="free")
     ap.add_argument("--processes", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--yardstick", action="store_true", help="measure Y around each level")
     a = ap.parse_args(argv)
     ex = Path(a.example)
     V, F = read_obj(ex / "mesh.obj")
@@ -49,22 +79,31 @@ def main(argv: list[str] | None = None) -> int:
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
     for lv in a.levels:
+        ys = [yardstick()] if a.yardstick else []
         t0 = time.perf_counter()
-        up = Upsampler(V, F, lv, a.boundary)
-        t_pre = time.perf_counter() - t0
-        times, cpu = [], []
+        up = Upsampler(V, F, lv, a.boundary, threads=a.threads)
+        t_init = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        up.prepare(np.float64)
+        t_p64 = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        up.prepare(np.float32)
+        t_p32 = time.perf_counter() - t0
         fr = None
         if a.processes <= 1:
-            for _ in range(a.frames):
-                t0, c0 = time.perf_counter(), time.process_time()
-                fr = up.frame(omega, z)
-                times.append(time.perf_counter() - t0)
-                cpu.append(time.process_time() - c0)
+            w64, c64 = timed(lambda up=up: up.frame(omega, z), a.frames)
+            w32, c32 = timed(lambda up=up: up.heights(omega, z), a.frames)
+            fr = up.frame(omega, z)
         else:
             t0 = time.perf_counter()
             frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
             fr = collections.deque(frames, maxlen=1)[0]  # stream, keep only the last frame
-            times.append((time.perf_counter() - t0) / a.frames)
+            w64, c64, w32, c32 = [(time.perf_counter() - t0) / a.frames], [], [], []
+        if a.yardstick:
+            ys.append(yardstick())
+        med64, med32 = statistics.median(w64), statistics.median(w32) if w32 else None
+        cpp = CPP_SECONDS.get(lv)
+        y = statistics.median(ys) if ys else None
         rec = {
             "example": ex.name,
             "levels": lv,
@@ -73,12 +112,24 @@ def main(argv: list[str] | None = None) -> int:
             "fine_faces": int(up.faces.shape[0]),
             "frames": a.frames,
             "processes": a.processes,
-            "precompute_s": round(t_pre, 4),
-            "median_frame_s": round(statistics.median(times), 4),
-            "min_frame_s": round(min(times), 4),
+            "threads": a.threads,
+            "precompute_s": round(t_init, 4),
+            "prepare_float64_s": round(t_p64, 4),
+            "prepare_float32_s": round(t_p32, 4),
+            "median_frame_s": round(med64, 4),
+            "min_frame_s": round(min(w64), 4),
             # CPU seconds of this process: less sensitive to other jobs on a shared machine
-            "median_frame_cpu_s": round(statistics.median(cpu), 4) if cpu else None,
+            "median_frame_cpu_s": round(statistics.median(c64), 4) if c64 else None,
+            "median_heights32_s": round(med32, 4) if med32 is not None else None,
+            "median_heights32_cpu_s": round(statistics.median(c32), 4) if c32 else None,
+            "cpp_frame_s": cpp,
+            "cpp_ratio_frame": round(cpp / med64, 1) if cpp else None,
+            "cpp_ratio_heights32": round(cpp / med32, 1) if cpp and med32 else None,
+            "Y_s": round(y, 3) if y else None,
+            "frame_Y": round(med64 / y, 4) if y else None,
+            "heights32_Y": round(med32 / y, 4) if y and med32 else None,
             "peak_rss_mb": round(peak_rss_mb(), 1),
+            "load_average": [round(x, 2) for x in os.getloadavg()],
         }
         print(json.dumps(rec), flush=True)
         if a.out is not None and fr is not None:

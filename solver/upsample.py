@@ -29,8 +29,10 @@ deterministic and the same for every frame.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -418,10 +420,10 @@ class _Level:
         t_irr = np.einsum("sd,ds->s", geo.D_irr, gbar[:, self.irr_target])
         return t, t_irr
 
-    def _scratch(self, dt: np.dtype, n: int) -> list[np.ndarray]:
+    def _scratch(self, dt: np.dtype, n: int, tid: int = 0) -> list[np.ndarray]:
         # Persistent work arrays (first-touch page faults of fresh temporaries cost more than the
         # arithmetic): theta, weights, cos, sin, then the float64 table's scratch.
-        key = (dt, n)
+        key = (dt, n, tid)  # one set per thread
         bufs = self._work.get(key)
         if bufs is None:
             bufs = self._work[key] = [np.empty((3, 6, n), dtype=dt) for _ in range(4)]
@@ -431,7 +433,7 @@ class _Level:
 
     def step(
         self, k: _Kernel, om: np.ndarray, A: np.ndarray, psi: np.ndarray, t: np.ndarray, t_irr: np.ndarray,
-        imag: bool, amp: float,
+        imag: bool, amp: float, pool: ThreadPoolExecutor | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """supplement §3 for one level in the kernel's dtype.
 
@@ -440,6 +442,7 @@ class _Level:
         ``Im`` None unless ``imag``).  Sample k of fine vertex t adds ``b_c |z_c| exp(i theta) / K``
         over its face's corners c, ``theta = b_{c+1} w(c->c+1) + b_{c+2} w(c->c+2) + arg z_c +
         gbar . (P - P_k)``: z in polar form makes the corner sum two products instead of four.
+        ``pool``: threads for the face blocks and the sums (the same bits for any number).
         """
         nF = self.mesh.nF
         W1, W2 = self._corner_omega(k, om)
@@ -450,23 +453,27 @@ class _Level:
         re = np.empty((6, nF), dtype=dt)
         im = np.empty((6, nF), dtype=dt) if imag else None
         ch = min(_BLOCK, nF)
-        for a in range(0, nF, ch):
-            b = min(a + ch, nF)
-            TH, X, C, S, *work = self._scratch(dt, b - a)
-            np.multiply(k.B1, W1[:, None, a:b], out=TH)
-            np.multiply(k.B2, W2[:, None, a:b], out=X)
-            TH += X
-            TH += Pc[:, None, a:b]
-            TH += t[None, :, a:b]
-            _cos_sin(TH, C, S if imag else None, work)
-            np.multiply(k.B0, Ac[:, None, a:b], out=X)
-            C *= X
-            np.add(C[0], C[1], out=re[:, a:b])
-            re[:, a:b] += C[2]
-            if im is not None:
-                S *= X
-                np.add(S[0], S[1], out=im[:, a:b])
-                im[:, a:b] += S[2]
+
+        def blocks(lo: int, hi: int, tid: int) -> None:
+            for a in range(lo, hi, ch):
+                b = min(a + ch, hi)
+                TH, X, C, S, *work = self._scratch(dt, b - a, tid)
+                np.multiply(k.B1, W1[:, None, a:b], out=TH)
+                np.multiply(k.B2, W2[:, None, a:b], out=X)
+                TH += X
+                TH += Pc[:, None, a:b]
+                TH += t[None, :, a:b]
+                _cos_sin(TH, C, S if imag else None, work)
+                np.multiply(k.B0, Ac[:, None, a:b], out=X)
+                C *= X
+                np.add(C[0], C[1], out=re[:, a:b])
+                re[:, a:b] += C[2]
+                if im is not None:
+                    S *= X
+                    np.add(S[0], S[1], out=im[:, a:b])
+                    im[:, a:b] += S[2]
+
+        _in_parallel(pool, blocks, nF, ch)
         if self.exc_f.size:  # the slots whose barycentrics are not _B_STD's
             f, b = self.exc_f, self.exc_b
             th = b[:, [1, 2, 0]] * W1[:, f].T - b[:, [2, 0, 1]] * W2[:, f].T + Pc[:, f].T + t[self.exc_s, f][:, None]
@@ -474,13 +481,13 @@ class _Level:
             re.reshape(-1)[self.exc_lin] = (val * np.cos(th)).sum(axis=1)
             if im is not None:
                 im.reshape(-1)[self.exc_lin] = (val * np.sin(th)).sum(axis=1)
-        zr = k.R @ re.reshape(-1)
-        zi = None if im is None else k.R @ im.reshape(-1)
+        zr = _matvec(k.R, re.reshape(-1), pool)
+        zi = None if im is None else _matvec(k.R, im.reshape(-1), pool)
         if self.irr_target.size:
-            self._irregular(k, W1, W2, A, psi, t_irr, amp, zr, zi)
+            self._irregular(W1, W2, A, psi, t_irr, amp, zr, zi)
         return zr, zi
 
-    def _irregular(self, k, W1, W2, A, psi, t_irr, amp, zr, zi) -> None:  # noqa: ANN001
+    def _irregular(self, W1, W2, A, psi, t_irr, amp, zr, zi) -> None:  # noqa: ANN001
         """Add the boundary-vertex samples (float64) to ``zr``/``zi`` in place."""
         fi, Fv, b = self.irr_face, self.irr_Fv, self.irr_b
         W1i, W2i = W1[:, fi].T.astype(np.float64), W2[:, fi].T.astype(np.float64)
@@ -522,6 +529,57 @@ def _rows_of(
     return sp.csr_matrix((data, indices, indptr), shape=(n_rows, M0.shape[1]))
 
 
+def _in_parallel(pool: ThreadPoolExecutor | None, fn: Callable[[int, int, int], None], n: int, ch: int) -> None:
+    """``fn(lo, hi, thread)`` over ``[0, n)`` cut into one run of whole blocks of ``ch`` per
+    thread of ``pool`` (or all of it here)."""
+    if pool is None or n <= ch:
+        fn(0, n, 0)
+        return
+    nb = -(-n // ch)
+    p = min(pool._max_workers, nb)
+    cuts = [min(n, ch * (nb * i // p)) for i in range(p + 1)]
+    for f in [pool.submit(fn, cuts[i], cuts[i + 1], i) for i in range(p)]:
+        f.result()
+
+
+def _matvec(M: sp.csr_matrix, x: np.ndarray, pool: ThreadPoolExecutor | None) -> np.ndarray:
+    """``M @ x``; with a pool, in row blocks on its threads (scipy's sparse products release the
+    GIL).  The same bits either way: each row is summed the same way."""
+    n = M.shape[0]
+    if pool is None or n < 2 * _BLOCK:
+        return M @ x
+    out = np.empty(n, dtype=np.result_type(M.dtype, x.dtype))
+    p = pool._max_workers
+    cuts = [n * i // p for i in range(p + 1)]
+
+    def rows(i: int) -> None:
+        a, b = cuts[i], cuts[i + 1]
+        lo, hi = M.indptr[a], M.indptr[b]
+        part = sp.csr_matrix((M.data[lo:hi], M.indices[lo:hi], M.indptr[a : b + 1] - lo), shape=(b - a, M.shape[1]))
+        out[a:b] = part @ x
+
+    for f in [pool.submit(rows, i) for i in range(p)]:
+        f.result()
+    return out
+
+
+_POOLS: dict[tuple[int, int], ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _thread_pool(threads: int) -> ThreadPoolExecutor | None:
+    """A shared pool of ``threads`` threads for this process (None for one thread); made again
+    in a forked child, whose copy of the parent's pool has no threads."""
+    if threads <= 1:
+        return None
+    key = (os.getpid(), threads)
+    with _POOLS_LOCK:
+        pool = _POOLS.get(key)
+        if pool is None:
+            pool = _POOLS[key] = ThreadPoolExecutor(threads, thread_name_prefix="cwf-upsample")
+        return pool
+
+
 def _polar(zr: np.ndarray, zi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(|z|, arg z)`` of ``z = zr + i zi`` in their dtype (``np.hypot`` is 5x slower here)."""
     return np.sqrt(zr * zr + zi * zi), np.arctan2(zi, zr)
@@ -555,6 +613,8 @@ class Upsampler:
         memory_budget: bytes; a request whose estimate (:func:`estimate_memory`) exceeds it
             raises ``ValueError`` before anything is allocated.  Default: 80% of the memory
             available now (``solver.sysmem.upsample_budget``).
+        threads: threads per frame (numpy and scipy release the GIL in the per-frame work, so
+            they run in parallel, also inside Blender; results do not depend on the number).
 
     Attributes:
         faces: ``(nF * 4**levels, 3) int64`` fine faces.  n_vertices: fine vertex count.
@@ -569,8 +629,14 @@ class Upsampler:
         boundary: str = "free",
         *,
         memory_budget: float | None = DEFAULT_MEMORY_BUDGET,
+        threads: int = 1,
     ) -> None:
         levels = _as_int_levels(levels)
+        if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or not 1 <= threads <= 64:
+            raise ValueError(f"threads must be an integer in 1..64, got {threads!r}")
+        #: threads of a frame's face blocks and sparse products (the same bits for any number;
+        #: may be changed between frames)
+        self.threads = int(threads)
         if boundary not in BOUNDARY_MODES:
             raise ValueError(f"boundary mode must be one of {BOUNDARY_MODES}, got {boundary!r}")
         V = np.asarray(V, dtype=np.float64)
@@ -695,17 +761,18 @@ class Upsampler:
         A, psi = np.abs(z).astype(dt), np.angle(z).astype(dt)
         X = V
         last = len(self._levels) - 1
+        pool = _thread_pool(self.threads)
         for lv, L in enumerate(self._levels):
             k = L.kernel(dt)
             if V is None:
                 if k.T is None:
                     k.T, k.T_irr = L.transport_matrices(L.geometry(L.mesh.V), dt)
-                t, t_irr = (k.T @ om).reshape(6, -1), k.T_irr @ om.astype(np.float64, copy=False)
+                t, t_irr = _matvec(k.T, om, pool).reshape(6, -1), k.T_irr @ om.astype(np.float64, copy=False)
             else:
                 geo = L.geometry(X)
                 X = geo.X_next
                 t, t_irr = L.chain_transport(geo, om)
-            zr, zi = L.step(k, om, A, psi, t, t_irr, imag or lv < last, scale if lv == last else 1.0)
+            zr, zi = L.step(k, om, A, psi, t, t_irr, imag or lv < last, scale if lv == last else 1.0, pool)
             if lv < last:
                 A, psi = _polar(zr, zi)
                 om = k.S1 @ om

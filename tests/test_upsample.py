@@ -513,3 +513,23 @@ def test_prepare_and_pickle_keep_results() -> None:
     again = pickle.loads(pickle.dumps(eager))
     np.testing.assert_array_equal(again.frame(om, z).z, ref)
     np.testing.assert_array_equal(again.heights(om, z), ref32)
+
+
+def test_threads_give_the_same_bits() -> None:
+    """Threads split the face blocks and the sparse products' rows: the same arithmetic on each
+    value, so frame() and heights() do not depend on the thread count (and a bad count is refused)."""
+    V, F = grid(40, 40, jitter=0.2)  # 3042 faces: several blocks and row parts from level 1 on
+    om, z = random_field(Upsampler(V, F, 0).base, seed=11)
+    one = Upsampler(V, F, 2)
+    ref, ref32 = one.frame(om, z).z, one.heights(om, z, scale=1.5)
+    for n in (2, 3):
+        up = Upsampler(V, F, 2, threads=n)
+        np.testing.assert_array_equal(up.frame(om, z).z, ref)
+        np.testing.assert_array_equal(up.heights(om, z, scale=1.5), ref32)
+        Vd = V + np.c_[np.zeros((V.shape[0], 2)), 0.1 * np.sin(3 * V[:, 0])]
+        np.testing.assert_array_equal(up.frame(om, z, Vd).z, one.frame(om, z, Vd).z)
+    one.threads = 2  # may change between frames
+    np.testing.assert_array_equal(one.frame(om, z).z, ref)
+    for bad in (0, 65, 1.5, True):
+        with pytest.raises(ValueError, match="threads must be an integer"):
+            Upsampler(V, F, 1, threads=bad)
