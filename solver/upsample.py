@@ -61,8 +61,9 @@ __all__ = [
 MAX_LEVELS = 6
 DEFAULT_MEMORY_BUDGET = None  # bytes; None: sysmem.upsample_budget(), from the memory available now
 # Peak process memory per fine vertex (precomputation + frames, static geometry): bench/upsample.py
-# on the bunny measured a peak RSS of 937 MB at level 5 (512K fine vertices, ~1830 B each,
-# interpreter and libraries included) and 287 MB at level 4; rounded up.
+# style runs on the bunny, one level per process, measured a peak RSS of 983 MB at level 5 (512K
+# fine vertices, ~1900 B each, interpreter and libraries included) for float64 frames, 867 MB for
+# float32 heights (the bake), 1178 MB (~2300 B) with both built; 291 MB at level 4; rounded up.
 BYTES_PER_FINE_VERTEX = 2048
 BASE_BYTES = 128 * 1024**2
 _BLOCK = 2048  # faces per block in the per-frame loop (its work arrays stay in the L2 cache)
@@ -349,10 +350,11 @@ class _Level:
         Au = (g22 * e1 - g12 * e2) / det
         Bu = (g12 * e1 - g11 * e2) / det
         X_next = self.S0 @ X
-        b = self.bary()
         D = X_next.T[:, self.target]  # (3, 6, nF): P - P_k, P_k = sum_c b_c x_c
         for c in range(3):
-            D -= b[c] * x[:, c, None]
+            D -= _B_STD[c, :, None] * x[:, c, None]
+        s, f = self.exc_s, self.exc_f  # the slots with other barycentrics
+        D[:, s, f] = X_next.T[:, self.target[s, f]] - np.einsum("xc,dcx->dx", self.exc_b, x[:, :, f])
         D[:, ~self.used] = 0.0
         D_irr = X_next[self.irr_target] - np.einsum("sc,scd->sd", self.irr_b, X[self.irr_Fv])
         return _Geometry(Au, Bu, D, D_irr, X_next)
@@ -366,36 +368,40 @@ class _Level:
 
         Built without sparse products: ``gbar_d = M_d @ omega`` with the three ``M_d`` on one
         pattern (the same COO indices, zeros kept), so that row ``(s, f)`` of ``T`` is
-        ``sum_d D[d, s, f] M_d[target]``: a gather of ``M``'s rows.
+        ``sum_d D[d, s, f] M_d[target]``: a gather of ``M``'s rows (:class:`_RowSums`).
         """
         nF, nE, nN = self.mesh.nF, self.mesh.nE, self.n_new
         lin, used = self.lin, self.used
         K = np.ones(6 * nF)
         K[lin] = self.lin_K
-        bw = self.bary() / K.reshape(6, nF)  # (3, 6, nF) b_c / K
+        K = K.reshape(6, nF)
         FS = self.mesh.FE_sign.T
         fi = self.irr_face
+        ex = np.flatnonzero(np.isin(lin, self.exc_lin))  # positions of the exception slots in lin
         idt = np.int32 if max(nN, nE) < 2**31 else np.int64
         rows = np.tile(np.concatenate([self.lin_target, self.irr_target]).astype(idt), 3)
         cols = np.concatenate(
             [np.concatenate([np.broadcast_to(self.FE[k], (6, nF))[used], self.FE[k, fi]]) for k in range(3)]
         ).astype(idt)
-        M = []
-        for d in range(3):  # edge k of a face is W1 of corner k+1 and W2 of corner k+2
+        T = _RowSums(self.lin_target, lin, 6 * nF, np.dtype(dtype))
+        nI = self.irr_target.size
+        T_irr = _RowSums(self.irr_target, np.arange(nI), nI, np.dtype(np.float64))
+        for d in range(3):  # one M_d at a time (memory); edge k of a face is W1 of corner k+1, W2 of k+2
             coef = []
             for k in range(3):
                 c1, c2 = (k + 1) % 3, (k + 2) % 3
-                reg = (FS[k] * (bw[c1] * geo.Au[d, c1] + bw[c2] * geo.Bu[d, c2]))[used]
+                A1, B2 = geo.Au[d, c1], geo.Bu[d, c2]
+                reg = ((FS[k] * (_B_STD[c1, :, None] * A1 + _B_STD[c2, :, None] * B2)) / K)[used]
+                xb = self.exc_b  # exception slots: their own barycentrics
+                reg[ex] = FS[k, self.exc_f] * (xb[:, c1] * A1[self.exc_f] + xb[:, c2] * B2[self.exc_f]) / K[self.exc_s, self.exc_f]
                 irr = FS[k, fi] * (self.irr_bw[:, c1] * geo.Au[d, c1, fi] + self.irr_bw[:, c2] * geo.Bu[d, c2, fi])
                 coef += [reg, irr]
             Md = sp.csr_matrix((np.concatenate(coef), (rows, cols)), shape=(nN, nE))  # duplicates summed, zeros kept
-            M.append(sp.csr_matrix((Md.data.copy(), Md.indices.copy(), Md.indptr), shape=(nN, nE)))  # compact
-            del coef, Md
-        del rows, cols, bw
-        T = _rows_of(M, self.lin_target, geo.D.reshape(3, -1)[:, lin], lin, 6 * nF, np.dtype(dtype))
-        nI = self.irr_target.size
-        T_irr = _rows_of(M, self.irr_target, geo.D_irr.T, np.arange(nI), nI, np.dtype(np.float64))
-        return T, T_irr
+            del coef
+            T.add(Md, geo.D[d].reshape(-1)[lin])
+            T_irr.add(Md, geo.D_irr[:, d])
+            del Md
+        return T.matrix(), T_irr.matrix()
 
     def _corner_omega(self, k: _Kernel, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(W1, W2)``, ``(3, nF)`` each: ``w(c -> c+1) = W1[c]`` and ``w(c -> c+2) = -W2[c]``
@@ -498,35 +504,43 @@ class _Level:
             np.add.at(zi, self.irr_target, (val * np.sin(th)).sum(axis=1).astype(zi.dtype))
 
 
-def _rows_of(
-    M: list[sp.csr_matrix], targets: np.ndarray, D: np.ndarray, rows: np.ndarray, n_rows: int, dt: np.dtype
-) -> sp.csr_matrix:
-    """``(n_rows, nE)`` CSR in ``dt`` whose row ``rows[i]`` (increasing) is
-    ``sum_d D[d, i] M[d][targets[i]]`` (the three ``M[d]`` share one pattern; other rows empty).
-    Filled in blocks of rows with scipy's row gather, so the work arrays stay a fraction of the
-    result."""
-    M0 = M[0]
-    length = np.diff(M0.indptr)[targets]
-    counts = np.zeros(n_rows, dtype=np.int64)
-    counts[rows] = length
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    nnz = int(indptr[-1])
-    indices = np.empty(nnz, dtype=np.int32 if max(nnz, M0.shape[1]) < 2**31 else np.int64)
-    data = np.empty(nnz, dtype=dt)
-    step = max(1, (rows.size + 11) // 12)
-    for a in range(0, rows.size, step):
-        b = min(a + step, rows.size)
-        lo, hi = int(indptr[rows[a]]), int(indptr[rows[b - 1] + 1])  # one contiguous run of the result
-        if hi == lo:
-            continue
-        ln = length[a:b]
-        S = [m[targets[a:b]] for m in M]
-        indices[lo:hi] = S[0].indices
-        val = np.repeat(D[0, a:b], ln) * S[0].data
-        for d in (1, 2):
-            val += np.repeat(D[d, a:b], ln) * S[d].data
-        data[lo:hi] = val
-    return sp.csr_matrix((data, indices, indptr), shape=(n_rows, M0.shape[1]))
+class _RowSums:
+    """Builds the ``(n_rows, nE)`` CSR whose row ``rows[i]`` (increasing) is
+    ``sum_d D_d[i] M_d[targets[i]]`` from matrices ``M_d`` that share one pattern, one ``M_d`` at a
+    time (:meth:`add`), in blocks of rows with scipy's row gather: the work arrays stay a fraction
+    of the result and only one ``M_d`` need exist."""
+
+    def __init__(self, targets: np.ndarray, rows: np.ndarray, n_rows: int, dt: np.dtype) -> None:
+        self.targets, self.rows, self.n_rows, self.dt = targets, rows, n_rows, dt
+        self.indptr: np.ndarray | None = None
+
+    def add(self, M: sp.csr_matrix, D: np.ndarray) -> None:
+        targets, rows = self.targets, self.rows
+        length = np.diff(M.indptr)[targets]
+        if self.indptr is None:  # the pattern, from the first M
+            counts = np.zeros(self.n_rows, dtype=np.int64)
+            counts[rows] = length
+            self.indptr = np.concatenate([[0], np.cumsum(counts)])
+            nnz = int(self.indptr[-1])
+            self.indices = np.empty(nnz, dtype=np.int32 if max(nnz, M.shape[1]) < 2**31 else np.int64)
+            self.data = np.zeros(nnz, dtype=self.dt)
+            self.shape = (self.n_rows, M.shape[1])
+            first = True
+        else:
+            first = False
+        step = max(1, (rows.size + 11) // 12)
+        for a in range(0, rows.size, step):
+            b = min(a + step, rows.size)
+            lo, hi = int(self.indptr[rows[a]]), int(self.indptr[rows[b - 1] + 1])  # one run of the result
+            if hi == lo:
+                continue
+            S = M[targets[a:b]]
+            if first:
+                self.indices[lo:hi] = S.indices
+            self.data[lo:hi] += np.repeat(D[a:b], length[a:b]) * S.data
+
+    def matrix(self) -> sp.csr_matrix:
+        return sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
 
 
 def _in_parallel(pool: ThreadPoolExecutor | None, fn: Callable[[int, int, int], None], n: int, ch: int) -> None:
