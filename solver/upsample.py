@@ -212,16 +212,16 @@ _B_STD = np.array(
 class _Kernel:
     """One level's per-frame arrays in one float dtype (built on first use).
 
-    ``B1``, ``B2``, ``B0``: ``(3 corners, 6 slots, 1)`` the standard weights of ``W1``, ``W2``
-    in a sample's phase and the barycentric of its own corner (see :meth:`_Level.step`);
+    ``BM``: ``(3 corners, 6 slots, 3)`` the standard weights of ``W1``, ``W2`` and ``arg z_c`` in
+    a sample's phase, one matrix per corner; ``B0``: ``(3, 6, 1)`` the barycentric of the
+    sample's own corner (see :meth:`_Level.step`);
     ``FS``: ``(3, nF)`` CCW edge directions; ``R``: ``(nV + nE, 6 nF)`` the mean of each fine
     vertex's used slots (``1 / K``); ``S1``: the 1-form stencil (None at the last level);
     ``T`` ``(6 nF, nE)`` and ``T_irr`` ``(nI, nE)`` float64: the transport phases
     ``gbar . (P - P_k)`` as linear maps of omega for the static geometry (None until built).
     """
 
-    B1: np.ndarray
-    B2: np.ndarray
+    BM: np.ndarray
     B0: np.ndarray
     FS: np.ndarray
     R: sp.csr_matrix
@@ -312,8 +312,8 @@ class _Level:
         k = self._kernels.get(dt)
         if k is None:
             k = _Kernel(
-                B1=_B_STD[[1, 2, 0], :, None].astype(dt),  # b_{c+1}, the weight of w(c -> c+1) = W1[c]
-                B2=-_B_STD[[2, 0, 1], :, None].astype(dt),  # b_{c+2}, of w(c -> c+2) = -W2[c]
+                # per corner c: b_{c+1} (the weight of w(c -> c+1) = W1[c]), -b_{c+2} (w(c -> c+2) = -W2[c]), 1
+                BM=np.stack([_B_STD[[1, 2, 0]], -_B_STD[[2, 0, 1]], np.ones((3, 6))], axis=2).astype(dt),
                 B0=_B_STD[:, :, None].astype(dt),
                 FS=np.ascontiguousarray(self.mesh.FE_sign.T, dtype=dt),
                 R=sp.csr_matrix((1.0 / self.lin_K, (self.lin_target, self.lin)), shape=(self.n_new, 6 * self.mesh.nF)).astype(dt),
@@ -428,11 +428,11 @@ class _Level:
 
     def _scratch(self, dt: np.dtype, n: int, tid: int = 0) -> list[np.ndarray]:
         # Persistent work arrays (first-touch page faults of fresh temporaries cost more than the
-        # arithmetic): theta, weights, cos, sin, then the float64 table's scratch.
+        # arithmetic): theta, weights, cos, sin, the phase's inputs, then the float64 table's scratch.
         key = (dt, n, tid)  # one set per thread
         bufs = self._work.get(key)
         if bufs is None:
-            bufs = self._work[key] = [np.empty((3, 6, n), dtype=dt) for _ in range(4)]
+            bufs = self._work[key] = [np.empty((3, 6, n), dtype=dt) for _ in range(4)] + [np.empty((3, 3, n), dtype=dt)]
             if dt == np.float64:
                 bufs += [np.empty((3, 6, n)) for _ in range(4)] + [np.empty((3, 6, n), dtype=np.int64)]
         return bufs
@@ -463,11 +463,9 @@ class _Level:
         def blocks(lo: int, hi: int, tid: int) -> None:
             for a in range(lo, hi, ch):
                 b = min(a + ch, hi)
-                TH, X, C, S, *work = self._scratch(dt, b - a, tid)
-                np.multiply(k.B1, W1[:, None, a:b], out=TH)
-                np.multiply(k.B2, W2[:, None, a:b], out=X)
-                TH += X
-                TH += Pc[:, None, a:b]
+                TH, X, C, S, V, *work = self._scratch(dt, b - a, tid)
+                V[:, 0], V[:, 1], V[:, 2] = W1[:, a:b], W2[:, a:b], Pc[:, a:b]
+                np.matmul(k.BM, V, out=TH)  # B1 W1 + B2 W2 + arg z_c: 3x faster than three broadcasts
                 TH += t[None, :, a:b]
                 _cos_sin(TH, C, S if imag else None, work)
                 np.multiply(k.B0, Ac[:, None, a:b], out=X)
