@@ -377,7 +377,7 @@ class _Level:
         K = K.reshape(6, nF)
         FS = self.mesh.FE_sign.T
         fi = self.irr_face
-        ex = np.flatnonzero(np.isin(lin, self.exc_lin))  # positions of the exception slots in lin
+        ex = np.searchsorted(lin, self.exc_lin)  # positions of the exception slots in lin (sorted)
         idt = np.int32 if max(nN, nE) < 2**31 else np.int64
         rows = np.tile(np.concatenate([self.lin_target, self.irr_target]).astype(idt), 3)
         cols = np.concatenate(
@@ -834,6 +834,8 @@ class Upsampler:
                 zf, X = self._run(om, zz, Vf)
                 yield self._wrap(zf, X, Vf is None)
             return
+        if Vs is None:
+            self.prepare(np.float64)  # once here, shared by the forked workers (pickled when spawned)
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         with ctx.Pool(int(processes), initializer=_worker_init, initargs=(self,)) as pool:
