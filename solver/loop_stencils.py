@@ -453,8 +453,11 @@ def z_samples(
     ``face (nS,) int64``: the coarse face holding the sample; ``bary (nS, 3) float64``:
     barycentrics over that face's corners 0, 1, 2; ``target (nS,) int64``: the fine vertex it
     contributes to (non-decreasing); ``slot (nS,) int64``: the corner of the face at the sample's
-    old vertex (0-2), or 3 + the corner opposite its edge (3-5); ``count (nV + nE,) int64``: K
-    per fine vertex; ``start (nV + nE,) int64``: first sample of each fine vertex.
+    old vertex (0-2), or 3 + the corner opposite its edge (3-5); ``rank (nS,) int64``: its place
+    among its fine vertex's samples (an interior vertex's: the one-ring position k of its face
+    F_k = (v, a_k, a_{k+1}); a boundary vertex's: 0 in F_0, 1 in F_{m-1}; an edge vertex's: the
+    side s of ``EF[e, s]``); ``count (nV + nE,) int64``: K per fine vertex; ``start (nV + nE,)
+    int64``: first sample of each fine vertex.
     ``ordered=False`` skips the sort by target (``target`` is then in no particular order and
     ``start`` is not returned): for callers that only scatter by target.
     """
@@ -463,9 +466,9 @@ def z_samples(
         rings = vertex_rings(mesh)
     R = rings
     nV, nE = mesh.nV, mesh.nE
-    faces, barys, targets, slots = [], [], [], []
+    faces, barys, targets, slots, ranks = [], [], [], [], []
 
-    def put(t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray, slot: np.ndarray) -> None:
+    def put(t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray, slot: np.ndarray, rank: np.ndarray | int) -> None:
         """Samples in faces f; w (n, 3) barycentrics relative to corner (corner, +1, +2)."""
         b = np.zeros((f.size, 3))
         r = np.arange(f.size)
@@ -475,6 +478,7 @@ def z_samples(
         barys.append(b)
         targets.append(t)
         slots.append(slot)
+        ranks.append(np.broadcast_to(rank, t.shape))
 
     # Interior old vertices: one sample per incident face, 1-2b* at v and b* = n alpha_n / 2.
     iv = np.flatnonzero(~R.boundary)
@@ -484,17 +488,17 @@ def z_samples(
     vv = np.broadcast_to(iv[:, None], sel.shape)[sel]
     bs = (R.nf[vv] * loop_alpha(R.nf[vv]) / 2.0)[:, None]
     cv = R.corner[iv][sel]
-    put(vv, R.face[iv][sel], cv, np.hstack([1 - 2 * bs, bs, bs]), cv)
+    put(vv, R.face[iv][sel], cv, np.hstack([1 - 2 * bs, bs, bs]), cv, np.broadcast_to(kk, sel.shape)[sel])
     # Boundary old vertices.
     bvi = np.flatnonzero(R.boundary)
     f0, c0 = R.face[bvi, 0], R.corner[bvi, 0]  # F_0 = (v, a_0, a_1): boundary edge v-a_0
     if fixed:
-        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)), c0)
+        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)), c0, 0)
     else:
-        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)), c0)
+        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)), c0, 0)
         last = R.nf[bvi] - 1  # F_{m-1} = (v, a_{m-1}, a_m): boundary edge v-a_m
         cl = R.corner[bvi, last]
-        put(bvi, R.face[bvi, last], cl, np.tile([0.75, 0.0, 0.25], (bvi.size, 1)), cl)
+        put(bvi, R.face[bvi, last], cl, np.tile([0.75, 0.0, 0.25], (bvi.size, 1)), cl, 1)
     # Edge vertices: 3/8, 3/8, 1/4 in both faces; boundary edges their midpoint.
     EFc = edge_face_corners(mesh)
     be = mesh.boundary_edges
@@ -502,14 +506,15 @@ def z_samples(
     for s in (0, 1):
         es = eidx if s == 0 else eidx[~be]
         w = np.where(be[es, None], [[0.0, 0.5, 0.5]], [[0.25, 0.375, 0.375]])
-        put(nV + es, mesh.EF[es, s], EFc[es, s], w, 3 + EFc[es, s])
+        put(nV + es, mesh.EF[es, s], EFc[es, s], w, 3 + EFc[es, s], s)
     face = np.concatenate(faces)
     bary = np.concatenate(barys)
     target = np.concatenate(targets)
     slot = np.concatenate(slots)
+    rank = np.concatenate(ranks).astype(np.int64)
     count = np.bincount(target, minlength=nV + nE)
     if not ordered:
-        return {"face": face, "bary": bary, "target": target, "slot": slot, "count": count}
+        return {"face": face, "bary": bary, "target": target, "slot": slot, "rank": rank, "count": count}
     order = np.argsort(target, kind="stable")
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
     return {
@@ -517,6 +522,7 @@ def z_samples(
         "bary": bary[order],
         "target": target[order],
         "slot": slot[order],
+        "rank": rank[order],
         "count": count,
         "start": start,
     }

@@ -277,6 +277,7 @@ class _Level:
         sample = where[self.lin]
         self.lin_target = tg[sample].astype(idt)
         self.lin_K = K[sample].astype(np.int32)
+        self.lin_rank = smp["rank"][sample].astype(np.int32)
         target = np.empty((6, nF), dtype=np.intp)
         target[:3] = F.T  # unused vertex slots (boundary corners) are not summed by R
         target[3:] = nV + FE.T
@@ -296,6 +297,7 @@ class _Level:
         self.irr_b = b[irr]
         self.irr_bw = b[irr] / K[irr, None]
         self.irr_Fv = F[fs[irr]]
+        self.irr_rank = smp["rank"][irr]
 
     def bary(self) -> np.ndarray:
         """``(3, 6, nF) float64`` barycentrics of every slot (0 in unused slots)."""
@@ -366,11 +368,11 @@ class _Level:
         (all linear in omega for a fixed geometry), one sparse product a frame instead of three
         steps (about 50 nonzeros a face; 2.8x faster at 250K faces).
 
-        Built without sparse products: ``gbar_d = M_d @ omega`` with the three ``M_d`` on one
-        pattern (the same COO indices, zeros kept), so that row ``(s, f)`` of ``T`` is
-        ``sum_d D[d, s, f] M_d[target]``: a gather of ``M``'s rows (:class:`_RowSums`).
+        Built without sorts or sparse products: ``gbar_d = M_d @ omega`` with the three ``M_d`` on
+        one pattern known from the topology (:meth:`_gbar_pattern`), so that row ``(s, f)`` of
+        ``T`` is ``sum_d D[d, s, f] M_d[target]``: a gather of ``M``'s rows (:func:`_row_sums`).
         """
-        nF, nE, nN = self.mesh.nF, self.mesh.nE, self.n_new
+        nF, nE = self.mesh.nF, self.mesh.nE
         lin, used = self.lin, self.used
         K = np.ones(6 * nF)
         K[lin] = self.lin_K
@@ -378,15 +380,9 @@ class _Level:
         FS = self.mesh.FE_sign.T
         fi = self.irr_face
         ex = np.searchsorted(lin, self.exc_lin)  # positions of the exception slots in lin (sorted)
-        idt = np.int32 if max(nN, nE) < 2**31 else np.int64
-        rows = np.tile(np.concatenate([self.lin_target, self.irr_target]).astype(idt), 3)
-        cols = np.concatenate(
-            [np.concatenate([np.broadcast_to(self.FE[k], (6, nF))[used], self.FE[k, fi]]) for k in range(3)]
-        ).astype(idt)
-        T = _RowSums(self.lin_target, lin, 6 * nF, np.dtype(dtype))
-        nI = self.irr_target.size
-        T_irr = _RowSums(self.irr_target, np.arange(nI), nI, np.dtype(np.float64))
-        for d in range(3):  # one M_d at a time (memory); edge k of a face is W1 of corner k+1, W2 of k+2
+        pos, cols, nnz, indptr = self._gbar_pattern()
+        data = []
+        for d in range(3):  # edge k of a face is W1 of corner k+1 and W2 of corner k+2
             coef = []
             for k in range(3):
                 c1, c2 = (k + 1) % 3, (k + 2) % 3
@@ -396,12 +392,46 @@ class _Level:
                 reg[ex] = FS[k, self.exc_f] * (xb[:, c1] * A1[self.exc_f] + xb[:, c2] * B2[self.exc_f]) / K[self.exc_s, self.exc_f]
                 irr = FS[k, fi] * (self.irr_bw[:, c1] * geo.Au[d, c1, fi] + self.irr_bw[:, c2] * geo.Bu[d, c2, fi])
                 coef += [reg, irr]
-            Md = sp.csr_matrix((np.concatenate(coef), (rows, cols)), shape=(nN, nE))  # duplicates summed, zeros kept
-            del coef
-            T.add(Md, geo.D[d].reshape(-1)[lin])
-            T_irr.add(Md, geo.D_irr[:, d])
-            del Md
-        return T.matrix(), T_irr.matrix()
+            data.append(np.bincount(pos, weights=np.concatenate(coef), minlength=nnz))
+        M = (indptr, np.zeros(nnz, dtype=cols.dtype), data)
+        M[1][pos] = cols
+        del pos, cols
+        T = _row_sums(M, self.lin_target, geo.D.reshape(3, -1)[:, lin], lin, 6 * nF, nE, np.dtype(dtype))
+        nI = self.irr_target.size
+        T_irr = _row_sums(M, self.irr_target, geo.D_irr.T, np.arange(nI), nI, nE, np.dtype(np.float64))
+        return T, T_irr
+
+    def _gbar_pattern(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """Where each (sample, face edge k) term of ``gbar`` lands: ``(pos, cols, nnz, indptr)``
+        of a CSR ``(nV + nE, nE)`` whose row t holds the edges of t's samples' faces, each once
+        where the supplement §3 layout shares it (topology only, no sort): an interior vertex of
+        valence n has its n spokes {v, a_k} (shared by F_{k-1} and F_k) then its n rims; an edge
+        vertex its edge (shared by both faces) then two edges per face; a boundary vertex 3 per
+        sample.  Terms are ordered as in :meth:`transport_matrices` (k-major; regular slots, then
+        irregular samples)."""
+        mesh = self.mesh
+        nV, nF = mesh.nV, mesh.nF
+        cnt = np.bincount(np.concatenate([self.lin_target, self.irr_target]), minlength=self.n_new)
+        rowlen = np.where(np.arange(self.n_new) < nV, 2 * cnt, 2 * cnt + 1)  # interior vertex 2n, edge 5 or 3
+        rowlen[self.irr_target] = 3 * cnt[self.irr_target]
+        indptr = np.concatenate([[0], np.cumsum(rowlen)])
+        s, f, r = self.lin // nF, self.lin % nF, self.lin_rank.astype(np.int64)
+        n = cnt[self.lin_target]
+        start = indptr[self.lin_target]
+        vert = s < 3
+        c = np.where(vert, s, s - 3)
+        pos, cols = [], []
+        for k in range(3):
+            j = (k - c) % 3  # face edge k seen from the slot's corner c: 0 = opposite c, 1 = c+1, 2 = c+2
+            local_v = np.select([j == 0, j == 1], [n + r, (r + 1) % n], r)  # rim, spoke a_{r+1}, spoke a_r
+            local_e = np.where(j == 0, 0, 2 * r + j)  # the edge itself, or 1 + 2 r, 2 + 2 r
+            pos.append(start + np.where(vert, local_v, local_e))
+            cols.append(self.FE[k, f])
+            pos.append(indptr[self.irr_target] + 3 * self.irr_rank + k)
+            cols.append(self.FE[k, self.irr_face])
+        idt = np.int32 if max(int(indptr[-1]), mesh.nE) < 2**31 else np.int64
+        pos_k = [np.concatenate(pos[2 * k : 2 * k + 2]) for k in range(3)]
+        return np.concatenate(pos_k), np.concatenate([np.concatenate(cols[2 * k : 2 * k + 2]) for k in range(3)]).astype(idt), int(indptr[-1]), indptr
 
     def _corner_omega(self, k: _Kernel, om: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(W1, W2)``, ``(3, nF)`` each: ``w(c -> c+1) = W1[c]`` and ``w(c -> c+2) = -W2[c]``
@@ -502,43 +532,37 @@ class _Level:
             np.add.at(zi, self.irr_target, (val * np.sin(th)).sum(axis=1).astype(zi.dtype))
 
 
-class _RowSums:
-    """Builds the ``(n_rows, nE)`` CSR whose row ``rows[i]`` (increasing) is
-    ``sum_d D_d[i] M_d[targets[i]]`` from matrices ``M_d`` that share one pattern, one ``M_d`` at a
-    time (:meth:`add`), in blocks of rows with scipy's row gather: the work arrays stay a fraction
-    of the result and only one ``M_d`` need exist."""
-
-    def __init__(self, targets: np.ndarray, rows: np.ndarray, n_rows: int, dt: np.dtype) -> None:
-        self.targets, self.rows, self.n_rows, self.dt = targets, rows, n_rows, dt
-        self.indptr: np.ndarray | None = None
-
-    def add(self, M: sp.csr_matrix, D: np.ndarray) -> None:
-        targets, rows = self.targets, self.rows
-        length = np.diff(M.indptr)[targets]
-        if self.indptr is None:  # the pattern, from the first M
-            counts = np.zeros(self.n_rows, dtype=np.int64)
-            counts[rows] = length
-            self.indptr = np.concatenate([[0], np.cumsum(counts)])
-            nnz = int(self.indptr[-1])
-            self.indices = np.empty(nnz, dtype=np.int32 if max(nnz, M.shape[1]) < 2**31 else np.int64)
-            self.data = np.zeros(nnz, dtype=self.dt)
-            self.shape = (self.n_rows, M.shape[1])
-            first = True
-        else:
-            first = False
-        step = max(1, (rows.size + 11) // 12)
-        for a in range(0, rows.size, step):
-            b = min(a + step, rows.size)
-            lo, hi = int(self.indptr[rows[a]]), int(self.indptr[rows[b - 1] + 1])  # one run of the result
-            if hi == lo:
-                continue
-            S = M[targets[a:b]]
-            if first:
-                self.indices[lo:hi] = S.indices
-            self.data[lo:hi] += np.repeat(D[a:b], length[a:b]) * S.data
-
-    def matrix(self) -> sp.csr_matrix:
-        return sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+def _row_sums(
+    M: tuple[np.ndarray, np.ndarray, list[np.ndarray]], targets: np.ndarray, D: np.ndarray, rows: np.ndarray,
+    n_rows: int, n_cols: int, dt: np.dtype,
+) -> sp.csr_matrix:
+    """``(n_rows, n_cols)`` CSR in ``dt`` whose row ``rows[i]`` (increasing) is
+    ``sum_d D[d, i] M_d[targets[i]]``, with ``M = (indptr, indices, [data_0, data_1, data_2])``
+    three CSR matrices on one pattern; other rows empty.  Filled in blocks of rows (the gather
+    indices stay a fraction of the result)."""
+    indptr_m, indices_m, data_m = M
+    length = np.diff(indptr_m)[targets]
+    counts = np.zeros(n_rows, dtype=np.int64)
+    counts[rows] = length
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    nnz = int(indptr[-1])
+    indices = np.empty(nnz, dtype=np.int32 if max(nnz, n_cols) < 2**31 else np.int64)
+    data = np.empty(nnz, dtype=dt)
+    step = max(1, (rows.size + 11) // 12)
+    for a in range(0, rows.size, step):
+        b = min(a + step, rows.size)
+        lo, hi = int(indptr[rows[a]]), int(indptr[rows[b - 1] + 1])  # one contiguous run of the result
+        if hi == lo:
+            continue
+        ln = length[a:b]
+        first = np.cumsum(ln) - ln
+        seg = np.repeat(indptr_m[targets[a:b]] - first, ln) + np.arange(hi - lo)  # positions in M
+        indices[lo:hi] = indices_m[seg]
+        val = np.repeat(D[0, a:b], ln) * data_m[0][seg]
+        for d in (1, 2):
+            val += np.repeat(D[d, a:b], ln) * data_m[d][seg]
+        data[lo:hi] = val
+    return sp.csr_matrix((data, indices, indptr), shape=(n_rows, n_cols))
 
 
 def _in_parallel(pool: ThreadPoolExecutor | None, fn: Callable[[int, int, int], None], n: int, ch: int) -> None:
