@@ -1,7 +1,7 @@
 """Benchmark CWF upsampling (solver/upsample.py) on an example folder in the authors' format.
 
     python bench/upsample.py [EXAMPLE_DIR] [--levels 2 3 4 5] [--frames N] [--out DIR]
-        [--boundary free|fixed] [--processes P] [--threads T] [--yardstick]
+        [--boundary free|fixed] [--processes P] [--threads T] [--only frame|heights] [--yardstick]
 
 EXAMPLE_DIR (default ``../shared/data/bunny_localRotation`` next to the repository) holds
 ``mesh.obj``, ``omega.txt``, ``zvals.txt``.  The keyframe is upsampled N times per level and one
@@ -11,7 +11,8 @@ then ``prepare`` of the float64 and of the float32 arrays), median and min secon
 ``Upsampler.heights`` (float32 ``Re z'``, what a static bake computes), the authors' C++ seconds
 per frame where known (the figures the README quotes: 0.26 s, 1.46 s, about 8 s at levels 3, 4,
 5) and the ratio, peak RSS of the process so far (MB; ru_maxrss, monotone over the
-run, so run one level per process to isolate a level's peak).  ``--yardstick`` runs
+run, so run one level per process to isolate a level's peak; ``--only`` prepares and times one
+of the two paths, for its own peak).  ``--yardstick`` runs
 ``../shared/tools/yardstick.py`` before and after each level and reports its median as ``Y``
 (seconds) and the per-frame times in Y.  ``--out DIR`` writes ``DIR/wrinkled_L<l>.obj``
 (displaced fine mesh, scale 1) and ``DIR/z_L<l>.txt`` ("re im" per fine vertex).
@@ -70,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--boundary", choices=["free", "fixed"], default="free")
     ap.add_argument("--processes", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--only", choices=["frame", "heights"], default=None, help="time one path only")
     ap.add_argument("--yardstick", action="store_true", help="measure Y around each level")
     a = ap.parse_args(argv)
     ex = Path(a.example)
@@ -83,17 +85,23 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         up = Upsampler(V, F, lv, a.boundary, threads=a.threads)
         t_init = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        up.prepare(np.float64)
-        t_p64 = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        up.prepare(np.float32)
-        t_p32 = time.perf_counter() - t0
+        t_p64 = t_p32 = None
+        if a.only != "heights":
+            t0 = time.perf_counter()
+            up.prepare(np.float64)
+            t_p64 = time.perf_counter() - t0
+        if a.only != "frame":
+            t0 = time.perf_counter()
+            up.prepare(np.float32)
+            t_p32 = time.perf_counter() - t0
         fr = None
+        w64 = c64 = w32 = c32 = []
         if a.processes <= 1:
-            w64, c64 = timed(lambda up=up: up.frame(omega, z), a.frames)
-            w32, c32 = timed(lambda up=up: up.heights(omega, z), a.frames)
-            fr = up.frame(omega, z)
+            if a.only != "heights":
+                w64, c64 = timed(lambda up=up: up.frame(omega, z), a.frames)
+                fr = up.frame(omega, z)
+            if a.only != "frame":
+                w32, c32 = timed(lambda up=up: up.heights(omega, z), a.frames)
         else:
             t0 = time.perf_counter()
             frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
@@ -101,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
             w64, c64, w32, c32 = [(time.perf_counter() - t0) / a.frames], [], [], []
         if a.yardstick:
             ys.append(yardstick())
-        med64, med32 = statistics.median(w64), statistics.median(w32) if w32 else None
+        med64 = statistics.median(w64) if w64 else None
+        med32 = statistics.median(w32) if w32 else None
         cpp = CPP_SECONDS.get(lv)
         y = statistics.median(ys) if ys else None
         rec = {
@@ -114,19 +123,19 @@ def main(argv: list[str] | None = None) -> int:
             "processes": a.processes,
             "threads": a.threads,
             "precompute_s": round(t_init, 4),
-            "prepare_float64_s": round(t_p64, 4),
-            "prepare_float32_s": round(t_p32, 4),
-            "median_frame_s": round(med64, 4),
-            "min_frame_s": round(min(w64), 4),
+            "prepare_float64_s": round(t_p64, 4) if t_p64 is not None else None,
+            "prepare_float32_s": round(t_p32, 4) if t_p32 is not None else None,
+            "median_frame_s": round(med64, 4) if med64 is not None else None,
+            "min_frame_s": round(min(w64), 4) if w64 else None,
             # CPU seconds of this process: less sensitive to other jobs on a shared machine
             "median_frame_cpu_s": round(statistics.median(c64), 4) if c64 else None,
             "median_heights32_s": round(med32, 4) if med32 is not None else None,
             "median_heights32_cpu_s": round(statistics.median(c32), 4) if c32 else None,
             "cpp_frame_s": cpp,
-            "cpp_ratio_frame": round(cpp / med64, 1) if cpp else None,
+            "cpp_ratio_frame": round(cpp / med64, 1) if cpp and med64 else None,
             "cpp_ratio_heights32": round(cpp / med32, 1) if cpp and med32 else None,
             "Y_s": round(y, 3) if y else None,
-            "frame_Y": round(med64 / y, 4) if y else None,
+            "frame_Y": round(med64 / y, 4) if y and med64 else None,
             "heights32_Y": round(med32 / y, 4) if y and med32 else None,
             "peak_rss_mb": round(peak_rss_mb(), 1),
             "load_average": [round(x, 2) for x in os.getloadavg()],

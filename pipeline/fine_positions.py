@@ -63,9 +63,11 @@ def iter_fine_positions(
     ``workers > 1`` uses a process pool: on a static base
     ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it
     along the fine normals), else ``bake_pool.iter_frames`` (workers send back whole frames);
-    frames come back in order, and a dead worker raises ``bake_pool.WorkerLostError``.  Threads do not help here (measured: 2 threads were 2.4x slower than one,
-    the per-frame work holds the GIL), and forking is unsafe inside an interactive Blender, so
-    keep ``workers=1`` there.
+    frames come back in order, and a dead worker raises ``bake_pool.WorkerLostError``.  Forking is
+    unsafe inside an interactive Blender, so keep ``workers=1`` there; the upsampler's own
+    ``threads`` (numpy and scipy release the GIL in its per-frame work) are left as the caller
+    set them (default 1: on the shared 2-core development machine, at load 7, two threads were
+    not faster, 138-208 ms a frame against 115-176 ms at 508K fine vertices).
     """
     static = V is None and positions is None
     if workers > 1 and static and bake_pool.supports(upsampler):
