@@ -58,7 +58,7 @@ def iter_fine_positions(
     shape, instead of the displaced positions.
 
     One frame at a time.  On a static base an upsampler with ``heights`` (``solver.upsample``'s)
-    gives the offsets along the normals in float32 directly (4x faster than float64 ``frame``;
+    gives the offsets along the normals in float32 directly (3x faster than float64 ``frame``;
     within 1e-8 of it relative to the wrinkle amplitude, see ``tests/test_upsample.py``).
     ``workers > 1`` uses a process pool: on a static base
     ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it

@@ -17,7 +17,7 @@ input of the next; supplement §3) runs per frame, per level: one sparse product
 phases, a block loop over faces for the sample terms (z in polar form, standard barycentrics as
 constants), one sparse sum into the fine vertices, ``omega_{l+1} = S1 omega_l`` (skipped at the
 last level).  :meth:`Upsampler.frame` runs it in float64; :meth:`Upsampler.heights` (the bake's
-``scale * Re z'``) in float32 by default (numpy's float32 cos/sin are vectorised, about 4x faster
+``scale * Re z'``) in float32 by default (numpy's float32 cos/sin are vectorised, about 3x faster
 overall; error measured in ``tests/test_upsample.py``).  A deforming base mesh passes ``V`` per
 frame: positions are pushed through S0 and the transport phases computed step by step from that
 frame's geometry (still vectorised).
@@ -769,9 +769,10 @@ class Upsampler:
         self, omega: np.ndarray, z: np.ndarray, *, scale: float = 1.0, dtype: type | np.dtype = np.float32
     ) -> np.ndarray:
         """``(nV',)`` ``scale * Re z'``, the wrinkle's offset along the fine normals
-        (:attr:`normals`; the bake's displacement), computed in ``dtype`` (default float32: about
-        4x faster than float64 at 500K fine vertices; measured against float64 in
-        ``tests/test_upsample.py``).  Static base mesh only (the rest positions)."""
+        (:attr:`normals`; the bake's displacement), computed in ``dtype``.  The default float32
+        is about 3x faster than float64 (57 against 174 CPU ms a frame at level 5 on the bunny),
+        within 2e-6 of max |z'| of it (measured 4.6e-7, ``tests/test_upsample.py``).  Static base
+        mesh only (the rest positions)."""
         omega, z, _ = self._check(omega, z, None)
         scale = float(scale)
         if not np.isfinite(scale):
