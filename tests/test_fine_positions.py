@@ -29,7 +29,7 @@ def _timeline(timeline, n=9, amp=0.03, wavelength=0.5):
 @pytest.mark.parametrize("scale", [1.0, 3.0])
 def test_static_bake_within_1e6_of_bbox_of_float64_surface(mods, scale):
     """The float32 heights change the arithmetic (measured: 1.6e-9 of the bounding box on
-    bench/bake.py's 200 x 508K bake, a quarter of the values one float32 step off): pinned here
+    bench/bake.py's 200 x 508K bake; a quarter of the values, all z, a few float32 steps off): pinned here
     at 1e-6 of the bounding box against the float64 ``frame().displaced`` rounded to float32."""
     fine_positions, timeline, bake_pool, Upsampler = mods
     src, tl = _timeline(timeline)
