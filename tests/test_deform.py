@@ -55,7 +55,8 @@ def _bake_plays(bpy, m, deform, obj, frames, tmp_path) -> None:
     positions at that frame, displaced; the result shows in place of the source."""
     from complex_wrinkle_fields.solver.upsample import Upsampler
 
-    res = m.bake_scene.bake(obj, mode="PC2", levels=LEVELS, frames=frames, out=str(tmp_path / "cache"))
+    req = m.bake_scene.bake_request(obj, mode="PC2", levels=LEVELS, frames=frames, out=str(tmp_path / "cache"))
+    res = m.bake_scene.bake(obj, req)
     scene_frames = np.arange(frames[0], frames[1] + 1)
     base = deform.sample_positions(obj, scene_frames.astype(float))
     src = m.bake_scene.load_solved(obj)
