@@ -14,9 +14,12 @@ first keyframe, ``--edit-rotate`` adds an edited keyframe (in a patch around ``-
 or globally), and ``--solve`` (implied by either) solves before baking.
 
 Exit code 0 on success; 1 with a one-line ``cwf: error: ...`` message on stderr on a user
-error (the extension's ``CWFError``: bad input, nothing changed); 2 for bad arguments, as argparse
-does.  Anything else is a bug and ends with its traceback (exit code 1 too).  Uses the installed extension when it is enabled, else
-the source tree this file sits in.
+error (the extension's ``CWFError``: bad input, nothing changed); 130 or 143 when SIGINT or SIGTERM
+stopped it (workers stopped, partial files removed, nothing saved); 2 for bad arguments, as
+argparse does.  Anything else is a bug and ends with its traceback (exit code 1 too).  Progress
+lines go to stdout, warnings and errors to stderr, all as ``cwf: ...`` (``pipeline.command_line``);
+``--verbose`` adds debug lines, ``--quiet`` leaves only warnings and errors.  Uses the installed
+extension when it is enabled, else the source tree this file sits in.
 """
 
 from __future__ import annotations
@@ -24,20 +27,39 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
-import re
+import logging
 import sys
 import time
 import types
+from collections.abc import Callable
 from pathlib import Path
 
 PACKAGE = "complex_wrinkle_fields"
 HERE = Path(__file__).resolve().parent
 # chunked bakes and per-pair solves for render farms: pipeline/farm_cli.py (``cwf_cli.py bake-chunk -h``)
 FARM_COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve-pair", "solve-apply")
+#: the bare source tree (``pipeline``, ``solver``: no bpy) this file loads before any .blend
+TREE = "_cwf_cli_tree"
+#: options whose value is a frame range (``--frames -10-20`` is glued to ``--frames=-10-20``)
+RANGE_OPTIONS = ("--frames", "--render-frames")
+
+log = logging.getLogger("cwf_cli")
 
 
-class CLIError(Exception):
-    """A user-facing error: printed as one line, exit code 1."""
+def tree(module: str) -> types.ModuleType:
+    """``pipeline.<module>`` of the source tree beside this file, loaded as a bare package (its
+    ``__init__``, which needs bpy, is not run): ``--help`` and the farm's chunk commands need no bpy."""
+    if TREE not in sys.modules:
+        root = types.ModuleType(TREE)
+        root.__path__ = [str(HERE)]
+        sys.modules[TREE] = root
+    return importlib.import_module(f"{TREE}.pipeline.{module}")
+
+
+#: the command line's refusals are ``pipeline.errors`` classes like every other error
+CLIError = tree("errors").CLIError
+is_user_error = tree("errors").is_user_error
+_one_line = tree("command_line").one_line
 
 
 def load_extension() -> types.ModuleType:
@@ -63,13 +85,6 @@ def load_extension() -> types.ModuleType:
     return mod
 
 
-def _frames(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*", text)
-    if not m or int(m[2]) < int(m[1]):
-        raise argparse.ArgumentTypeError(f"frame range must look like 1-200 (first <= last), got {text!r}")
-    return int(m[1]), int(m[2])
-
-
 def _vec3(text: str) -> tuple[float, float, float]:
     try:
         x, y, z = (float(v) for v in text.split(","))
@@ -88,18 +103,13 @@ def _resolution(text: str) -> tuple[int, int]:
 
 def setting_defaults() -> dict[str, float | int]:
     """The defaults of ``pipeline/settings.py`` beside this file (the one source the panels and the
-    API use too).  It is bpy-free, so it is loaded as a bare package: ``--help`` needs no .blend."""
-    name = "_cwf_cli_tree"
-    if name not in sys.modules:
-        root = types.ModuleType(name)
-        root.__path__ = [str(HERE)]
-        sys.modules[name] = root
-    mod = importlib.import_module(f"{name}.pipeline.settings")
-    return {n: s.default for n, s in mod.SETTINGS.items()}
+    API use too), from the bare source tree: ``--help`` needs no .blend."""
+    return {n: s.default for n, s in tree("settings").SETTINGS.items()}
 
 
 def build_parser() -> argparse.ArgumentParser:
     d = setting_defaults()
+    frames = tree("command_line").frame_range
     p = argparse.ArgumentParser(
         prog="cwf_cli.py",
         description="Bake (and optionally generate, edit, solve and render) CWF wrinkles headless.",
@@ -123,12 +133,14 @@ def build_parser() -> argparse.ArgumentParser:
     b = p.add_argument_group("bake")
     b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
     b.add_argument("--levels", type=int, default=d["levels"], help="CWF upsampling levels (x4 faces each)")
-    b.add_argument("--frames", type=_frames, help="scene frame range A-B (default: first to last keyframe)")
+    b.add_argument("--frames", type=frames, help="scene frame range A-B (default: first to last keyframe)")
     b.add_argument("--out", default=d["out"], help="PC2 folder ('//' = next to the .blend)")
     b.add_argument("--scale", type=float, default=d["scale"], help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=d["workers"], help="upsampling processes (plain Python only)")
     b.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT: solve pairs and bake chunks on its workers")
     b.add_argument("--chunk-frames", type=int, default=d["chunk_frames"], help="frames per Dask bake task (with --scheduler)")
+    b.add_argument("--worker-wait", type=float, default=d["worker_wait"],
+                   help="seconds to wait while the Dask cluster has no worker before stopping (with --scheduler)")
     b.add_argument("--offset-only", action="store_true",
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     b.add_argument("--allow-provisional", action="store_true", default=d["allow_provisional"],
@@ -136,13 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("render")
     r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
     r.add_argument("--render-out", default="//frames", help="PNG folder")
-    r.add_argument("--render-frames", type=_frames, help="range to render (default: the baked range)")
+    r.add_argument("--render-frames", type=frames, help="range to render (default: the baked range)")
     r.add_argument("--render-every", type=int, default=d["render_every"], help="render every Nth frame")
     r.add_argument("--resolution", type=_resolution, help="WxH (default: the scene's)")
     r.add_argument("--samples", type=int, default=d["samples"], help="Cycles samples")
     r.add_argument("--add-camera", action="store_true", help="add a camera and a sun aimed at the object if the scene has no camera")
     p.add_argument("--save", nargs="?", const="", default=None, help="save the .blend (to PATH, or in place)")
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors (no step or solver progress lines)")
+    tree("command_line").add_verbosity(p)
     return p
 
 
@@ -199,6 +211,8 @@ def _check_settings(api, args: argparse.Namespace) -> None:
             raise CLIError(f"--patch-radius must be > 0, got {args.patch_radius}")
     if args.guide_frames is not None:
         check("guide_frames", args.guide_frames)
+    if args.scheduler:
+        check("worker_wait", args.worker_wait)
     if args.render != "none":
         check("samples", args.samples)
         check("render_every", args.render_every)
@@ -216,7 +230,7 @@ def _bake_request(api, obj, args: argparse.Namespace):
     )
 
 
-def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> dict:
+def _keyframes_and_solve(api, guards, np, obj, scene, args: argparse.Namespace, say) -> dict:
     """The optional generate / edit / solve steps, through ``cwf_addon.api``."""
     summary: dict = {}
     first, last = args.frames if args.frames else (None, None)
@@ -226,7 +240,7 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
         frame = args.key_frame if args.key_frame is not None else (first if first is not None else scene.frame_start)
         api.generate(obj, direction="AXIS", axis=args.axis, wavelength=args.wavelength, amplitude=args.amplitude,
                      frame=frame)
-        log(f"cwf: generated a keyframe at frame {frame}")
+        say(f"generated a keyframe at frame {frame}")
     if args.edit_rotate is not None:
         if not len(obj.cwf.keyframes):
             raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
@@ -235,27 +249,30 @@ def _keyframes_and_solve(api, np, obj, scene, args: argparse.Namespace, log) -> 
         if args.patch_center is not None:
             faces = _select_patch(np, obj, args.patch_center, args.patch_radius)
             api.add_patch(obj, faces=faces, rotate_deg=args.edit_rotate, keyframe=latest)
-            log(f"cwf: patch of {int(faces.sum())} faces, rotate {args.edit_rotate} deg")
+            say(f"patch of {int(faces.sum())} faces, rotate {args.edit_rotate} deg")
             api.edit(obj, frame=frame, keyframe=latest)
         else:
             api.edit(obj, frame=frame, keyframe=latest, rotate_deg=args.edit_rotate)
-        log(f"cwf: edited keyframe at frame {frame}")
+        say(f"edited keyframe at frame {frame}")
     if args.solve or args.generate or args.edit_rotate is not None:
         t = time.perf_counter()
-        if args.scheduler:  # one Dask task per keyframe pair
-            api.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None,
-                                 progress=None if args.quiet else lambda i, n: log(f"cwf: solved keyframe pair {i}/{n}"))
-        else:
-            api.solve(obj, guide_frames=args.guide_frames, progress=None if args.quiet else _solve_progress(api))
+        # SIGINT/SIGTERM: taken at the next Newton iteration or look at the cluster, workers stopped
+        with guards.interruptible("solve", deferred=True) as intr:
+            if args.scheduler:  # one Dask task per keyframe pair
+                api.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None, worker_wait=args.worker_wait,
+                                     progress=lambda i, n: say(f"solved keyframe pair {i}/{n}"), cancel=intr.check)
+            else:
+                api.solve(obj, guide_frames=args.guide_frames, progress=_solve_progress(say), cancel=intr.check)
         summary["solve_s"] = round(time.perf_counter() - t, 2)
-        log(f"cwf: solved in {summary['solve_s']} s")
+        say(f"solved in {summary['solve_s']} s")
     return summary
 
 
-def _solve_progress(api):
+def _solve_progress(say):
     def progress(p) -> None:
-        print(f"cwf: solve pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
-              f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)", flush=True)
+        if say is not _say or log.isEnabledFor(logging.INFO):
+            say(f"solve pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
+                f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)")
 
     return progress
 
@@ -270,25 +287,33 @@ def _open(bpy, blend: str) -> None:
         raise CLIError(f"cannot open {path}: {_one_line(exc)}") from None
 
 
-def _save(ext, bpy, target: str, log) -> str:
+def _save(ext, bpy, target: str, say) -> str:
     target = target or bpy.data.filepath
     if not target:
         raise CLIError("--save without a path, but this .blend was never saved: give --save PATH")
     blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
     saved = blend_io.save_blend(target)  # verified, then renamed over the old file: SaveError if not
-    log(f"cwf: saved {saved}")
+    say(f"saved {saved}")
     return str(saved)
 
 
-def run(args: argparse.Namespace, log=print) -> dict:
+def _say(message: str) -> None:
+    log.info("%s", message)
+
+
+def run(args: argparse.Namespace, log: Callable[[str], None] | None = None) -> dict:
     """Do what ``args`` say through ``cwf_addon.api``; return a summary dict.  Raises
-    :class:`CLIError` or the extension's ``CWFError``."""
+    :class:`CLIError` or the extension's ``CWFError``.  ``log(line)`` gets each progress line
+    (default: this module's logger at INFO, which :func:`main` sends to stdout)."""
     import bpy
     import numpy as np
 
+    say = log or _say
     if args.blend:
         _open(bpy, args.blend)
     ext = load_extension()
+    if _LOGGING["level"] is not None:  # main() configured the log: the installed extension's loggers too
+        tree("command_line").configure_logging(_LOGGING["level"], [ext.__name__])
     api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
     _check_settings(api, args)
     if args.save is not None and (args.save or bpy.data.filepath):  # a folder or a read-only one: before any work
@@ -302,28 +327,29 @@ def run(args: argparse.Namespace, log=print) -> dict:
     if args.render != "none" and scene.camera is None and not args.add_camera:
         raise CLIError(f"scene '{scene.name}' has no camera to render with: add one or pass --add-camera")
     request = _bake_request(api, obj, args)
+    logging.getLogger("cwf_cli").debug("object '%s', bake request %s", obj.name,  # (``log`` is the argument here)
+                                       request.canonical() if request is not None else None)
     summary: dict = {"object": obj.name}
     if args.deforming:
         obj.cwf.deforming = True
     if args.offset_only:
         obj.cwf_bake.offset_only = True
-    summary.update(_keyframes_and_solve(api, np, obj, scene, args, log))
+    guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
+    summary.update(_keyframes_and_solve(api, guards, np, obj, scene, args, say))
     span = (scene.frame_start, scene.frame_end)
     if request is not None:
         def progress(i: int, n: int) -> None:
             if i == n or i % 25 == 0:
-                log(f"cwf: baked frame {i}/{n}")
+                say(f"baked frame {i}/{n}")
 
-        guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
-        # SIGTERM/SIGINT: workers stopped, partial files removed, exit 1; a local bake stops at its
-        # next frame (never inside its process pool's bookkeeping), a cluster bake at once
-        local = args.scheduler is None
-        with guards.interruptible(deferred=local) as intr:
-            res = api.bake(obj, request, progress=progress, scheduler=args.scheduler,
-                           **({"cancel": intr.check} if local else {}))
+        # SIGTERM/SIGINT: workers stopped, partial files removed, exit 143/130; a bake stops at its
+        # next frame or look at the cluster (never inside its process pool's bookkeeping)
+        cluster = {"scheduler": args.scheduler, "worker_wait": args.worker_wait} if args.scheduler else {}
+        with guards.interruptible(deferred=True) as intr:
+            res = api.bake(obj, request, progress=progress, cancel=intr.check, **cluster)
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
-        log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
+        say(f"baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
             f"-> {res.object.name} {' '.join(res.files)}")
         span = (res.frame_start, res.frame_end)
     if args.render != "none":
@@ -335,69 +361,52 @@ def run(args: argparse.Namespace, log=print) -> dict:
                            resolution=args.resolution, samples=args.samples)
         summary.update(render_engine=scene.render.engine, renders=[str(f) for f in files],
                        render_s=round(time.perf_counter() - t, 2))
-        log(f"cwf: rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
+        say(f"rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
     if args.save is not None:
-        summary["saved"] = _save(ext, bpy, args.save, log)
+        summary["saved"] = _save(ext, bpy, args.save, say)
     return summary
 
 
 def _farm_main(argv: list[str]) -> int:
-    """The farm commands (``pipeline/farm_cli.py``), loaded without bpy so that ``bake-chunk`` and
-    ``solve-pair`` run in a plain Python; the others open the .blend through ``open_scene``."""
-    if "cwf_farm_cli" not in sys.modules:  # the source tree as a bare package: its __init__ needs bpy
-        pkg = types.ModuleType("cwf_farm_cli")
-        pkg.__path__ = [str(HERE)]
-        sys.modules["cwf_farm_cli"] = pkg
-    farm_cli = importlib.import_module("cwf_farm_cli.pipeline.farm_cli")
+    """The farm commands (``pipeline/farm_cli.py``), loaded from the bare source tree so that
+    ``bake-chunk`` and ``solve-pair`` run in a plain Python; the others open the .blend through
+    ``open_scene``."""
+    farm_cli = tree("farm_cli")
 
     def open_scene(blend: str, pick: bool, name: str | None):
         import bpy
 
-        if not Path(blend).is_file():
-            raise CLIError(f"no such .blend: {blend}")
-        try:
-            bpy.ops.wm.open_mainfile(filepath=str(Path(blend).resolve()))
-        except RuntimeError as exc:
-            raise CLIError(f"cannot open {blend}: {_one_line(exc)}") from None
+        _open(bpy, blend)
         ext = load_extension()
+        tree("command_line").configure_logging(farm_cli.log.getEffectiveLevel(), [ext.__name__])
         farm = importlib.import_module(f"{ext.__name__}.cwf_addon.farm")
         blend_io = importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io")
         api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
         return types.SimpleNamespace(farm=farm, api=api, save=blend_io.save_blend, check_save=blend_io.check_save_target,
                                      obj=_pick_object(bpy, name) if pick else None)
 
-    return farm_cli.main(argv, open_scene, (CLIError,))
+    return farm_cli.main(argv, open_scene)
+
+
+#: the level :func:`main` configured the log with (None: not configured, e.g. ``run()`` from a script)
+_LOGGING: dict[str, int | None] = {"level": None}
 
 
 def main(argv: list[str] | None = None) -> int:
     raw = argv if argv is not None else sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
     if raw and raw[0] in FARM_COMMANDS:
         return _farm_main(list(raw))
-    parser = build_parser()
-    args = parser.parse_args(_argv(argv))
-    try:
-        run(args, log=(lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True)))
-    except Exception as exc:
-        if not is_user_error(exc):
-            raise  # a bug: keep its traceback (the exit code is still 1)
-        print(f"cwf: error: {_one_line(exc)}", file=sys.stderr, flush=True)
-        return 1
-    return 0
+    cl = tree("command_line")
+    args = build_parser().parse_args(cl.glue_values(_argv(argv), RANGE_OPTIONS))
+    configure_logging(cl.log_level(args))
+    return cl.run(lambda: run(args), log)
 
 
-def is_user_error(exc: BaseException) -> bool:
-    """A :class:`CLIError` or the extension's ``CWFError`` (whichever copy of the package raised it:
-    the installed extension's or this source tree's)."""
-    return isinstance(exc, CLIError) or any(
-        c.__name__ == "CWFError" and c.__module__.endswith("pipeline.errors") for c in type(exc).__mro__
-    )
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    while text.startswith("Error: "):  # Blender's operator reports start with it
-        text = text[len("Error: "):]
-    return text
+def configure_logging(level: int = logging.INFO) -> None:
+    """Send this command's and the package's log to stdout/stderr at ``level`` (``main`` does; a
+    script calling :func:`run` may too), in the one ``cwf: ...`` format."""
+    _LOGGING["level"] = level
+    tree("command_line").configure_logging(level, ["cwf_cli", TREE, PACKAGE])
 
 
 if __name__ == "__main__":

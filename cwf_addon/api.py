@@ -502,6 +502,7 @@ def bake(
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     scheduler: str | None = None,
+    worker_wait: float | None = None,
     **values,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
@@ -520,15 +521,18 @@ def bake(
     :class:`ProvisionalSolveError` unless True.  ``progress(done, n)`` after each frame;
     ``cancel()`` returning True raises :class:`BakeCancelled`.  ``scheduler``: a Dask scheduler
     (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose workers bake ``chunk_frames`` frames a
-    task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).  A registered job (``jobs``), as
-    :func:`solve`.
+    task into the (shared) PC2 folder (:mod:`cwf_addon.farm`); ``worker_wait``: seconds it waits
+    while the cluster has no worker before it stops (default: the setting, 60).  A registered job
+    (``jobs``), as :func:`solve`.
     """
     obj = _object(obj)
     request = bake_scene.bake_request(obj, request, **values)
     if scheduler is not None:
         from . import farm
 
-        return farm.bake_on_cluster(obj, scheduler, request, progress=progress)
+        return farm.bake_on_cluster(obj, scheduler, request, progress=progress, worker_wait=worker_wait, cancel=cancel)
+    if worker_wait is not None:
+        raise SettingError("worker_wait is for a bake on a Dask cluster (scheduler=...): leave it out")
     return bake_scene.bake(obj, request, progress=progress, cancel=cancel)
 
 
@@ -551,12 +555,15 @@ def bake_request(obj: bpy.types.Object | str, request: BakeRequest | None = None
 
 @_registered_job(JobKind.SOLVE, "solve")
 def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
-                     progress: Callable[[int, int], None] | None = None):
+                     progress: Callable[[int, int], None] | None = None, worker_wait: float | None = None,
+                     cancel: Callable[[], bool] | None = None):
     """Solve every keyframe pair of ``obj`` as one task each on a Dask cluster (``scheduler``:
-    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`)."""
+    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`);
+    ``worker_wait`` and ``cancel`` as :func:`bake`'s."""
     from . import farm
 
-    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress)
+    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress, worker_wait=worker_wait,
+                                 cancel=cancel)
 
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:

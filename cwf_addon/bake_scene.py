@@ -54,7 +54,7 @@ import numpy as np
 from ..pipeline import cache_files, settings
 from ..pipeline.bake_request import MODES, BakeRequest, build
 from ..pipeline.cache_files import Owner
-from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, ProvisionalSolveError
+from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, ProvisionalSolveError, user_errors
 from ..pipeline.fine_positions import BakeFrames, UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
@@ -396,6 +396,7 @@ def plan_bake(
         if target is not None:
             pc2_abs, pc2_stored = Path(target).resolve(), bake_files.stored_path(Path(target).resolve())
         bake_files.check_target(obj, pc2_abs, owner)
+        cache_files.remove_orphans(pc2_abs.parent)  # what killed bakes left in the folder
     return BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
 
 
@@ -403,7 +404,8 @@ def _upsampler(plan: BakePlan) -> UpsamplerLike:
     if plan.upsampler is None:
         from ..solver.upsample import Upsampler
 
-        plan.upsampler = Upsampler(plan.source.V, plan.source.F, plan.request.levels)
+        with user_errors(BakeError, f"Cannot bake '{plan.obj_name}' at {plan.request.levels} levels: "):
+            plan.upsampler = Upsampler(plan.source.V, plan.source.F, plan.request.levels)  # e.g. its memory budget
     return plan.upsampler
 
 

@@ -11,6 +11,12 @@ The check: the file is not empty, starts with a .blend header (``BLENDER``, or a
 when file compression is on) and, uncompressed, ends with the ``ENDB`` block Blender writes
 last (a truncated file does not); then Blender reads the copy's datablock list back
 (``bpy.data.libraries.load``), which fails on a damaged file.
+
+SIGINT/SIGTERM during a save (``pipeline.guards.interruptible``, deferred) is taken just before the
+rename: Blender's own write and its handlers run to their end (an exception raised inside a
+depsgraph handler is printed by Blender, which then goes on), the copy is removed and the target
+is as it was.  A copy left by a save that was killed (``kill -9``) is removed by the next save of
+the same file (``pipeline.stale_files``).
 """
 
 from __future__ import annotations
@@ -20,15 +26,13 @@ from pathlib import Path
 
 import bpy
 
-from ..pipeline.errors import CWFError
+from ..pipeline import stale_files
+from ..pipeline.errors import SaveError
+from ..pipeline.guards import interruptible
 
 __all__ = ["SaveError", "save_blend", "check_blend_file", "check_save_target"]
 
 _ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
-
-
-class SaveError(CWFError):
-    """The .blend could not be written completely; the previous file is unchanged."""
 
 
 def check_blend_file(path: str | os.PathLike[str]) -> None:
@@ -88,7 +92,16 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
     written file does not check out.
     """
     target = check_save_target(target)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.saving.blend")
+    tmp = stale_files.temporary_path(target, ".saving.blend")
+    stale_files.remove_stale(target, ".saving.blend")
+    with interruptible(f"save of {target.name}", deferred=True, outcome="the previous file is unchanged") as intr:
+        _save_copy(target, tmp, intr.check)
+    return target
+
+
+def _save_copy(target: Path, tmp: Path, interrupted) -> None:
+    """Write the copy ``tmp``, check it, and rename it onto ``target`` unless ``interrupted()``
+    raises first; on any failure ``tmp`` is removed and ``target`` is as it was."""
     try:
         try:
             bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, check_existing=False)
@@ -104,6 +117,7 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
             raise SaveError(f"cannot save {target}: {exc}; the previous file is unchanged") from exc
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())  # the bytes are on the disk before the rename makes them the file
+        interrupted()  # the last moment a signal can stop the save: nothing is replaced yet
         try:
             os.replace(tmp, target)
         except OSError as exc:
@@ -114,4 +128,3 @@ def save_blend(target: str | os.PathLike[str] | None = None) -> Path:
         except OSError:  # e.g. a read-only folder: keep the error that stopped the save
             pass
         raise
-    return target

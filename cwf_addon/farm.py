@@ -139,13 +139,16 @@ def bake_on_cluster(
     *,
     progress: Callable[[int, int], None] | None = None,
     stats: Any = None,
+    worker_wait: float | None = None,
+    cancel: Callable[[], bool] | None = None,
 ) -> BakeResult:
     """Bake ``obj`` by ``request`` (PC2) with its frames computed by the Dask cluster at ``scheduler``,
     ``request.chunk_frames`` frames a task.
 
     The cache folder must be shared with the workers (they write their frames into it).
-    ``progress(frames_done, n_frames)`` runs as chunks finish.  On any failure the job and the
-    staging cache are removed and the scene is unchanged.
+    ``progress(frames_done, n_frames)`` runs as chunks finish.  ``worker_wait``, ``cancel``: see
+    ``dask_engine.run_tasks`` (a cluster without workers ends after ``worker_wait`` seconds).  On
+    any failure the job and the staging cache are removed and the scene is unchanged.
     """
     from ..pipeline import dask_engine
 
@@ -156,6 +159,8 @@ def bake_on_cluster(
             f"more workers instead), got {request.workers}"
         )
     bake_scene.refuse_provisional(obj, request.allow_provisional)  # before connecting to anything
+    if worker_wait is not None:
+        settings.check("worker_wait", worker_wait)
     client = dask_engine.connect(scheduler)
     job = prepare_bake(obj, request)
     try:
@@ -169,7 +174,8 @@ def bake_on_cluster(
                 progress(done[0], n)
 
         dask_engine.run_tasks(client, "pipeline.chunks", "bake_chunk", [(str(job.path), a, b) for a, b in ranges],
-                              what="bake chunk", on_result=on_result, stats=stats, error=BakeError)
+                              what="bake chunk", on_result=on_result, stats=stats, error=BakeError,
+                              worker_wait=worker_wait, cancel=cancel)
         return finish_bake(job.path, obj)
     except BaseException:
         if job.path.is_dir():
@@ -227,15 +233,20 @@ def solve_on_cluster(
     n_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     stats: Any = None,
+    worker_wait: float | None = None,
+    cancel: Callable[[], bool] | None = None,
 ) -> state.Solution:
     """Solve every keyframe pair of ``obj`` as one Dask task each and store the result.
 
     Tasks carry their pair's arrays (no shared folder needed); results are bit-identical to a
-    one-process solve.  ``progress(pairs_done, n_pairs)`` as pairs finish.
+    one-process solve.  ``progress(pairs_done, n_pairs)`` as pairs finish; ``worker_wait``,
+    ``cancel``: as :func:`bake_on_cluster`.
     """
     from ..pipeline import dask_engine
 
     n_frames = _n_frames(obj, n_frames)  # before connecting to anything
+    if worker_wait is not None:
+        settings.check("worker_wait", worker_wait)
     client = dask_engine.connect(scheduler)
     try:
         snap = bridge.snapshot(obj)
@@ -252,7 +263,8 @@ def solve_on_cluster(
 
         parts = dask_engine.run_tasks(client, "pipeline.chunks", "solve_arrays",
                                       [(chunks.pair_payload(payload, k),) for k in range(n)], what="keyframe pair",
-                                      on_result=on_result, stats=stats, error=SolveError)
+                                      on_result=on_result, stats=stats, error=SolveError, worker_wait=worker_wait,
+                                      cancel=cancel)
         result = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         return _apply(obj, meta, result)
     finally:

@@ -45,7 +45,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 
 from ..pipeline import settings
-from ..pipeline.errors import KeyframeError
+from ..pipeline.errors import CWFError, KeyframeError, MeshError, user_errors
 from ..pipeline.preview_budget import levels_for_budget
 from ..solver.deforming import lerp_in_time
 from ..solver.upsample import Upsampler
@@ -146,7 +146,8 @@ def fine_mesh(b: Base, levels: int) -> Fine:
     if hit is not None:
         _FINE.move_to_end(key)
         return hit
-    fine = Fine(Upsampler(b.snap.mesh.V, b.snap.mesh.F, int(levels)), int(levels))  # levels 0: the coarse mesh
+    with user_errors(MeshError, "Cannot preview: "):  # the upsampler's refusal (a non-manifold vertex, memory)
+        fine = Fine(Upsampler(b.snap.mesh.V, b.snap.mesh.F, int(levels)), int(levels))  # levels 0: the coarse mesh
     _FINE[key] = fine
     while len(_FINE) > 1 and sum(f.n_vertices for f in _FINE.values()) > FINE_CACHE_VERTICES:
         _FINE.popitem(last=False)
@@ -377,7 +378,7 @@ def update_preview(
 
     ``edit``: an ``EditResult`` to show instead (live edit preview).  ``budget``: preview
     vertices (default: the preference).  Returns ``{"label", "n_vertices", "n_singular",
-    "levels"}``.  Raises ``bridge.MeshError``/``CWFError``/``ValueError`` with a readable message.
+    "levels"}``.  Raises a ``CWFError`` (``MeshError``, ``KeyframeError``...) with a readable message.
     ``depsgraph`` is accepted for the handlers' calls (the base is read from the context's).
     """
     b, fine, omega, z, label, V_t, budget = _inputs(obj, scene, mode, edit, budget)
@@ -393,7 +394,7 @@ def refresh_safely(obj: bpy.types.Object, scene: bpy.types.Scene, depsgraph=None
         return
     try:
         update_preview(obj, scene, depsgraph=depsgraph)
-    except Exception as exc:  # a half-edited setting must not break the UI; the panel shows state
+    except CWFError as exc:  # a mesh or setting the preview refuses: the panel shows the state (a bug raises)
         log.warning("CWF preview of '%s': %s", obj.name, exc)
 
 
@@ -441,7 +442,7 @@ def refresh_in_background(obj: bpy.types.Object, scene: bpy.types.Scene) -> bool
         return False
     try:
         b, fine, omega, z, _label, V_t, budget = _inputs(obj, scene, "TIMELINE", None, None)
-    except Exception as exc:
+    except CWFError as exc:
         log.warning("CWF preview of '%s': %s", obj.name, exc)
         return False
     if _EXECUTOR is None:
@@ -472,8 +473,11 @@ def apply_pending(wait: bool = False) -> int:
         if req.future.cancelled() or obj is None or obj.cwf.preview_object is None:
             continue
         exc = req.future.exception()
-        if exc is not None:
+        if isinstance(exc, CWFError):
             log.warning("CWF preview of '%s': %s", name, exc)
+            continue
+        if exc is not None:  # a bug in the worker thread: its traceback, here on the main thread
+            log.error("CWF preview of '%s' failed in the background", name, exc_info=exc)
             continue
         scene = bpy.data.scenes.get(req.scene_name)
         if _SEQ.get(name, 0) != req.seq or scene is None or scene.frame_current != req.frame:
@@ -481,7 +485,7 @@ def apply_pending(wait: bool = False) -> int:
         try:
             if base(obj) is not req.base:
                 continue  # the mesh changed meanwhile
-        except Exception:
+        except CWFError:  # the mesh changed into one the preview refuses: the next refresh says so
             continue
         write(obj, scene, req.fine, req.future.result(), req.budget)
         _SEQ[name] = req.seq + 1
@@ -493,9 +497,9 @@ def apply_pending(wait: bool = False) -> int:
 def _poll() -> float | None:
     try:
         apply_pending()
-    except Exception:  # a timer must not raise into Blender's event loop; the next refresh shows the state
-        log.exception("CWF preview: writing a background result failed")
+    except BaseException:  # a bug: Blender prints it and stops this timer; nothing is left pending
         _PENDING.clear()
+        raise
     return 0.02 if _PENDING else None
 
 

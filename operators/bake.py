@@ -13,6 +13,7 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
+import logging
 import time
 
 import bpy
@@ -28,6 +29,8 @@ from ..pipeline.errors import BakeCancelled
 from ..pipeline.fine_positions import BakeFrames
 from ._common import USER_ERRORS, object_mode, poll_idle, poll_mesh
 from .modal import ModalJob
+
+log = logging.getLogger(__name__)
 
 SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
 
@@ -197,8 +200,8 @@ class _BakeOp(BakeSettings, ModalJob):
 
         def progress(i: int, n: int) -> None:
             wm.progress_update(i / max(n, 1))
-            if bpy.app.background and (i == n or i % 25 == 0):
-                print(f"cwf bake: frame {i}/{n}", flush=True)
+            if i == n or i % 25 == 0:
+                log.info("bake of '%s': frame %d/%d", obj.name, i, n)
 
         try:
             jobs.require_idle("bake")

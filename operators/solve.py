@@ -5,12 +5,12 @@ Interactive (``invoke``): the modal runner (``modal.ModalJob``) drives a
 the progress shows in the status bar and the Solve panel, provisional results on the object and
 its preview, and Esc or Cancel stops the worker and leaves the scene as it was.  Background /
 scripted (``execute``, and ``invoke`` under ``bpy.app.background``): ``api.solve`` blocks and
-prints progress.  Either way a running solve or bake refuses it (``cwf_addon.jobs``).
+logs progress (INFO: shown where the log is configured, e.g. by ``cwf_cli.py``).  Either way a running solve or bake refuses it (``cwf_addon.jobs``).
 """
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
 
 import bpy
@@ -24,14 +24,14 @@ from ..pipeline.solve_jobs import Progress
 from ._common import USER_ERRORS, fail, poll_mesh
 from .modal import ModalJob
 
+log = logging.getLogger(__name__)
 
-def print_progress(p: Progress) -> None:
-    """One line per Newton iteration on stdout (background solves; the CLI's unless --quiet)."""
-    sys.stdout.write(
-        f"CWF solve: pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
-        f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)\n"
-    )
-    sys.stdout.flush()
+
+def log_progress(p: Progress) -> None:
+    """One INFO line per Newton iteration (a blocking solve from ``execute``)."""
+    if log.isEnabledFor(logging.INFO):
+        log.info("solve pair %d/%d iteration %d energy %.6g |grad| %.3e (%.0f%%)", p.seg + 1, p.n_seg, p.iteration,
+                 p.energy, p.gnorm, 100 * p.fraction)
 
 
 class CWF_OT_solve(ModalJob, bpy.types.Operator):
@@ -74,14 +74,13 @@ class CWF_OT_solve(ModalJob, bpy.types.Operator):
             if obj.mode == "EDIT":
                 bpy.ops.object.mode_set(mode="OBJECT")
             t0 = time.perf_counter()
-            print(f"CWF solve: '{obj.name}', {len(obj.cwf.keyframes) - 1} keyframe pair(s), "
-                  f"{self._n_frames() or obj.cwf.frames_per_segment} frames each"
-                  + (" on the deforming base" if obj.cwf.deforming else ""))
-            sol = api.solve(obj, guide_frames=self._n_frames(), progress=print_progress)
+            log.info("solve of '%s': %d keyframe pair(s), %d frames each%s", obj.name, len(obj.cwf.keyframes) - 1,
+                     self._n_frames() or obj.cwf.frames_per_segment, " on the deforming base" if obj.cwf.deforming else "")
+            sol = api.solve(obj, guide_frames=self._n_frames(), progress=log_progress)
         except USER_ERRORS as exc:
             return fail(self, exc)
         dt = time.perf_counter() - t0
-        print(f"CWF solve: done in {dt:.2f} s")
+        log.info("solve of '%s' done in %.2f s", obj.name, dt)
         self.report({"INFO"}, f"Solved {sol.n_segments} keyframe pair(s) in {dt:.1f} s")
         return {"FINISHED"}
 

@@ -10,11 +10,17 @@ and 2.5 ms.  With two workers on two cores that parent CPU is taken from the wor
 
 A worker that dies (``kill -9``, the kernel's out-of-memory killer) is an error, not a hang: the
 parent waits on each worker's pipe and its process sentinel together, so :func:`iter_positions`
-raises :class:`~.guards.WorkerLostError` naming the worker and its exit status, after stopping
+raises :class:`~.errors.WorkerLostError` naming the worker and its exit status, after stopping
 the others (``multiprocessing.Pool`` replaces a dead worker and waits for ever for the frame it
 held; ``concurrent.futures``' pool notices, but its manager thread can then keep the process
 from exiting).  Workers ignore SIGINT and keep the default SIGTERM, so the parent alone decides
-to stop (see :func:`.guards.interruptible`).
+to stop (see :func:`.guards.interruptible`); they get SIGTERM when the parent dies, however it dies
+(``solver.lifeline``: a ``kill -9`` of the command line left both workers of a ``--workers 2``
+bake blocked in a send, the parent's end of each pipe held open by the other worker's fork).
+
+An exception in a worker's task arrives whole: a user error (``errors.is_user_error``) is re-raised
+as it is, one line; any other (a bug) is logged at ERROR with the worker's traceback and re-raised
+with that traceback as a note.
 
 The pool forks (where available; else spawns and pickles the upsampler once per worker), as
 ``iter_frames`` does, so it is for headless bakes (the bpy module or ``blender -b``): forking an
@@ -23,16 +29,23 @@ interactive Blender is not safe.  No bpy.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
+import os
 import pickle
 import signal
+import traceback
 from collections.abc import Callable, Iterable, Iterator
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
 import numpy as np
 
-from .guards import WorkerLostError, reset_in_child
+from ..solver.lifeline import die_with_parent
+from .errors import WorkerLostError, is_user_error
+from .guards import reset_in_child
+
+log = logging.getLogger(__name__)
 
 __all__ = ["supports", "iter_positions", "iter_frames", "WorkerLostError"]
 
@@ -53,9 +66,10 @@ def supports(upsampler: Any) -> bool:
     )
 
 
-def _init(upsampler: Any, scale: float) -> None:
+def _init(upsampler: Any, scale: float, parent: int) -> None:
     global _UP, _SCALE
     reset_in_child()
+    die_with_parent(parent)
     _UP, _SCALE = upsampler, float(scale)
 
 
@@ -83,7 +97,7 @@ class _Pool:
         try:
             for _ in range(int(processes)):
                 parent, child = ctx.Pipe()
-                p = ctx.Process(target=_worker_main, args=(child, upsampler, scale, fn), daemon=True)
+                p = ctx.Process(target=_worker_main, args=(child, upsampler, scale, fn, os.getpid()), daemon=True)
                 p.start()
                 child.close()
                 self.procs.append(p)
@@ -138,7 +152,7 @@ class _Pool:
                 except (EOFError, OSError):  # closed, or reset by a killed worker (ECONNRESET)
                     raise self._lost(w, busy[w]) from None
                 if not ok:
-                    raise value
+                    raise _arrived(*value, frame=i)
                 results[i] = value
                 del busy[w]
                 feed(w)
@@ -167,8 +181,17 @@ class _Pool:
 _END = object()
 
 
-def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[Any], Any]) -> None:
-    _init(upsampler, scale)
+def _arrived(exc: BaseException, tb: str, *, frame: int) -> BaseException:
+    """A task's exception as the parent raises it: a user error as it is, a bug logged at ERROR
+    with the worker's traceback ``tb``, which is also added to it as a note."""
+    if not is_user_error(exc):
+        log.error("a bake worker failed on frame %d: %s: %s\n%s", frame + 1, type(exc).__name__, exc, tb.rstrip())
+        exc.add_note(f"raised in a bake worker process, on frame {frame + 1}:\n{tb.rstrip()}")
+    return exc
+
+
+def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[Any], Any], parent: int) -> None:
+    _init(upsampler, scale, parent)
     while True:
         try:
             i, item = conn.recv()
@@ -176,13 +199,18 @@ def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[A
             return  # the parent closed the pipe: stop
         try:
             out = (i, True, fn(item))
-        except Exception as exc:  # the parent re-raises it (a picklable stand-in if it is not)
-            try:
-                pickle.dumps(exc)
-            except Exception:
-                exc = RuntimeError(f"{type(exc).__name__}: {exc}")
-            out = (i, False, exc)
+        except Exception as exc:  # sent whole to the parent, which re-raises it (_arrived)
+            out = (i, False, (_picklable(exc), traceback.format_exc()))
         conn.send(out)
+
+
+def _picklable(exc: Exception) -> Exception:
+    """``exc``, or a ``RuntimeError`` of its type and text when it cannot be pickled."""
+    try:
+        pickle.loads(pickle.dumps(exc))
+    except (pickle.PicklingError, TypeError, AttributeError, ValueError):
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+    return exc
 
 
 def _frame(args: tuple[np.ndarray, np.ndarray, np.ndarray | None]) -> Any:

@@ -8,29 +8,36 @@ process nothing is shared.  The parent writes the bake's input (the checked
 ``.npz``, the child (``python -c BOOT ext_root in.npz out_dir``) upsamples and displaces every
 frame (``fine_positions.iter_fine_positions``) and writes the PC2 file (atomically,
 ``pc2.PC2Writer``) or the shape-key frames, printing one JSON line per frame.  SIGTERM (cancel)
-aborts the writer, so no partial or temporary file is left.  No bpy, here or in the child.
+aborts the writer, so no partial or temporary file is left.  The child gets SIGTERM too when
+Blender dies, however it dies (``solver.lifeline``).  A failure in the child arrives whole: its
+one line is :attr:`BakeProcess.error` (what the UI reports), a bug's traceback is logged at ERROR.
+No bpy, here or in the child.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from . import pc2
+from ..solver.lifeline import child_env as lifeline_env
+from ..solver.lifeline import die_with_parent
+from . import pc2, stale_files
 from .bake_request import BakeRequest
-from .errors import BakeError
+from .errors import BakeError, is_user_error, user_errors
 from .fine_positions import BakeFrames
 from .timeline import Timeline
+
+log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parent.parent  # the extension folder (pipeline/ and solver/ inside)
 
@@ -73,11 +80,13 @@ def main(argv: list[str]) -> int:
         raise SystemExit(1)  # unwinds through the PC2 writer, which deletes its temporary file
 
     signal.signal(signal.SIGTERM, stop)
+    die_with_parent()  # Blender killed: SIGTERM, which the writer's clean-up survives
     req = np.load(argv[0], allow_pickle=False)
     out = Path(argv[1])
     try:
         request = BakeRequest.from_json(json.loads(str(req["request"])), where=argv[0])
-        up = Upsampler(req["V"], req["F"], request.levels)
+        with user_errors(BakeError, f"cannot bake at {request.levels} levels: "):  # e.g. its memory budget
+            up = Upsampler(req["V"], req["F"], request.levels)
         omega, z = req["omega"], req["z_re"] + 1j * req["z_im"]
         n = omega.shape[0]
         positions = req["positions"] if "positions" in req.files else None
@@ -97,8 +106,12 @@ def main(argv: list[str]) -> int:
                      progress=progress)
         else:
             np.save(out / "frames.npy", np.stack(list(tick(fine, n, progress, None))).astype(np.float32))
-    except Exception as exc:  # reported to the parent, which shows it
-        _emit({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+    except Exception as exc:  # reported whole to the parent: the line it shows, a bug's traceback it logs
+        import traceback
+
+        user = is_user_error(exc)
+        _emit({"type": "error", "message": str(exc) if user else f"{type(exc).__name__}: {exc}", "user": user,
+               "traceback": "" if user else traceback.format_exc()})
         return 1
     _emit({"type": "done"})
     return 0
@@ -120,7 +133,8 @@ class BakeProcess:
         self._lock = threading.Lock()
         self.proc = subprocess.Popen(
             [python_executable(), "-c", BOOT, str(ROOT), str(inputs), tmp],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=child_env(),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+            env=lifeline_env(child_env()),
         )
         threading.Thread(target=self._read, daemon=True).start()
 
@@ -130,7 +144,7 @@ class BakeProcess:
         pc2_path: str | os.PathLike[str] | None,
     ) -> BakeProcess:
         """Start the child on a planned bake (see :func:`write_request` for the arguments)."""
-        tmp = tempfile.mkdtemp(prefix="cwf_bake_")
+        tmp = stale_files.temporary_folder("cwf_bake_")
         path = os.path.join(tmp, "in.npz")
         try:
             write_request(path, request, timeline, V, F, positions, pc2_path)
@@ -155,12 +169,16 @@ class BakeProcess:
                     self._state = "done"
                 elif msg["type"] == "error":
                     self.error, self._state = msg["message"], "error"
+                    if msg.get("traceback"):
+                        log.error("the bake process failed: %s\n%s", msg["message"], msg["traceback"].rstrip())
+        err = (self.proc.stderr.read() if self.proc.stderr else "").strip()  # read to the end: the pipe never fills
         code = self.proc.wait()
         with self._lock:
             if self._state == "running":
-                err = (self.proc.stderr.read() if self.proc.stderr else "").strip().splitlines()
-                self.error = f"the bake process exited with code {code}" + (f": {err[-1]}" if err else "")
+                lines = err.splitlines()
+                self.error = f"the bake process exited with code {code}" + (f": {lines[-1]}" if lines else "")
                 self._state = "error"
+                log.error("%s%s", self.error, f"; its last output:\n{chr(10).join(lines[-20:])}" if lines else "")
 
     def poll(self) -> str:
         with self._lock:

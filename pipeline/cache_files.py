@@ -15,6 +15,10 @@ object but owned by another object or by another .blend (e.g. the copy a .blend 
 is left alone.  A cache whose .blend no longer exists at the recorded path (the project was
 moved, or it was baked before the .blend was first saved) counts as its object's own.
 
+A bake killed before its cache reached its place (``kill -9``: no clean-up runs) leaves an owner
+record without a cache and a hidden temporary cache; :func:`remove_orphans` removes both once the
+process that wrote them is gone (``pipeline.stale_files``), before a bake writes into the folder.
+
 No bpy.
 """
 
@@ -24,12 +28,21 @@ import hashlib
 import json
 import os
 import secrets
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-__all__ = ["Owner", "cache_name", "owner_path", "read_owner", "write_owner", "owned_by", "remove", "new_cache_id"]
+from . import stale_files
+
+__all__ = ["Owner", "cache_name", "owner_path", "read_owner", "write_owner", "owned_by", "remove", "new_cache_id",
+           "remove_orphans"]
 
 OWNER_SUFFIX = ".owner"
+#: an owner record without its cache is left alone this long (s): a bake records its owner just
+#: before its first frame, a staged or farm bake just before the rename
+ORPHAN_AGE = 60.0
+#: the files that show a bake of a cache is under way: staged (UI), farm staging, being written
+_IN_PROGRESS = (".new", ".farm")
 #: hex digits of the owner key in a cache's name (32 bits: two owners in one folder share a name
 #: with odds of 1 in 4e9)
 KEY_DIGITS = 8
@@ -112,6 +125,34 @@ def remove(cache: str | os.PathLike[str]) -> bool:
         found = False
     owner_path(cache).unlink(missing_ok=True)
     return found
+
+
+def remove_orphans(folder: str | os.PathLike[str], ext: str = ".pc2") -> list[Path]:
+    """In ``folder``: remove the hidden temporary caches of bakes whose process is gone, then the
+    owner records of caches (``*<ext>``) that do not exist, are not being baked (no staged, farm or
+    temporary file of them) and are older than :data:`ORPHAN_AGE`.  Returns what was removed."""
+    folder = Path(folder)
+    removed = stale_files.remove_stale(folder / f"x{ext}", ".tmp", (ext, f"{ext}.new"))
+    try:
+        names = {p.name for p in folder.iterdir()}
+    except OSError:
+        return removed
+    now = time.time()
+    for name in sorted(names):
+        if not (name.startswith(".") and name.endswith(f"{ext}{OWNER_SUFFIX}")):
+            continue
+        cache = name[1: -len(OWNER_SUFFIX)]
+        busy = cache in names or f"{cache}.new" in names or f".{cache}.farm" in names or any(
+            n.startswith(f".{cache}.") and n.endswith(".tmp") for n in names)
+        path = folder / name
+        try:
+            if busy or now - path.stat().st_mtime < ORPHAN_AGE:
+                continue
+            path.unlink()
+        except OSError:
+            continue
+        removed.append(path)
+    return removed
 
 
 def _unlink_quietly(path: Path) -> None:

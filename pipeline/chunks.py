@@ -177,9 +177,12 @@ class _Job:
             raise cls.ERROR(f"{cls.KIND} job file {where} does not exist: run the prepare command first") from None
         except (OSError, ValueError) as exc:
             raise cls.ERROR(f"{cls.KIND} job file {where} cannot be read: {exc}") from exc
-        if not isinstance(meta, dict) or meta.get("kind") != cls.KIND or meta.get("version") != cls.VERSION:
-            got = f"kind {meta.get('kind')!r}, version {meta.get('version')!r}" if isinstance(meta, dict) else repr(meta)
-            raise cls.ERROR(f"{path} is not a CWF {cls.KIND} job of version {cls.VERSION} ({got}): run the prepare command again")
+        if not isinstance(meta, dict):
+            raise cls.ERROR(f"{cls.KIND} job file {where} must hold a JSON object, got a JSON {_json_kind(meta)}: "
+                            "run the prepare command again")
+        if meta.get("kind") != cls.KIND or meta.get("version") != cls.VERSION:
+            raise cls.ERROR(f"{cls.KIND} job file {where} is not of a CWF {cls.KIND} job of version {cls.VERSION} (kind "
+                            f"{meta.get('kind')!r}, version {meta.get('version')!r}): run the prepare command again")
         job = cls(path, meta)
         job.require(*cls.FIELDS)
         return job
@@ -195,6 +198,11 @@ class _Job:
             if not ok(self.meta[key]):
                 raise self.ERROR(f"{self.KIND} job file {where}: field {key!r} must be {what}, got {self.meta[key]!r}: "
                                  "run the prepare command again")
+
+
+def _json_kind(value: Any) -> str:
+    """``'list'``, ``'string'``, ...: what a JSON value is, for a message."""
+    return {list: "list", str: "string", int: "number", float: "number", bool: "boolean"}.get(type(value), "null")
 
 
 @contextlib.contextmanager
@@ -432,13 +440,15 @@ def bake_chunk(
     *,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
 ) -> dict[str, Any]:
     """Compute frames ``first..last`` of a prepared bake and write them at their place.
 
     Returns the chunk's marker (also written to ``done/``): ``{"frames": [first, last],
     "hashes": [...], "bytes": n, "host": ..., "pid": ...}``.  ``workers`` (default: the
     request's) > 1 upsamples with local processes (``bake_pool``).  Raises :class:`BakeError` for
-    frames outside the job.
+    frames outside the job; ``cancel()`` is asked before each frame (True: ``BakeCancelled``; it
+    may raise its own error, e.g. ``guards.Interrupt.check``), and no marker is written then.
     """
     from .fine_positions import iter_fine_positions, tick
 
@@ -467,7 +477,7 @@ def bake_chunk(
     hashes = []
     fd = os.open(job.staging, os.O_WRONLY)
     try:
-        for k, P in enumerate(tick(frames, last - first + 1, progress, None)):
+        for k, P in enumerate(tick(frames, last - first + 1, progress, cancel)):
             data = np.ascontiguousarray(P, dtype="<f4")
             if not np.isfinite(data).all():
                 bad = int(np.flatnonzero(~np.isfinite(data).all(axis=1))[0])
@@ -649,8 +659,10 @@ def solve_arrays(payload: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {key: np.asarray(v) for key, v in solve_segments(payload).items()}
 
 
-def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., None] | None = None) -> dict[str, Any]:
-    """Solve keyframe pair ``k`` (1-based, as the command line counts) into ``pair_<k>.npz``.
+def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., None] | None = None,
+               cancel: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Solve keyframe pair ``k`` (1-based, as the command line counts) into ``pair_<k>.npz``
+    (``cancel()``: asked at every Newton iteration, see ``solver.worker.solve_segments``).
 
     Returns ``{"pair": k, "iterations": n, "energy": e}``.  Same arrays as the pair's part of a
     one-process ``solver.worker.solve_segments`` of the whole payload (each pair is solved on
@@ -663,7 +675,7 @@ def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., 
         raise SolveError(f"pair {k} is not in 1..{job.n_pairs} (the job has {job.n_pairs} keyframe pairs)")
     payload = job.payload()
     try:
-        res = solve_segments(pair_payload(payload, int(k) - 1), progress)
+        res = solve_segments(pair_payload(payload, int(k) - 1), progress, cancel)
     except ValueError as exc:
         raise SolveError(f"the solver refused pair {k}: {exc}") from exc
     res = {key: np.asarray(v) for key, v in res.items()}

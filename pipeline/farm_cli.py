@@ -17,20 +17,22 @@ keep their job (staging cache, chunks, job folder) until the save is done and re
 save leaves everything as it was, so the same command can simply be run again.
 
 Exit codes as ``cwf_cli.py``: 0 done, 1 with one ``cwf: error: ...`` line (nothing changed;
-``bake-finish`` names the missing frames), 2 for bad arguments.  No bpy and no Blender layer here:
+``bake-finish`` names the missing frames), 130/143 after SIGINT/SIGTERM, 2 for bad arguments;
+``--verbose``/``--quiet`` as there (``pipeline.command_line``).  No bpy and no Blender layer here:
 the commands that need the scene get it through ``open_scene`` (given by ``cwf_cli.py``).
 """
 
 from __future__ import annotations
 
 import argparse
-import re
-import sys
+import logging
 import time
 from collections.abc import Callable
 from typing import Any
 
 from . import chunks
+from .command_line import add_verbosity, configure_logging, frame_range, glue_values, log_level
+from .command_line import run as run_command
 from .guards import interruptible
 from .settings import default
 
@@ -44,12 +46,7 @@ COMMANDS = ("bake-prepare", "bake-chunk", "bake-finish", "solve-prepare", "solve
 #: ``scene.save(path or None) -> path`` (a verified save)
 OpenScene = Callable[[str, bool, str | None], Any]
 
-
-def _frames(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*", text)
-    if not m or int(m[2]) < int(m[1]):
-        raise argparse.ArgumentTypeError(f"frame range must look like 101-200 (first <= last), got {text!r}")
-    return int(m[1]), int(m[2])
+log = logging.getLogger(__name__)
 
 
 def _positive(text: str) -> int:
@@ -69,14 +66,14 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--blend", required=True)
     bp.add_argument("--object", help="coarse object (default: as cwf_cli.py picks it)")
     bp.add_argument("--levels", type=int, default=default("levels"))
-    bp.add_argument("--frames", type=_frames, help="scene frames A-B (default: first to last keyframe)")
+    bp.add_argument("--frames", type=frame_range, help="scene frames A-B (default: first to last keyframe)")
     bp.add_argument("--out", default=default("out"), help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
     bp.add_argument("--scale", type=float, default=default("scale"))
     bp.add_argument("--allow-provisional", action="store_true",
                     help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
     bc = sub.add_parser("bake-chunk", help="bake frames A-B of a prepared job into its cache (no Blender needed)")
     bc.add_argument("--job", required=True, help="the .cwfbake folder bake-prepare printed")
-    bc.add_argument("--frames", type=_frames, required=True)
+    bc.add_argument("--frames", type=frame_range, required=True)
     bc.add_argument("--workers", type=_positive, help="upsampling processes on this machine (default: the prepared bake's)")
     bf = sub.add_parser("bake-finish", help="verify every frame, attach the Mesh Cache, save the .blend")
     bf.add_argument("--blend", required=True)
@@ -95,12 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
     sa.add_argument("--job", required=True)
     sa.add_argument("--save", default="")
     for s in (bp, bc, bf, sp, sq, sa):
-        s.add_argument("--quiet", action="store_true")
+        add_verbosity(s)
     return p
 
 
-def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], None]) -> dict:
-    """Run one farm command; returns a summary.  Raises ``CWFError`` subclasses for user errors."""
+def run(args: argparse.Namespace, open_scene: OpenScene, say: Callable[[str], None] | None = None) -> dict:
+    """Run one farm command; returns a summary.  Raises ``CWFError`` subclasses for user errors.
+    ``say(line)`` gets the progress lines (default: this module's logger at INFO)."""
+    say = say or log.info
     t0 = time.perf_counter()
     cmd = args.command
     if cmd == "bake-chunk":
@@ -108,16 +107,17 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
 
         def progress(i: int, n: int) -> None:
             if i == n or i % 25 == 0:
-                log(f"cwf: chunk {first}-{last}: frame {i}/{n}")
+                say(f"chunk {first}-{last}: frame {i}/{n}")
 
-        with interruptible("bake chunk"):
-            marker = chunks.bake_chunk(args.job, first, last, workers=args.workers, progress=progress)
-        log(f"cwf: baked frames {first}-{last} ({marker['bytes']:,} bytes) into {chunks.BakeJob.open(args.job).staging} "
+        with interruptible("bake chunk", deferred=True) as intr:  # taken at the next frame
+            marker = chunks.bake_chunk(args.job, first, last, workers=args.workers, progress=progress, cancel=intr.check)
+        say(f"baked frames {first}-{last} ({marker['bytes']:,} bytes) into {chunks.BakeJob.open(args.job).staging} "
             f"in {time.perf_counter() - t0:.1f} s")
         return marker
     if cmd == "solve-pair":
-        res = chunks.solve_pair(args.job, args.pair)
-        log(f"cwf: solved keyframe pair {args.pair}: {res['iterations']} iterations, energy {res['energy']:.6g}, "
+        with interruptible("solve", deferred=True) as intr:  # taken at the next Newton iteration
+            res = chunks.solve_pair(args.job, args.pair, cancel=intr.check)
+        say(f"solved keyframe pair {args.pair}: {res['iterations']} iterations, energy {res['energy']:.6g}, "
             f"in {time.perf_counter() - t0:.1f} s")
         return res
     scene = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
@@ -126,19 +126,19 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
         request = scene.api.bake_request(obj, mode="PC2", levels=args.levels, frames=args.frames, out=args.out,
                                          scale=args.scale, allow_provisional=args.allow_provisional)
         job = farm.prepare_bake(obj, request)
-        log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
+        say(f"prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
             f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
     if cmd == "bake-finish":
         target = scene.check_save(args.save or None)  # a folder, a missing or read-only folder: before any work
         with farm.finishing_bake(args.job) as res:  # the job stays until the .blend is saved and read back
             saved = str(scene.save(target))
-        log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
+        say(f"finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
             f"saved {saved}")
         return {"object": res.object.name, "files": res.files, "saved": saved}
     if cmd == "solve-prepare":
         job = farm.prepare_solve(obj, farm.job_folder_for_solve(obj, args.job), n_frames=args.guide_frames)
-        log(f"cwf: prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {job.path} --pair K "
+        say(f"prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {job.path} --pair K "
             f"for K in 1..{job.n_pairs}, then solve-apply")
         return {"job": str(job.path), "pairs": job.n_pairs}
     assert cmd == "solve-apply"
@@ -146,24 +146,12 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
     sol = farm.apply_solve(args.job)
     saved = str(scene.save(target))
     chunks.discard_solve(chunks.SolveJob.open(args.job))  # only once the .blend is saved and read back
-    log(f"cwf: applied {sol.n_segments} keyframe pairs; saved {saved}")
+    say(f"applied {sol.n_segments} keyframe pairs; saved {saved}")
     return {"pairs": sol.n_segments, "saved": saved}
 
 
-def is_user_error(exc: BaseException) -> bool:
-    """The extension's ``CWFError`` from any copy of the package (the bare one or the extension's)."""
-    return any(c.__name__ == "CWFError" for c in type(exc).__mro__)
-
-
-def main(argv: list[str], open_scene: OpenScene, extra_user_errors: tuple[type[BaseException], ...] = ()) -> int:
-    args = build_parser().parse_args(argv)
-    log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    try:
-        run(args, open_scene, log)
-    except Exception as exc:
-        if not (is_user_error(exc) or isinstance(exc, extra_user_errors)):
-            raise
-        text = " ".join(str(exc).split())
-        print(f"cwf: error: {text}", file=sys.stderr, flush=True)
-        return 1
-    return 0
+def main(argv: list[str], open_scene: OpenScene) -> int:
+    """Parse and run one farm command (``open_scene``: see :data:`OpenScene`); the exit code."""
+    args = build_parser().parse_args(glue_values(argv, ("--frames",)))
+    configure_logging(log_level(args), [__name__.rsplit(".", 2)[0]])  # the package this copy is part of
+    return run_command(lambda: run(args, open_scene), log, args.command)

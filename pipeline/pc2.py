@@ -12,7 +12,9 @@ evaluation, so a cache of any length plays with about one frame in memory.
 Writes are atomic: frames go to a hidden temporary file beside the target, the header's frame
 count is patched when the last frame is in, and only then is the file renamed over the target.
 An error or an interrupted bake leaves neither a partial cache nor a temporary file behind, and a
-previous cache at the same path stays intact until the new one is complete.
+previous cache at the same path stays intact until the new one is complete.  The temporary file
+of a bake that was killed (SIGKILL: no clean-up runs) is removed by the next bake into the same
+folder (``pipeline.stale_files``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from types import TracebackType
 
 import numpy as np
 
+from . import stale_files
 from .errors import BakeError
 
 __all__ = ["PC2Header", "PC2Writer", "write_pc2", "read_pc2_header", "read_pc2", "temporary_path", "HEADER_SIZE"]
@@ -61,10 +64,10 @@ class PC2Header:
 
 def temporary_path(path: str | os.PathLike[str], pid: int | None = None) -> Path:
     """The hidden temporary file beside ``path`` that the :class:`PC2Writer` of process ``pid``
-    (default: this one) writes before renaming it onto ``path``: ``.<name>.<pid>.tmp``.  A process
-    that was killed (not terminated) leaves it behind; its parent removes it by this name."""
-    path = Path(path)
-    return path.with_name(f".{path.name}.{os.getpid() if pid is None else int(pid)}.tmp")
+    (default: this one) writes before renaming it onto ``path``: ``.<name>.<host>-<pid>.tmp``.  A
+    process that was killed (not terminated) leaves it behind; its parent removes it by this name,
+    and so does the next :class:`PC2Writer` of ``path`` once that process is gone."""
+    return stale_files.temporary_path(path, ".tmp", pid)
 
 
 class PC2Writer:
@@ -109,6 +112,7 @@ class PC2Writer:
         if not folder.is_dir():
             kind = "is not a folder" if folder.exists() else "does not exist"
             raise OSError(f"cannot write point cache {self.path}: the folder {folder} {kind}")
+        stale_files.remove_stale(self.path, ".tmp", (".pc2", ".pc2.new"))  # left by killed bakes in this folder
         try:
             self._fh = open(self._tmp, "wb")  # noqa: SIM115 (closed in commit/abort)
         except OSError as exc:

@@ -177,6 +177,11 @@ _ALL = (
     # small enough that a lost Dask worker costs little and two workers share the end of the range,
     # large enough that the per-task overhead (~10 ms) stays under 1% of a chunk
     Setting("chunk_frames", "Chunk Frames", "Frames per task of a bake on a Dask cluster", 10, kind=int, lo=1),
+    # long enough for workers that are being started (a batch queue, a cloud autoscaler) to join,
+    # short enough that a typo'd scheduler or a cluster whose workers all died ends the command
+    Setting("worker_wait", "Worker Wait",
+            "Seconds a bake or solve on a Dask cluster waits while the cluster has no worker (none started yet, or "
+            "all lost) before it stops with an error", 60.0, lo=0.0, lo_open=True, soft_lo=1.0, soft_hi=3600.0),
     Setting("offset_only", "Wrinkle Offset Only",
             "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
             "deformation modifier above it instead of the full moving surface", False, kind=bool),
@@ -187,6 +192,8 @@ _ALL = (
     # render
     Setting("samples", "Samples", "Cycles samples per pixel", 16, kind=int, lo=1, soft_hi=4096),
     Setting("render_every", "Render Every", "Render every Nth frame", 1, kind=int, lo=1),
+    Setting("resolution", "Resolution", "Width or height of a rendered image (pixels; Blender's range)", 1920,
+            kind=int, lo=4, hi=65536),
     # preview
     Setting("preview_scale", "Wrinkle Scale", "Displacement scale of the preview", 1.0, lo=0.0, soft_hi=5.0),
     # preview budget (add-on preference; pipeline.preview_budget picks the level)

@@ -13,26 +13,38 @@ libigl (inside Blender: the extension's bundled wheels).  Cancel terminates the 
 Provisional results (``start(..., provisional=True)``): the worker reports the best guide frames
 so far of the pair it solves (``solver.worker``); :meth:`Job.take_provisional` hands the newest
 of each pair to the main thread, which decides what to show.
+
+A failure in the worker arrives whole: :attr:`Job.error` is its one line (what the UI reports),
+:attr:`Job.traceback` the worker's traceback, logged at ERROR (at DEBUG for the solver's refusal
+of bad input, a ``ValueError``).  A worker process that dies without a word (killed, a crash in
+a library) is reported with the last lines it wrote to stderr.  The worker process ends when its
+parent does (``solver.lifeline``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import queue
 import shutil
+import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..solver.lifeline import child_env as lifeline_env
+from . import stale_files
 from .errors import JobBusyError, JobFailedError, SettingError, SolveError, user_errors
+
+log = logging.getLogger(__name__)
 
 #: the runner's refusal of a second solve (the form of ``cwf_addon.jobs.require_idle``'s)
 BUSY_MESSAGE = "Cannot solve: a wrinkle solve is already running: wait for it or cancel it first"
@@ -71,6 +83,8 @@ class Job:
     progress: Progress = field(default_factory=Progress)
     state: str = "running"  # running | done | error | cancelled
     error: str = ""
+    #: the worker's traceback of :attr:`error` (empty for a cancel or a clean refusal)
+    traceback: str = ""
     _queue: queue.Queue = field(default_factory=queue.Queue)
     _proc: subprocess.Popen | None = None
     _thread: threading.Thread | None = None
@@ -125,13 +139,30 @@ class Job:
                 self.progress.fraction = 1.0
                 self._finish("done")
             elif kind == "error" and self.state == "running":
-                self.error = msg.get("message", "worker failed")
-                self._finish("error")
+                self._failed(msg.get("message", "worker failed"), msg.get("traceback", ""), bool(msg.get("bad_input")))
             elif kind == "eof" and self.state == "running":
                 code = self._proc.wait() if self._proc is not None else -1
-                self.error = f"the solver process exited with code {code} without a result"
-                self._finish("error")
+                why = f"killed by {_signal_name(-code)}" if code < 0 else f"exit code {code}"
+                self._failed(f"the solver process ended ({why}) without a result", self._stderr_tail(), False)
         return self.state
+
+    def _failed(self, message: str, tb: str, bad_input: bool) -> None:
+        """End in ``error`` with ``message`` (one line); log the worker's traceback ``tb``: at
+        ERROR for a bug or a crash, at DEBUG for the solver's refusal of its input."""
+        self.error, self.traceback = message, tb
+        if tb:
+            log.log(logging.DEBUG if bad_input else logging.ERROR, "the solve worker failed: %s\n%s", message, tb.rstrip())
+        else:
+            log.log(logging.DEBUG if bad_input else logging.ERROR, "the solve worker failed: %s", message)
+        self._finish("error")
+
+    def _stderr_tail(self, lines: int = 20) -> str:
+        """The last ``lines`` the worker process wrote to stderr (a crash's report), or ''."""
+        try:
+            with open(os.path.join(self._tmp, "stderr.txt"), errors="replace") as fh:
+                return "".join(fh.readlines()[-lines:])
+        except OSError:
+            return ""
 
     def take_provisional(self) -> list[dict]:
         """The provisional results that arrived since the last call, the newest of each segment,
@@ -205,6 +236,13 @@ class Job:
         return (self.finished or time.perf_counter()) - self.started
 
 
+def _signal_name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
 def _reader(proc: subprocess.Popen, q: queue.Queue) -> None:
     assert proc.stdout is not None
     for line in proc.stdout:
@@ -274,18 +312,19 @@ class JobRunner:
         return job
 
     def _start_process(self, job: Job, payload: dict) -> None:
-        job._tmp = tempfile.mkdtemp(prefix="cwf_job_")
+        job._tmp = stale_files.temporary_folder("cwf_job_")
         in_path = os.path.join(job._tmp, "in.npz")
         out_path = os.path.join(job._tmp, "out.npz")
         np.savez(in_path, **payload)
-        job._proc = subprocess.Popen(
-            [python_executable(), "-c", _BOOT, str(SOLVER_DIR), in_path, out_path],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            stdin=subprocess.DEVNULL,
-            text=True,
-            env=child_env(),
-        )
+        with open(os.path.join(job._tmp, "stderr.txt"), "wb") as err:  # a crash's last words (see _stderr_tail)
+            job._proc = subprocess.Popen(
+                [python_executable(), "-c", _BOOT, str(SOLVER_DIR), in_path, out_path],
+                stdout=subprocess.PIPE,
+                stderr=err,
+                stdin=subprocess.DEVNULL,
+                text=True,
+                env=lifeline_env(child_env()),  # the worker ends when this process does
+            )
         threading.Thread(target=_reader, args=(job._proc, job._queue), daemon=True).start()
 
     def _start_thread(self, job: Job, payload: dict, provisional: bool = False) -> None:
@@ -303,11 +342,12 @@ class JobRunner:
             try:
                 res = solve_segments(payload, progress, job._cancel.is_set, on_provisional if provisional else None)
                 job._queue.put({"type": "done", "result": res})
-            except Exception as exc:
+            except Exception as exc:  # reported whole to the main thread (poll), as a worker process does
                 if job._cancel.is_set():
                     job._queue.put({"type": "cancelled"})
                 else:
-                    job._queue.put({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+                    job._queue.put({"type": "error", "message": f"{type(exc).__name__}: {exc}",
+                                    "bad_input": isinstance(exc, ValueError), "traceback": traceback.format_exc()})
 
         job._thread = threading.Thread(target=run, daemon=True)
         job._thread.start()

@@ -34,7 +34,7 @@ def available_backends() -> list[str]:
         import cvxopt.cholmod  # noqa: F401
 
         out.append("cholmod")
-    except Exception:  # pragma: no cover - depends on the install
+    except (ImportError, OSError):  # pragma: no cover - not installed, or its shared libraries are missing
         pass
     out.append("scipy")
     return out

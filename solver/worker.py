@@ -13,7 +13,12 @@ JSON object per line:
   ``interpolate(on_provisional=...)``); ``stage`` ``"pair"`` is a segment's final frames, sent
   when it is done and the next one starts (not for the last: ``done`` follows); the final result
   is the same with or without them
-- ``{"type": "done", "path": out_npz}`` or ``{"type": "error", "message": text}``
+- ``{"type": "done", "path": out_npz}`` or ``{"type": "error", "message": text, "bad_input": b,
+  "traceback": tb}``: ``message`` is ``"<Type>: <text>"``, ``bad_input`` True for the solver's
+  ``ValueError`` (bad input: a user error), ``tb`` the whole traceback (the parent logs it)
+
+The process ends when its parent does (``lifeline.die_with_parent``, the parent's pid in
+``CWF_PARENT_PID``), so a killed Blender or command line leaves no solver running.
 
 Payload arrays (solver edge order):
 
@@ -170,6 +175,9 @@ def _provisional_writer(out_path: str) -> ProvisionalFn:
 
 def main(argv: list[str]) -> int:
     """``worker in.npz out.npz``; returns the exit code."""
+    from .lifeline import die_with_parent
+
+    die_with_parent()
     in_path, out_path = argv[0], argv[1]
     try:
         payload = load_payload(in_path)
@@ -182,6 +190,9 @@ def main(argv: list[str]) -> int:
         np.savez(out_path, **result)
         _emit({"type": "done", "path": out_path})
         return 0
-    except Exception as exc:  # report, don't crash silently: the UI shows this text
-        _emit({"type": "error", "message": f"{type(exc).__name__}: {exc}"})
+    except Exception as exc:  # reported whole to the parent, which shows the line and logs the traceback
+        import traceback
+
+        _emit({"type": "error", "message": f"{type(exc).__name__}: {exc}", "bad_input": isinstance(exc, ValueError),
+               "traceback": traceback.format_exc()})
         return 1

@@ -145,3 +145,40 @@ def test_a_reset_or_broken_worker_pipe_is_a_lost_worker(env, on):
             list(pool.ordered(iter([-1.0, -2.0])))
     finally:
         pool.stop()
+
+
+def _divide(x):
+    return 1 / x  # x = 0: a bug in a worker's task
+
+
+def _refuse(x):
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+
+    raise BakeError(f"frame {x} cannot be baked")
+
+
+def test_a_bug_in_a_worker_arrives_with_its_traceback_and_a_refusal_as_one_line(extension, caplog):
+    """An exception in a worker's task reaches the parent whole: a bug is logged at ERROR with the
+    worker's traceback, which the re-raised exception carries as a note; a user error (a
+    ``CWFError``) is re-raised as it is, one line, and nothing is logged."""
+    from complex_wrinkle_fields.pipeline import bake_pool
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+
+    pool = bake_pool._Pool(1, None, 1.0, _divide)
+    try:
+        with caplog.at_level("ERROR", logger=bake_pool.__name__), pytest.raises(ZeroDivisionError) as bug:
+            list(pool.ordered(iter([1, 0, 2])))
+    finally:
+        pool.stop()
+    notes = "\n".join(getattr(bug.value, "__notes__", []))
+    assert "raised in a bake worker process, on frame 2" in notes and "in _divide" in notes and "1 / x" in notes
+    logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(logged) == 1 and "ZeroDivisionError" in logged[0] and "in _divide" in logged[0]
+    caplog.clear()
+    pool = bake_pool._Pool(1, None, 1.0, _refuse)
+    try:
+        with caplog.at_level("ERROR", logger=bake_pool.__name__), pytest.raises(BakeError, match="^frame 7 cannot be baked$") as user:
+            list(pool.ordered(iter([7])))
+    finally:
+        pool.stop()
+    assert not getattr(user.value, "__notes__", None) and not caplog.records

@@ -166,7 +166,7 @@ def test_a_malformed_or_changed_job_json_is_refused_naming_the_field(m, tmp_path
     with pytest.raises(m.errors.BakeError, match="must be a JSON object of its fields, got \\[1, 2\\]"):
         m.chunks.BakeJob.open(job.path)
     path.write_text(json.dumps([good]))
-    with pytest.raises(m.errors.BakeError, match="is not a CWF bake job of version 2"):
+    with pytest.raises(m.errors.BakeError, match="must hold a JSON object, got a JSON list"):
         m.chunks.BakeJob.open(job.path)
     assert not (job.path / "done").is_dir() or not list((job.path / "done").iterdir())  # no marker for a refusal
     path.write_text(json.dumps(good))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -150,3 +151,109 @@ def test_user_errors_and_bugs_are_told_apart():
     assert cli.is_user_error(SettingError("x")) and cli.is_user_error(cli.CLIError("x"))
     assert not cli.is_user_error(ValueError("a bug")) and not cli.is_user_error(KeyError("k"))
     assert cli._one_line(RuntimeError("Error: Error: cannot write\n  the file")) == "cannot write the file"
+
+
+@pytest.mark.parametrize("frames", [["--frames=-10-20"], ["--frames", "-10-20"], ["--frames", "-5--1"]])
+def test_negative_frame_ranges_parse(shot, frames):
+    """They reach the bake (which refuses the unsolved object), not argparse's exit 2."""
+    r = _run("--blend", str(shot), "--object", "Cloth", *frames)
+    assert r.returncode == 1 and r.stderr.strip() == "cwf: error: No solved frames on 'Cloth': add keyframes and run Solve " \
+        "before baking", r.stderr[-1000:]
+
+
+def test_verbose_default_and_quiet_levels(shot):
+    base = ("--blend", str(shot), "--object", "Cloth", "--generate", "--wavelength", "0.5", "--axis", "1,0,0",
+            "--edit-rotate", "45", "--frames", "1-9", "--guide-frames", "5", "--mode", "none")
+    lines = {}
+    for level in ("--verbose", None, "--quiet"):
+        r = _run(*base, *([level] if level else []))
+        assert r.returncode == 0 and r.stderr == "", r.stderr[-2000:]
+        lines[level] = r.stdout.splitlines()
+    ours = {k: [ln for ln in v if ln.startswith("cwf: ")] for k, v in lines.items()}
+    assert "cwf: object 'Cloth', bake request None" in ours["--verbose"] and "cwf: generated a keyframe at frame 1" in ours["--verbose"]
+    assert "cwf: object 'Cloth', bake request None" not in ours[None] and "cwf: generated a keyframe at frame 1" in ours[None]
+    assert ours["--quiet"] == [] and len(ours[None]) < len(ours["--verbose"])
+    r = _run(*base, "--verbose", "--quiet")
+    assert r.returncode == 2 and "not allowed with argument" in r.stderr
+
+
+def test_save_to_a_folder_or_a_read_only_mount_is_refused_before_any_work(shot, tmp_path):
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    r = _run("--blend", str(shot), "--object", "Cloth", "--generate", "--wavelength", "0.5", "--axis", "1,0,0",
+             "--edit-rotate", "45", "--frames", "1-9", "--guide-frames", "5", "--out", str(tmp_path / "cache"),
+             "--save", str(folder))
+    assert r.returncode == 1 and r.stderr.strip() == f"cwf: error: cannot save to {folder}: it is a folder; give the " \
+        "path of a .blend file", r.stderr[-2000:]
+    assert not (tmp_path / "cache").exists() and "cwf: generated" not in r.stdout  # refused before any work
+    mnt = tmp_path / "ro"
+    mnt.mkdir()
+    if not sys.platform.startswith("linux") or os.geteuid() != 0:
+        pytest.skip("needs root on Linux to mount a read-only tmpfs")
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m,ro", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("mount failed")
+    try:
+        r = _run("--blend", str(shot), "--object", "Cloth", "--out", str(tmp_path / "cache"), "--save", str(mnt / "s.blend"))
+        assert r.returncode == 1 and r.stderr.strip() == (f"cwf: error: cannot save {mnt / 's.blend'}: the folder {mnt} is "
+                                                          "not writable (read-only?)"), r.stderr[-2000:]
+        assert not (tmp_path / "cache").exists()
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+# the command line with the memory that is available made tiny: the bake's upsampler refuses
+LOW_MEMORY = """
+import sys
+sys.path[:0] = [sys.argv[1]]
+import cwf_cli
+ext = cwf_cli.load_extension()
+import importlib
+importlib.import_module(ext.__name__ + ".solver.sysmem").available_memory = lambda: 1024**2
+sys.exit(cwf_cli.main(sys.argv[2:]))
+"""
+
+
+def test_the_memory_budget_refusal_is_one_line(shot, tmp_path):
+    r = subprocess.run([sys.executable, "-c", LOW_MEMORY, str(REPO), "--blend", str(shot), "--object", "Cloth",
+                        "--generate", "--wavelength", "0.5", "--axis", "1,0,0", "--edit-rotate", "45", "--frames", "1-9",
+                        "--guide-frames", "5", "--levels", "2", "--out", str(tmp_path / "cache")],
+                       capture_output=True, text=True, timeout=300)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(err) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert err[0].startswith("cwf: error: Cannot bake 'Cloth' at 2 levels: ") and "memory budget of 0.00 GB" in err[0], err
+    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == []  # no cache, no owner record, no temporary file
+
+
+# a signal that arrives in the middle of the save (from a handler Blender runs while it writes)
+SIGNAL_IN_SAVE = """
+import os, runpy, signal, sys
+import bpy
+from bpy.app.handlers import persistent
+
+sig = getattr(signal, sys.argv[1])
+
+
+@persistent
+def interrupt(*_):
+    os.kill(os.getpid(), sig)
+
+
+bpy.app.handlers.save_pre.append(interrupt)
+sys.argv = sys.argv[2:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+@pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_during_the_save_stops_it_with_the_file_unchanged(shot, tmp_path, sig, code):
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(shot.read_bytes())
+    r = subprocess.run([sys.executable, "-c", SIGNAL_IN_SAVE, sig, str(CLI), "--blend", str(blend), "--object", "Cloth",
+                        "--generate", "--wavelength", "0.5", "--axis", "1,0,0", "--edit-rotate", "45", "--frames", "1-9",
+                        "--guide-frames", "5", "--mode", "shape_keys", "--levels", "1", "--save"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == code, (r.returncode, r.stderr[-2000:])
+    assert r.stderr.strip() == f"cwf: error: the save of shot.blend was interrupted by {sig}: the previous file is " \
+        "unchanged", r.stderr[-2000:]
+    assert "cwf: saved" not in r.stdout and blend.read_bytes() == shot.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shot.blend"]  # no hidden copy left

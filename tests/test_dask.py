@@ -200,6 +200,105 @@ def test_failing_chunk_fails_the_bake_clearly_with_nothing_attached(cluster, sce
     assert obj.cwf_bake.result is None
 
 
+def test_a_bug_in_a_task_arrives_with_its_traceback(cluster, extension, caplog):
+    from complex_wrinkle_fields.pipeline import dask_engine
+    from distributed import Client
+
+    with Client(cluster.address, timeout=30) as client, caplog.at_level("ERROR", logger=dask_engine.__name__):
+        with pytest.raises(RuntimeError, match=r"^chunk 1 of 1 failed on a worker with TypeError") as bug:
+            dask_engine.run_tasks(client, "pipeline.chunks", "split_frames", [("one", 10, 2)], what="chunk")
+    notes = "\n".join(bug.value.__notes__)
+    assert "raised on the Dask worker:" in notes and "in split_frames" in notes and "Traceback" in notes
+    logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(logged) == 1 and "in split_frames" in logged[0]
+
+
+class Scheduler(Cluster):
+    """A scheduler alone (no worker), or with one worker that can be killed."""
+
+    def __init__(self, folder: Path, workers: int = 0) -> None:  # noqa: D107 (Cluster's start without its workers)
+        self.folder = folder
+        self.file = folder / "scheduler.json"
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": ""}
+        dask = [sys.executable, "-m", "dask"]
+        self.scheduler = subprocess.Popen(
+            [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(self.file)],
+            cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        self._wait(lambda: self.file.is_file() and self.file.stat().st_size > 0, "the scheduler")
+        self.address = json.loads(self.file.read_text())["address"]
+        self.workers = [
+            subprocess.Popen([*dask, "worker", self.address, "--nworkers", "1", "--nthreads", "1", "--no-nanny",
+                              "--no-dashboard", "--host", "127.0.0.1", "--local-directory", str(folder / "w")],
+                             cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for _ in range(workers)
+        ]
+        if workers:
+            from distributed import Client
+
+            with Client(self.address, timeout=30) as c:
+                c.wait_for_workers(workers, timeout=60)
+
+
+def test_a_cluster_without_a_worker_ends_with_a_clear_error(solved, tmp_path):
+    """No worker ever joins: the solve waits Worker Wait seconds, saying so, then exits 1 with one
+    line; nothing is written."""
+    sched = Scheduler(tmp_path)
+    try:
+        blend = tmp_path / "shot.blend"
+        blend.write_bytes(solved.read_bytes())
+        t = time.monotonic()
+        r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth",
+                            "--solve", "--guide-frames", "5", "--scheduler", sched.address, "--worker-wait", "4",
+                            "--out", str(tmp_path / "out"), "--save"], capture_output=True, text=True, timeout=300)
+        took = time.monotonic() - t
+    finally:
+        sched.stop()
+    assert r.returncode == 1, r.stderr[-2000:]
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"cwf: error: no Dask worker is connected to {sched.address} (waited 4 s, "
+                                                "Worker Wait is 4 s)"), r.stderr
+    assert "cwf: waiting for a Dask worker at" in r.stdout and took < 120
+    assert blend.read_bytes() == solved.read_bytes() and not (tmp_path / "out").exists()
+
+
+def test_a_cluster_whose_only_worker_died_ends_with_a_clear_error(registered_extension, solved, tmp_path):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api
+
+    sched = Scheduler(tmp_path, workers=1)
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(solved.read_bytes())
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    obj = bpy.data.objects["Cloth"]
+    out = tmp_path / "out"
+
+    def progress(i: int, n: int) -> None:  # the first chunk is in: the only worker dies for good
+        if sched.workers[0].poll() is None:
+            os.kill(sched.workers[0].pid, signal.SIGKILL)
+
+    try:
+        with pytest.raises(api.BakeError, match=r"no Dask worker is connected to .* \(waited 3 s, Worker Wait is 3 s\): "
+                                                r"the bake chunks were not run"):
+            api.bake(obj, levels=2, frames=(1, 40), out=str(out), scheduler=sched.address, chunk_frames=4,
+                     worker_wait=3, progress=progress)
+    finally:
+        sched.stop()
+    assert obj.cwf_bake.result is None and sorted(p.name for p in out.iterdir()) == []
+
+
+@pytest.mark.parametrize("address", ["tcp://host:notaport", "tcp://127.0.0.1:99999", "localhost:8786", "tcp://"])
+def test_a_bad_scheduler_address_is_one_line(solved, tmp_path, address):
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(solved.read_bytes())
+    r = subprocess.run([sys.executable, str(REPO / "cwf_cli.py"), "--blend", str(blend), "--object", "Cloth", "--solve",
+                        "--scheduler", address, "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.strip() == (
+        f"cwf: error: scheduler {address!r} is not a Dask scheduler address: use tcp://HOST:PORT (PORT a number in "
+        "1..65535, e.g. tcp://10.0.0.5:8786)"), r.stderr
+    assert blend.read_bytes() == solved.read_bytes()
+
+
 def test_worker_killed_mid_bake_costs_only_its_task(cluster, scene, tmp_path):
     """Runs last: it leaves the cluster with one worker."""
     bpy, obj, api, bake_scene, farm, state = scene

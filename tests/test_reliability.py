@@ -62,7 +62,8 @@ def _wait_for_progress(proc: subprocess.Popen) -> None:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the worker processes through /proc (Linux)")
 @pytest.mark.parametrize("how", ["kill -9 worker", "SIGTERM", "SIGINT"])
 def test_dead_worker_or_signal_stops_the_bake_cleanly(solved, tmp_path, how):
-    """The parent notices, stops the other workers, removes its temporary file and exits 1."""
+    """The parent notices, stops the other workers, removes its temporary file and exits 1 (a dead
+    worker) or 128 + the signal (143 for SIGTERM, 130 for SIGINT), with one line and no traceback."""
     out = tmp_path / "cache"
     proc = _start_bake(solved, out)
     try:
@@ -79,13 +80,48 @@ def test_dead_worker_or_signal_stops_the_bake_cleanly(solved, tmp_path, how):
             proc.kill()
             proc.wait()
     err = proc.stderr.read()
-    assert rc == 1, err[-2000:]
+    assert rc == (1 if how.startswith("kill") else 128 + getattr(signal, how)), err[-2000:]
     want = "a bake worker process died" if how.startswith("kill") else f"interrupted by {how}"
     assert want in err and "Traceback" not in err, err[-2000:]
     assert err.strip().startswith("cwf: error:") and len(err.strip().splitlines()) == 1, err
     assert sorted(p.name for p in out.iterdir()) == []  # neither the cache nor its hidden temporary file
     time.sleep(0.2)
     assert not any(_alive(w) for w in workers), "a worker outlived the bake"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the worker processes through /proc (Linux)")
+def test_workers_die_with_a_killed_parent_and_the_next_bake_removes_its_file(solved, tmp_path):
+    """kill -9 of the command line during a ``--workers 2`` bake: both workers end within seconds
+    (``solver.lifeline``: they were seen alive for minutes, blocked in a send), and the hidden
+    temporary cache the parent could not remove is removed by the next bake of the same cache."""
+    out = tmp_path / "cache"
+    proc = _start_bake(solved, out)
+    try:
+        _wait_for_progress(proc)
+        workers = _children(proc.pid)
+        assert len(workers) == 2, workers
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        t = time.monotonic()
+        while any(_alive(w) for w in workers) and time.monotonic() - t < 20:
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "a worker outlived its killed parent"
+        left = sorted(p.name for p in out.iterdir())
+        tmp = [n for n in left if n.endswith(f"-{proc.pid}.tmp")]
+        assert len(tmp) == 1 and tmp[0].startswith(".Cloth-"), left  # the parent's partial cache, hidden
+        owners = [out / n for n in left if n.endswith(".owner")]
+        assert len(owners) == 1  # the record of a cache that never reached its place
+        old = time.time() - 120  # older than cache_files.ORPHAN_AGE: no bake of it can be under way
+        os.utime(owners[0], (old, old))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    again = _start_bake(solved, out)
+    _, err = again.communicate(timeout=300)
+    assert again.returncode == 0, err[-2000:]
+    cache = next(p for p in out.iterdir() if p.suffix == ".pc2")
+    assert sorted(p.name for p in out.iterdir()) == sorted([cache.name, f".{cache.name}.owner"])
 
 
 @pytest.mark.parametrize("mode", ["PC2", "SHAPE_KEYS"])
@@ -133,6 +169,25 @@ def test_memory_budget_follows_the_memory_available(monkeypatch, tmp_path):
         upsample.Upsampler(V, F, 6)
     monkeypatch.setattr(sysmem, "available_memory", lambda: None)  # unknown platform: the old 8 GB
     assert sysmem.upsample_budget() == sysmem.FALLBACK_BYTES
+
+
+def test_the_memory_budget_refusal_of_a_bake_is_a_bake_error(factory_scene, registered_extension, monkeypatch, tmp_path):
+    """The upsampler's ValueError (the solver's) reaches the user as a ``BakeError`` naming the object
+    and the levels (it was a bare ValueError: a traceback on the command line); nothing is written."""
+    from _bake_helpers import bake_modules, grid, plane_wave_segments
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+    from complex_wrinkle_fields.solver import sysmem
+
+    bpy, m = factory_scene, bake_modules()
+    V, F = grid(12)
+    obj = bpy.data.objects.new("Cloth", m.bake_writers.new_mesh("Cloth", V, F))
+    bpy.context.scene.collection.objects.link(obj)
+    segs = [m.timeline.Segment(a, b, m.timeline.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, (1, 4))]
+    monkeypatch.setattr(sysmem, "available_memory", lambda: 1024**3)
+    with pytest.raises(BakeError, match=r"^Cannot bake 'Cloth' at 6 levels: .*memory budget of 0\.80 GB"):
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(levels=6, out=str(tmp_path)),
+                          source=m.timeline.SolvedSource(V, F, segs))
+    assert list(tmp_path.iterdir()) == [] and obj.cwf_bake.result is None
 
 
 def _mount_tmpfs(where: Path, size: str) -> bool:

@@ -58,12 +58,47 @@ def test_runner_cancel_and_busy(jobs, mode):
     job2.cleanup()
 
 
-def test_worker_error_is_reported(jobs):
+@pytest.mark.parametrize("mode", ["PROCESS", "THREAD"])
+def test_a_bug_in_the_worker_arrives_with_its_traceback(jobs, mode, caplog):
+    """A payload without its amplitudes: a KeyError deep in the worker (a bug, not bad input).  The
+    UI gets one line (``Job.error``); the whole traceback is on the job and logged at ERROR."""
     runner = jobs.JobRunner()
-    bad = {"task": np.array("interpolate"), "n_frames": np.array(3), "omega": np.zeros((2, 3)), "V": np.zeros((1, 3)), "F": np.zeros((1, 3), dtype=np.int64)}
-    job = runner.start(bad, mode="PROCESS")
-    assert job.wait(timeout=60) == "error"
-    assert "Error" in job.error and job.error  # the worker's exception text reaches the UI
+    bad = {"task": np.array("interpolate"), "n_frames": np.array(3), "omega": np.zeros((2, 3)), "V": np.eye(3),
+           "F": np.array([[0, 1, 2]])}
+    with caplog.at_level("ERROR", logger=jobs.__name__):
+        job = runner.start(bad, mode=mode)
+        assert job.wait(timeout=60) == "error"
+    assert job.error == "KeyError: 'amp'" and "\n" not in job.error  # the one line the UI reports
+    assert job.traceback.startswith("Traceback (most recent call last):") and "in solve_segments" in job.traceback
+    logged = [r for r in caplog.records if r.levelname == "ERROR"]
+    assert len(logged) == 1 and "KeyError: 'amp'" in logged[0].getMessage() and "in solve_segments" in logged[0].getMessage()
+    job.cleanup()
+
+
+def test_bad_input_is_the_solvers_refusal_logged_at_debug_only(jobs, caplog):
+    runner = jobs.JobRunner()
+    bad = {"task": np.array("interpolate"), "n_frames": np.array(3), "omega": np.zeros((2, 3)), "V": np.zeros((1, 3)),
+           "F": np.zeros((1, 3), dtype=np.int64)}
+    with caplog.at_level("DEBUG", logger=jobs.__name__):
+        job = runner.start(bad, mode="PROCESS")
+        assert job.wait(timeout=60) == "error"
+    assert job.error.startswith("ValueError: 1 faces repeat a vertex") and job.traceback
+    assert [r.levelname for r in caplog.records] == ["DEBUG"]
+    job.cleanup()
+
+
+def test_a_worker_that_dies_is_reported_with_its_last_words(jobs, caplog):
+    import os
+    import signal
+
+    runner = jobs.JobRunner()
+    job = runner.start(_selftest(iters=500, delay=0.01), mode="PROCESS")
+    time.sleep(0.5)
+    os.kill(job._proc.pid, signal.SIGKILL)
+    with caplog.at_level("ERROR", logger=jobs.__name__):
+        assert job.wait(timeout=60) == "error"
+    assert job.error == "the solver process ended (killed by SIGKILL) without a result"
+    assert any("killed by SIGKILL" in r.getMessage() for r in caplog.records)
     job.cleanup()
 
 

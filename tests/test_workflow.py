@@ -25,7 +25,7 @@ def _preview_positions(bpy, obj):
     return co.reshape(-1, 3)
 
 
-def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys):
+def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys, caplog):
     bpy, ext = bpy_ext
     timings = {}
     obj = working_sphere(bpy)
@@ -78,12 +78,14 @@ def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys):
     assert sorted(k.frame for k in obj.cwf.keyframes) == [1, 9, 15]
 
     t = time.perf_counter()
-    assert bpy.ops.cwf.solve(frames=7) == {"FINISHED"}
+    with caplog.at_level("INFO"):
+        assert bpy.ops.cwf.solve(frames=7) == {"FINISHED"}
     timings["solve"] = time.perf_counter() - t
     printed = capsys.readouterr().out
+    logged = [r.getMessage() for r in caplog.records if r.name.endswith("operators.solve")]
     # pair 2 joins two identical keyframes: its start is the solution already (0 Newton
     # iterations, so no progress line of its own)
-    assert "CWF solve: pair 1/2 iteration" in printed and "Solved 2 keyframe pair(s)" in printed
+    assert any(m.startswith("solve pair 1/2 iteration") for m in logged) and "Solved 2 keyframe pair(s)" in printed
     sol = state.read_solution(obj)
     assert sol.z.shape == (2, 7, snap.mesh.nV) and sol.omega.shape == (2, 7, snap.mesh.nE)
     assert state.solution_is_current(obj)
