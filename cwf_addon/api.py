@@ -183,17 +183,38 @@ def _snapshot(obj: bpy.types.Object) -> bridge.MeshSnapshot:
 
 def _object_scale(obj: bpy.types.Object) -> float:
     """Mean scale of the object: scene-unit lengths / this = object-space lengths."""
-    s = np.abs(np.array(obj.matrix_world.to_scale()))
+    s = np.abs(np.array(bridge.world_matrix(obj).to_scale()))
     return float(s.mean()) if s.mean() > 0 else 1.0
+
+
+def _world_axis(world: Sequence[float]) -> np.ndarray:
+    """``world`` as a direction ``(3,)``; refuses a zero or non-finite one."""
+    w = np.asarray(world, dtype=np.float64)
+    if w.shape != (3,) or not np.isfinite(w).all() or not np.linalg.norm(w) > 0:
+        raise SettingError(f"The direction axis must be a finite non-zero 3-vector, got {tuple(np.ravel(w))}")
+    return w
 
 
 def _object_axis(obj: bpy.types.Object, world: Sequence[float]) -> np.ndarray:
     """A world direction ``(3,)`` in ``obj``'s object space; refuses a zero or non-finite one."""
-    w = np.asarray(world, dtype=np.float64)
-    if w.shape != (3,) or not np.isfinite(w).all() or not np.linalg.norm(w) > 0:
-        raise SettingError(f"The direction axis must be a finite non-zero 3-vector, got {tuple(np.ravel(w))}")
-    M = np.array(obj.matrix_world.to_3x3().inverted_safe())
-    return M @ w
+    M = np.array(bridge.world_matrix(obj).to_3x3().inverted_safe())
+    return M @ _world_axis(world)
+
+
+def _linear_part(obj: bpy.types.Object, direction: str) -> np.ndarray:
+    """``(3, 3)`` linear part of ``obj``'s world matrix (evaluated now: a scripted move counts);
+    refuses a non-uniform scale for the directions found in the mesh's own space."""
+    M = np.array(bridge.world_matrix(obj).to_3x3(), dtype=np.float64)
+    if not abs(np.linalg.det(M)) > 0:
+        raise SettingError(f"'{obj.name}' has a zero scale: give it a scale before generating wrinkles")
+    if direction not in ("AXIS", "VIEW") and not workflow.is_uniform(M):
+        scale = ", ".join(f"{c:g}" for c in bridge.world_matrix(obj).to_scale())
+        raise SettingError(
+            f"'{obj.name}' has a non-uniform scale ({scale}): a {direction.title()} direction is found in the mesh's "
+            "own space, where a wavelength in scene units would stretch differently along each axis. Apply the "
+            "scale first (Object > Apply > Scale), or use an Axis or View direction"
+        )
+    return M
 
 
 # --- generate ---------------------------------------------------------------------------------
@@ -237,22 +258,28 @@ def generate(
         frame = _free_frame(obj, frame)
     snap = _snapshot(obj)
     check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    M = _linear_part(obj, direction)
+    uniform = workflow.is_uniform(M)
     scale = _object_scale(obj)
     if auto_size:
-        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
+        wavelength, amplitude = workflow.auto_size(snap.mesh, scale, None if uniform else M)
+    edges = workflow.check_wavelength(snap.mesh, wavelength, M, obj.name)
     mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
     local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
-    flat = _check_direction(obj, snap, direction, axis, local_axis)
+    flat = _check_direction(obj, snap, direction, axis, local_axis, None if uniform else M)
     picks = None
     if direction == "PICKED":
         picked = bridge.read_edges(obj.data)[bridge.selected_edges(obj)]
         picks = workflow.picked_directions(snap.mesh.V, picked)
-    key = workflow.generate_keyframe(
-        snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
-    )
+    if uniform:
+        key = workflow.generate_keyframe(
+            snap.mesh, direction, wavelength / scale, amplitude / scale, axis=local_axis, mask=mask, picks=picks
+        )
+    else:  # the asked wavelength and height in world units along the world axis (workflow.world_plane_wave)
+        key = workflow.world_plane_wave(snap.mesh, M, _world_axis(axis), wavelength, amplitude, mask)
+    workflow.check_storable(key, f"Generate on '{obj.name}' (amplitude {amplitude:g})")
     if info is not None:
-        info.update(wavelength=wavelength, edges_per_wave=wavelength / scale / workflow.median_edge_length(snap.mesh),
-                    flat_share=flat, replaced=old is not None)
+        info.update(wavelength=wavelength, edges_per_wave=edges, flat_share=flat, replaced=old is not None)
     if old is not None:
         state.write_keyframe_data(obj, snap, old.uid, key)
         state.refresh_flags(obj)
@@ -274,11 +301,14 @@ def _replaced(obj: bpy.types.Object, frame: object, replace: bool):
     return kf
 
 
-def _check_direction(obj, snap, direction: str, axis: Sequence[float], local_axis: np.ndarray | None) -> float:
-    """Share of the surface without wrinkles; refuse a direction that gives none anywhere."""
+def _check_direction(obj, snap, direction: str, axis: Sequence[float], local_axis: np.ndarray | None,
+                     matrix: np.ndarray | None = None) -> float:
+    """Share of the surface without wrinkles; refuse a direction that gives none anywhere
+    (``matrix``: a non-uniform object transform, the share then found in world space)."""
     if local_axis is None:
         return 0.0
-    share = workflow.no_wrinkle_share(snap.mesh, local_axis)
+    share = (workflow.no_wrinkle_share(snap.mesh, local_axis) if matrix is None
+             else workflow.no_wrinkle_share(snap.mesh, _world_axis(axis), matrix))
     if share > 0.999:
         what = "the view direction" if direction == "VIEW" else f"the axis ({', '.join(f'{c:g}' for c in axis)})"
         raise SettingError(
@@ -391,9 +421,16 @@ def edit(
     checked = {k: settings.check("global_rotate_deg" if k == "rotate_deg" else k, v) for k, v in overrides.items()}
     frame = _free_frame(obj, src.frame + obj.cwf.edit_frame_offset if frame is None else frame)
     snap = _snapshot(obj)
+    before = {k: getattr(src, f"edit_{k}") for k in checked}
     for k, v in checked.items():
         setattr(src, f"edit_{k}", v)
-    res = workflow.compute_edit(obj, snap, src)
+    try:
+        res = workflow.compute_edit(obj, snap, src)
+        workflow.check_storable(res.key, f"Edit of '{src.name}' on '{obj.name}'")
+    except BaseException:  # refused: the source keyframe's settings as they were
+        for k, v in before.items():
+            setattr(src, f"edit_{k}", v)
+        raise
     return state.add_keyframe(
         obj, snap, res.key, frame=frame, name=f"Edit @{frame}", source_uid=src.uid,
         face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
@@ -474,6 +511,10 @@ def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None, 
     obj = _editable(obj)
     n = _guide_frames(obj, guide_frames)
     snap = _snapshot(obj)
+    if not obj.cwf.deforming:  # the solve on the mesh data must be of the shape shown
+        from . import deform
+
+        deform.check_shown_shape(obj, [k.frame for k in workflow.solve_keyframes(obj)], "solve")
     payload, kfs = workflow.build_payload(obj, snap, n, sampled=sampled)
     return SolveInput(snap, payload, kfs, n)
 
@@ -674,14 +715,19 @@ def render(
     scene = scene or bpy.context.scene
     if scene.camera is None:
         raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
+    frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
+    if not frames:
+        raise RenderError("No frames to render")
+    frames = [settings.check("frame", f) for f in frames]  # integers (1.5 is refused, never truncated)
+    if resolution is not None:
+        if not isinstance(resolution, (tuple, list)) or len(resolution) != 2:
+            raise SettingError(f"Resolution (resolution) must be (width, height), got {resolution!r}")
+        resolution = tuple(settings.check("resolution", v) for v in resolution)
     try:
         folder, _ = bake_scene.resolve_output_dir(out)
         bake_scene.ensure_folder(folder)
     except BakeError as exc:  # the same folder rules as a bake's, reported as a render error
         raise RenderError(str(exc)) from exc
-    frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
-    if not frames:
-        raise RenderError("No frames to render")
     r = scene.render
     r.engine = pick_engine(engine)
     if r.engine == "CYCLES":

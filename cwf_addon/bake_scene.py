@@ -273,7 +273,7 @@ def _link(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
     for coll in obj.users_collection or (bpy.context.scene.collection,):
         coll.objects.link(result)
     result.parent = obj.parent
-    result.matrix_world = obj.matrix_world.copy()
+    result.matrix_world = bridge.world_matrix(obj).copy()  # evaluated: a scripted move just before counts
     for mat in obj.data.materials:
         result.data.materials.append(mat)
 
@@ -387,6 +387,11 @@ def plan_bake(
     source.check(obj.name)
     request = request.with_frames(*(source.frame_range if request.frames is None else request.frames))
     timeline = Timeline(list(source.segments), *request.frames)
+    if not source.deforming:  # the bake on the mesh data must be of the shape shown
+        from . import deform
+
+        keys = {s.frame_a for s in source.segments} | {s.frame_b for s in source.segments}
+        deform.check_shown_shape(obj, keys | set(request.frames), "bake")
     if positions is not None or sample:
         positions = base_positions(obj, source, timeline, positions)
     owner = bake_files.cache_owner(obj, cache_id)

@@ -148,6 +148,14 @@ def triangulate(me: bpy.types.Mesh) -> tuple[np.ndarray, np.ndarray]:
     return F.reshape(-1, 3), tp
 
 
+def world_matrix(obj: bpy.types.Object):
+    """``obj.matrix_world`` as it is now: a script that moved, turned or scaled the object (or its
+    parent) since the last depsgraph evaluation has not updated it yet, so the view layer is
+    evaluated first (what ``bpy.context.evaluated_depsgraph_get`` does).  A ``mathutils.Matrix``."""
+    bpy.context.view_layer.update()
+    return obj.matrix_world
+
+
 def topology_fingerprint(me: bpy.types.Mesh) -> str:
     """Hash of vertex count, polygon corners (and sizes) and Blender's edge list (order and
     orientation).

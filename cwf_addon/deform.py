@@ -407,16 +407,60 @@ def evaluated_base(obj: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None 
 
 
 def check_motion(obj: bpy.types.Object, times: np.ndarray, positions: np.ndarray) -> None:
-    """Raise :class:`DeformError` when ``positions (T, nV, 3)`` sampled at ``times`` do not move."""
+    """Raise :class:`DeformError` when ``positions (T, nV, 3)`` sampled at ``times`` do not move and
+    are the mesh data's (Deforming Base changes nothing then).  A still shape that differs from the
+    mesh data (a static shape key, a Cast modifier) needs Deforming Base: it is sampled."""
     if times.size < 2:
         return
     size = float(np.ptp(positions[0], axis=0).max()) or 1.0
-    if float(np.abs(positions - positions[:1]).max()) <= 1e-7 * size:
+    still = float(np.abs(positions - positions[:1]).max()) <= 1e-7 * size
+    if still and _differs(obj, positions[:1]) is None:
         raise DeformError(
             f"'{obj.name}' is set to Deforming Base, but its evaluated shape does not change over frames "
             f"{times.min():g}..{times.max():g}: animate it (shape keys, armature, cloth, Mesh Cache or deform "
             "modifiers) or turn Deforming Base off"
         )
+
+
+#: a shown shape differing from the mesh data by more than this share of the mesh's size is not
+#: the mesh data (float32 storage of either is far finer)
+SHAPE_TOL = 1e-6
+
+
+def _differs(obj: bpy.types.Object, positions: np.ndarray) -> tuple[int, float] | None:
+    """``(sample, distance)`` of the first of ``positions (T, nV, 3)`` that is not ``obj``'s mesh
+    data (by more than :data:`SHAPE_TOL` of its size), or None."""
+    V = bridge.read_positions(obj.data)
+    size = float(np.ptp(V, axis=0).max()) or 1.0
+    dist = np.abs(positions - V[None]).max(axis=(1, 2))
+    bad = np.flatnonzero(dist > SHAPE_TOL * size)
+    return None if not bad.size else (int(bad[0]), float(dist[bad[0]]))
+
+
+def check_shown_shape(obj: bpy.types.Object, frames: Iterable[float], what: str) -> None:
+    """Without Deforming Base, CWF works on the mesh data: refuse (:class:`DeformError`, saying to
+    turn on Deforming Base) when the shape shown at one of ``frames`` is another one (shape keys,
+    a Cast or another deforming modifier, static or animated), so that what is baked is what is
+    shown.  ``what``: the step (``'bake'``).  Evaluates only objects with shape keys or a sampled
+    modifier that can move vertices; the scene's frame is restored."""
+    keys = obj.data.shape_keys
+    split = stack_split(obj)
+    movers = [m for m in obj.modifiers if m.name in split.sampled and (m.type in DEFORMERS or m.type == "NODES")]
+    if split.problem or not (movers or (keys is not None and len(keys.key_blocks) > 1)):
+        return  # nothing moves a vertex (or the stack cannot be sampled: Deforming Base's own check says so)
+    frames = sorted({float(f) for f in frames})
+    found = _differs(obj, sample_positions(obj, frames, require_motion=False))
+    if found is None:
+        return
+    i, dist = found
+    causes = ([f"shape keys ('{keys.key_blocks[0].name}' and {len(keys.key_blocks) - 1} more)"] if keys is not None
+              and len(keys.key_blocks) > 1 else []) + [_label(m) for m in movers]
+    raise DeformError(
+        f"'{obj.name}' is shown at frame {frames[i]:g} with another shape than its mesh data (up to {dist:.3g} apart: "
+        f"{', '.join(causes)}), and without Deforming Base the {what} uses the mesh data, so it would not match what "
+        "you see. Turn on Deforming Base (Solve panel; --deforming on the command line) and solve again, or apply "
+        "the shape keys and modifiers"
+    )
 
 
 def guide_sample_times(key_frames: list[int], n_frames: int) -> np.ndarray:

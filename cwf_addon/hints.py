@@ -12,6 +12,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ..pipeline.errors import CWFError
 from . import bridge, workflow
 
 
@@ -33,16 +34,21 @@ def refresh_generate_hints(obj: bpy.types.Object, scene: bpy.types.Scene) -> Non
         return
     try:
         snap = bridge.snapshot(obj)
-    except Exception:  # noqa: BLE001  (any refusal: no hint; the operator reports it)
+    except CWFError:  # a mesh CWF refuses: no hint (the step names the problem when the user acts)
         if cwf.hint_key:
             cwf.hint_key = ""
         return
     scale = float(np.abs(np.array(obj.matrix_world.to_scale())).mean()) or 1.0
-    wl, amp = workflow.auto_size(snap.mesh, scale)
+    M = np.array(obj.matrix_world.to_3x3(), dtype=np.float64)
+    uniform = workflow.is_uniform(M)  # else in world space, as api.generate does
+    wl, amp = workflow.auto_size(snap.mesh, scale, None if uniform else M)
     flat = 0.0
     if g.direction == "AXIS" and any(g.axis):
-        local = np.array(obj.matrix_world.to_3x3().inverted_safe() @ g.axis.copy(), dtype=np.float64)
-        flat = workflow.no_wrinkle_share(snap.mesh, local)
+        if uniform:
+            local = np.array(obj.matrix_world.to_3x3().inverted_safe() @ g.axis.copy(), dtype=np.float64)
+            flat = workflow.no_wrinkle_share(snap.mesh, local)
+        else:
+            flat = workflow.no_wrinkle_share(snap.mesh, np.array(g.axis, dtype=np.float64), M)
     cwf.hint_wavelength, cwf.hint_amplitude, cwf.hint_flat_share = wl, amp, flat
     cwf.hint_key = key
 

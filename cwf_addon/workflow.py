@@ -20,6 +20,7 @@ from ..pipeline.errors import (
 )
 from ..solver.keyframe import Keyframe
 from ..solver.mesh import TriMesh
+from ..solver.upsample import MAX_LEVELS
 from . import bridge, state
 
 GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED")
@@ -30,6 +31,16 @@ AUTO_AMPLITUDE = 0.1
 #: a wave vector shorter than this share of its length (direction nearly along the normal)
 #: gives crests more than 4x the wavelength apart: no visible wrinkles there
 FLAT_SHARE = 0.25
+#: the shortest wavelength a mesh can show, in its median edges: two edges (Nyquist: the phase of a
+#: shorter wave aliases into another pattern) of the finest bake (``MAX_LEVELS`` upsampling levels,
+#: each halving the edges).  Not two edges of the coarse mesh: complex wrinkle fields carry the
+#: frequency on the edges and are made for wrinkles finer than the mesh (the authors' bunny has
+#: about 6 rad per edge, about one edge per wave; the coarse meshes of this suite about 1.2)
+MIN_EDGES_PER_WAVE = 2.0 / 2**MAX_LEVELS
+#: the largest value a keyframe's float32 attributes hold
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: scales differing by less than this share count as uniform
+UNIFORM_SCALE_TOL = 1e-6
 
 
 # --- generate ---------------------------------------------------------------------------------
@@ -139,20 +150,98 @@ def picked_directions(V: np.ndarray, E_picked: np.ndarray) -> tuple[np.ndarray, 
     return uniq, acc
 
 
-def median_edge_length(mesh: TriMesh) -> float:
-    """Median edge length of ``mesh`` (object units)."""
-    return float(np.median(np.linalg.norm(mesh.V[mesh.E[:, 1]] - mesh.V[mesh.E[:, 0]], axis=1)))
+def median_edge_length(mesh: TriMesh, matrix: np.ndarray | None = None) -> float:
+    """Median edge length of ``mesh`` (object units; with ``matrix (3, 3)``, the object's linear
+    transform, in world units)."""
+    e = mesh.V[mesh.E[:, 1]] - mesh.V[mesh.E[:, 0]]
+    return float(np.median(np.linalg.norm(e if matrix is None else e @ np.asarray(matrix).T, axis=1)))
 
 
-def auto_size(mesh: TriMesh, scale: float = 1.0) -> tuple[float, float]:
-    """``(wavelength, amplitude)`` in scene units for a mesh whose object scale is ``scale``."""
-    wl = AUTO_EDGES_PER_WAVE * median_edge_length(mesh) * scale
+def auto_size(mesh: TriMesh, scale: float = 1.0, matrix: np.ndarray | None = None) -> tuple[float, float]:
+    """``(wavelength, amplitude)`` in scene units for a mesh whose object scale is ``scale``
+    (``matrix (3, 3)``: the object's linear transform, for a non-uniform scale: world edges)."""
+    wl = AUTO_EDGES_PER_WAVE * (median_edge_length(mesh) * scale if matrix is None else median_edge_length(mesh, matrix))
     return wl, AUTO_AMPLITUDE * wl
 
 
-def no_wrinkle_share(mesh: TriMesh, axis: np.ndarray) -> float:
-    """Share of the surface area (0..1) where the direction ``axis (3,)`` (object space) is so
-    close to the normal that a plane wave along it gives no visible wrinkles.
+def is_uniform(matrix: np.ndarray) -> bool:
+    """Whether the linear transform ``matrix (3, 3)`` scales every direction alike (a rotation
+    times a scale): then object units are world units over one number."""
+    M = np.asarray(matrix, dtype=np.float64)
+    s = np.linalg.svd(M, compute_uv=False)
+    return bool(s[-1] > 0 and s[0] - s[-1] <= UNIFORM_SCALE_TOL * s[0])
+
+
+def check_wavelength(mesh: TriMesh, wavelength: float, matrix: np.ndarray, name: str) -> float:
+    """Refuse a ``wavelength`` (world units) the mesh cannot show: below
+    :data:`MIN_EDGES_PER_WAVE` median edges, or longer than the mesh is across (no crest on it).
+    ``matrix (3, 3)``: the object's linear transform.  Returns the wavelength in median edges."""
+    M = np.asarray(matrix, dtype=np.float64)
+    edge = median_edge_length(mesh, M)
+    edges = wavelength / edge
+    if edges < MIN_EDGES_PER_WAVE:
+        raise SettingError(
+            f"Wavelength (wavelength) {wavelength:g} is {edges:.3g} edges of '{name}' (median edge {edge:.3g}): even the "
+            f"finest bake ({MAX_LEVELS} levels, {2**MAX_LEVELS} fine edges per edge) cannot show wrinkles shorter than "
+            f"about 2 of its edges ({MIN_EDGES_PER_WAVE:.3g} edges of this mesh); use a wavelength of at least "
+            f"{MIN_EDGES_PER_WAVE * edge:.3g}"
+        )
+    W = mesh.V @ M.T
+    size = float(np.linalg.norm(W.max(axis=0) - W.min(axis=0)))
+    if wavelength > size:
+        raise SettingError(
+            f"Wavelength (wavelength) {wavelength:g} is longer than '{name}' is across ({size:.3g}; {edges:.3g} edges): "
+            f"it would make no wrinkles; use a wavelength below {size:.3g}"
+        )
+    return edges
+
+
+def check_storable(key: Keyframe, what: str) -> None:
+    """Refuse a keyframe whose amplitude or frequency the float32 storage cannot hold (it would
+    read back as infinity): ``what`` names the step and the setting."""
+    amp = float(np.max(np.abs(key.amp), initial=0.0))
+    om = float(np.max(np.abs(key.omega), initial=0.0))
+    if not (np.isfinite(amp) and amp <= FLOAT32_MAX and np.isfinite(om) and om <= FLOAT32_MAX):
+        raise SettingError(
+            f"{what}: the amplitude reaches {amp:.3g} (frequency {om:.3g}), more than keyframes hold (32-bit floats, at "
+            f"most {FLOAT32_MAX:.3g} in the mesh's units): use a smaller amplitude"
+        )
+
+
+def world_plane_wave(
+    mesh: TriMesh, matrix: np.ndarray, axis: np.ndarray, wavelength: float, amplitude: float, mask: np.ndarray | None,
+) -> Keyframe:
+    """A plane-wave keyframe whose wavelength and height are ``wavelength``/``amplitude`` in world
+    units along the world ``axis (3,)``, on an object whose linear transform ``matrix (3, 3)`` may
+    scale the axes differently.
+
+    The world wave vector ``k`` (``axis`` on each vertex's world tangent plane, length
+    ``2 pi / wavelength``) is pulled back to object space as ``M^T k`` (the phase along an object
+    edge ``e`` is ``k . M e``), and the object amplitude is ``amplitude |M^-T n|`` (an object
+    displacement ``a n`` has the world normal component ``a / |M^-T n|``).  For a uniform scale
+    ``s`` this is ``design.plane_wave_keyframe`` of ``wavelength / s`` and ``amplitude / s``.
+    """
+    from ..solver import design
+
+    M = np.asarray(matrix, dtype=np.float64)
+    Minv = np.linalg.inv(M)
+    nw = mesh.vertex_normals @ Minv  # rows: M^-T n (world normals, unnormalised)
+    stretch = np.linalg.norm(nw, axis=1)
+    nw = nw / np.maximum(stretch, 1e-300)[:, None]
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    t = a[None, :] - (nw @ a)[:, None] * nw
+    ln = np.linalg.norm(t, axis=1, keepdims=True)
+    k = np.divide(t, ln, out=np.zeros_like(t), where=ln > 1e-12) * (2.0 * np.pi / wavelength)
+    height = amplitude * stretch * (1.0 if mask is None else mask)
+    top = float(height.max(initial=0.0))
+    with user_errors(SettingError):
+        return design.direction_field_keyframe(mesh, k @ M, amplitude=top, mask=height / top if top > 0 else None)
+
+
+def no_wrinkle_share(mesh: TriMesh, axis: np.ndarray, matrix: np.ndarray | None = None) -> float:
+    """Share of the surface area (0..1) where the direction ``axis (3,)`` (object space; world
+    space with ``matrix (3, 3)``, the object's linear transform) is so close to the normal that a
+    plane wave along it gives no visible wrinkles.
 
     The wave vector is the axis projected on the tangent plane (``design.plane_wave_keyframe``);
     where it is shorter than :data:`FLAT_SHARE` of the axis the crests are more than 4
@@ -160,7 +249,11 @@ def no_wrinkle_share(mesh: TriMesh, axis: np.ndarray) -> float:
     """
     a = np.asarray(axis, dtype=np.float64)
     a = a / max(float(np.linalg.norm(a)), 1e-300)
-    tangential = np.sqrt(np.maximum(1.0 - (mesh.face_normals @ a) ** 2, 0.0))
+    n = mesh.face_normals
+    if matrix is not None:
+        n = n @ np.linalg.inv(np.asarray(matrix, dtype=np.float64))  # world normals M^-T n
+        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    tangential = np.sqrt(np.maximum(1.0 - (n @ a) ** 2, 0.0))
     area = mesh.face_area
     return float(area[tangential < FLAT_SHARE].sum() / max(float(area.sum()), 1e-300))
 

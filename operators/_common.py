@@ -54,14 +54,16 @@ def active_keyframe(obj: bpy.types.Object):
 
 @contextlib.contextmanager
 def object_mode(obj: bpy.types.Object) -> Iterator[None]:
-    """Work in Object Mode (attribute writes in Edit Mode would be lost), then restore the mode."""
+    """Work in Object Mode (attribute writes in Edit Mode would be lost), then restore the mode
+    where it can be: not on an object the block hid (a bake hides its source; Blender refuses to
+    edit a hidden object) or that is no longer active."""
     mode = obj.mode
     if mode != "OBJECT":
         bpy.ops.object.mode_set(mode="OBJECT")
     try:
         yield
     finally:
-        if mode != "OBJECT" and bpy.context.active_object is obj:
+        if mode != "OBJECT" and bpy.context.active_object is obj and obj.visible_get():
             bpy.ops.object.mode_set(mode=mode)
 
 

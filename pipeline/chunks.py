@@ -454,7 +454,7 @@ def bake_chunk(
 
     job = BakeJob.open(job_dir)
     workers = job.request.workers if workers is None else settings.check("workers", workers)
-    first, last = int(first), int(last)
+    first, last = settings.check("frame", first), settings.check("frame", last)  # 1.5 refused, never truncated
     if not job.frame_start <= first <= last <= job.frame_end:
         raise BakeError(
             f"frames {first}-{last} are not inside the prepared bake's frames {job.frame_start}-{job.frame_end}"
@@ -671,7 +671,7 @@ def solve_pair(job_dir: str | os.PathLike[str], k: int, progress: Callable[..., 
     from ..solver.worker import solve_segments
 
     job = SolveJob.open(job_dir)
-    if not 1 <= int(k) <= job.n_pairs:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= int(k) <= job.n_pairs:
         raise SolveError(f"pair {k} is not in 1..{job.n_pairs} (the job has {job.n_pairs} keyframe pairs)")
     payload = job.payload()
     try:

@@ -1,7 +1,7 @@
 """Checks a mesh must pass before any wrinkle work starts, so no later step refuses it.
 
 ``solver.mesh.TriMesh`` already refuses what the solve cannot use (out-of-range or repeated
-indices, exactly degenerate faces, non-manifold edges).  Two more problems only surfaced at bake
+indices, exactly degenerate faces, non-manifold edges).  Three more problems only surfaced at bake
 time before, after the keyframes, edits and the solve were done:
 
 - *loose vertices* (used by no face): the upsampler refuses them (``solver.loop_stencils``), and
@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..solver.loop_stencils import vertex_rings
+from ..solver.mesh import TriMesh
 from .errors import MeshError
 
 __all__ = ["MIN_AREA_RATIO", "check_mesh"]
@@ -50,3 +52,10 @@ def check_mesh(V: np.ndarray, F: np.ndarray, name: str = "the mesh") -> None:
             "huge frequencies. Dissolve or merge them first (Mesh > Clean Up > Degenerate Dissolve, or Merge by "
             "Distance)"
         )
+    try:
+        vertex_rings(TriMesh(V, F))
+    except ValueError as exc:  # the upsampler's refusal, at the step that takes the mesh
+        raise MeshError(
+            f"'{name}' cannot be subdivided for the bake and the preview: {exc}. Select it in Edit Mode (Select > "
+            "Select All by Trait > Non Manifold) and split or dissolve it"
+        ) from exc

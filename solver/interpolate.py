@@ -1039,9 +1039,9 @@ def resample(frames: GuideFrames, n_out: int) -> GuideFrames:
     Output time tau in [0, 1] falls in guide interval n; z and omega are blended with the
     local parameter.  Vectorised over output frames.
     """
-    if n_out < 2:
-        raise ValueError(f"need at least 2 output frames, got {n_out}")
-    tau = np.linspace(0.0, 1.0, n_out)
+    if isinstance(n_out, bool) or not isinstance(n_out, (int, np.integer)) or n_out < 2:  # 10.0 is not a count
+        raise ValueError(f"n_out must be an integer >= 2 (output frames), got {n_out!r}")
+    tau = np.linspace(0.0, 1.0, int(n_out))
     tg = frames.times
     return GuideFrames(
         tau,

@@ -165,6 +165,12 @@ BAD = [
     ("generate", {"frame": 1}, "KeyframeError", "already a keyframe at frame 1"),
     ("generate", {"frame": 2.5}, "SettingError", "integer scene frame"),
     ("generate", {"mask_group": "nope"}, "MeshError", "no vertex group 'nope'"),
+    ("generate", {"wavelength": 1e-9}, "SettingError", r"Wavelength \(wavelength\) 1e-09 is [0-9.e-]+ edges of 'Sphere' "
+     r"\(median edge 0.518\): even the finest bake \(6 levels, 64 fine edges per edge\) cannot show"),
+    ("generate", {"wavelength": 1e9}, "SettingError", r"1e\+09 is longer than 'Sphere' is across \([0-9.]+; [0-9.e+]+ "
+     r"edges\): it would make no wrinkles"),
+    ("generate", {"amplitude": 1e39}, "SettingError", r"Generate on 'Sphere' \(amplitude 1e\+39\): the amplitude "
+     r"reaches 1e\+39 .*more than keyframes hold \(32-bit floats"),
     ("generate", {"direction": "PICKED"}, "SelectionError", "select a few edges"),
     ("add_patch", {"faces": []}, "SelectionError", "No faces are selected"),
     ("add_patch", {"faces": np.ones(3, dtype=bool)}, "SelectionError", r"must be a \(\d+,\) bool mask"),
@@ -191,6 +197,8 @@ BAD = [
     ("bake_solved", {"workers": 0}, "SettingError", r"Workers \(workers\) must be an integer in 1..256, got 0"),
     ("bake_solved", {"mode": "ALEMBIC"}, "BakeError", "Unknown bake mode"),
     ("bake_solved", {"frames": (9, 1)}, "SettingError", "first <= last"),
+    ("bake_solved", {"frames": (1.5, 9)}, "SettingError", r"each an integer .*got \(1.5, 9\)"),
+    ("bake_solved", {"levels": 1.5}, "SettingError", r"Levels \(levels\) must be an integer in 0..6, got 1.5"),
     ("bake_solved", {"out": "//cache"}, "BakeError", "never been saved"),
     ("remove_bake", {}, "BakeError", "has no bake to remove"),
 ]
@@ -438,3 +446,96 @@ def test_patch_values_typed_in_the_panel_are_checked_at_the_edit(env):
     obj.cwf.keyframes[obj.cwf.active_keyframe].edit_amp_scale = -2.0  # the edit belongs to its keyframe
     with pytest.raises(SettingError, match=r"Global edit of keyframe '.*': Amplitude Scale \(amp_scale\).*got -2"):
         api.edit(obj, frame=9)
+
+
+# --- the shape that is shown is the shape that is baked (issue 25 item 4) ------------------------
+def _plane(bpy, api, scale, n=11):
+    """An XY grid object of 2 x 2 units, its scale set by a script just before the step."""
+    from _bake_helpers import grid
+
+    V, F = grid(n)
+    ob = _grid_object(bpy, "Plane", V, F)
+    ob.scale = scale
+    return ob
+
+
+def _world_wavelength_along(obj, key, axis) -> np.ndarray:
+    """Per edge: the world wavelength the keyframe's phase increments give along world ``axis``
+    (edges not across it left out)."""
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    snap = bridge.snapshot(obj)
+    M = np.array(obj.matrix_world.to_3x3())
+    e = (snap.mesh.V[snap.mesh.E[:, 1]] - snap.mesh.V[snap.mesh.E[:, 0]]) @ M.T  # world edge vectors
+    along = e @ np.asarray(axis, dtype=np.float64)
+    ok = np.abs(along) > 1e-6
+    return 2 * np.pi * along[ok] / key.omega[ok]
+
+
+@pytest.mark.parametrize(("scale", "axis"), [((2.0, 1.0, 3.0), (1, 0, 0)), ((2.0, 1.0, 3.0), (0, 1, 0)),
+                                             ((0.5, 0.5, 0.5), (1, 0, 0))])
+def test_a_scale_gives_the_asked_wavelength_and_height_along_the_asked_axis_in_world_units(env, scale, axis):
+    """0.5 along world X on an object scaled (2, 1, 3) by a script just before: every edge's phase
+    increment is the world plane wave's (the mean scale gave 0.9 or 0.3 before), and the height
+    along the world normal is the amplitude (object amplitude / 3: the scale along the normal)."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    obj = _plane(bpy, api, scale)  # set by the script, not evaluated yet
+    api.generate(obj, axis=axis, wavelength=0.5, amplitude=0.02, frame=1)
+    key = state.read_keyframe(obj, bridge.snapshot(obj), obj.cwf.keyframes[0].uid)
+    np.testing.assert_allclose(_world_wavelength_along(obj, key, axis), 0.5, rtol=1e-4)
+    np.testing.assert_allclose(key.amp, 0.02 / scale[2], rtol=1e-5)
+
+
+def test_a_non_uniform_scale_is_refused_for_directions_found_in_the_mesh(env):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    obj = _plane(bpy, api, (2.0, 1.0, 1.0))
+    with pytest.raises(SettingError, match=r"'Plane' has a non-uniform scale \(2, 1, 1\): a Curvature direction is found "
+                                           r"in the mesh's own space.*Apply > Scale"):
+        api.generate(obj, direction="CURVATURE", wavelength=0.5, frame=1)
+    assert len(obj.cwf.keyframes) == 0
+
+
+def test_a_non_manifold_vertex_is_refused_at_generate(env):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    ang = np.linspace(0.0, np.pi / 2, 4)
+    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros(4)], 1)
+    V = np.vstack([[0.0, 0.0, 0.0], ring, -ring])
+    F = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 5, 6], [0, 6, 7], [0, 7, 8]])
+    bowtie = _grid_object(bpy, "Bowtie", V, F)
+    with pytest.raises(MeshError, match=r"'Bowtie' cannot be subdivided for the bake and the preview: .*non-manifold"):
+        api.generate(bowtie, axis=(1, 0, 0), wavelength=0.5, frame=1)
+    assert len(bowtie.cwf.keyframes) == 0 and not bowtie.data.attributes.get("cwf_k0_omega")
+
+
+def test_an_edit_whose_amplitude_overflows_storage_is_refused_at_the_edit(env):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    _, obj = _two_spheres(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=1e38, frame=1)
+    kf = obj.cwf.keyframes[0]
+    before = cwf_snapshot(bpy, obj.name)
+    with pytest.raises(SettingError, match=r"Edit of 'Wrinkles @1' on 'Sphere': the amplitude reaches .*32-bit floats"):
+        api.edit(obj, frame=9, amp_scale=20)
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+    assert kf.edit_amp_scale == 1.0  # the refused edit's setting is not left on the source keyframe
+
+
+def test_render_refuses_non_integer_frames_and_sizes(env, tmp_path):
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    bpy.context.scene.collection.objects.link(cam)
+    bpy.context.scene.camera = cam
+    with pytest.raises(SettingError, match=r"Frame \(frame\) must be an integer .*got 1.5"):
+        api.render([1, 1.5], out=str(tmp_path / "r"), engine="CYCLES")
+    with pytest.raises(SettingError, match=r"Resolution \(resolution\) must be an integer in 4..65536, got 640.5"):
+        api.render([1], out=str(tmp_path / "r"), engine="CYCLES", resolution=(640.5, 480))
+    assert not (tmp_path / "r").exists()

@@ -204,3 +204,44 @@ def test_failed_rebake_keeps_previous_bake(env, tmp_path):
         m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path)), source=src, upsampler=up, cancel=lambda: True)
     assert Path(res.files[0]).read_bytes() == raw and obj.cwf_bake.result == res.object
     assert sorted(p.name for p in tmp_path.iterdir()) == cache_files_of(Path(res.files[0]))
+
+
+# --- a real solved object: the operators and the transform (issue 25 items 4, 6) ----------------
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    from _bake_helpers import solved_grid_blend
+
+    return solved_grid_blend(tmp_path_factory.mktemp("bake_solved"), n=8, last=9, guide=5)
+
+
+def _open(bpy, solved, tmp_path):
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(solved.read_bytes())
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    return bpy.data.objects["Cloth"]
+
+
+def test_a_bake_right_after_a_scripted_move_is_placed_where_the_object_is(env, solved, tmp_path):
+    bpy, m, pc2 = env
+    from complex_wrinkle_fields.cwf_addon import api
+
+    obj = _open(bpy, solved, tmp_path)
+    obj.location = (5.0, 1.0, 0.0)  # a script moves it and bakes at once: no depsgraph evaluation between
+    obj.rotation_euler = (0.0, 0.0, 0.5)
+    res = api.bake(obj, levels=1, out=str(tmp_path / "cache"))
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(np.array(res.object.matrix_world), np.array(obj.matrix_world), atol=1e-6)
+    np.testing.assert_allclose(np.array(res.object.matrix_world.translation), (5.0, 1.0, 0.0), atol=1e-6)
+
+
+def test_the_bake_operator_on_a_source_in_edit_mode_bakes(env, solved, tmp_path):
+    """The source in Edit Mode: the operator bakes in Object Mode and does not try to go back to
+    Edit Mode on the source it hid (Blender refuses that: it raised after the bake)."""
+    bpy, m, pc2 = env
+    obj = _open(bpy, solved, tmp_path)
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    assert bpy.ops.object.mode_set(mode="EDIT") == {"FINISHED"} and obj.mode == "EDIT"
+    assert bpy.ops.cwf.bake_pc2(levels=1, output_dir=str(tmp_path / "cache")) == {"FINISHED"}
+    assert obj.mode == "OBJECT" and obj.hide_viewport and obj.cwf_bake.result is not None
+    assert cache_of(tmp_path / "cache").is_file()

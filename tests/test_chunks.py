@@ -181,3 +181,14 @@ def test_a_damaged_pair_result_counts_as_missing(m, tmp_path):
         m.chunks.gather_solve(job)
     m.chunks.discard_solve(job)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_and_pairs_that_are_not_whole_numbers_are_refused_not_truncated(m, tmp_path):
+    job = _bake_job(m, tmp_path / "b")
+    with pytest.raises(m.errors.SettingError, match=r"Frame \(frame\) must be an integer .*got 1.5"):
+        m.chunks.bake_chunk(job.path, 1.5, 3)
+    assert not (job.path / "done").exists()
+    sjob = _solve_job(m, tmp_path / "s")
+    with pytest.raises(m.errors.SolveError, match=r"pair 1.5 is not in 1..2"):
+        m.chunks.solve_pair(sjob.path, 1.5)
+    assert not list(sjob.path.glob("pair_*.npz"))

@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 class Cluster:
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, workers: int = 2) -> None:
         self.folder = folder
         self.file = folder / "scheduler.json"
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": ""}
@@ -40,12 +40,13 @@ class Cluster:
                  "--host", "127.0.0.1", "--local-directory", str(folder / f"w{i}")],
                 cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )
-            for i in range(2)
+            for i in range(workers)
         ]
-        from distributed import Client
+        if workers:
+            from distributed import Client
 
-        with Client(self.address, timeout=30) as c:
-            c.wait_for_workers(2, timeout=60)
+            with Client(self.address, timeout=30) as c:
+                c.wait_for_workers(workers, timeout=60)
 
     def _wait(self, ok, what: str, timeout: float = 60) -> None:
         t = time.monotonic() + timeout
@@ -213,37 +214,10 @@ def test_a_bug_in_a_task_arrives_with_its_traceback(cluster, extension, caplog):
     assert len(logged) == 1 and "in split_frames" in logged[0]
 
 
-class Scheduler(Cluster):
-    """A scheduler alone (no worker), or with one worker that can be killed."""
-
-    def __init__(self, folder: Path, workers: int = 0) -> None:  # noqa: D107 (Cluster's start without its workers)
-        self.folder = folder
-        self.file = folder / "scheduler.json"
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": ""}
-        dask = [sys.executable, "-m", "dask"]
-        self.scheduler = subprocess.Popen(
-            [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(self.file)],
-            cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )
-        self._wait(lambda: self.file.is_file() and self.file.stat().st_size > 0, "the scheduler")
-        self.address = json.loads(self.file.read_text())["address"]
-        self.workers = [
-            subprocess.Popen([*dask, "worker", self.address, "--nworkers", "1", "--nthreads", "1", "--no-nanny",
-                              "--no-dashboard", "--host", "127.0.0.1", "--local-directory", str(folder / "w")],
-                             cwd=folder, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            for _ in range(workers)
-        ]
-        if workers:
-            from distributed import Client
-
-            with Client(self.address, timeout=30) as c:
-                c.wait_for_workers(workers, timeout=60)
-
-
 def test_a_cluster_without_a_worker_ends_with_a_clear_error(solved, tmp_path):
     """No worker ever joins: the solve waits Worker Wait seconds, saying so, then exits 1 with one
     line; nothing is written."""
-    sched = Scheduler(tmp_path)
+    sched = Cluster(tmp_path, workers=0)
     try:
         blend = tmp_path / "shot.blend"
         blend.write_bytes(solved.read_bytes())
@@ -266,7 +240,7 @@ def test_a_cluster_whose_only_worker_died_ends_with_a_clear_error(registered_ext
     import bpy
     from complex_wrinkle_fields.cwf_addon import api
 
-    sched = Scheduler(tmp_path, workers=1)
+    sched = Cluster(tmp_path, workers=1)
     blend = tmp_path / "shot.blend"
     blend.write_bytes(solved.read_bytes())
     bpy.ops.wm.open_mainfile(filepath=str(blend))

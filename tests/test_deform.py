@@ -231,3 +231,76 @@ def test_preview_rides_on_the_sampled_stack(env):
     size = float(np.ptp(want, axis=0).max())
     assert np.abs(co.reshape(-1, 3) - want).max() < 1e-6 * size
     assert [mod.show_viewport for mod in obj.modifiers] == [True, True]
+
+
+# --- the shape shown is the shape baked (issue 25 item 4) ---------------------------------------
+def _bumped_grid(bpy, how: str):
+    """A flat 10 x 10 grid whose shown shape is another: a static shape key lifting its middle, or
+    a Cast modifier turning it towards a sphere."""
+    from _bake_helpers import grid
+
+    V, F = grid(10)
+    me = bpy.data.meshes.new("Bumped")
+    me.from_pydata(V.tolist(), [], F.tolist())
+    me.update()
+    obj = bpy.data.objects.new("Bumped", me)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    if how == "shape key":
+        obj.shape_key_add(name="Basis")
+        key = obj.shape_key_add(name="Bump")
+        lifted = V.copy()
+        lifted[:, 2] = 0.3 * np.exp(-3 * (V[:, 0] ** 2 + V[:, 1] ** 2))
+        key.data.foreach_set("co", lifted.ravel())
+        key.value = 1.0
+    else:
+        cast = obj.modifiers.new("Cast", "CAST")
+        cast.factor = 0.5
+    return obj
+
+
+@pytest.mark.parametrize("how", ["shape key", "Cast"])
+def test_without_deforming_base_another_shown_shape_is_refused_and_with_it_is_baked(env, tmp_path, how):
+    """Without Deforming Base the solve and the bake would use the flat mesh data while the object
+    shows the bump: both refuse, saying to turn on Deforming Base.  With it, the static shape is
+    sampled (it is not refused as 'does not change') and the bake rides on the shown shape."""
+    bpy, m, deform, state = env
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.pipeline.errors import DeformError
+
+    obj = _bumped_grid(bpy, how)
+    api.generate(obj, axis=(1, 0, 0), wavelength=0.6, amplitude=0.02, frame=1)
+    api.edit(obj, frame=9, rotate_deg=45)
+    cause = "shape keys \\('Basis' and 1 more\\)" if how == "shape key" else "'Cast' \\(Cast\\)"
+    with pytest.raises(DeformError, match=rf"'Bumped' is shown at frame 1 with another shape than its mesh data \(up to "
+                                          rf"[0-9.e-]+ apart: {cause}\), and without Deforming Base the solve uses the "
+                                          r"mesh data.*Turn on Deforming Base"):
+        api.solve(obj, guide_frames=5)
+    assert state.read_solution(obj) is None
+    obj.cwf.deforming = True
+    api.solve(obj, guide_frames=5)
+    shown = _evaluated(bpy, obj)  # (the bake hides the source: read it before)
+    res = api.bake(obj, levels=LEVELS, frames=(1, 9), out=str(tmp_path / "cache"))
+    from complex_wrinkle_fields.pipeline import pc2
+
+    _, frames = pc2.read_pc2(bpy.path.abspath(res.files[0]), mmap=False)
+    for f in (0, 8):  # the baked surface spans the shown shape (the bump's height, the Cast's pull), wrinkles aside
+        np.testing.assert_allclose(frames[f].min(axis=0), shown.min(axis=0), atol=0.05)
+        np.testing.assert_allclose(frames[f].max(axis=0), shown.max(axis=0), atol=0.05)
+
+
+def test_a_bake_of_a_solve_made_before_a_shape_key_was_added_is_refused(env, tmp_path):
+    bpy, m, deform, state = env
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.pipeline.errors import DeformError
+
+    obj = _bumped_grid(bpy, "none")
+    obj.modifiers.remove(obj.modifiers["Cast"])
+    api.generate(obj, axis=(1, 0, 0), wavelength=0.6, amplitude=0.02, frame=1)
+    api.edit(obj, frame=9, rotate_deg=45)
+    api.solve(obj, guide_frames=5)
+    obj.modifiers.new("Cast", "CAST").factor = 0.5  # after the solve: the solve is still current
+    assert state.solution_is_current(obj)
+    with pytest.raises(DeformError, match=r"without Deforming Base the bake uses the mesh data"):
+        api.bake(obj, levels=LEVELS, frames=(1, 9), out=str(tmp_path / "cache"))
+    assert obj.cwf_bake.result is None and not (tmp_path / "cache").exists()

@@ -330,3 +330,15 @@ def test_default_path_is_deterministic_and_local_edits_take_the_cg_path() -> Non
     assert np.array_equal(runs[0].z, runs[1].z) and runs[0].info["energy"] == runs[1].info["energy"]
     info = runs[0].info
     assert info["cg_iterations"] > 0 and info["factorizations"] < info["iterations"]
+
+
+def test_resample_refuses_a_frame_count_that_is_not_a_whole_number() -> None:
+    """``resample(frames, 10.0)`` ended in numpy's TypeError; 10.0 output frames are refused by name."""
+    from solver.interpolate import GuideFrames, resample
+
+    n = np.linspace(0.0, 1.0, 3)
+    frames = GuideFrames(n, np.ones((3, 4), complex), np.zeros((3, 5)), np.ones((3, 4)), {})
+    assert resample(frames, 10).z.shape == (10, 4) and resample(frames, np.int64(4)).z.shape == (4, 4)
+    for bad in (10.0, 1, True, "10"):
+        with pytest.raises(ValueError, match=r"n_out must be an integer >= 2 \(output frames\), got "):
+            resample(frames, bad)
