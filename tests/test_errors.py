@@ -110,3 +110,14 @@ def test_exit_codes(errors):
     assert errors.exit_code(errors.Interrupted("x", signal.SIGTERM)) == 143
     assert errors.exit_code(errors.BakeError("x")) == errors.exit_code(errors.Interrupted("x")) == 1
     assert issubclass(errors.WorkerLostError, errors.BakeError) and issubclass(errors.WorkerLostError, errors.SolveError)
+
+
+def test_the_package_is_quiet_unless_a_command_configures_its_log(extension):
+    """Inside Blender nothing configures the log: the package's loggers have no handler and no level
+    of their own, so Python shows warnings and errors only (no progress lines in the console)."""
+    import logging
+
+    for name in (extension.__name__, f"{extension.__name__}.pipeline.solve_jobs", f"{extension.__name__}.operators.solve"):
+        logger = logging.getLogger(name)
+        assert not logger.handlers and logger.level == logging.NOTSET and logger.propagate
+    assert logging.getLogger(f"{extension.__name__}.operators.solve").getEffectiveLevel() == logging.WARNING

@@ -197,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             "--render-every", str(every), "--resolution", args.resolution, "--samples", str(args.samples),
             "--save",
         ])
+        cwf_cli.configure_logging()  # the steps' progress lines, as the command line prints them
         summary = cwf_cli.run(cli_args)
         frames = [Path(p) for p in summary.get("renders", [])]
         preview = make_preview(bpy, frames, out, fps=args.fps) if frames else None
