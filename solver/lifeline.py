@@ -55,12 +55,13 @@ def _end() -> None:
 
 
 def die_with_parent(parent: int | None = None) -> str:
-    """Arm this worker to end (SIGTERM) when ``parent`` (default: ``CWF_PARENT_PID``, else the
-    current parent) dies.  Returns how: ``"prctl"``, ``"watchdog"`` or ``""`` (not possible here).
-    A parent already gone ends the worker at once."""
+    """Arm this worker to end (SIGTERM) when ``parent`` (default: ``CWF_PARENT_PID``) dies.
+    Returns how: ``"prctl"``, ``"watchdog"`` or ``""`` (not possible here, or no parent given: a
+    worker's entry point called in-process, e.g. by a test, is not a worker).  A parent already
+    gone ends the worker at once."""
     parent = _parent_pid(parent)
     if parent is None:
-        parent = os.getppid()
+        return ""
     how = ""
     if sys.platform.startswith("linux"):
         try:
