@@ -188,17 +188,38 @@ def _snapshot(obj: bpy.types.Object) -> bridge.MeshSnapshot:
 
 def _object_scale(obj: bpy.types.Object) -> float:
     """Mean scale of the object: scene-unit lengths / this = object-space lengths."""
-    s = np.abs(np.array(obj.matrix_world.to_scale()))
+    s = np.abs(np.array(bridge.world_matrix(obj).to_scale()))
     return float(s.mean()) if s.mean() > 0 else 1.0
+
+
+def _world_axis(world: Sequence[float]) -> np.ndarray:
+    """``world`` as a direction ``(3,)``; refuses a zero or non-finite one."""
+    w = np.asarray(world, dtype=np.float64)
+    if w.shape != (3,) or not np.isfinite(w).all() or not np.linalg.norm(w) > 0:
+        raise SettingError(f"The direction axis must be a finite non-zero 3-vector, got {tuple(np.ravel(w))}")
+    return w
 
 
 def _object_axis(obj: bpy.types.Object, world: Sequence[float]) -> np.ndarray:
     """A world direction ``(3,)`` in ``obj``'s object space; refuses a zero or non-finite one."""
-    w = np.asarray(world, dtype=np.float64)
-    if w.shape != (3,) or not np.isfinite(w).all() or not np.linalg.norm(w) > 0:
-        raise SettingError(f"The direction axis must be a finite non-zero 3-vector, got {tuple(np.ravel(w))}")
-    M = np.array(obj.matrix_world.to_3x3().inverted_safe())
-    return M @ w
+    M = np.array(bridge.world_matrix(obj).to_3x3().inverted_safe())
+    return M @ _world_axis(world)
+
+
+def _linear_part(obj: bpy.types.Object, direction: str) -> np.ndarray:
+    """``(3, 3)`` linear part of ``obj``'s world matrix (evaluated now: a scripted move counts);
+    refuses a non-uniform scale for the directions found in the mesh's own space."""
+    M = np.array(bridge.world_matrix(obj).to_3x3(), dtype=np.float64)
+    if not abs(np.linalg.det(M)) > 0:
+        raise SettingError(f"'{obj.name}' has a zero scale: give it a scale before generating wrinkles")
+    if direction not in ("AXIS", "VIEW") and not workflow.is_uniform(M):
+        scale = ", ".join(f"{c:g}" for c in bridge.world_matrix(obj).to_scale())
+        raise SettingError(
+            f"'{obj.name}' has a non-uniform scale ({scale}): a {direction.title()} direction is found in the mesh's "
+            "own space, where a wavelength in scene units would stretch differently along each axis. Apply the "
+            "scale first (Object > Apply > Scale), or use an Axis or View direction"
+        )
+    return M
 
 
 # --- generate ---------------------------------------------------------------------------------
@@ -253,9 +274,10 @@ def generate(
     old = _replaced(obj, frame, replace)
     if old is None:
         frame = _free_frame(obj, frame)
-    snap, scale, wavelength, amplitude, mask = _generate_inputs(obj, wavelength, amplitude, auto_size, mask_group)
+    g = _generate_inputs(obj, direction, wavelength, amplitude, auto_size, mask_group)
+    snap, scale, wavelength, amplitude, mask = g.snap, g.scale, g.wavelength, g.amplitude, g.mask
     local_axis = _object_axis(obj, axis) if direction in ("AXIS", "VIEW") else None
-    flat = _check_direction(obj, snap, direction, axis, local_axis)
+    flat = _check_direction(obj, snap, direction, axis, local_axis, None if g.uniform else g.M)
     record = dict(direction=direction, frame=int(frame), wavelength=float(wavelength), amplitude=float(amplitude),
                   auto_size=bool(auto_size), axis=tuple(float(c) for c in axis) if local_axis is not None else (0, 0, 0))
     extra: dict = {}
@@ -265,11 +287,13 @@ def generate(
         record.update(more)
         extra = dict(max_compression=record["max_compression"], deforming_set=not obj.cwf.deforming)
         obj.cwf.deforming = True  # the keyframe is made for the evaluated shape of its frame
-    else:
+    elif g.uniform:
         key = _direction_key(obj, snap, direction, wavelength / scale, amplitude / scale, local_axis, mask)
+    else:  # the asked wavelength and height in world units along the world axis (workflow.world_plane_wave)
+        key = workflow.world_plane_wave(snap.mesh, g.M, _world_axis(axis), wavelength, amplitude, mask)
+    workflow.check_storable(key, f"Generate on '{obj.name}' (amplitude {amplitude:g})")
     if info is not None:
-        info.update(wavelength=wavelength, edges_per_wave=wavelength / scale / workflow.median_edge_length(snap.mesh),
-                    flat_share=flat, replaced=old is not None, **extra)
+        info.update(wavelength=wavelength, edges_per_wave=g.edges, flat_share=flat, replaced=old is not None, **extra)
     uid = _write_generated(obj, snap, key, frame, None if old is None else old.uid, record, f"Wrinkles @{frame}")
     return obj.cwf.keyframes[_index(obj, uid)]
 
@@ -298,16 +322,37 @@ def _neighbour_omega(obj: bpy.types.Object, snap: bridge.MeshSnapshot, frame: in
     return state.read_keyframe(obj, snap, near.uid).omega
 
 
-def _generate_inputs(obj: bpy.types.Object, wavelength: float, amplitude: float, auto_size: bool, mask_group: str):
-    """The checked snapshot, the object's scale, the sizes (from the mesh with ``auto_size``) and the
-    mask weights (or None) a generate step starts from."""
+@dataclass(frozen=True)
+class _GenerateInputs:
+    """What a generate step starts from: the checked snapshot, the object's mean scale, its world
+    matrix's linear part ``M (3, 3)`` and whether it is uniform, the sizes in scene units (from the
+    mesh with ``auto_size``), the edges per wave, the mask weights (or None)."""
+
+    snap: bridge.MeshSnapshot
+    scale: float
+    M: np.ndarray
+    uniform: bool
+    wavelength: float
+    amplitude: float
+    edges: float
+    mask: np.ndarray | None
+
+
+def _generate_inputs(obj: bpy.types.Object, direction: str, wavelength: float, amplitude: float, auto_size: bool,
+                     mask_group: str) -> _GenerateInputs:
+    """The checked inputs of a generate step (:class:`_GenerateInputs`); refuses a mesh a later step
+    would refuse, a non-uniform scale for a direction found in the mesh's space, and a wavelength
+    the mesh cannot show (``workflow.check_wavelength``)."""
     snap = _snapshot(obj)
     check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    M = _linear_part(obj, direction)
+    uniform = workflow.is_uniform(M)
     scale = _object_scale(obj)
     if auto_size:
-        wavelength, amplitude = workflow.auto_size(snap.mesh, scale)
+        wavelength, amplitude = workflow.auto_size(snap.mesh, scale, None if uniform else M)
+    edges = workflow.check_wavelength(snap.mesh, wavelength, M, obj.name)
     mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
-    return snap, scale, wavelength, amplitude, mask
+    return _GenerateInputs(snap, scale, M, uniform, wavelength, amplitude, edges, mask)
 
 
 def _direction_key(obj: bpy.types.Object, snap: bridge.MeshSnapshot, direction: str, wavelength: float,
@@ -422,7 +467,8 @@ def keyframes_from_deformation(
     key_frames = _every(obj, frames, every)
     guide = _guide_frames(obj, guide_frames) if solve else None
     old = _replaced_many(obj, key_frames, replace)
-    snap, scale, wavelength, amplitude, mask = _generate_inputs(obj, wavelength, amplitude, auto_size, mask_group)
+    g = _generate_inputs(obj, "COMPRESSION", wavelength, amplitude, auto_size, mask_group)
+    snap, scale, wavelength, amplitude, mask = g.snap, g.scale, g.wavelength, g.amplitude, g.mask
     rest_arg = _rest(obj, rest)
     res = workflow.compression_keyframes(obj, snap, key_frames, rest_arg, wavelength / scale, amplitude / scale,
                                          mask=mask, **comp)
@@ -433,6 +479,9 @@ def keyframes_from_deformation(
     base = dict(direction="COMPRESSION", wavelength=float(wavelength), amplitude=float(amplitude),
                 auto_size=bool(auto_size), **_rest_record(rest_arg), **comp)
     skipped = _lone_empties(key_frames, [isinstance(r, Exception) for r in res], old)
+    for r in res:
+        if not isinstance(r, Exception):
+            workflow.check_storable(r.key, f"Keyframes from the deformation of '{obj.name}' (amplitude {amplitude:g})")
     uids = [_write_generated(obj, snap, key, f, old.get(f), dict(base, **rec), f"Cloth @{f}")
             for f, key, rec in _cloth_keys(snap, key_frames, res) if f not in skipped]
     obj.cwf.deforming = True  # the keyframes are made for the evaluated shapes of their frames
@@ -545,11 +594,14 @@ def _replaced(obj: bpy.types.Object, frame: object, replace: bool):
     return kf
 
 
-def _check_direction(obj, snap, direction: str, axis: Sequence[float], local_axis: np.ndarray | None) -> float:
-    """Share of the surface without wrinkles; refuse a direction that gives none anywhere."""
+def _check_direction(obj, snap, direction: str, axis: Sequence[float], local_axis: np.ndarray | None,
+                     matrix: np.ndarray | None = None) -> float:
+    """Share of the surface without wrinkles; refuse a direction that gives none anywhere
+    (``matrix``: a non-uniform object transform, the share then found in world space)."""
     if local_axis is None:
         return 0.0
-    share = workflow.no_wrinkle_share(snap.mesh, local_axis)
+    share = (workflow.no_wrinkle_share(snap.mesh, local_axis) if matrix is None
+             else workflow.no_wrinkle_share(snap.mesh, _world_axis(axis), matrix))
     if share > 0.999:
         what = "the view direction" if direction == "VIEW" else f"the axis ({', '.join(f'{c:g}' for c in axis)})"
         raise SettingError(
@@ -662,9 +714,16 @@ def edit(
     checked = {k: settings.check("global_rotate_deg" if k == "rotate_deg" else k, v) for k, v in overrides.items()}
     frame = _free_frame(obj, src.frame + obj.cwf.edit_frame_offset if frame is None else frame)
     snap = _snapshot(obj)
+    before = {k: getattr(src, f"edit_{k}") for k in checked}
     for k, v in checked.items():
         setattr(src, f"edit_{k}", v)
-    res = workflow.compute_edit(obj, snap, src)
+    try:
+        res = workflow.compute_edit(obj, snap, src)
+        workflow.check_storable(res.key, f"Edit of '{src.name}' on '{obj.name}'")
+    except BaseException:  # refused: the source keyframe's settings as they were
+        for k, v in before.items():
+            setattr(src, f"edit_{k}", v)
+        raise
     return state.add_keyframe(
         obj, snap, res.key, frame=frame, name=f"Edit @{frame}", source_uid=src.uid,
         face_flag=None if res.is_global else res.face_flag, is_global=bool(res.is_global),
@@ -756,6 +815,10 @@ def prepare_solve(obj: bpy.types.Object | str, guide_frames: int | None = None, 
     obj = _editable(obj)
     n = _guide_frames(obj, guide_frames)
     snap = _snapshot(obj)
+    if not obj.cwf.deforming:  # the solve on the mesh data must be of the shape shown
+        from . import deform
+
+        deform.check_shown_shape(obj, [k.frame for k in workflow.solve_keyframes(obj)], "solve")
     payload, kfs = workflow.build_payload(obj, snap, n, sampled=sampled)
     return SolveInput(snap, payload, kfs, n)
 
@@ -784,6 +847,7 @@ def bake(
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     scheduler: str | None = None,
+    worker_wait: float | None = None,
     **values,
 ) -> BakeResult:
     """Bake the solved wrinkle animation of ``obj`` (see :func:`cwf_addon.bake_scene.bake`).
@@ -802,15 +866,18 @@ def bake(
     :class:`ProvisionalSolveError` unless True.  ``progress(done, n)`` after each frame;
     ``cancel()`` returning True raises :class:`BakeCancelled`.  ``scheduler``: a Dask scheduler
     (``tcp://HOST:PORT``, a ``Client`` or a cluster) whose workers bake ``chunk_frames`` frames a
-    task into the (shared) PC2 folder (:mod:`cwf_addon.farm`).  A registered job (``jobs``), as
-    :func:`solve`.
+    task into the (shared) PC2 folder (:mod:`cwf_addon.farm`); ``worker_wait``: seconds it waits
+    while the cluster has no worker before it stops (default: the setting, 60).  A registered job
+    (``jobs``), as :func:`solve`.
     """
     obj = _object(obj)
     request = bake_scene.bake_request(obj, request, **values)
     if scheduler is not None:
         from . import farm
 
-        return farm.bake_on_cluster(obj, scheduler, request, progress=progress)
+        return farm.bake_on_cluster(obj, scheduler, request, progress=progress, worker_wait=worker_wait, cancel=cancel)
+    if worker_wait is not None:
+        raise SettingError("worker_wait is for a bake on a Dask cluster (scheduler=...): leave it out")
     return bake_scene.bake(obj, request, progress=progress, cancel=cancel)
 
 
@@ -833,12 +900,15 @@ def bake_request(obj: bpy.types.Object | str, request: BakeRequest | None = None
 
 @_registered_job(JobKind.SOLVE, "solve")
 def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | None = None,
-                     progress: Callable[[int, int], None] | None = None):
+                     progress: Callable[[int, int], None] | None = None, worker_wait: float | None = None,
+                     cancel: Callable[[], bool] | None = None):
     """Solve every keyframe pair of ``obj`` as one task each on a Dask cluster (``scheduler``:
-    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`)."""
+    ``tcp://HOST:PORT``, a ``Client`` or a cluster) and store the solve (:mod:`cwf_addon.farm`);
+    ``worker_wait`` and ``cancel`` as :func:`bake`'s."""
     from . import farm
 
-    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress)
+    return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress, worker_wait=worker_wait,
+                                 cancel=cancel)
 
 
 def remove_bake(obj: bpy.types.Object | str) -> list[str]:
@@ -949,14 +1019,19 @@ def render(
     scene = scene or bpy.context.scene
     if scene.camera is None:
         raise RenderError(f"Scene '{scene.name}' has no camera: add one (or set scene.camera) before rendering")
+    frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
+    if not frames:
+        raise RenderError("No frames to render")
+    frames = [settings.check("frame", f) for f in frames]  # integers (1.5 is refused, never truncated)
+    if resolution is not None:
+        if not isinstance(resolution, (tuple, list)) or len(resolution) != 2:
+            raise SettingError(f"Resolution (resolution) must be (width, height), got {resolution!r}")
+        resolution = tuple(settings.check("resolution", v) for v in resolution)
     try:
         folder, _ = bake_scene.resolve_output_dir(out)
         bake_scene.ensure_folder(folder)
     except BakeError as exc:  # the same folder rules as a bake's, reported as a render error
         raise RenderError(str(exc)) from exc
-    frames = list(frames) if frames is not None else list(range(scene.frame_start, scene.frame_end + 1))
-    if not frames:
-        raise RenderError("No frames to render")
     r = scene.render
     r.engine = pick_engine(engine)
     if r.engine == "CYCLES":

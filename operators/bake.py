@@ -13,6 +13,8 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
+import logging
+
 import bpy
 
 from ..cwf_addon import api, bake_scene, jobs
@@ -24,6 +26,9 @@ from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeCancelled
 from ._common import USER_ERRORS, object_mode, poll_idle, poll_mesh
 from .modal import ModalJob
+
+log = logging.getLogger(__name__)
+
 
 
 def _poll_solved(cls, context: bpy.types.Context) -> bool:
@@ -94,8 +99,8 @@ class _BakeOp(BakeSettings, ModalJob):
 
         def progress(i: int, n: int) -> None:
             wm.progress_update(i / max(n, 1))
-            if bpy.app.background and (i == n or i % 25 == 0):
-                print(f"cwf bake: frame {i}/{n}", flush=True)
+            if i == n or i % 25 == 0:
+                log.info("bake of '%s': frame %d/%d", obj.name, i, n)
 
         try:
             jobs.require_idle("bake")

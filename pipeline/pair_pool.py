@@ -161,7 +161,8 @@ class PairPool:
         elif kind == "done":
             self._finished(w, int(msg["pair"]), msg["path"])
         elif kind == "error":
-            self._fail(f"the solve of keyframe pair {int(msg['pair']) + 1} of {self.n_pairs} failed: {msg.get('message', '')}")
+            self._fail(f"the solve of keyframe pair {int(msg['pair']) + 1} of {self.n_pairs} failed: {msg.get('message', '')}",
+                       msg.get("traceback", ""), bool(msg.get("bad_input")))
 
     def _dispatch(self, w: int) -> None:
         """Give worker ``w`` the next pair, or close its stdin (it exits) when none is left."""
@@ -224,12 +225,14 @@ class PairPool:
         return f" ({lines[-1].strip()})" if lines else ""
 
     # --- ending -------------------------------------------------------------------------------------
-    def _fail(self, message: str) -> None:
+    def _fail(self, message: str, traceback: str = "", bad_input: bool = False) -> None:
+        """End in error: one line for the user, the worker's ``traceback`` (a bug: logged by the
+        job at ERROR; ``bad_input``: the solver's refusal of its input, at DEBUG)."""
         with self._lock:
             if self.state != "running":
                 return
             self.state = "error"
-        self.out.put({"type": "error", "message": message})
+        self.out.put({"type": "error", "message": message, "traceback": traceback, "bad_input": bad_input})
         self._kill()
 
     def cancel(self) -> None:

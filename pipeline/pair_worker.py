@@ -27,6 +27,7 @@ import os
 import queue
 import sys
 import threading
+import traceback
 
 import numpy as np
 
@@ -75,8 +76,9 @@ def _solve(worker, task: dict) -> None:
         result = worker.solve_segments(payload, progress, provisional=prov)
         np.savez(task["out"], **result)
         _emit({"type": "done", "pair": pair, "path": task["out"]})
-    except Exception as exc:  # reported to the pool, which stops the others
-        _emit({"type": "error", "pair": pair, "message": f"{type(exc).__name__}: {exc}"})
+    except Exception as exc:  # reported whole to the pool, which stops the others and logs the traceback
+        _emit({"type": "error", "pair": pair, "message": f"{type(exc).__name__}: {exc}",
+               "bad_input": isinstance(exc, ValueError), "traceback": traceback.format_exc()})
 
 
 def serve(worker) -> int:

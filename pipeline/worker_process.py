@@ -11,6 +11,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+from ..solver.lifeline import child_env as lifeline_env
 from .errors import JobFailedError
 
 SOLVER_DIR = Path(__file__).resolve().parent.parent / "solver"
@@ -37,12 +38,13 @@ def json_lines(stream) -> Iterator[dict]:
 
 def child_env() -> dict[str, str]:
     """The environment of a worker process: this one's, with this interpreter's ``sys.path`` as
-    ``PYTHONPATH`` (Blender's bundled packages) and unbuffered output (one line per report)."""
+    ``PYTHONPATH`` (Blender's bundled packages), unbuffered output (one line per report) and this
+    process as the parent the worker follows when it dies (``solver.lifeline``)."""
     env = dict(os.environ)
     paths = [p for p in sys.path if p and os.path.isdir(p)]
     env["PYTHONPATH"] = os.pathsep.join(paths)
     env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return lifeline_env(env)
 
 
 def python_executable() -> str:
