@@ -6,6 +6,7 @@ stops every worker; a dead worker is an error (not a hang); workers die with the
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import queue
@@ -14,17 +15,27 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _procedural import grid
 
-from pipeline import pair_pool, solve_jobs, worker_process
-from pipeline.errors import SettingError
 from solver.design import plane_wave_keyframe
 
 REPO = Path(__file__).resolve().parent.parent
+# ``pipeline`` imports ``..solver``: load both under a bare root package (no bpy, no add-on
+# ``__init__``), as the worker processes load ``solver``
+_BARE = "cwf_bare_pairs"
+if _BARE not in sys.modules:
+    _root = types.ModuleType(_BARE)
+    _root.__path__ = [str(REPO)]
+    sys.modules[_BARE] = _root
+pair_pool = importlib.import_module(f"{_BARE}.pipeline.pair_pool")
+solve_jobs = importlib.import_module(f"{_BARE}.pipeline.solve_jobs")
+worker_process = importlib.import_module(f"{_BARE}.pipeline.worker_process")
+SettingError = importlib.import_module(f"{_BARE}.pipeline.errors").SettingError
 
 
 def _payload(n_keys: int = 4, n: int = 12, frames: int = 5, deforming: bool = False) -> dict:
@@ -180,10 +191,10 @@ def _gone(pid: int) -> bool:
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc")
 def test_workers_die_with_their_parent(tmp_path):
     script = textwrap.dedent(f"""
-        import json, queue, sys, time
-        sys.path.insert(0, {str(REPO)!r})
+        import importlib, json, queue, sys, time, types
+        root = types.ModuleType("cwf_bare"); root.__path__ = [{str(REPO)!r}]; sys.modules["cwf_bare"] = root
         import numpy as np
-        from pipeline import pair_pool
+        pair_pool = importlib.import_module("cwf_bare.pipeline.pair_pool")
         q = queue.Queue()
         p = {{"task": np.array("selftest"), "n_frames": np.array(4), "iters": np.array(100000),
               "delay": np.array(0.01), "K": np.array(4)}}
