@@ -51,16 +51,19 @@ def _preview_co(obj) -> np.ndarray:
     return co
 
 
-def _run_until_provisional(task, n: int = 1) -> None:
-    """Step the UI task until ``n`` provisional results were applied (the solve still running)."""
+def _run_until_provisional(task, n: int = 1, *, preview: bool = False) -> None:
+    """Step the UI task until ``n`` provisional results were applied (the solve still running);
+    ``preview``: then wait for the preview's refresh, which follows in a worker thread (the solve
+    may finish meanwhile)."""
     t_end = time.perf_counter() + 300
     while task.provisional < n:
         assert task.step() == "running", task.error
         assert time.perf_counter() < t_end, "no provisional result"
         time.sleep(0.005)
-    from complex_wrinkle_fields.cwf_addon import preview
+    if preview:
+        from complex_wrinkle_fields.cwf_addon import preview as preview_mod
 
-    preview.apply_pending(wait=True)  # the preview follows in a worker thread: let it land
+        preview_mod.apply_pending(wait=True)
 
 
 def _solved_arrays(state, obj):
@@ -176,7 +179,7 @@ def test_cancel_puts_back_the_last_complete_solve_and_its_preview(bpy_ext, had_s
         assert bpy.ops.cwf.preview_update() == {"FINISHED"}
     before, preview_before = cwf_snapshot(bpy, obj.name), _preview_co(obj)
     task = SolveTask(obj, 9, "THREAD")
-    _run_until_provisional(task)
+    _run_until_provisional(task, preview=True)
     assert state.is_provisional(obj) and state.read_solution(obj).z.shape[1] == 9
     assert not np.array_equal(_preview_co(obj), preview_before)
     task.cancel()  # what Esc, the Cancel button and a closed window do (ModalJob.modal / .cancel)

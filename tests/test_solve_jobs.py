@@ -92,7 +92,7 @@ def test_a_worker_that_dies_is_reported_with_its_last_words(jobs, caplog):
     import signal
 
     runner = jobs.JobRunner()
-    job = runner.start(_selftest(iters=500, delay=0.01), mode="PROCESS")
+    job = runner.start(_selftest(iters=500, delay=0.01, K=2), mode="PROCESS")  # one pair: the single worker
     time.sleep(0.5)
     os.kill(job._proc.pid, signal.SIGKILL)
     with caplog.at_level("ERROR", logger=jobs.__name__):
