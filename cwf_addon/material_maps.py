@@ -39,7 +39,7 @@ import bpy
 
 from ..pipeline.errors import BakeError
 
-__all__ = ["TAG", "PREV_KEY", "apply", "remove", "has_maps", "added_nodes"]
+__all__ = ["TAG", "PREV_KEY", "apply", "remove", "has_maps", "added_nodes", "applied_displacement"]
 
 log = logging.getLogger(__name__)
 
@@ -172,12 +172,12 @@ def apply(obj: bpy.types.Object, doc: dict, displacement: str = "BOTH") -> list[
     """Wire the maps of sidecar ``doc`` (``maps.read_sidecar``) into ``obj``'s materials.
 
     ``displacement``: the materials' displacement method while the maps are on (``BOTH``,
-    ``BUMP``, ``DISPLACEMENT``) or ``NONE`` (not linked), checked: ``MAP_CHOICES["map_displacement"]``.  Re-applying
-    replaces the previous CWF nodes.  Returns the materials changed.
+    ``BUMP``, ``DISPLACEMENT``) or ``NONE`` (not linked), checked: the ``map_displacement`` setting.
+    Re-applying replaces the previous CWF nodes.  Returns the materials changed.
     """
-    from ..pipeline.maps.spec import MAP_CHOICES
+    from ..pipeline import settings
 
-    displacement = MAP_CHOICES["map_displacement"].check(displacement)
+    displacement = settings.check("map_displacement", displacement)
     if displacement in ("BOTH", "DISPLACEMENT") and _has_flat_faces(obj.data):
         log.warning("'%s' has flat-shaded faces: true displacement pulls them apart (use displacement='BUMP' or "
                     "shade it smooth)", obj.name)
@@ -200,7 +200,7 @@ def apply(obj: bpy.types.Object, doc: dict, displacement: str = "BOTH") -> list[
 def _wire(mat: bpy.types.Material, images: dict, doc: dict, displacement: str) -> None:
     # Blender < 5.0: a material can have nodes switched off (or none yet); 5.0+ always uses them
     off = mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes)
-    prev: dict = {"links": [], "nodes_were_off": off}
+    prev: dict = {"links": [], "nodes_were_off": off, "displacement": displacement}
     if off:
         mat.use_nodes = True
     nt = mat.node_tree
@@ -236,6 +236,15 @@ def _wire(mat: bpy.types.Material, images: dict, doc: dict, displacement: str) -
         for sh in shaders:
             _link_into(nt, nm.outputs["Normal"], sh, "Normal", prev["links"])
     mat[PREV_KEY] = json.dumps(prev)
+
+
+def applied_displacement(obj: bpy.types.Object) -> str | None:
+    """The ``displacement`` the maps were applied with to ``obj``'s materials, or None when none
+    has them (a re-bake re-applies the maps with it)."""
+    for mat in _materials(obj):
+        if added_nodes(mat) and PREV_KEY in mat:
+            return str(json.loads(mat[PREV_KEY]).get("displacement", "BOTH"))
+    return None
 
 
 def remove(obj: bpy.types.Object, *, keep_material: bool = False) -> list[bpy.types.Material]:

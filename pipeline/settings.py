@@ -35,9 +35,10 @@ class Setting:
     """One setting: ``lo``/``hi`` bound the domain (``None``: unbounded), ``lo_open`` excludes
     ``lo`` itself; ``soft_lo``/``soft_hi`` are the UI slider range (default: the domain).
 
-    ``kind``: ``float``, ``int``, ``bool`` (a switch: no range), ``str`` (with ``choices``: one
-    of them, an enum; without: any non-empty text, e.g. a folder) or ``tuple`` (a non-empty set
-    of ``choices``, given as a sequence of ids, kept in the order of ``choices``).  ``choices``
+    ``kind``: ``float``, ``int`` (with ``choices``: one of the integers they name, e.g. a bit
+    depth), ``bool`` (a switch: no range), ``str`` (with ``choices``: one of them, an enum;
+    without: any non-empty text, e.g. a folder) or ``tuple`` (a non-empty set of ``choices``,
+    given as a sequence of ids, kept in the order of ``choices``).  ``choices``
     are ``(id, label, description)``, Blender's enum items (``cwf_addon.properties`` builds the
     ``EnumProperty`` from them).
     """
@@ -54,15 +55,21 @@ class Setting:
     soft_hi: float | None = None
     unit: str = ""
     choices: tuple[tuple[str, str, str], ...] = ()
+    #: a ``str`` setting without choices that may be empty (``""``: "none given", e.g. the active UV map)
+    optional: bool = False
 
     def domain(self) -> str:
         """The allowed range as text, e.g. ``> 0``, ``0..6``, ``-360..360``, ``>= 1``."""
         if self.kind is bool:
             return "True or False"
         if self.kind is str:
-            return f"one of {', '.join(choice_ids(self))}" if self.choices else "a non-empty text"
+            if self.choices:
+                return f"one of {', '.join(choice_ids(self))}"
+            return "a text (empty: none)" if self.optional else "a non-empty text"
         if self.kind is tuple:
             return f"one or more of {', '.join(choice_ids(self))}"
+        if self.choices:  # an int out of a few (a bit depth)
+            return f"one of {', '.join(choice_ids(self))}"
         what = "an integer" if self.kind is int else "a finite number"
         if self.lo is not None and self.hi is not None:
             if self.lo_open:
@@ -86,6 +93,10 @@ class Setting:
         if self.kind is tuple:
             return _subset(self, value)
         v = _number(self, value)
+        if self.choices and self.kind is int:
+            if str(v) not in choice_ids(self):
+                raise SettingError(f"{self.label} ({self.name}) must be {self.domain()}, got {value!r}")
+            return v
         ok = (
             (self.lo is None or (v > self.lo if self.lo_open else v >= self.lo))
             and (self.hi is None or v <= self.hi)
@@ -117,6 +128,8 @@ def _choice(s: Setting, value: object) -> str:
 def _text(s: Setting, value: object) -> str:
     if s.choices:
         return _choice(s, value)
+    if s.optional and value == "":
+        return value
     if not isinstance(value, str) or not value.strip():
         raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
     return value
@@ -167,6 +180,8 @@ _ALL = (
     Setting("mode", "Bake To", "What the bake writes", "PC2", kind=str, choices=(
         ("PC2", "Point Cache (PC2)", "Stream frames to a .pc2 file played by a Mesh Cache modifier (large meshes)"),
         ("SHAPE_KEYS", "Shape Keys", "One shape key per frame, stored in the .blend (small meshes, short clips)"),
+        ("MAPS", "Wrinkle Maps", "Animated height and normal maps in the mesh's UV map (image sequences), played "
+         "on the mesh itself with its own modifiers: for its material, or a game engine"),
     )),
     Setting("frame", "Frame", "A scene frame", 1, kind=int, lo=-MAX_FRAME, hi=MAX_FRAME),
     Setting("out", "Cache Folder", "Folder of the point cache ('//' = next to the .blend)", "//cwf_cache", kind=str),
@@ -180,6 +195,43 @@ _ALL = (
     Setting("offset_only", "Wrinkle Offset Only",
             "Store only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode), to stack on a "
             "deformation modifier above it instead of the full moving surface", False, kind=bool),
+    # wrinkle maps (the MAPS bake: pipeline.maps)
+    Setting("maps_out", "Maps Folder", "Folder of the wrinkle maps' image sequences ('//' = next to the .blend)",
+            "//cwf_maps", kind=str),
+    Setting("map_resolution", "Resolution", "Width and height of every map in pixels (square)", 2048,
+            kind=int, lo=64, hi=16384, soft_lo=256, soft_hi=8192),
+    Setting("maps", "Maps", "Which maps to bake", ("height", "normal"), kind=tuple, choices=(
+        ("height", "Height", "Signed displacement along the surface normal in scene units (OpenEXR, one channel)"),
+        ("normal", "Normal", "Tangent-space normal of the wrinkled surface (PNG, MikkTSpace as Blender's)"),
+    )),
+    Setting("uv_map", "UV Map", "The mesh's UV map the maps are baked in (empty: the active one)", "", kind=str,
+            optional=True),
+    Setting("map_margin", "Margin", "Pixels filled around every UV island (as Blender's bake margin), so filtering "
+            "and mipmaps do not pull the background into the seams", 16, kind=int, lo=0, soft_hi=64),
+    Setting("normal_convention", "Normal Convention", "Green channel of the normal map", "OPENGL", kind=str, choices=(
+        ("OPENGL", "OpenGL", "Green = +Y (bitangent up): Blender, Unity, Maya"),
+        ("DIRECTX", "DirectX", "Green = -Y (bitangent down): Unreal Engine, 3ds Max"),
+    )),
+    Setting("normal_depth", "Normal Bit Depth", "Bits per channel of the normal map PNG", 8, kind=int, choices=(
+        ("8", "8-bit", "8 bits per channel (the usual normal map)"),
+        ("16", "16-bit", "16 bits per channel (no banding on very shallow wrinkles; twice the size)"),
+    )),
+    Setting("height_precision", "Height Precision", "Float type of the height map EXR", "HALF", kind=str, choices=(
+        ("HALF", "Half Float", "16-bit float (3 significant digits: plenty for a displacement)"),
+        ("FULL", "Full Float", "32-bit float"),
+    )),
+    Setting("use_maps", "Use Wrinkle Maps", "Wire the maps into the object's material(s) when the bake is done "
+            "(Use Wrinkle Maps)", False, kind=bool),
+    Setting("map_displacement", "Displacement",
+            "How the material uses the height map: BOTH (Displacement and Bump, Cycles: the silhouette moves too; a "
+            "smooth-shaded base), BUMP (Bump Only: flat-shaded bases), NONE (the Displacement node is added but not "
+            "linked to the output: EEVEE, whose bump adds to the normal map) or DISPLACEMENT (Displacement Only)",
+            "BOTH", kind=str, choices=(
+                ("BOTH", "Displacement and Bump", "Cycles: true displacement with bump (smooth-shaded meshes)"),
+                ("BUMP", "Bump Only", "Bump mapping only (flat-shaded meshes)"),
+                ("NONE", "None", "The Displacement node is added but not linked (EEVEE)"),
+                ("DISPLACEMENT", "Displacement Only", "True displacement only"),
+            )),
     Setting("hide_source", "Hide Source", "Hide the coarse object while the baked object exists", True, kind=bool),
     Setting("allow_provisional", "Bake Provisional",
             "Bake a provisional solve (the best result so far of a solve still refining or stopped before it "

@@ -21,26 +21,42 @@ def m():
     return types.SimpleNamespace(**{k: bare_module(f"pipeline.{k}") for k in names})
 
 
+MAP_FIELDS = ("resolution", "maps", "uv_map", "margin", "normal_convention", "normal_depth", "height_precision",
+              "use_maps")
+
+
 def test_defaults_come_from_the_settings(m):
     r = m.bake_request.BakeRequest()
     fields = m.bake_request.field_names()
     assert fields == ("mode", "levels", "frames", "out", "scale", "workers", "offset_only", "chunk_frames",
-                      "allow_provisional", "hide_source")
+                      "allow_provisional", "hide_source", *MAP_FIELDS)
     for name in fields:
-        if name == "frames":
-            assert r.frames is None  # the keyframe range
+        if name in ("frames", "uv_map"):
+            assert getattr(r, name) is None  # the keyframe range; the active UV map
             continue
         s = m.bake_request.setting_of(name)
         assert getattr(r, name) == s.default and s.check(s.default) == s.default, name
-    assert m.bake_request.MODES == ("PC2", "SHAPE_KEYS") == m.settings.choice_ids(m.settings.SETTINGS["mode"])
-    assert m.bake_request.field_names("SHAPE_KEYS") == tuple(f for f in fields if f not in ("out", "chunk_frames"))
+    assert m.bake_request.MODES == ("PC2", "SHAPE_KEYS", "MAPS") == m.settings.choice_ids(m.settings.SETTINGS["mode"])
+    assert m.bake_request.field_names("SHAPE_KEYS") == tuple(f for f in fields if f not in ("out", "chunk_frames",
+                                                                                             *MAP_FIELDS))
+    assert m.bake_request.field_names("MAPS") == tuple(f for f in fields if f not in ("offset_only", "hide_source"))
+    assert m.bake_request.field_names("PC2") == tuple(f for f in fields if f not in MAP_FIELDS)
+    # the maps' folder has its own default: out left out is //cwf_maps for maps, //cwf_cache for PC2
+    maps = m.bake_request.BakeRequest(mode="MAPS")
+    assert (maps.out, r.out) == (m.settings.default("maps_out"), m.settings.default("out")) == ("//cwf_maps", "//cwf_cache")
+    assert m.bake_request.BakeRequest(mode="MAPS", out=None) == maps and maps.uses("resolution") and not r.uses("maps")
+    spec = maps.map_spec()
+    assert (spec.resolution, spec.maps, spec.uv_map, spec.margin, spec.normal_depth) == (2048, ("height", "normal"),
+                                                                                          None, 16, 8)
+    with pytest.raises(m.errors.BakeSettingError, match="a PC2 bake has no wrinkle maps"):
+        r.map_spec()
     with pytest.raises(AttributeError):
         r.levels = 3  # frozen
 
 
 BAD = [
-    ("mode", "ALEMBIC", r"Unknown bake mode 'ALEMBIC': Bake To \(mode\) must be one of PC2, SHAPE_KEYS"),
-    ("mode", 2, r"Bake To \(mode\) must be one of PC2, SHAPE_KEYS, got 2"),
+    ("mode", "ALEMBIC", r"Unknown bake mode 'ALEMBIC': Bake To \(mode\) must be one of PC2, SHAPE_KEYS, MAPS"),
+    ("mode", 2, r"Bake To \(mode\) must be one of PC2, SHAPE_KEYS, MAPS, got 2"),
     ("levels", 7, r"Levels \(levels\) must be an integer in 0..6, got 7"),
     ("levels", 1.5, r"Levels \(levels\) must be an integer in 0..6, got 1.5"),
     ("levels", "2", r"Levels \(levels\) must be an integer in 0..6, got '2'"),
@@ -59,14 +75,28 @@ BAD = [
     ("chunk_frames", 0, r"Chunk Frames \(chunk_frames\) must be an integer >= 1, got 0"),
     ("allow_provisional", "yes", r"Bake Provisional \(allow_provisional\) must be True or False, got 'yes'"),
     ("hide_source", None, r"Hide Source \(hide_source\) must be True or False, got None"),
+    # the maps' fields (issue 20 item 7), in a MAPS request
+    ("resolution", 63, r"^Resolution \(resolution\) must be an integer in 64..16384, got 63$"),
+    ("resolution", 16385, r"Resolution \(resolution\) must be an integer in 64..16384, got 16385"),
+    ("resolution", 2048.5, r"Resolution \(resolution\) must be an integer in 64..16384, got 2048.5"),
+    ("resolution", "2048", r"Resolution \(resolution\) must be an integer in 64..16384, got '2048'"),
+    ("maps", ("height", "roughness"), r"Maps \(maps\) must be one or more of height, normal, got 'roughness'"),
+    ("maps", "", r"Maps \(maps\) must be one or more of height, normal, got \[\]"),
+    ("uv_map", 3, r"UV Map \(uv_map\) must be a UV map's name or None \(the active one\), got 3"),
+    ("margin", -1, r"^Margin \(margin\) must be an integer >= 0, got -1$"),
+    ("normal_convention", "VULKAN", r"Normal Convention \(normal_convention\) must be one of OPENGL, DIRECTX, got 'VULKAN'"),
+    ("normal_depth", 12, r"Normal Bit Depth \(normal_depth\) must be one of 8, 16, got 12"),
+    ("height_precision", "DOUBLE", r"Height Precision \(height_precision\) must be one of HALF, FULL, got 'DOUBLE'"),
+    ("use_maps", "yes", r"Use Wrinkle Maps \(use_maps\) must be True or False, got 'yes'"),
 ]
 
 
 def test_every_field_is_refused_with_a_message_naming_it(m):
     assert {name for name, _, _ in BAD} == set(m.bake_request.field_names())  # every field has a case
     for name, value, message in BAD:
+        mode = {"mode": "MAPS"} if name in MAP_FIELDS else {}
         with pytest.raises(m.errors.BakeSettingError, match=message):
-            m.bake_request.BakeRequest(**{name: value})
+            m.bake_request.BakeRequest(**mode, **{name: value})
     # a setting error and a bake error at once, so callers catching either see it
     assert issubclass(m.errors.BakeSettingError, m.errors.SettingError)
     assert issubclass(m.errors.BakeSettingError, m.errors.BakeError)
@@ -86,13 +116,28 @@ def test_values_are_normalised_not_truncated(m):
 def test_a_field_the_mode_does_not_use_is_refused_unless_left_alone(m):
     R = m.bake_request.BakeRequest
     with pytest.raises(m.errors.BakeSettingError,
-                       match=r"Cache Folder \(out\) is used by PC2 bakes only, not by a SHAPE_KEYS bake: leave it out"):
+                       match=r"Cache Folder \(out\) is used by PC2, MAPS bakes only, not by a SHAPE_KEYS bake: leave it out"):
         R(mode="SHAPE_KEYS", out="/somewhere")
-    with pytest.raises(m.errors.BakeSettingError, match=r"Chunk Frames \(chunk_frames\) is used by PC2 bakes only"):
+    with pytest.raises(m.errors.BakeSettingError, match=r"Chunk Frames \(chunk_frames\) is used by PC2, MAPS bakes only"):
         R(mode="SHAPE_KEYS", chunk_frames=3)
     # left at its default, or empty (a UI without the setting): stored as the default
     assert R(mode="SHAPE_KEYS", out="") == R(mode="SHAPE_KEYS") == R(mode="SHAPE_KEYS", out="//cwf_cache")
     assert not R(mode="SHAPE_KEYS").uses("out") and R().uses("out") and R(mode="SHAPE_KEYS").uses("levels")
+    # the maps' fields on another bake, and the ones a map bake has not
+    with pytest.raises(m.errors.BakeSettingError,
+                       match=r"^Resolution \(resolution\) is used by MAPS bakes only, not by a PC2 bake: leave it out, got 1024$"):
+        R(resolution=1024)
+    with pytest.raises(m.errors.BakeSettingError, match=r"Margin \(margin\) is used by MAPS bakes only, not by a SHAPE_KEYS"):
+        R(mode="SHAPE_KEYS", margin=4)
+    with pytest.raises(m.errors.BakeSettingError, match=r"Hide Source \(hide_source\) is used by PC2, SHAPE_KEYS bakes only, "
+                                                        r"not by a MAPS bake"):
+        R(mode="MAPS", hide_source=False)  # the maps are on the object itself: nothing to hide
+    with pytest.raises(m.errors.BakeSettingError, match=r"Wrinkle Offset Only \(offset_only\) is used by PC2, SHAPE_KEYS"):
+        R(mode="MAPS", offset_only=True)
+    assert R(maps=("height", "normal"), uv_map="", margin=16) == R()  # at their defaults: fine
+    r = R(mode="maps", maps="normal, HEIGHT", uv_map="", resolution=np.int64(512), normal_depth=16, out="/x")
+    assert (r.maps, r.uv_map, r.resolution, r.normal_depth, r.out) == (("height", "normal"), None, 512, 16, "/x")
+    assert R(mode="MAPS", maps=["normal", "normal"]).maps == ("normal",)  # a set: once each
 
 
 def test_json_round_trip_and_malformed_fields(m):
@@ -102,7 +147,11 @@ def test_json_round_trip_and_malformed_fields(m):
     data = json.loads(json.dumps(r.to_json()))  # through JSON text, as job.json holds it
     assert R.from_json(data) == r and data["frames"] == [-10, 20]
     assert r.canonical() == R.from_json(data).canonical() and r.digest() != R().digest()
-    assert r.differences(R()) == [n for n in m.bake_request.field_names() if n != "mode"]
+    assert r.differences(R()) == [n for n in m.bake_request.field_names() if n not in ("mode", *MAP_FIELDS)]
+    maps = R(mode="MAPS", levels=3, frames=(1, 9), resolution=512, maps=("normal",), uv_map="Hand", margin=4,
+             normal_convention="DIRECTX", normal_depth=16, height_precision="FULL", use_maps=True, chunk_frames=3)
+    mdata = json.loads(json.dumps(maps.to_json()))
+    assert R.from_json(mdata) == maps and mdata["maps"] == ["normal"] and mdata["out"] == "//cwf_maps"
     where = "bake job file /x/job.json"
     for key, value, message in [
         ("levels", "3", r"^bake job file /x/job.json: Levels \(levels\) must be an integer in 0..6, got '3'$"),
@@ -156,8 +205,8 @@ def test_a_malformed_or_changed_job_json_is_refused_naming_the_field(m, tmp_path
 
     assert f"bake job file {path}: Levels (levels) must be an integer in 0..6, got 'two'" == chunk_with(levels="two")
     assert "frames must be (first, last) scene frames" in chunk_with(frames=[1, 6.5])
-    assert "a farm bake is a PC2 bake of given frames, got mode 'SHAPE_KEYS'" in chunk_with(mode="SHAPE_KEYS", out="",
-                                                                                             chunk_frames=10)
+    assert "a farm bake is a PC2 or MAPS bake of given frames, got mode 'SHAPE_KEYS'" in chunk_with(
+        mode="SHAPE_KEYS", out="", chunk_frames=10)
     # inside its domain but not what was prepared (kept in source.npz, whose hash job.json records)
     msg = chunk_with(scale=2.0, hide_source=False)
     assert msg == (f"the bake request in {path} changed since the bake was prepared (scale is 2.0, was 1.0, "

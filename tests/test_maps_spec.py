@@ -22,8 +22,16 @@ def test_defaults_and_normalised_fields(spec):
                                                                                "FULL")
     assert s.replace(maps=("normal",)).maps == ("normal",)
     assert s.as_dict()["maps"] == ["height", "normal"]
-    names = {x.name for x in spec.MAP_SETTINGS}
-    assert names == {"map_resolution", "map_margin"}
+    assert spec.MapSpec(maps="height,height", uv_map="").maps == ("height",)  # a set of maps; "": the active UV map
+    assert spec.MapSpec(uv_map="").uv_map is None
+    # every default is the setting's (pipeline/settings.py: one source)
+    from complex_wrinkle_fields.pipeline import settings
+
+    d = spec.MapSpec()
+    for field, name in (("resolution", "map_resolution"), ("maps", "maps"), ("margin", "map_margin"),
+                        ("normal_convention", "normal_convention"), ("normal_depth", "normal_depth"),
+                        ("height_precision", "height_precision")):
+        assert getattr(d, field) == settings.default(name), field
 
 
 @pytest.mark.parametrize(
@@ -36,15 +44,15 @@ def test_defaults_and_normalised_fields(spec):
         ({"resolution": True}, r"map_resolution"),
         ({"margin": -1}, r"Margin \(map_margin\) must be an integer >= 0, got -1"),
         ({"margin": 2.5}, r"map_margin.*got 2\.5"),
-        ({"maps": ("height", "roughness")}, r"Unknown map 'roughness' in maps: the maps are height, normal"),
-        ({"maps": ()}, r"maps\) is empty"),
-        ({"maps": "height,height"}, r"names a map twice"),
-        ({"maps": 3}, r"Maps \(maps\) must be names"),
-        ({"normal_convention": "VULKAN"}, r"Normal Convention \(normal_convention\) must be one of 'OPENGL', 'DIRECTX'"),
+        ({"maps": ("height", "roughness")}, r"Maps \(maps\) must be one or more of height, normal, got 'roughness'"),
+        ({"maps": ()}, r"Maps \(maps\) must be one or more of height, normal, got \(\)"),
+        ({"maps": ","}, r"Maps \(maps\) must be one or more of height, normal, got \[\]"),
+        ({"maps": 3}, r"Maps \(maps\) must be one or more of height, normal, got 3"),
+        ({"normal_convention": "VULKAN"}, r"Normal Convention \(normal_convention\) must be one of OPENGL, DIRECTX"),
         ({"normal_depth": 12}, r"normal_depth\) must be one of 8, 16, got 12"),
         ({"normal_depth": "8"}, r"normal_depth.*got '8'"),
-        ({"height_precision": "DOUBLE"}, r"height_precision.*'HALF', 'FULL'"),
-        ({"uv_map": ""}, r"UV Map \(uv_map\)"),
+        ({"height_precision": "DOUBLE"}, r"height_precision\) must be one of HALF, FULL"),
+        ({"uv_map": "  "}, r"UV Map \(uv_map\)"),
         ({"uv_map": 3}, r"UV Map \(uv_map\)"),
     ],
 )

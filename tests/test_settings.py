@@ -57,3 +57,20 @@ def test_choices_texts_and_sets(settings):
     for bad in ((), "A", None, ["A", "E"]):
         with pytest.raises(settings.SettingError, match=r"Many \(many\) must be one or more of A, BB, C, got "):
             many.check(bad)
+
+
+def test_integer_choices_and_optional_texts(settings):
+    S = settings.Setting
+    depth = S("depth", "Depth", "", 8, kind=int, choices=(("8", "8-bit", ""), ("16", "16-bit", "")))
+    assert depth.domain() == "one of 8, 16" and depth.check(16) == 16 and depth.check(np.int64(8)) == 8
+    assert depth.check(16.0) == 16 and type(depth.check(16.0)) is int
+    for bad in (12, "8", True, 8.5, None):
+        with pytest.raises(settings.SettingError, match=rf"Depth \(depth\) must be one of 8, 16, got {bad!r}"):
+            depth.check(bad)
+    name = S("name", "Name", "", "", kind=str, optional=True)
+    assert name.check("") == "" and name.check("UVMap") == "UVMap" and name.domain() == "a text (empty: none)"
+    for bad in ("  ", 3, None):
+        with pytest.raises(settings.SettingError, match=r"Name \(name\) must be a text \(empty: none\)"):
+            name.check(bad)
+    # the maps' own (issue 20): the bit depth and the UV map are these kinds
+    assert settings.SETTINGS["normal_depth"].domain() == "one of 8, 16" and settings.check("uv_map", "") == ""

@@ -3,7 +3,7 @@
 The bpy-free core of the MAPS bake, on plain arrays:
 
 - ``spec``: :class:`MapSpec` (resolution, maps, UV map, margin, normal convention, bit depth,
-  float precision) with its settings' defaults and domains;
+  float precision), checked by its entries in ``pipeline.settings``;
 - ``uv``: the fine mesh's corner UVs from the base mesh's (subdivision barycentrics);
 - ``raster``: UV-space rasterisation of the fine triangles (exact coverage, overlaps counted);
 - ``margin``: the bake margin (nearest island texel);
@@ -13,7 +13,7 @@ The bpy-free core of the MAPS bake, on plain arrays:
 """
 
 from .bake import MapBaker, MapInputs
-from .spec import MAP_CHOICES, MAP_NAMES, MAP_SETTINGS, MapSpec
+from .spec import MAP_NAMES, MapSpec
 from .tangent import CornerFrames
 
-__all__ = ["MapBaker", "MapInputs", "MapSpec", "CornerFrames", "MAP_NAMES", "MAP_SETTINGS", "MAP_CHOICES"]
+__all__ = ["MapBaker", "MapInputs", "MapSpec", "CornerFrames", "MAP_NAMES"]
