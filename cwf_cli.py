@@ -5,6 +5,11 @@ Inside Blender::
     blender -b shot.blend --python-exit-code 1 --python cwf_cli.py -- --object Shirt \\
         --frames 1-200 --levels 3 --mode pc2 --out //cwf_cache --render auto --render-every 20
 
+Wrinkle maps instead of a point cache, and the result as USD::
+
+    python cwf_cli.py --blend shot.blend --object Shirt --mode maps --resolution 2048 --maps height,normal \\
+        --uv-map UVMap --normal-convention directx --export //shirt.usdc --save
+
 Under the bpy module (plain Python 3.11 with ``pip install bpy``)::
 
     python cwf_cli.py --blend shot.blend --object Shirt --mode pc2 --save
@@ -86,6 +91,20 @@ def _resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _map_or_render_resolution(text: str) -> int | float | tuple[int, int]:
+    """``--resolution``: ``N`` the maps' (``--mode maps``), ``WxH`` the render's (as before the maps;
+    ``--render-resolution`` is its own name now).  ``N`` is checked by the bake request, which
+    names the setting and its domain (2048.5 or 50 are refused there, not rounded here)."""
+    if "x" in text.lower():
+        return _resolution(text)
+    try:
+        return float(text) if "." in text or "e" in text.lower() else int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"resolution must be a whole number of pixels for the maps (2048) or WxH for the render (640x480), got {text!r}"
+        ) from None
+
+
 def setting_defaults() -> dict[str, float | int]:
     """The defaults of ``pipeline/settings.py`` beside this file (the one source the panels and the
     API use too).  It is bpy-free, so it is loaded as a bare package: ``--help`` needs no .blend."""
@@ -130,10 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--deforming", action="store_true",
                    help="the object is animated: solve and bake on its evaluated shape per frame (sets Deforming Base)")
     b = p.add_argument_group("bake")
-    b.add_argument("--mode", choices=("pc2", "shape_keys", "none"), default="pc2")
+    b.add_argument("--mode", choices=("pc2", "shape_keys", "maps", "none"), default="pc2")
     b.add_argument("--levels", type=int, default=d["levels"], help="CWF upsampling levels (x4 faces each)")
     b.add_argument("--frames", type=_frames, help="scene frame range A-B (default: first to last keyframe)")
-    b.add_argument("--out", default=d["out"], help="PC2 folder ('//' = next to the .blend)")
+    b.add_argument("--out", help=f"PC2 or maps folder ('//' = next to the .blend; default {d['out']} or {d['maps_out']})")
     b.add_argument("--scale", type=float, default=d["scale"], help="wrinkle displacement multiplier")
     b.add_argument("--workers", type=int, default=d["workers"], help="upsampling processes (plain Python only)")
     b.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT: solve pairs and bake chunks on its workers")
@@ -142,12 +161,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PC2 holds only the wrinkle offset on the rest shape (Mesh Cache in Integrate mode)")
     b.add_argument("--allow-provisional", action="store_true", default=d["allow_provisional"],
                    help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
+    m = p.add_argument_group("wrinkle maps (--mode maps)")
+    m.add_argument("--resolution", type=_map_or_render_resolution, metavar="N",
+                   help=f"map width and height in pixels (default {d['map_resolution']}); WxH still sets the render's")
+    m.add_argument("--maps", help="which maps, comma-separated (default: height,normal)")
+    m.add_argument("--uv-map", help="the UV map to bake into (default: the active one)")
+    m.add_argument("--margin", type=int, help=f"pixels filled around the UV islands (default {d['map_margin']})")
+    m.add_argument("--normal-convention", help="opengl (Blender, Unity; default) or directx (Unreal)")
+    m.add_argument("--normal-depth", type=int, help="8 (default) or 16 bits per channel of the normal map")
+    m.add_argument("--height-precision", help="half (default) or full float height EXR")
+    m.add_argument("--use-maps", action="store_true", help="wire the maps into the object's materials (Use Wrinkle Maps)")
+    m.add_argument("--export", metavar="PATH", help="write the bake as USD (.usd, .usda, .usdc) or Alembic (.abc)")
     r = p.add_argument_group("render")
     r.add_argument("--render", choices=("none", "auto", "cycles", "workbench", "eevee"), default="none")
     r.add_argument("--render-out", default="//frames", help="PNG folder")
     r.add_argument("--render-frames", type=_frames, help="range to render (default: the baked range)")
     r.add_argument("--render-every", type=int, default=d["render_every"], help="render every Nth frame")
-    r.add_argument("--resolution", type=_resolution, help="WxH (default: the scene's)")
+    r.add_argument("--render-resolution", type=_resolution, metavar="WxH", help="render size (default: the scene's)")
     r.add_argument("--samples", type=int, default=d["samples"], help="Cycles samples")
     r.add_argument("--add-camera", action="store_true", help="add a camera and a sun aimed at the object if the scene has no camera")
     p.add_argument("--save", nargs="?", const="", default=None, help="save the .blend (to PATH, or in place)")
@@ -221,15 +251,32 @@ def _check_settings(api, args: argparse.Namespace) -> None:
         check("render_every", args.render_every)
 
 
+#: the map options and their bake request fields (given only when set: the request's defaults hold)
+MAP_OPTIONS = {"resolution": "resolution", "maps": "maps", "uv_map": "uv_map", "margin": "margin",
+               "normal_convention": "normal_convention", "normal_depth": "normal_depth",
+               "height_precision": "height_precision", "use_maps": "use_maps"}
+
+
+def _split_resolution(args: argparse.Namespace) -> None:
+    """``--resolution WxH`` (the render's, before the maps had one) moves to ``--render-resolution``."""
+    if isinstance(args.resolution, tuple):
+        if args.render_resolution is not None:
+            raise CLIError("--resolution WxH and --render-resolution both set the render's size: give one")
+        args.render_resolution, args.resolution = args.resolution, None
+
+
 def _bake_request(api, obj, args: argparse.Namespace):
     """The checked bake request of the bake options (refused here, before any work), or None for
-    ``--mode none``; without ``--offset-only`` the object's own setting holds."""
+    ``--mode none``; without ``--offset-only`` the object's own setting holds.  A map option with
+    another mode is refused by the request (it names the option's setting)."""
     if args.mode == "none":
         return None
+    maps = {field: getattr(args, opt) for opt, field in MAP_OPTIONS.items()
+            if getattr(args, opt) not in (None, False)}
     return api.bake_request(
         obj, mode=args.mode.upper(), levels=args.levels, frames=args.frames, out=args.out, scale=args.scale,
         workers=args.workers, chunk_frames=args.chunk_frames, allow_provisional=args.allow_provisional,
-        offset_only=True if args.offset_only else None,
+        offset_only=True if args.offset_only else None, **maps,
     )
 
 
@@ -325,7 +372,10 @@ def run(args: argparse.Namespace, log=print) -> dict:
         _open(bpy, args.blend)
     ext = load_extension()
     api = importlib.import_module(f"{ext.__name__}.cwf_addon.api")
+    _split_resolution(args)
     _check_settings(api, args)
+    if args.export:  # the format, before any work
+        importlib.import_module(f"{ext.__name__}.cwf_addon.export").check_path(args.export)
     if args.save is not None and (args.save or bpy.data.filepath):  # a folder or a read-only one: before any work
         importlib.import_module(f"{ext.__name__}.cwf_addon.blend_io").check_save_target(args.save or None)
     scene = bpy.context.scene
@@ -358,8 +408,9 @@ def run(args: argparse.Namespace, log=print) -> dict:
                            **({"cancel": intr.check} if local else {}))
         summary.update(bake_object=res.object.name, mode=res.mode, frames=[res.frame_start, res.frame_end],
                        fine_vertices=res.n_vertices, files=res.files, bake_s=round(res.seconds, 2))
+        shown = ' '.join(res.files) if res.mode != "MAPS" else f"{len(res.files) - 1} maps and {res.files[-1]}"
         log(f"cwf: baked {res.n_frames} frames x {res.n_vertices:,} vertices ({res.mode}) in {res.seconds:.1f} s "
-            f"-> {res.object.name} {' '.join(res.files)}")
+            f"-> {res.object.name} {shown}")
         span = (res.frame_start, res.frame_end)
     if args.render != "none":
         if scene.camera is None:
@@ -367,10 +418,13 @@ def run(args: argparse.Namespace, log=print) -> dict:
         a, b = args.render_frames or span
         t = time.perf_counter()
         files = api.render(range(a, b + 1, args.render_every), out=args.render_out, engine=args.render.upper(),
-                           resolution=args.resolution, samples=args.samples)
+                           resolution=args.render_resolution, samples=args.samples)
         summary.update(render_engine=scene.render.engine, renders=[str(f) for f in files],
                        render_s=round(time.perf_counter() - t, 2))
         log(f"cwf: rendered {len(files)} frame(s) with {scene.render.engine} to {files[0].parent}")
+    if args.export:
+        summary["exported"] = str(api.export(obj, args.export))
+        log(f"cwf: exported the bake of {obj.name} to {summary['exported']}")
     if args.save is not None:
         summary["saved"] = _save(ext, bpy, args.save, log)
     return summary

@@ -71,23 +71,17 @@ def build(bpy, args) -> None:
 
 
 def render_with_maps(bpy, ext, args, out: Path) -> dict:
-    """Bake maps of the tube and render it with them on its live modifier stack (Cycles)."""
-    maps = ext.cwf_addon.maps
+    """Bake maps of the tube (they replace its PC2 bake) and render it with them on its live
+    modifier stack (Cycles)."""
     api = ext.cwf_addon.api
-    MapSpec = ext.pipeline.maps.MapSpec
     tube = bpy.data.objects["Tube"]
     t = time.perf_counter()
-    res = maps.bake_maps(tube, MapSpec(resolution=args.maps_resolution), levels=args.levels, frames=(1, args.frames),
-                         out="//cwf_maps")
+    res = api.bake(tube, mode="MAPS", resolution=args.maps_resolution, levels=args.levels, frames=(1, args.frames),
+                   out="//cwf_maps", use_maps=True)
     t_bake = time.perf_counter() - t
-    result = ext.cwf_addon.bake_scene.find_result(tube)
-    if result is not None:
-        result.hide_render = True
-    tube.hide_render = False
-    api.apply_maps(tube)
     frames = list(range(1, args.frames + 1, args.every))
     files = api.render(frames, out=str(out / "maps"), engine="CYCLES", resolution=(480, 360), samples=8)
-    return {"bake_s": round(t_bake, 2), "sidecar": str(res.sidecar), "renders": [str(f) for f in files]}
+    return {"bake_s": round(t_bake, 2), "sidecar": res.files[-1], "renders": [str(f) for f in files]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         "--key-frame", str(args.keys[0]), "--edit-rotate", str(args.rotate), "--edit-frame", str(args.keys[1]),
         "--deforming", "--mode", "pc2", "--levels", str(args.levels), "--frames", f"1-{args.frames}",
         "--out", "//cwf_cache", "--render", args.engine, "--render-out", str(out), "--render-every", str(args.every),
-        "--resolution", "480x360", "--samples", "8", "--add-camera", "--save", "--quiet",
+        "--render-resolution", "480x360", "--samples", "8", "--add-camera", "--save", "--quiet",
     ])
     summary = cwf_cli.run(cli, log=print)
     if args.maps:

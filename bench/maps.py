@@ -2,7 +2,7 @@
 """Benchmark the wrinkle-map bake (pipeline/maps): time per frame, peak memory, bytes per frame.
 
     .venv/bin/python bench/maps.py [--resolution 2048] [--levels 3] [--frames 8] [--subdivisions 5]
-        [--memory-resolution 4096] [--out DIR]
+        [--memory-resolution 4096] [--workers 2] [--out DIR]
 
 The shot: an icosphere of 2,562 vertices (``--subdivisions 5``, bmesh's count) with a cube-map
 unwrap (6 islands, seams everywhere a face changes its dominant axis), wrinkles of a travelling
@@ -16,6 +16,9 @@ bake is the same for any frames).  Prints one JSON object:
   shot spends too), ``frame_s`` both; each also in yardstick units (``*_Y``);
 - ``bytes_per_frame`` of the two maps against ``pc2_bytes_per_frame`` (12 bytes per fine vertex);
 - ``memory``: the peak RSS of a child process doing the same at ``--memory-resolution``;
+- ``loop_1_s`` / ``loop_<W>_s``: wall seconds per frame of the bake loop (``write_frames``:
+  upsampling, maps, files) in one process and with ``--workers`` W worker processes (the headless
+  bake pool: the workers inherit the baker and write their frames), and their ratio ``speedup``;
 - ``Y``: median of ``../shared/tools/yardstick.py`` run before and after, and the load average.
 """
 
@@ -122,7 +125,8 @@ def run(args) -> dict:
         t_maps.append(t2 - t1)
         sizes.append(sum(p.stat().st_size for p in files))
     baker.discard()
-    return {
+    loop = _loop_per_frame(baker, up, key, args) if args.workers > 1 else {}
+    return {**loop,
         "resolution": args.resolution, "levels": args.levels, "base_vertices": int(V.shape[0]),
         "fine_vertices": int(up.n_vertices), "frames": args.frames, "setup_s": round(setup, 3),
         "maps_s": round(statistics.median(t_maps), 4), "upsample_s": round(statistics.median(t_up), 4),
@@ -131,6 +135,25 @@ def run(args) -> dict:
         "coverage_share": round(baker.report["coverage_share"], 3),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
     }
+
+
+def _loop_per_frame(baker, up, key, args) -> dict:
+    """The bake loop itself (``pipeline.maps.bake.write_frames``: upsample + maps + files per frame)
+    over ``--frames`` frames in one process and with ``--workers`` worker processes (the headless
+    bake pool, which forks after the baker is built): wall seconds per frame of each."""
+    import numpy as np
+    from complex_wrinkle_fields.pipeline.maps.bake import write_frames
+
+    coarse = [(key.omega, key.z * np.exp(0.7j * f)) for f in range(1, args.frames + 1)]
+    out = {}
+    for workers in (1, args.workers):
+        baker.files.staging.mkdir(parents=True, exist_ok=True)  # discarded by the run before
+        t0 = time.perf_counter()
+        write_frames(baker, up, coarse, range(1, args.frames + 1), workers=workers)
+        out[workers] = (time.perf_counter() - t0) / args.frames
+        baker.discard()
+    return {"loop_1_s": round(out[1], 4), f"loop_{args.workers}_s": round(out[args.workers], 4),
+            "workers": args.workers, "speedup": round(out[1] / out[args.workers], 2)}
 
 
 def yardstick() -> float:
@@ -145,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--subdivisions", type=int, default=5)
     ap.add_argument("--memory-resolution", type=int, default=4096, help="0: skip the memory run")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes of the loop figure (1: skip it)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -159,14 +183,16 @@ def main(argv: list[str] | None = None) -> int:
         res = run(args)
         if args.memory_resolution:
             cmd = [sys.executable, __file__, "--child", "--resolution", str(args.memory_resolution), "--levels",
-                   str(args.levels), "--frames", "2", "--subdivisions", str(args.subdivisions), "--memory-resolution", "0"]
+                   str(args.levels), "--frames", "2", "--subdivisions", str(args.subdivisions), "--memory-resolution", "0",
+                   "--workers", "1"]
             child = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.splitlines()[-1])
             res["memory"] = {k: child[k] for k in ("resolution", "peak_rss_mb", "setup_s", "maps_s", "bytes_per_frame")}
         ys.append(yardstick())
     y = statistics.median(ys)
     res.update(Y=round(y, 3), Y_runs=ys, load_before=round(load, 2), load_after=round(os.getloadavg()[0], 2))
-    for k in ("maps_s", "upsample_s", "frame_s"):
-        res[k.replace("_s", "_Y")] = round(res[k] / y, 2)
+    for k in ("maps_s", "upsample_s", "frame_s", "loop_1_s", f"loop_{args.workers}_s"):
+        if k in res:
+            res[k.replace("_s", "_Y")] = round(res[k] / y, 2)
     print(json.dumps(res))
     return 0
 

@@ -791,9 +791,14 @@ def bake(
     The settings are keywords (``values``; the fields of
     :class:`~..pipeline.bake_request.BakeRequest`, their defaults from ``pipeline.settings``) or
     one ``request`` (:func:`bake_request`), checked once before anything is done:
-    ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default) or ``'SHAPE_KEYS'``;
-    ``levels``: CWF upsampling levels; ``frames``: ``(first, last)`` integer scene frames (default
-    the keyframe range); ``out``: PC2 folder, ``//`` = next to the .blend; ``scale``: wrinkle
+    ``mode``: ``'PC2'`` (point cache + Mesh Cache modifier, default), ``'SHAPE_KEYS'`` or
+    ``'MAPS'`` (animated height and normal maps in the mesh's UV map, on ``obj`` itself: no new
+    object; ``resolution=2048``, ``maps=("height", "normal")``, ``uv_map=None`` (the active one),
+    ``margin=16``, ``normal_convention="OPENGL"`` (``"DIRECTX"``: Unreal), ``normal_depth=8``,
+    ``height_precision="HALF"``, ``use_maps=False`` (wire them into the materials now, as
+    :func:`apply_maps`)); ``levels``: CWF upsampling levels; ``frames``: ``(first, last)``
+    integer scene frames (default the keyframe range); ``out``: the PC2 or maps folder
+    (``//cwf_cache``, ``//cwf_maps``; ``//`` = next to the .blend); ``scale``: wrinkle
     displacement multiplier; ``workers``: upsampling processes (headless only); ``offset_only``
     (default ``obj.cwf_bake.offset_only``): the PC2 holds only the wrinkle offset, for a Mesh
     Cache in Integrate mode; ``hide_source``; ``chunk_frames``: frames per Dask task;
@@ -1012,8 +1017,8 @@ def add_camera_and_light(target: bpy.types.Object, scene: bpy.types.Scene | None
 
 
 # --- wrinkle maps and export (issue 20) -------------------------------------------------------
-def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None, *, displacement: str = "BOTH"
-               ) -> list[bpy.types.Material]:
+def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None, *,
+               displacement: str = settings.default("map_displacement")) -> list[bpy.types.Material]:
     """Use Wrinkle Maps: wire the object's baked wrinkle maps into its material(s).
 
     ``sidecar``: the maps' JSON sidecar (default: the last map bake recorded on ``obj``).  Adds per
@@ -1051,10 +1056,11 @@ def remove_maps(obj: bpy.types.Object | str) -> list[bpy.types.Material]:
 
 
 def export(obj: bpy.types.Object | str, path: str) -> Path:
-    """Write the bake of ``obj`` (PC2 or shape keys) as USD (``.usd``/``.usda``/``.usdc``) or
-    Alembic (``.abc``) with Blender's own exporters: time-sampled points over the bake's frames,
-    the wrinkle maps' files referenced as user properties (and USD materials).  Returns the
-    absolute path; a failed export keeps a previous file."""
+    """Write the bake of ``obj`` as USD (``.usd``/``.usda``/``.usdc``) or Alembic (``.abc``) with
+    Blender's own exporters: time-sampled points over the bake's frames (the PC2 or shape-key
+    object; a MAPS bake: the object itself, its own modifiers evaluated, its maps' files referenced
+    as user properties and, in USD, its materials).  Returns the absolute path; a failed export
+    keeps a previous file."""
     from . import export as export_mod
 
     return export_mod.export(_object(obj), path)

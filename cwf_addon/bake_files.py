@@ -19,7 +19,7 @@ from ..pipeline.cache_files import Owner
 from ..pipeline.errors import BakeError
 
 __all__ = ["resolve_output_dir", "stored_path", "absolute_path", "ensure_folder", "cache_owner", "pc2_target",
-           "check_target", "owned_files", "delete", "holds_record"]
+           "maps_target", "check_target", "owned_files", "delete", "holds_record"]
 
 
 def resolve_output_dir(out: str) -> tuple[Path, str]:
@@ -70,11 +70,22 @@ def _blend() -> str:
 
 def holds_record(obj: bpy.types.Object) -> bool:
     """False when ``obj``'s bake record is a copy (a duplicated baked object): its result object
-    names another source, or another object holds a bake under the same cache id."""
+    names another source, or another object holds a bake under the same cache id.
+
+    A MAPS bake has no result object (the maps are on the object itself), and a duplicate's copied
+    record is the same in every field but the name it was made under (``baked_object``): when two
+    objects hold a MAPS record of one cache id, the one of that name holds it (neither, after
+    both were renamed: then neither deletes the maps)."""
     rec = obj.cwf_bake
     if rec.result is not None:
         return rec.result.cwf_bake.source == obj
-    return not rec.cache_id or not any(
+    if not rec.cache_id:
+        return True
+    if rec.baked_mode == "MAPS":
+        twins = [o for o in bpy.data.objects if o != obj and o.cwf_bake.cache_id == rec.cache_id
+                 and o.cwf_bake.baked_mode == "MAPS"]
+        return not twins or rec.baked_object == obj.name
+    return not any(
         o != obj and o.cwf_bake.cache_id == rec.cache_id and o.cwf_bake.result is not None
         and o.cwf_bake.result.cwf_bake.source == o for o in bpy.data.objects
     )
@@ -87,7 +98,8 @@ def cache_owner(obj: bpy.types.Object, cache_id: str | None = None) -> Owner:
     cid = cache_id or obj.cwf_bake.cache_id
     if cid and cache_id is None:
         shared = [o for o in bpy.data.objects if o != obj and o.cwf_bake.cache_id == cid]
-        if shared and not (holds_record(obj) and obj.cwf_bake.result is not None):
+        baked = obj.cwf_bake.result is not None or obj.cwf_bake.baked_mode == "MAPS"
+        if shared and not (holds_record(obj) and baked):
             cid = ""
     return Owner(cid or cache_files.new_cache_id(), obj.name, _blend())
 
@@ -98,6 +110,27 @@ def pc2_target(obj: bpy.types.Object, out: str, owner: Owner) -> tuple[Path, str
     ensure_folder(folder)
     path = folder / cache_files.cache_name(bpy.path.clean_name(obj.name) or "object", owner, ".pc2")
     return path, stored_path(path)
+
+
+def maps_target(obj: bpy.types.Object, out: str, owner: Owner) -> tuple[Path, Path]:
+    """``(folder, sidecar)`` of ``obj``'s wrinkle maps in ``out`` (absolute; folder made), after
+    :func:`check_target` on the sequence: its sidecar and every file named like one of its maps
+    must be free or ``owner``'s (the sequence's owner record is its sidecar's)."""
+    from ..pipeline.maps.writers import MapSequence, sidecar_name
+
+    folder, _ = resolve_output_dir(out)
+    ensure_folder(folder)
+    sidecar = folder / sidecar_name(obj.name)
+    check_target(obj, sidecar, owner)
+    if not sidecar.exists():  # frames without their sidecar: a bake cut short, or someone else's files
+        strays = MapSequence.existing_frames(folder, obj.name)
+        if strays and not cache_files.owned_by(sidecar, owner):
+            raise BakeError(
+                f"Cannot bake the wrinkle maps of {owner.describe()} into {folder}: {len(strays)} files there are named "
+                f"like its maps (first: {strays[0]}) but no bake of this object wrote them; move them away or bake to "
+                "another folder"
+            )
+    return folder, sidecar
 
 
 def _recorded_by(obj: bpy.types.Object) -> set[Path]:

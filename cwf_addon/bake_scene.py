@@ -1,7 +1,7 @@
 """The bake step on scene data: solved object in, a baked result object (and its files) out.
 
-Two modes, both on a *generated* object whose mesh is the CWF upsampler's fine topology (not
-Blender's Catmull-Clark subdivision, whose vertex order and scheme differ):
+Three modes; the first two on a *generated* object whose mesh is the CWF upsampler's fine
+topology (not Blender's Catmull-Clark subdivision, whose vertex order and scheme differ):
 
 - ``'PC2'``: a PC2 point cache streamed from numpy one frame at a time (``pc2.PC2Writer``) and
   a Mesh Cache modifier that plays it; RAM stays at about one frame while baking and playing.
@@ -9,6 +9,16 @@ Blender's Catmull-Clark subdivision, whose vertex order and scheme differ):
 - ``'SHAPE_KEYS'``: one relative shape key per output frame, each driven 0 -> 1 -> 0 around its
   frame by a linear ``value`` F-curve, so frame ``f`` shows exactly key ``f``.  Everything lives
   in the .blend (RAM and file grow with frames x vertices), so keep it for small/short bakes.
+- ``'MAPS'``: animated height and normal maps in the mesh's own UV map (``pipeline.maps``), one
+  image pair per frame and a JSON sidecar in ``out``, sampled from the same fine frames as a PC2
+  bake.  No object is made: the maps play on the object itself, with its own modifiers (a Cloth
+  or an Armature keeps deforming it live), so the record is on it and it stays visible; its
+  materials get them with Use Wrinkle Maps (``material_maps``, or ``use_maps`` right away).  The
+  frames are staged in a hidden folder and swapped in whole by the install.
+
+An object has one bake: a MAPS bake replaces a PC2 or shape-key bake (and its object) and the
+other way round, once the new one is complete (a point cache beside maps would render the
+wrinkles twice: the baked object shares the source's materials, maps included).
 
 Timeline (``pipeline.timeline``): one coarse state per scene frame, the keyframes held outside
 the solved span.  PC2 frame ``k`` shows at scene frame ``frame_start + k`` (Mesh Cache, FRAME
@@ -41,7 +51,9 @@ positions (the default) for those.
 from __future__ import annotations
 
 import json
+import logging
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -54,9 +66,10 @@ import numpy as np
 from ..pipeline import cache_files, settings
 from ..pipeline.bake_request import MODES, BakeRequest, build
 from ..pipeline.cache_files import Owner
-from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, ProvisionalSolveError
+from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, CWFError, ProvisionalSolveError
 from ..pipeline.fine_positions import BakeFrames, UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
+from ..pipeline.maps import CornerFrames, MapInputs
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bake_files, bridge, state
 from .bake_files import ensure_folder, resolve_output_dir
@@ -67,6 +80,8 @@ __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_
            "compute_frames", "cached_frames", "install_bake", "refuse_provisional", "ProvisionalSolveError",
            "bake_request", "base_positions", "BakeRequest"]
 RESULT_SUFFIX = "_CWF"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -172,6 +187,11 @@ def remove_bake(
         raise BakeError(f"'{obj.name}' has no bake to remove")
     others = [o for o in bpy.data.objects if o != source and o != result]
     owned = bake_files.owned_files(source, others, files, keep_files)  # only what this bake owns
+    if source.cwf_bake.baked_mode == "MAPS" and bake_files.holds_record(source):
+        from . import material_maps
+
+        if material_maps.has_maps(source):  # its files go: the nodes playing them too
+            material_maps.remove(source)
     if defer is not None:
         defer.extend(owned)
         removed = []
@@ -195,6 +215,8 @@ def remove_bake(
     rec.baked_files = ""
     rec.baked_mode = ""
     rec.baked_action = ""
+    rec.baked_maps = rec.baked_uv_map = ""
+    rec.baked_resolution = 0
     return removed
 
 
@@ -219,7 +241,8 @@ def bake_request(obj: bpy.types.Object, request: BakeRequest | None = None, **va
     (the fields of :class:`~..pipeline.bake_request.BakeRequest`, their defaults from
     ``pipeline.settings``; ``offset_only`` left out or None: the object's Bake panel setting,
     ``obj.cwf_bake.offset_only``).  Raises :class:`BakeSettingError` naming a bad or unknown
-    setting, or when both a request and values are given."""
+    setting, or when both a request and values are given; :class:`MeshError` for a MAPS bake of a
+    mesh without a UV map, or without the one named."""
     if request is not None:
         if values:
             raise BakeSettingError(
@@ -228,9 +251,15 @@ def bake_request(obj: bpy.types.Object, request: BakeRequest | None = None, **va
         if not isinstance(request, BakeRequest):
             raise BakeSettingError(f"the bake request must be a BakeRequest, got {request!r}")
         return request
-    if values.get("offset_only") is None:
+    mode = values.get("mode", settings.default("mode"))
+    if values.get("offset_only") is None and str(mode).upper() != "MAPS":
         values["offset_only"] = bool(obj.cwf_bake.offset_only)
-    return build(**values)
+    request = build(**values)
+    if request.mode == "MAPS" and obj is not None and obj.type == "MESH":
+        from . import maps
+
+        maps.uv_map_name(obj.data, request.uv_map)  # no UV map, or not that one: refused before any work
+    return request
 
 
 def base_positions(
@@ -279,11 +308,12 @@ def _link(obj: bpy.types.Object, result: bpy.types.Object, name: str) -> None:
 
 
 def _record(
-    obj: bpy.types.Object, result: bpy.types.Object, request: BakeRequest, owner: Owner, timeline: Timeline,
-    n_fine: int, files: list[str], action: bpy.types.Action | None,
+    obj: bpy.types.Object, result: bpy.types.Object | None, request: BakeRequest, owner: Owner, timeline: Timeline,
+    n_fine: int, files: list[str], action: bpy.types.Action | None, uv_map: str = "",
 ) -> None:
-    """The bake record on both objects (``Object.cwf_bake``), and the source hidden if asked."""
-    for rec in (result.cwf_bake, obj.cwf_bake):
+    """The bake record on both objects (``Object.cwf_bake``; a MAPS bake, ``result`` None: on
+    ``obj`` only, which plays the maps), and the source hidden if asked."""
+    for rec in (result.cwf_bake, obj.cwf_bake) if result is not None else (obj.cwf_bake,):
         rec.baked_mode = request.mode
         rec.baked_files = json.dumps(files)
         rec.baked_frame_start = timeline.frame_start
@@ -291,7 +321,15 @@ def _record(
         rec.baked_levels = request.levels
         rec.baked_vertices = n_fine
         rec.baked_action = action.name if action is not None else ""
+        rec.baked_object = obj.name
         rec.cache_id = owner.cache_id
+        maps = request.mode == "MAPS"
+        rec.baked_resolution = request.resolution if maps else 0
+        rec.baked_maps = ",".join(request.maps) if maps else ""
+        rec.baked_uv_map = uv_map
+    if result is None:
+        obj.cwf_bake.result = None
+        return
     result.cwf_bake.is_result = True
     result.cwf_bake.source = obj
     obj.cwf_bake.result = result
@@ -310,7 +348,13 @@ class BakePlan:
     deforming base whose per-frame coarse positions are still to be sampled (main thread,
     ``deform.sample_positions`` over ``timeline.scene_frames``) and set with
     :meth:`set_positions` before :func:`compute_frames`.  ``pc2_abs``/``pc2_stored``: the PC2
-    cache (absolute; as stored in the .blend), None/'' for shape keys.
+    cache (absolute; as stored in the .blend), None/'' for shape keys and maps.
+
+    A MAPS bake: ``maps`` (the :class:`~..pipeline.maps.MapInputs` read from the mesh),
+    ``maps_folder``, ``maps_sidecar`` (absolute; the sequence's owner record is the sidecar's),
+    ``maps_staging`` (None: ``<folder>/.<object>_maps.staging``; a farm job's own) and, for a
+    deforming base's normal map, ``map_frames`` (its tangent frames per baked frame, main thread:
+    ``needs_map_frames``, :meth:`add_map_frames`).
     """
 
     obj_name: str
@@ -328,16 +372,26 @@ class BakePlan:
     staged: bool = False
     #: this bake wrote the cache's owner record (no record was there): removed if it fails
     claimed: bool = False
+    maps: MapInputs | None = None
+    maps_folder: Path | None = None
+    maps_sidecar: Path | None = None
+    maps_staging: Path | None = None
+    map_frames: list[CornerFrames] | None = None
+
+    @property
+    def owned_file(self) -> Path | None:
+        """The file whose owner record this bake writes: the PC2 cache or the maps' sidecar."""
+        return self.pc2_abs if self.pc2_abs is not None else self.maps_sidecar
 
     def claim(self) -> None:
-        """Record the owner beside the PC2 cache before the cache reaches its final path."""
-        if self.pc2_abs is not None:
-            self.claimed = cache_files.write_owner(self.pc2_abs, self.owner) or self.claimed
+        """Record the owner beside the cache (or the maps' sidecar) before it reaches its final path."""
+        if self.owned_file is not None:
+            self.claimed = cache_files.write_owner(self.owned_file, self.owner) or self.claimed
 
     def release(self) -> None:
         """Undo :meth:`claim` of a bake that did not happen."""
-        if self.claimed and self.pc2_abs is not None:
-            cache_files.owner_path(self.pc2_abs).unlink(missing_ok=True)
+        if self.claimed and self.owned_file is not None:
+            cache_files.owner_path(self.owned_file).unlink(missing_ok=True)
             self.claimed = False
 
     @property
@@ -346,10 +400,22 @@ class BakePlan:
             return None
         return self.pc2_abs.with_name(self.pc2_abs.name + ".new") if self.staged else self.pc2_abs
 
+    @property
+    def map_staging(self) -> Path | None:
+        """Where the maps' frames are staged until the install swaps them in."""
+        if self.maps is None or self.maps_folder is None:
+            return None
+        from ..pipeline.maps.writers import staging_folder
+
+        return self.maps_staging or staging_folder(self.maps_folder, self.maps.object_name)
+
     def discard(self) -> None:
-        """Delete a staged file (and a new owner record) left by a computed but not installed bake."""
+        """Delete a staged file or map sequence (and a new owner record) left by a computed but not
+        installed bake."""
         if self.staged and self.pc2_write_path is not None:
             self.pc2_write_path.unlink(missing_ok=True)
+        if self.map_staging is not None and self.maps_staging is None:  # a farm job's staging is the job's
+            shutil.rmtree(self.map_staging, ignore_errors=True)
         self.release()
 
     @property
@@ -358,6 +424,24 @@ class BakePlan:
 
     def set_positions(self, obj: bpy.types.Object, positions: np.ndarray) -> None:
         self.positions = base_positions(obj, self.source, self.timeline, positions)
+
+    @property
+    def needs_map_frames(self) -> bool:
+        """A deforming base's normal map whose per-frame tangent frames are not all read yet."""
+        return (self.maps is not None and self.source.deforming and "normal" in self.maps.spec.maps
+                and len(self.map_frames or []) < self.timeline.n_frames)
+
+    def add_map_frames(self, obj: bpy.types.Object, count: int | None = None) -> None:
+        """Read the tangent frames of the next ``count`` baked frames (all: None) of a deforming base
+        at its sampled positions (main thread; after :meth:`set_positions`)."""
+        from . import maps
+
+        if self.positions is None:
+            raise BakeError("The deforming base's positions were not sampled before its tangent frames")
+        have = len(self.map_frames or [])
+        stop = self.timeline.n_frames if count is None else min(self.timeline.n_frames, have + int(count))
+        self.map_frames = [*(self.map_frames or []), *maps.frames_per_frame(obj, self.maps, self.positions,
+                                                                            range(have, stop))]
 
 
 def plan_bake(
@@ -370,13 +454,17 @@ def plan_bake(
     sample: bool = True,
     cache_id: str | None = None,
     target: Path | None = None,
+    maps: MapInputs | None = None,
 ) -> BakePlan:
     """Check a bake of ``obj`` by ``request`` (main thread; see :func:`bake` for the arguments).
 
-    ``sample=False`` leaves a deforming base's positions to the caller (``plan.needs_positions``).
-    The PC2 cache is ``<out>/<name>-<owner key>.pc2`` (``bake_files.pc2_target``; ``cache_id``
-    and ``target``: a farm job's, fixed at its prepare) and must be free or this object's.
-    Raises :class:`BakeError` on bad input; nothing is changed (the PC2 folder may be created).
+    ``sample=False`` leaves a deforming base's positions (and a MAPS bake's tangent frames per
+    frame) to the caller (``plan.needs_positions``, ``plan.needs_map_frames``).  The PC2 cache is
+    ``<out>/<name>-<owner key>.pc2`` (``bake_files.pc2_target``; ``cache_id`` and ``target``: a farm
+    job's, fixed at its prepare) and must be free or this object's; so must a MAPS bake's sequence
+    (``bake_files.maps_target``), whose inputs are read from the mesh (``maps``: a farm job's,
+    read at its prepare).  Raises :class:`BakeError` (:class:`MeshError`: the UV map) on bad
+    input; nothing is changed (the output folder may be created).
     """
     t0 = time.perf_counter()
     _check_source(obj)
@@ -396,7 +484,36 @@ def plan_bake(
         if target is not None:
             pc2_abs, pc2_stored = Path(target).resolve(), bake_files.stored_path(Path(target).resolve())
         bake_files.check_target(obj, pc2_abs, owner)
-    return BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
+    plan = BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
+    if request.mode == "MAPS":
+        _plan_maps(obj, plan, maps, target)
+        if sample and plan.needs_map_frames:
+            plan.add_map_frames(obj)
+    return plan
+
+
+def _plan_maps(obj: bpy.types.Object, plan: BakePlan, inputs: MapInputs | None, target: Path | None) -> None:
+    """The MAPS part of :func:`plan_bake`: the UV map and tangent frames read (unless given), the UVs
+    checked (inside 0..1), the sequence's folder and owner checked (``target``: a farm job's
+    sidecar, fixed at its prepare)."""
+    from ..pipeline.maps.uv import check_uv_range
+    from . import maps
+
+    request = plan.request
+    if inputs is None:
+        try:
+            inputs = maps.map_inputs(obj, request.map_spec(), levels=request.levels, scale=request.scale,
+                                     static_frames=not plan.source.deforming)
+        except ValueError as exc:  # the mesh's own triangulation (bridge.snapshot)
+            raise BakeError(str(exc)) from exc
+    check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}' of '{obj.name}'")
+    plan.maps = inputs
+    if target is not None:
+        plan.maps_sidecar = Path(target).resolve()
+        plan.maps_folder = plan.maps_sidecar.parent
+        bake_files.check_target(obj, plan.maps_sidecar, plan.owner)
+    else:
+        plan.maps_folder, plan.maps_sidecar = bake_files.maps_target(obj, request.out, plan.owner)
 
 
 def _upsampler(plan: BakePlan) -> UpsamplerLike:
@@ -412,13 +529,17 @@ def compute_frames(
     progress: Callable[[int, int], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> BakeFrames:
-    """Upsample and displace every frame; write the PC2 file (atomically) or keep the shape-key
-    frames.  Arrays and files only, no bpy: safe in a worker thread."""
+    """Upsample and displace every frame; write the PC2 file (atomically), keep the shape-key
+    frames, or stage the maps (their install swaps them in).  Arrays and files only, no bpy: safe
+    in a worker thread."""
     if plan.needs_positions:
         raise BakeError("The deforming base's positions were not sampled before the bake")
     up = _upsampler(plan)
     n_fine = int(up.n_vertices)
     t_setup = time.perf_counter()
+    if plan.request.mode == "MAPS":
+        report = _compute_maps(plan, up, progress, cancel)
+        return BakeFrames(*_no_mesh(), n_fine, None, t_setup, time.perf_counter(), info=report)
     rest = _fine_rest(up, plan.timeline)
     fine = iter_fine_positions(
         up, plan.timeline, scale=plan.request.scale, workers=plan.request.workers, positions=plan.positions,
@@ -444,11 +565,39 @@ def compute_frames(
     return BakeFrames(rest, np.asarray(up.faces), n_fine, kept, t_setup, time.perf_counter())
 
 
+def _compute_maps(plan: BakePlan, up: UpsamplerLike, progress: Callable[[int, int], None] | None,
+                  cancel: Callable[[], bool] | None) -> dict:
+    """Stage the maps of every frame (``pipeline.maps.bake.write_frames``); on failure or cancel
+    nothing of them stays.  Returns the baker's report (coverage, overlaps)."""
+    from ..pipeline.maps.bake import MapBaker, write_frames
+
+    if plan.needs_map_frames:
+        raise BakeError("The deforming base's tangent frames were not read before the map bake")
+    baker = MapBaker(plan.maps, up.faces, plan.maps_folder, staging=plan.maps_staging)
+    try:
+        write_frames(baker, up, plan.timeline, plan.timeline.scene_frames, positions=plan.positions,
+                     frames=plan.map_frames, workers=plan.request.workers, progress=progress, cancel=cancel)
+    except BaseException:
+        baker.discard()
+        raise
+    return dict(baker.report)
+
+
+def _no_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """The (empty) fine mesh of a MAPS bake, which makes no object."""
+    return np.zeros((0, 3), dtype=np.float32), np.zeros((0, 3), dtype=np.int64)
+
+
 def cached_frames(plan: BakePlan) -> BakeFrames:
-    """The fine mesh of a PC2 bake whose frames another process wrote into its cache (a farm or
-    cluster bake's chunks): what :func:`install_bake` needs besides the cache."""
-    up = _upsampler(plan)
+    """The fine mesh of a bake whose frames another process wrote into its cache or staged maps (a
+    farm or cluster bake's chunks): what :func:`install_bake` needs besides the files."""
     t = time.perf_counter()
+    if plan.request.mode == "MAPS":
+        from ..pipeline.chunks import fine_vertex_count
+
+        n_fine = fine_vertex_count(plan.source.V, plan.source.F, plan.request.levels)
+        return BakeFrames(*_no_mesh(), n_fine, None, t, t)
+    up = _upsampler(plan)
     return BakeFrames(_fine_rest(up, plan.timeline), np.asarray(up.faces), int(up.n_vertices), None, t, t)
 
 
@@ -470,8 +619,11 @@ def install_bake(
     farm bake passes its own (``chunks.finish_bake``).  If building or ``commit`` fails, the new
     datablocks are removed and the previous bake is untouched: the staged or new file of this bake
     is deleted (with the default ``commit``; a given ``commit``'s files are its caller's).
-    ``defer``: see :func:`remove_bake` (the previous bake's files).
+    ``defer``: see :func:`remove_bake` (the previous bake's files).  A MAPS bake makes no object
+    (:func:`_install_maps`).
     """
+    if plan.request.mode == "MAPS":
+        return _install_maps(obj, plan, fine, commit=commit, defer=defer)
     name = f"{obj.name}{RESULT_SUFFIX}"
     result, action, t_frames = _new_result(obj, plan, fine, name, commit, progress, cancel)
     # the new bake is complete: replace the old one
@@ -488,6 +640,53 @@ def install_bake(
             "deforming": plan.positions is not None, "offset_only": plan.request.offset_only}
     tl = plan.timeline
     return BakeResult(result, plan.request.mode, tl.frame_start, tl.frame_end, fine.n_fine, files, t1 - plan.t0, info)
+
+
+def _install_maps(
+    obj: bpy.types.Object, plan: BakePlan, fine: BakeFrames, *, commit: Callable[[], object] | None,
+    defer: list[Path] | None,
+) -> BakeResult:
+    """Install a MAPS bake: the staged sequence swapped in (``commit()``, by default
+    ``pipeline.maps.bake.finish``), the previous bake of ``obj`` replaced (its object and files,
+    or its maps: the swap replaced those in the same folder already) and the maps recorded on
+    ``obj`` itself.  Maps its materials had before are re-wired to the new files (with the same
+    displacement), as are all when ``request.use_maps``.  On failure the staged sequence and a new
+    owner record are removed (with the default ``commit``) and everything is as before."""
+    from ..pipeline.maps.bake import finish
+    from . import maps, material_maps
+
+    inputs = plan.maps
+    frames = [int(f) for f in plan.timeline.scene_frames]
+    wired = material_maps.applied_displacement(obj)
+    try:
+        plan.claim()  # the sidecar's owner record, before the sequence reaches its folder
+        if commit is not None:
+            files = [Path(f) for f in commit()]
+        else:
+            files = finish(plan.maps_folder, inputs.object_name, inputs.spec.maps, frames, staging=plan.maps_staging)
+    except BaseException:
+        plan.release()
+        if commit is None:
+            plan.discard()
+        raise
+    if find_result(obj) is not None or obj.cwf_bake.baked_files:
+        remove_bake(obj, keep_files=files, defer=defer)
+    stored = [bake_files.stored_path(f) for f in files]
+    _record(obj, None, plan.request, plan.owner, plan.timeline, fine.n_fine, stored, None, uv_map=inputs.uv_name)
+    _drop_preview(obj)
+    info = {"setup_s": fine.t_setup - plan.t0, "frames_s": fine.t_frames - fine.t_setup,
+            "deforming": plan.positions is not None, "offset_only": False, "maps": dict(fine.info or {})}
+    if wired or plan.request.use_maps:
+        try:
+            material_maps.apply(obj, maps.read_sidecar(stored[-1]), wired or settings.default("map_displacement"))
+            info["use_maps"] = True
+        except CWFError as exc:  # the bake is done and recorded: say why the material did not follow
+            log.warning("The wrinkle maps of '%s' were baked but not wired into its materials: %s", obj.name, exc)
+            info["use_maps"] = str(exc)
+    t1 = time.perf_counter()
+    info["total_s"] = t1 - plan.t0
+    tl = plan.timeline
+    return BakeResult(obj, "MAPS", tl.frame_start, tl.frame_end, fine.n_fine, stored, t1 - plan.t0, info)
 
 
 def _new_result(

@@ -4,7 +4,9 @@
 worker process upsamples and writes the frames (``pipeline.bake_process``: arrays and files only,
 the same core as ``bake_scene.compute_frames``; a thread would share the interpreter lock with the
 UI), and :meth:`BakeTask.finish` installs the result on the main thread.  The modal runner
-(``operators.modal``) drives it; cancel leaves the scene and the files as they were.
+(``operators.modal``) drives it; cancel leaves the scene and the files as they were.  A MAPS bake
+of a deforming base also reads the base's tangent frames per frame on the main thread, a few a
+tick, before the worker stages the maps; the install swaps them in.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import time
 import bpy
 import numpy as np
 
-from ..pipeline.bake_process import BakeProcess
+from ..pipeline.bake_process import BakeProcess, MapsWork
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import CWFError
 from ..pipeline.fine_positions import BakeFrames
@@ -23,6 +25,7 @@ from .deform import SliceSampler
 from .modes import object_mode, select_only
 
 SAMPLE_SHARE = 0.2  # share of the bar for sampling a deforming base
+SLICE_SECONDS = 0.05  # main-thread work per timer tick (the timer runs every 0.1 s)
 
 
 class BakeTask:
@@ -54,12 +57,28 @@ class BakeTask:
 
     def _sample_slice(self) -> None:
         done = self.sampler.step()
-        self.fraction = self.share * self.sampler.fraction
+        frames = 2 if self.plan.needs_map_frames else 1  # a moving base's normal map: its tangent frames too
+        self.fraction = self.share * self.sampler.fraction / frames
         self.message = f"Sampling the moving base: frame {self.sampler.n} of {self.times.size}"
         if done:
             obj = self._obj()
             deform.check_motion(obj, self.times, self.sampler.positions)
             self.plan.set_positions(obj, self.sampler.positions)
+
+    def _map_frames_slice(self) -> None:
+        """A deforming base's tangent frames (main thread, ``calc_tangents``), a few frames a tick."""
+        t = time.perf_counter()
+        while self.plan.needs_map_frames and time.perf_counter() - t < SLICE_SECONDS:
+            self.plan.add_map_frames(self._obj(), 1)
+        n = len(self.plan.map_frames or [])
+        self.fraction = self.share * (0.5 + 0.5 * n / self.times.size)
+        self.message = f"Tangent frames of the moving base: frame {n} of {self.times.size}"
+
+    def _maps_work(self) -> MapsWork | None:
+        plan = self.plan
+        if plan.maps is None:
+            return None
+        return MapsWork(plan.maps, plan.maps_folder, plan.map_staging, plan.map_frames)
 
     def step(self) -> str:
         plan = self.plan
@@ -68,8 +87,11 @@ class BakeTask:
                 if plan.needs_positions:
                     self._sample_slice()
                     return "running"
+                if plan.needs_map_frames:
+                    self._map_frames_slice()
+                    return "running"
                 self._proc = BakeProcess.start(plan.request, plan.timeline, plan.source.V, plan.source.F,
-                                               plan.positions, plan.pc2_write_path)
+                                               plan.positions, plan.pc2_write_path, self._maps_work())
         except CWFError as exc:
             self.error = str(exc)
             return "error"
@@ -106,4 +128,8 @@ class BakeTask:
 
 def bake_report(res: bake_scene.BakeResult, seconds: float) -> str:
     """The one-line report of a finished bake."""
+    if res.mode == "MAPS":
+        rec = res.object.cwf_bake
+        return (f"Baked {res.n_frames} frames of {rec.baked_resolution} x {rec.baked_resolution} wrinkle maps "
+                f"({rec.baked_maps.replace(',', ', ')}) of '{res.object.name}' to {res.files[-1]} in {seconds:.1f} s")
     return f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {seconds:.1f} s"

@@ -3,11 +3,13 @@
 ``wm.usd_export`` / ``wm.alembic_export`` write the evaluated mesh of the bake result (its Mesh
 Cache or shape keys played) at every frame of the bake, as time-sampled points; everything else
 of the scene stays out (only the result is selected while exporting, and the scene's frame range
-is the bake's).  The wrinkle maps of the source, if it has any (``maps.maps_record``), are
-referenced as custom properties of the exported object (``cwf_maps_sidecar``,
-``cwf_maps_height``, ``cwf_maps_normal``: the sidecar and the sequences' paths with ``####`` for
-the frame), which both exporters write as user properties (USD ``userProperties:*``, Alembic
-``.userProperties``); the USD exporter also writes the result's materials as UsdPreviewSurface.
+is the bake's).  A MAPS bake has no result object: the object itself is exported, its own
+modifiers evaluated (the unchanged base an engine plays the maps on: a Cloth or an Armature's
+motion as time-sampled points), with its maps referenced as custom properties
+(``cwf_maps_sidecar``, ``cwf_maps_height``, ``cwf_maps_normal``: the sidecar and the sequences'
+paths with ``####`` for the frame), which both exporters write as user properties (USD
+``userProperties:*``, Alembic ``.userProperties``); the USD exporter also writes the materials as
+UsdPreviewSurface.
 
 The operators' arguments changed across Blender 4.2..5.3 (e.g. USD ``export_textures`` became
 ``export_textures_mode``, ``export_shapekeys`` arrived), so only the arguments the running
@@ -28,7 +30,7 @@ import bpy
 
 from ..pipeline.errors import BakeError, SettingError
 
-__all__ = ["FORMATS", "export", "operator_arguments"]
+__all__ = ["FORMATS", "export", "check_path", "operator_arguments"]
 
 FORMATS = {".usd": "USD", ".usda": "USD", ".usdc": "USD", ".abc": "ALEMBIC"}
 MAP_PROPS = ("cwf_maps_sidecar", "cwf_maps_height", "cwf_maps_normal")
@@ -95,8 +97,19 @@ def _map_properties(result: bpy.types.Object, source: bpy.types.Object) -> Itera
                 del result[k]
 
 
+def check_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
+    """``(absolute path, 'USD' | 'ALEMBIC')`` of an export to ``path`` ('//' = next to the .blend);
+    :class:`SettingError` for another extension."""
+    p = str(path)
+    target = Path(bpy.path.abspath(p) if p.startswith("//") else p).expanduser()
+    kind = FORMATS.get(target.suffix.lower())
+    if kind is None:
+        raise SettingError(f"Export path must end in {', '.join(FORMATS)}, got '{target.name}'")
+    return target, kind
+
+
 def export(obj: bpy.types.Object, path: str | os.PathLike[str]) -> Path:
-    """Write the bake of ``obj`` (a source or its result) to ``path`` (``.usd``, ``.usda``,
+    """Write the bake of ``obj`` (a source or its result; a MAPS bake: the object with its maps) to ``path`` (``.usd``, ``.usda``,
     ``.usdc`` or ``.abc``; '//' = next to the .blend).  Returns the absolute path.
 
     Raises :class:`SettingError` for another extension, :class:`BakeError` when ``obj`` has no
@@ -104,14 +117,12 @@ def export(obj: bpy.types.Object, path: str | os.PathLike[str]) -> Path:
     """
     from . import bake_scene
 
-    p = str(path)
-    target = Path(bpy.path.abspath(p) if p.startswith("//") else p).expanduser()
-    kind = FORMATS.get(target.suffix.lower())
-    if kind is None:
-        raise SettingError(f"Export path must end in {', '.join(FORMATS)}, got '{target.name}'")
+    target, kind = check_path(path)
     result = bake_scene.find_result(obj)
-    if result is None or not result.cwf_bake.is_result:
-        raise BakeError(f"'{obj.name}' has no bake to export: bake it first (PC2 or shape keys)")
+    if result is None and not obj.cwf_bake.is_result and obj.cwf_bake.baked_mode == "MAPS":
+        result = obj  # the maps play on the object itself
+    elif result is None or not result.cwf_bake.is_result:
+        raise BakeError(f"'{obj.name}' has no bake to export: bake it first (PC2, shape keys or maps)")
     source = result.cwf_bake.source or obj
     rec = result.cwf_bake
     frames = (int(rec.baked_frame_start), int(rec.baked_frame_end))

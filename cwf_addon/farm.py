@@ -27,7 +27,7 @@ from typing import Any
 import bpy
 import numpy as np
 
-from ..pipeline import chunks, settings
+from ..pipeline import cache_files, chunks, settings
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeError, BakeSettingError, SolveError, StaleDataError
 from . import bake_files, bake_scene, bridge, state, workflow
@@ -46,25 +46,29 @@ def _object_named(name: str) -> bpy.types.Object:
 
 # --- bakes ----------------------------------------------------------------------------------------
 def _farm_request(request: BakeRequest, what: str) -> None:
-    if request.mode != "PC2":
-        raise BakeSettingError(f"{what} writes PC2 only, got mode {request.mode!r}")
+    if request.mode not in chunks.FARM_MODES:
+        raise BakeSettingError(f"{what} writes {' or '.join(chunks.FARM_MODES)} only, got mode {request.mode!r}")
 
 
 def prepare_bake(obj: bpy.types.Object, request: BakeRequest) -> chunks.BakeJob:
-    """Prepare a chunked PC2 bake of ``obj`` by ``request``; the job folder is ``<out>/<Name>.cwfbake``.
+    """Prepare a chunked PC2 or MAPS bake of ``obj`` by ``request``; the job folder is
+    ``<out>/<Name>-<owner key>.cwfbake``.
 
     The same checks as ``bake_scene.bake`` (``bake_scene.plan_bake``: solve present, current and
-    not provisional unless ``request.allow_provisional``, output folder); the job's ``job.json``
-    holds the request with its frames resolved, which every chunk and the finish read back.
+    not provisional unless ``request.allow_provisional``, output folder; a MAPS bake's UV map, its
+    UVs and its sequence's owner); the job's ``job.json`` holds the request with its frames
+    resolved, which every chunk and the finish read back.  A MAPS bake's inputs (the UV map, the
+    tangent frames, a deforming base's per frame) are read here, once, into the job.
     """
     _farm_request(request, "a farm bake")
     plan = bake_scene.plan_bake(obj, request)
-    target = plan.pc2_abs
+    target = plan.owned_file
     n_fine = chunks.fine_vertex_count(plan.source.V, plan.source.F, plan.request.levels)
     info = {"object": obj.name, "fingerprint": plan.source.fingerprint, "keyframes_digest": state.keyframes_digest(obj),
             "cache_id": plan.owner.cache_id}
-    return chunks.prepare_bake(target.parent / f"{target.stem}{chunks.BAKE_SUFFIX}", plan.source, plan.request,
-                               target=target, n_verts=n_fine, positions=plan.positions, info=info)
+    name = cache_files.cache_name(bpy.path.clean_name(obj.name) or "object", plan.owner, chunks.BAKE_SUFFIX)
+    return chunks.prepare_bake(target.parent / name, plan.source, plan.request, target=target, n_verts=n_fine,
+                               positions=plan.positions, info=info, maps=plan.maps, map_frames=plan.map_frames)
 
 
 def _check_unchanged(obj: bpy.types.Object, meta: dict[str, Any], what: str) -> None:
@@ -124,8 +128,10 @@ def _finish(
     if checked[0] or checked[1]:
         chunks.finish_bake(job, checked)  # raises, naming them
     source, positions = job.source()
+    inputs = job.map_inputs()[0] if job.maps else None
     plan = bake_scene.plan_bake(obj, job.request, source=source, positions=positions, cache_id=job.meta["cache_id"],
-                                target=job.target)
+                                target=job.target, maps=inputs, sample=False)
+    plan.maps_staging = job.staging if job.maps else None
     res = bake_scene.install_bake(obj, plan, bake_scene.cached_frames(plan), defer=defer,
                                   commit=lambda: chunks.finish_bake(job, checked, keep=keep))
     res.info["chunked"] = True
@@ -140,10 +146,11 @@ def bake_on_cluster(
     progress: Callable[[int, int], None] | None = None,
     stats: Any = None,
 ) -> BakeResult:
-    """Bake ``obj`` by ``request`` (PC2) with its frames computed by the Dask cluster at ``scheduler``,
-    ``request.chunk_frames`` frames a task.
+    """Bake ``obj`` by ``request`` (PC2 or MAPS) with its frames computed by the Dask cluster at
+    ``scheduler``, ``request.chunk_frames`` frames a task.
 
-    The cache folder must be shared with the workers (they write their frames into it).
+    The cache (maps) folder must be shared with the workers (they write their frames into it; a
+    MAPS bake's workers need ``OpenEXR`` and ``pypng`` too: ``dask_engine.PIP_LINE``).
     ``progress(frames_done, n_frames)`` runs as chunks finish.  On any failure the job and the
     staging cache are removed and the scene is unchanged.
     """

@@ -9,10 +9,10 @@ The array core is ``pipeline.maps`` (bpy-free); this module reads what it needs 
   MikkTSpace tangent and bitangent sign per loop) and the corner normals (``Mesh.corner_normals``),
   on the mesh as it is or, for a deforming base, on a copy moved to a frame's evaluated positions
   (a deform-only modifier stack keeps the topology and UVs, so that is the evaluated mesh);
-- :func:`bake_maps`: the whole map bake of a solved object through the per-frame hook
-  (``MapBaker.write_frame``), the same frames as a PC2 bake of the same levels.  Round 2 of issue
-  20 calls this from ``api.bake(mode="MAPS")``; it records the maps on the object
-  (:data:`MAPS_KEY`), where ``api.apply_maps`` finds them.
+- :func:`map_inputs` (what a MAPS bake plans with: ``bake_scene.plan_bake``) and
+  :func:`frames_per_frame` (a deforming base's frames per baked frame); the bake itself is
+  ``api.bake(obj, mode="MAPS")`` (``bake_scene``), which records the maps on the object
+  (:func:`maps_record`), where ``api.apply_maps`` finds them.
 
 ``calc_tangents`` refuses n-gons; for those the frames are computed on a copy whose n-gons are
 triangulated (each corner keeps its polygon and vertex, which identify the loop).
@@ -23,27 +23,20 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
 import numpy as np
 
-from ..pipeline.errors import BakeCancelled, BakeError, MeshError
-from ..pipeline.maps import CornerFrames, MapBaker, MapInputs, MapSpec
-from ..pipeline.timeline import Timeline
+from ..pipeline.cache_files import MAP_SIDECAR_SUFFIX
+from ..pipeline.errors import BakeError, MeshError
+from ..pipeline.maps import CornerFrames, MapInputs, MapSpec
 from . import bridge, state
 
-__all__ = ["MAPS_KEY", "MapsResult", "uv_map_name", "corner_loops", "corner_uvs", "corner_frames", "map_inputs",
-           "bake_maps", "solve_id", "maps_record"]
+__all__ = ["uv_map_name", "corner_loops", "corner_uvs", "corner_frames", "map_inputs", "frames_per_frame",
+           "solve_id", "maps_record", "read_sidecar"]
 
 log = logging.getLogger(__name__)
-
-#: ID property of the source object recording its last map bake (the sidecar, stored path)
-MAPS_KEY = "_cwf_maps"
-
 
 def uv_map_name(me: bpy.types.Mesh, name: str | None = None) -> str:
     """The UV map to bake into: ``name``, or the active one.  Raises :class:`MeshError` for a mesh
@@ -206,84 +199,27 @@ def map_inputs(obj: bpy.types.Object, spec: MapSpec, *, levels: int, scale: floa
                      meta={"source": obj.name, "solve_id": solve_id(obj), "blender": bpy.app.version_string})
 
 
-@dataclass
-class MapsResult:
-    """What :func:`bake_maps` wrote: the sidecar, the files, the frames, the baker's report."""
-
-    sidecar: Path
-    files: list[Path]
-    frame_start: int
-    frame_end: int
-    report: dict
-    seconds: float
-
-
 def maps_record(obj: bpy.types.Object) -> dict | None:
-    """The last map bake recorded on ``obj`` (``sidecar``: the stored path, '//'-relative when the
-    .blend is saved), or None."""
-    g = obj.get(MAPS_KEY)
-    return None if g is None else {"sidecar": str(g["sidecar"])}
+    """The map bake recorded on ``obj`` (``sidecar``: its stored path, '//'-relative in a saved
+    .blend), or None: a MAPS bake's record is on the object itself (``Object.cwf_bake``, mode
+    ``MAPS``, the sequence and its sidecar in ``baked_files``)."""
+    rec = obj.cwf_bake
+    if rec.baked_mode != "MAPS":
+        return None
+    side = [f for f in json.loads(rec.baked_files or "[]") if f.endswith(MAP_SIDECAR_SUFFIX)]
+    return {"sidecar": side[-1]} if side else None
 
 
-def bake_maps(
-    obj: bpy.types.Object,
-    spec: MapSpec,
-    *,
-    levels: int,
-    frames: tuple[int, int] | None = None,
-    out: str = "//cwf_maps",
-    scale: float = 1.0,
-    allow_provisional: bool = False,
-    progress: Callable[[int, int], None] | None = None,
-    cancel: Callable[[], bool] | None = None,
-) -> MapsResult:
-    """Bake the wrinkle maps of the solved object ``obj`` (blocking, main thread).
-
-    The same frames, levels and scale as a PC2 bake (``bake_scene``); files and sidecar in
-    ``out`` ('//' = next to the .blend).  Nothing is written before every check passed; a failure,
-    a full disk or ``cancel()`` leaves the previous maps and no new file (:class:`BakeError`,
-    :class:`BakeCancelled`).  Records the sidecar on ``obj`` (:func:`maps_record`).
-    """
-    from ..pipeline import settings
-    from ..solver.upsample import Upsampler
-    from . import bake_scene, deform
-
-    t0 = time.perf_counter()
-    levels, scale = settings.check("levels", levels), settings.check("scale", scale)
-    source = bake_scene.load_solved(obj, allow_provisional=allow_provisional)
-    first, last = source.frame_range if frames is None else frames
-    timeline = Timeline(list(source.segments), int(first), int(last))
-    snap = bridge.snapshot(obj)
-    inputs = map_inputs(obj, spec, levels=levels, scale=scale, snap=snap, static_frames=not source.deforming)
-    folder, _ = bake_scene.resolve_output_dir(out)
-    bake_scene.ensure_folder(folder)
-    positions = None
-    if source.deforming:
-        positions = deform.sample_positions(obj, timeline.scene_frames.astype(np.float64))
-    up = Upsampler(source.V, source.F, levels)
-    baker = MapBaker(inputs, up.faces, folder)
-    scene_frames = [int(f) for f in timeline.scene_frames]
-    loops = corner_loops(obj.data, snap) if source.deforming and "normal" in spec.maps else None
-    try:
-        for i, (omega, z) in enumerate(timeline):
-            if cancel is not None and cancel():
-                raise BakeCancelled(f"map bake cancelled at frame {i}/{len(scene_frames)}")
-            Vf = positions[i] if positions is not None else None
-            fr = up.frame(omega, z, Vf)
-            fr_frames = corner_frames(obj.data, loops, inputs.uv_name, Vf) if loops is not None else None
-            baker.write_frame(scene_frames[i], fr, fr_frames)
-            if progress is not None:
-                progress(i + 1, len(scene_frames))
-        files = baker.commit(scene_frames)
-    except BaseException:
-        baker.discard()
-        raise
-    sidecar = files[-1]
-    obj[MAPS_KEY] = {"sidecar": bake_scene.resolve_output_dir(str(sidecar))[1]}  # '//'-relative when saved
-    rep = dict(baker.report)
-    log.info("maps of '%s': %d frames at %d x %d into %s", obj.name, len(scene_frames), spec.resolution,
-             spec.resolution, folder)
-    return MapsResult(sidecar, files, scene_frames[0], scene_frames[-1], rep, time.perf_counter() - t0)
+def frames_per_frame(obj: bpy.types.Object, inputs: MapInputs, positions: np.ndarray,
+                     indices: range | None = None, loops: np.ndarray | None = None) -> list[CornerFrames]:
+    """The tangent frames of a deforming base at its sampled coarse ``positions (n, nV, 3)`` (the
+    frames ``indices``, default all): the normal map of each frame is baked in that frame's
+    frames (main thread; ``calc_tangents`` on a moved copy of the mesh)."""
+    me = obj.data
+    if loops is None:
+        loops = corner_loops(me, bridge.snapshot(obj))
+    idx = range(len(positions)) if indices is None else indices
+    return [corner_frames(me, loops, inputs.uv_name, positions[i]) for i in idx]
 
 
 def read_sidecar(path: str | Path) -> dict:

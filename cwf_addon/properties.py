@@ -57,6 +57,11 @@ def setting_property(name: str, **overrides):
         return BoolProperty(**kw, **overrides)
     if s.kind is str and s.choices:  # an enum: Blender offers only the choices
         return EnumProperty(**kw, items=list(s.choices), **overrides)
+    if s.kind is tuple:  # a set of choices: an enum of flags (a set of their ids)
+        return EnumProperty(**{**kw, "default": set(s.default)}, items=list(s.choices), options={"ENUM_FLAG"},
+                            **overrides)
+    if s.kind is int and s.choices:  # an integer out of a few (a bit depth): an enum of their texts
+        return EnumProperty(**{**kw, "default": str(s.default)}, items=list(s.choices), **overrides)
     if s.kind is str:
         return StringProperty(**kw, **overrides)
     if s.kind not in (int, float):
@@ -373,8 +378,36 @@ class CacheFolderSetting:
     output_dir: setting_property("out", subtype="DIR_PATH")  # type: ignore[valid-type]
 
 
-class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
-    """Bake settings (on the coarse object) and the bake record (on both objects)."""
+class MapSettings:
+    """The wrinkle-map settings (``CWF_PG_bake`` and the map bake operator), the MAPS bake's fields
+    (``pipeline.bake_request``): ``map_*`` where the request's name alone would be unclear."""
+
+    maps_dir: setting_property("maps_out", subtype="DIR_PATH")  # type: ignore[valid-type]
+    map_resolution: setting_property("map_resolution")  # type: ignore[valid-type]
+    maps: setting_property("maps")  # type: ignore[valid-type]
+    uv_map: setting_property("uv_map")  # type: ignore[valid-type]
+    map_margin: setting_property("map_margin")  # type: ignore[valid-type]
+    normal_convention: setting_property("normal_convention")  # type: ignore[valid-type]
+    normal_depth: setting_property("normal_depth")  # type: ignore[valid-type]
+    height_precision: setting_property("height_precision")  # type: ignore[valid-type]
+    use_maps: setting_property("use_maps")  # type: ignore[valid-type]
+
+    def map_values(self) -> dict:
+        """These properties as the bake request's MAPS fields (``api.bake_request`` keywords)."""
+        return {"out": self.maps_dir, "resolution": self.map_resolution, "maps": tuple(sorted(self.maps)),
+                "uv_map": self.uv_map or None, "margin": self.map_margin, "normal_convention": self.normal_convention,
+                "normal_depth": int(self.normal_depth), "height_precision": self.height_precision,
+                "use_maps": self.use_maps}
+
+
+#: the MapSettings properties, remembered by the map bake operator on ``CWF_PG_bake``
+MAP_SETTING_NAMES = ("maps_dir", "map_resolution", "maps", "uv_map", "map_margin", "normal_convention", "normal_depth",
+                     "height_precision", "use_maps")
+
+
+class CWF_PG_bake(BakeSettings, CacheFolderSetting, MapSettings, bpy.types.PropertyGroup):
+    """Bake settings (on the coarse object) and the bake record (on both objects; a MAPS bake's on
+    the object itself, which plays the maps)."""
 
     mode: setting_property("mode")  # type: ignore[valid-type]
     offset_only: setting_property("offset_only")  # type: ignore[valid-type]
@@ -390,6 +423,12 @@ class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
     baked_vertices: IntProperty(name="Baked Vertices")  # type: ignore[valid-type]
     baked_action: StringProperty(name="Baked Action")  # type: ignore[valid-type]
     source_hidden: BoolProperty(name="Source Hidden By Bake", default=False)  # type: ignore[valid-type]
+    # the object the bake was made of, by name (a duplicate's copied record names the original)
+    baked_object: StringProperty(name="Baked Object Name")  # type: ignore[valid-type]
+    # a MAPS bake: what the maps are (the rest is in their sidecar, the last of baked_files)
+    baked_resolution: IntProperty(name="Baked Resolution")  # type: ignore[valid-type]
+    baked_maps: StringProperty(name="Baked Maps", description="The maps baked, comma-separated")  # type: ignore[valid-type]
+    baked_uv_map: StringProperty(name="Baked UV Map")  # type: ignore[valid-type]
     # the object's persistent id in its caches' names and owner records (pipeline.cache_files),
     # drawn at its first bake; a duplicate that shares it gets its own at its first bake
     cache_id: StringProperty(name="Cache Id")  # type: ignore[valid-type]

@@ -1,4 +1,4 @@
-"""Bake operators: shape keys, PC2 point cache, remove bake, select the source.
+"""Bake operators: shape keys, PC2 point cache, wrinkle maps, remove bake, select the source.
 
 In the UI (``invoke`` with a window) a bake runs like the solve: :class:`BakeTask` samples a
 deforming base on the main thread a few frames per timer tick, a worker process upsamples and
@@ -8,7 +8,8 @@ main thread installs the result; progress in the status bar and the Bake panel, 
 leave the scene and files as they were.  ``execute`` (scripts, ``-b``) blocks.
 
 After a bake the baked object is selected and active, so its panel (what it is, Remove Bake,
-Select Source) is what the sidebar shows.
+Select Source) is what the sidebar shows; a map bake has no baked object (the maps are on the
+object itself), whose Bake panel then shows the maps, Use/Remove Wrinkle Maps and Remove Bake.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from ..cwf_addon import api, bake_scene, jobs
 from ..cwf_addon.bake_session import BakeTask, bake_report
 from ..cwf_addon.jobs import JobKind
 from ..cwf_addon.modes import select_only
-from ..cwf_addon.properties import BakeSettings, CacheFolderSetting
+from ..cwf_addon.properties import MAP_SETTING_NAMES, BakeSettings, CacheFolderSetting, MapSettings
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import BakeCancelled
 from ._common import USER_ERRORS, object_mode, poll_idle, poll_mesh
@@ -74,12 +75,16 @@ class _BakeOp(BakeSettings, ModalJob):
         return self.start_job(context, JobKind.BAKE, task)
 
     def _request(self, obj: bpy.types.Object) -> BakeRequest:
-        """The checked request of this bake from the operator's properties (``CacheFolderSetting``'s
-        folder on the PC2 bake only); ``offset_only`` is the object's Bake panel setting."""
+        """The checked request of this bake from the operator's properties (those of its mode:
+        ``_mode_values``); ``offset_only`` is the object's Bake panel setting."""
         frames = None if self.use_keyframe_range else (self.frame_start, self.frame_end)
-        folder = {"out": self.output_dir} if isinstance(self, CacheFolderSetting) else {}
         return api.bake_request(obj, mode=self.MODE, levels=self.levels, frames=frames, scale=self.scale,
-                                hide_source=self.hide_source, allow_provisional=self.allow_provisional, **folder)
+                                allow_provisional=self.allow_provisional, **self._mode_values())
+
+    def _mode_values(self) -> dict:
+        """The request's fields only this operator's mode has (the PC2 bake's folder)."""
+        folder = {"out": self.output_dir} if isinstance(self, CacheFolderSetting) else {}
+        return {"hide_source": self.hide_source, **folder}
 
     def _remember(self, obj: bpy.types.Object) -> None:
         s = obj.cwf_bake
@@ -136,6 +141,31 @@ class CWF_OT_bake_pc2(_BakeOp, CacheFolderSetting, bpy.types.Operator):
             cls.poll_message_set("Save the .blend first: the cache folder is relative to it")
             return False
         return True
+
+
+class CWF_OT_bake_maps(_BakeOp, MapSettings, bpy.types.Operator):
+    """Bake the solved wrinkles to animated height and normal maps in the mesh's UV map (image sequences), played on the mesh itself"""
+
+    bl_idname = "cwf.bake_maps"
+    bl_label = "Bake Wrinkle Maps"
+    MODE = "MAPS"
+    SETTINGS = (*(n for n in _BakeOp.SETTINGS if n != "hide_source"), *MAP_SETTING_NAMES)
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if not _poll_solved(cls, context):
+            return False
+        obj = context.active_object
+        if not len(obj.data.uv_layers):
+            cls.poll_message_set("The mesh has no UV map: unwrap it first (UV > Smart UV Project)")
+            return False
+        if not bpy.data.filepath and obj.cwf_bake.maps_dir.startswith("//"):
+            cls.poll_message_set("Save the .blend first: the maps folder is relative to it")
+            return False
+        return True
+
+    def _mode_values(self) -> dict:
+        return self.map_values()
 
 
 class CWF_OT_remove_bake(bpy.types.Operator):
@@ -196,4 +226,4 @@ class CWF_OT_select_source(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_remove_bake, CWF_OT_select_source)
+CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_bake_maps, CWF_OT_remove_bake, CWF_OT_select_source)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..cwf_addon import api, material_maps
-from ..cwf_addon.maps import MAPS_KEY
+from ..cwf_addon.maps import maps_record
 from ._common import poll_idle, poll_mesh, run_on_active
 
 
@@ -20,8 +20,8 @@ class CWF_OT_apply_maps(bpy.types.Operator):
     def poll(cls, context: bpy.types.Context) -> bool:
         if not (poll_mesh(cls, context) and poll_idle(cls, context)):
             return False
-        if context.active_object.get(MAPS_KEY) is None:
-            cls.poll_message_set("The active object has no baked wrinkle maps: bake them first")
+        if maps_record(context.active_object) is None:
+            cls.poll_message_set("The active object has no baked wrinkle maps: bake them first (Bake To: Wrinkle Maps)")
             return False
         return True
 

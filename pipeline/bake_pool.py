@@ -34,10 +34,11 @@ import numpy as np
 
 from .guards import WorkerLostError, reset_in_child
 
-__all__ = ["supports", "iter_positions", "iter_frames", "WorkerLostError"]
+__all__ = ["supports", "iter_positions", "iter_frames", "iter_maps", "WorkerLostError"]
 
 _UP: Any = None
 _SCALE = 1.0
+_BAKER: Any = None  # a map bake's pipeline.maps.MapBaker (iter_maps)
 _STOP_TIMEOUT = 5.0  # s a worker gets to exit after SIGTERM before SIGKILL
 
 
@@ -53,10 +54,10 @@ def supports(upsampler: Any) -> bool:
     )
 
 
-def _init(upsampler: Any, scale: float) -> None:
-    global _UP, _SCALE
+def _init(upsampler: Any, scale: float, baker: Any = None) -> None:
+    global _UP, _SCALE, _BAKER
     reset_in_child()
-    _UP, _SCALE = upsampler, float(scale)
+    _UP, _SCALE, _BAKER = upsampler, float(scale), baker
 
 
 def _real_z32(frame: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -75,7 +76,7 @@ class _Pool:
     always reading when its next task is sent.
     """
 
-    def __init__(self, processes: int, upsampler: Any, scale: float, fn: Callable[[Any], Any]) -> None:
+    def __init__(self, processes: int, upsampler: Any, scale: float, fn: Callable[[Any], Any], baker: Any = None) -> None:
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         self.procs: list[Any] = []
@@ -83,7 +84,7 @@ class _Pool:
         try:
             for _ in range(int(processes)):
                 parent, child = ctx.Pipe()
-                p = ctx.Process(target=_worker_main, args=(child, upsampler, scale, fn), daemon=True)
+                p = ctx.Process(target=_worker_main, args=(child, upsampler, scale, fn, baker), daemon=True)
                 p.start()
                 child.close()
                 self.procs.append(p)
@@ -167,8 +168,8 @@ class _Pool:
 _END = object()
 
 
-def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[Any], Any]) -> None:
-    _init(upsampler, scale)
+def _worker_main(conn: Connection, upsampler: Any, scale: float, fn: Callable[[Any], Any], baker: Any = None) -> None:
+    _init(upsampler, scale, baker)
     while True:
         try:
             i, item = conn.recv()
@@ -234,5 +235,23 @@ def iter_positions(
             out = np.multiply(N32, zr[:, None])
             out += P32
             yield out
+    finally:
+        pool.stop()
+
+
+def _maps(args: tuple) -> list[str]:
+    frame, omega, z, V, frames = args
+    return [str(p) for p in _BAKER.write_frame(frame, _UP.frame(omega, z, V), frames)]
+
+
+def iter_maps(upsampler: Any, baker: Any, items: Iterable[tuple], *, processes: int = 2) -> Iterator[list[str]]:
+    """Stage the wrinkle maps of each frame in worker processes: ``items`` are ``(scene frame,
+    omega, z, V or None, CornerFrames or None)``; each worker upsamples its frame and writes its
+    maps with ``baker`` (``pipeline.maps.MapBaker``, built once in the parent and inherited by the
+    forked workers), and sends back only the staged files' paths, in order.  The files are the
+    bytes one process writes.  A dead worker raises :class:`WorkerLostError`."""
+    pool = _Pool(processes, upsampler, 1.0, _maps, baker)
+    try:
+        yield from pool.ordered(iter(items))
     finally:
         pool.stop()

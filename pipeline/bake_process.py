@@ -7,8 +7,10 @@ process nothing is shared.  The parent writes the bake's input (the checked
 ``bake_request.BakeRequest`` as JSON, the coarse mesh, one coarse frame per scene frame) to an
 ``.npz``, the child (``python -c BOOT ext_root in.npz out_dir``) upsamples and displaces every
 frame (``fine_positions.iter_fine_positions``) and writes the PC2 file (atomically,
-``pc2.PC2Writer``) or the shape-key frames, printing one JSON line per frame.  SIGTERM (cancel)
-aborts the writer, so no partial or temporary file is left.  No bpy, here or in the child.
+``pc2.PC2Writer``) or the shape-key frames, or stages a MAPS bake's maps
+(``pipeline.maps.bake.write_frames``, the inputs the main thread read from the mesh in
+``maps.npz``), printing one JSON line per frame.  SIGTERM (cancel) aborts the writer, so no
+partial or temporary file is left (the staged maps are removed).  No bpy, here or in the child.
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +34,7 @@ from . import pc2
 from .bake_request import BakeRequest
 from .errors import BakeError
 from .fine_positions import BakeFrames
+from .maps import CornerFrames, MapInputs
 from .timeline import Timeline
 from .worker_process import child_env, python_executable
 
@@ -45,19 +50,52 @@ BOOT = (
 )
 
 
+@dataclass
+class MapsWork:
+    """A MAPS bake's part of the child's input: the inputs read from the mesh, the folder and the
+    staging folder, and a deforming base's tangent frames per frame (or None)."""
+
+    inputs: MapInputs
+    folder: Path
+    staging: Path
+    frames: list[CornerFrames] | None = None
+
+
 def write_request(
     path: str | os.PathLike[str], request: BakeRequest, timeline: Timeline, V: np.ndarray, F: np.ndarray,
-    positions: np.ndarray | None, pc2_path: str | os.PathLike[str] | None,
+    positions: np.ndarray | None, pc2_path: str | os.PathLike[str] | None, maps: MapsWork | None = None,
 ) -> None:
     """The child's input file: the checked ``request`` (as JSON), the coarse mesh ``V (nV, 3)``,
     ``F (nF, 3)``, one coarse ``omega (nE,)``, ``z (nV,)`` per scene frame of ``timeline``, a
-    deforming base's ``positions (n, nV, 3)`` (or None) and the PC2 file to write (a PC2 bake)."""
+    deforming base's ``positions (n, nV, 3)`` (or None) and the PC2 file to write (a PC2 bake);
+    a MAPS bake's ``maps`` (its inputs go to ``maps.npz`` beside ``path``)."""
     coarse = list(timeline)  # one (omega, z) per scene frame: small, cheap here
     z = np.stack([c[1] for c in coarse]).astype(np.complex128)
     extra = {} if positions is None else {"positions": np.asarray(positions, dtype=np.float64)}
+    if maps is not None:
+        maps.inputs.save(Path(path).with_name("maps.npz"), maps.frames)
+        extra.update(maps_out=np.array(str(maps.folder)), maps_staging=np.array(str(maps.staging)))
     np.savez(path, request=np.array(request.canonical()), V=V, F=F, omega=np.stack([c[0] for c in coarse]),
              z_re=z.real, z_im=z.imag, pc2_path=np.array(str(pc2_path or "")), start=np.array(float(timeline.frame_start)),
              **extra)
+
+
+def _bake_maps(req: Any, in_path: str, up: Any, omega: np.ndarray, z: np.ndarray, positions: np.ndarray | None,
+               out: Path, progress: Any) -> None:
+    """The child's MAPS bake: stage every frame's maps (removed again on error or SIGTERM)."""
+    from .maps.bake import MapBaker, write_frames
+
+    where = Path(in_path).with_name("maps.npz")
+    inputs, frames = MapInputs.load(where), MapInputs.load_frames(where)
+    baker = MapBaker(inputs, up.faces, str(req["maps_out"]), staging=str(req["maps_staging"]))
+    scene = int(float(req["start"])) + np.arange(omega.shape[0])
+    try:
+        write_frames(baker, up, zip(omega, z, strict=True), scene, positions=positions, frames=frames,
+                     progress=progress)
+    except BaseException:
+        baker.discard()
+        raise
+    (out / "maps_report.json").write_text(json.dumps({**baker.report, "n_fine": int(up.n_vertices)}))
 
 
 def _emit(msg: dict) -> None:
@@ -82,6 +120,14 @@ def main(argv: list[str]) -> int:
         omega, z = req["omega"], req["z_re"] + 1j * req["z_im"]
         n = omega.shape[0]
         positions = req["positions"] if "positions" in req.files else None
+
+        def progress(i: int, total: int) -> None:
+            _emit({"type": "progress", "i": i, "n": total})
+
+        if request.mode == "MAPS":
+            _bake_maps(req, argv[0], up, omega, z, positions, out, progress)
+            _emit({"type": "done"})
+            return 0
         rest = getattr(up, "positions", None)
         if rest is None or np.shape(rest) != (int(up.n_vertices), 3):
             rest = up.frame(omega[0], z[0]).positions
@@ -89,10 +135,6 @@ def main(argv: list[str]) -> int:
         np.savez(out / "mesh.npz", rest=rest, faces=np.asarray(up.faces))
         fine = iter_fine_positions(up, zip(omega, z, strict=True), scale=request.scale, positions=positions,
                                    offset_rest=rest if request.offset_only else None)
-
-        def progress(i: int, total: int) -> None:
-            _emit({"type": "progress", "i": i, "n": total})
-
         if request.mode == "PC2":
             bake_pc2(fine, int(up.n_vertices), str(req["pc2_path"]), n_frames=n, start=float(req["start"]),
                      progress=progress)
@@ -126,13 +168,13 @@ class BakeProcess:
     @classmethod
     def start(
         cls, request: BakeRequest, timeline: Timeline, V: np.ndarray, F: np.ndarray, positions: np.ndarray | None,
-        pc2_path: str | os.PathLike[str] | None,
+        pc2_path: str | os.PathLike[str] | None, maps: MapsWork | None = None,
     ) -> BakeProcess:
         """Start the child on a planned bake (see :func:`write_request` for the arguments)."""
         tmp = tempfile.mkdtemp(prefix="cwf_bake_")
         path = os.path.join(tmp, "in.npz")
         try:
-            write_request(path, request, timeline, V, F, positions, pc2_path)
+            write_request(path, request, timeline, V, F, positions, pc2_path, maps)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -166,9 +208,17 @@ class BakeProcess:
             return self._state
 
     def result(self) -> BakeFrames:
-        """The finished bake's fine mesh and (shape keys) frames; the PC2 file is written."""
+        """The finished bake's fine mesh and (shape keys) frames; the PC2 file is written (a MAPS
+        bake: no mesh, the maps staged, the baker's report in ``info``)."""
         if self.poll() != "done":
             raise BakeError(self.error or "the bake is not done")
+        report = os.path.join(self.tmp, "maps_report.json")
+        if os.path.exists(report):
+            with open(report, encoding="utf-8") as fh:
+                info = json.load(fh)
+            empty = np.zeros((0, 3), dtype=np.float32)
+            n_fine = int(info.pop("n_fine"))
+            return BakeFrames(empty, empty.astype(np.int64), n_fine, None, self.t_start, time.perf_counter(), info=info)
         with np.load(os.path.join(self.tmp, "mesh.npz")) as m:
             rest, faces = m["rest"], m["faces"]
         fpath = os.path.join(self.tmp, "frames.npy")

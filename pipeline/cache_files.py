@@ -15,6 +15,13 @@ object but owned by another object or by another .blend (e.g. the copy a .blend 
 is left alone.  A cache whose .blend no longer exists at the recorded path (the project was
 moved, or it was baked before the .blend was first saved) counts as its object's own.
 
+A wrinkle-map bake (``pipeline.maps``) writes a *sequence*: ``<name>_height.<frame>.exr``,
+``<name>_normal.<frame>.png`` and the sidecar ``<name>_maps.json`` (the names the issue and the
+engines' importers want, so no key in them).  Its one owner record is the sidecar's
+(``.<name>_maps.json.owner``), and every frame of the sequence is owned by it
+(:func:`record_holder`): the same checks keep one object's maps from being written over or
+deleted by another's.
+
 No bpy.
 """
 
@@ -23,11 +30,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import secrets
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-__all__ = ["Owner", "cache_name", "owner_path", "read_owner", "write_owner", "owned_by", "remove", "new_cache_id"]
+__all__ = ["Owner", "cache_name", "owner_path", "read_owner", "write_owner", "owned_by", "remove", "new_cache_id",
+           "record_holder", "MAP_SIDECAR_SUFFIX", "MAP_FRAME_TAIL"]
 
 OWNER_SUFFIX = ".owner"
 #: hex digits of the owner key in a cache's name (32 bits: two owners in one folder share a name
@@ -63,10 +72,25 @@ def cache_name(clean_name: str, owner: Owner, ext: str) -> str:
     return f"{clean_name}-{owner.key}{ext}"
 
 
+#: the sidecar of a map sequence: ``<name>_maps.json``
+MAP_SIDECAR_SUFFIX = "_maps.json"
+#: what follows ``<name>`` in a map sequence's frame file (``pipeline.maps.writers.map_file_name``)
+MAP_FRAME_TAIL = r"_(?:height\.-?\d+\.exr|normal\.-?\d+\.png)"
+_MAP_FRAME = re.compile(rf"(?P<stem>.+){MAP_FRAME_TAIL}")
+
+
+def record_holder(path: str | os.PathLike[str]) -> Path:
+    """The file whose owner record covers ``path``: ``path`` itself (a point cache, a sidecar), or
+    for a frame of a map sequence its sidecar (``Ball_height.0007.exr`` -> ``Ball_maps.json``)."""
+    path = Path(path)
+    m = _MAP_FRAME.fullmatch(path.name)
+    return path.with_name(f"{m['stem']}{MAP_SIDECAR_SUFFIX}") if m else path
+
+
 def owner_path(cache: str | os.PathLike[str]) -> Path:
-    """The owner record beside ``cache``: ``.<name>.owner``."""
-    cache = Path(cache)
-    return cache.with_name(f".{cache.name}{OWNER_SUFFIX}")
+    """The owner record of ``cache``: ``.<name>.owner`` beside it (of its sidecar, for a map frame)."""
+    holder = record_holder(cache)
+    return holder.with_name(f".{holder.name}{OWNER_SUFFIX}")
 
 
 def read_owner(cache: str | os.PathLike[str]) -> Owner | None:
@@ -102,15 +126,16 @@ def owned_by(cache: str | os.PathLike[str], owner: Owner) -> bool:
 
 
 def remove(cache: str | os.PathLike[str]) -> bool:
-    """Delete ``cache`` and its owner record; True when the cache was there.  ``OSError`` (other than
-    a missing file) propagates."""
+    """Delete ``cache`` and its owner record (a map frame: the record stays with its sidecar);
+    True when the cache was there.  ``OSError`` (other than a missing file) propagates."""
     cache = Path(cache)
     try:
         cache.unlink()
         found = True
     except FileNotFoundError:
         found = False
-    owner_path(cache).unlink(missing_ok=True)
+    if record_holder(cache) == cache:
+        owner_path(cache).unlink(missing_ok=True)
     return found
 
 

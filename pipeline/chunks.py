@@ -25,6 +25,14 @@ Frames are computed exactly as a one-process bake computes them
 (``fine_positions.iter_fine_positions`` over the same ``Timeline``), and the header is the one
 ``pc2.PC2Writer`` writes, so the finished file is bit-identical to a one-process bake.
 
+A MAPS bake's job (``request.mode == "MAPS"``) has no staging cache: ``maps.npz`` holds what the
+maps are sampled with (``pipeline.maps.MapInputs``: the UV map, the tangent frames, a deforming
+base's frames per baked frame; its hash in ``job.json``), each chunk stages its frames' images
+in the job's ``maps.staging/`` (``pipeline.maps.bake.write_frames``, the loop of a one-process
+bake) and records a hash of each frame's files, and :func:`finish_bake` checks them and swaps the
+whole sequence into the maps folder (``pipeline.maps.bake.finish``).  The images of a frame are
+the same bytes whichever process wrote them.
+
 A *solve job* (``<Name>.cwfsolve/``): ``payload.npz`` (the solver input of all keyframe pairs,
 ``solver.worker``'s format) and ``job.json``; :func:`solve_pair` solves one pair into
 ``pair_<k>.npz`` and :func:`gather_solve` stacks all of them (naming the missing pairs).
@@ -52,6 +60,7 @@ import numpy as np
 
 from . import pc2, settings
 from .bake_request import BakeRequest
+from .cache_files import MAP_SIDECAR_SUFFIX
 from .errors import BakeError, CWFError, SettingError, SolveError, user_errors
 from .timeline import Segment, SolvedSource, Timeline, guide_frames
 
@@ -61,6 +70,8 @@ __all__ = [
     "fine_vertex_count",
 ]
 BAKE_SUFFIX = ".cwfbake"
+#: the bake modes a farm or cluster bake can do
+FARM_MODES = ("PC2", "MAPS")
 #: the arrays every solve payload has (``solver.worker``'s format; ``positions``, a moving base's,
 #: is optional)
 PAYLOAD_ARRAYS = ("task", "V", "F", "n_frames", "omega", "amp", "z", "face_flag", "has_flag")
@@ -139,7 +150,9 @@ def _is_sha256(v: Any) -> bool:
 
 #: a ``job.json`` field's check and what it must be (the message of a malformed field)
 _FIELDS: dict[str, tuple[Any, str]] = {
-    "target": (lambda v: _is_name(v) and v.endswith(".pc2"), "the file name of a .pc2 cache"),
+    "target": (lambda v: _is_name(v) and v.endswith((".pc2", MAP_SIDECAR_SUFFIX)),
+               "the file name of a .pc2 cache or of a maps sidecar"),
+    "maps_sha256": (_is_sha256, "a SHA-256 hex digest"),
     "staging": (_is_name, "a file name"),
     "n_verts": (_is_count, "a whole number >= 1"),
     "n_pairs": (_is_count, "a whole number >= 1"),
@@ -251,23 +264,49 @@ class BakeJob(_Job):
         job = super().open(path)
         where = f"bake job file {job.path / 'job.json'}"
         request = BakeRequest.from_json(job.meta.get("request"), where)
-        if request.mode != "PC2" or request.frames is None:
-            raise BakeError(f"{where}: a farm bake is a PC2 bake of given frames, got mode {request.mode!r}, "
+        if request.mode not in FARM_MODES or request.frames is None:
+            raise BakeError(f"{where}: a farm bake is a PC2 or MAPS bake of given frames, got mode {request.mode!r}, "
                             f"frames {request.frames!r}: run the prepare command again")
-        return replace(job, request=request)
+        job = replace(job, request=request)
+        if job.maps:
+            job.require("maps_sha256")
+        return job
+
+    @property
+    def maps(self) -> bool:
+        """A MAPS bake (staged images, no staging cache)."""
+        return self.request.mode == "MAPS"
 
     @property
     def target(self) -> Path:
+        """The final cache, or the maps' sidecar."""
         return self.path.parent / self.meta["target"]
 
     @property
     def staging(self) -> Path:
-        return self.path.parent / self.meta["staging"]
+        """The staging cache beside the target, or the maps' staging folder in the job."""
+        return (self.path if self.maps else self.path.parent) / self.meta["staging"]
 
     @property
     def previous(self) -> Path:
-        """Where a finish that keeps its job puts the cache it replaces (see :func:`finish_bake`)."""
-        return self.path / "previous.pc2"
+        """Where a finish that keeps its job puts the cache (the maps) it replaces (see :func:`finish_bake`)."""
+        return self.path / ("previous.maps" if self.maps else "previous.pc2")
+
+    def map_inputs(self) -> tuple[Any, list[Any] | None]:
+        """``(MapInputs, tangent frames per baked frame or None)`` of a MAPS job, from exactly the
+        ``maps.npz`` bytes prepared (else :class:`BakeError`)."""
+        from .maps import MapInputs
+
+        where = self.path / "maps.npz"
+        with _checked_npz(where, self.meta["maps_sha256"], BakeError, "bake") as d:
+            try:
+                inputs, frames = MapInputs.from_npz(d), MapInputs.frames_from_npz(d)
+            except (TypeError, ValueError, CWFError) as exc:  # a malformed head or arrays
+                raise BakeError(f"{where} cannot be read ({exc}): prepare the bake again") from exc
+        if frames is not None and len(frames) != self.frame_end - self.frame_start + 1:
+            raise BakeError(f"{where} has tangent frames of {len(frames)} frames, the bake has "
+                            f"{self.frame_end - self.frame_start + 1}: prepare the bake again")
+        return inputs, frames
 
     @property
     def frame_start(self) -> int:
@@ -326,22 +365,50 @@ def prepare_bake(
     n_verts: int,
     positions: np.ndarray | None = None,
     info: dict[str, Any] | None = None,
+    maps: Any = None,
+    map_frames: list[Any] | None = None,
 ) -> BakeJob:
-    """Write the job folder and allocate the staging cache; returns the job.
+    """Write the job folder and allocate the staging cache (a MAPS bake: its inputs and staging
+    folder); returns the job.
 
-    ``request``: a PC2 bake of given ``frames`` (checked when it was made); ``target``: the final
-    ``.pc2`` (the job folder and the staging file sit beside it); ``n_verts``: fine vertex count
-    of ``request.levels`` levels; ``positions (n_frames, nV, 3)``: a deforming base's coarse
-    positions per baked frame; ``info``: extra JSON fields (the Blender side stores the object
-    name and fingerprints there).  Re-preparing a job discards its finished chunks.
+    ``request``: a PC2 or MAPS bake of given ``frames`` (checked when it was made); ``target``:
+    the final ``.pc2`` or the maps' sidecar (the job folder and a staging cache sit beside it);
+    ``n_verts``: fine vertex count of ``request.levels`` levels; ``positions (n_frames, nV, 3)``: a
+    deforming base's coarse positions per baked frame; ``maps`` (``pipeline.maps.MapInputs``) and
+    ``map_frames`` (its tangent frames per baked frame, or None) of a MAPS bake; ``info``: extra
+    JSON fields (the Blender side stores the object name and fingerprints there).  Re-preparing a
+    job discards its finished chunks.
     """
     job_dir, target = Path(job_dir), Path(target)
-    if request.mode != "PC2" or request.frames is None:
-        raise BakeError(f"a farm bake is a PC2 bake of given frames, got mode {request.mode!r}, frames {request.frames!r}")
+    if request.mode not in FARM_MODES or request.frames is None:
+        raise BakeError(f"a farm bake is a PC2 or MAPS bake of given frames, got mode {request.mode!r}, "
+                        f"frames {request.frames!r}")
+    if (request.mode == "MAPS") != (maps is not None):
+        raise BakeError(f"a {request.mode} farm bake {'needs' if maps is None else 'takes no'} map inputs")
     first, last = request.frames
     Timeline(list(source.segments), first, last)  # refuses an empty range or bad segments
     if job_dir.parent != target.parent:
         raise BakeError(f"the bake job {job_dir} must be in the cache's folder {target.parent}")
+    job_dir.mkdir(parents=True, exist_ok=True)
+    discard_chunks(job_dir)
+    _save_npz_atomic(job_dir / "source.npz", _source_arrays(source, request, positions))
+    meta = {
+        "kind": "bake", "version": BakeJob.VERSION, "target": target.name,
+        "staging": "maps.staging" if maps is not None else f".{target.name}.farm",
+        "request": request.to_json(), "n_verts": int(n_verts), "deforming": positions is not None,
+        "source_sha256": file_digest(job_dir / "source.npz"), **(info or {}),
+    }
+    job = BakeJob(job_dir, meta, request)
+    if maps is not None:
+        _stage_maps(job, maps, map_frames)
+    else:
+        _allocate_cache(job)
+    _write_atomic(job_dir / "job.json", json.dumps(job.meta, indent=1).encode())
+    return job
+
+
+def _source_arrays(source: SolvedSource, request: BakeRequest, positions: np.ndarray | None) -> dict[str, np.ndarray]:
+    """``source.npz``: the request, the coarse mesh, the solved segments, a moving base's positions."""
     arrays: dict[str, np.ndarray] = {
         "request": np.array(request.canonical()),
         "V": np.asarray(source.V, dtype=np.float64), "F": np.asarray(source.F, dtype=np.int64),
@@ -354,15 +421,11 @@ def prepare_bake(
         arrays[f"times_{i}"] = np.asarray(s.frames.times)
     if positions is not None:
         arrays["positions"] = np.asarray(positions, dtype=np.float64)
-    job_dir.mkdir(parents=True, exist_ok=True)
-    discard_chunks(job_dir)
-    _save_npz_atomic(job_dir / "source.npz", arrays)
-    meta = {
-        "kind": "bake", "version": BakeJob.VERSION, "target": target.name, "staging": f".{target.name}.farm",
-        "request": request.to_json(), "n_verts": int(n_verts), "deforming": positions is not None,
-        "source_sha256": file_digest(job_dir / "source.npz"), **(info or {}),
-    }
-    job = BakeJob(job_dir, meta, request)
+    return arrays
+
+
+def _allocate_cache(job: BakeJob) -> None:
+    """The staging cache at its full size (frames not yet baked are a sparse hole of zeros)."""
     header = job.header
     try:
         with open(job.staging, "wb") as fh:
@@ -371,8 +434,22 @@ def prepare_bake(
     except OSError as exc:
         job.staging.unlink(missing_ok=True)
         raise BakeError(f"cannot allocate the cache {job.staging} ({header.file_size:,} bytes): {exc.strerror}") from exc
-    _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
-    return job
+
+
+def _stage_maps(job: BakeJob, maps: Any, map_frames: list[Any] | None) -> None:
+    """A MAPS job's ``maps.npz`` (its hash into ``job.meta``) and empty staging folder."""
+    n = job.frame_end - job.frame_start + 1
+    if map_frames is not None and len(map_frames) != n:
+        raise BakeError(f"a MAPS farm bake of {n} frames got tangent frames of {len(map_frames)}")
+    shutil.rmtree(job.staging, ignore_errors=True)  # a re-prepare starts the frames again
+    try:
+        job.staging.mkdir(parents=True)
+        tmp = job.path / f".maps.{os.getpid()}.tmp.npz"
+        maps.save(tmp, map_frames)
+        os.replace(tmp, job.path / "maps.npz")
+    except OSError as exc:
+        raise BakeError(f"cannot write the map inputs into {job.path}: {exc.strerror or exc}") from exc
+    job.meta["maps_sha256"] = file_digest(job.path / "maps.npz")
 
 
 def discard_chunks(job_dir: Path) -> None:
@@ -388,8 +465,10 @@ def discard_bake(job: BakeJob) -> None:
     A chunk still running on a worker (a cancelled Dask task runs to its end) may write its
     marker meanwhile: the folder is first renamed out of its way, so the chunk finds no job
     folder and fails (its result is discarded anyway) instead of refilling the folder while it
-    is removed (seen once: an empty ``done/`` left behind by the failing-chunk test)."""
-    job.staging.unlink(missing_ok=True)
+    is removed (seen once: an empty ``done/`` left behind by the failing-chunk test).  A MAPS
+    job's staged images are in its folder."""
+    if not job.maps:
+        job.staging.unlink(missing_ok=True)
     _remove_folder(job.path)
 
 
@@ -449,6 +528,8 @@ def bake_chunk(
         raise BakeError(
             f"frames {first}-{last} are not inside the prepared bake's frames {job.frame_start}-{job.frame_end}"
         )
+    if job.maps:
+        return _bake_map_chunk(job, first, last, workers, progress)
     if not job.staging.is_file() or job.staging.stat().st_size != job.header.file_size:
         raise BakeError(f"the staging cache {job.staging} is missing or has the wrong size: run the prepare command again")
     source, positions = job.source()
@@ -480,12 +561,73 @@ def bake_chunk(
         raise BakeError(f"cannot write frames {first}-{last} into {job.staging}: {exc.strerror}") from exc
     finally:
         os.close(fd)
-    marker = {"frames": [first, last], "hashes": hashes, "bytes": len(hashes) * job.header.frame_bytes,
+    return _mark_done(job, first, last, hashes, len(hashes) * job.header.frame_bytes)
+
+
+def _mark_done(job: BakeJob, first: int, last: int, hashes: list[str], n_bytes: int) -> dict[str, Any]:
+    """Write a chunk's marker (after its frames are on disk) and return it."""
+    marker = {"frames": [first, last], "hashes": hashes, "bytes": int(n_bytes),
               "source_sha256": job.meta["source_sha256"], "host": os.uname().nodename if hasattr(os, "uname") else "",
               "pid": os.getpid()}
     (job.path / "done").mkdir(exist_ok=True)
     _write_atomic(job.path / "done" / f"{first:06d}-{last:06d}.json", json.dumps(marker).encode())
     return marker
+
+
+_BAKERS: dict[tuple, Any] = {}
+
+
+def _map_baker(job: BakeJob, inputs: Any, up: Any) -> Any:
+    """One map baker per job and process (a Dask worker runs many chunks of one job: the
+    rasterisation and weights are built once)."""
+    from .maps import MapBaker
+
+    key = (str(job.path.resolve()), job.meta["source_sha256"], job.meta["maps_sha256"])
+    with _UP_LOCK:
+        if key not in _BAKERS:
+            _BAKERS.clear()  # keep one: its matrices are hundreds of MB at 4096 x 4096
+            with user_errors(BakeError, "cannot prepare the maps on this machine: "):
+                _BAKERS[key] = MapBaker(inputs, up.faces, job.path.parent, staging=job.staging)
+        return _BAKERS[key]
+
+
+def map_frame_hash(job: BakeJob, maps: tuple[str, ...], object_name: str, frame: int) -> str | None:
+    """The hash of frame ``frame``'s staged images (in ``maps`` order), None when one is missing."""
+    from .maps.bake import frame_files
+
+    h = hashlib.blake2b(digest_size=16)
+    for path in frame_files(job.staging, object_name, maps, frame):
+        try:
+            h.update(path.read_bytes())
+        except OSError:
+            return None
+    return h.hexdigest()
+
+
+def _bake_map_chunk(job: BakeJob, first: int, last: int, workers: int,
+                    progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+    """:func:`bake_chunk` of a MAPS job: the frames' images staged in the job's staging folder by
+    the loop of a one-process bake, then one hash per frame (its images) in the marker."""
+    from .maps.bake import frame_files, write_frames
+
+    if not job.staging.is_dir():
+        raise BakeError(f"the maps' staging folder {job.staging} is missing: run the prepare command again")
+    source, positions = job.source()
+    inputs, frames = job.map_inputs()
+    up = _upsampler(job, source)
+    if int(up.n_vertices) != job.n_verts:
+        raise BakeError(f"the upsampler gives {up.n_vertices} fine vertices, the job expects {job.n_verts}")
+    baker = _map_baker(job, inputs, up)
+    lo, hi = first - job.frame_start, last - job.frame_start + 1
+    write_frames(baker, up, Timeline(list(source.segments), first, last), range(first, last + 1),
+                 positions=None if positions is None else positions[lo:hi],
+                 frames=None if frames is None else frames[lo:hi], workers=workers, progress=progress)
+    hashes = [map_frame_hash(job, inputs.spec.maps, inputs.object_name, f) for f in range(first, last + 1)]
+    if None in hashes:
+        raise BakeError(f"the maps of frame {first + hashes.index(None)} vanished from {job.staging} while baking")
+    n_bytes = sum(p.stat().st_size for f in range(first, last + 1)
+                  for p in frame_files(job.staging, inputs.object_name, inputs.spec.maps, f))
+    return _mark_done(job, first, last, hashes, n_bytes)
 
 
 def _pwrite_all(fd: int, data: memoryview, offset: int) -> None:
@@ -522,6 +664,12 @@ def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[in
     wanted = range(job.frame_start, job.frame_end + 1)
     missing = [f for f in wanted if f not in hashes]
     damaged: list[int] = []
+    if job.maps:
+        if verify:
+            inputs, _ = job.map_inputs()
+            damaged = [f for f in wanted if f in hashes
+                       and map_frame_hash(job, inputs.spec.maps, inputs.object_name, f) != hashes[f]]
+        return missing, damaged
     if verify and job.staging.is_file() and job.staging.stat().st_size == job.header.file_size:
         fb = job.header.frame_bytes
         with open(job.staging, "rb") as fh:
@@ -535,17 +683,21 @@ def check_bake(job: BakeJob, *, verify: bool = True) -> tuple[list[int], list[in
     return missing, damaged
 
 
-def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None, *, keep: bool = False) -> Path:
+def finish_bake(
+    job: BakeJob, checked: tuple[list[int], list[int]] | None = None, *, keep: bool = False,
+) -> Path | list[Path]:
     """Check every frame (:func:`check_bake`, or its result ``checked``) and rename the staging
-    cache onto the target.
+    cache onto the target (a MAPS job: swap the staged sequence into the maps folder).
 
     Raises :class:`BakeError` naming the missing or damaged frames (nothing renamed, the job
-    kept so the chunks can be re-run).  Returns the final cache path.  ``keep``: a cache already
-    at the target is moved into the job folder first (``previous.pc2``), so that
+    kept so the chunks can be re-run).  Returns the final cache path (a MAPS job: the sequence's
+    files, sidecar last).  ``keep``: a cache already at the target is moved into the job folder
+    first (``previous.pc2``; the previous maps into ``previous.maps/``), so that
     :func:`unfinish_bake` can put everything back until the job is discarded.
     """
-    if not job.staging.is_file():
-        raise BakeError(f"the staging cache {job.staging} is missing: run the prepare command again")
+    if not (job.staging.is_dir() if job.maps else job.staging.is_file()):
+        raise BakeError(f"the staging {'folder' if job.maps else 'cache'} {job.staging} is missing: "
+                        "run the prepare command again")
     missing, damaged = checked if checked is not None else check_bake(job)
     if missing or damaged:
         parts = []
@@ -556,6 +708,12 @@ def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None
         raise BakeError(
             f"the bake of {job.target.name} is incomplete: {'; '.join(parts)}: run bake-chunk for them, then finish again"
         )
+    if job.maps:
+        from .maps.bake import finish
+
+        inputs, _ = job.map_inputs()
+        return finish(job.path.parent, inputs.object_name, inputs.spec.maps, list(range(job.frame_start, job.frame_end + 1)),
+                      staging=job.staging, keep=job.previous if keep else None)
     header = pc2.read_pc2_header(job.staging)
     if header != job.header:
         raise BakeError(f"the staging cache {job.staging} has header {header}, expected {job.header}")
@@ -569,7 +727,14 @@ def finish_bake(job: BakeJob, checked: tuple[list[int], list[int]] | None = None
 
 def unfinish_bake(job: BakeJob) -> None:
     """Undo :func:`finish_bake` with ``keep``: the cache back to the staging file and a cache it
-    replaced back to the target, so the job can be finished again (nothing else of the job moved)."""
+    replaced back to the target, so the job can be finished again (nothing else of the job moved;
+    a MAPS job: the sequence back into its staging folder, the previous maps back in place)."""
+    if job.maps:
+        from .maps.bake import unfinish
+
+        inputs, _ = job.map_inputs()
+        unfinish(job.path.parent, inputs.object_name, inputs.spec.maps, staging=job.staging, keep=job.previous)
+        return
     if job.target.exists() and not job.staging.exists():
         os.replace(job.target, job.staging)
     if job.previous.exists():

@@ -43,7 +43,8 @@ __all__ = ["connect", "ship_code", "run_tasks", "TaskStats", "PIP_LINE", "Worker
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ("solver", "pipeline")
 #: what a TD installs on the workers (the versions this project tests with)
-PIP_LINE = "pip install numpy==1.26.4 scipy==1.16.3 libigl==2.6.3 dask==2026.8.0 distributed==2026.8.0"
+PIP_LINE = ("pip install numpy==1.26.4 scipy==1.16.3 libigl==2.6.3 dask==2026.8.0 distributed==2026.8.0"
+            " OpenEXR==3.5.3 pypng==0.20220715.0")  # the last two write wrinkle maps (a MAPS bake)
 _SCHEDULER = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+(:\d+)?/?$")
 
 _REMOTE_SRC = '''

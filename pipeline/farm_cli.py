@@ -3,6 +3,7 @@
 ::
 
     cwf_cli.py bake-prepare  --blend shot.blend --object Shirt --levels 3 --frames 1-200 --out //cwf_cache
+    cwf_cli.py bake-prepare  --blend shot.blend --object Shirt --mode maps --resolution 2048 --maps height,normal
     cwf_cli.py bake-chunk    --job /shared/shot/cwf_cache/Shirt.cwfbake --frames 101-200   # any order, in parallel
     cwf_cli.py bake-finish   --blend shot.blend --job /shared/shot/cwf_cache/Shirt.cwfbake  # verifies, attaches, saves
     cwf_cli.py solve-prepare --blend shot.blend --object Shirt --guide-frames 30 --job /shared/shot/Shirt.cwfsolve
@@ -62,16 +63,32 @@ def _positive(text: str) -> int:
     return v
 
 
+#: ``bake-prepare``'s map options (``cwf_cli.py``'s): the bake request's MAPS fields
+MAP_OPTIONS = (
+    ("--resolution", int, f"map width and height in pixels (default {default('map_resolution')})"),
+    ("--maps", str, "which maps, comma-separated (default: height,normal)"),
+    ("--uv-map", str, "the UV map (default: the active one)"),
+    ("--margin", int, f"pixels filled around the UV islands (default {default('map_margin')})"),
+    ("--normal-convention", str, "opengl (default) or directx"),
+    ("--normal-depth", int, "8 (default) or 16"),
+    ("--height-precision", str, "half (default) or full"),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cwf_cli.py", description="CWF farm commands (chunked bakes, per-pair solves).")
     sub = p.add_subparsers(dest="command", required=True)
     bp = sub.add_parser("bake-prepare", help="snapshot the solve, allocate the cache, write the bake job")
     bp.add_argument("--blend", required=True)
     bp.add_argument("--object", help="coarse object (default: as cwf_cli.py picks it)")
+    bp.add_argument("--mode", choices=("pc2", "maps"), default="pc2", help="a point cache or wrinkle maps")
     bp.add_argument("--levels", type=int, default=default("levels"))
     bp.add_argument("--frames", type=_frames, help="scene frames A-B (default: first to last keyframe)")
-    bp.add_argument("--out", default=default("out"), help="PC2 folder shared with the chunk machines ('//' = next to the .blend)")
+    bp.add_argument("--out", help="PC2 or maps folder shared with the chunk machines ('//' = next to the .blend; "
+                                  f"default {default('out')} or {default('maps_out')})")
     bp.add_argument("--scale", type=float, default=default("scale"))
+    for opt, kind, what in MAP_OPTIONS:
+        bp.add_argument(opt, type=kind, help=f"--mode maps: {what}")
     bp.add_argument("--allow-provisional", action="store_true",
                     help="bake a provisional solve (saved while a UI solve was still refining) instead of refusing it")
     bc = sub.add_parser("bake-chunk", help="bake frames A-B of a prepared job into its cache (no Blender needed)")
@@ -123,17 +140,21 @@ def run(args: argparse.Namespace, open_scene: OpenScene, log: Callable[[str], No
     scene = open_scene(args.blend, cmd.endswith("prepare"), getattr(args, "object", None))
     farm, obj = scene.farm, scene.obj
     if cmd == "bake-prepare":
-        request = scene.api.bake_request(obj, mode="PC2", levels=args.levels, frames=args.frames, out=args.out,
-                                         scale=args.scale, allow_provisional=args.allow_provisional)
+        maps = {o[2:].replace("-", "_"): getattr(args, o[2:].replace("-", "_")) for o, _, _ in MAP_OPTIONS}
+        request = scene.api.bake_request(obj, mode=args.mode.upper(), levels=args.levels, frames=args.frames,
+                                         out=args.out, scale=args.scale, allow_provisional=args.allow_provisional,
+                                         **{k: v for k, v in maps.items() if v is not None})
         job = farm.prepare_bake(obj, request)
+        size = "staged maps" if job.maps else f"{job.header.file_size:,} bytes of cache"
         log(f"cwf: prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
-            f"{job.header.file_size:,} bytes of cache); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
+            f"{size}); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
     if cmd == "bake-finish":
         target = scene.check_save(args.save or None)  # a folder, a missing or read-only folder: before any work
         with farm.finishing_bake(args.job) as res:  # the job stays until the .blend is saved and read back
             saved = str(scene.save(target))
-        log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {' '.join(res.files)}; "
+        shown = ' '.join(res.files) if res.mode != "MAPS" else f"{len(res.files) - 1} maps and {res.files[-1]}"
+        log(f"cwf: finished {res.n_frames} frames x {res.n_vertices:,} vertices -> {res.object.name} {shown}; "
             f"saved {saved}")
         return {"object": res.object.name, "files": res.files, "saved": saved}
     if cmd == "solve-prepare":

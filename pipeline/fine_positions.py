@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,7 +36,8 @@ class BakeFrames:
     """The computed fine frames of a bake, ready to install: the baked object's mesh (``rest``
     ``(nV', 3) float32``, triangles ``faces (nF', 3)``, ``n_fine`` = nV'), the shape-key frames
     (``frames``: one ``(nV', 3) float32`` per scene frame) or None when they are in a PC2 cache
-    already, and when the setup and the frames ended (``time.perf_counter()`` seconds)."""
+    already, and when the setup and the frames ended (``time.perf_counter()`` seconds).  A MAPS
+    bake has no mesh (empty ``rest`` and ``faces``) and its baker's report in ``info``."""
 
     rest: np.ndarray
     faces: np.ndarray
@@ -44,6 +45,7 @@ class BakeFrames:
     frames: list[np.ndarray] | None
     t_setup: float
     t_frames: float
+    info: dict[str, Any] = field(default_factory=dict)
 
 
 def fine_rest(upsampler: UpsamplerLike, timeline: Any) -> np.ndarray:

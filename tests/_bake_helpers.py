@@ -17,6 +17,17 @@ def grid(n: int, size: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     return V, F.astype(np.int64)
 
 
+def grid_uvs(me, name: str = "UVMap") -> None:
+    """A UV map on a :func:`grid` mesh (of size 2): ``u, v = 0.05 + 0.45 (x + 1, y + 1)``, one island
+    inside the unit square (the wrinkle-map tests)."""
+    vert = np.empty(len(me.loops), dtype=np.int64)
+    me.loops.foreach_get("vertex_index", vert)
+    co = np.empty(len(me.vertices) * 3)
+    me.vertices.foreach_get("co", co)
+    uv = me.uv_layers.new(name=name)
+    uv.data.foreach_set("uv", (0.05 + 0.45 * (co.reshape(-1, 3)[vert, :2] + 1.0)).ravel())
+
+
 def plane_wave_segments(V, F, key_frames, *, amp=0.05, wavelength=0.5, n_per_segment=None):
     """Guide frames of a plane wave whose direction turns 90 degrees over the keyframes.
 
@@ -126,16 +137,18 @@ MAKE_SOLVED_GRID = """
 import sys
 sys.path[:0] = [sys.argv[1]]
 import bpy
-from _bake_helpers import grid
+from _bake_helpers import grid, grid_uvs
 sys.path.insert(0, sys.argv[2])
 import cwf_cli
-_, _, _, blend, n, last, guide, keys = sys.argv
+_, _, _, blend, n, last, guide, keys, uv = sys.argv
 n, last, guide = int(n), int(last), int(guide)
 keys = [int(k) for k in keys.split(",") if k] + [last]
 bpy.ops.wm.read_factory_settings(use_empty=True)
 cwf_cli.load_extension()
 V, F = grid(n)
 me = bpy.data.meshes.new("Cloth"); me.from_pydata(V.tolist(), [], F.tolist()); me.update()
+if uv == "uv":
+    grid_uvs(me)
 ob = bpy.data.objects.new("Cloth", me); bpy.context.scene.collection.objects.link(ob)
 bpy.context.view_layer.objects.active = ob; ob.select_set(True)
 bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, last
@@ -149,10 +162,12 @@ bpy.ops.wm.save_as_mainfile(filepath=blend)
 """
 
 
-def solved_grid_blend(folder, *, n: int = 10, last: int = 12, keys: tuple[int, ...] = (), guide: int = 5):
+def solved_grid_blend(folder, *, n: int = 10, last: int = 12, keys: tuple[int, ...] = (), guide: int = 5,
+                      uv: bool = False):
     """A .blend in ``folder`` whose object ``Cloth`` (an ``n x n`` grid, scene frames 1..last) has a
     generated keyframe at 1, global 30-degree edits at each frame of ``keys`` and at ``last``
-    (``len(keys) + 1`` keyframe pairs) and their solve with ``guide`` frames a pair.  Returns it."""
+    (``len(keys) + 1`` keyframe pairs) and their solve with ``guide`` frames a pair (``uv``: and the
+    UV map ``UVMap``, :func:`grid_uvs`).  Returns it."""
     import subprocess
     import sys
     from pathlib import Path
@@ -161,7 +176,7 @@ def solved_grid_blend(folder, *, n: int = 10, last: int = 12, keys: tuple[int, .
     blend = Path(folder) / "solved.blend"
     r = subprocess.run(
         [sys.executable, "-c", MAKE_SOLVED_GRID, str(repo / "tests"), str(repo), str(blend), str(n), str(last),
-         str(guide), ",".join(str(k) for k in keys)],
+         str(guide), ",".join(str(k) for k in keys), "uv" if uv else "-"],
         capture_output=True, text=True, timeout=300,
     )
     if r.returncode != 0:

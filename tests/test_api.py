@@ -331,7 +331,7 @@ def test_property_groups_and_operators_share_each_settings_default(env):
     T = types.SimpleNamespace(**{n: rna(n) for n in (
         "CWF_PG_generate", "CWF_PG_patch", "CWF_PG_keyframe", "CWF_PG_object", "CWF_PG_bake", "CWF_OT_generate",
         "CWF_OT_patch_from_selection", "CWF_OT_patch_from_vertex_group", "CWF_OT_bake_pc2", "CWF_OT_bake_shape_keys",
-        "CWF_OT_keyframes_from_cloth")})
+        "CWF_OT_keyframes_from_cloth", "CWF_OT_bake_maps")})
     pairs = {
         "wavelength": [(T.CWF_PG_generate, "wavelength"), (T.CWF_OT_generate, "wavelength")],
         "amplitude": [(T.CWF_PG_generate, "amplitude"), (T.CWF_OT_generate, "amplitude")],
@@ -354,6 +354,9 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         "compression_smoothing": [(T.CWF_PG_generate, "compression_smoothing"),
                                   (T.CWF_OT_generate, "compression_smoothing")],
         "keyframe_every": [(T.CWF_PG_generate, "keyframe_every"), (T.CWF_OT_keyframes_from_cloth, "every")],
+        "map_resolution": [(T.CWF_PG_bake, "map_resolution"), (T.CWF_OT_bake_maps, "map_resolution")],
+        "map_margin": [(T.CWF_PG_bake, "map_margin"), (T.CWF_OT_bake_maps, "map_margin")],
+        "use_maps": [(T.CWF_PG_bake, "use_maps"), (T.CWF_OT_bake_maps, "use_maps")],
     }
     for name, props in pairs.items():
         s = SETTINGS[name]
@@ -365,6 +368,15 @@ def test_property_groups_and_operators_share_each_settings_default(env):
     # one tooltip per Generate direction
     items = lambda owner: [(i.identifier, i.description) for i in owner.properties["direction"].enum_items]  # noqa: E731
     assert items(T.CWF_PG_generate) == items(T.CWF_OT_generate)
+    # the maps' enums: their items and defaults are the settings' (a set of maps, a bit depth as text)
+    for name, attr, default in (("maps", "maps", {"height", "normal"}), ("normal_depth", "normal_depth", "8"),
+                                ("normal_convention", "normal_convention", "OPENGL"), ("mode", "mode", "PC2")):
+        s = SETTINGS[name]
+        for owner in (T.CWF_PG_bake, T.CWF_OT_bake_maps) if name != "mode" else (T.CWF_PG_bake,):
+            prop = owner.properties[attr]
+            got = set(prop.default_flag) if prop.is_enum_flag else prop.default
+            assert got == default and [i.identifier for i in prop.enum_items] == list(
+                c[0] for c in s.choices), (name, owner.identifier)
 
 
 @pytest.mark.parametrize(
@@ -378,12 +390,18 @@ def test_property_groups_and_operators_share_each_settings_default(env):
         (lambda bpy: bpy.ops.cwf.solve(frames=-3), r"guide_frames\) must be an integer in 3..400, got -3"),
         (lambda bpy: bpy.ops.cwf.bake_pc2(levels=7, output_dir="/tmp"), r"Levels \(levels\) must be an integer in 0..6, got 7"),
         (lambda bpy: bpy.ops.cwf.bake_shape_keys(scale=math.nan), r"scale\) must be .*got nan"),
+        (lambda bpy: bpy.ops.cwf.bake_maps(map_resolution=50, maps_dir="/tmp"),
+         r"Resolution \(resolution\) must be an integer in 64..16384, got 50"),
+        (lambda bpy: bpy.ops.cwf.bake_maps(map_margin=-2, maps_dir="/tmp"), r"Margin \(margin\) must be an integer >= 0, got -2"),
+        (lambda bpy: bpy.ops.cwf.bake_maps(maps=set(), maps_dir="/tmp"),
+         r"Maps \(maps\) must be one or more of height, normal, got \(\)"),
+        (lambda bpy: bpy.ops.cwf.bake_maps(uv_map="Nope", maps_dir="/tmp"), r"has no UV map 'Nope' \(its UV maps: UVMap\)"),
     ],
 )
 def test_operators_refuse_out_of_domain_values_instead_of_clamping(env, tmp_path, call, message):
     bpy, api, state = env
     obj = working_sphere(bpy)
-    obj.cwf_bake.output_dir = str(tmp_path)
+    obj.cwf_bake.output_dir = obj.cwf_bake.maps_dir = str(tmp_path)
     if "wavelength" not in message and "amplitude" not in message:
         _solved(api, obj)
         select_faces(obj, faces_near(obj, (1, 0, 0), 4))

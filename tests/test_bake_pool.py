@@ -145,3 +145,47 @@ def test_a_reset_or_broken_worker_pipe_is_a_lost_worker(env, on):
             list(pool.ordered(iter([-1.0, -2.0])))
     finally:
         pool.stop()
+
+
+def test_map_frames_written_by_workers_are_one_process_bytes(env, tmp_path):
+    """A MAPS bake with ``workers=2`` (``bake_pool.iter_maps``): the workers inherit the baker built
+    once in the parent, upsample and write their frames' maps, and send back only the paths; the
+    files are byte for byte those of one process.  A worker killed mid-bake is an error, not a hang,
+    and the caller's discard leaves no staged frame."""
+    _, m, bake_pool, _, Upsampler = env
+    from _maps_helpers import cylinder
+    from complex_wrinkle_fields.pipeline.maps import CornerFrames, MapBaker, MapInputs, MapSpec
+    from complex_wrinkle_fields.pipeline.maps.bake import write_frames
+    from complex_wrinkle_fields.solver import TriMesh, plane_wave_keyframe
+
+    V, F, uv, T, sign, N = cylinder(nu=16, nv=6)
+    key = plane_wave_keyframe(TriMesh(V, F), direction=(0.5, 0.3, 1.0), wavelength=0.3, amplitude=0.02)
+    coarse = [(key.omega, key.z * np.exp(0.6j * k)) for k in range(7)]
+    inputs = MapInputs("Tube", MapSpec(resolution=128), "UVMap", uv, 2, frames=CornerFrames(T, sign, N))
+    up = Upsampler(V, F, 2)
+    files = {}
+    for workers in (1, 2):
+        baker = MapBaker(inputs, up.faces, tmp_path / f"w{workers}")
+        done = []
+        write_frames(baker, up, coarse, range(1, 8), workers=workers, progress=lambda i, n: done.append(i))
+        assert done == list(range(1, 8))
+        baker.commit(list(range(1, 8)))
+        files[workers] = {p.name: p.read_bytes() for p in sorted((tmp_path / f"w{workers}").iterdir())}
+    assert len(files[1]) == 15 and files[2] == files[1]
+
+    class Dies:  # an upsampler whose third frame kills the worker computing it
+        faces, n_vertices = up.faces, up.n_vertices
+
+        def frame(self, omega, z, V=None):
+            import os
+            import signal
+
+            if np.allclose(z, coarse[2][1]):
+                os.kill(os.getpid(), signal.SIGKILL)
+            return up.frame(omega, z, V)
+
+    baker = MapBaker(inputs, up.faces, tmp_path / "dead")
+    with pytest.raises(bake_pool.WorkerLostError, match=r"a bake worker process died \(pid \d+ \(killed by SIGKILL\)"):
+        write_frames(baker, Dies(), coarse, range(1, 8), workers=2)
+    baker.discard()
+    assert sorted(p.name for p in (tmp_path / "dead").iterdir()) == []

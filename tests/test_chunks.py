@@ -60,7 +60,7 @@ def m_sha256(path: Path) -> str:
 @pytest.mark.parametrize(("field", "value", "message"), [
     ("n_verts", "many", r"field 'n_verts' must be a whole number >= 1, got 'many'"),
     ("n_verts", True, r"field 'n_verts' must be a whole number >= 1, got True"),
-    ("target", "../elsewhere.pc2", r"field 'target' must be the file name of a .pc2 cache, got '../elsewhere.pc2'"),
+    ("target", "../elsewhere.pc2", r"field 'target' must be the file name of a .pc2 cache or of a maps sidecar, got '../elsewhere.pc2'"),
     ("staging", ["x"], r"field 'staging' must be a file name, got \['x'\]"),
     ("source_sha256", "abc", r"field 'source_sha256' must be a SHA-256 hex digest, got 'abc'"),
     ("deforming", "no", r"field 'deforming' must be true or false, got 'no'"),

@@ -107,6 +107,22 @@ def test_bad_arguments_exit_2():
         (["--mode", "shape_keys", "--scale", "nan", "--save"], "Wrinkle Scale (scale) must be a finite number >= 0, got nan"),
         (["--scale", "inf"], "Wrinkle Scale (scale) must be a finite number >= 0, got inf"),
         (["--render", "cycles", "--render-every", "0"], "Render Every (render_every) must be an integer >= 1, got 0"),
+        # the wrinkle maps (issue 20 item 7)
+        (["--mode", "maps", "--resolution", "50"], "Resolution (resolution) must be an integer in 64..16384, got 50"),
+        (["--mode", "maps", "--resolution", "2048.5"], "Resolution (resolution) must be an integer in 64..16384, got 2048.5"),
+        (["--mode", "maps", "--resolution", "20000"], "Resolution (resolution) must be an integer in 64..16384, got 20000"),
+        (["--mode", "maps", "--margin", "-1"], "Margin (margin) must be an integer >= 0, got -1"),
+        (["--mode", "maps", "--maps", "height,albedo"], "Maps (maps) must be one or more of height, normal, got 'albedo'"),
+        (["--mode", "maps", "--normal-depth", "12"], "Normal Bit Depth (normal_depth) must be one of 8, 16, got 12"),
+        (["--mode", "maps", "--normal-convention", "vulkan"],
+         "Normal Convention (normal_convention) must be one of OPENGL, DIRECTX, got 'vulkan'"),
+        (["--mode", "maps", "--generate", "--save"],
+         "Mesh 'Cloth' has no UV map: unwrap it first (UV > Unwrap or Smart UV Project)"),
+        (["--mode", "pc2", "--resolution", "1024"],
+         "Resolution (resolution) is used by MAPS bakes only, not by a PC2 bake: leave it out, got 1024"),
+        (["--mode", "shape_keys", "--uv-map", "UVMap"],
+         "UV Map (uv_map) is used by MAPS bakes only, not by a SHAPE_KEYS bake: leave it out, got 'UVMap'"),
+        (["--mode", "none", "--export", "x.obj"], "Export path must end in .usd, .usda, .usdc, .abc, got 'x.obj'"),
     ],
 )
 def test_out_of_domain_options_are_refused_before_any_work(shot, args, message):
@@ -117,6 +133,84 @@ def test_out_of_domain_options_are_refused_before_any_work(shot, args, message):
     assert last == f"cwf: error: {message}", r.stderr[-1000:]
     assert "Error: " not in last and "Traceback" not in r.stderr
     assert shot.read_bytes() == before  # nothing saved, nothing changed
+    assert not (shot.parent / "cwf_maps").exists()  # nothing written
+
+
+@pytest.fixture(scope="module")
+def uv_shot(tmp_path_factory) -> Path:
+    """A solved 12 x 12 grid with a UV map (frames 1-12)."""
+    from _bake_helpers import solved_grid_blend
+
+    return solved_grid_blend(tmp_path_factory.mktemp("cli_maps"), n=12, last=12, uv=True)
+
+
+def test_maps_mode_bakes_wires_renders_exports_and_saves(uv_shot, tmp_path):
+    """``--mode maps`` with every map option, ``--use-maps``, a render and ``--export``: the maps
+    written by the command line are the API's bytes, the saved .blend records them on the object."""
+    import shutil
+
+    blend = tmp_path / "shot.blend"
+    shutil.copy(uv_shot, blend)
+    opts = ["--resolution", "128", "--maps", "height,normal", "--uv-map", "UVMap", "--margin", "4",
+            "--normal-convention", "directx", "--normal-depth", "16", "--height-precision", "full"]
+    r = _run("--blend", str(blend), "--object", "Cloth", "--levels", "1", "--mode", "maps", *opts, "--use-maps",
+             "--render", "cycles", "--samples", "1", "--render-resolution", "32x24", "--render-every", "11",
+             "--add-camera", "--export", "//cloth.usdc", "--save")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "cwf: baked 12 frames" in r.stdout and "24 maps and //cwf_maps/Cloth_maps.json" in r.stdout, r.stdout
+    assert f"cwf: exported the bake of Cloth to {tmp_path / 'cloth.usdc'}" in r.stdout
+    maps = tmp_path / "cwf_maps"
+    side = json.loads((maps / "Cloth_maps.json").read_text())
+    assert (side["resolution"], side["margin"], side["normal"]["convention"], side["frames"]) == (128, 4, "DIRECTX",
+                                                                                                  list(range(1, 13)))
+    assert side["normal"]["encoding"].startswith("PNG RGB 16-bit") and side["height"]["encoding"].endswith("float32")
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["frame_0001.png", "frame_0012.png"]
+    assert (tmp_path / "cloth.usdc").stat().st_size > 0
+    check = f"""
+import sys, json, bpy
+sys.path.insert(0, {str(REPO)!r})
+import cwf_cli
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+ext = cwf_cli.load_extension()
+from importlib import import_module
+api = import_module(ext.__name__ + ".cwf_addon.api")
+mm = import_module(ext.__name__ + ".cwf_addon.material_maps")
+ob = bpy.data.objects["Cloth"]
+r = ob.cwf_bake
+api.bake(ob, mode="MAPS", levels=1, resolution=128, uv_map="UVMap", margin=4, normal_convention="DIRECTX",
+         normal_depth=16, height_precision="FULL", out={str(tmp_path / "api")!r})
+print("RESULT", json.dumps([r.baked_mode, r.baked_resolution, mm.has_maps(ob), "Cloth_CWF" in bpy.data.objects]))
+"""
+    c = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=300)
+    line = next((ln for ln in c.stdout.splitlines() if ln.startswith("RESULT")), None)
+    assert line is not None, c.stderr[-2000:]
+    assert json.loads(line[len("RESULT"):]) == ["MAPS", 128, True, False]
+    for p in sorted(maps.iterdir()):
+        if p.suffix in (".exr", ".png"):
+            assert (tmp_path / "api" / p.name).read_bytes() == p.read_bytes(), p.name
+
+
+def test_a_maps_bake_with_uvs_outside_the_tile_is_refused_naming_the_share(uv_shot, tmp_path):
+    import shutil
+
+    blend = tmp_path / "shot.blend"
+    shutil.copy(uv_shot, blend)
+    moved = f"""
+import bpy, numpy as np
+bpy.ops.wm.open_mainfile(filepath={str(blend)!r})
+uv = bpy.data.objects["Cloth"].data.uv_layers["UVMap"].data
+co = np.empty(len(uv) * 2); uv.foreach_get("uv", co); uv.foreach_set("uv", co + 0.4)
+bpy.ops.wm.save_mainfile()
+"""
+    subprocess.run([sys.executable, "-c", moved], check=True, capture_output=True, timeout=120)
+    before = blend.read_bytes()
+    r = _run("--blend", str(blend), "--object", "Cloth", "--mode", "maps", "--resolution", "128", "--save")
+    assert r.returncode == 1
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("cwf: error: UV map 'UVMap' of 'Cloth' has UVs outside 0..1") and "% of its texels" in last
+    r = _run("--blend", str(blend), "--object", "Cloth", "--mode", "maps", "--uv-map", "Nope")
+    assert r.stderr.strip().splitlines()[-1] == "cwf: error: Mesh 'Cloth' has no UV map 'Nope' (its UV maps: UVMap)"
+    assert blend.read_bytes() == before and not (tmp_path / "cwf_maps").exists()
 
 
 def test_quiet_silences_the_steps_and_the_solver(shot, tmp_path):

@@ -822,8 +822,7 @@ def test_maps_ride_on_the_live_cloth_modifier(env, tmp_path):
     PC2 bake's render (the image differences printed)."""
     bpy, m, deform, pc2, state = env
     from _maps_helpers import angles_deg, corner_frames_at_fine_corners, decode_normals, tangent_to_object
-    from complex_wrinkle_fields.cwf_addon import api, maps
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
+    from complex_wrinkle_fields.cwf_addon import api
     from complex_wrinkle_fields.pipeline.maps.raster import sample_bilinear
     from complex_wrinkle_fields.pipeline.maps.uv import fine_corner_uvs
     from complex_wrinkle_fields.pipeline.maps.writers import read_png
@@ -834,10 +833,16 @@ def test_maps_ride_on_the_live_cloth_modifier(env, tmp_path):
     _keyframes(bpy, obj)
     obj.cwf.deforming = True
     _solve(bpy, obj)
-    res = maps.bake_maps(obj, MapSpec(resolution=512), levels=LEVELS, frames=ANIM, out="//maps")
-    assert res.frame_start == ANIM[0] and res.frame_end == ANIM[1]
     cache = api.bake(obj, mode="PC2", levels=LEVELS, frames=ANIM, out="//cache")
     _h, P = pc2.read_pc2(bpy.path.abspath(cache.files[0]))
+    # the PC2 bake's renders first: the map bake replaces it (one bake per object)
+    cam = api.add_camera_and_light(cache.object)
+    assert cam is not None
+    kw = {"engine": "CYCLES", "resolution": (200, 150), "samples": 8}
+    a = api.render([8, ANIM[1]], out=str(tmp_path / "pc2"), **kw)
+    res = api.bake(obj, mode="MAPS", resolution=512, levels=LEVELS, frames=ANIM, out="//maps")
+    assert (res.object, res.frame_start, res.frame_end) == (obj, ANIM[0], ANIM[1])
+    assert m.bake_scene.find_result(obj) is None and not obj.hide_render  # the maps are on the live cloth
     src = m.bake_scene.load_solved(obj)
     up = Upsampler(src.V, src.F, LEVELS)
     me = obj.data
@@ -867,13 +872,7 @@ def test_maps_ride_on_the_live_cloth_modifier(env, tmp_path):
         worst.append(float(np.median(angles_deg(got[inside], want[inside]))))
     print("cloth: median angle between the maps on the live cloth and the PC2 normals (deg):", worst)
     assert max(worst) < 2.0
-    # renders: the PC2 bake, then the maps on the live cloth (source shown, bake hidden)
-    cam = api.add_camera_and_light(cache.object)
-    assert cam is not None
-    kw = {"engine": "CYCLES", "resolution": (200, 150), "samples": 8}
-    a = api.render([8, ANIM[1]], out=str(tmp_path / "pc2"), **kw)
-    cache.object.hide_render = True
-    obj.hide_render = False
+    # renders: the maps on the live cloth against the PC2 bake's
     api.apply_maps(obj)
     b = api.render([8, ANIM[1]], out=str(tmp_path / "maps_r"), **kw)
     img = [[read_png(p)[..., :3].astype(float) / 255 for p in ps] for ps in (a, b)]

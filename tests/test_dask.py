@@ -79,7 +79,7 @@ def cluster(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory) -> Path:
-    return solved_grid_blend(tmp_path_factory.mktemp("dask_shot"), n=12, last=40, keys=(20,), guide=5)
+    return solved_grid_blend(tmp_path_factory.mktemp("dask_shot"), n=12, last=40, keys=(20,), guide=5, uv=True)
 
 
 @pytest.fixture
@@ -157,9 +157,26 @@ def test_a_cluster_bake_refuses_local_workers_and_shape_keys(scene, tmp_path):
 
     with pytest.raises(BakeSettingError, match=r"Workers \(workers\) must be 1 for a bake on a Dask cluster .*got 2"):
         api.bake(obj, levels=1, workers=2, out=str(tmp_path / "c"), scheduler="tcp://127.0.0.1:1")  # before connecting
-    with pytest.raises(BakeSettingError, match=r"a bake on a Dask cluster writes PC2 only, got mode 'SHAPE_KEYS'"):
+    with pytest.raises(BakeSettingError, match=r"a bake on a Dask cluster writes PC2 or MAPS only, got mode 'SHAPE_KEYS'"):
         api.bake(obj, mode="SHAPE_KEYS", levels=1, scheduler="tcp://127.0.0.1:1")
     assert obj.cwf_bake.result is None and not (tmp_path / "c").exists()
+
+
+def test_a_maps_bake_on_dask_equals_one_process(cluster, scene, tmp_path):
+    """Chunks of frames as Dask tasks (each worker builds its map baker once and stages its frames in
+    the job's shared staging folder): the sequence and sidecar are the one-process bake's bytes."""
+    bpy, obj, api, bake_scene, farm, state = scene
+    settings = dict(mode="MAPS", levels=2, frames=(1, 40), resolution=256, normal_depth=16)
+    api.bake(obj, out=str(tmp_path / "one"), **settings)
+    want = {p.name: p.read_bytes() for p in (tmp_path / "one").iterdir() if not p.name.startswith(".")}
+    assert len(want) == 81
+    seen = []
+    res = api.bake(obj, out=str(tmp_path / "dask"), scheduler=cluster.address, chunk_frames=9,
+                   progress=lambda i, n: seen.append(i), **settings)
+    got = {p.name: p.read_bytes() for p in (tmp_path / "dask").iterdir() if not p.name.startswith(".")}
+    assert got == want and res.info["chunked"] and res.object == obj and obj.cwf_bake.baked_mode == "MAPS"
+    assert seen == sorted(seen) and seen[-1] == 40 and len(seen) == 5  # 5 chunks of <= 9 frames
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir() if p.name.startswith(".")) == [".Cloth_maps.json.owner"]
 
 
 def test_cli_scheduler_solves_and_bakes(cluster, solved, tmp_path):

@@ -31,10 +31,9 @@ print(json.dumps(out))
 
 @pytest.fixture
 def baked(registered_extension, factory_scene, tmp_path):
-    """A solved 642-vertex ball (Smart UV), baked to PC2 at one level over frames 1..9, with maps."""
+    """A solved 642-vertex ball (Smart UV) in a saved .blend, not baked yet."""
     import bpy
-    from complex_wrinkle_fields.cwf_addon import api, maps
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
+    from complex_wrinkle_fields.cwf_addon import api
 
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=4)
     ball = bpy.context.active_object
@@ -46,7 +45,6 @@ def baked(registered_extension, factory_scene, tmp_path):
     api.generate(ball, axis=(0, 0, 1), wavelength=0.3, amplitude=0.02, frame=1)
     api.edit(ball, frame=9, rotate_deg=90)
     api.solve(ball, guide_frames=5)
-    maps.bake_maps(ball, MapSpec(resolution=128), levels=1, frames=(1, 9), out="//maps")
     return bpy, api, ball
 
 
@@ -82,9 +80,34 @@ def test_usd_holds_the_cache_positions_at_every_frame(baked, tmp_path, ext):
         pts = np.array(got["points"][str(f)])
         assert _rel(pts, P[f - 1]) < 1e-5, f
     np.testing.assert_allclose(np.array(got["xform"])[3, :3], (0.3, -0.2, 0.5), atol=1e-6)
-    assert got["user"]["userProperties:cwf_maps_height"].endswith("maps/Ball_height.####.exr")
-    assert got["user"]["userProperties:cwf_maps_sidecar"].endswith("maps/Ball_maps.json")
+    assert not got["user"]  # a point cache has no maps
     assert k == 2
+
+
+def test_a_maps_bake_exports_the_object_itself_with_its_maps(baked, tmp_path):
+    """A MAPS bake has no baked object: the export is the object with its own modifiers (what an
+    engine plays the maps on), its maps referenced (the CLI's --export does the same)."""
+    bpy, api, ball = baked
+    mod = ball.modifiers.new("Wave", "WAVE")  # its own, live deformation: in the export, per frame
+    mod.height = 0.05
+    played = {}
+    for f in FRAMES:
+        bpy.context.scene.frame_set(f)
+        ev = ball.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        played[f] = np.array([v.co[:] for v in ev.data.vertices])
+    api.bake(ball, mode="MAPS", resolution=128, levels=1, frames=(1, 9), out="//maps", use_maps=True)
+    path = api.export(ball, str(tmp_path / "base.usdc"))
+    proc = subprocess.run([sys.executable, "-c", READ_USD, str(path), ",".join(map(str, FRAMES))],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["n_meshes"] == 1 and "Ball" in got["path"] and "Ball_CWF" not in got["path"]
+    for f in FRAMES:
+        assert _rel(np.array(got["points"][str(f)]), played[f]) < 1e-5, f
+    assert got["user"]["userProperties:cwf_maps_height"].endswith("maps/Ball_height.####.exr")
+    assert got["user"]["userProperties:cwf_maps_normal"].endswith("maps/Ball_normal.####.png")
+    assert got["user"]["userProperties:cwf_maps_sidecar"].endswith("maps/Ball_maps.json")
+    assert "cwf_maps_height" not in ball  # the properties were there for the export only
 
 
 def test_alembic_holds_the_cache_positions_and_shape_keys_export_too(baked, tmp_path):
@@ -113,7 +136,7 @@ def test_bad_export_requests(baked, tmp_path, monkeypatch):
     from complex_wrinkle_fields.cwf_addon import export as mod
     from complex_wrinkle_fields.pipeline.errors import BakeError, SettingError
 
-    with pytest.raises(BakeError, match="'Ball' has no bake to export: bake it first"):
+    with pytest.raises(BakeError, match=r"'Ball' has no bake to export: bake it first \(PC2, shape keys or maps\)"):
         api.export(ball, str(tmp_path / "a.usdc"))
     api.bake(ball, mode="PC2", levels=1, frames=(1, 3), out="//cache")
     with pytest.raises(SettingError, match=r"must end in \.usd, \.usda, \.usdc, \.abc, got 'a\.obj'"):

@@ -4,6 +4,7 @@ process; a missing chunk or pair makes finish/apply fail naming it (issue 15).""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -44,7 +45,7 @@ def _start(*args) -> subprocess.Popen:
 @pytest.fixture(scope="module")
 def solved(tmp_path_factory) -> Path:
     """Two keyframe pairs (1-20, 20-40) on a 12 x 12 grid, solved in one process."""
-    return solved_grid_blend(tmp_path_factory.mktemp("farm"), n=12, last=40, keys=(20,), guide=5)
+    return solved_grid_blend(tmp_path_factory.mktemp("farm"), n=12, last=40, keys=(20,), guide=5, uv=True)
 
 
 @pytest.fixture(scope="module")
@@ -335,3 +336,129 @@ def test_bake_prepare_checks_its_settings(solved, tmp_path):
                           (["--scale", "nan"], "Wrinkle Scale (scale) must be a finite number >= 0, got nan")):
         r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--out", tmp_path / "c", *args)
         assert r.returncode == 1 and message in r.stderr and not (tmp_path / "c").exists(), r.stderr
+
+
+# --- wrinkle maps as farm chunks (issue 20) -----------------------------------------------------------
+MAP_ARGS = ("--mode", "maps", "--resolution", "256", "--levels", LEVELS, "--frames", "1-40")
+
+READ_RECORD = """
+import json, sys, bpy
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+sys.path.insert(0, sys.argv[2])
+import cwf_cli
+cwf_cli.load_extension()
+r = bpy.data.objects["Cloth"].cwf_bake
+print("RESULT", json.dumps([r.baked_mode, json.loads(r.baked_files or "[]"), "Cloth_CWF" in bpy.data.objects]))
+"""
+
+
+def _record(blend: Path) -> list:
+    c = subprocess.run([sys.executable, "-c", READ_RECORD, str(blend), str(REPO)], capture_output=True, text=True,
+                       timeout=120)
+    line = next((ln for ln in c.stdout.splitlines() if ln.startswith("RESULT")), None)
+    assert line is not None, c.stderr[-2000:]
+    return json.loads(line[len("RESULT"):])
+
+
+def _maps_of(folder: Path) -> dict[str, bytes]:
+    """The maps and the sidecar in ``folder`` (not the hidden owner record: its .blend differs)."""
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.is_file() and not p.name.startswith(".")}
+
+
+@pytest.fixture(scope="module")
+def maps_reference(solved) -> dict[str, bytes]:
+    """The one-process map bake of frames 1-40 at 3 levels, 256 x 256."""
+    out = solved.parent / "maps_reference"
+    r = _run("--blend", solved, "--object", "Cloth", *MAP_ARGS, "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    files = _maps_of(out)
+    assert len(files) == 81  # 40 frames x 2 maps and the sidecar
+    return files
+
+
+def test_map_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, maps_reference, tmp_path):
+    blend = _shot(solved, tmp_path)
+    r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", *MAP_ARGS, "--out", "//maps")
+    assert r.returncode == 0 and "staged maps" in r.stdout, r.stderr
+    job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])
+    maps = blend.parent / "maps"
+    assert job.parent == maps and job.name.startswith("Cloth-") and (job / "maps.npz").is_file()
+    for fr in ("1-10", "31-40"):
+        assert _run("bake-chunk", "--job", job, "--frames", fr).returncode == 0
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 1 and "frames 11-30 are missing" in r.stderr and r.stderr.startswith("cwf: error:"), r.stderr
+    assert _maps_of(maps) == {}  # nothing in place yet
+    procs = [_start("bake-chunk", "--job", job, "--frames", fr) for fr in ("21-30", "11-20")]
+    for p in procs:
+        _out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    # a chunk machine wrote frame 5 wrongly: named, then re-run on a machine without Blender
+    with open(job / "maps.staging" / "Cloth_height.0005.exr", "r+b") as fh:
+        fh.seek(200)
+        fh.write(b"\x7f")
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 1 and "frames 5 do not match what their chunk wrote" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-c", NO_BPY, str(REPO / "cwf_cli.py"), "bake-chunk", "--job", str(job),
+                        "--frames", "1-10"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "baked frames 1-10" in r.stdout, r.stderr
+    r = _run("bake-finish", "--blend", blend, "--job", job)
+    assert r.returncode == 0, r.stderr
+    assert "finished 40 frames" in r.stdout and "80 maps and //maps/Cloth_maps.json" in r.stdout, r.stdout
+    assert _maps_of(maps) == maps_reference  # every image and the sidecar: the one-process bytes
+    assert not job.exists() and sorted(p.name for p in maps.iterdir() if p.name.startswith(".")) == [
+        ".Cloth_maps.json.owner"]
+    mode, files, has_object = _record(blend)
+    assert (mode, len(files), files[-1], has_object) == ("MAPS", 81, "//maps/Cloth_maps.json", False)
+
+
+def test_map_bake_finish_keeps_its_job_until_the_blend_is_saved(solved, maps_reference, tmp_path):
+    maps = tmp_path / "maps"
+    with _tmpfs(tmp_path / "mnt") as mnt:
+        blend = mnt / "shot.blend"
+        shutil.copy(solved, blend)
+
+        def prepare_and_chunk(*extra) -> tuple[Path, list]:
+            r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", *MAP_ARGS, "--out", maps, *extra)
+            assert r.returncode == 0, r.stderr
+            job = Path(re.search(r"prepared (\S+\.cwfbake) ", r.stdout)[1])
+            assert _run("bake-chunk", "--job", job, "--frames", "1-40").returncode == 0
+            return job, ["bake-finish", "--blend", blend, "--job", job]
+
+        job, finish = prepare_and_chunk()
+        folders = (maps, mnt)
+        snap = _snapshot(*folders)
+        _remount(mnt, "ro")
+        _finish_fails(finish, snap, folders, f"the folder {mnt} is not writable")
+        _remount(mnt, "rw")
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")  # the maps go back into the job's staging
+        filler.unlink()
+        assert _run(*finish).returncode == 0
+        assert _maps_of(maps) == maps_reference and not job.exists()
+        # a re-bake over those maps: a failed save puts the old maps back under the saved .blend
+        job, finish = prepare_and_chunk("--scale", "0.5")
+        snap = _snapshot(*folders)
+        filler = _fill(mnt)
+        _finish_fails(finish, snap, folders, f"cannot save {blend}")
+        assert _maps_of(maps) == maps_reference
+        filler.unlink()
+        assert _run(*finish).returncode == 0
+        new = _maps_of(maps)
+        assert sorted(new) == sorted(maps_reference) and new != maps_reference and not job.exists()
+        assert _record(blend)[0] == "MAPS"
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--resolution", "50"], "Resolution (resolution) must be an integer in 64..16384, got 50"),
+    (["--margin", "-1"], "Margin (margin) must be an integer >= 0, got -1"),
+    (["--maps", "height,albedo"], "Maps (maps) must be one or more of height, normal, got 'albedo'"),
+    (["--uv-map", "Nope"], "Mesh 'Cloth' has no UV map 'Nope' (its UV maps: UVMap)"),
+    (["--normal-depth", "12"], "Normal Bit Depth (normal_depth) must be one of 8, 16, got 12"),
+])
+def test_map_bake_prepare_checks_its_settings(solved, tmp_path, args, message):
+    blend = _shot(solved, tmp_path)
+    r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--mode", "maps", "--out", tmp_path / "m", *args)
+    assert r.returncode == 1 and r.stderr.strip().splitlines()[-1] == f"cwf: error: {message}", r.stderr
+    assert not (tmp_path / "m").exists()
+    r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--out", tmp_path / "c", "--resolution", "512")
+    assert r.returncode == 1 and "Resolution (resolution) is used by MAPS bakes only, not by a PC2 bake" in r.stderr

@@ -76,9 +76,8 @@ def _blender_frames(bpy, me, uv_name):
 
 def _against_pc2(bpy, obj, tmp_path, frames, resolution=2048):
     """Bake maps and a PC2 of the same frames and levels; the three accuracy figures per frame."""
-    from complex_wrinkle_fields.cwf_addon import api, bridge, maps
+    from complex_wrinkle_fields.cwf_addon import api, bridge
     from complex_wrinkle_fields.pipeline import pc2
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
     from complex_wrinkle_fields.pipeline.maps.raster import rasterise, sample_bilinear
     from complex_wrinkle_fields.pipeline.maps.uv import fine_corner_uvs
     from complex_wrinkle_fields.pipeline.maps.writers import read_exr, read_png
@@ -90,9 +89,9 @@ def _against_pc2(bpy, obj, tmp_path, frames, resolution=2048):
     uv_name = me.uv_layers.active.name
     snap = bridge.snapshot(obj)
     loops, T, S, N, base_uv = _blender_frames(bpy, me, uv_name)
-    res = maps.bake_maps(obj, MapSpec(resolution=resolution), levels=LEVELS, frames=frames, out=str(tmp_path / "maps"))
     cache = api.bake(obj, mode="PC2", levels=LEVELS, frames=frames, out=str(tmp_path / "cache"))
-    _hdr, P = pc2.read_pc2(bpy.path.abspath(cache.files[0]))
+    _hdr, P = pc2.read_pc2(bpy.path.abspath(cache.files[0]))  # read before the maps bake replaces it
+    res = api.bake(obj, mode="MAPS", resolution=resolution, levels=LEVELS, frames=frames, out=str(tmp_path / "maps"))
     up = Upsampler(snap.mesh.V, snap.mesh.F, LEVELS)
     X, n0 = up.positions, up.normals
     fuv = fine_corner_uvs(base_uv, LEVELS).reshape(-1, 2)
@@ -132,7 +131,7 @@ def test_ball_with_smart_uv_seams_matches_its_pc2_bake(ball, tmp_path):
         assert st["height_rms"] <= 0.02, st
         assert st["normal_median_deg"] <= 2.0, st
         assert st["seam_rms"] <= 0.02, st
-    assert res.report["overlap_share"] == 0.0
+    assert res.info["maps"]["overlap_share"] == 0.0
     # the wrinkles move between frames
     from complex_wrinkle_fields.pipeline.maps.writers import read_exr
 
@@ -218,43 +217,231 @@ def _files(folder: Path) -> dict[str, bytes]:
 
 
 def test_refusals_leave_the_previous_maps(ball, tmp_path):
+    """Issue 20 item 7 through ``api.bake(mode="MAPS")``: each bad input a clear error naming it,
+    and nothing written (the previous maps, the record and the scene as they were)."""
     import bpy
-    from complex_wrinkle_fields.cwf_addon import maps
+    from complex_wrinkle_fields.cwf_addon import api, maps
     from complex_wrinkle_fields.pipeline.errors import BakeCancelled, BakeError, MeshError, SettingError
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
 
     out = tmp_path / "maps"
-    maps.bake_maps(ball, MapSpec(resolution=128), levels=1, frames=(1, 3), out=str(out))
+    kw = dict(mode="MAPS", resolution=128, levels=1, out=str(out))
+    api.bake(ball, frames=(1, 3), **kw)
     before = _files(out)
     assert sorted(before) == sorted([f"Ball_{m}.000{f}.{e}" for f in (1, 2, 3) for m, e in
-                                     (("height", "exr"), ("normal", "png"))] + ["Ball_maps.json"])
+                                     (("height", "exr"), ("normal", "png"))] + ["Ball_maps.json", ".Ball_maps.json.owner"])
     side = json.loads((out / "Ball_maps.json").read_text())
     assert side["source"] == "Ball" and len(side["solve_id"]) == 16 and side["uv_map"] == "UVMap"
-    assert ball[maps.MAPS_KEY]["sidecar"] == "//maps/Ball_maps.json"
-    with pytest.raises(MeshError, match=r"no UV map 'Unwrapped' \(its UV maps: UVMap\)"):
-        maps.bake_maps(ball, MapSpec(resolution=128, uv_map="Unwrapped"), levels=1, out=str(out))
-    with pytest.raises(SettingError, match="map_resolution"):
-        maps.bake_maps(ball, MapSpec(resolution=50), levels=1, out=str(out))
-    with pytest.raises(SettingError, match="levels"):
-        maps.bake_maps(ball, MapSpec(resolution=128), levels=9, out=str(out))
+    assert maps.maps_record(ball) == {"sidecar": "//maps/Ball_maps.json"}
+    record = {k: getattr(ball.cwf_bake, k) for k in ("baked_mode", "baked_files", "baked_frame_end", "baked_resolution")}
+    assert record["baked_mode"] == "MAPS" and record["baked_resolution"] == 128
+    bad = [
+        (MeshError, r"^Mesh 'Ball.*' has no UV map 'Unwrapped' \(its UV maps: UVMap\)$", dict(uv_map="Unwrapped")),
+        (SettingError, r"^Resolution \(resolution\) must be an integer in 64..16384, got 50$", dict(resolution=50)),
+        (SettingError, r"^Resolution \(resolution\) must be an integer in 64..16384, got 100.5$", dict(resolution=100.5)),
+        (SettingError, r"^Resolution \(resolution\) must be an integer in 64..16384, got 20000$", dict(resolution=20000)),
+        (SettingError, r"^Margin \(margin\) must be an integer >= 0, got -1$", dict(margin=-1)),
+        (SettingError, r"^Maps \(maps\) must be one or more of height, normal, got 'albedo'$", dict(maps=("height", "albedo"))),
+        (SettingError, r"^Levels \(levels\) must be an integer in 0..6, got 9$", dict(levels=9)),
+        (SettingError, r"Normal Convention \(normal_convention\) must be one of OPENGL, DIRECTX, got 'Y-'",
+         dict(normal_convention="Y-")),
+    ]
+    for error, message, change in bad:
+        with pytest.raises(error, match=message):
+            api.bake(ball, **{**kw, **change})
     with pytest.raises(BakeCancelled):
-        maps.bake_maps(ball, MapSpec(resolution=128), levels=1, frames=(1, 5), out=str(out),
-                       cancel=lambda: len(list((out / ".Ball_maps.staging").glob("*"))) >= 2)
+        api.bake(ball, frames=(1, 5), **kw, cancel=lambda: len(list((out / ".Ball_maps.staging").glob("*"))) >= 2)
     (tmp_path / "file").write_text("x")
     with pytest.raises(BakeError, match="Cannot create the output folder"):
-        maps.bake_maps(ball, MapSpec(resolution=128), levels=1, out=str(tmp_path / "file" / "maps"))
+        api.bake(ball, **{**kw, "out": str(tmp_path / "file" / "maps")})
     # UVs outside 0..1: refused with the share
     uv = ball.data.uv_layers.active.data
     co = np.empty(len(uv) * 2)
     uv.foreach_get("uv", co)
     uv.foreach_set("uv", co + 0.5)
     with pytest.raises(MeshError, match=r"UVs outside 0\.\.1.*\d+\.\d% of its texels"):
-        maps.bake_maps(ball, MapSpec(resolution=128), levels=1, out=str(out))
-    assert _files(out) == before
+        api.bake(ball, **kw)
+    # no UV map at all
+    name = ball.data.uv_layers.active.name
+    ball.data.uv_layers.remove(ball.data.uv_layers[name])
+    with pytest.raises(MeshError, match=r"^Mesh 'Ball.*' has no UV map: unwrap it first"):
+        api.bake(ball, **kw)
+    assert _files(out) == before and not (out / ".Ball_maps.staging").exists()
+    assert {k: getattr(ball.cwf_bake, k) for k in record} == record
+    ball.data.uv_layers.new(name=name).data.foreach_set("uv", co)
     # overlapping islands: allowed and reported
+    uv = ball.data.uv_layers[name].data
     uv.foreach_set("uv", np.where(co > 0.5, co - 0.5, co) * 1.9)  # the four quadrants stacked
-    res = maps.bake_maps(ball, MapSpec(resolution=128), levels=1, frames=(1, 2), out=str(out))
-    assert res.report["overlap_share"] > 0.05
-    assert json.loads((out / "Ball_maps.json").read_text())["overlap_share"] == res.report["overlap_share"]
+    res = api.bake(ball, frames=(1, 2), **kw)
+    assert res.info["maps"]["overlap_share"] > 0.05
+    assert json.loads((out / "Ball_maps.json").read_text())["overlap_share"] == res.info["maps"]["overlap_share"]
     assert not (out / "Ball_height.0003.exr").exists()  # the new two-frame sequence replaced the old one
     bpy.ops.wm.save_mainfile()
+
+
+def test_a_maps_bake_is_recorded_on_the_object_and_replaces_or_is_replaced(ball, tmp_path):
+    """No ``_CWF`` object: the maps play on the object itself, which holds the record (panel,
+    Remove Bake, export), stays visible, and replaces its point-cache bake (or is replaced by one);
+    Use Wrinkle Maps follows a re-bake; a duplicate's copied record deletes nothing."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, bake_files, bake_scene, material_maps
+    from complex_wrinkle_fields.ui import bake_panel
+    from workflow_helpers import draw_panel
+
+    pc2 = api.bake(ball, mode="PC2", levels=1, frames=(1, 3), out="//cache")
+    cache = Path(bpy.path.abspath(pc2.files[0]))
+    assert ball.hide_viewport and cache.is_file()
+    res = api.bake(ball, mode="MAPS", levels=1, frames=(1, 3), resolution=128, out="//maps", use_maps=True)
+    assert res.object == ball and res.mode == "MAPS" and res.files[-1] == "//maps/Ball_maps.json"
+    assert "Ball_CWF" not in bpy.data.objects and bake_scene.find_result(ball) is None
+    assert not cache.exists() and not ball.hide_viewport and not ball.hide_render  # the point cache is gone
+    rec = ball.cwf_bake
+    assert (rec.baked_mode, rec.baked_resolution, rec.baked_maps, rec.baked_uv_map) == ("MAPS", 128, "height,normal", "UVMap")
+    assert (rec.baked_frame_start, rec.baked_frame_end, rec.baked_levels, rec.baked_object) == (1, 3, 1, "Ball")
+    assert len(json.loads(rec.baked_files)) == 7 and material_maps.applied_displacement(ball) == "BOTH"
+    # the Bake panel of the object shows the maps and their buttons
+    bpy.context.view_layer.objects.active = ball
+    drawn = draw_panel(bake_panel.CWF_PT_bake, bpy, ball)
+    assert {"cwf.apply_maps", "cwf.remove_maps", "cwf.remove_bake"} <= set(drawn.ops)
+    assert "Wrinkle maps 128 x 128" in drawn.labels and "Ball_maps.json" in drawn.labels
+    rec.mode = "MAPS"
+    drawn = draw_panel(bake_panel.CWF_PT_bake, bpy, ball)
+    assert "cwf.bake_maps" in drawn.ops and "hide_source" not in drawn.props
+    assert {"maps_dir", "map_resolution", "maps", "uv_map", "map_margin", "normal_convention", "normal_depth",
+            "height_precision", "use_maps"} <= set(drawn.props)
+    # a re-bake into another folder: the old sequence goes, the material follows the new files
+    api.apply_maps(ball, displacement="BUMP")
+    api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out="//maps2")
+    assert not (tmp_path / "maps").exists() or not list((tmp_path / "maps").iterdir())
+    assert material_maps.applied_displacement(ball) == "BUMP"
+    assert bpy.data.images["Ball_height"].filepath.startswith("//maps2/")
+    # a duplicate (Shift+D copies the record): its Remove Bake deletes nothing of the original's
+    dup = ball.copy()
+    bpy.context.scene.collection.objects.link(dup)
+    assert not bake_files.holds_record(dup) and bake_files.holds_record(ball)
+    files = sorted(p.name for p in (tmp_path / "maps2").iterdir())
+    assert api.remove_bake(dup) == [] and dup.cwf_bake.baked_files == ""
+    assert sorted(p.name for p in (tmp_path / "maps2").iterdir()) == files and material_maps.has_maps(ball)
+    # save and reload: the record stays; Remove Bake deletes exactly its files and unwires the material
+    bpy.ops.wm.save_mainfile()
+    bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
+    ball = bpy.data.objects["Ball"]
+    assert ball.cwf_bake.baked_mode == "MAPS"
+    (tmp_path / "maps2" / "notes.txt").write_text("mine")
+    removed = api.remove_bake(ball)
+    assert len(removed) == 5 and sorted(p.name for p in (tmp_path / "maps2").iterdir()) == ["notes.txt"]
+    assert not material_maps.has_maps(ball) and ball.cwf_bake.baked_mode == ""
+    # a PC2 bake replaces a maps bake too
+    api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out="//maps")
+    api.bake(ball, mode="PC2", levels=1, frames=(1, 2), out="//cache")
+    assert ball.cwf_bake.baked_mode == "PC2" and not list((tmp_path / "maps").iterdir())
+
+
+def test_a_maps_bake_never_writes_over_another_objects_maps(ball, tmp_path):
+    """The sequence's owner record (its sidecar's): maps of another .blend's object of the same name,
+    or files named like its maps that no bake wrote, are refused, not replaced."""
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.pipeline import cache_files
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+
+    out = tmp_path / "shared"
+    out.mkdir()
+    (out / "Ball_normal.0001.png").write_bytes(b"someone's")
+    with pytest.raises(BakeError, match=r"1 files there are named like its maps \(first: Ball_normal.0001.png\) but no "
+                                        r"bake of this object wrote them"):
+        api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out=str(out))
+    (out / "Ball_normal.0001.png").unlink()
+    other = cache_files.Owner("0123456789abcdef", "Ball", str(tmp_path / "other.blend"))
+    (tmp_path / "other.blend").write_bytes(b"")
+    (out / "Ball_maps.json").write_text("{}")
+    cache_files.write_owner(out / "Ball_maps.json", other)
+    with pytest.raises(BakeError, match=r"to .*Ball_maps.json: that file belongs to 'Ball' of .*other.blend"):
+        api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out=str(out))
+    assert sorted(p.name for p in out.iterdir()) == [".Ball_maps.json.owner", "Ball_maps.json"]
+
+
+def _drive(task, cancel_after_frames: int | None = None) -> tuple[str, list[float]]:
+    """Step a ``BakeTask`` as the modal runner does; cancel once its worker has done
+    ``cancel_after_frames`` frames."""
+    import time
+
+    fractions = []
+    while (st := task.step()) == "running":
+        fractions.append(task.fraction)
+        proc = task._proc
+        if cancel_after_frames is not None and proc is not None and proc.done >= cancel_after_frames:
+            task.cancel()
+            return "cancelled", fractions
+        time.sleep(0.01)
+    return st, fractions
+
+
+def test_the_operator_and_the_background_bake_write_what_the_blocking_bake_writes(ball, tmp_path):
+    """``cwf.bake_maps`` (blocking under -b) and the UI's ``BakeTask`` (a worker process stages the
+    maps, its bar steady): the same files, byte for byte; a cancelled task leaves the previous maps
+    and no staged frame."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.cwf_addon.bake_session import BakeTask, bake_report
+
+    vl = bpy.context.view_layer
+    vl.objects.active = ball
+    ball.select_set(True)
+    assert bpy.ops.cwf.bake_maps.poll()
+    assert bpy.ops.cwf.bake_maps(levels=1, map_resolution=128, maps_dir="//op", use_keyframe_range=False,
+                                 frame_start=1, frame_end=4, normal_convention="DIRECTX", normal_depth="16") == {"FINISHED"}
+    rec = ball.cwf_bake
+    assert rec.mode == "MAPS" and rec.map_resolution == 128 and rec.normal_depth == "16"  # remembered on the panel
+    assert json.loads((tmp_path / "op" / "Ball_maps.json").read_text())["normal"]["convention"] == "DIRECTX"
+    before = _files(tmp_path / "op")
+    request = api.bake_request(ball, mode="MAPS", levels=1, resolution=128, frames=(1, 4), out="//op",
+                               normal_convention="DIRECTX", normal_depth=16)
+    task = BakeTask(ball, request)
+    st, _ = _drive(task, cancel_after_frames=1)
+    assert st == "cancelled"
+    assert _files(tmp_path / "op") == before and not (tmp_path / "op" / ".Ball_maps.staging").exists()
+    task = BakeTask(ball, request.with_frames(1, 4))
+    st, fractions = _drive(task)
+    assert st == "done", task.error
+    assert fractions == sorted(fractions) and all(f < 1.0 for f in fractions)
+    report = task.finish()
+    assert report.startswith("Baked 4 frames of 128 x 128 wrinkle maps (height, normal) of 'Ball' to //op/Ball_maps.json")
+    assert _files(tmp_path / "op") == before  # the worker's maps are the blocking bake's bytes
+    res = api.bake(ball, request)
+    assert bake_report(res, 1.0).endswith("in 1.0 s")
+
+
+def test_a_deforming_base_bakes_its_maps_in_each_frames_tangent_frames(registered_extension, factory_scene, tmp_path):
+    """A moving base (shape keys): the UI's task reads the tangent frames of every frame on the main
+    thread, a few a tick, and its worker writes what the blocking bake writes."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.cwf_addon.bake_session import BakeTask
+
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "sheet.blend"))
+    obj = quad_sheet(bpy, n=12)
+    obj.shape_key_add(name="Basis")
+    kb = obj.shape_key_add(name="Bend")
+    co = np.empty(len(obj.data.vertices) * 3)
+    obj.data.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    co[:, 2] += 0.3 * co[:, 0] ** 2
+    kb.points.foreach_set("co", co.ravel())
+    for f, v in ((1, 0.0), (5, 1.0)):
+        kb.value = v
+        kb.keyframe_insert("value", frame=f)
+    obj.cwf.deforming = True
+    api.generate(obj, axis=(1, 0.4, 0), wavelength=0.3, amplitude=0.015, frame=1)
+    api.edit(obj, frame=5, rotate_deg=60)
+    api.solve(obj, guide_frames=5)
+    request = api.bake_request(obj, mode="MAPS", levels=1, resolution=128, out="//a")
+    task = BakeTask(obj, request)
+    assert task.plan.needs_positions and task.plan.needs_map_frames
+    messages = []
+    while (st := task.step()) == "running":
+        messages.append(task.message)
+    assert st == "done", task.error
+    assert any(m.startswith("Tangent frames of the moving base") for m in messages)
+    task.finish()
+    a = _files(tmp_path / "a")
+    api.bake(obj, mode="MAPS", levels=1, resolution=128, out="//b")  # the blocking bake, elsewhere
+    assert _files(tmp_path / "b") == a and len(a) == 12  # 5 frames x 2 maps, the sidecar, its owner record

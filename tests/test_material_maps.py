@@ -11,14 +11,13 @@ import pytest
 from _maps_helpers import demo_ball
 
 FRAMES = (1, 9)
+MAPS_RESOLUTION = 1024
 
 
 @pytest.fixture(scope="module")
 def maps_blend(tmp_path_factory, extension):
-    """The demo's ball, solved, with maps of frames 1..9 at 512 x 512 (levels 2), saved."""
+    """The demo's ball, solved, with maps of frames 1..9 at 1024 x 1024 (levels 2), saved."""
     import bpy
-    from complex_wrinkle_fields.cwf_addon import maps
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
 
     extension.register()
     try:
@@ -28,7 +27,8 @@ def maps_blend(tmp_path_factory, extension):
         folder = tmp_path_factory.mktemp("maps_shot")
         obj = demo_ball(bpy, api)
         bpy.ops.wm.save_as_mainfile(filepath=str(folder / "shot.blend"))
-        maps.bake_maps(obj, MapSpec(resolution=1024), levels=2, frames=FRAMES, out="//maps")
+        res = api.bake(obj, mode="MAPS", resolution=MAPS_RESOLUTION, levels=2, frames=FRAMES, out="//maps")
+        assert res.object == obj and obj.cwf_bake.baked_mode == "MAPS"
         bpy.ops.wm.save_mainfile()
     finally:
         extension.unregister()
@@ -36,10 +36,14 @@ def maps_blend(tmp_path_factory, extension):
 
 
 @pytest.fixture
-def ball(maps_blend, registered_extension):
+def ball(maps_blend, registered_extension, tmp_path):
+    """A copy of the shot and its maps in this test's folder (a test may bake over them)."""
+    import shutil
+
     import bpy
 
-    bpy.ops.wm.open_mainfile(filepath=str(maps_blend))
+    shutil.copytree(maps_blend.parent, tmp_path / "shot")
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "shot" / "shot.blend"))
     return bpy.data.objects["Ball"]
 
 
@@ -87,7 +91,7 @@ def test_apply_wires_the_maps_and_remove_takes_out_exactly_that(ball):
     assert len(material_maps.added_nodes(mat)) == 5 and mat.displacement_method == "BUMP"
     from complex_wrinkle_fields.pipeline.errors import SettingError
 
-    with pytest.raises(SettingError, match=r"Displacement \(map_displacement\) must be one of 'BOTH', 'BUMP', 'NONE', "):
+    with pytest.raises(SettingError, match=r"Displacement \(map_displacement\) must be one of BOTH, BUMP, NONE, DISPLACEMENT, got 'TRUE'"):
         api.apply_maps(ball, displacement="TRUE")
     assert len(material_maps.added_nodes(mat)) == 5
     api.apply_maps(ball, displacement="NONE")  # the node is there, the output's Displacement is not linked
@@ -143,9 +147,11 @@ def test_operators_and_their_polls(ball):
     assert bpy.ops.cwf.remove_maps.poll()
     assert bpy.ops.cwf.remove_maps() == {"FINISHED"}
     assert not bpy.ops.cwf.remove_maps.poll()
-    del ball[maps.MAPS_KEY]
-    assert not bpy.ops.cwf.apply_maps.poll()
-    ball[maps.MAPS_KEY] = {"sidecar": "//nowhere/Ball_maps.json"}
+    assert maps.maps_record(ball) == {"sidecar": "//maps/Ball_maps.json"}
+    ball.cwf_bake.baked_mode = "PC2"  # another bake recorded: no maps
+    assert maps.maps_record(ball) is None and not bpy.ops.cwf.apply_maps.poll()
+    ball.cwf_bake.baked_mode = "MAPS"
+    ball.cwf_bake.baked_files = json.dumps(["//nowhere/Ball_maps.json"])
     with pytest.raises(RuntimeError, match="Cannot read the wrinkle-map sidecar"):
         bpy.ops.cwf.apply_maps()  # reported as an error, the material unchanged
     assert not bpy.ops.cwf.remove_maps.poll()
@@ -161,14 +167,14 @@ def _read_png(path):
 def render_pair(bpy, api, ball, folder, engine, samples=16, resolution=(320, 240)):
     """PNG renders of FRAMES with the PC2 bake (levels 2) and with the maps on the base
     (Displacement and Bump in Cycles, the Displacement node unlinked in EEVEE: see
-    cwf_addon/material_maps.py)."""
+    cwf_addon/material_maps.py).  The PC2 bake replaces the maps, and the maps bake of the same
+    frames replaces it again (one bake per object), wired into the material right away."""
     if hasattr(bpy.context.scene, "eevee"):
         bpy.context.scene.eevee.taa_render_samples = samples
     api.bake(ball, mode="PC2", levels=2, frames=FRAMES, out=str(folder / "cache"))
-    result = bpy.data.objects["Ball_CWF"]
     pc2 = api.render(FRAMES, out=str(folder / f"pc2_{engine}"), engine=engine, resolution=resolution, samples=samples)
-    result.hide_render = True
-    ball.hide_render = False
+    api.bake(ball, mode="MAPS", resolution=MAPS_RESOLUTION, levels=2, frames=FRAMES, out="//maps", use_maps=True)
+    assert "Ball_CWF" not in bpy.data.objects and not ball.hide_render
     api.apply_maps(ball, displacement="BOTH" if engine == "CYCLES" else "NONE")
     mp = api.render(FRAMES, out=str(folder / f"maps_{engine}"), engine=engine, resolution=resolution, samples=samples)
     return [_read_png(p) for p in pc2], [_read_png(p) for p in mp], pc2, mp

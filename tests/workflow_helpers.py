@@ -1,4 +1,4 @@
-"""Helpers shared by the workflow tests (test_workflow, test_state, test_jobs, test_undo)."""
+"""Helpers shared by the workflow tests (test_workflow, test_state, test_jobs, test_undo, test_maps)."""
 
 from __future__ import annotations
 
@@ -105,3 +105,51 @@ def assert_same(a: dict, b: dict) -> None:
                     assert x == y, n
         else:
             assert a[k] == b[k], k
+
+
+class DrawnLayout:
+    """Records what a panel's ``draw`` puts into its layout: progress-bar texts, operators,
+    properties (``prop`` and ``prop_search``) and labels, from every sub-layout."""
+
+    def __init__(self, root: DrawnLayout | None = None) -> None:
+        self.root = root or self
+        if root is None:
+            self.bars: list[str] = []
+            self.ops: list[str] = []
+            self.props: list[str] = []
+            self.labels: list[str] = []
+
+    def __getattr__(self, name: str):
+        if name in ("row", "column", "box", "split"):
+            return lambda *a, **k: DrawnLayout(self.root)
+        import types
+
+        return lambda *a, **k: types.SimpleNamespace()
+
+    def progress(self, text: str = "", **_) -> None:
+        self.root.bars.append(text)
+
+    def operator(self, idname: str, **_):
+        import types
+
+        self.root.ops.append(idname)
+        return types.SimpleNamespace()
+
+    def prop(self, data, name: str, **_) -> None:
+        self.root.props.append(name)
+
+    def prop_search(self, data, name: str, *_, **__) -> None:
+        self.root.props.append(name)
+
+    def label(self, text: str = "", **_) -> None:
+        self.root.labels.append(text)
+
+
+def draw_panel(panel, bpy, obj) -> DrawnLayout:
+    """``panel.draw`` for active object ``obj`` into a :class:`DrawnLayout`."""
+    import types
+
+    layout = DrawnLayout()
+    ctx = types.SimpleNamespace(active_object=obj, window_manager=bpy.context.window_manager, scene=bpy.context.scene)
+    panel.draw(types.SimpleNamespace(layout=layout), ctx)
+    return layout

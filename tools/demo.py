@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             "--edit-rotate", "90", "--patch-center", "0,-1,0.2", "--patch-radius", "0.65",
             "--frames", f"1-{args.frames}", "--guide-frames", str(args.guide_frames), "--levels", str(args.levels),
             "--mode", "pc2", "--out", "//cwf_cache", "--render", args.engine, "--render-out", "//frames",
-            "--render-every", str(every), "--resolution", args.resolution, "--samples", str(args.samples),
+            "--render-every", str(every), "--render-resolution", args.resolution, "--samples", str(args.samples),
             "--save",
         ])
         summary = cwf_cli.run(cli_args)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,9 +50,9 @@ from .raster import rasterise
 from .spec import MapSpec
 from .tangent import CornerFrames, fine_inverse_frames, to_tangent_space
 from .uv import check_uv_range, fine_corner_uvs
-from .writers import MapSequence, write_exr, write_png
+from .writers import MapSequence, map_file_name, write_exr, write_png
 
-__all__ = ["MapInputs", "MapBaker", "finish"]
+__all__ = ["MapInputs", "MapBaker", "write_frames", "finish", "unfinish", "frame_files"]
 
 log = logging.getLogger(__name__)
 
@@ -99,29 +100,52 @@ class MapInputs:
     frames: CornerFrames | None = None
     meta: dict[str, Any] = field(default_factory=dict)
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write to an ``.npz`` (farm job folders); :meth:`load` reads it back."""
+    def save(self, path: str | os.PathLike[str], frames: Sequence[CornerFrames] | None = None) -> None:
+        """Write to an ``.npz`` (farm job folders, the UI's bake process); :meth:`load` reads it back.
+
+        ``frames``: a deforming base's tangent frames per baked frame, kept beside (:meth:`load_frames`).
+        """
         import json
 
         arrays = {"base_corner_uv": np.asarray(self.base_corner_uv, dtype=np.float64)}
         if self.frames is not None:
             arrays.update(tangent=self.frames.tangent, sign=self.frames.sign, normal=self.frames.normal)
+        if frames is not None:
+            arrays.update(mf_tangent=np.stack([f.tangent for f in frames]), mf_sign=np.stack([f.sign for f in frames]),
+                          mf_normal=np.stack([f.normal for f in frames]))
         head = {"object_name": self.object_name, "spec": self.spec.as_dict(), "uv_name": self.uv_name,
                 "levels": int(self.levels), "scale": float(self.scale), "unit_scale": float(self.unit_scale),
                 "meta": self.meta}
         np.savez(path, head=np.array(json.dumps(head)), **arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> MapInputs:
+    def load(cls, path: Any) -> MapInputs:
+        """The inputs :meth:`save` wrote to ``path`` (a path or a binary file)."""
+        with np.load(path, allow_pickle=False) as z:
+            return cls.from_npz(z)
+
+    @classmethod
+    def from_npz(cls, z: Any) -> MapInputs:
+        """The inputs in an open ``.npz`` that :meth:`save` wrote (``KeyError`` for a missing array)."""
         import json
 
-        with np.load(path, allow_pickle=False) as z:
-            head = json.loads(str(z["head"]))
-            frames = CornerFrames(z["tangent"], z["sign"], z["normal"]) if "tangent" in z else None
-            uv = z["base_corner_uv"]
+        head = json.loads(str(z["head"]))
+        frames = CornerFrames(z["tangent"], z["sign"], z["normal"]) if "tangent" in z else None
         spec = head.pop("spec")
         spec["maps"] = tuple(spec["maps"])
-        return cls(spec=MapSpec(**spec), base_corner_uv=uv, frames=frames, **head)
+        return cls(spec=MapSpec(**spec), base_corner_uv=z["base_corner_uv"], frames=frames, **head)
+
+    @staticmethod
+    def load_frames(path: Any) -> list[CornerFrames] | None:
+        """The per-frame tangent frames :meth:`save` kept in ``path``, or None."""
+        with np.load(path, allow_pickle=False) as z:
+            return MapInputs.frames_from_npz(z)
+
+    @staticmethod
+    def frames_from_npz(z: Any) -> list[CornerFrames] | None:
+        if "mf_tangent" not in z:
+            return None
+        return [CornerFrames(t, s, n) for t, s, n in zip(z["mf_tangent"], z["mf_sign"], z["mf_normal"], strict=True)]
 
 
 class MapBaker:
@@ -312,16 +336,59 @@ class MapBaker:
         self.files.discard()
 
 
+def write_frames(
+    baker: MapBaker,
+    upsampler: Any,
+    coarse_frames: Iterable[tuple[np.ndarray, np.ndarray]],
+    scene_frames: Sequence[int],
+    *,
+    positions: Iterable[np.ndarray] | None = None,
+    frames: Sequence[CornerFrames] | None = None,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> None:
+    """Stage the maps of every frame: the bake loop of a MAPS bake (one process, the UI's worker,
+    a farm chunk, a Dask task), the per-frame hook :meth:`MapBaker.write_frame` on each.
+
+    ``coarse_frames``: one coarse ``(omega (nE,), z (nV,))`` per scene frame of ``scene_frames``;
+    ``positions``: a deforming base's coarse positions ``(nV, 3)`` per frame, and ``frames`` its
+    tangent frames per frame (None: the static ones of the baker's inputs).  ``workers > 1``:
+    worker processes upsample and write the frames themselves (``bake_pool.iter_maps``; the
+    baker, built once here, is inherited by them), in any order, the same bytes.
+    ``progress(done, n)`` after each frame; ``cancel()`` returning True raises
+    :class:`BakeCancelled`.  The staged frames of a failed or cancelled loop stay: the caller
+    discards them (a farm chunk's staging is shared with other chunks).
+    """
+    from .. import bake_pool
+    from ..fine_positions import tick
+
+    scene_frames = [int(f) for f in scene_frames]
+    n = len(scene_frames)
+    pos = iter(positions) if positions is not None else None
+    items = (
+        (f, np.asarray(om), np.asarray(z), None if pos is None else np.asarray(next(pos)),
+         None if frames is None else frames[i])
+        for i, (f, (om, z)) in enumerate(zip(scene_frames, coarse_frames, strict=True))
+    )
+    if int(workers) > 1:
+        done: Iterable[Any] = bake_pool.iter_maps(upsampler, baker, items, processes=int(workers))
+    else:
+        done = (baker.write_frame(f, upsampler.frame(om, z, V), cf) for f, om, z, V, cf in items)
+    for _ in tick(done, n, progress, cancel):
+        pass
+
+
 #: the sidecar fields a baker leaves in its staging folder, for :func:`finish`
 STAGED_SIDECAR = ".sidecar.json"
 
 
 def finish(out: str | os.PathLike[str], object_name: str, maps: tuple[str, ...], frames: list[int], *,
-           staging: str | os.PathLike[str] | None = None) -> list[Path]:
-    """Commit a sequence staged by bakers in other processes (farm chunks, Dask tasks) without
-    building a baker: checks every frame's files, writes the sidecar (from the fields the first
-    baker staged) and swaps the sequence in (:meth:`MapSequence.commit`).  Raises
-    :class:`BakeError` naming the missing files while frames are missing."""
+           staging: str | os.PathLike[str] | None = None, keep: str | os.PathLike[str] | None = None) -> list[Path]:
+    """Commit a staged sequence without building a baker (every bake's commit: one process, the UI's
+    worker, farm chunks, Dask tasks): checks every frame's files, writes the sidecar (from the
+    fields the first baker staged) and swaps the sequence in (:meth:`MapSequence.commit`, ``keep``
+    as there).  Raises :class:`BakeError` naming the missing files while frames are missing."""
     import json
 
     seq = MapSequence(out, object_name, maps, staging=staging)
@@ -331,4 +398,15 @@ def finish(out: str | os.PathLike[str], object_name: str, maps: tuple[str, ...],
         raise BakeError(f"No staged map bake of '{object_name}' in {seq.staging}: {exc}") from exc
     frames = sorted(int(f) for f in frames)
     doc.update(frames=frames, frame_start=min(frames), frame_end=max(frames))
-    return seq.commit(frames, doc)
+    return seq.commit(frames, doc, keep=keep)
+
+
+def unfinish(out: str | os.PathLike[str], object_name: str, maps: tuple[str, ...], *,
+             staging: str | os.PathLike[str], keep: str | os.PathLike[str]) -> None:
+    """Undo :func:`finish` with ``keep`` (:meth:`MapSequence.uncommit`)."""
+    MapSequence(out, object_name, maps, staging=staging).uncommit(keep)
+
+
+def frame_files(staging: str | os.PathLike[str], object_name: str, maps: tuple[str, ...], frame: int) -> list[Path]:
+    """The staged files of scene frame ``frame`` (in ``maps`` order)."""
+    return [Path(staging) / map_file_name(object_name, k, frame) for k in maps]

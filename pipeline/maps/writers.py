@@ -29,12 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache_files import MAP_FRAME_TAIL, MAP_SIDECAR_SUFFIX
 from ..errors import BakeError
 
 __all__ = ["write_exr", "read_exr", "write_png", "read_png", "MapSequence", "map_file_name", "sidecar_name",
-           "safe_name"]
+           "safe_name", "staging_folder"]
 
-SIDECAR_SUFFIX = "_maps.json"
+SIDECAR_SUFFIX = MAP_SIDECAR_SUFFIX  # pipeline.cache_files names the sequence (its owner record is the sidecar's)
 EXTENSIONS = {"height": "exr", "normal": "png"}
 
 
@@ -51,6 +52,11 @@ def map_file_name(obj: str, kind: str, frame: int) -> str:
 
 def sidecar_name(obj: str) -> str:
     return f"{safe_name(obj)}{SIDECAR_SUFFIX}"
+
+
+def staging_folder(out: str | os.PathLike[str], obj: str) -> Path:
+    """Where a one-process bake stages ``obj``'s maps: ``<out>/.<object>_maps.staging``."""
+    return Path(out) / f".{safe_name(obj)}_maps.staging"
 
 
 def _openexr():
@@ -135,7 +141,7 @@ class MapSequence:
         self.out = Path(out)
         self.obj = obj
         self.maps = tuple(maps)
-        self.staging = Path(staging) if staging is not None else self.out / f".{safe_name(obj)}_maps.staging"
+        self.staging = Path(staging) if staging is not None else staging_folder(out, obj)
         try:
             self.staging.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -168,13 +174,15 @@ class MapSequence:
     def names(self, frames: Iterable[int]) -> list[str]:
         return [map_file_name(self.obj, k, f) for f in frames for k in self.maps]
 
-    def commit(self, frames: Iterable[int], sidecar: dict) -> list[Path]:
+    def commit(self, frames: Iterable[int], sidecar: dict, *, keep: str | os.PathLike[str] | None = None) -> list[Path]:
         """Move the staged sequence over the previous one; returns the new files (sidecar last).
 
         Refuses (:class:`BakeError`, nothing moved) while a frame is missing.  The previous maps of
         this object (the files its old sidecar lists, and any file named like one of its maps) are
         moved aside first and deleted only when every new file is in place; on an error they are
-        put back.
+        put back.  ``keep`` (a folder): the previous maps are moved there and kept, and so is the
+        staging folder, until the caller discards both, or :meth:`uncommit` puts everything back
+        (a farm finish, until its .blend is saved).
         """
         frames = [int(f) for f in frames]
         new = self.names(frames)
@@ -186,13 +194,14 @@ class MapSequence:
         doc = dict(sidecar, files=new)
         self.write_json(self.staging / side, doc)
         new.append(side)
-        trash = self.out / f".{safe_name(self.obj)}_maps.old"
-        shutil.rmtree(trash, ignore_errors=True)
+        trash = Path(keep) if keep is not None else self.out / f".{safe_name(self.obj)}_maps.old"
+        if keep is None:
+            shutil.rmtree(trash, ignore_errors=True)
         old = self.previous_files()
         moved_old: list[str] = []
         moved_new: list[str] = []
         try:
-            trash.mkdir()
+            trash.mkdir(parents=True, exist_ok=keep is not None)
             for n in old:
                 os.replace(self.out / n, trash / n)
                 moved_old.append(n)
@@ -204,18 +213,42 @@ class MapSequence:
                 os.replace(self.out / n, self.staging / n)
             for n in moved_old:
                 os.replace(trash / n, self.out / n)
-            shutil.rmtree(trash, ignore_errors=True)
+            if keep is None:
+                shutil.rmtree(trash, ignore_errors=True)
             raise BakeError(f"Cannot move the new maps of '{self.obj}' into {self.out}: {exc.strerror or exc}; "
                             "the previous maps are kept") from exc
-        shutil.rmtree(trash, ignore_errors=True)
-        shutil.rmtree(self.staging, ignore_errors=True)
+        if keep is None:
+            shutil.rmtree(trash, ignore_errors=True)
+            shutil.rmtree(self.staging, ignore_errors=True)
         return [self.out / n for n in new]
+
+    def uncommit(self, keep: str | os.PathLike[str]) -> None:
+        """Undo :meth:`commit` with ``keep``: the sequence it moved in back into the staging folder,
+        the previous maps from ``keep`` back into place."""
+        keep = Path(keep)
+        side = self.out / sidecar_name(self.obj)
+        try:
+            listed = json.loads(side.read_text(encoding="utf-8")).get("files", []) if side.is_file() else []
+        except (OSError, ValueError):
+            listed = []
+        self.staging.mkdir(parents=True, exist_ok=True)
+        for n in listed:
+            if isinstance(n, str) and "/" not in n and (self.out / n).is_file():
+                os.replace(self.out / n, self.staging / n)
+        side.unlink(missing_ok=True)  # commit writes it anew
+        for p in sorted(keep.iterdir()) if keep.is_dir() else ():
+            os.replace(p, self.out / p.name)
+
+    @staticmethod
+    def existing_frames(out: str | os.PathLike[str], obj: str) -> list[str]:
+        """Names of the files in ``out`` named like frames of ``obj``'s maps (sorted)."""
+        pat = re.compile(rf"{re.escape(safe_name(obj))}{MAP_FRAME_TAIL}")
+        out = Path(out)
+        return sorted(p.name for p in out.iterdir() if p.is_file() and pat.fullmatch(p.name)) if out.is_dir() else []
 
     def previous_files(self) -> list[str]:
         """Names of this object's current map files in ``out`` (sidecar last)."""
-        base = re.escape(safe_name(self.obj))
-        pat = re.compile(rf"{base}_(height\.-?\d+\.exr|normal\.-?\d+\.png)")
-        names = sorted(p.name for p in self.out.iterdir() if p.is_file() and pat.fullmatch(p.name))
+        names = self.existing_frames(self.out, self.obj)
         side = self.out / sidecar_name(self.obj)
         if side.is_file():
             try:
