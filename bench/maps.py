@@ -19,6 +19,8 @@ bake is the same for any frames).  Prints one JSON object:
 - ``loop_1_s`` / ``loop_<W>_s``: wall seconds per frame of the bake loop (``write_frames``:
   upsampling, maps, files) in one process and with ``--workers`` W worker processes (the headless
   bake pool: the workers inherit the baker and write their frames), and their ratio ``speedup``;
+  ``cpu_1_s`` / ``cpu_<W>_s``: the CPU seconds per frame of both (parent and workers): on a
+  machine without free cores the wall time cannot scale, the CPU figure shows what the pool costs;
 - ``Y``: median of ``../shared/tools/yardstick.py`` run before and after, and the load average.
 """
 
@@ -144,16 +146,21 @@ def _loop_per_frame(baker, up, key, args) -> dict:
     import numpy as np
     from complex_wrinkle_fields.pipeline.maps.bake import write_frames
 
+    def cpu() -> float:  # this process and its ended children (the pool's workers, joined when it stops)
+        me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
     coarse = [(key.omega, key.z * np.exp(0.7j * f)) for f in range(1, args.frames + 1)]
-    out = {}
+    wall, used = {}, {}
     for workers in (1, args.workers):
         baker.files.staging.mkdir(parents=True, exist_ok=True)  # discarded by the run before
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu()
         write_frames(baker, up, coarse, range(1, args.frames + 1), workers=workers)
-        out[workers] = (time.perf_counter() - t0) / args.frames
+        wall[workers], used[workers] = (time.perf_counter() - t0) / args.frames, (cpu() - c0) / args.frames
         baker.discard()
-    return {"loop_1_s": round(out[1], 4), f"loop_{args.workers}_s": round(out[args.workers], 4),
-            "workers": args.workers, "speedup": round(out[1] / out[args.workers], 2)}
+    w = args.workers
+    return {"loop_1_s": round(wall[1], 4), f"loop_{w}_s": round(wall[w], 4), "workers": w,
+            "speedup": round(wall[1] / wall[w], 2), "cpu_1_s": round(used[1], 4), f"cpu_{w}_s": round(used[w], 4)}
 
 
 def yardstick() -> float:

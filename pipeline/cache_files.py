@@ -103,12 +103,13 @@ def read_owner(cache: str | os.PathLike[str]) -> Owner | None:
 
 
 def write_owner(cache: str | os.PathLike[str], owner: Owner) -> bool:
-    """Record ``owner`` beside ``cache`` (atomically); True when there was no record before."""
+    """Record ``owner`` beside ``cache`` (atomically), with where the record was written; True when
+    there was no record before."""
     path = owner_path(cache)
     existed = path.is_file()
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(json.dumps(asdict(owner)))
+        tmp.write_text(json.dumps({**asdict(owner), "file": str(record_holder(cache).resolve())}))
         os.replace(tmp, path)
     except BaseException:
         _unlink_quietly(tmp)
@@ -118,11 +119,24 @@ def write_owner(cache: str | os.PathLike[str], owner: Owner) -> bool:
 
 def owned_by(cache: str | os.PathLike[str], owner: Owner) -> bool:
     """True when the record beside ``cache`` names ``owner``'s object, of ``owner``'s .blend or of a
-    .blend that is no longer at its recorded path (moved, or never saved when it was baked)."""
+    .blend that is no longer at its recorded path (moved, or never saved when it was baked), or
+    when the record was written for a file at another place: it was copied along with its folder
+    (a project folder copied to start a new version), so the copy is the copied object's own."""
     rec = read_owner(cache)
     if rec is None or rec.cache_id != owner.cache_id:
         return False
+    written = _written_at(cache)
+    if written and Path(written) != record_holder(cache).resolve():
+        return True
     return rec.blend == owner.blend or not rec.blend or not Path(rec.blend).exists()
+
+
+def _written_at(cache: str | os.PathLike[str]) -> str:
+    """Where the owner record of ``cache`` was written ('' for a record without it)."""
+    try:
+        return str(json.loads(owner_path(cache).read_text()).get("file", ""))
+    except (OSError, ValueError, AttributeError):
+        return ""
 
 
 def remove(cache: str | os.PathLike[str]) -> bool:

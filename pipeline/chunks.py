@@ -254,7 +254,7 @@ class BakeJob(_Job):
     #: the checked request of ``job.json`` (set by :meth:`open`)
     request: BakeRequest = BakeRequest()
     KIND: ClassVar[str] = "bake"
-    VERSION: ClassVar[int] = 2  # 2: the bake request in job.json and source.npz
+    VERSION: ClassVar[int] = 3  # 2: the bake request in job.json and source.npz; 3: its map fields, MAPS jobs
     FIELDS: ClassVar[tuple[str, ...]] = ("target", "staging", "n_verts", "source_sha256", "deforming")
 
     @classmethod

@@ -186,7 +186,7 @@ def _job(m, folder: Path, **request):
 def test_the_request_round_trips_through_a_farm_job(m, tmp_path):
     job, req = _job(m, tmp_path, scale=0.5, offset_only=True)
     meta = json.loads((job.path / "job.json").read_text())
-    assert meta["request"] == req.to_json() and meta["version"] == 2
+    assert meta["request"] == req.to_json() and meta["version"] == 3
     assert m.chunks.BakeJob.open(job.path).request == req
     marker = m.chunks.bake_chunk(job.path, 1, 6)  # the chunk reads the same request
     assert marker["frames"] == [1, 6] and m.chunks.check_bake(m.chunks.BakeJob.open(job.path)) == ([], [])
@@ -215,7 +215,7 @@ def test_a_malformed_or_changed_job_json_is_refused_naming_the_field(m, tmp_path
     with pytest.raises(m.errors.BakeError, match="must be a JSON object of its fields, got \\[1, 2\\]"):
         m.chunks.BakeJob.open(job.path)
     path.write_text(json.dumps([good]))
-    with pytest.raises(m.errors.BakeError, match="is not a CWF bake job of version 2"):
+    with pytest.raises(m.errors.BakeError, match="is not a CWF bake job of version 3"):
         m.chunks.BakeJob.open(job.path)
     assert not (job.path / "done").is_dir() or not list((job.path / "done").iterdir())  # no marker for a refusal
     path.write_text(json.dumps(good))

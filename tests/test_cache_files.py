@@ -50,6 +50,25 @@ def test_names_and_owner_records(tmp_path):
     assert cf.owned_by(cache, cf.Owner(a.cache_id, "Ball.L", str(copy)))
     cf.write_owner(cache, cf.Owner(a.cache_id, "Ball.L", ""))  # baked before the .blend was first saved
     assert cf.owned_by(cache, cf.Owner(a.cache_id, "Ball.L", str(copy)))
+    # a copy of the project folder (the .blend and its caches) to start a new version: the copied
+    # record describes the original's file, so the copy belongs to the copied object
+    blend.write_bytes(b"x")
+    cf.write_owner(cache, a)
+    (tmp_path / "v02").mkdir()
+    moved = tmp_path / "v02" / cache.name
+    moved.write_bytes(b"pc2")
+    cf.owner_path(moved).write_bytes(cf.owner_path(cache).read_bytes())
+    v02 = cf.Owner(a.cache_id, "Ball.L", str(tmp_path / "v02" / "shot.blend"))
+    assert cf.owned_by(moved, v02) and not cf.owned_by(cache, v02)  # the original's stays the original's
+    assert not cf.owned_by(moved, cf.Owner("fedcba9876543210", "Ball.L", v02.blend))  # another object's: never
+    # a map sequence's frames are owned by the record of its sidecar
+    side = tmp_path / "Ball_maps.json"
+    assert cf.record_holder(tmp_path / "Ball_normal.0012.png") == side == cf.record_holder(side)
+    assert cf.owner_path(tmp_path / "Ball_height.-003.exr") == tmp_path / ".Ball_maps.json.owner"
+    cf.write_owner(side, a)
+    frame = tmp_path / "Ball_height.0001.exr"
+    frame.write_bytes(b"exr")
+    assert cf.owned_by(frame, a) and cf.remove(frame) and cf.owner_path(side).exists()  # the record stays
     cf.owner_path(cache).write_text("{not json")
     assert cf.read_owner(cache) is None and not cf.owned_by(cache, a)
     cache.write_bytes(b"pc2")

@@ -12,7 +12,7 @@ import types
 
 import numpy as np
 import pytest
-from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces
+from workflow_helpers import DrawnLayout, assert_same, cwf_snapshot, draw_panel, faces_near, select_faces
 
 
 @pytest.fixture
@@ -232,37 +232,5 @@ def test_the_modal_runner_refuses_a_second_job_and_cancels_its_task(ball, m):
     assert task.s.job.state == "cancelled" and jobs.current() is None
 
 
-class _Layout:
-    """Records what a panel draws: progress-bar texts, operators, properties."""
-
-    def __init__(self, root: _Layout | None = None) -> None:
-        self.root = root or self
-        if root is None:
-            self.bars: list[str] = []
-            self.ops: list[str] = []
-            self.props: list[str] = []
-
-    def __getattr__(self, name: str):
-        if name in ("row", "column", "box", "split"):
-            return lambda *a, **k: _Layout(self.root)
-        return lambda *a, **k: types.SimpleNamespace()
-
-    def __setattr__(self, name: str, value) -> None:
-        object.__setattr__(self, name, value)
-
-    def progress(self, text: str = "", **_) -> None:
-        self.root.bars.append(text)
-
-    def operator(self, idname: str, **_) -> types.SimpleNamespace:
-        self.root.ops.append(idname)
-        return types.SimpleNamespace()
-
-    def prop(self, data, name: str, **_) -> None:
-        self.root.props.append(name)
-
-
-def _draw(panel, bpy, obj) -> _Layout:
-    layout = _Layout()
-    ctx = types.SimpleNamespace(active_object=obj, window_manager=bpy.context.window_manager, scene=bpy.context.scene)
-    panel.draw(types.SimpleNamespace(layout=layout), ctx)
-    return layout
+def _draw(panel, bpy, obj) -> DrawnLayout:
+    return draw_panel(panel, bpy, obj)
