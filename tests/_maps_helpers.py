@@ -130,3 +130,24 @@ def quad_sheet(bpy, n: int = 24, name: str = "Sheet"):
     obj = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(obj)
     return obj
+
+
+def bending_sheet(bpy, api, n: int = 12):
+    """A :func:`quad_sheet` bent by an animated shape key over frames 1..5 (a deforming base),
+    with wrinkles generated, edited at frame 5 and solved on it; returns the object."""
+    obj = quad_sheet(bpy, n=n)
+    obj.shape_key_add(name="Basis")
+    kb = obj.shape_key_add(name="Bend")
+    co = np.empty(len(obj.data.vertices) * 3)
+    obj.data.vertices.foreach_get("co", co)
+    co = co.reshape(-1, 3)
+    co[:, 2] += 0.3 * co[:, 0] ** 2
+    kb.points.foreach_set("co", co.ravel())
+    for f, v in ((1, 0.0), (5, 1.0)):
+        kb.value = v
+        kb.keyframe_insert("value", frame=f)
+    obj.cwf.deforming = True
+    api.generate(obj, axis=(1, 0.4, 0), wavelength=0.3, amplitude=0.015, frame=1)
+    api.edit(obj, frame=5, rotate_deg=60)
+    api.solve(obj, guide_frames=5)
+    return obj

@@ -462,3 +462,30 @@ def test_map_bake_prepare_checks_its_settings(solved, tmp_path, args, message):
     assert not (tmp_path / "m").exists()
     r = _run("bake-prepare", "--blend", blend, "--object", "Cloth", "--out", tmp_path / "c", "--resolution", "512")
     assert r.returncode == 1 and "Resolution (resolution) is used by MAPS bakes only, not by a PC2 bake" in r.stderr
+
+
+def test_a_farm_map_bake_of_a_moving_base_installs_what_a_one_process_bake_does(tmp_path, registered_extension,
+                                                                                factory_scene):
+    """A deforming base: ``bake-prepare`` keeps its tangent frames of every frame in the job, the
+    chunks bake each frame's normal map in its own frames, and the finish installs the one-process
+    bake's files and record."""
+    import bpy
+    from _maps_helpers import bending_sheet
+    from complex_wrinkle_fields.cwf_addon import api, farm
+    from complex_wrinkle_fields.pipeline import chunks
+
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "sheet.blend"))
+    obj = bending_sheet(bpy, api)
+    settings = dict(mode="MAPS", levels=1, resolution=128, normal_convention="DIRECTX")
+    api.bake(obj, out="//one", **settings)
+    one = _maps_of(tmp_path / "one")
+    record = {k: getattr(obj.cwf_bake, k) for k in ("baked_mode", "baked_frame_start", "baked_frame_end",
+                                                    "baked_resolution", "baked_maps", "baked_uv_map")}
+    job = farm.prepare_bake(obj, api.bake_request(obj, out="//farm", **settings))
+    assert job.maps and len(job.map_inputs()[1]) == 5  # the tangent frames of each baked frame
+    for a, b in ((4, 5), (1, 3)):
+        chunks.bake_chunk(job.path, a, b)
+    res = farm.finish_bake(job.path)
+    assert _maps_of(tmp_path / "farm") == one and len(one) == 11
+    assert res.info["chunked"] and res.files[-1] == "//farm/Sheet_maps.json" and not job.path.exists()
+    assert {k: getattr(obj.cwf_bake, k) for k in record} == record

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from _maps_helpers import (
     angles_deg,
+    bending_sheet,
     corner_frames_at_fine_corners,
     decode_normals,
     demo_ball,
@@ -418,21 +419,7 @@ def test_a_deforming_base_bakes_its_maps_in_each_frames_tangent_frames(registere
     from complex_wrinkle_fields.cwf_addon.bake_session import BakeTask
 
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "sheet.blend"))
-    obj = quad_sheet(bpy, n=12)
-    obj.shape_key_add(name="Basis")
-    kb = obj.shape_key_add(name="Bend")
-    co = np.empty(len(obj.data.vertices) * 3)
-    obj.data.vertices.foreach_get("co", co)
-    co = co.reshape(-1, 3)
-    co[:, 2] += 0.3 * co[:, 0] ** 2
-    kb.points.foreach_set("co", co.ravel())
-    for f, v in ((1, 0.0), (5, 1.0)):
-        kb.value = v
-        kb.keyframe_insert("value", frame=f)
-    obj.cwf.deforming = True
-    api.generate(obj, axis=(1, 0.4, 0), wavelength=0.3, amplitude=0.015, frame=1)
-    api.edit(obj, frame=5, rotate_deg=60)
-    api.solve(obj, guide_frames=5)
+    obj = bending_sheet(bpy, api)
     request = api.bake_request(obj, mode="MAPS", levels=1, resolution=128, out="//a")
     task = BakeTask(obj, request)
     assert task.plan.needs_positions and task.plan.needs_map_frames
@@ -444,4 +431,6 @@ def test_a_deforming_base_bakes_its_maps_in_each_frames_tangent_frames(registere
     task.finish()
     a = _files(tmp_path / "a")
     api.bake(obj, mode="MAPS", levels=1, resolution=128, out="//b")  # the blocking bake, elsewhere
-    assert _files(tmp_path / "b") == a and len(a) == 12  # 5 frames x 2 maps, the sidecar, its owner record
+    b = _files(tmp_path / "b")
+    assert len(a) == 12 and sorted(a) == sorted(b)  # 5 frames x 2 maps, the sidecar, its owner record
+    assert all(a[k] == b[k] for k in a if not k.endswith(".owner"))  # (the record says where it was written)
