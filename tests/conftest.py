@@ -10,6 +10,13 @@
 
 The repository root is on ``sys.path`` (``pythonpath`` in pyproject.toml), so ``import solver``
 works; bpy is imported lazily, so solver-only tests never pay for it.
+
+The tests live in one folder per layer (``solver/``, ``pipeline/``, ``blender/``, ``e2e/``; see
+``docs/notes/tests.md``); the shared helpers (``workflow_helpers``, ``_bake_helpers``, ``_procedural``,
+``_fd``, ``_maps_helpers``, ``_cloth_helpers``, ``_rigs``) stay here in ``tests/``, which this file puts
+on ``sys.path`` so ``from _bake_helpers import grid`` works from every folder (pytest's default
+import mode only adds the test file's own folder). ``from tests._procedural import grid`` works too
+(the repository root is on the path). Without ``__init__.py`` files, test basenames stay unique.
 """
 
 from __future__ import annotations
@@ -23,11 +30,14 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+TESTS = Path(__file__).resolve().parent
+REPO = TESTS.parent
 PACKAGE = "complex_wrinkle_fields"
 
 if str(REPO) not in sys.path:  # also when pytest runs without pyproject.toml's pythonpath
     sys.path.insert(0, str(REPO))
+if str(TESTS) not in sys.path:  # the shared helpers, from every test folder
+    sys.path.insert(0, str(TESTS))
 
 
 def require_shared() -> bool:

@@ -26,7 +26,7 @@ from _maps_helpers import (
     tangent_to_object,
 )
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from _bake_helpers import cache_of
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CLI = REPO / "cwf_cli.py"
 
 MAKE_BLEND = """

@@ -24,7 +24,7 @@ from pipeline import pair_pool, solve_jobs, worker_process
 from pipeline.errors import SettingError
 from solver.design import plane_wave_keyframe
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _payload(n_keys: int = 4, n: int = 12, frames: int = 5, deforming: bool = False) -> dict:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blend
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, str(REPO / "cwf_cli.py")]
 LEVELS = "3"
 

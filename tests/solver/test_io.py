@@ -191,7 +191,7 @@ def _example_folder(path, **data_overrides):
 def _bench_solve(folder, capsys) -> tuple[int, str, str]:
     import sys
 
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1] / "bench"))
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2] / "bench"))
     try:
         import solve as bench_solve
     finally:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from _bake_helpers import solved_grid_blend
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CLI = REPO / "cwf_cli.py"
 
 

@@ -760,7 +760,7 @@ def test_command_line_makes_keyframes_from_the_cloth(cloth_env, tmp_path):
     import subprocess
     import sys
 
-    cli = Path(__file__).resolve().parent.parent / "cwf_cli.py"
+    cli = Path(__file__).resolve().parents[2] / "cwf_cli.py"
     _falling_sheet(bpy, n=8, frames=20)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=6, y_subdivisions=6, size=2.0)
     bpy.context.active_object.name = "Still"

@@ -19,7 +19,7 @@ from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blen
 
 pytest.importorskip("distributed", reason="dask/distributed are development requirements (tools/requirements-dev.txt)")
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 class Cluster:

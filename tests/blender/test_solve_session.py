@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

@@ -22,7 +22,7 @@ from _bake_helpers import (
     solved_grid_blend,
 )
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, str(REPO / "cwf_cli.py")]
 
 

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).with_name("matrix")))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "matrix"))
 import verdict  # noqa: E402  (tests/matrix/verdict.py: also used by tools/matrix.py)
 
-REPO = Path(__file__).resolve().parent.parent
-CHECK = Path(__file__).with_name("blender_install_check.py")
+REPO = Path(__file__).resolve().parents[2]
+CHECK = Path(__file__).resolve().parents[1] / "blender_install_check.py"
 MANIFEST = tomllib.loads((REPO / "blender_manifest.toml").read_text(encoding="utf-8"))
 PACKAGE_ID = MANIFEST["id"]
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-EVENTS = Path(__file__).resolve().parent.parent / "cwf_addon" / "events.py"
+EVENTS = Path(__file__).resolve().parents[2] / "cwf_addon" / "events.py"
 
 
 def _bare_events():
