@@ -36,6 +36,40 @@ def faces_near(obj, point, n: int) -> np.ndarray:
     return np.argsort(d)[:n]
 
 
+def quad_sphere(bpy, segments: int = 12, rings: int = 6):
+    """A UV sphere as Blender makes it (quads, triangle fans at the poles), the active object."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0)
+    return bpy.context.active_object
+
+
+def author(bpy, obj, solve: bool = True) -> None:
+    """Through the operators: generate at frame 1 (Z axis), a 90 degree patch near +X, an edited keyframe
+    at frame 9, and (``solve``) a 5-frame solve."""
+    assert bpy.ops.cwf.generate(direction="AXIS", axis=(0, 0, 1), wavelength=0.6, amplitude=0.05, frame=1) == {"FINISHED"}
+    select_faces(obj, faces_near(obj, (1, 0, 0), 4))
+    assert bpy.ops.cwf.patch_from_selection(rotate_deg=90, interface=1) == {"FINISHED"}
+    assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
+    if solve:
+        assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
+
+
+def drive(task, cancel_after: int | None = None) -> tuple[str, list[float]]:
+    """Step a UI task (``SolveTask``, ``BakeTask``) to its end, or cancel it after ``cancel_after``
+    steps; returns its final state and the fractions it showed on the way."""
+    import time
+
+    fractions = []
+    n = 0
+    while (st := task.step()) == "running":
+        fractions.append(task.fraction)
+        n += 1
+        if cancel_after is not None and n >= cancel_after:
+            task.cancel()
+            return "cancelled", fractions
+        time.sleep(0.005)
+    return st, fractions
+
+
 def cwf_snapshot(bpy, obj_name: str) -> dict:
     """Everything CWF stores for ``obj_name``, as plain Python/numpy values for comparison."""
     obj = bpy.data.objects.get(obj_name)

@@ -1,4 +1,8 @@
-"""Results that appear while the solve refines (issue 13, item 3), headless on the bpy module.
+"""``cwf_addon.solve_session``: the UI's solve (``SolveSession``, ``SolveTask``) headless on the bpy module.
+
+The modal operator's logic gives the ``execute()`` result, a cancel leaves no data, a result for
+keyframes that changed meanwhile is discarded, the progress estimate is steady, a moving base is
+sampled a slice per tick. Results that appear while the solve refines (issue 13, item 3):
 
 The UI's solve task (``cwf_addon.solve_session.SolveTask``, what the modal operator runs; a test has no
 window for the modal handler itself) stores each provisional result on the object, flagged, and
@@ -18,7 +22,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces
+from workflow_helpers import (
+    assert_same,
+    author,
+    cwf_snapshot,
+    drive,
+    faces_near,
+    quad_sphere,
+    select_faces,
+    working_sphere,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -390,3 +403,149 @@ class _Layout:
 
     def progress(self, text: str = "", **_) -> None:
         self.root.bars.append(text)
+
+
+# ------------------------------------------------------------------------------ the modal session
+@pytest.fixture
+def flow(factory_scene, registered_extension):
+    bpy = factory_scene
+    obj = working_sphere(bpy, segments=16, rings=8)
+    assert bpy.ops.cwf.generate(wavelength=0.6, amplitude=0.05, frame=1) == {"FINISHED"}
+    select_faces(obj, faces_near(obj, (1, 0, 0), 4))
+    assert bpy.ops.cwf.patch_from_selection(rotate_deg=90, radius=1, interface=2) == {"FINISHED"}
+    assert bpy.ops.cwf.edit_keyframe(frame=11) == {"FINISHED"}
+    return bpy, obj
+
+
+def test_modal_session_matches_execute(flow, capsys):
+    """The modal operator's logic (SolveSession) in a worker process gives the execute() result."""
+    bpy, obj = flow
+    from complex_wrinkle_fields.cwf_addon import state
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
+
+    wm = bpy.context.window_manager
+    t = time.perf_counter()
+    sess = SolveSession(obj, 9, "PROCESS")
+    sess.start(wm)
+    assert wm.cwf_job.running
+    fractions = []
+    while sess.step(wm) == "running":
+        fractions.append(wm.cwf_job.progress)
+        time.sleep(0.02)
+    assert sess.job.state == "done", sess.job.error
+    sess.step(wm)
+    assert wm.cwf_job.progress == 1.0 and wm.cwf_job.iteration > 0
+    assert fractions == sorted(fractions)
+    sol = sess.apply()
+    sess.end(wm)
+    t_modal = time.perf_counter() - t
+    assert not wm.cwf_job.running
+    modal = state.read_solution(obj)
+    state.clear_solution(obj)
+    t = time.perf_counter()
+    assert bpy.ops.cwf.solve(frames=9) == {"FINISHED"}
+    t_exec = time.perf_counter() - t
+    direct = state.read_solution(obj)
+    np.testing.assert_allclose(modal.z, direct.z, atol=1e-8)
+    np.testing.assert_allclose(modal.omega, direct.omega, atol=1e-8)
+    assert sol.digest == direct.digest
+    print(f"modal (process) {t_modal:.2f} s, execute {t_exec:.2f} s")
+
+
+def test_modal_cancel_leaves_no_data(flow):
+    bpy, obj = flow
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
+
+    before = cwf_snapshot(bpy, obj.name)
+    wm = bpy.context.window_manager
+    sess = SolveSession(obj, 9, "PROCESS")
+    sess.start(wm)
+    sess.step(wm)
+    sess.cancel()
+    sess.end(wm)
+    assert sess.job.state == "cancelled" and not wm.cwf_job.running
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+def test_modal_result_discarded_if_mesh_changed(flow):
+    bpy, obj = flow
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
+
+    sess = SolveSession(obj, 5, "THREAD")
+    sess.start()
+    assert sess.job.wait(timeout=120) == "done"
+    obj.cwf.keyframes[1].frame = 20  # the keyframes changed while the solve ran
+    before = cwf_snapshot(bpy, obj.name)
+    with pytest.raises(ValueError, match="changed during the solve"):
+        sess.apply()
+    sess.end()
+    assert_same(before, cwf_snapshot(bpy, obj.name))
+
+
+# ------------------------------------------------------------------------------ progress, a moving base
+# ------------------------------------------------------------------------------ progress
+def test_solve_progress_is_steady(bpy_ext):
+    """The estimate from a real solve's reports: monotone, and close to done when done."""
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveSession
+    from complex_wrinkle_fields.pipeline.solve_progress import SolveProgress
+
+    obj = quad_sphere(bpy, 16, 8)
+    author(bpy, obj, solve=False)
+    sess = SolveSession(obj, 13, "THREAD")
+    sess.start()
+    fr = []
+    import time
+
+    while sess.step() == "running":
+        fr.append(sess.fraction)
+        time.sleep(0.002)
+    assert sess.job.state == "done", sess.job.error
+    sess.end()
+    assert fr == sorted(fr) and fr[-1] < 1.0
+    tr = sess.trace  # the estimate after every solver report
+    assert len(tr) > 5 and tr == sorted(tr) and tr[-1] < 1.0
+    assert tr[-1] >= 0.75, f"the bar would jump from {tr[-1]:.2f} to done"
+    assert np.diff([0.0, *tr]).max() < 0.3, "no big step on the way"
+    # synthetic: two time levels, the gradient jumping up at the second
+    est = SolveProgress(13, [True])
+    seq = [(1, 50.0), (2, 5.0), (3, 1e-3), (4, 1e-7), (5, 40.0), (6, 2.0), (7, 1e-2), (8, 1e-5), (9, 1e-9)]
+    vals = [est.update(0, it, g) for it, g in seq]
+    assert vals == sorted(vals) and vals[-1] <= 0.99 and vals[3] < 0.5 < vals[-2]
+    assert est.level == 1
+
+
+def test_deforming_solve_task_samples_in_slices(bpy_ext):
+    """The UI's solve task on a moving base: guide frames sampled a slice per tick, then the
+    worker; the result is the blocking solve's."""
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import state
+    from complex_wrinkle_fields.cwf_addon.deform import SliceSampler
+    from complex_wrinkle_fields.cwf_addon.solve_session import SolveTask
+
+    obj = quad_sphere(bpy)
+    obj.modifiers.new("Twist", "SIMPLE_DEFORM").deform_method = "TWIST"
+    mod = obj.modifiers["Twist"]
+    mod.angle = 0.0
+    mod.keyframe_insert("angle", frame=1)
+    mod.angle = 1.0
+    mod.keyframe_insert("angle", frame=9)
+    obj.cwf.deforming = True
+    author(bpy, obj, solve=False)
+    old = SliceSampler.SLICE_S
+    SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
+    try:
+        task = SolveTask(obj, 5, "THREAD")
+        assert task.s is None and task.sampler is not None
+        st, fractions = drive(task)
+    finally:
+        SliceSampler.SLICE_S = old
+    assert st == "done", task.error
+    assert fractions == sorted(fractions) and any(f < task.SAMPLE_SHARE for f in fractions[:2])
+    task.finish()
+    ui = state.read_solution(obj)
+    state.clear_solution(obj)
+    assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
+    direct = state.read_solution(obj)
+    np.testing.assert_allclose(ui.z, direct.z, atol=1e-8)
+    assert bpy.context.scene.frame_current == 1  # sampling restored the frame
