@@ -194,6 +194,29 @@ def test_bad_input_gives_clear_errors_and_leaves_nothing(env, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "not_a_folder"]
 
 
+@pytest.mark.parametrize("mode", ["PC2", "SHAPE_KEYS"])
+@pytest.mark.parametrize("scale", [float("nan"), float("inf")])
+def test_non_finite_scale_writes_nothing_in_either_mode(factory_scene, registered_extension, tmp_path, mode, scale):
+    from _bake_helpers import bake_modules, grid, plane_wave_segments, upsampler_class
+
+    bpy, m = factory_scene, bake_modules()
+    V, F = grid(6)
+    obj = bpy.data.objects.new("Cloth", m.bake_writers.new_mesh("Cloth", V, F))
+    bpy.context.scene.collection.objects.link(obj)
+    segs = [m.timeline.Segment(a, b, m.timeline.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, (1, 4))]
+    src = m.timeline.SolvedSource(V, F, segs)
+    before = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    # refused by the bake step's one check of its settings, before any upsampling or writing
+    folder = {"out": str(tmp_path)} if mode == "PC2" else {}  # a shape-key bake has no folder
+    with pytest.raises(SettingError, match=r"Wrinkle Scale \(scale\) must be a finite number"):
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode=mode, levels=1, scale=scale, **folder), source=src,
+                          upsampler=upsampler_class()(V, F, 1))
+    after = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
+    assert after == before and list(tmp_path.iterdir()) == []
+
+
 def test_failed_rebake_keeps_previous_bake(env, tmp_path):
     bpy, m, pc2 = env
     obj, src = _coarse(bpy, m)

@@ -1,5 +1,8 @@
-"""Issue 12's reliability cases with real processes: a killed bake worker, SIGTERM/SIGINT of a bake,
-saves on a full disk, non-finite shape keys, and the memory budget that follows the machine."""
+"""The command line's bake under failures, with real processes (issue 12): a killed bake worker,
+SIGTERM/SIGINT of a bake, a save on a full disk.
+
+(The non-finite scale refusal is in ``tests/blender/test_bake_scene.py``, the memory budget in
+``tests/solver/test_sysmem.py``, the truncated .blend in ``tests/blender/test_blend_io.py``.)"""
 
 from __future__ import annotations
 
@@ -88,53 +91,6 @@ def test_dead_worker_or_signal_stops_the_bake_cleanly(solved, tmp_path, how):
     assert not any(_alive(w) for w in workers), "a worker outlived the bake"
 
 
-@pytest.mark.parametrize("mode", ["PC2", "SHAPE_KEYS"])
-@pytest.mark.parametrize("scale", [float("nan"), float("inf")])
-def test_non_finite_scale_writes_nothing_in_either_mode(factory_scene, registered_extension, tmp_path, mode, scale):
-    from _bake_helpers import bake_modules, grid, plane_wave_segments, upsampler_class
-
-    bpy, m = factory_scene, bake_modules()
-    V, F = grid(6)
-    obj = bpy.data.objects.new("Cloth", m.bake_writers.new_mesh("Cloth", V, F))
-    bpy.context.scene.collection.objects.link(obj)
-    segs = [m.timeline.Segment(a, b, m.timeline.guide_frames(z, om)) for a, b, z, om in plane_wave_segments(V, F, (1, 4))]
-    src = m.timeline.SolvedSource(V, F, segs)
-    before = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
-    from complex_wrinkle_fields.pipeline.errors import SettingError
-
-    # refused by the bake step's one check of its settings, before any upsampling or writing
-    folder = {"out": str(tmp_path)} if mode == "PC2" else {}  # a shape-key bake has no folder
-    with pytest.raises(SettingError, match=r"Wrinkle Scale \(scale\) must be a finite number"):
-        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode=mode, levels=1, scale=scale, **folder), source=src,
-                          upsampler=upsampler_class()(V, F, 1))
-    after = {c: sorted(x.name for x in getattr(bpy.data, c)) for c in ("objects", "meshes", "actions", "shape_keys")}
-    assert after == before and list(tmp_path.iterdir()) == []
-
-
-def test_memory_budget_follows_the_memory_available(monkeypatch, tmp_path):
-    from solver import sysmem, upsample
-    from solver.mesh import TriMesh  # noqa: F401 (the solver imports)
-
-    info = tmp_path / "meminfo"
-    info.write_text("MemTotal:       16000000 kB\nMemFree:  100 kB\nMemAvailable:    2000000 kB\n")
-    assert sysmem._meminfo_available(str(info)) == 2000000 * 1024
-    if sys.platform.startswith("linux"):
-        real = int(Path("/proc/meminfo").read_text().split("MemAvailable:")[1].split()[0]) * 1024
-        got = sysmem.available_memory()
-        room = sysmem._cgroup_limit()
-        assert got is not None and abs(got - min(real, room if room is not None else real)) < 0.2 * real
-    # a machine with 1 GB available refuses what fits 8 GB, naming the budget's source
-    monkeypatch.setattr(sysmem, "available_memory", lambda: 1024**3)
-    from _bake_helpers import grid
-
-    V, F = grid(12)  # 144 vertices: level 5 estimates 0.4 GB, level 6 1.3 GB
-    assert upsample.estimate_memory(len(V), 6) < 8 * 1024**3
-    with pytest.raises(ValueError, match=r"memory budget of 0\.80 GB \(80% of the memory available now\)"):
-        upsample.Upsampler(V, F, 6)
-    monkeypatch.setattr(sysmem, "available_memory", lambda: None)  # unknown platform: the old 8 GB
-    assert sysmem.upsample_budget() == sysmem.FALLBACK_BYTES
-
-
 def _mount_tmpfs(where: Path, size: str) -> bool:
     where.mkdir()
     if not sys.platform.startswith("linux") or os.geteuid() != 0:
@@ -173,21 +129,3 @@ def test_save_on_a_full_disk_fails_and_keeps_the_previous_file(solved, tmp_path)
         assert sorted(p.name for p in mnt.iterdir()) == ["s.blend"]
     finally:
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
-
-
-def test_truncated_blend_is_refused(factory_scene, registered_extension, tmp_path):
-    from complex_wrinkle_fields.cwf_addon import blend_io
-
-    bpy = factory_scene
-    bpy.data.objects.new("Empty", None)
-    good = tmp_path / "good.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(good), copy=True, compress=False)
-    blend_io.check_blend_file(good)
-    data = good.read_bytes()
-    for n, why in ((0, "is empty"), (len(data) // 2, "truncated"), (len(data) - 8, "truncated")):
-        bad = tmp_path / f"bad{n}.blend"
-        bad.write_bytes(data[:n])
-        with pytest.raises(blend_io.SaveError, match=why):
-            blend_io.check_blend_file(bad)
-    with pytest.raises(blend_io.SaveError, match="does not exist"):
-        blend_io.save_blend(tmp_path / "nope" / "x.blend")
