@@ -1,6 +1,8 @@
-"""CWF upsampling (solver/loop_stencils.py, solver/upsample.py; supplement §2-3).
+"""CWF upsampling (solver/upsample.py; supplement §3), on the stencils of solver/loop_stencils.py
+(tested in test_loop_stencils.py).
 
-Meshes are built procedurally; the comparisons with the authors' output use ``shared_dir``.
+Meshes are built procedurally (``tests/_loop_meshes.py``); the comparisons with the authors' output
+use ``shared_dir``.
 """
 
 from __future__ import annotations
@@ -8,142 +10,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from _loop_meshes import MESHES, grid, icosphere, torus
 
 from solver.loop_stencils import (
-    fine_edge_keys,
     fine_faces,
     loop_S0,
     loop_S1,
-    vertex_rings,
     z_samples,
 )
-from solver.mesh import TriMesh, icosahedron
+from solver.mesh import TriMesh
 from solver.upsample import Upsampler, estimate_memory
-
-# --- procedural meshes -----------------------------------------------------------------------
-
-
-def grid(nx: int, ny: int, jitter: float = 0.0, seed: int = 0, size: float = 1.0):
-    x, y = np.meshgrid(np.linspace(0, size, nx), np.linspace(0, size, ny), indexing="xy")
-    V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
-    rng = np.random.default_rng(seed)
-    V[:, :2] += jitter * size * rng.uniform(-1, 1, (V.shape[0], 2)) / max(nx, ny)
-    idx = np.arange(nx * ny).reshape(ny, nx)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
-    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return V, F
-
-
-def torus(n: int = 12, m: int = 8, R: float = 1.0, r: float = 0.4):
-    u, v = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(m) * 2 * np.pi / m, indexing="ij")
-    V = np.stack(
-        [(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v)], -1
-    ).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
-    a = (i * m + j).ravel()
-    b = (((i + 1) % n) * m + j).ravel()
-    c = (((i + 1) % n) * m + (j + 1) % m).ravel()
-    d = (i * m + (j + 1) % m).ravel()
-    return V, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-
-
-def icosphere(subdiv: int = 1):
-    V, F = icosahedron()
-    for _ in range(subdiv):  # midpoint split, projected to the sphere
-        m = TriMesh(V, F)
-        V = np.vstack([V, 0.5 * (V[m.E[:, 0]] + V[m.E[:, 1]])])
-        F = fine_faces(m)
-    return V / np.linalg.norm(V, axis=1, keepdims=True), F
-
-
-def fan(k: int, closed: bool):
-    """A disc fan of k triangles: ``closed`` -> interior centre vertex of valence k (k >= 3);
-    else an open fan whose centre is a boundary vertex with k faces (k >= 1)."""
-    if closed:
-        t = np.arange(k) * 2 * np.pi / k
-        V = np.vstack([[0, 0, 0.3], np.stack([np.cos(t), np.sin(t), np.zeros(k)], 1)])
-        F = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
-    else:
-        t = np.linspace(0, np.pi * min(1.5, 0.4 * k), k + 1)
-        V = np.vstack([[0, 0, 0], np.stack([np.cos(t), np.sin(t), np.zeros(k + 1)], 1)])
-        F = np.array([[0, 1 + i, 2 + i] for i in range(k)])
-    return V, F
-
-
-MESHES = {
-    "icosphere": lambda: icosphere(1),
-    "torus": lambda: torus(),
-    "grid": lambda: grid(6, 5, jitter=0.3),
-    **{f"interior_fan{k}": (lambda k=k: fan(k, True)) for k in range(3, 10)},
-    **{f"boundary_fan{k}": (lambda k=k: fan(k, False)) for k in range(1, 10)},
-}
-
-
-# --- stencils --------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("boundary", ["free", "fixed"])
-@pytest.mark.parametrize("name", list(MESHES))
-def test_commutation_d0S0_eq_S1d0(name: str, boundary: str) -> None:
-    """d0_fine S0 = S1 d0_coarse (the required commutation test), over 3 levels."""
-    mesh = TriMesh(*MESHES[name]())
-    rng = np.random.default_rng(1)
-    worst = 0.0
-    for _level in range(3 if mesh.nF < 200 else 2):
-        S0 = loop_S0(mesh, boundary)
-        S1 = loop_S1(mesh, boundary)
-        fine = TriMesh(S0 @ mesh.V, fine_faces(mesh))
-        assert S0.shape == (mesh.nV + mesh.nE, mesh.nV)
-        assert S1.shape == (fine.nE, mesh.nE)
-        # S0 is affine (rows sum to 1); our fine edge numbering is TriMesh's lexicographic one.
-        np.testing.assert_allclose(np.asarray(S0.sum(axis=1)).ravel(), 1.0, atol=1e-15)
-        np.testing.assert_array_equal(fine_edge_keys(mesh), fine.E[:, 0] * fine.nV + fine.E[:, 1])
-        theta = rng.standard_normal((mesh.nV, 4))
-        res = np.abs(fine.d0 @ (S0 @ theta) - S1 @ (mesh.d0 @ theta)).max()
-        worst = max(worst, res)
-        mesh = fine
-    print(f"{name} {boundary}: max |d0 S0 - S1 d0| = {worst:.2e}")
-    assert worst < 1e-12
-
-
-def test_fine_counts_and_order() -> None:
-    V, F = torus()
-    m = TriMesh(V, F)
-    S0 = loop_S0(m)
-    Ff = fine_faces(m)
-    assert S0.shape[0] == m.nV + m.nE and Ff.shape == (4 * m.nF, 3)
-    fine = TriMesh(S0 @ V, Ff)  # validates: manifold, consistently oriented, no degenerate faces
-    # old vertices keep their index; m_e = nV + e sits between the endpoints of coarse edge e
-    np.testing.assert_array_equal(Ff[0], [F[0, 0], m.nV + m.FE[0, 2], m.nV + m.FE[0, 1]])
-    assert fine.nE == 2 * m.nE + 3 * m.nF
-    # fine normals point the same way as the coarse ones
-    assert (np.einsum("fd,fd->f", fine.face_normals[::4], m.face_normals) > 0).all()
-
-
-@pytest.mark.parametrize("name", ["grid", "torus", "boundary_fan3", "interior_fan5"])
-def test_free_mode_S0_equals_libigl_loop(name: str) -> None:
-    """libigl's Loop has our 'free' boundary rule but numbers edge vertices by first appearance,
-    so S0 is built by us (solver/loop_stencils.py); the point sets must agree."""
-    igl = pytest.importorskip("igl")
-    from scipy.spatial import cKDTree
-
-    V, F = MESHES[name]()
-    m = TriMesh(V, F)
-    X = loop_S0(m, "free") @ m.V
-    NV, NF = igl.loop(m.V, m.F, 1)
-    d, idx = cKDTree(X).query(NV)
-    assert d.max() < 1e-14 and np.unique(idx).size == X.shape[0]
-    ours = {tuple(sorted(f)) for f in fine_faces(m).tolist()}
-    theirs = {tuple(sorted(f)) for f in idx[NF].tolist()}
-    assert ours == theirs
-
-
-def test_rings_reject_nonmanifold_vertex() -> None:
-    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
-    F = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles touching at vertex 0 only
-    with pytest.raises(ValueError, match="non-manifold"):
-        vertex_rings(TriMesh(V, F))
-
 
 # --- z upsampling ------------------------------------------------------------------------------
 
