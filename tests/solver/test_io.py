@@ -1,4 +1,4 @@
-"""Authors' example format: OBJ, omega/zvals/amp text files, data.json, Keyframe validation."""
+"""``solver.io``, the authors' example format: OBJ, omega/zvals/amp text files, data.json."""
 
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ from solver.io import (
     write_omega,
     write_zvals,
 )
-from solver.keyframe import Keyframe, unit_phase
 
 
 def test_read_obj_face_forms(tmp_path):
@@ -131,27 +130,6 @@ def test_region_from_json_rejects_unknown_motion():
     with pytest.raises(ValueError, match="missing key 'face_id'"):
         region_from_json({"omega_operation_motion": "Rotate"})
     assert isinstance(region_from_json({"face_id": 3}), Region)
-
-
-def test_keyframe_validation():
-    m = grid(5)
-    omega = np.zeros(m.nE)
-    z = np.ones(m.nV, dtype=complex)
-    k = Keyframe.from_z(omega, 2 * z)
-    assert np.allclose(k.amp, 2) and k.check(m) is k
-    with pytest.raises(ValueError, match=f"omega has {m.nE - 1} values but the mesh has {m.nE} edges"):
-        Keyframe(omega[:-1], np.abs(z), z).check(m)
-    with pytest.raises(ValueError, match="amp has 25 values but z has 24"):
-        Keyframe(omega, np.ones(25), z[:-1])
-    bad = z.copy()
-    bad[7] = np.nan
-    with pytest.raises(ValueError, match=r"keyframe z has 1 NaN or infinite values \(first at index 7\)"):
-        Keyframe(omega, np.ones(25), bad)
-    a = np.ones(25)
-    a[3] = -1
-    with pytest.raises(ValueError, match="negative values .first: vertex 3"):
-        Keyframe(omega, a, z)
-    assert np.array_equal(unit_phase(np.array([0, 2j, -3])), np.array([0, 1j, -1]))
 
 
 def test_load_shared_bunny(shared_dir):
