@@ -1,5 +1,5 @@
 """pipeline.maps.raster: exact coverage (no texel twice, none missed on shared edges), overlaps
-counted, barycentrics, mirrored UVs, bilinear sampling; pipeline.maps.margin: the nearest-island fill."""
+counted, barycentrics, mirrored UVs, bilinear sampling (the margin is in test_maps_margin.py)."""
 
 from __future__ import annotations
 
@@ -87,28 +87,3 @@ def test_bilinear_sampling_is_exact_on_linear_images(raster):
     np.testing.assert_allclose(raster.sample_bilinear(img, uv), 2 * uv[:, 0] - 3 * uv[:, 1], atol=1e-12)
     rgb = np.stack([img, -img, img * 0 + 1], -1)
     np.testing.assert_allclose(raster.sample_bilinear(rgb, uv)[:, 1], -(2 * uv[:, 0] - 3 * uv[:, 1]), atol=1e-12)
-
-
-def test_margin_fills_within_margin_pixels_from_the_nearest_island_texel(extension):
-    from complex_wrinkle_fields.pipeline.maps.margin import margin_index
-
-    covered = np.zeros((40, 40), bool)
-    covered[10:20, 10:20] = True  # island A
-    covered[10:20, 30:32] = True  # island B
-    dst, src = margin_index(covered, 3)
-    assert covered.ravel()[src].all() and not covered.ravel()[dst].any()
-    dy, dx = np.divmod(dst, 40)
-    sy, sx = np.divmod(src, 40)
-    d = np.hypot(dy - sy, dx - sx)
-    assert d.max() <= 3 and d.min() >= 1
-    # every texel within 3 pixels of an island is filled, none farther
-    from scipy import ndimage
-
-    dist = ndimage.distance_transform_edt(~covered)
-    np.testing.assert_array_equal(np.sort(dst), np.flatnonzero((dist > 0) & (dist <= 3)))
-    # the nearest island: the texel (15, 25) lies 5 from B and 6 from A: not filled (margin 3);
-    # with margin 6 it takes B's value
-    dst6, src6 = margin_index(covered, 6)
-    assert src6[dst6 == 15 * 40 + 25] == 15 * 40 + 30
-    e = margin_index(covered, 0)
-    assert e[0].size == 0 and e[1].size == 0
