@@ -1,6 +1,6 @@
 """The package's shape: solver and pipeline without bpy, the import graph (no ``ui -> operators``, no cycle, no
-private name across packages), the source tree loads and registers cleanly, ruff, the preferences fallback, and
-the tooling's own promises (manifest, build paths)."""
+private name across packages), the source tree loads and registers cleanly, ruff, and the tooling's own
+promises (manifest, build paths).  (The preferences fallback is in ``tests/blender/test_preferences.py``.)"""
 
 from __future__ import annotations
 
@@ -113,35 +113,6 @@ def test_source_tree_loads_registers_and_unregisters_cleanly(factory_scene, exte
     ]
     assert not leftovers, leftovers
     extension.unregister()  # a second unregister is a no-op
-
-
-def test_preferences_fall_back_to_declared_defaults(factory_scene, extension):
-    bpy = factory_scene
-    prefs_mod = importlib.import_module(f"{extension.__name__}.cwf_addon.preferences")
-    assert prefs_mod.ADDON_ID == extension.__name__
-    assert bpy.context.preferences.addons.get(prefs_mod.ADDON_ID) is None  # plain package, not an add-on
-
-    import inspect
-
-    declared = inspect.get_annotations(prefs_mod.CWF_AddonPreferences, eval_str=True)
-    assert declared, "no preferences declared"
-    for ctx in (None, bpy.context):
-        prefs = prefs_mod.get_preferences(ctx)
-        assert not isinstance(prefs, bpy.types.AddonPreferences)
-        for name, prop in declared.items():
-            want = prop.keywords.get("default")
-            if want is not None:
-                assert getattr(prefs, name) == want, name
-            else:
-                assert hasattr(prefs, name), name
-    with pytest.raises(AttributeError):
-        prefs.preview_vertices = 3
-    # Registered but still not an enabled add-on: still the defaults, no crash.
-    extension.register()
-    try:
-        assert not isinstance(prefs_mod.get_preferences(), bpy.types.AddonPreferences)
-    finally:
-        extension.unregister()
 
 
 def test_manifest_and_build_paths():
