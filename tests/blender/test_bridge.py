@@ -1,8 +1,9 @@
-"""The artist's mesh as it is: quads, n-gons and a modifier stack, triangulated inside CWF.
+"""``cwf_addon.bridge``: the artist's mesh as it is (quads, n-gons and a modifier stack) triangulated inside CWF.
 
 The mesh, its modifiers and its visibility are never changed; keyframes, patches, edits and
 solves live on the original object (the diagonals' 1-form and the per-triangle edit flags in ID
-properties), and survive save/reload and undo.
+properties), and survive save/reload and undo.  The reads, the triangulation, the fingerprint, the
+edge map, vertex-group weights and selections one by one.
 """
 
 from __future__ import annotations
@@ -126,3 +127,130 @@ def test_quad_keyframe_undo(bpy_ext):
     assert_same(before, cwf_snapshot(bpy, name))
     bpy.ops.ed.redo()
     assert_same(after, cwf_snapshot(bpy, name))
+
+
+# ------------------------------------------------------------------------------ the reads, one by one
+def test_reads_match_the_element_collections_in_object_and_edit_mode(bpy_ext):
+    """The attribute copies (``position``, ``.corner_vert``, ``.edge_verts``) and, in Edit Mode, the
+    element collections give the same arrays."""
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    obj = _quad_sphere_with_ngon(bpy)
+    me = obj.data
+    co = np.empty(len(me.vertices) * 3, dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    np.testing.assert_array_equal(bridge.read_positions_f32(me), co)
+    assert bridge.read_positions(me).shape == (len(me.vertices), 3)
+    np.testing.assert_array_equal(bridge.read_corner_verts(me), [lp.vertex_index for lp in me.loops])
+    np.testing.assert_array_equal(bridge.read_edges(me), [tuple(e.vertices) for e in me.edges])
+    assert bridge.mesh_counts(me) == (len(me.vertices), len(me.edges), len(me.polygons))
+    assert bridge.non_triangle_count(me) == sum(p.loop_total != 3 for p in me.polygons) > 0
+    snap = bridge.snapshot(obj)
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        in_edit = bridge.snapshot(obj)
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    np.testing.assert_array_equal(in_edit.mesh.F, snap.mesh.F)
+    np.testing.assert_array_equal(in_edit.mesh.V, snap.mesh.V)
+    assert in_edit.fingerprint == snap.fingerprint
+
+
+def test_triangulation_keeps_each_polygon_and_its_winding(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    obj = _quad_sphere_with_ngon(bpy)
+    me = obj.data
+    F, tri_poly = bridge.triangulate(me)
+    sizes = np.array([p.loop_total for p in me.polygons])
+    np.testing.assert_array_equal(np.bincount(tri_poly, minlength=len(sizes)), sizes - 2)  # n - 2 triangles each
+    for t in range(0, len(F), 7):
+        assert set(F[t]) <= set(me.polygons[tri_poly[t]].vertices)
+    V = bridge.read_positions(me)
+    n_tri = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n_poly = np.array([p.normal for p in me.polygons])[tri_poly]
+    assert (np.einsum("td,td->t", n_tri, n_poly) > 0).all()  # the polygon's own orientation
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=1)
+    tri = bpy.context.active_object.data
+    F2, tp2 = bridge.triangulate(tri)  # a triangle mesh: its faces as they are
+    np.testing.assert_array_equal(tp2, np.arange(len(tri.polygons)))
+    np.testing.assert_array_equal(F2, bridge.read_faces(tri))
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    with pytest.raises(MeshError, match=r"has \d+ faces that are not triangles"):
+        bridge.read_faces(me)
+    with pytest.raises(MeshError, match="has no faces"):
+        bridge.triangulate(bpy.data.meshes.new("Empty"))
+
+
+def test_the_fingerprint_follows_topology_not_positions(bpy_ext):
+    bpy, ext = bpy_ext
+    import bmesh
+    from complex_wrinkle_fields.cwf_addon import bridge
+
+    obj = _quad_sphere_with_ngon(bpy)
+    me = obj.data
+    fp = bridge.topology_fingerprint(me)
+    me.vertices[3].co.x += 0.5
+    assert bridge.topology_fingerprint(me) == fp
+    bm = bmesh.new()
+    bm.from_mesh(me)
+    bmesh.ops.triangulate(bm, faces=bm.faces[:1])  # the same vertices, other faces
+    bm.to_mesh(me)
+    bm.free()
+    assert bridge.topology_fingerprint(me) != fp
+
+
+def test_edge_map_round_trip_and_refusals(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    obj = _quad_sphere_with_ngon(bpy)
+    snap = bridge.snapshot(obj)
+    em, E = snap.edges, snap.mesh.E
+    assert em.inner.size > 0  # the diagonals inside quads and the n-gon
+    rng = np.random.default_rng(0)
+    omega = rng.standard_normal((2, em.n_solver))
+    back = em.from_blender(em.to_blender(omega), omega[:, em.inner])
+    np.testing.assert_array_equal(back, omega)
+    Eb = bridge.read_edges(obj.data)
+    np.testing.assert_array_equal(np.sort(Eb, axis=1), E[em.to_solver])  # each Blender edge is its solver edge
+    np.testing.assert_array_equal(em.sign, np.where(Eb[:, 0] < Eb[:, 1], 1.0, -1.0))
+    with pytest.raises(ValueError, match=r"the triangulation has \d+ inner edges"):
+        em.from_blender(em.to_blender(omega))
+    loose = np.vstack([Eb, [[0, snap.mesh.nV - 1]]])  # an edge no triangle has
+    with pytest.raises(MeshError, match="1 loose edges .*Delete Loose"):
+        bridge.edge_map(loose, E, snap.mesh.nV)
+
+
+def test_vertex_group_weights_and_selections(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    obj = _quad_sphere_with_ngon(bpy)
+    vg = obj.vertex_groups.new(name="Patch")
+    vg.add([2, 5], 0.25, "REPLACE")
+    vg.add([7], 1.0, "REPLACE")
+    other = obj.vertex_groups.new(name="Other")
+    other.add([2], 0.9, "REPLACE")
+    w = bridge.vertex_group_weights(obj, "Patch")
+    want = np.zeros(len(obj.data.vertices))
+    want[[2, 5]], want[7] = 0.25, 1.0
+    np.testing.assert_allclose(w, want)
+    with pytest.raises(MeshError, match="has no vertex group 'Nope'"):
+        bridge.vertex_group_weights(obj, "Nope")
+    me = obj.data
+    for coll in (me.polygons, me.edges, me.vertices):
+        coll.foreach_set("select", np.zeros(len(coll), dtype=bool))
+    me.polygons[4].select = True
+    me.edges[3].select = True
+    me.vertices[9].select = True
+    assert np.flatnonzero(bridge.selected_faces(obj)).tolist() == [4]
+    assert np.flatnonzero(bridge.selected_edges(obj)).tolist() == [3]
+    assert np.flatnonzero(bridge.selected_vertices(obj)).tolist() == [9]
+    with pytest.raises(MeshError, match="not a mesh"):
+        bridge.snapshot(bpy.data.objects.new("Empty", None))
