@@ -197,7 +197,7 @@ def test_the_fingerprint_follows_topology_not_positions(bpy_ext):
     assert bridge.topology_fingerprint(me) == fp
     bm = bmesh.new()
     bm.from_mesh(me)
-    bmesh.ops.triangulate(bm, faces=bm.faces[:1])  # the same vertices, other faces
+    bmesh.ops.triangulate(bm, faces=[f for f in bm.faces if len(f.verts) == 4][:1])  # the same vertices, other faces
     bm.to_mesh(me)
     bm.free()
     assert bridge.topology_fingerprint(me) != fp
