@@ -1,6 +1,7 @@
 """cwf_addon.api: every workflow step on an object passed by name or reference (never the active
-object), the same data as the operators (as MolecularNodes' test_ops), and every bad input refused
-with a CWFError subclass whose message names what is wrong, leaving the scene unchanged."""
+object), and every bad input refused with a CWFError subclass whose message names what is wrong,
+leaving the scene unchanged.  (The same data as the operators, step by step, as MolecularNodes'
+test_ops: ``test_operators_vs_api.py``.)"""
 
 from __future__ import annotations
 
@@ -37,11 +38,6 @@ def _two_spheres(bpy):
     assert bpy.context.active_object is a and a is not b
     assert [tuple(p.vertices) for p in a.data.polygons] == [tuple(p.vertices) for p in b.data.polygons]
     return a, b
-
-
-def _solution_arrays(state, obj):
-    sol = state.read_solution(obj)
-    return None if sol is None else (sol.z, sol.omega, sol.key_frames)
 
 
 def test_whole_workflow_through_the_api_leaves_the_active_object_alone(env, tmp_path):
@@ -95,57 +91,6 @@ def test_solve_cancel_keeps_the_previous_solve(env):
     with pytest.raises(SolveCancelled):
         api.solve(obj, guide_frames=7, cancel=lambda: calls.append(1) or len(calls) > 2)
     assert_same(before, cwf_snapshot(bpy, obj.name))
-
-
-def test_operators_and_api_give_the_same_data(env):
-    """The same steps by operator (on the active object) and by the API (on another)."""
-    bpy, api, state = env
-    op_obj, api_obj = _two_spheres(bpy)
-    faces = faces_near(op_obj, (1, 0, 0), 4)
-
-    # values exact in float32 (operator properties are float32, the API takes Python floats)
-    assert bpy.ops.cwf.generate(direction="AXIS", axis=(0, 0, 1), wavelength=0.5, amplitude=0.0625, frame=1) == {"FINISHED"}
-    api.generate(api_obj, direction="AXIS", axis=(0, 0, 1), wavelength=0.5, amplitude=0.0625, frame=1)
-    select_faces(op_obj, faces)
-    assert bpy.ops.cwf.patch_from_selection(rotate_deg=90, radius=1, interface=2) == {"FINISHED"}
-    api.add_patch(api_obj, faces=faces, rotate_deg=90, radius=1, interface=2)
-    assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
-    api.edit(api_obj, frame=9)
-    assert bpy.ops.cwf.keyframe_add(frame=15) == {"FINISHED"}
-    api.add_keyframe(api_obj, 15)
-    assert bpy.ops.cwf.keyframe_remove() == {"FINISHED"}
-    api.remove_keyframe(api_obj)
-    assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
-    api.solve(api_obj, guide_frames=5)
-
-    a, b = cwf_snapshot(bpy, op_obj.name), cwf_snapshot(bpy, api_obj.name)
-    assert a["keyframes"] == b["keyframes"]
-    assert a["attrs"].keys() == b["attrs"].keys()
-    for name in a["attrs"]:
-        np.testing.assert_array_equal(a["attrs"][name], b["attrs"][name], err_msg=str(name))
-    za, oa, fa = _solution_arrays(state, op_obj)
-    zb, ob, fb = _solution_arrays(state, api_obj)
-    assert fa == fb
-    np.testing.assert_array_equal(za, zb)
-    np.testing.assert_array_equal(oa, ob)
-
-
-def test_bake_operator_and_api_give_the_same_cache(env, tmp_path):
-    bpy, api, state = env
-    op_obj, api_obj = _two_spheres(bpy)
-    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "b.blend"))
-    for o in (op_obj, api_obj):
-        api.generate(o, wavelength=0.5, amplitude=0.0625, frame=1)
-        api.edit(o, frame=6, rotate_deg=30)
-        api.solve(o, guide_frames=5)
-    assert bpy.ops.cwf.bake_pc2(levels=1, output_dir="//op") == {"FINISHED"}
-    api.bake(api_obj, mode="PC2", levels=1, out="//api")
-    from complex_wrinkle_fields.pipeline import pc2
-
-    (op_file,), (api_file,) = (tmp_path / "op").glob("*.pc2"), (tmp_path / "api").glob("*.pc2")
-    _, x = pc2.read_pc2(op_file, mmap=False)
-    _, y = pc2.read_pc2(api_file, mmap=False)
-    np.testing.assert_array_equal(x, y)
 
 
 # --- bad input: a CWFError subclass, a clear message, nothing changed --------------------------
