@@ -1,11 +1,11 @@
-"""The package's shape: solver and pipeline without bpy, the import graph (no ``ui -> operators``, no cycle, no
-private name across packages), the source tree loads and registers cleanly, ruff, and the tooling's own
-promises (manifest, build paths).  (The preferences fallback is in ``tests/blender/test_preferences.py``.)"""
+"""The package's shape: solver and pipeline without bpy, the import graph (``docs/development.md``'s whole
+"may import" table, folder by folder and package by package; no ``ui -> operators``, no cycle, no private
+name across packages), the source tree loads and registers cleanly, ruff, and the tooling's own promises
+(manifest, build paths).  (The preferences fallback is in ``tests/blender/test_preferences.py``.)"""
 
 from __future__ import annotations
 
 import ast
-import importlib
 import re
 import shutil
 import subprocess
@@ -259,6 +259,106 @@ def private_imports_across_layers(root: Path) -> list[str]:
                     and node.value.id in bound_modules and _private(node.attr)):
                 found.append(f"{p.relative_to(root)}:{node.lineno} uses {bound_modules[node.value.id]}.{node.attr}")
     return found
+
+
+# ------------------------------------------------------------------------------ the "may import" table
+#: Blender's own modules (the ``bpy`` row of the table)
+BLENDER = frozenset({"bpy", "bpy_extras", "mathutils", "bmesh"})
+#: ``docs/development.md``'s Layout table, row by row: the extension's folders a module may import
+#: (relative imports) and the packages beyond the standard library (absolute imports, deferred ones
+#: too).  ``pipeline``'s optional packages, each imported where it is used: ``distributed``
+#: (``dask_engine``: the Dask engine), ``OpenEXR`` and ``png`` (pypng; ``maps.writers``: the map
+#: files).  numpy is the arrays every layer hands on; ``cwf_cli.py`` loads .blend files (``bpy``)
+#: and reads arrays (numpy).
+MAY_IMPORT: dict[str, tuple[frozenset, frozenset]] = {
+    "solver": (frozenset({"solver"}), frozenset({"numpy", "scipy", "igl", "cvxopt"})),
+    "pipeline": (frozenset({"pipeline", "solver"}), frozenset({"numpy", "scipy", "distributed", "OpenEXR", "png"})),
+    "cwf_addon": (frozenset({"cwf_addon", "pipeline", "solver"}), BLENDER | {"numpy"}),
+    "operators": (frozenset({"operators", "cwf_addon", "pipeline"}), BLENDER),
+    "ui": (frozenset({"ui", "cwf_addon", "pipeline"}), BLENDER),
+    "cwf_cli": (frozenset({"", *LAYERS}), BLENDER | {"numpy"}),  # the extension package
+    "": (frozenset(LAYERS), frozenset()),  # the root __init__: register/unregister of the folders
+}
+#: Known breaks of the table, each to be fixed in the code (then removed here: the test fails on a
+#: stale entry too): ``workflow.curvature_directions`` calls libigl's ``principal_curvature``
+#: itself; libigl belongs to ``solver`` (move the function there).
+KNOWN_BREAKS = {("cwf_addon.workflow", "igl")}
+
+
+def _third_party(path: Path) -> list[tuple[str, int]]:
+    """The top-level packages ``path`` imports absolutely (inside functions too), outside the
+    standard library: ``(package, line)``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module]
+        else:
+            continue
+        out += [(n.split(".")[0], node.lineno) for n in names if n.split(".")[0] not in sys.stdlib_module_names]
+    return out
+
+
+def may_import_violations(root: Path) -> list[tuple[str, str, str]]:
+    """Every import the table does not allow: ``(module, imported folder or package, where)``."""
+    mods = _modules(root)
+    found = []
+    for m, p in mods.items():
+        layers, packages = MAY_IMPORT[_layer(m) if m else ""]
+        where = f"{p.relative_to(root)}"
+        found += [(m, _layer(t), f"{where}:{line}") for t, _, _, line in _imports(m, p, mods) if _layer(t) not in layers]
+        found += [(m, pkg, f"{where}:{line}") for pkg, line in _third_party(p) if pkg not in packages]
+    return found
+
+
+def test_each_folder_imports_only_what_its_row_allows():
+    """The whole table: folders (relative imports) and packages (absolute ones) per row."""
+    assert set(MAY_IMPORT) == {"", "cwf_cli", *LAYERS}  # a row for every folder
+    found = may_import_violations(REPO)
+    new = [f"{m} imports {t} ({w})" for m, t, w in found if (m, t) not in KNOWN_BREAKS]
+    assert not new, new
+    stale = KNOWN_BREAKS - {(m, t) for m, t, _ in found}
+    assert not stale, f"fixed, remove from KNOWN_BREAKS: {stale}"
+
+
+def test_the_may_import_table_can_fail(tmp_path):
+    """A small tree that breaks each row once (a deferred import among them), beside an allowed
+    import of each kind per row, which must not be reported."""
+    files = {
+        "__init__.py": "from . import cwf_addon, operators, ui\n",
+        "cwf_cli.py": "import numpy\nimport bpy\nimport scipy\nfrom .cwf_addon import api\n",
+        "solver/__init__.py": "import os\nimport numpy as np\nfrom scipy import sparse\nimport igl, cvxopt\n",
+        "solver/bad.py": "from ..pipeline import errors\n\ndef f():\n    import bpy\n",
+        "pipeline/__init__.py": "from ..solver import mesh\nimport distributed\nimport OpenEXR, png\n",
+        "pipeline/errors.py": "",
+        "pipeline/bad.py": "from ..cwf_addon import api\nimport igl\n",
+        "cwf_addon/__init__.py": "import bpy, bmesh\nfrom mathutils import Vector\nfrom ..solver import mesh\nfrom ..pipeline import errors\n",
+        "cwf_addon/api.py": "from ..operators import generate\n",
+        "cwf_addon/bad.py": "def f():\n    from ..ui import panels\n    import scipy.sparse\n",
+        "operators/__init__.py": "import bpy\nfrom ..cwf_addon import api\nfrom ..pipeline import errors\n",
+        "operators/generate.py": "from ..solver import mesh\nimport numpy\n",
+        "ui/__init__.py": "import bpy\nfrom ..cwf_addon import api\nfrom ..pipeline import errors\n",
+        "ui/panels.py": "from ..operators import generate\nfrom ..solver import mesh\n",
+    }
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text, encoding="utf-8")
+    found = sorted((m, t, w) for m, t, w in may_import_violations(tmp_path))
+    assert found == sorted([
+        ("cwf_cli", "scipy", "cwf_cli.py:3"),
+        ("solver.bad", "pipeline", "solver/bad.py:1"),
+        ("solver.bad", "bpy", "solver/bad.py:4"),
+        ("pipeline.bad", "cwf_addon", "pipeline/bad.py:1"),
+        ("pipeline.bad", "igl", "pipeline/bad.py:2"),
+        ("cwf_addon.api", "operators", "cwf_addon/api.py:1"),
+        ("cwf_addon.bad", "ui", "cwf_addon/bad.py:2"),
+        ("cwf_addon.bad", "scipy", "cwf_addon/bad.py:3"),
+        ("operators.generate", "solver", "operators/generate.py:1"),
+        ("operators.generate", "numpy", "operators/generate.py:2"),
+        ("ui.panels", "operators", "ui/panels.py:1"),
+        ("ui.panels", "solver", "ui/panels.py:2"),
+    ]), found
 
 
 def test_ui_never_imports_operators():
