@@ -70,6 +70,25 @@ def drive(task, cancel_after: int | None = None) -> tuple[str, list[float]]:
     return st, fractions
 
 
+def squeezed_grid(bpy, name: str):
+    """A 9 x 9 grid whose shape key squeezes it to 70% along x over frames 1..9 (a deforming base
+    with compression, without a cloth simulation to bake)."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=2.0)
+    obj = bpy.context.active_object
+    obj.name = name
+    obj.shape_key_add(name="Basis")
+    kb = obj.shape_key_add(name="Squeeze")
+    co = np.empty(len(obj.data.vertices) * 3)
+    obj.data.vertices.foreach_get("co", co)
+    kb.points.foreach_set("co", (co.reshape(-1, 3) * [0.7, 1.0, 1.0]).ravel())
+    kb.value = 0.0
+    kb.keyframe_insert("value", frame=1)
+    kb.value = 1.0
+    kb.keyframe_insert("value", frame=9)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 9
+    return obj
+
+
 def cwf_snapshot(bpy, obj_name: str) -> dict:
     """Everything CWF stores for ``obj_name``, as plain Python/numpy values for comparison."""
     obj = bpy.data.objects.get(obj_name)

@@ -15,7 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces, working_sphere
+from workflow_helpers import (
+    assert_same,
+    cwf_snapshot,
+    faces_near,
+    select_faces,
+    squeezed_grid,
+    working_sphere,
+)
 
 
 @pytest.fixture
@@ -159,30 +166,11 @@ def test_add_and_remove_a_keyframe_and_clear(env):
     assert len(op_obj.cwf.keyframes) == 0
 
 
-def _squeezed_grid(bpy, name: str):
-    """A 9 x 9 grid whose shape key squeezes it to 70% along x over frames 1..9 (a deforming base
-    with compression, without a cloth simulation to bake)."""
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=2.0)
-    obj = bpy.context.active_object
-    obj.name = name
-    obj.shape_key_add(name="Basis")
-    kb = obj.shape_key_add(name="Squeeze")
-    co = np.empty(len(obj.data.vertices) * 3)
-    obj.data.vertices.foreach_get("co", co)
-    kb.points.foreach_set("co", (co.reshape(-1, 3) * [0.7, 1.0, 1.0]).ravel())
-    kb.value = 0.0
-    kb.keyframe_insert("value", frame=1)
-    kb.value = 1.0
-    kb.keyframe_insert("value", frame=9)
-    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 9
-    return obj
-
-
 def test_keyframes_from_cloth(factory_scene, registered_extension):
     from complex_wrinkle_fields.cwf_addon import api
 
     bpy = factory_scene
-    api_obj, op_obj = _squeezed_grid(bpy, "Sheet"), _squeezed_grid(bpy, "Sheet.op")
+    api_obj, op_obj = squeezed_grid(bpy, "Sheet"), squeezed_grid(bpy, "Sheet.op")
     # values exact in float32: the defaults of threshold (0.02) and smoothing (0.05) are not, and the
     # button's float32 copies of them change the keyframes' last bits
     _op(bpy, op_obj, "keyframes_from_cloth", use_simulation_range=False, frame_start=1, frame_end=9, rest="FRAME",
