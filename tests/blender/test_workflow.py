@@ -79,3 +79,60 @@ def test_regenerate_replaces_the_keyframe_on_the_frame(bpy_ext):
     assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
     with pytest.raises(RuntimeError, match="is an edited keyframe"):
         bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.05, frame=9, replace=True)
+
+
+# ------------------------------------------------------------------------------ the pieces, one by one
+def test_picked_directions_and_the_patch_checks(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge, workflow
+    from complex_wrinkle_fields.pipeline.errors import SelectionError
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0.0, 0], [1, 1, 0]])
+    # edges 0-1 and 2-1 (opposite signs) meet at 1; edge 1-3 along y too: a vertex on several edges
+    # gets their sign-aligned mean
+    vids, dirs = workflow.picked_directions(V, np.array([[0, 1], [2, 1]]))
+    assert vids.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(np.abs(dirs), [[1, 0, 0]] * 3, atol=1e-12)  # 2->1 flipped to agree, not cancelled
+    vids, dirs = workflow.picked_directions(V, np.array([[0, 1], [1, 3]]))
+    np.testing.assert_allclose(dirs[vids.tolist().index(1)], np.array([1.0, 1.0, 0]) / np.sqrt(2), atol=1e-12)
+    with pytest.raises(SelectionError, match="select a few edges in Edit Mode"):
+        workflow.picked_directions(V, np.zeros((0, 2), dtype=int))
+    with pytest.raises(SelectionError, match="no weights above 0: paint the patch first"):
+        workflow.check_patch_weights(np.zeros(4), "Vertex group 'g'")
+    with pytest.raises(SelectionError, match="covers the whole mesh at full weight: use a global edit"):
+        workflow.check_patch_weights(np.ones(4), "Vertex group 'g'")
+    workflow.check_patch_weights(np.array([0.0, 0.5, 1.0, 1.0]), "Vertex group 'g'")
+    obj = quad_sphere(bpy)
+    snap = bridge.snapshot(obj)
+    n = len(obj.data.polygons)
+    with pytest.raises(SelectionError, match="No faces are selected"):
+        workflow.check_patch_faces(snap, np.zeros(n, dtype=bool), 1)
+    one = np.zeros(n, dtype=bool)
+    one[0] = True
+    workflow.check_patch_faces(snap, one, 1)
+    with pytest.raises(SelectionError, match="The patch covers the whole mesh"):
+        workflow.check_patch_faces(snap, one, 64)  # grown by 64 rings: everything
+
+
+def test_the_solve_payload_pairs_consecutive_keyframes(bpy_ext):
+    bpy, ext = bpy_ext
+    from complex_wrinkle_fields.cwf_addon import bridge, workflow
+    from complex_wrinkle_fields.pipeline.errors import SolveError
+
+    obj = quad_sphere(bpy)
+    assert bpy.ops.cwf.generate(wavelength=0.6, amplitude=0.05, frame=1) == {"FINISHED"}
+    snap = bridge.snapshot(obj)
+    with pytest.raises(SolveError, match="at least two keyframes"):
+        workflow.build_payload(obj, snap, 5)
+    select_faces(obj, faces_near(obj, (1, 0, 0), 4))
+    assert bpy.ops.cwf.patch_from_selection(rotate_deg=90) == {"FINISHED"}
+    assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}  # local: its patch's face flags
+    obj.cwf.active_keyframe = 1
+    obj.cwf.keyframes[1].edit_rotate_deg = 20.0
+    assert bpy.ops.cwf.edit_keyframe(frame=15) == {"FINISHED"}  # the edit's own global edit
+    payload, kfs = workflow.build_payload(obj, bridge.snapshot(obj), 5)
+    assert [k.frame for k in kfs] == [1, 9, 15]
+    assert payload["omega"].shape == (3, snap.mesh.nE) and payload["z"].shape == (3, snap.mesh.nV)
+    assert payload["has_flag"].tolist() == [True, False]  # pair 1 is local, pair 2 global
+    assert (payload["face_flag"][0] == 1).sum() >= 4 and not payload["face_flag"][1].any()
+    assert int(payload["n_frames"]) == 5 and "positions" not in payload  # a static base
