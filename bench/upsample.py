@@ -62,7 +62,7 @@ def timed(fn, n: int) -> tuple[list[float], list[float]]:
     return wall, cpu
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("example", nargs="?", default=str(REPO.parent / "shared" / "data" / "bunny_localRotation"))
     ap.add_argument("--levels", type=int, nargs="+", default=[2, 3, 4, 5])
@@ -73,7 +73,67 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--only", choices=["frame", "heights"], default=None, help="time one path only")
     ap.add_argument("--yardstick", action="store_true", help="measure Y around each level")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _r(x: float | None, digits: int = 4) -> float | None:
+    return round(x, digits) if x is not None else None
+
+
+def _time_level(a: argparse.Namespace, V: np.ndarray, F: np.ndarray, omega: np.ndarray, z: np.ndarray, lv: int):
+    """One level's timings: ``(upsampler, last frame or None, {times})``."""
+    t0 = time.perf_counter()
+    up = Upsampler(V, F, lv, a.boundary, threads=a.threads)
+    t = {"init": time.perf_counter() - t0, "p64": None, "p32": None}
+    for dtype, key, skip in ((np.float64, "p64", "heights"), (np.float32, "p32", "frame")):
+        if a.only != skip:
+            t0 = time.perf_counter()
+            up.prepare(dtype)
+            t[key] = time.perf_counter() - t0
+    fr = None
+    w64 = c64 = w32 = c32 = []
+    if a.processes <= 1:
+        if a.only != "heights":
+            w64, c64 = timed(lambda: up.frame(omega, z), a.frames)
+            fr = up.frame(omega, z)
+        if a.only != "frame":
+            w32, c32 = timed(lambda: up.heights(omega, z), a.frames)
+    else:
+        t0 = time.perf_counter()
+        frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
+        fr = collections.deque(frames, maxlen=1)[0]  # stream, keep only the last frame
+        w64, c64, w32, c32 = [(time.perf_counter() - t0) / a.frames], [], [], []
+    t.update(w64=w64, c64=c64, w32=w32, c32=c32)
+    return up, fr, t
+
+
+def _record(a: argparse.Namespace, name: str, lv: int, up, t: dict, y: float | None) -> dict:
+    """The JSON line of one level (``t``: :func:`_time_level`'s times; ``y``: the yardstick)."""
+    w64, c64, w32, c32 = t["w64"], t["c64"], t["w32"], t["c32"]
+    med64 = statistics.median(w64) if w64 else None
+    med32 = statistics.median(w32) if w32 else None
+    cpp = CPP_SECONDS.get(lv)
+    return {
+        "example": name, "levels": lv, "boundary": a.boundary, "fine_vertices": up.n_vertices,
+        "fine_faces": int(up.faces.shape[0]), "frames": a.frames, "processes": a.processes, "threads": a.threads,
+        "precompute_s": _r(t["init"]), "prepare_float64_s": _r(t["p64"]), "prepare_float32_s": _r(t["p32"]),
+        "median_frame_s": _r(med64), "min_frame_s": _r(min(w64)) if w64 else None,
+        # CPU seconds of this process: less sensitive to other jobs on a shared machine
+        "median_frame_cpu_s": _r(statistics.median(c64)) if c64 else None,
+        "median_heights32_s": _r(med32), "median_heights32_cpu_s": _r(statistics.median(c32)) if c32 else None,
+        "cpp_frame_s": cpp,
+        "cpp_ratio_frame": round(cpp / med64, 1) if cpp and med64 else None,
+        "cpp_ratio_heights32": round(cpp / med32, 1) if cpp and med32 else None,
+        "Y_s": round(y, 3) if y else None,
+        "frame_Y": round(med64 / y, 4) if y and med64 else None,
+        "heights32_Y": round(med32 / y, 4) if y and med32 else None,
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
     ex = Path(a.example)
     V, F = read_obj(ex / "mesh.obj")
     omega = read_omega(ex / "omega.txt")
@@ -82,65 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         a.out.mkdir(parents=True, exist_ok=True)
     for lv in a.levels:
         ys = [yardstick()] if a.yardstick else []
-        t0 = time.perf_counter()
-        up = Upsampler(V, F, lv, a.boundary, threads=a.threads)
-        t_init = time.perf_counter() - t0
-        t_p64 = t_p32 = None
-        if a.only != "heights":
-            t0 = time.perf_counter()
-            up.prepare(np.float64)
-            t_p64 = time.perf_counter() - t0
-        if a.only != "frame":
-            t0 = time.perf_counter()
-            up.prepare(np.float32)
-            t_p32 = time.perf_counter() - t0
-        fr = None
-        w64 = c64 = w32 = c32 = []
-        if a.processes <= 1:
-            if a.only != "heights":
-                w64, c64 = timed(lambda up=up: up.frame(omega, z), a.frames)
-                fr = up.frame(omega, z)
-            if a.only != "frame":
-                w32, c32 = timed(lambda up=up: up.heights(omega, z), a.frames)
-        else:
-            t0 = time.perf_counter()
-            frames = up.iter_frames([omega] * a.frames, [z] * a.frames, processes=a.processes)
-            fr = collections.deque(frames, maxlen=1)[0]  # stream, keep only the last frame
-            w64, c64, w32, c32 = [(time.perf_counter() - t0) / a.frames], [], [], []
+        up, fr, t = _time_level(a, V, F, omega, z, lv)
         if a.yardstick:
             ys.append(yardstick())
-        med64 = statistics.median(w64) if w64 else None
-        med32 = statistics.median(w32) if w32 else None
-        cpp = CPP_SECONDS.get(lv)
         y = statistics.median(ys) if ys else None
-        rec = {
-            "example": ex.name,
-            "levels": lv,
-            "boundary": a.boundary,
-            "fine_vertices": up.n_vertices,
-            "fine_faces": int(up.faces.shape[0]),
-            "frames": a.frames,
-            "processes": a.processes,
-            "threads": a.threads,
-            "precompute_s": round(t_init, 4),
-            "prepare_float64_s": round(t_p64, 4) if t_p64 is not None else None,
-            "prepare_float32_s": round(t_p32, 4) if t_p32 is not None else None,
-            "median_frame_s": round(med64, 4) if med64 is not None else None,
-            "min_frame_s": round(min(w64), 4) if w64 else None,
-            # CPU seconds of this process: less sensitive to other jobs on a shared machine
-            "median_frame_cpu_s": round(statistics.median(c64), 4) if c64 else None,
-            "median_heights32_s": round(med32, 4) if med32 is not None else None,
-            "median_heights32_cpu_s": round(statistics.median(c32), 4) if c32 else None,
-            "cpp_frame_s": cpp,
-            "cpp_ratio_frame": round(cpp / med64, 1) if cpp and med64 else None,
-            "cpp_ratio_heights32": round(cpp / med32, 1) if cpp and med32 else None,
-            "Y_s": round(y, 3) if y else None,
-            "frame_Y": round(med64 / y, 4) if y and med64 else None,
-            "heights32_Y": round(med32 / y, 4) if y and med32 else None,
-            "peak_rss_mb": round(peak_rss_mb(), 1),
-            "load_average": [round(x, 2) for x in os.getloadavg()],
-        }
-        print(json.dumps(rec), flush=True)
+        print(json.dumps(_record(a, ex.name, lv, up, t, y)), flush=True)
         if a.out is not None and fr is not None:
             write_obj(a.out / f"wrinkled_L{lv}.obj", fr.displaced(1.0), up.faces)
             write_zvals(a.out / f"z_L{lv}.txt", fr.z)

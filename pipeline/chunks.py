@@ -62,6 +62,7 @@ from . import pc2, settings
 from .bake_request import BakeRequest
 from .cache_files import MAP_SIDECAR_SUFFIX
 from .errors import BakeError, CWFError, SettingError, SolveError, user_errors
+from .pair_pool import pair_payload
 from .timeline import Segment, SolvedSource, Timeline, guide_frames
 
 __all__ = [
@@ -802,17 +803,6 @@ def prepare_solve(job_dir: str | os.PathLike[str], payload: dict[str, np.ndarray
             "payload_sha256": file_digest(job_dir / "payload.npz"), **(info or {})}
     _write_atomic(job_dir / "job.json", json.dumps(meta, indent=1).encode())
     return SolveJob(job_dir, meta)
-
-
-def pair_payload(payload: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
-    """The solver input of keyframe pair ``k`` (0-based) alone: keyframes ``k, k+1``."""
-    sub = {key: payload[key] for key in ("task", "V", "F", "n_frames")}
-    for key in ("omega", "amp", "z"):
-        sub[key] = np.asarray(payload[key])[k : k + 2]
-    for key in ("face_flag", "has_flag", "positions"):
-        if key in payload:
-            sub[key] = np.asarray(payload[key])[k : k + 1]
-    return sub
 
 
 def solve_arrays(payload: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -49,7 +49,7 @@ from __future__ import annotations
 import numpy as np
 
 from .geodesic_path import _TINY, _corner_scatter, vertex_classes
-from .mesh import TriMesh, rotate_about
+from .mesh import TriMesh, gram_solve, rotate_about
 
 __all__ = [
     "check_positions",
@@ -136,17 +136,6 @@ def _corner_edges(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.roll(x, -1, axis=-2) - x, np.roll(x, -2, axis=-2) - x
 
 
-def _gram_solve(e1: np.ndarray, e2: np.ndarray, oij: np.ndarray, oik: np.ndarray) -> np.ndarray:
-    """In-plane ``u`` with ``u.e1 = oij``, ``u.e2 = oik`` (supplement eqs. 50-52), batched."""
-    g11 = np.einsum("...d,...d->...", e1, e1)
-    g12 = np.einsum("...d,...d->...", e1, e2)
-    g22 = np.einsum("...d,...d->...", e2, e2)
-    det = g11 * g22 - g12 * g12
-    alpha = (g22 * oij - g12 * oik) / det
-    beta = (g11 * oik - g12 * oij) / det
-    return alpha[..., None] * e1 + beta[..., None] * e2
-
-
 def corner_vectors_frames(mesh: TriMesh, P: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """``(T, nF, 3, 3)`` corner vectors of the edge 1-form ``omega (nE,)`` on every frame of ``P``.
 
@@ -154,7 +143,7 @@ def corner_vectors_frames(mesh: TriMesh, P: np.ndarray, omega: np.ndarray) -> np
     """
     oij, oik = mesh.corner_edge_omega(omega)
     e1, e2 = _corner_edges(P[:, mesh.F])
-    return _gram_solve(e1, e2, oij[None], oik[None])
+    return gram_solve(e1, e2, oij[None], oik[None])
 
 
 def transport_corner_vectors(
@@ -184,15 +173,8 @@ def transport_corner_vectors(
     raise ValueError(f"unknown transport mode {mode!r}: covector or vector")
 
 
-def interpolate_omega_frames(
-    mesh: TriMesh,
-    P: np.ndarray,
-    omega0: np.ndarray,
-    omega1: np.ndarray,
-    amp0: np.ndarray,
-    amp1: np.ndarray,
-    t: np.ndarray,
-) -> np.ndarray:
+def interpolate_omega_frames(mesh: TriMesh, P: np.ndarray, omega0: np.ndarray, omega1: np.ndarray, amp0: np.ndarray,
+                             amp1: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Supplement eqs. 41-46 on a deforming mesh: the interpolated 1-form at times ``t`` on frames ``P``.
 
     Same formulas as ``solver.geodesic_path.interpolate_omega`` (which it equals to round-off on a
@@ -221,8 +203,8 @@ def interpolate_omega_frames(
         sl = slice(b, min(T, b + step))
         x = P[sl][:, mesh.F]  # (B, nF, 3, 3)
         e1, e2 = _corner_edges(x)
-        u0 = _gram_solve(e1, e2, oij0[None], oik0[None])
-        u1 = _gram_solve(e1, e2, oij1[None], oik1[None])
+        u0 = gram_solve(e1, e2, oij0[None], oik0[None])
+        u1 = gram_solve(e1, e2, oij1[None], oik1[None])
         fn = np.cross(x[:, :, 1] - x[:, :, 0], x[:, :, 2] - x[:, :, 0])  # (B, nF, 3)
         dbl = np.linalg.norm(fn, axis=-1)
         n = np.broadcast_to((fn / dbl[..., None])[:, :, None, :], u0.shape)

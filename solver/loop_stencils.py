@@ -99,70 +99,102 @@ def _edge_index(mesh: TriMesh, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return pos
 
 
+class _HalfEdges:
+    """The half-edges of ``F`` (``3 nF``: ``src -> dst``, ``third`` the face's other vertex, its
+    face and corner), sorted by ``src * nV + dst`` for :meth:`find`."""
+
+    def __init__(self, F: np.ndarray, nV: int) -> None:
+        nF = F.shape[0]
+        self.nV = nV
+        self.src = F.ravel()
+        self.dst = np.roll(F, -1, axis=1).ravel()
+        self.third = np.roll(F, -2, axis=1).ravel()
+        self.face = np.repeat(np.arange(nF, dtype=np.int64), 3)
+        self.corner = np.tile(np.arange(3, dtype=np.int64), nF)
+        key = self.src * nV + self.dst
+        self.order = np.argsort(key, kind="stable")
+        self.skey = key[self.order]
+
+    def find(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """The half-edge ``a -> b`` of each pair, -1 where there is none."""
+        k = a * self.nV + b
+        pos = np.minimum(np.searchsorted(self.skey, k), self.skey.size - 1)
+        return np.where(self.skey[pos] == k, self.order[pos], -1)
+
+
 def vertex_rings(mesh: TriMesh) -> Rings:
     """Ordered CCW one-rings of every vertex (vectorised over vertices, a loop over ring slots).
 
     Raises ``ValueError`` for unused vertices and non-manifold vertices (two fans at one vertex).
     """
-    F, nV, nF = mesh.F, mesh.nV, mesh.nF
-    nf = mesh.vertex_face_count
+    nV, nf = mesh.nV, mesh.vertex_face_count
     if (nf == 0).any():
         v = int(np.flatnonzero(nf == 0)[0])
         raise ValueError(
             f"{int((nf == 0).sum())} vertices are not used by any face (first: vertex {v}); "
             "remove loose vertices before upsampling"
         )
-    src = F.ravel()
-    dst = np.roll(F, -1, axis=1).ravel()
-    third = np.roll(F, -2, axis=1).ravel()
-    hface = np.repeat(np.arange(nF, dtype=np.int64), 3)
-    hcorner = np.tile(np.arange(3, dtype=np.int64), nF)
-    key = src * nV + dst
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
+    he = _HalfEdges(mesh.F, nV)
+    start, boundary = _ring_starts(he, nV)
+    nbr, face, corner = _walk_rings(he, start, nf)
+    _check_rings(nbr, face, nf, boundary, mesh.nF)
+    valid = nbr >= 0
+    vcol = np.broadcast_to(np.arange(nV, dtype=np.int64)[:, None], nbr.shape)
+    edge = np.full(nbr.shape, -1, dtype=np.int64)
+    edge[valid] = _edge_index(mesh, vcol[valid], nbr[valid])
+    sign = np.zeros(nbr.shape)
+    sign[valid] = np.where(vcol[valid] < nbr[valid], 1.0, -1.0)
+    return Rings(nbr, face, corner, edge, sign, nf, boundary)
 
-    def lookup(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        k = a * nV + b
-        pos = np.minimum(np.searchsorted(skey, k), skey.size - 1)
-        return np.where(skey[pos] == k, order[pos], -1)
 
-    bnd_he = lookup(dst, src) < 0  # half-edge whose twin is missing: a boundary edge
-    n_bout = np.bincount(src[bnd_he], minlength=nV)
+def _ring_starts(he: _HalfEdges, nV: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(nV,)`` each ring's first half-edge and ``(nV,) bool`` the boundary vertices.  A boundary
+    vertex starts at its outgoing boundary half-edge (``a_0``), an interior one at its first
+    outgoing half-edge in key order (interior rings are rotation invariant)."""
+    bnd_he = he.find(he.dst, he.src) < 0  # half-edge whose twin is missing: a boundary edge
+    n_bout = np.bincount(he.src[bnd_he], minlength=nV)
     if (n_bout > 1).any():
         v = int(np.flatnonzero(n_bout > 1)[0])
         raise ValueError(
             f"{int((n_bout > 1).sum())} non-manifold vertices where several boundary loops or fans "
             f"meet (first: vertex {v}); Loop subdivision needs a manifold mesh"
         )
-    # Start: the outgoing boundary half-edge (that is a_0 for a boundary vertex), else the first
-    # outgoing half-edge in key order (interior rings are rotation invariant).
-    start = order[np.searchsorted(skey, np.arange(nV, dtype=np.int64) * nV)]
+    start = he.order[np.searchsorted(he.skey, np.arange(nV, dtype=np.int64) * nV)]
     hb = np.flatnonzero(bnd_he)
-    start[src[hb]] = hb
-    boundary = n_bout > 0
+    start[he.src[hb]] = hb
+    return start, n_bout > 0
 
-    W = int(nf.max()) + 1
+
+def _walk_rings(he: _HalfEdges, start: np.ndarray, nf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(nV, W)`` the ring neighbours, faces and corners of every vertex (-1 past its ring), by
+    a loop over ring slots vectorised over vertices."""
+    nV, W = start.size, int(nf.max()) + 1
     nbr = -np.ones((nV, W), dtype=np.int64)
     face = -np.ones((nV, W), dtype=np.int64)
     corner = -np.ones((nV, W), dtype=np.int64)
     cur = start.copy()
-    nbr[:, 0] = dst[cur]
+    nbr[:, 0] = he.dst[cur]
     act = np.arange(nV, dtype=np.int64)
-    for k in range(W - 1):  # a loop over ring slots, vectorised over vertices
+    for k in range(W - 1):
         act = act[nf[act] > k]
         h = cur[act]
-        face[act, k] = hface[h]
-        corner[act, k] = hcorner[h]
-        nxt = third[h]
+        face[act, k] = he.face[h]
+        corner[act, k] = he.corner[h]
+        nxt = he.third[h]
         nbr[act, k + 1] = nxt
         more = nf[act] > k + 1
         a2 = act[more]
-        h2 = lookup(a2, nxt[more])
+        h2 = he.find(a2, nxt[more])
         if (h2 < 0).any():
             v = int(a2[np.flatnonzero(h2 < 0)[0]])
             raise ValueError(f"non-manifold vertex {v}: its faces do not form one fan")
         cur[a2] = h2
-    # Each vertex must have visited each of its faces exactly once, and interior rings must close.
+    return nbr, face, corner
+
+
+def _check_rings(nbr: np.ndarray, face: np.ndarray, nf: np.ndarray, boundary: np.ndarray, nF: int) -> None:
+    """Each vertex visited each of its faces exactly once, interior rings close, valence >= 3."""
+    nV, W = nbr.shape
     vv = np.repeat(np.arange(nV, dtype=np.int64), W)
     ff = face.ravel()
     ok = ff >= 0
@@ -175,14 +207,6 @@ def vertex_rings(mesh: TriMesh) -> Rings:
     if (nf[inner] < 3).any():
         v = int(inner[np.flatnonzero(nf[inner] < 3)[0]])
         raise ValueError(f"interior vertex {v} has valence {int(nf[v])} < 3")
-
-    valid = nbr >= 0
-    vcol = np.broadcast_to(np.arange(nV, dtype=np.int64)[:, None], nbr.shape)
-    edge = np.full((nV, W), -1, dtype=np.int64)
-    edge[valid] = _edge_index(mesh, vcol[valid], nbr[valid])
-    sign = np.zeros((nV, W))
-    sign[valid] = np.where(vcol[valid] < nbr[valid], 1.0, -1.0)
-    return Rings(nbr, face, corner, edge, sign, nf, boundary)
 
 
 def edge_face_corners(mesh: TriMesh) -> np.ndarray:
@@ -340,6 +364,25 @@ def _boundary_even_table(m: int, j: int, fixed: bool) -> tuple[np.ndarray, np.nd
     return Ec, Ph
 
 
+class _Coo:
+    """Triplets of a sparse matrix gathered in pieces (``add`` broadcasts its three arrays)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+
+    def add(self, r: np.ndarray, c: np.ndarray, v: np.ndarray) -> None:
+        r, c, v = np.broadcast_arrays(r, c, v)
+        self.rows.append(r.ravel())
+        self.cols.append(c.ravel())
+        self.vals.append(v.ravel())
+
+    def csr(self, shape: tuple[int, int]) -> sp.csr_matrix:
+        rows, cols = np.concatenate(self.rows), np.concatenate(self.cols)
+        return sp.csr_matrix((np.concatenate(self.vals), (rows, cols)), shape=shape)
+
+
 def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -> sp.csr_matrix:
     """``(nE', nE)`` Loop subdivision of 1-forms (supplement §2), so that ``d0' S0 = S1 d0``.
 
@@ -349,23 +392,19 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
     fixed = _check_mode(boundary)
     if rings is None:
         rings = vertex_rings(mesh)
-    nV, nE = mesh.nV, mesh.nE
-    nVf = nV + nE
     keys = fine_edge_keys(mesh)
-    FE, FS, EF = mesh.FE, mesh.FE_sign, mesh.EF
-    be = mesh.boundary_edges
-    rows, cols, vals = [], [], []
+    coo = _Coo()
+    _s1_interior_even(mesh, rings, keys, coo.add)
+    _s1_boundary_even(mesh, rings, keys, fixed, coo.add)
+    _s1_odd(mesh, keys, coo.add)
+    return coo.csr((keys.size, mesh.nE))
 
-    def add(r: np.ndarray, c: np.ndarray, v: np.ndarray) -> None:
-        r, c, v = np.broadcast_arrays(r, c, v)
-        rows.append(r.ravel())
-        cols.append(c.ravel())
-        vals.append(v.ravel())
 
-    R = rings
-    # Opposite edge of ring face F_k: {a_k, a_{k+1}}, W_k^opp = W(a_k -> a_{k+1}).
-    nb = R.nbr
-    # ---- even children of interior vertices, per valence n --------------------------------
+def _s1_interior_even(mesh: TriMesh, R: Rings, keys: np.ndarray, add) -> None:
+    """The rows of the fine edges (v, m_e) at interior vertices ``v``, per valence ``n``.  The
+    opposite edge of ring face F_k is {a_k, a_{k+1}}, W_k^opp = W(a_k -> a_{k+1})."""
+    nV, nb = mesh.nV, R.nbr
+    nVf = nV + mesh.nE
     for n in np.unique(R.nf[~R.boundary]):
         n = int(n)
         vs = np.flatnonzero((~R.boundary) & (R.nf == n))
@@ -387,7 +426,12 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
             add(frow, np.roll(eid, -d, axis=1), w * np.roll(sgn, -d, axis=1))
         for d, w in ((0, -be_ / 8.0), (1, -be_ / 8.0), (-1, be_ / 8.0), (-2, be_ / 8.0)):
             add(frow, np.roll(oe, -d, axis=1), w * np.roll(os_, -d, axis=1))
-    # ---- even children of boundary vertices, per face count m ------------------------------
+
+
+def _s1_boundary_even(mesh: TriMesh, R: Rings, keys: np.ndarray, fixed: bool, add) -> None:
+    """The rows of the fine edges (v, m_e) at boundary vertices ``v``, per face count ``m``."""
+    nV, nb = mesh.nV, R.nbr
+    nVf = nV + mesh.nE
     for m in np.unique(R.nf[R.boundary]):
         m = int(m)
         vs = np.flatnonzero(R.boundary & (R.nf == m))
@@ -411,7 +455,14 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
             else:
                 add(frow, eid[:, jp], 0.375 * sgn[:, jp])
                 add(frow, eid[:, jq], -0.125 * sgn[:, jq])
-    # ---- odd children: one per corner c ("vert" f_b = F[f, c]) -----------------------------
+
+
+def _s1_odd(mesh: TriMesh, keys: np.ndarray, add) -> None:
+    """The rows of the odd children: one per corner c ("vert" f_b = F[f, c])."""
+    nV = mesh.nV
+    nVf = nV + mesh.nE
+    FE, FS, EF = mesh.FE, mesh.FE_sign, mesh.EF
+    be = mesh.boundary_edges
     nF = mesh.nF
     EFc = edge_face_corners(mesh)
     fidx = np.arange(nF, dtype=np.int64)
@@ -439,9 +490,6 @@ def loop_S1(mesh: TriMesh, boundary: str = "free", rings: Rings | None = None) -
             cn = (cg + 3 - touch_off) % 3  # the other one of cg+1, cg+2
             add(frow[ii], FE[g, ct], fsg[ii] * (-3 / 32) * FS[g, ct])
             add(frow[ii], FE[g, cn], fsg[ii] * (1 / 32) * FS[g, cn])
-    return sp.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(keys.size, nE)
-    )
 
 
 def z_samples(
@@ -464,54 +512,11 @@ def z_samples(
     fixed = _check_mode(boundary)
     if rings is None:
         rings = vertex_rings(mesh)
-    R = rings
     nV, nE = mesh.nV, mesh.nE
-    faces, barys, targets, slots, ranks = [], [], [], [], []
-
-    def put(t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray, slot: np.ndarray, rank: np.ndarray | int) -> None:
-        """Samples in faces f; w (n, 3) barycentrics relative to corner (corner, +1, +2)."""
-        b = np.zeros((f.size, 3))
-        r = np.arange(f.size)
-        for o in range(3):
-            b[r, (corner + o) % 3] = w[:, o]
-        faces.append(f)
-        barys.append(b)
-        targets.append(t)
-        slots.append(slot)
-        ranks.append(np.broadcast_to(rank, t.shape))
-
-    # Interior old vertices: one sample per incident face, 1-2b* at v and b* = n alpha_n / 2.
-    iv = np.flatnonzero(~R.boundary)
-    W = R.face.shape[1]
-    kk = np.arange(W)
-    sel = kk[None, :] < R.nf[iv, None]
-    vv = np.broadcast_to(iv[:, None], sel.shape)[sel]
-    bs = (R.nf[vv] * loop_alpha(R.nf[vv]) / 2.0)[:, None]
-    cv = R.corner[iv][sel]
-    put(vv, R.face[iv][sel], cv, np.hstack([1 - 2 * bs, bs, bs]), cv, np.broadcast_to(kk, sel.shape)[sel])
-    # Boundary old vertices.
-    bvi = np.flatnonzero(R.boundary)
-    f0, c0 = R.face[bvi, 0], R.corner[bvi, 0]  # F_0 = (v, a_0, a_1): boundary edge v-a_0
-    if fixed:
-        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)), c0, 0)
-    else:
-        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)), c0, 0)
-        last = R.nf[bvi] - 1  # F_{m-1} = (v, a_{m-1}, a_m): boundary edge v-a_m
-        cl = R.corner[bvi, last]
-        put(bvi, R.face[bvi, last], cl, np.tile([0.75, 0.0, 0.25], (bvi.size, 1)), cl, 1)
-    # Edge vertices: 3/8, 3/8, 1/4 in both faces; boundary edges their midpoint.
-    EFc = edge_face_corners(mesh)
-    be = mesh.boundary_edges
-    eidx = np.arange(nE, dtype=np.int64)
-    for s in (0, 1):
-        es = eidx if s == 0 else eidx[~be]
-        w = np.where(be[es, None], [[0.0, 0.5, 0.5]], [[0.25, 0.375, 0.375]])
-        put(nV + es, mesh.EF[es, s], EFc[es, s], w, 3 + EFc[es, s], s)
-    face = np.concatenate(faces)
-    bary = np.concatenate(barys)
-    target = np.concatenate(targets)
-    slot = np.concatenate(slots)
-    rank = np.concatenate(ranks).astype(np.int64)
+    put = _Samples()
+    _old_vertex_samples(rings, fixed, put)
+    _edge_vertex_samples(mesh, put)
+    face, bary, target, slot, rank = put.arrays()
     count = np.bincount(target, minlength=nV + nE)
     if not ordered:
         return {"face": face, "bary": bary, "target": target, "slot": slot, "rank": rank, "count": count}
@@ -526,3 +531,59 @@ def z_samples(
         "count": count,
         "start": start,
     }
+
+
+class _Samples:
+    """The samples of :func:`z_samples` gathered in pieces (one call per kind of fine vertex)."""
+
+    def __init__(self) -> None:
+        self.parts: list[tuple[np.ndarray, ...]] = []
+
+    def __call__(self, t: np.ndarray, f: np.ndarray, corner: np.ndarray, w: np.ndarray, slot: np.ndarray,
+                 rank: np.ndarray | int) -> None:
+        """Samples for fine vertices ``t`` in faces ``f``; ``w (n, 3)`` barycentrics relative to
+        the corners (corner, +1, +2)."""
+        b = np.zeros((f.size, 3))
+        r = np.arange(f.size)
+        for o in range(3):
+            b[r, (corner + o) % 3] = w[:, o]
+        self.parts.append((f, b, t, slot, np.broadcast_to(rank, t.shape)))
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """``face, bary, target, slot, rank`` over all samples, in the order they were put."""
+        face, bary, target, slot, rank = (np.concatenate(a) for a in zip(*self.parts, strict=True))
+        return face, bary, target, slot, rank.astype(np.int64)
+
+
+def _old_vertex_samples(R: Rings, fixed: bool, put: _Samples) -> None:
+    """The samples of the fine vertices at old vertices: an interior vertex one per incident face,
+    1-2b* at v and b* = n alpha_n / 2; a boundary vertex one (fixed) or two (free)."""
+    iv = np.flatnonzero(~R.boundary)
+    W = R.face.shape[1]
+    kk = np.arange(W)
+    sel = kk[None, :] < R.nf[iv, None]
+    vv = np.broadcast_to(iv[:, None], sel.shape)[sel]
+    bs = (R.nf[vv] * loop_alpha(R.nf[vv]) / 2.0)[:, None]
+    cv = R.corner[iv][sel]
+    put(vv, R.face[iv][sel], cv, np.hstack([1 - 2 * bs, bs, bs]), cv, np.broadcast_to(kk, sel.shape)[sel])
+    bvi = np.flatnonzero(R.boundary)
+    f0, c0 = R.face[bvi, 0], R.corner[bvi, 0]  # F_0 = (v, a_0, a_1): boundary edge v-a_0
+    if fixed:
+        put(bvi, f0, c0, np.tile([1.0, 0.0, 0.0], (bvi.size, 1)), c0, 0)
+    else:
+        put(bvi, f0, c0, np.tile([0.75, 0.25, 0.0], (bvi.size, 1)), c0, 0)
+        last = R.nf[bvi] - 1  # F_{m-1} = (v, a_{m-1}, a_m): boundary edge v-a_m
+        cl = R.corner[bvi, last]
+        put(bvi, R.face[bvi, last], cl, np.tile([0.75, 0.0, 0.25], (bvi.size, 1)), cl, 1)
+
+
+def _edge_vertex_samples(mesh: TriMesh, put: _Samples) -> None:
+    """The samples of the edge vertices: 3/8, 3/8, 1/4 in both faces; boundary edges their midpoint."""
+    nV, nE = mesh.nV, mesh.nE
+    EFc = edge_face_corners(mesh)
+    be = mesh.boundary_edges
+    eidx = np.arange(nE, dtype=np.int64)
+    for s in (0, 1):
+        es = eidx if s == 0 else eidx[~be]
+        w = np.where(be[es, None], [[0.0, 0.5, 0.5]], [[0.25, 0.375, 0.375]])
+        put(nV + es, mesh.EF[es, s], EFc[es, s], w, 3 + EFc[es, s], s)

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["TriMesh", "validate_mesh", "corner_vectors", "rotate_about", "icosahedron"]
+__all__ = ["TriMesh", "validate_mesh", "corner_vectors", "gram_solve", "rotate_about", "icosahedron"]
 
 
 def validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,14 +133,18 @@ def corner_vectors(
         ``(nF, 3, 3)``: ``u[f, c]`` in world coordinates.
     """
     x = V[F]  # (nF, 3, 3)
-    e1 = np.roll(x, -1, axis=1) - x
-    e2 = np.roll(x, -2, axis=1) - x
-    g11 = np.einsum("fcd,fcd->fc", e1, e1)
-    g12 = np.einsum("fcd,fcd->fc", e1, e2)
-    g22 = np.einsum("fcd,fcd->fc", e2, e2)
+    return gram_solve(np.roll(x, -1, axis=1) - x, np.roll(x, -2, axis=1) - x, omega_ij, omega_ik)
+
+
+def gram_solve(e1: np.ndarray, e2: np.ndarray, oij: np.ndarray, oik: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` the in-plane ``u`` with ``u.e1 = oij`` and ``u.e2 = oik`` (supplement eqs.
+    50-52), batched over the leading axes of ``e1, e2 (..., 3)`` and ``oij, oik (...)``."""
+    g11 = np.einsum("...d,...d->...", e1, e1)
+    g12 = np.einsum("...d,...d->...", e1, e2)
+    g22 = np.einsum("...d,...d->...", e2, e2)
     det = g11 * g22 - g12 * g12
-    alpha = (g22 * omega_ij - g12 * omega_ik) / det
-    beta = (g11 * omega_ik - g12 * omega_ij) / det
+    alpha = (g22 * oij - g12 * oik) / det
+    beta = (g11 * oik - g12 * oij) / det
     return alpha[..., None] * e1 + beta[..., None] * e2
 
 
