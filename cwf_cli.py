@@ -338,6 +338,9 @@ def _keyframes_and_solve(api, guards, np, obj, scene, args: argparse.Namespace, 
                 api.solve_on_cluster(obj, args.scheduler, n_frames=args.guide_frames or None, worker_wait=args.worker_wait,
                                      progress=lambda i, n: say(f"solved keyframe pair {i}/{n}"), cancel=intr.check)
             else:
+                cost = api.solve_estimate(obj, guide_frames=args.guide_frames)
+                say(f"solving {cost.pairs} keyframe pair(s) of {obj.name}: {cost.describe()} on this machine")
+                summary["solve_estimate_s"] = round(cost.seconds, 1)
                 api.solve(obj, guide_frames=args.guide_frames, progress=_solve_progress(say), cancel=intr.check)
         summary["solve_s"] = round(time.perf_counter() - t, 2)
         say(f"solved in {summary['solve_s']} s")

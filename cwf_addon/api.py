@@ -31,7 +31,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..pipeline import settings
+from ..pipeline import settings, solve_cost
 from ..pipeline.bake_request import BakeRequest
 from ..pipeline.errors import (
     BakeCancelled,
@@ -49,7 +49,9 @@ from ..pipeline.errors import (
     StaleDataError,
 )
 from ..pipeline.mesh_checks import check_mesh
+from ..pipeline.pair_pool import worker_count
 from ..pipeline.settings import default
+from ..pipeline.solve_cost import SolveCost
 from ..pipeline.solve_jobs import RUNNER, Progress
 from ..solver.keyframe import Keyframe
 from . import bake_scene, bridge, jobs, state, workflow
@@ -72,6 +74,7 @@ __all__ = [
     "bake_request",
     "BakeRequest",
     "solve_on_cluster",
+    "solve_estimate",
     "remove_bake",
     "render",
     "egl_available",
@@ -822,6 +825,20 @@ def solve_sample_times(obj: bpy.types.Object | str, guide_frames: int | None = N
     obj = _editable(obj)
     n = _guide_frames(obj, guide_frames)
     return n, deform.guide_sample_times([k.frame for k in workflow.solve_keyframes(obj)], n)
+
+
+def solve_estimate(obj: bpy.types.Object | str, guide_frames: int | None = None, *,
+                   workers: int = default("solve_workers")) -> SolveCost:
+    """What a :func:`solve` of ``obj`` will cost on this machine, before it starts
+    (``pipeline.solve_cost``: an order of magnitude from the vertex count, the guide frames, each
+    pair's kind and the pairs solved at once).  Only reads; refuses what :func:`solve` refuses
+    of its settings and keyframes (fewer than two: :class:`SolveError`)."""
+    obj = _object(obj)
+    n = _guide_frames(obj, guide_frames)
+    workers = settings.check("solve_workers", workers)
+    workflow.solve_keyframes(obj)  # at least two
+    local = workflow.local_pairs(obj)
+    return solve_cost.estimate(len(obj.data.vertices), n, local, worker_count(workers, len(local)))
 
 
 def _guide_frames(obj: bpy.types.Object, guide_frames: int | None) -> int:

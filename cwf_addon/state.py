@@ -190,6 +190,12 @@ def keyframe_omega(obj: bpy.types.Object, uid: int) -> np.ndarray:
     return _read(obj.data, attr_names(uid)["omega"], len(obj.data.edges))
 
 
+def has_face_flag(obj: bpy.types.Object, uid: int) -> bool:
+    """Whether keyframe ``uid`` has edit flags (a local edit), without reading them."""
+    me = obj.data
+    return prop_names(uid)["flag"] in me or me.attributes.get(attr_names(uid)["flag"]) is not None
+
+
 def read_face_flag(obj: bpy.types.Object, uid: int) -> np.ndarray | None:
     """``(nT,) int8`` edit flags of keyframe ``uid`` per solver triangle, or None."""
     me = obj.data

@@ -416,6 +416,18 @@ def solve_keyframes(obj) -> list:
     return kfs
 
 
+def _local_pair(k0, k1) -> bool:
+    """Whether the pair ``k0 -> k1`` can be a local edit: ``k1`` made from ``k0`` by patches."""
+    return k1.source_uid == k0.uid and not k1.is_global
+
+
+def local_pairs(obj) -> list[bool]:
+    """Per keyframe pair of a solve of ``obj``, whether it is a local edit (its patches' edit
+    flags are stored), without reading the flags (for the solve's cost estimate)."""
+    kfs = solve_keyframes(obj)
+    return [_local_pair(a, b) and state.has_face_flag(obj, b.uid) for a, b in zip(kfs, kfs[1:], strict=False)]
+
+
 def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None, sampled=None) -> tuple[dict, list]:
     """Solve input for all consecutive keyframe pairs (see ``solver.worker``), and the keyframes.
 
@@ -433,9 +445,8 @@ def build_payload(obj, snap: bridge.MeshSnapshot, n_frames: int, scene=None, sam
     flags = np.zeros((len(kfs) - 1, nF), dtype=np.int8)
     has = np.zeros(len(kfs) - 1, dtype=bool)
     for s in range(len(kfs) - 1):
-        k1 = kfs[s + 1]
-        if k1.source_uid == kfs[s].uid and not k1.is_global:
-            f = state.read_face_flag(obj, k1.uid)
+        if _local_pair(kfs[s], kfs[s + 1]):
+            f = state.read_face_flag(obj, kfs[s + 1].uid)
             if f is not None:
                 flags[s], has[s] = f, True
     payload = {

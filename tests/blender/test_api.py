@@ -509,3 +509,30 @@ def test_render_refuses_non_integer_frames_and_sizes(env, tmp_path):
     with pytest.raises(SettingError, match=r"Resolution \(resolution\) must be an integer in 4..65536, got 640.5"):
         api.render([1], out=str(tmp_path / "r"), engine="CYCLES", resolution=(640.5, 480))
     assert not (tmp_path / "r").exists()
+
+
+def test_the_solve_estimate_reads_each_pairs_kind_and_the_pairs_at_once(env):
+    """``api.solve_estimate``: a patch edit is a local pair, a global edit a global one, read from
+    the keyframes without a solve; the estimate is ``pipeline.solve_cost``'s for them; fewer than
+    two keyframes and bad settings are refused as ``solve`` refuses them."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline import solve_cost
+
+    obj = working_sphere(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=0.05, axis=(0, 0, 1), frame=1)
+    with pytest.raises(api.SolveError, match="at least two keyframes"):
+        api.solve_estimate(obj)
+    api.add_patch(obj, faces=faces_near(obj, (1, 0, 0), 4), rotate_deg=90, radius=1, interface=2)
+    api.edit(obj, frame=9)
+    api.edit(obj, frame=17, rotate_deg=45)  # a global edit of the edited keyframe
+    from complex_wrinkle_fields.cwf_addon import workflow
+
+    assert workflow.local_pairs(obj) == [True, False]
+    probe = solve_cost.probe_seconds()
+    cost = api.solve_estimate(obj, guide_frames=7, workers=1)
+    assert cost == solve_cost.estimate(len(obj.data.vertices), 7, [True, False], 1, probe=probe)
+    both = api.solve_estimate(obj.name, guide_frames=7, workers=2)
+    assert both.at_once == 2 and both.seconds < cost.seconds
+    with pytest.raises(api.SettingError, match=r"Guide Frames \(guide_frames\)"):
+        api.solve_estimate(obj, guide_frames=2)
+    assert state.SOLVE_KEY not in obj.data  # it only reads

@@ -225,6 +225,10 @@ def test_quiet_silences_the_steps_and_the_solver(shot, tmp_path):
                 "--frames", "1-9", "--guide-frames", "5", "--mode", "none")
     assert loud.returncode == 0, loud.stderr[-2000:]
     assert "cwf: solve pair 1/1 iteration 1 " in loud.stdout and "cwf: solved in" in loud.stdout
+    # what the solve will cost, said before it starts (a global edit: pipeline.solve_cost)
+    said = [ln for ln in loud.stdout.splitlines() if ln.startswith("cwf: solving 1 keyframe pair(s) of Cloth: about ")]
+    assert len(said) == 1 and said[0].endswith(" on this machine"), loud.stdout[-2000:]
+    assert loud.stdout.index(said[0]) < loud.stdout.index("cwf: solve pair 1/1 iteration 1 ")
 
 
 def test_user_errors_and_bugs_are_told_apart():

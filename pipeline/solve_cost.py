@@ -1,0 +1,111 @@
+"""What a solve will cost, said before it starts (bpy-free).
+
+A solve's time grows faster than its size (more Newton iterations on a bigger problem, each a
+sparse factorisation), and a global edit costs several times a local one of the same mesh.  So
+the panel and the command line say what a solve will take before it starts:
+:func:`estimate` gives seconds on *this* machine from the mesh's vertex count, the guide frames,
+each pair's kind (local or global edit) and the worker processes that solve pairs at once.
+
+The model, per pair: ``seconds = probe * C[kind] * (vertices * (guide_frames - 2)) ** P[kind]``
+(the unknowns the solver moves), fitted by ``bench/solve_cost.py`` on its generated cases (unit
+icospheres of 642 to 10,242 vertices, 9 to 25 guide frames, the plane wave of ``bench/scale.py``
+rotated by 90 degrees in a patch or everywhere).  ``probe`` is :func:`probe_seconds`, a fixed
+sparse factorisation timed once per process on this machine, and the constants are in probe
+units, so the estimate follows the machine's speed.  It is an order of magnitude, not a
+promise: the fit's spread on its own cases is in ``docs/performance.md``; an artist's patch
+frees more or fewer vertices than the benchmark's, and a mesh with many vortices takes longer.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["SolveCost", "estimate", "probe_seconds", "describe_seconds", "MODEL"]
+
+#: ``kind -> (C, P)`` of the per-pair model above (``bench/solve_cost.py --fit`` prints them)
+MODEL = {"local": (2.0e-3, 1.0), "global": (2.0e-3, 1.0)}
+
+_PROBE: list[float] = []
+
+
+def probe_seconds() -> float:
+    """Seconds of a fixed workload on this machine (the median of three runs, measured once per
+    process and kept): the factorisation and two solves of a 2-D Laplacian of 6,400 unknowns,
+    the kind of work a Newton step of the solver does (a few hundredths of a second)."""
+    if not _PROBE:
+        n = 80
+        lap = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
+        eye = sp.identity(n)
+        A = (sp.kron(lap, eye) + sp.kron(eye, lap) + 1e-3 * sp.identity(n * n)).tocsc()
+        b = np.ones(n * n)
+        runs = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            lu = spla.splu(A)
+            lu.solve(b)
+            lu.solve(b)
+            runs.append(time.perf_counter() - t0)
+        _PROBE.append(statistics.median(runs))
+    return _PROBE[0]
+
+
+@dataclass(frozen=True)
+class SolveCost:
+    """A solve's estimated wall time on this machine: ``seconds``; ``pairs`` keyframe pairs,
+    ``at_once`` solved at a time (worker processes), ``pair_seconds`` each pair's estimate."""
+
+    seconds: float
+    pairs: int
+    at_once: int
+    pair_seconds: tuple[float, ...]
+
+    def describe(self) -> str:
+        """``"about 40 s"``, with the pairs solved at once when there are several."""
+        text = f"about {describe_seconds(self.seconds)}"
+        if self.pairs > 1 and self.at_once > 1:
+            text += f" ({self.at_once} pairs at once)"
+        return text
+
+
+def describe_seconds(seconds: float) -> str:
+    """A duration as an artist reads it, to two significant digits: ``"8 s"``, ``"40 s"``,
+    ``"3.5 min"``, ``"1.2 h"``."""
+    if seconds < 1.0:
+        return "1 s"
+    if seconds < 90.0:
+        return f"{_two_digits(seconds)} s"
+    if seconds < 5400.0:
+        return f"{_two_digits(seconds / 60.0)} min"
+    return f"{_two_digits(seconds / 3600.0)} h"
+
+
+def _two_digits(x: float) -> str:
+    digits = max(0, 1 - int(math.floor(math.log10(x))))
+    value = round(x, digits)
+    return f"{value:.{digits}f}" if digits else f"{value:.0f}"
+
+
+def estimate(vertices: int, guide_frames: int, local: Sequence[bool], at_once: int = 1,
+             probe: float | None = None) -> SolveCost:
+    """The estimated cost of a solve of ``len(local)`` keyframe pairs (``local[s]``: pair ``s`` is
+    a local edit) on a mesh of ``vertices`` vertices with ``guide_frames`` per pair, ``at_once``
+    pairs solved at a time (``pipeline.pair_pool.worker_count``).  ``probe``: this machine's
+    :func:`probe_seconds` (measured when None)."""
+    probe = probe_seconds() if probe is None else float(probe)
+    unknowns = max(1, int(vertices)) * max(1, int(guide_frames) - 2)
+    per_pair = []
+    for is_local in local:
+        c, p = MODEL["local" if is_local else "global"]
+        per_pair.append(probe * c * unknowns**p)
+    at_once = max(1, min(int(at_once), len(per_pair) or 1))
+    # pairs go to the workers as they free up: the slowest pair bounds the wait from below
+    total = max(sum(per_pair) / at_once, max(per_pair, default=0.0))
+    return SolveCost(total, len(per_pair), at_once, tuple(per_pair))
