@@ -482,7 +482,9 @@ def plan_bake(
     source.check(obj.name)
     request = request.with_frames(*(source.frame_range if request.frames is None else request.frames))
     timeline = Timeline(list(source.segments), *request.frames)
-    if not source.deforming:  # the bake on the mesh data must be of the shape shown
+    # a bake on the mesh data must be of the shape shown; a maps bake keeps the object and its
+    # live modifiers (its maps are in tangent space: they ride whatever the stack does)
+    if not source.deforming and request.mode != "MAPS":
         from . import deform
 
         keys = {s.frame_a for s in source.segments} | {s.frame_b for s in source.segments}
