@@ -6,7 +6,7 @@ API over the whole workflow, which the operators and ``cwf_cli.py`` call; ``jobs
 registry of the running solve or bake, which the API, the operators and the panels ask.
 """
 
-from . import jobs, preferences, preview, properties, status
+from . import bake_undo, jobs, preferences, preview, properties, status
 from .registry import register_classes, unregister_classes
 
 CLASSES = (*preferences.CLASSES, *properties.CLASSES)
@@ -17,10 +17,12 @@ def register() -> None:
     properties.register()
     preview.register()
     status.register()
+    bake_undo.register()
 
 
 def unregister() -> None:
     jobs.clear()  # the modal runner of a job still registered is gone with the operators
+    bake_undo.unregister()
     status.unregister()
     preview.unregister()
     properties.unregister()

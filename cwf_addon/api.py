@@ -52,7 +52,7 @@ from ..pipeline.mesh_checks import check_mesh
 from ..pipeline.settings import default
 from ..pipeline.solve_jobs import RUNNER, Progress
 from ..solver.keyframe import Keyframe
-from . import bake_scene, bridge, jobs, state, workflow
+from . import bake_scene, bake_undo, bridge, jobs, state, workflow
 from .bake_scene import BakeResult
 from .jobs import JobKind
 
@@ -73,6 +73,7 @@ __all__ = [
     "BakeRequest",
     "solve_on_cluster",
     "remove_bake",
+    "missing_cache_files",
     "render",
     "egl_available",
     "pick_engine",
@@ -534,13 +535,14 @@ def _write_generated(obj: bpy.types.Object, snap: bridge.MeshSnapshot, key, fram
 def _replaced(obj: bpy.types.Object, frame: object, replace: bool):
     """The generated keyframe on ``frame`` that Regenerate replaces, or None (no keyframe there)."""
     kf = next((k for k in obj.cwf.keyframes if k.frame == frame), None)
+    if kf is not None and kf.source_uid >= 0:  # first: Regenerate is not offered on it
+        raise KeyframeError(
+            f"Frame {frame} of '{obj.name}' holds the edited keyframe '{kf.name}', which Generate cannot replace: "
+            "generate on another frame, or remove that keyframe first"
+        )
     if kf is not None and not replace:
         raise KeyframeError(
             f"There is already a keyframe at frame {frame} on '{obj.name}': Regenerate replaces it, or pick another frame"
-        )
-    if kf is not None and kf.source_uid >= 0:
-        raise KeyframeError(
-            f"The keyframe at frame {frame} ('{kf.name}') is an edited keyframe: remove it first, or go to a generated one"
         )
     return kf
 
@@ -841,9 +843,19 @@ def solve_on_cluster(obj: bpy.types.Object | str, scheduler, *, n_frames: int | 
     return farm.solve_on_cluster(_object(obj), scheduler, n_frames=n_frames, progress=progress)
 
 
-def remove_bake(obj: bpy.types.Object | str) -> list[str]:
-    """Delete ``obj``'s bake (object, mesh, modifier, action, files); returns deleted files."""
-    return bake_scene.remove_bake(_object(obj))
+def remove_bake(obj: bpy.types.Object | str, *, delete_files: bool = False) -> list[str]:
+    """Delete ``obj``'s bake (object, mesh, modifier, action, files); returns the files taken
+    away.  They are kept aside until no undo step can bring the bake back (another file opened,
+    Blender quit: ``bake_undo``), so an undo restores a working bake; ``delete_files=True``
+    deletes them for good (an undo then brings back a bake whose cache is missing:
+    :func:`missing_cache_files`)."""
+    return bake_scene.remove_bake(_object(obj), delete_files=delete_files)
+
+
+def missing_cache_files(obj: bpy.types.Object | str) -> list[str]:
+    """The cache files ``obj``'s bake record names that are missing or hold another bake (deleted
+    for good, or by hand): re-bake it.  Empty when the bake is whole (or there is none)."""
+    return bake_undo.missing_files(_object(obj))
 
 
 # --- rendering --------------------------------------------------------------------------------

@@ -44,7 +44,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +58,7 @@ from ..pipeline.errors import BakeCancelled, BakeError, BakeSettingError, Provis
 from ..pipeline.fine_positions import BakeFrames, UpsamplerLike, bake_pc2, iter_fine_positions, tick
 from ..pipeline.fine_positions import fine_rest as _fine_rest
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
-from . import bake_files, bridge, state
+from . import bake_files, bake_undo, bridge, state
 from .bake_files import ensure_folder, resolve_output_dir
 from .bake_writers import add_shape_keys, new_mesh
 
@@ -154,13 +154,16 @@ def _source_of(obj: bpy.types.Object) -> bpy.types.Object:
 
 def remove_bake(
     obj: bpy.types.Object, *, keep_files: Iterable[str | os.PathLike[str]] = (), defer: list[Path] | None = None,
+    delete_files: bool = False,
 ) -> list[str]:
     """Delete the bake of ``obj`` (a source or a result): object, mesh, action and the files it
     owns (``bake_files.owned_files``: never a file of another object or another .blend).
 
-    Returns the files deleted.  Files in ``keep_files`` (absolute) are not deleted; with a list
-    ``defer`` the files are added to it instead of deleted (a farm finish deletes them once the
-    .blend is saved).  Raises :class:`BakeError` if ``obj`` has no bake.
+    Returns the files taken away.  They are kept aside for undo (``bake_undo``: an undo of this
+    step puts them back) unless ``delete_files``, which deletes them and every kept generation
+    for good.  Files in ``keep_files`` (absolute) are not deleted; with a list ``defer`` the files
+    are added to it instead of deleted (a farm finish deletes them once the .blend is saved).
+    Raises :class:`BakeError` if ``obj`` has no bake.
     """
     source = _source_of(obj)
     result = find_result(obj)
@@ -175,8 +178,13 @@ def remove_bake(
     if defer is not None:
         defer.extend(owned)
         removed = []
-    else:
+    elif delete_files:
+        bake_undo.forget(owned)
         removed = bake_files.delete(owned)
+    else:
+        removed = [str(p) for p in owned if p.is_file()]
+        bake_undo.keep(owned, move=True)
+        bake_files.delete(owned)
     if result is not None and result != source:
         action_name = result.cwf_bake.baked_action
         me = result.data
@@ -195,6 +203,7 @@ def remove_bake(
     rec.baked_files = ""
     rec.baked_mode = ""
     rec.baked_action = ""
+    rec.bake_id = ""
     return removed
 
 
@@ -292,6 +301,7 @@ def _record(
         rec.baked_vertices = n_fine
         rec.baked_action = action.name if action is not None else ""
         rec.cache_id = owner.cache_id
+        rec.bake_id = owner.bake_id
     result.cwf_bake.is_result = True
     result.cwf_bake.source = obj
     obj.cwf_bake.result = result
@@ -328,17 +338,27 @@ class BakePlan:
     staged: bool = False
     #: this bake wrote the cache's owner record (no record was there): removed if it fails
     claimed: bool = False
+    #: the owner record this bake wrote over (a re-bake's: the same owner, another bake id), put
+    #: back if it fails
+    previous: Owner | None = None
 
     def claim(self) -> None:
         """Record the owner beside the PC2 cache before the cache reaches its final path."""
         if self.pc2_abs is not None:
+            if not self.claimed and self.previous is None:
+                self.previous = cache_files.read_owner(self.pc2_abs)
             self.claimed = cache_files.write_owner(self.pc2_abs, self.owner) or self.claimed
 
     def release(self) -> None:
         """Undo :meth:`claim` of a bake that did not happen."""
-        if self.claimed and self.pc2_abs is not None:
+        if self.pc2_abs is None:
+            return
+        if self.claimed:
             cache_files.owner_path(self.pc2_abs).unlink(missing_ok=True)
             self.claimed = False
+        elif self.previous is not None:  # the cache there is still the previous bake's
+            cache_files.write_owner(self.pc2_abs, self.previous)
+            self.previous = None
 
     @property
     def pc2_write_path(self) -> Path | None:
@@ -389,13 +409,15 @@ def plan_bake(
     timeline = Timeline(list(source.segments), *request.frames)
     if positions is not None or sample:
         positions = base_positions(obj, source, timeline, positions)
-    owner = bake_files.cache_owner(obj, cache_id)
+    # a new bake id for every bake: it tells this bake's cache from an earlier one at the same path
+    owner = replace(bake_files.cache_owner(obj, cache_id), bake_id=cache_files.new_cache_id())
     pc2_abs, pc2_stored = None, ""
     if request.mode == "PC2":
         pc2_abs, pc2_stored = bake_files.pc2_target(obj, request.out, owner)
         if target is not None:
             pc2_abs, pc2_stored = Path(target).resolve(), bake_files.stored_path(Path(target).resolve())
         bake_files.check_target(obj, pc2_abs, owner)
+        bake_undo.keep_recorded(obj)  # the bake it replaces stays for undo (a hard link, no copy)
     return BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
 
 
@@ -482,6 +504,8 @@ def install_bake(
     if plan.pc2_abs is not None:
         _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.request.offset_only)
     _record(obj, result, plan.request, plan.owner, plan.timeline, fine.n_fine, files, action)
+    if plan.pc2_abs is not None:
+        bake_undo.watch(plan.pc2_abs, plan.owner.bake_id)  # its undo puts the file away (kept), the redo back
     _drop_preview(obj)
     t1 = time.perf_counter()
     info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,

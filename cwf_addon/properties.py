@@ -393,6 +393,9 @@ class CWF_PG_bake(BakeSettings, CacheFolderSetting, bpy.types.PropertyGroup):
     # the object's persistent id in its caches' names and owner records (pipeline.cache_files),
     # drawn at its first bake; a duplicate that shares it gets its own at its first bake
     cache_id: StringProperty(name="Cache Id")  # type: ignore[valid-type]
+    # which bake of the object this record is (the bake id in its caches' owner records): undo
+    # and redo put back the cache files of the bake the scene shows (``bake_undo``)
+    bake_id: StringProperty(name="Bake Id")  # type: ignore[valid-type]
 
 
 

@@ -13,9 +13,13 @@ Select Source) is what the sidebar shows.
 
 from __future__ import annotations
 
-import bpy
+import json
+import os
 
-from ..cwf_addon import api, bake_scene, jobs
+import bpy
+from bpy.props import BoolProperty
+
+from ..cwf_addon import api, bake_scene, jobs, redraw
 from ..cwf_addon.bake_session import BakeTask, bake_report
 from ..cwf_addon.jobs import JobKind
 from ..cwf_addon.modes import select_only
@@ -109,6 +113,7 @@ class _BakeOp(BakeSettings, ModalJob):
         self._remember(obj)
         select_only(context, res.object)
         self.report({"INFO"}, bake_report(res, res.seconds))
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 
@@ -145,6 +150,13 @@ class CWF_OT_remove_bake(bpy.types.Operator):
     bl_label = "Remove Bake"
     bl_options = {"REGISTER", "UNDO"}
 
+    delete_files: BoolProperty(  # type: ignore[valid-type]
+        name="Delete Files Now",
+        description="Delete the cache files for good (an undo then brings back a bake without its cache: re-bake it). "
+        "Off: they are kept aside until you open another file or quit, so an undo brings the whole bake back",
+        default=False,
+    )
+
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         if not poll_mesh(cls, context):
@@ -155,19 +167,77 @@ class CWF_OT_remove_bake(bpy.types.Operator):
             return False
         return True
 
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        # the confirmation, with the one choice that cannot be undone
+        return context.window_manager.invoke_props_dialog(self, confirm_text="Remove Bake")
+
+    def draw(self, context: bpy.types.Context) -> None:
+        col = self.layout.column()
+        col.label(text="Remove the baked object?")
+        col.prop(self, "delete_files")
+        col.label(text="Undo brings the bake back" if not self.delete_files else "Undo cannot bring the files back",
+                  icon="INFO" if not self.delete_files else "ERROR")
+
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
         try:
             source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
             with object_mode(obj):
-                removed = api.remove_bake(obj)
+                removed = api.remove_bake(obj, delete_files=self.delete_files)
         except USER_ERRORS as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         if source is not None and source.name in context.view_layer.objects:
             context.view_layer.objects.active = source
-        self.report({"INFO"}, f"Removed bake ({len(removed)} file(s) deleted)")
+        how = "deleted" if self.delete_files else "kept for undo until the file is closed"
+        self.report({"INFO"}, f"Removed bake ({len(removed)} cache file(s) {how})")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
+
+
+class CWF_OT_rebake(bpy.types.Operator):
+    """Bake the source again as it was baked (its levels, frames and cache folder; a bake whose cache file is missing)"""
+
+    bl_idname = "cwf.rebake"
+    bl_label = "Re-bake"
+    # no undo step of its own: the bake it starts makes one when it finishes
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        if not (poll_mesh(cls, context) and poll_idle(cls, context)):
+            return False
+        rec = context.active_object.cwf_bake
+        source = rec.source if rec.is_result else context.active_object
+        if source is None or rec.baked_mode != "PC2":
+            cls.poll_message_set("No point-cache bake with a source to bake again")
+            return False
+        return True
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        return self._bake(context, "INVOKE_DEFAULT")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        return self._bake(context, "EXEC_DEFAULT")
+
+    def _bake(self, context: bpy.types.Context, how: str) -> set[str]:
+        obj = context.active_object
+        source = obj.cwf_bake.source if obj.cwf_bake.is_result else obj
+        rec = source.cwf_bake
+        # as recorded: the same levels, frames and folder (so the cache comes back where it was);
+        # scale and the source's visibility from the Bake panel (they are not recorded)
+        files = json.loads(rec.baked_files or "[]")
+        again = dict(levels=rec.baked_levels, use_keyframe_range=False, frame_start=rec.baked_frame_start,
+                     frame_end=rec.baked_frame_end, scale=rec.scale, hide_source=rec.hide_source)
+        if files:
+            again["output_dir"] = os.path.dirname(files[0]) or rec.output_dir
+        with context.temp_override(active_object=source, object=source, selected_objects=[source]):
+            try:
+                res = bpy.ops.cwf.bake_pc2(how, **again)
+            except RuntimeError as exc:  # its poll refused (e.g. the solve is out of date): say why
+                self.report({"ERROR"}, str(exc).removeprefix("Error: ").strip())
+                return {"CANCELLED"}
+        return {"FINISHED"} if res & {"FINISHED", "RUNNING_MODAL"} else {"CANCELLED"}
 
 
 class CWF_OT_select_source(bpy.types.Operator):
@@ -193,7 +263,8 @@ class CWF_OT_select_source(bpy.types.Operator):
         src.hide_viewport = False  # a bake hides its source; to edit it again it must show
         src.hide_set(False)
         select_only(context, src)
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 
-CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_remove_bake, CWF_OT_select_source)
+CLASSES = (CWF_OT_bake_shape_keys, CWF_OT_bake_pc2, CWF_OT_remove_bake, CWF_OT_rebake, CWF_OT_select_source)

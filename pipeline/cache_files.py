@@ -38,11 +38,15 @@ KEY_DIGITS = 8
 @dataclass(frozen=True)
 class Owner:
     """Who a cache belongs to: ``cache_id`` (the object's persistent id), ``object`` (its name, for
-    messages) and ``blend`` (the .blend's absolute path; '' when it was never saved)."""
+    messages) and ``blend`` (the .blend's absolute path; '' when it was never saved).  ``bake_id``
+    tells one bake of the object from another (they write the same path): drawn for every bake and
+    kept in the bake's record, so undo can tell which bake a file holds (``pipeline.kept_caches``);
+    '' in records of older versions.  It is not part of who owns the cache."""
 
     cache_id: str
     object: str
     blend: str
+    bake_id: str = ""
 
     @property
     def key(self) -> str:
@@ -54,7 +58,7 @@ class Owner:
 
 
 def new_cache_id() -> str:
-    """A fresh random cache id (16 hex digits)."""
+    """A fresh random cache id (16 hex digits); also a bake's ``Owner.bake_id``."""
     return secrets.token_hex(8)
 
 
@@ -73,7 +77,7 @@ def read_owner(cache: str | os.PathLike[str]) -> Owner | None:
     """The owner recorded beside ``cache``, or None when there is no (readable, well-formed) record."""
     try:
         data = json.loads(owner_path(cache).read_text())
-        return Owner(str(data["cache_id"]), str(data["object"]), str(data["blend"]))
+        return Owner(str(data["cache_id"]), str(data["object"]), str(data["blend"]), str(data.get("bake_id", "")))
     except (OSError, ValueError, KeyError, TypeError):
         return None
 

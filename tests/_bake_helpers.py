@@ -285,6 +285,26 @@ def cache_of(folder, name: str = "Cloth"):
     return found[0]
 
 
+#: the hidden folder where caches a step deleted or replaced are kept for undo
+#: (``pipeline.kept_caches.STORE``; removed when the session ends)
+UNDO_STORE = ".cwf_undo"
+
+
+def listing(folder) -> list[str]:
+    """The names in ``folder`` but the undo store (:data:`UNDO_STORE`), sorted."""
+    from pathlib import Path
+
+    return sorted(p.name for p in Path(folder).iterdir() if p.name != UNDO_STORE)
+
+
+def kept_for_undo(cache) -> list:
+    """The kept generations of ``cache`` in its folder's undo store (any session), oldest first."""
+    from pathlib import Path
+
+    cache = Path(cache)
+    return sorted((cache.parent / UNDO_STORE).glob(f"*/*/{cache.name}"))
+
+
 def cache_files_of(cache) -> list[str]:
     """The names a finished cache leaves in its folder: itself and its hidden owner record."""
     return sorted([cache.name, f".{cache.name}.owner"])

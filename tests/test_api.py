@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from _bake_helpers import cache_of
+from _bake_helpers import cache_of, listing
 from workflow_helpers import assert_same, cwf_snapshot, faces_near, select_faces, working_sphere
 
 
@@ -76,7 +76,7 @@ def test_whole_workflow_through_the_api_leaves_the_active_object_alone(env, tmp_
     assert res2.object.data.shape_keys is not None and len(res2.object.data.shape_keys.key_blocks) == 5
     removed = api.remove_bake(obj)
     assert obj.cwf_bake.result is None and removed == []  # the PC2 went with the shape-key re-bake
-    assert not cache.exists() and list(cache.parent.iterdir()) == []
+    assert not cache.exists() and listing(cache.parent) == []  # (kept for undo in the hidden store)
 
     assert_same(before_active, cwf_snapshot(bpy, active.name))
     assert bpy.context.active_object is active

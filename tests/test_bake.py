@@ -7,7 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import bake_modules, cache_files_of, cache_of, coarse_object, upsampler_class
+from _bake_helpers import (
+    bake_modules,
+    cache_files_of,
+    cache_of,
+    coarse_object,
+    kept_for_undo,
+    listing,
+    upsampler_class,
+)
 
 KEY_FRAMES = (3, 6, 10)  # 8 output frames over two segments, starting off frame 1
 LEVELS = 2
@@ -126,8 +134,11 @@ def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
     up = upsampler_class()(src.V, src.F, LEVELS)
     res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", levels=LEVELS, out=str(tmp_path)), source=src, upsampler=up)
     mesh_name = res.object.data.name
+    raw = Path(res.files[0]).read_bytes()
     removed = m.bake_scene.remove_bake(res.object)  # from the result side
-    assert removed == [res.files[0]] and list(tmp_path.iterdir()) == []  # the cache and its owner record
+    assert removed == [res.files[0]] and listing(tmp_path) == []  # the cache and its owner record
+    (kept,) = kept_for_undo(res.files[0])  # kept aside while an undo can bring the bake back
+    assert kept.read_bytes() == raw
     assert f"{obj.name}_CWF" not in bpy.data.objects and mesh_name not in bpy.data.meshes
     assert not obj.hide_viewport and not obj.hide_render and obj.cwf_bake.result is None
 
@@ -203,4 +214,4 @@ def test_failed_rebake_keeps_previous_bake(env, tmp_path):
     with pytest.raises(m.bake_scene.BakeCancelled):
         m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode="PC2", out=str(tmp_path)), source=src, upsampler=up, cancel=lambda: True)
     assert Path(res.files[0]).read_bytes() == raw and obj.cwf_bake.result == res.object
-    assert sorted(p.name for p in tmp_path.iterdir()) == cache_files_of(Path(res.files[0]))
+    assert listing(tmp_path) == cache_files_of(Path(res.files[0]))

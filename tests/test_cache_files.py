@@ -19,6 +19,7 @@ from _bake_helpers import (
     cache_files_of,
     cache_of,
     coarse_object,
+    listing,
     solved_grid_blend,
 )
 
@@ -80,11 +81,11 @@ def test_names_that_clean_alike_get_their_own_caches_and_removals(env, tmp_path)
     kept = fb.read_bytes()
     assert m.bake_scene.remove_bake(a) == [str(fa)]
     assert fb.read_bytes() == kept and b.cwf_bake.result == rb.object  # the other's bake is untouched
-    assert sorted(p.name for p in tmp_path.iterdir()) == cache_files_of(fb)
+    assert listing(tmp_path) == cache_files_of(fb)
     # a re-bake writes over its own cache, in place
     again = _bake(m, b, sb, tmp_path, scale=0.5)
     assert again.files == rb.files and Path(again.files[0]).read_bytes() != kept
-    assert sorted(p.name for p in tmp_path.iterdir()) == cache_files_of(fb)
+    assert listing(tmp_path) == cache_files_of(fb)
 
 
 def test_a_duplicated_baked_object_does_not_own_the_originals_bake(env, tmp_path):

@@ -7,7 +7,7 @@ import os
 
 import bpy
 
-from ..cwf_addon import jobs, state
+from ..cwf_addon import bake_undo, jobs, state
 from ..cwf_addon.jobs import JobKind
 from .progress import draw_progress
 
@@ -33,6 +33,7 @@ class CWF_PT_bake(bpy.types.Panel):
         rec = obj.cwf_bake
         if rec.is_result:
             self._draw_record(layout, rec, source=rec.source)
+            _draw_cache_problem(layout, obj)
             layout.operator("cwf.select_source", icon="RESTRICT_SELECT_OFF")
             layout.operator("cwf.remove_bake", icon="TRASH")
             return
@@ -46,10 +47,14 @@ class CWF_PT_bake(bpy.types.Panel):
         col.prop(rec, "levels")
         col.prop(rec, "scale")
         col.prop(rec, "use_keyframe_range")
-        sub = col.column(align=True)
-        sub.enabled = not rec.use_keyframe_range
-        sub.prop(rec, "frame_start")
-        sub.prop(rec, "frame_end")
+        frames = [k.frame for k in getattr(obj.cwf, "keyframes", ())]
+        if rec.use_keyframe_range and frames:  # the range it will bake, not the unused Start/End
+            col.label(text=f"Frames {min(frames)}-{max(frames)} (first to last keyframe)", icon="TIME")
+        else:
+            sub = col.column(align=True)
+            sub.enabled = not rec.use_keyframe_range
+            sub.prop(rec, "frame_start")
+            sub.prop(rec, "frame_end")
         if rec.mode == "PC2":
             col.prop(rec, "output_dir")
             if getattr(obj.cwf, "deforming", False):
@@ -69,6 +74,7 @@ class CWF_PT_bake(bpy.types.Panel):
         if rec.result is not None or rec.baked_files:
             box = layout.box()
             box.label(text=f"Baked to {rec.result.name}" if rec.result else "Baked", icon="CHECKMARK")
+            _draw_cache_problem(box, obj)
             box.operator("cwf.remove_bake", icon="TRASH")
 
     def _draw_record(self, layout: bpy.types.UILayout, rec, source) -> None:
@@ -83,6 +89,16 @@ class CWF_PT_bake(bpy.types.Panel):
                 col.label(text=f"in {os.path.dirname(f) or '.'}")
         else:
             col.label(text="Shape keys in the .blend", icon="SHAPEKEY_DATA")
+
+
+def _draw_cache_problem(layout: bpy.types.UILayout, obj: bpy.types.Object) -> None:
+    """A bake whose cache file is gone (deleted for good, an undo past it): say so, offer Re-bake."""
+    problem = bake_undo.cache_problem(obj)
+    if problem:
+        box = layout.box()
+        box.alert = True
+        box.label(text=problem, icon="ERROR")
+        box.operator("cwf.rebake", icon="FILE_REFRESH")
 
 
 CLASSES = (CWF_PT_bake,)
