@@ -22,21 +22,23 @@ def hint_key(obj: bpy.types.Object, g) -> str:
                  g.direction, tuple(tuple(round(c, 9) for c in r) for r in obj.matrix_world)))
 
 
-def refresh_generate_hints(obj: bpy.types.Object, scene: bpy.types.Scene) -> None:
-    """Recompute ``obj.cwf.hint_*`` for ``scene.cwf_generate`` when their inputs changed.
+def refresh_generate_hints(obj: bpy.types.Object, scene: bpy.types.Scene) -> bool:
+    """Recompute ``obj.cwf.hint_*`` for ``scene.cwf_generate`` when their inputs changed; True
+    when it wrote them (the panel must be redrawn).
 
     A mesh the snapshot refuses gets no hint (``hint_key`` empty): the step names the problem
     when the user acts.  Writes only on a change (a write tags a depsgraph update)."""
     cwf, g = obj.cwf, scene.cwf_generate
     key = hint_key(obj, g)
     if cwf.hint_key == key:
-        return
+        return False
     try:
         snap = bridge.snapshot(obj)
     except Exception:  # noqa: BLE001  (any refusal: no hint; the operator reports it)
         if cwf.hint_key:
             cwf.hint_key = ""
-        return
+            return True
+        return False
     scale = float(np.abs(np.array(obj.matrix_world.to_scale())).mean()) or 1.0
     wl, amp = workflow.auto_size(snap.mesh, scale)
     flat = 0.0
@@ -45,6 +47,7 @@ def refresh_generate_hints(obj: bpy.types.Object, scene: bpy.types.Scene) -> Non
         flat = workflow.no_wrinkle_share(snap.mesh, local)
     cwf.hint_wavelength, cwf.hint_amplitude, cwf.hint_flat_share = wl, amp, flat
     cwf.hint_key = key
+    return True
 
 
 def generate_hints(obj: bpy.types.Object, g) -> tuple[float, float, float] | None:

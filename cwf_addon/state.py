@@ -467,7 +467,7 @@ def solution_is_current(obj: bpy.types.Object, sol: Solution | None = None) -> b
     return sol is not None and sol.digest == keyframes_digest(obj) and sol.fingerprint == topology_fingerprint(obj.data)
 
 
-def refresh_flags(obj: bpy.types.Object, *, digest: bool = True) -> None:
+def refresh_flags(obj: bpy.types.Object, *, digest: bool = True) -> bool:
     """Recompute the status flags the panels read (``Object.cwf.topology_changed``,
     ``solve_current``), so ``draw()`` never hashes or reads mesh data.
 
@@ -475,7 +475,7 @@ def refresh_flags(obj: bpy.types.Object, *, digest: bool = True) -> None:
     mesh edit or a file load.  ``digest=False`` (the depsgraph handler, which may run often) skips
     hashing the keyframe data: only a topology change can make the solve stale there.  The cost
     is O(1) for a mesh without CWF data.  Writes a flag only when it changes (a write tags the
-    object for a depsgraph update, which would call the handler again).
+    object for a depsgraph update, which would call the handler again); True when it wrote one.
     """
     cwf, me = obj.cwf, obj.data
     fp = stored_fingerprint(me) if has_data(obj) else ""
@@ -484,6 +484,9 @@ def refresh_flags(obj: bpy.types.Object, *, digest: bool = True) -> None:
         current = bool(cwf.solved_digest) and SOLVE_KEY in me and not changed and cwf.solved_digest == keyframes_digest(obj)
     else:
         current = cwf.solve_current and not changed
+    wrote = False
     for name, value in (("topology_changed", changed), ("solve_current", current)):
         if getattr(cwf, name) != value:
             setattr(cwf, name, value)
+            wrote = True
+    return wrote

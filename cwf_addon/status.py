@@ -10,7 +10,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import hints, state
+from . import hints, redraw, state
 
 
 def _tracked(obj: bpy.types.Object) -> bool:
@@ -22,24 +22,27 @@ def _tracked(obj: bpy.types.Object) -> bool:
     )
 
 
-def refresh_hints(scene: bpy.types.Scene) -> None:
-    """The Generate panel's hints, for the active object only (the one the panel shows)."""
+def refresh_hints(scene: bpy.types.Scene) -> bool:
+    """The Generate panel's hints, for the active object only (the one the panel shows); True
+    when they changed."""
     obj = bpy.context.view_layer.objects.active if bpy.context.view_layer else None
-    if obj is not None and _tracked(obj):
-        hints.refresh_generate_hints(obj, scene)
+    return obj is not None and _tracked(obj) and hints.refresh_generate_hints(obj, scene)
 
 
 @persistent
 def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph) -> None:
+    changed = False
     for update in depsgraph.updates:
         if not update.is_updated_geometry or not isinstance(update.id, bpy.types.Object):
             continue
         obj = update.id.original
         if _tracked(obj):
-            state.refresh_flags(obj, digest=False)
+            changed |= state.refresh_flags(obj, digest=False)
     # the hints' inputs are the active mesh, its transform and the scene's settings: their key is
     # compared first, so an unrelated update costs a few lengths and a matrix
-    refresh_hints(scene)
+    changed |= refresh_hints(scene)
+    if changed:  # the panels show them: now, not at the next unrelated redraw
+        redraw.sidebars()
 
 
 @persistent
@@ -49,6 +52,7 @@ def _on_load(*_args) -> None:
             state.refresh_flags(obj)
     if bpy.context.scene is not None:
         refresh_hints(bpy.context.scene)
+    redraw.sidebars()
 
 
 _HANDLERS = ((bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update), (bpy.app.handlers.load_post, _on_load))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import bpy
 
-from ..cwf_addon import jobs
+from ..cwf_addon import jobs, redraw
 from ..cwf_addon.modes import object_mode  # noqa: F401 (the operators' import of it)
 from ..pipeline.errors import CWFError, KeyframeError
 
@@ -33,6 +33,18 @@ def poll_idle(cls, context: bpy.types.Context) -> bool:
     return True
 
 
+def poll_idle_for(cls, action: str) -> bool:
+    """:func:`poll_idle` whose disabled-tooltip names the running job, as the refusal of
+    ``action`` would (``jobs.require_idle``): "Cannot solve: a wrinkle bake of 'Ball' is already
+    running: ..."."""
+    try:
+        jobs.require_idle(action)
+    except CWFError as exc:
+        cls.poll_message_set(str(exc))
+        return False
+    return True
+
+
 def poll_keyframe(cls, context: bpy.types.Context) -> bool:
     if not poll_mesh(cls, context):
         return False
@@ -41,6 +53,16 @@ def poll_keyframe(cls, context: bpy.types.Context) -> bool:
         cls.poll_message_set("No active keyframe: generate wrinkles first")
         return False
     return True
+
+
+def follow_new_keyframe(context: bpy.types.Context, obj: bpy.types.Object) -> None:
+    """After a step that made a new keyframe (now the active one): with **Jump to Frame** on, the
+    playhead goes to it, as picking it in the list does."""
+    cwf = obj.cwf
+    if cwf.jump_on_select and 0 <= cwf.active_keyframe < len(cwf.keyframes) and context.scene is not None:
+        frame = cwf.keyframes[cwf.active_keyframe].frame
+        if context.scene.frame_current != frame:
+            context.scene.frame_set(frame)
 
 
 def active_keyframe(obj: bpy.types.Object):
@@ -64,4 +86,5 @@ def run_on_active(op: bpy.types.Operator, context: bpy.types.Context, step, *arg
             step(obj, *args, **kwargs)
     except USER_ERRORS as exc:
         return fail(op, exc)
+    redraw.sidebars()  # a panel this step made available shows at once
     return {"FINISHED"}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
-from ..cwf_addon import api
+from ..cwf_addon import api, redraw
 from ..cwf_addon.properties import CompressionSettings, auto_size_property, copy_remembered, setting_property
 from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
 
@@ -89,6 +89,7 @@ shape keys), then solve the wrinkle animation over all of them"""
                 self.report({"INFO"}, msg + "; solved")
             except USER_ERRORS as exc:
                 self.report({"WARNING"}, f"{msg}; the solve failed: {exc}")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 

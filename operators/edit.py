@@ -5,8 +5,8 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from ..cwf_addon import api, state
-from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_keyframe
+from ..cwf_addon import api, redraw, state
+from ._common import USER_ERRORS, fail, follow_new_keyframe, object_mode, poll_idle, poll_keyframe
 
 
 class CWF_OT_edit_keyframe(bpy.types.Operator):
@@ -31,9 +31,11 @@ class CWF_OT_edit_keyframe(bpy.types.Operator):
                     obj.cwf.preview_mode = "TIMELINE"
         except USER_ERRORS as exc:
             return fail(self, exc)
+        follow_new_keyframe(context, obj)
         flag = None if kf.is_global else state.read_face_flag(obj, kf.uid)
         kind = "global" if flag is None else f"{int((flag == 1).sum())} patch faces"
         self.report({"INFO"}, f"Edited keyframe at frame {kf.frame} ({kind})")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 

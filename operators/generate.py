@@ -5,10 +5,10 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, IntProperty
 
-from ..cwf_addon import api, preview
+from ..cwf_addon import api, preview, redraw
 from ..cwf_addon.properties import GenerateSettings, auto_size_property, copy_remembered
 from ..pipeline.errors import SettingError
-from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
+from ._common import USER_ERRORS, fail, follow_new_keyframe, object_mode, poll_idle, poll_mesh
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
 REMEMBERED = {name: name for name in ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest",
@@ -71,6 +71,7 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
                 preview.refresh_safely(obj, context.scene)  # a shown preview follows (Regenerate too)
         except USER_ERRORS as exc:
             return fail(self, exc)
+        follow_new_keyframe(context, obj)  # a keyframe made on another frame (frame=)
         verb = "Regenerated" if info["replaced"] else "Keyframe"
         msg = f"{verb} at frame {kf.frame}: wavelength {info['wavelength']:.3g} (about {info['edges_per_wave']:.1f} edges)"
         if "max_compression" in info:
@@ -82,6 +83,7 @@ class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
                         "direction is across it (perpendicular)")
         else:
             self.report({"INFO"}, msg)
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 

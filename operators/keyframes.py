@@ -6,7 +6,7 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api
-from ._common import active_keyframe, poll_idle, poll_keyframe, poll_mesh, run_on_active
+from ._common import active_keyframe, follow_new_keyframe, poll_idle, poll_keyframe, poll_mesh, run_on_active
 
 
 class CWF_OT_keyframe_add(bpy.types.Operator):
@@ -23,7 +23,10 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
         return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        return run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
+        res = run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
+        if res == {"FINISHED"}:
+            follow_new_keyframe(context, context.active_object)
+        return res
 
 
 class CWF_OT_keyframe_remove(bpy.types.Operator):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty
 
-from ..cwf_addon import preview
+from ..cwf_addon import preview, redraw
 from ..cwf_addon.properties import PREVIEW_COLOR_ITEMS
 from ._common import USER_ERRORS, fail, object_mode, poll_keyframe
 
@@ -31,6 +31,7 @@ class CWF_OT_preview_update(bpy.types.Operator):
         levels = f"{info['levels']} level" + ("" if info["levels"] == 1 else "s")
         self.report({"INFO"}, f"Preview: {info['label']}, {levels}, {info['n_vertices']:,} vertices, "
                     f"{info['n_singular']} singular faces")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 
@@ -57,6 +58,7 @@ class CWF_OT_preview_remove(bpy.types.Operator):
         bpy.data.objects.remove(prev)
         if me.users == 0:
             bpy.data.meshes.remove(me)
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 
@@ -89,6 +91,7 @@ class CWF_OT_visualize(bpy.types.Operator):
                     shading.color_type = "VERTEX"  # labelled "Attribute" in the UI
         if self.kind == "cwf_singularities":
             self.report({"INFO"}, f"{info['n_singular']} faces with a phase singularity")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
 

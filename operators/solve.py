@@ -16,12 +16,12 @@ import time
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..cwf_addon import api, jobs
+from ..cwf_addon import api, jobs, redraw
 from ..cwf_addon.jobs import JobKind
 from ..cwf_addon.preferences import get_preferences
 from ..cwf_addon.solve_session import SolveTask
 from ..pipeline.solve_jobs import Progress
-from ._common import USER_ERRORS, fail, poll_mesh
+from ._common import USER_ERRORS, fail, poll_idle_for, poll_mesh
 from .modal import ModalJob
 
 
@@ -57,7 +57,7 @@ class CWF_OT_solve(ModalJob, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        if not poll_mesh(cls, context):
+        if not (poll_mesh(cls, context) and poll_idle_for(cls, "solve")):  # greyed out during a bake too
             return False
         if len(context.active_object.cwf.keyframes) < 2:
             cls.poll_message_set("A solve needs at least two keyframes: generate wrinkles and add an edited keyframe")
@@ -83,6 +83,7 @@ class CWF_OT_solve(ModalJob, bpy.types.Operator):
         dt = time.perf_counter() - t0
         print(f"CWF solve: done in {dt:.2f} s")
         self.report({"INFO"}, f"Solved {sol.n_segments} keyframe pair(s) in {dt:.1f} s")
+        redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:

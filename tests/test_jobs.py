@@ -140,7 +140,7 @@ def test_a_ui_bake_is_busy_for_the_api_the_polls_and_the_panels(ball, m):
             with pytest.raises(m.errors.JobBusyError, match=rf"^Cannot {action}.*: a wrinkle bake of '{obj.name}' is already running"):
                 step()
         for op in ("generate", "edit_keyframe", "keyframe_add", "keyframe_remove", "clear", "patch_from_selection",
-                   "patch_from_vertex_group", "bake_shape_keys", "bake_pc2"):
+                   "patch_from_vertex_group", "bake_shape_keys", "bake_pc2", "solve"):
             assert not getattr(bpy.ops.cwf, op).poll(), op
         with pytest.raises(RuntimeError, match=jobs.POLL_MESSAGE):
             bpy.ops.cwf.generate(frame=30)

@@ -7,16 +7,28 @@ what it is in the main and Bake panels.  Text is kept short enough for the defau
 
 from __future__ import annotations
 
+import textwrap
+
 import bpy
 
+from ..cwf_addon import deform, jobs, preview, state
 from ..cwf_addon import hints as hints_mod
-from ..cwf_addon import jobs, state
 from ..cwf_addon.jobs import JobKind
 from .progress import draw_progress
 
 #: modifiers whose presence means the base mesh moves over time (hint for Deforming Base)
 MOVING = {"CLOTH": "Cloth", "ARMATURE": "Armature", "SOFT_BODY": "Soft Body", "MESH_CACHE": "Mesh Cache",
           "SURFACE_DEFORM": "Surface Deform", "MESH_DEFORM": "Mesh Deform", "LATTICE": "Lattice"}
+
+def wrapped_label(layout: bpy.types.UILayout, context: bpy.types.Context, text: str, icon: str = "NONE") -> None:
+    """``text`` as labels wrapped to the region's width (a long line is cut off in a sidebar)."""
+    region, prefs = getattr(context, "region", None), getattr(context, "preferences", None)
+    px = region.width if region is not None and region.width > 1 else 300
+    scale = (prefs.system.ui_scale if prefs is not None else 0.0) or 1.0  # 0 without a window
+    col = layout.column(align=True)
+    for i, line in enumerate(textwrap.wrap(text, width=max(int(px / (6.5 * scale)) - 4, 20))):
+        col.label(text=line, icon=icon if i == 0 else "BLANK1" if icon != "NONE" else "NONE")
+
 
 def _mesh_obj(context: bpy.types.Context) -> bpy.types.Object | None:
     obj = context.active_object
@@ -91,15 +103,25 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
         if g.auto_size and hints is not None:
             sub.label(text=f"Wavelength {bpy.utils.units.to_string('METRIC', 'LENGTH', hints[0], precision=3)}")
             sub.label(text=f"Amplitude {bpy.utils.units.to_string('METRIC', 'LENGTH', hints[1], precision=3)}")
+        elif g.auto_size:  # not measured yet (Edit Mode: the mesh data is not written): never the typed values
+            sub.label(text="Size: measured from the mesh", icon="INFO")
+            if obj.mode == "EDIT":
+                sub.label(text="when you leave Edit Mode", icon="BLANK1")
         else:
             sub.prop(g, "wavelength")
             sub.prop(g, "amplitude")
         col.prop_search(g, "mask_group", obj, "vertex_groups", text="Mask")
         here = next((k for k in obj.cwf.keyframes if k.frame == context.scene.frame_current), None)
-        regenerate = here is not None and here.source_uid < 0
-        op = layout.operator("cwf.generate", icon="FILE_REFRESH" if regenerate else "MOD_OCEAN",
-                             text="Regenerate Wrinkles" if regenerate else "Generate Wrinkles")
+        edited = here is not None and here.source_uid >= 0  # Generate can neither add nor replace here
+        regenerate = here is not None and not edited
+        row = layout.row()
+        row.enabled = not edited
+        op = row.operator("cwf.generate", icon="FILE_REFRESH" if regenerate else "MOD_OCEAN",
+                          text="Regenerate Wrinkles" if regenerate else "Generate Wrinkles")
         op.replace = regenerate  # the other settings: its invoke reads them from Scene.cwf_generate
+        if edited:
+            wrapped_label(layout, context, f"Frame {here.frame} holds the edited keyframe '{here.name}': "
+                          "generate on another frame", icon="INFO")
         if g.direction == "COMPRESSION":
             box = layout.box()
             box.label(text="Keyframes from the cloth", icon="MOD_CLOTH")
@@ -208,6 +230,11 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
         job = context.window_manager.cwf_job
         layout.prop(cwf, "frames_per_segment")
         layout.prop(cwf, "deforming")
+        if cwf.deforming:  # what CWF follows of the modifier stack (names and types; see deform.stack_split)
+            split = deform.stack_split(obj)
+            box = layout.box() if split.problem else layout
+            box.alert = bool(split.problem)
+            wrapped_label(box, context, split.describe(), icon="ERROR" if split.problem else "MODIFIER")
         moving = [MOVING[m.type] for m in obj.modifiers if m.type in MOVING and m.show_viewport]
         if obj.data.shape_keys is not None and obj.data.shape_keys.animation_data is not None:
             moving.append("Shape Keys")
@@ -245,6 +272,11 @@ class CWF_PT_preview(_WrinklesPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("cwf.preview_update", icon="HIDE_OFF", text="Update Preview")
         row.operator("cwf.preview_remove", icon="TRASH", text="")
+        info = preview.preview_info(_author_obj(context))
+        if info is not None:  # the level the vertex budget chose (Preferences: Preview Vertices)
+            lv = "level" if info["levels"] == 1 else "levels"
+            layout.label(text=f"{info['levels']} {lv}, {info['vertices']:,} vertices", icon="MOD_SUBSURF")
+            layout.label(text=f"(budget {info['budget']:,})", icon="BLANK1")
         layout.prop(cwf, "preview_scale")
         row = layout.row(align=True)
         for kind, label in (("cwf_amplitude", "Height"), ("cwf_phase", "Phase"), ("cwf_singularities", "Vortices")):
