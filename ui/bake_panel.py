@@ -12,7 +12,7 @@ import os
 
 import bpy
 
-from ..cwf_addon import jobs, state
+from ..cwf_addon import bake_undo, jobs, state
 from ..cwf_addon.jobs import JobKind
 from .progress import draw_progress
 
@@ -42,6 +42,7 @@ class CWF_PT_bake(bpy.types.Panel):
         rec = obj.cwf_bake
         if rec.is_result:
             self._draw_record(layout, rec, source=rec.source)
+            _draw_cache_problem(layout, obj)
             layout.operator("cwf.select_source", icon="RESTRICT_SELECT_OFF")
             layout.operator("cwf.remove_bake", icon="TRASH")
             return
@@ -55,10 +56,14 @@ class CWF_PT_bake(bpy.types.Panel):
         col.prop(rec, "levels")
         col.prop(rec, "scale")
         col.prop(rec, "use_keyframe_range")
-        sub = col.column(align=True)
-        sub.enabled = not rec.use_keyframe_range
-        sub.prop(rec, "frame_start")
-        sub.prop(rec, "frame_end")
+        frames = [k.frame for k in getattr(obj.cwf, "keyframes", ())]
+        if rec.use_keyframe_range and frames:  # the range it will bake, not the unused Start/End
+            col.label(text=f"Frames {min(frames)}-{max(frames)} (first to last keyframe)", icon="TIME")
+        else:
+            sub = col.column(align=True)
+            sub.enabled = not rec.use_keyframe_range
+            sub.prop(rec, "frame_start")
+            sub.prop(rec, "frame_end")
         if rec.mode == "PC2":
             col.prop(rec, "output_dir")
             if getattr(obj.cwf, "deforming", False):
@@ -77,10 +82,13 @@ class CWF_PT_bake(bpy.types.Panel):
         op, kw = BAKE_BUTTONS[rec.mode]
         row.operator(op, **kw)
         if rec.baked_mode == "MAPS" and rec.baked_files:
-            _draw_maps_record(layout.box(), rec)
+            box = layout.box()
+            _draw_maps_record(box, rec)
+            _draw_cache_problem(box, obj)
         elif rec.result is not None or rec.baked_files:
             box = layout.box()
             box.label(text=f"Baked to {rec.result.name}" if rec.result else "Baked", icon="CHECKMARK")
+            _draw_cache_problem(box, obj)
             box.operator("cwf.remove_bake", icon="TRASH")
 
     def _draw_record(self, layout: bpy.types.UILayout, rec, source) -> None:
@@ -128,6 +136,16 @@ def _draw_maps_record(box: bpy.types.UILayout, rec) -> None:
     row.operator("cwf.apply_maps", icon="MATERIAL")
     row.operator("cwf.remove_maps", icon="X")
     box.operator("cwf.remove_bake", icon="TRASH")
+
+
+def _draw_cache_problem(layout: bpy.types.UILayout, obj: bpy.types.Object) -> None:
+    """A bake whose cache file is gone (deleted for good, an undo past it): say so, offer Re-bake."""
+    problem = bake_undo.cache_problem(obj)
+    if problem:
+        box = layout.box()
+        box.alert = True
+        box.label(text=problem, icon="ERROR")
+        box.operator("cwf.rebake", icon="FILE_REFRESH")
 
 
 CLASSES = (CWF_PT_bake,)
