@@ -522,12 +522,12 @@ def plan_bake(
             pc2_abs, pc2_stored = Path(target).resolve(), bake_files.stored_path(Path(target).resolve())
         bake_files.check_target(obj, pc2_abs, owner)
         cache_files.remove_orphans(pc2_abs.parent)  # what killed bakes left in the folder
-    bake_undo.keep_recorded(obj)  # the bake it replaces stays for undo (a hard link, no copy)
     plan = BakePlan(obj.name, request, owner, timeline, source, positions, pc2_abs, pc2_stored, upsampler, t0)
     if request.mode == "MAPS":
         _plan_maps(obj, plan, maps, target)
         if sample and plan.needs_map_frames:
             plan.add_map_frames(obj)
+    bake_undo.keep_recorded(obj)  # checked: the bake it replaces stays for undo (a hard link, no copy)
     return plan
 
 

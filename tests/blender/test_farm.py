@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _bake_helpers import cache_files_of, cache_of, read_state, solved_grid_blend
+from _bake_helpers import cache_files_of, cache_of, listing, read_state, solved_grid_blend
 
 REPO = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, str(REPO / "cwf_cli.py")]
@@ -87,7 +87,7 @@ def test_chunks_in_parallel_out_of_order_and_rerun_equal_one_process(solved, ref
     assert "finished 40 frames" in r.stdout and f"saved {blend}" in r.stdout
     cache = job.with_suffix(".pc2")
     assert cache.read_bytes() == reference.read_bytes()
-    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging file gone
+    assert listing(cache.parent) == cache_files_of(cache)  # job and staging file gone
     st = read_state(blend, tmp_path / "state.npz")
     assert st["mods"] == [["MESH_CACHE", f"//cache/{cache.name}", 1.0]]
 
@@ -198,7 +198,7 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
     assert installed_bake(bpy, "Cloth") == local
     cache = cache_of(tmp_path / "farm" / "cache")
     assert res.info["chunked"] and (res.n_frames, res.files) == (35, [f"//cache/{cache.name}"])
-    assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)  # job and staging gone
+    assert listing(cache.parent) == cache_files_of(cache)  # job and staging gone
 
 
 # --- farm steps are transactions (issue 25 item 2) ---------------------------------------------------
@@ -273,7 +273,7 @@ def test_bake_finish_keeps_its_job_until_the_blend_is_saved(solved, reference, t
         assert r.returncode == 0, r.stderr
         cache = job.with_suffix(".pc2")
         assert cache.read_bytes() == reference.read_bytes() and not job.exists()
-        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+        assert listing(cache_dir) == cache_files_of(cache)
         assert read_state(blend, tmp_path / "s.npz")["mods"] == [["MESH_CACHE", f"//../cache/{cache.name}", 1.0]]
 
         # a re-bake over that cache: a failed save puts the old cache back under the saved .blend
@@ -288,7 +288,7 @@ def test_bake_finish_keeps_its_job_until_the_blend_is_saved(solved, reference, t
         filler.unlink()
         assert _run(*finish).returncode == 0
         assert cache.read_bytes() != reference.read_bytes() and not job.exists()
-        assert sorted(p.name for p in cache_dir.iterdir()) == cache_files_of(cache)
+        assert listing(cache_dir) == cache_files_of(cache)
 
 
 def test_solve_apply_keeps_its_job_until_the_blend_is_saved(solved, tmp_path):

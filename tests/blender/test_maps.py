@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _bake_helpers import UNDO_STORE, listing
 from _maps_helpers import (
     angles_deg,
     bending_sheet,
@@ -214,7 +215,10 @@ def test_frames_of_ngons_and_of_a_moved_copy(registered_extension, factory_scene
 
 
 def _files(folder: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())} if folder.exists() else {}
+    """The files in ``folder`` but the undo store (``_bake_helpers.UNDO_STORE``), by name."""
+    if not folder.exists():
+        return {}
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir()) if p.name != UNDO_STORE}
 
 
 def test_refusals_leave_the_previous_maps(ball, tmp_path):
@@ -312,16 +316,16 @@ def test_a_maps_bake_is_recorded_on_the_object_and_replaces_or_is_replaced(ball,
     # a re-bake into another folder: the old sequence goes, the material follows the new files
     api.apply_maps(ball, displacement="BUMP")
     api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out="//maps2")
-    assert not (tmp_path / "maps").exists() or not list((tmp_path / "maps").iterdir())
+    assert not (tmp_path / "maps").exists() or not listing(tmp_path / "maps")
     assert material_maps.applied_displacement(ball) == "BUMP"
     assert bpy.data.images["Ball_height"].filepath.startswith("//maps2/")
     # a duplicate (Shift+D copies the record): its Remove Bake deletes nothing of the original's
     dup = ball.copy()
     bpy.context.scene.collection.objects.link(dup)
     assert not bake_files.holds_record(dup) and bake_files.holds_record(ball)
-    files = sorted(p.name for p in (tmp_path / "maps2").iterdir())
+    files = listing(tmp_path / "maps2")
     assert api.remove_bake(dup) == [] and dup.cwf_bake.baked_files == ""
-    assert sorted(p.name for p in (tmp_path / "maps2").iterdir()) == files and material_maps.has_maps(ball)
+    assert listing(tmp_path / "maps2") == files and material_maps.has_maps(ball)
     # save and reload: the record stays; Remove Bake deletes exactly its files and unwires the material
     bpy.ops.wm.save_mainfile()
     bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
@@ -329,12 +333,12 @@ def test_a_maps_bake_is_recorded_on_the_object_and_replaces_or_is_replaced(ball,
     assert ball.cwf_bake.baked_mode == "MAPS"
     (tmp_path / "maps2" / "notes.txt").write_text("mine")
     removed = api.remove_bake(ball)
-    assert len(removed) == 5 and sorted(p.name for p in (tmp_path / "maps2").iterdir()) == ["notes.txt"]
+    assert len(removed) == 5 and listing(tmp_path / "maps2") == ["notes.txt"]
     assert not material_maps.has_maps(ball) and ball.cwf_bake.baked_mode == ""
     # a PC2 bake replaces a maps bake too
     api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out="//maps")
     api.bake(ball, mode="PC2", levels=1, frames=(1, 2), out="//cache")
-    assert ball.cwf_bake.baked_mode == "PC2" and not list((tmp_path / "maps").iterdir())
+    assert ball.cwf_bake.baked_mode == "PC2" and not listing(tmp_path / "maps")
 
 
 def test_a_maps_bake_never_writes_over_another_objects_maps(ball, tmp_path):
@@ -357,7 +361,7 @@ def test_a_maps_bake_never_writes_over_another_objects_maps(ball, tmp_path):
     cache_files.write_owner(out / "Ball_maps.json", other)
     with pytest.raises(BakeError, match=r"to .*Ball_maps.json: that file belongs to 'Ball' of .*other.blend"):
         api.bake(ball, mode="MAPS", levels=1, frames=(1, 2), resolution=128, out=str(out))
-    assert sorted(p.name for p in out.iterdir()) == [".Ball_maps.json.owner", "Ball_maps.json"]
+    assert listing(out) == [".Ball_maps.json.owner", "Ball_maps.json"]
 
 
 def _drive(task, cancel_after_frames: int | None = None) -> tuple[str, list[float]]:
@@ -406,7 +410,9 @@ def test_the_operator_and_the_background_bake_write_what_the_blocking_bake_write
     assert fractions == sorted(fractions) and all(f < 1.0 for f in fractions)
     report = task.finish()
     assert report.startswith("Baked 4 frames of 128 x 128 wrinkle maps (height, normal) of 'Ball' to //op/Ball_maps.json")
-    assert _files(tmp_path / "op") == before  # the worker's maps are the blocking bake's bytes
+    after = _files(tmp_path / "op")  # the worker's maps are the blocking bake's bytes; the owner
+    assert after.keys() == before.keys()  # record says which bake wrote them (a new bake id)
+    assert all(after[k] == before[k] for k in after if not k.endswith(".owner"))
     res = api.bake(ball, request)
     assert bake_report(res, 1.0).endswith("in 1.0 s")
 

@@ -312,13 +312,15 @@ def _tree(mat) -> tuple:
 
 def test_apply_and_remove_wrinkle_maps(env, tmp_path):
     bpy, api, state, op_obj, api_obj = env
-    from complex_wrinkle_fields.cwf_addon import maps, material_maps
-    from complex_wrinkle_fields.pipeline.maps import MapSpec
+    from complex_wrinkle_fields.cwf_addon import material_maps
 
     _solved(bpy, api, op_obj, api_obj)
     _saved(bpy, tmp_path)
-    for o in (op_obj, api_obj):
-        maps.bake_maps(o, MapSpec(resolution=64), levels=1, frames=(1, 3), out="//maps")
+    _op(bpy, op_obj, "bake_maps", levels=1, map_resolution=64, maps_dir="//maps", use_keyframe_range=False,
+        frame_start=1, frame_end=3)
+    api.bake(api_obj, mode="MAPS", resolution=64, levels=1, frames=(1, 3), out="//maps")
+    for key in ("baked_mode", "baked_frame_start", "baked_frame_end", "baked_resolution", "baked_maps", "baked_uv_map"):
+        assert getattr(op_obj.cwf_bake, key) == getattr(api_obj.cwf_bake, key), key
     _op(bpy, op_obj, "apply_maps")
     api.apply_maps(api_obj)
     (ma,), (mb,) = op_obj.data.materials, api_obj.data.materials

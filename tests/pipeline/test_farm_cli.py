@@ -75,7 +75,7 @@ def _edit_json(path: Path, edit) -> None:
     (lambda d: {**d, "request": {**d["request"], "levels": "two"}}, "Levels (levels) must be an integer in 0..6, got 'two'"),
     (lambda d: {**d, "request": [1, 2]}, "job.json"),
     (lambda d: "a string", "must hold a JSON object, got a JSON string"),
-    (lambda d: {**d, "version": 1}, "is not of a CWF bake job of version 2 (kind 'bake', version 1)"),
+    (lambda d: {**d, "version": 1}, "is not of a CWF bake job of version 3 (kind 'bake', version 1)"),
 ])
 def test_a_malformed_bake_job_file_is_one_line(m, tmp_path, edit, message):
     job = _bake_job(m, tmp_path)

@@ -84,7 +84,10 @@ def test_provisional_results_are_written_only_when_asked_and_replaced_whole(pw, 
 def test_a_failing_task_is_one_error_line_naming_the_exception(pw, tmp_path, capsys):
     task = _task(tmp_path)
     pw._solve(_Worker(fail=ValueError("1 faces repeat a vertex")), task)
-    assert _lines(capsys)[-1] == {"type": "error", "pair": 4, "message": "ValueError: 1 faces repeat a vertex"}
+    last = _lines(capsys)[-1]  # one line, a refusal of the input (the pool shows it as it is), its traceback
+    assert {k: last[k] for k in ("type", "pair", "message", "bad_input")} == {
+        "type": "error", "pair": 4, "message": "ValueError: 1 faces repeat a vertex", "bad_input": True}
+    assert last["traceback"].startswith("Traceback (most recent call last):") and "ValueError" in last["traceback"]
     assert not Path(task["out"]).exists()
     pw._solve(_Worker(), dict(task, **{"in": str(tmp_path / "missing.npz")}))
     (msg,) = _lines(capsys)
