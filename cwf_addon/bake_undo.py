@@ -140,10 +140,9 @@ def watch(path: Path, bake_id: str) -> None:
 
 @persistent
 def _on_undo_redo(*_args) -> None:
-    try:
-        reconcile()
-    except Exception:  # noqa: BLE001  (an undo must never fail on this; the panel shows what is missing)
-        log.exception("could not bring the bake files in line with the scene after undo/redo")
+    # no catch-all: a bug here is Blender's to print with its traceback (the undo itself is done
+    # by then, and the Bake panel shows what is missing)
+    reconcile()
 
 
 @persistent
