@@ -19,6 +19,13 @@ A bake killed before its cache reached its place (``kill -9``: no clean-up runs)
 record without a cache and a hidden temporary cache; :func:`remove_orphans` removes both once the
 process that wrote them is gone (``pipeline.stale_files``), before a bake writes into the folder.
 
+A wrinkle-map bake (``pipeline.maps``) writes a *sequence*: ``<name>_height.<frame>.exr``,
+``<name>_normal.<frame>.png`` and the sidecar ``<name>_maps.json`` (the names the issue and the
+engines' importers want, so no key in them).  Its one owner record is the sidecar's
+(``.<name>_maps.json.owner``), and every frame of the sequence is owned by it
+(:func:`record_holder`): the same checks keep one object's maps from being written over or
+deleted by another's.
+
 No bpy.
 """
 
@@ -27,6 +34,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import secrets
 import time
 from dataclasses import asdict, dataclass
@@ -35,7 +43,7 @@ from pathlib import Path
 from . import stale_files
 
 __all__ = ["Owner", "cache_name", "owner_path", "read_owner", "write_owner", "owned_by", "remove", "new_cache_id",
-           "remove_orphans"]
+           "remove_orphans", "record_holder", "MAP_SIDECAR_SUFFIX", "MAP_FRAME_TAIL"]
 
 OWNER_SUFFIX = ".owner"
 #: an owner record without its cache is left alone this long (s): a bake records its owner just
@@ -76,10 +84,25 @@ def cache_name(clean_name: str, owner: Owner, ext: str) -> str:
     return f"{clean_name}-{owner.key}{ext}"
 
 
+#: the sidecar of a map sequence: ``<name>_maps.json``
+MAP_SIDECAR_SUFFIX = "_maps.json"
+#: what follows ``<name>`` in a map sequence's frame file (``pipeline.maps.writers.map_file_name``)
+MAP_FRAME_TAIL = r"_(?:height\.-?\d+\.exr|normal\.-?\d+\.png)"
+_MAP_FRAME = re.compile(rf"(?P<stem>.+){MAP_FRAME_TAIL}")
+
+
+def record_holder(path: str | os.PathLike[str]) -> Path:
+    """The file whose owner record covers ``path``: ``path`` itself (a point cache, a sidecar), or
+    for a frame of a map sequence its sidecar (``Ball_height.0007.exr`` -> ``Ball_maps.json``)."""
+    path = Path(path)
+    m = _MAP_FRAME.fullmatch(path.name)
+    return path.with_name(f"{m['stem']}{MAP_SIDECAR_SUFFIX}") if m else path
+
+
 def owner_path(cache: str | os.PathLike[str]) -> Path:
-    """The owner record beside ``cache``: ``.<name>.owner``."""
-    cache = Path(cache)
-    return cache.with_name(f".{cache.name}{OWNER_SUFFIX}")
+    """The owner record of ``cache``: ``.<name>.owner`` beside it (of its sidecar, for a map frame)."""
+    holder = record_holder(cache)
+    return holder.with_name(f".{holder.name}{OWNER_SUFFIX}")
 
 
 def read_owner(cache: str | os.PathLike[str]) -> Owner | None:
@@ -92,12 +115,13 @@ def read_owner(cache: str | os.PathLike[str]) -> Owner | None:
 
 
 def write_owner(cache: str | os.PathLike[str], owner: Owner) -> bool:
-    """Record ``owner`` beside ``cache`` (atomically); True when there was no record before."""
+    """Record ``owner`` beside ``cache`` (atomically), with where the record was written; True when
+    there was no record before."""
     path = owner_path(cache)
     existed = path.is_file()
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     try:
-        tmp.write_text(json.dumps(asdict(owner)))
+        tmp.write_text(json.dumps({**asdict(owner), "file": str(record_holder(cache).resolve())}))
         os.replace(tmp, path)
     except BaseException:
         _unlink_quietly(tmp)
@@ -107,23 +131,37 @@ def write_owner(cache: str | os.PathLike[str], owner: Owner) -> bool:
 
 def owned_by(cache: str | os.PathLike[str], owner: Owner) -> bool:
     """True when the record beside ``cache`` names ``owner``'s object, of ``owner``'s .blend or of a
-    .blend that is no longer at its recorded path (moved, or never saved when it was baked)."""
+    .blend that is no longer at its recorded path (moved, or never saved when it was baked), or
+    when the record was written for a file at another place: it was copied along with its folder
+    (a project folder copied to start a new version), so the copy is the copied object's own."""
     rec = read_owner(cache)
     if rec is None or rec.cache_id != owner.cache_id:
         return False
+    written = _written_at(cache)
+    if written and Path(written) != record_holder(cache).resolve():
+        return True
     return rec.blend == owner.blend or not rec.blend or not Path(rec.blend).exists()
 
 
+def _written_at(cache: str | os.PathLike[str]) -> str:
+    """Where the owner record of ``cache`` was written ('' for a record without it)."""
+    try:
+        return str(json.loads(owner_path(cache).read_text()).get("file", ""))
+    except (OSError, ValueError, AttributeError):
+        return ""
+
+
 def remove(cache: str | os.PathLike[str]) -> bool:
-    """Delete ``cache`` and its owner record; True when the cache was there.  ``OSError`` (other than
-    a missing file) propagates."""
+    """Delete ``cache`` and its owner record (a map frame: the record stays with its sidecar);
+    True when the cache was there.  ``OSError`` (other than a missing file) propagates."""
     cache = Path(cache)
     try:
         cache.unlink()
         found = True
     except FileNotFoundError:
         found = False
-    owner_path(cache).unlink(missing_ok=True)
+    if record_holder(cache) == cache:
+        owner_path(cache).unlink(missing_ok=True)
     return found
 
 
