@@ -33,6 +33,24 @@ def poll_idle(cls, context: bpy.types.Context) -> bool:
     return True
 
 
+class RememberedSettingsOp:
+    """An operator on the active mesh, refused while a job runs, whose invoke (a click, F3) takes
+    the panel's remembered settings (``REMEMBERED``: its name -> the panel's) unless the caller
+    set them (``properties.copy_remembered``)."""
+
+    REMEMBERED = {}  # no annotation: Blender reads annotations as properties
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return poll_mesh(cls, context) and poll_idle(cls, context)
+
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        from ..cwf_addon.properties import copy_remembered
+
+        copy_remembered(self, context, self.REMEMBERED)
+        return self.execute(context)
+
+
 def poll_idle_for(cls, action: str) -> bool:
     """:func:`poll_idle` whose disabled-tooltip names the running job, as the refusal of
     ``action`` would (``jobs.require_idle``): "Cannot solve: a wrinkle bake of 'Ball' is already

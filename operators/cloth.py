@@ -6,8 +6,8 @@ import bpy
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..cwf_addon import api, redraw
-from ..cwf_addon.properties import CompressionSettings, auto_size_property, copy_remembered, setting_property
-from ._common import USER_ERRORS, fail, object_mode, poll_idle, poll_mesh
+from ..cwf_addon.properties import CompressionSettings, auto_size_property, setting_property
+from ._common import USER_ERRORS, RememberedSettingsOp, fail, object_mode
 
 # the Generate panel's remembered settings (``Scene.cwf_generate``) this operator takes when the
 # caller did not set them: its own name -> the panel's
@@ -16,13 +16,14 @@ REMEMBERED = {name: name for name in ("rest", "rest_frame", "rest_object", "comp
                                       "amplitude", "mask_group")} | {"every": "keyframe_every"}
 
 
-class CWF_OT_keyframes_from_cloth(CompressionSettings, bpy.types.Operator):
+class CWF_OT_keyframes_from_cloth(RememberedSettingsOp, CompressionSettings, bpy.types.Operator):
     """Generate Compression keyframes every few frames of the deforming mesh (a baked cloth, an armature, \
 shape keys), then solve the wrinkle animation over all of them"""
 
     bl_idname = "cwf.keyframes_from_cloth"
     bl_label = "Keyframes from Cloth"
     bl_options = {"REGISTER", "UNDO"}
+    REMEMBERED = REMEMBERED
 
     every: setting_property("keyframe_every")  # type: ignore[valid-type]
     use_simulation_range: BoolProperty(  # type: ignore[valid-type]
@@ -45,14 +46,6 @@ shape keys), then solve the wrinkle animation over all of them"""
         name="Guide Frames", description="Solver frames per keyframe pair (0: the object's setting)", default=0,
         soft_min=0, soft_max=400,
     )
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_idle(cls, context)
-
-    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
-        return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         # with a window (a click, the redo panel, a script in the UI) the solve runs as a background

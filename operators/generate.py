@@ -6,9 +6,9 @@ import bpy
 from bpy.props import BoolProperty, IntProperty
 
 from ..cwf_addon import api, preview, redraw
-from ..cwf_addon.properties import GenerateSettings, auto_size_property, copy_remembered
+from ..cwf_addon.properties import GenerateSettings, auto_size_property
 from ..pipeline.errors import SettingError
-from ._common import USER_ERRORS, fail, follow_new_keyframe, object_mode, poll_idle, poll_mesh
+from ._common import USER_ERRORS, RememberedSettingsOp, fail, follow_new_keyframe, object_mode
 
 # the settings the panel remembers in ``Scene.cwf_generate`` (same definitions as the operator's)
 REMEMBERED = {name: name for name in ("direction", "axis", "auto_size", "wavelength", "amplitude", "mask_group", "rest",
@@ -31,26 +31,19 @@ def _view_horizontal(context: bpy.types.Context) -> tuple[float, float, float]:
     return tuple(rv3d.view_rotation @ Vector((1.0, 0.0, 0.0)))
 
 
-class CWF_OT_generate(GenerateSettings, bpy.types.Operator):
+class CWF_OT_generate(RememberedSettingsOp, GenerateSettings, bpy.types.Operator):
     """Generate a wrinkle keyframe: waves of a given wavelength and amplitude across a chosen direction"""
 
     bl_idname = "cwf.generate"
     bl_label = "Generate Wrinkles"
     bl_options = {"REGISTER", "UNDO"}
+    REMEMBERED = REMEMBERED
 
     auto_size: auto_size_property(False)  # type: ignore[valid-type]
     frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
     replace: BoolProperty(  # type: ignore[valid-type]
         name="Regenerate", description="Replace the generated keyframe on this frame (its patches are kept)", default=False,
     )
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_idle(cls, context)
-
-    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
-        copy_remembered(self, context, REMEMBERED)  # the panel's settings, unless the caller set one
-        return self.execute(context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object

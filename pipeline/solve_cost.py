@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,7 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["SolveCost", "estimate", "probe_seconds", "describe_seconds", "MODEL"]
+__all__ = ["SolveCost", "estimate", "probe_seconds", "measured_probe", "probe_in_background", "describe_seconds",
+           "MODEL"]
 
 #: ``kind -> (C, P)`` of the per-pair model above (``bench/solve_cost.py --fit`` prints them)
 MODEL = {"local": (2.0e-3, 1.0), "global": (2.0e-3, 1.0)}
@@ -55,6 +57,22 @@ def probe_seconds() -> float:
             runs.append(time.perf_counter() - t0)
         _PROBE.append(statistics.median(runs))
     return _PROBE[0]
+
+
+def measured_probe() -> float | None:
+    """:func:`probe_seconds` if it has been measured in this process, else None (never measures)."""
+    return _PROBE[0] if _PROBE else None
+
+
+_PROBING: list[threading.Thread] = []
+
+
+def probe_in_background() -> None:
+    """Measure :func:`probe_seconds` in a daemon thread (once): a panel asks for the estimate
+    without waiting on the probe, and shows it from the next redraw on."""
+    if not _PROBE and not _PROBING:
+        _PROBING.append(threading.Thread(target=probe_seconds, name="cwf-solve-cost-probe", daemon=True))
+        _PROBING[0].start()
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,11 @@ import textwrap
 
 import bpy
 
-from ..cwf_addon import deform, jobs, preview, state
+from ..cwf_addon import deform, jobs, preview, state, workflow
 from ..cwf_addon import hints as hints_mod
 from ..cwf_addon.jobs import JobKind
+from ..pipeline import solve_cost
+from ..pipeline.pair_pool import worker_count
 from .progress import draw_progress
 
 #: modifiers whose presence means the base mesh moves over time (hint for Deforming Base)
@@ -47,6 +49,19 @@ class _WrinklesPanel:
     bl_category = "Wrinkles"
 
 
+class _StepPanel(_WrinklesPanel):
+    """A step's sub-panel of the Wrinkles tab, shown for a mesh wrinkles can be authored on
+    (``NEEDS_KEYFRAMES``: and only once it has a keyframe)."""
+
+    bl_parent_id = "CWF_PT_main"
+    NEEDS_KEYFRAMES = False
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        obj = _author_obj(context)
+        return obj is not None and (not cls.NEEDS_KEYFRAMES or len(obj.cwf.keyframes) > 0)
+
+
 class CWF_PT_main(_WrinklesPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_main"
     bl_label = "Complex Wrinkle Fields"
@@ -72,14 +87,9 @@ class CWF_PT_main(_WrinklesPanel, bpy.types.Panel):
             box.operator("cwf.clear", icon="TRASH")
 
 
-class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
+class CWF_PT_generate(_StepPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_generate"
     bl_label = "1. Generate"
-    bl_parent_id = "CWF_PT_main"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -142,14 +152,9 @@ def _draw_compression(col: bpy.types.UILayout, context: bpy.types.Context, g) ->
     sub.prop(g, "compression_smoothing")
 
 
-class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
+class CWF_PT_keyframes(_StepPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_keyframes"
     bl_label = "2. Keyframes"
-    bl_parent_id = "CWF_PT_main"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -164,15 +169,10 @@ class CWF_PT_keyframes(_WrinklesPanel, bpy.types.Panel):
         layout.prop(cwf, "jump_on_select")
 
 
-class CWF_PT_edit(_WrinklesPanel, bpy.types.Panel):
+class CWF_PT_edit(_StepPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_edit"
     bl_label = "3. Patches & Edit"
-    bl_parent_id = "CWF_PT_main"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        obj = _author_obj(context)
-        return obj is not None and len(obj.cwf.keyframes) > 0
+    NEEDS_KEYFRAMES = True
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -214,14 +214,9 @@ class CWF_PT_edit(_WrinklesPanel, bpy.types.Panel):
         sub.operator("cwf.edit_keyframe", icon="KEY_HLT")
 
 
-class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
+class CWF_PT_solve(_StepPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_solve"
     bl_label = "4. Solve"
-    bl_parent_id = "CWF_PT_main"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _author_obj(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -248,6 +243,7 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
                 layout.label(text="Provisional result (solving…)", icon="SORTTIME")
             return
         layout.operator("cwf.solve", icon="PLAY")
+        _draw_estimate(layout, obj)
         sol = state.SOLVE_KEY in obj.data
         if sol and state.is_provisional(obj):  # e.g. saved while a solve was refining it
             layout.label(text="Provisional result: solve again", icon="ERROR")
@@ -256,15 +252,25 @@ class CWF_PT_solve(_WrinklesPanel, bpy.types.Panel):
             layout.label(text="Solved" if current else "Solve is out of date", icon="CHECKMARK" if current else "ERROR")
 
 
-class CWF_PT_preview(_WrinklesPanel, bpy.types.Panel):
+def _draw_estimate(layout: bpy.types.UILayout, obj: bpy.types.Object) -> None:
+    """What the Solve button will cost here (``pipeline.solve_cost``; the pairs at once of the
+    background solve: one process per core), from the redraw after the machine probe ran."""
+    probe = solve_cost.measured_probe()
+    if probe is None:
+        solve_cost.probe_in_background()
+        return
+    if len(obj.cwf.keyframes) < 2:
+        return
+    local = workflow.local_pairs(obj)
+    cost = solve_cost.estimate(len(obj.data.vertices), obj.cwf.frames_per_segment, local,
+                               worker_count(0, len(local)), probe=probe)
+    layout.label(text=f"Estimate: {cost.describe()}", icon="TIME")
+
+
+class CWF_PT_preview(_StepPanel, bpy.types.Panel):
     bl_idname = "CWF_PT_preview"
     bl_label = "5. Preview"
-    bl_parent_id = "CWF_PT_main"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        obj = _author_obj(context)
-        return obj is not None and len(obj.cwf.keyframes) > 0
+    NEEDS_KEYFRAMES = True
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout

@@ -61,7 +61,8 @@ def test_invoke_takes_the_panels_settings_unless_given(env):
 
     g = bpy.context.scene.cwf_generate
     g.keyframe_every, g.compression_gain, g.wavelength = 3, 2.5, 0.75
-    op = types.SimpleNamespace(properties=types.SimpleNamespace(is_property_set=lambda name: name == "wavelength"),
+    op = types.SimpleNamespace(REMEMBERED=cloth.REMEMBERED,
+                               properties=types.SimpleNamespace(is_property_set=lambda name: name == "wavelength"),
                                wavelength=0.5, execute=lambda context: {"FINISHED"})
     assert cloth.CWF_OT_keyframes_from_cloth.invoke(op, bpy.context, None) == {"FINISHED"}
     assert (op.every, op.compression_gain, op.wavelength) == (3, 2.5, 0.5)

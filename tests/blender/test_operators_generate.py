@@ -53,7 +53,7 @@ def test_invoke_takes_the_panels_settings_unless_given(bpy_ext):
     g = bpy.context.scene.cwf_generate
     g.direction, g.axis, g.wavelength, g.amplitude = "AXIS", (0.0, 1.0, 0.0), 0.75, 0.03125
     ran = []
-    op = types.SimpleNamespace(properties=types.SimpleNamespace(is_property_set=lambda name: name == "wavelength"),
+    op = types.SimpleNamespace(REMEMBERED=generate.REMEMBERED, properties=types.SimpleNamespace(is_property_set=lambda name: name == "wavelength"),
                                wavelength=0.5, execute=lambda context: ran.append(context) or {"FINISHED"})
     assert generate.CWF_OT_generate.invoke(op, bpy.context, None) == {"FINISHED"} and ran == [bpy.context]
     assert op.wavelength == 0.5  # given: kept

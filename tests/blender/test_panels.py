@@ -149,3 +149,33 @@ def test_the_preview_panel_shows_its_level_and_vertices(env):
     lv = "level" if info["levels"] == 1 else "levels"
     assert f"{info['levels']} {lv}, {info['vertices']:,} vertices" in shown and f"(budget {info['budget']:,})" in shown
     assert len(obj.cwf.preview_object.data.vertices) == info["vertices"]
+
+
+def test_the_solve_panel_says_what_the_solve_will_cost_once_the_probe_ran(env):
+    """The Solve panel's estimate (``pipeline.solve_cost``): none while the machine probe runs in
+    the background (the draw never waits on it), then "Estimate: about ..." for the keyframes'
+    pairs, one process per core as the background solve uses them; none with one keyframe."""
+    bpy, panels = env
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.pipeline import pair_pool, solve_cost
+
+    obj = working_sphere(bpy)
+    api.generate(obj, wavelength=0.6, amplitude=0.05, axis=(0, 0, 1), frame=1)
+    saved = list(solve_cost._PROBE)
+    solve_cost._PROBE.clear()
+    try:
+        solve_cost._PROBING.clear()
+        assert not any(t.startswith("Estimate") for t in draw(panels.CWF_PT_solve, bpy, obj).labels)
+        assert solve_cost._PROBING and solve_cost._PROBING[0].daemon  # started, not waited for
+        solve_cost._PROBING[0].join(60)
+        probe = solve_cost.measured_probe()
+        assert probe is not None and probe > 0
+        assert not any(t.startswith("Estimate") for t in draw(panels.CWF_PT_solve, bpy, obj).labels)  # one keyframe
+        api.edit(obj, frame=9, rotate_deg=30)
+        api.edit(obj, frame=17, rotate_deg=30)
+        shown = [t for t in draw(panels.CWF_PT_solve, bpy, obj).labels if t.startswith("Estimate")]
+        expect = solve_cost.estimate(len(obj.data.vertices), obj.cwf.frames_per_segment, [False, False],
+                                     pair_pool.worker_count(0, 2), probe=probe)
+        assert shown == [f"Estimate: {expect.describe()}"]
+    finally:
+        solve_cost._PROBE[:] = saved or solve_cost._PROBE
