@@ -250,6 +250,7 @@ def test_topology_change_is_refused_naming_the_frame(env):
     bpy, m, deform, pc2, state = env
     obj = _cloth(bpy)
     _keyframes(bpy, obj)
+    bpy.context.scene.frame_set(KEYS[0])  # the edit operator's Jump to Frame took the playhead to the last key
     _vanishing_nodes(bpy, obj, after=6.5)
     _bend(obj)  # after the nodes: CWF samples them (they keep the topology at the current frame)
     assert deform.stack_split(obj).sampled == ("Vanish", "Bend")
