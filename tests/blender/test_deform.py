@@ -102,6 +102,7 @@ def test_armature_then_subdivision_solves_bakes_and_plays(env, tmp_path):
     plain, _rig2 = sleeve(bpy, name="Plain", subdivision=False)  # the same rig and motion, no Subdivision
     frames = (1, 25)
     _author(bpy, obj, (5, 21))
+    bpy.context.scene.frame_set(frames[0])  # Jump to Frame took the playhead to the edited keyframe
     full_before = _evaluated(bpy, obj).shape
     switches = _switches(obj)
     bpy.ops.ed.undo_push(message="authored")
