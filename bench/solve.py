@@ -26,7 +26,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from solver.editing import edit_keyframe  # noqa: E402
-from solver.interpolate import interpolate  # noqa: E402
+from solver.interpolate import SolveOptions, interpolate  # noqa: E402
 from solver.io import load_example, write_omega, write_zvals  # noqa: E402
 
 DEFAULT = ["bunny_localRotation", "bunny_globalRotation", "torus_globalRotation"]
@@ -48,8 +48,7 @@ def run(folder: str, method: str, out: str | None) -> dict:
         n_frames,
         None if res.is_global else res.face_flag,
         method=method,
-        lam_u=ex.settings.amp_ratio,
-        lam_c=ex.settings.knoppel_ratio,
+        options=SolveOptions(lam_u=ex.settings.amp_ratio, lam_c=ex.settings.knoppel_ratio),
     )
     secs = time.perf_counter() - t0
     info = frames.info

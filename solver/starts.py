@@ -9,9 +9,8 @@ gives every interior frame the phase field most compatible with that frame's int
 supplement eq. 47's C), which already has its vortices where the 1-form needs them, and fixes
 the one free global phase of each frame by the kinetic term against the frame before.
 
-The fast path uses it for a global edit solved in one time level (``solver.interpolate`` says
-when and why).  Measured there (one thread; the compatible start -> this one): ico642-f9-global
-161 -> 46 Newton iterations, energy 1852.8 -> 1633.9; ico2562-f9-global 261 -> 82, 1119.0 -> 988.1.
+The fast path uses it for a global edit solved in one time level (``solver.interpolate.schedule``;
+the measurements that chose it are in docs/tuning.md#starts).
 """
 
 from __future__ import annotations

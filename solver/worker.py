@@ -74,12 +74,13 @@ def solve_segments(
     cancel = cancel or (lambda: False)
     if task == "selftest":
         return _selftest(payload, n_seg, n_frames, progress, cancel)
-    from .interpolate import interpolate
+    from .interpolate import SolveOptions, interpolate
     from .keyframe import Keyframe
     from .mesh import TriMesh
 
     mesh = TriMesh(payload["V"], payload["F"])
-    interval = {"provisional_interval": float(payload["provisional_interval"])} if "provisional_interval" in payload else {}
+    options = SolveOptions(**({"provisional_interval": float(payload["provisional_interval"])}
+                              if "provisional_interval" in payload else {}))
     zs, oms, ts, its, ens = [], [], [], [], []
     omega, amp, z = payload["omega"], payload["amp"], payload["z"]
     for s in range(n_seg):
@@ -94,7 +95,7 @@ def solve_segments(
         pos = payload["positions"][s] if "positions" in payload else None
         prov = None if provisional is None else (lambda fr, inf, _s=s: provisional(_s, n_seg, fr, inf))
         gf = interpolate(mesh, k0, k1, n_frames, face_flag=flag, progress=prog, cancel=cancel, positions=pos,
-                         on_provisional=prov, **interval)
+                         on_provisional=prov, options=options)
         if provisional is not None and s < n_seg - 1:  # the pairs done so far are final in a preview
             done = int((getattr(gf, "info", {}) or {}).get("provisional_results", 0)) + 1
             provisional(s, n_seg, gf, {"provisional": True, "stage": "pair", "index": done})

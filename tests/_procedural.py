@@ -60,3 +60,17 @@ def rotated_wave_grid(n: int, wavelength: float, rotate_deg: float = 90.0):
     mesh = grid(n=n, size=2.0)
     key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=wavelength, amplitude=1.0)
     return mesh, key0, edit_keyframe(mesh, key0, [Region(select_all=True, rotate_deg=rotate_deg)]).key
+
+
+def patch_edit_grid(n: int = 12, wavelength: float = 0.6, rotate_deg: float = 60.0):
+    """``(mesh, key0, key1, face_flag)``: a plane wave along x on ``grid(n)`` and a local edit
+    rotating it in the round patch of radius 0.5 at the centre (dilation 1)."""
+    from solver.design import plane_wave_keyframe
+    from solver.editing import Region, edit_keyframe
+
+    mesh = grid(n=n, size=2.0)
+    key0 = plane_wave_keyframe(mesh, np.array([1.0, 0.0, 0.0]), wavelength=wavelength, amplitude=1.0)
+    centres = mesh.V[mesh.F].mean(axis=1)
+    patch = np.linalg.norm(centres[:, :2] - 1.0, axis=1) < 0.5
+    edit = edit_keyframe(mesh, key0, [Region(faces=patch, dilation=1, rotate_deg=rotate_deg)])
+    return mesh, key0, edit.key, edit.face_flag
