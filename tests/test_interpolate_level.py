@@ -155,7 +155,7 @@ def test_provisional_results_of_a_stage_are_unit_phases(local_edit, monkeypatch)
     during = [(info["iteration"], X) for info, X in seen if info["stage"] == "iterate"]
     level_energy = {info["iteration"]: info["level_energy"] for info, _ in seen if info["stage"] == "iterate"}
     in_stage = [(it, X) for it, X in during if it <= stage_its[0]]
-    assert stage_its[0] > 0 and len(in_stage) == stage_its[0]
+    assert stage_its[0] > 0 and 0 < len(in_stage) <= stage_its[0]  # (those not better than the last are not sent)
     energy = prepare(mesh, key0, key1, 9, flag).energy()
     for it, X in in_stage:
         np.testing.assert_allclose(np.abs(X), 1.0, atol=1e-12)

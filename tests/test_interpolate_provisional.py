@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solver.interpolate import GuideFrames, SolveOptions, interpolate
+from solver.interpolate import GuideFrames, SolveOptions, interpolate, prepare
+from solver.interpolate.provisional import frame_energies
 from tests._procedural import rotated_wave_grid
 
 
@@ -34,7 +35,9 @@ def test_provisional_results_arrive_early_and_leave_the_result_unchanged(rotated
     assert with_cb.info["energy"] == plain.info["energy"]
     stages = [info["stage"] for info, _, _ in seen]
     assert stages[0] == "initial_guess" and seen[0][2] == 0  # before the first Newton iteration
-    assert "iterate" in stages and ("level" in stages) == (method == "fast")
+    assert "iterate" in stages
+    if method == "fast":  # results from every time level (7 -> 13 -> 25 frames)
+        assert {info["level_frames"] for info, _, _ in seen if info["stage"] == "iterate"} == {13, 25}
     assert with_cb.info["provisional_results"] == len(seen) and [i["index"] for i, _, _ in seen] == list(range(1, len(seen) + 1))
     for info, frames, _ in seen:
         assert info["provisional"] and frames.info is not None and frames.info["provisional"]
@@ -42,6 +45,27 @@ def test_provisional_results_arrive_early_and_leave_the_result_unchanged(rotated
         assert np.array_equal(frames.z[0], with_cb.z[0]) and np.array_equal(frames.z[-1], with_cb.z[-1])
     # the callback's arrays are its own: later iterations do not overwrite them
     assert not np.array_equal(seen[0][1].z, with_cb.z)
+    # never worse than the result sent before: the energy on the full grid, and per frame
+    energy = prepare(mesh, key0, key1, n).energy()
+    sent = [info["energy"] for info, _, _ in seen]
+    assert all(b <= a for a, b in zip(sent, sent[1:], strict=False)) and sent[-1] < sent[0]
+    for info, frames, _ in seen:
+        e = frame_energies(energy, frames.z / frames.amp)
+        np.testing.assert_allclose(info["frame_energy"], e, rtol=1e-12)
+        assert abs(e.sum() - info["energy"]) <= 1e-9 * info["energy"]
+    assert sent[-1] >= with_cb.info["energy"] * (1 - 1e-12)  # the final result is the best
+
+
+def test_frame_energies_sum_to_the_energy(rotated_plane_wave) -> None:
+    mesh, key0, key1 = rotated_plane_wave
+    prob = prepare(mesh, key0, key1, 7)
+    X = interpolate(mesh, key0, key1, 7).z / prob.amp
+    en = prob.energy()
+    e = frame_energies(en, X)
+    assert e.shape == (7,) and (e > 0).all()
+    assert abs(e.sum() - en.value(X[1:-1])) <= 1e-12 * e.sum()
+    t = en.terms(X[1:-1])
+    assert e[0] == 0.5 * t["kinetic"][0] and e[-1] == 0.5 * t["kinetic"][-1]
 
 
 def test_provisional_callback_errors_end_the_solve(rotated_plane_wave) -> None:

@@ -31,7 +31,7 @@ def test_worker_ships_provisional_results(tmp_path, capsys) -> None:
         outs[prov] = (load_payload(str(out)), [m for m in msgs if m["type"] == "provisional"], msgs[-1])
     assert not outs[False][1] and outs[True][2]["type"] == "done"
     provs = outs[True][1]
-    assert provs[0]["stage"] == "initial_guess" and {"level", "iterate"} <= {m["stage"] for m in provs}
+    assert provs[0]["stage"] == "initial_guess" and "iterate" in {m["stage"] for m in provs}
     last = load_payload(provs[-1]["path"])
     assert last["z"].shape == (25, mesh.nV) and np.isfinite(last["z"]).all()
     assert np.array_equal(outs[True][0]["z"], outs[False][0]["z"])
