@@ -22,6 +22,7 @@ import scipy.sparse.linalg as spla
 from .energy import to_real
 from .keyframe import unit_phase
 from .knoppel import knoppel_hermitian, park_miller_start, real_form
+from .linsolve import SPDSolver
 
 __all__ = ["eigen_start"]
 
@@ -57,9 +58,10 @@ def eigen_start(
     X = np.empty((M, mesh.nV), complex)
     prev = np.asarray(x0, complex)
     v0 = park_miller_start(2 * mesh.nV)
+    inverse = _ShiftInverse()
     for n in range(M):
         H = knoppel_hermitian(mesh, omega[n], None, weights=edge_area[n])
-        q = _smallest(real_form(H), np.repeat(vert_area[n], 2), v0)
+        q = _smallest(real_form(H), np.repeat(vert_area[n], 2), v0, inverse)
         q = q * np.exp(1j * np.angle(np.sum(kappa * np.conj(q) * prev)))
         X[n] = q
         prev = q
@@ -69,11 +71,31 @@ def eigen_start(
     return X
 
 
-def _smallest(S: sp.csr_matrix, m2: np.ndarray, v0: np.ndarray) -> np.ndarray:
+class _ShiftInverse:
+    """``(S - sigma M)^-1`` for ARPACK's shift-invert mode by a CHOLMOD factor (positive
+    definite: sigma is below the spectrum), with the symbolic analysis of the first frame's
+    pattern reused by the others (SuperLU, scipy's default there, costs several times more)."""
+
+    def __init__(self) -> None:
+        self._solver: SPDSolver | None = None
+
+    def operator(self, S: sp.csr_matrix, m2: np.ndarray, sigma: float) -> spla.LinearOperator:
+        L = sp.tril(S + sp.diags(-sigma * m2)).tocsc()
+        L.sort_indices()
+        s = self._solver
+        if s is None or s.n != L.shape[0] or not (np.array_equal(s.indptr, L.indptr) and np.array_equal(s.indices, L.indices)):
+            s = self._solver = SPDSolver(L.indptr, L.indices, L.shape[0])
+        s.factor(L.data)
+        return spla.LinearOperator(L.shape, matvec=s.solve, dtype=np.float64)
+
+
+def _smallest(S: sp.csr_matrix, m2: np.ndarray, v0: np.ndarray, inverse: _ShiftInverse) -> np.ndarray:
     """Unit phases of the smallest generalised eigenvector of ``(S, diag(m2))`` (real 2n form)."""
     scale = float(S.diagonal().sum()) / max(float(m2.sum()), 1e-300)
     sigma = -1e-6 * max(scale, 1e-300)  # below the spectrum: S is positive semidefinite
     # a start guess, not a keyframe: 1e-8 relative accuracy is far below what Newton corrects
     # (knoppel.smallest_eigvec_hermitian solves to machine precision, as keyframe rounding needs)
-    _, vec = spla.eigsh(sp.csc_matrix(S), k=1, M=sp.diags(m2).tocsc(), sigma=sigma, which="LM", v0=v0, tol=1e-8)
+    op = inverse.operator(S, m2, sigma)
+    _, vec = spla.eigsh(sp.csc_matrix(S), k=1, M=sp.diags(m2).tocsc(), sigma=sigma, which="LM", v0=v0, tol=1e-8,
+                        OPinv=op)
     return unit_phase(vec[0::2, 0] + 1j * vec[1::2, 0], at_zero=1.0)

@@ -23,10 +23,10 @@ methods_mod = importlib.import_module("solver.interpolate.methods")
 #: the energy as ``float.hex``, the Newton work and a hash of the guide frames
 PINNED = {
     'grid-local': {'energy': '0x1.12a3506720d60p+6', 'iterations': 18, 'factorizations': 7, 'singular_faces': 10, 'z_sha': 'a4d610302f4ef29c'},
-    'grid-global': {'energy': '0x1.abda69d33575fp+6', 'iterations': 53, 'factorizations': 23, 'singular_faces': 0, 'z_sha': 'f3146cbe0cca3441'},
+    'grid-global': {'energy': '0x1.abda69d335761p+6', 'iterations': 53, 'factorizations': 23, 'singular_faces': 0, 'z_sha': '7c7031ee2c7c196b'},
     'grid-deforming': {'energy': '0x1.0d5422b628b2dp+6', 'iterations': 19, 'factorizations': 8, 'singular_faces': 8, 'z_sha': '67f0c4bef7d1ba56'},
     'ico642-local': {'energy': '0x1.1ce4cec3cf7a8p+8', 'iterations': 31, 'factorizations': 10, 'singular_faces': 80, 'z_sha': '328cc62688c5c40f'},
-    'ico642-global': {'energy': '0x1.9879d0d9595a2p+10', 'iterations': 44, 'factorizations': 10, 'singular_faces': 220, 'z_sha': '393d48a54d7061d9'},
+    'ico642-global': {'energy': '0x1.9879d0d9595a4p+10', 'iterations': 44, 'factorizations': 10, 'singular_faces': 220, 'z_sha': '24f82df26f827273'},
     'ico642-global-authors': {'energy': '0x1.c9a41b43db89ep+10', 'iterations': 204, 'factorizations': 204, 'singular_faces': 206, 'z_sha': '2bae062df9b5d589'},
     'bunny_localRotation': {'energy': '0x1.f61dcb0f2a3f8p+8', 'iterations': 179, 'factorizations': 41, 'singular_faces': 5266, 'z_sha': '8f54c2ee6ae9b90a'},
     'bunny_globalRotation': {'energy': '0x1.8bf135aabf6dep+11', 'iterations': 321, 'factorizations': 69, 'singular_faces': 4837, 'z_sha': '2701e1479316407b'},
