@@ -73,6 +73,12 @@ class NewtonOptions:
     krylov_maxiter: int = 25
     #: reuse the factor in projected mode too (else only once the exact Hessian is in use)
     krylov_projected: bool = False
+    #: stop (``"stalled"``, converged) when the last this many steps, all in exact mode, lowered
+    #: the energy by less than ``stall_rel_decrease`` each on average (relative), whatever the
+    #: gradient (0: off, as the authors).  Bounds the time when the linear solves cannot get the
+    #: gradient below ``rel_decrease_max_grad`` though the energy no longer moves.
+    stall_iterations: int = 0
+    stall_rel_decrease: float = 1e-9
 
 
 @dataclass
@@ -122,6 +128,7 @@ def _newton_run(
     f, g = fun(x)
     mode = _Mode(project=not opts.start_exact)
     history = []
+    window: list[float] = []  # the energies around the exact-mode steps so far (stall test)
     stop = "max_iter"
     it = 0
     gnorm = float(np.linalg.norm(g))
@@ -148,9 +155,12 @@ def _newton_run(
         if iterate is not None:
             iterate(it, x, f)
         rel = (f_old - f) / abs(f_old) if f_old != 0 else 0.0
+        window = ((window or [f_old]) + [f]) if not mode.project else []
         if mode.project and (rel < opts.switch_rel_decrease or dnorm < opts.switch_step or gnorm < opts.switch_grad):
             mode.project = False
         stop = _stop_reason(opts, mode, gnorm, float(np.linalg.norm(alpha * dx)), f_old - f, rel)
+        if not stop and _stalled(window, opts):
+            stop = "stalled"
         if stop:
             break
     else:
@@ -162,12 +172,21 @@ def _newton_run(
         iterations=it,
         factorizations=solver.n_factorizations - nfac0,
         stop_reason=stop,
-        converged=stop in ("grad_tol", "rel_decrease"),
+        converged=stop in ("grad_tol", "rel_decrease", "stalled"),
         seconds=time.perf_counter() - t_start,
         history=history,
         cg_iterations=mode.cg_iterations,
         linear_solves=solver.n_solves - nsol0,
     )
+
+
+def _stalled(window: list[float], opts: NewtonOptions) -> bool:
+    """The last ``stall_iterations`` exact steps lowered the energy by less than
+    ``stall_rel_decrease`` each on average (``window``: the energies before and after them)."""
+    w = opts.stall_iterations
+    if not w or len(window) <= w:
+        return False
+    return window[-w - 1] - window[-1] < w * opts.stall_rel_decrease * abs(window[-1])
 
 
 def _stop_reason(opts: NewtonOptions, mode: _Mode, gnorm: float, step: float, decrease: float, rel: float) -> str:

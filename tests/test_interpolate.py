@@ -29,8 +29,8 @@ PINNED = {
     'ico642-global': {'energy': '0x1.9879d0d9595a4p+10', 'iterations': 44, 'factorizations': 10, 'singular_faces': 220, 'z_sha': '24f82df26f827273'},
     'ico642-global-authors': {'energy': '0x1.c9a41b43db89ep+10', 'iterations': 204, 'factorizations': 204, 'singular_faces': 206, 'z_sha': '2bae062df9b5d589'},
     'bunny_localRotation': {'energy': '0x1.f61dcb0f2a3f8p+8', 'iterations': 179, 'factorizations': 41, 'singular_faces': 5266, 'z_sha': '8f54c2ee6ae9b90a'},
-    'bunny_globalRotation': {'energy': '0x1.8bf135aabf6dep+11', 'iterations': 321, 'factorizations': 69, 'singular_faces': 4837, 'z_sha': '2701e1479316407b'},
-    'torus_globalRotation': {'energy': '0x1.b11dab378887cp+11', 'iterations': 204, 'factorizations': 43, 'singular_faces': 908, 'z_sha': '8c2df7043594e8e9'},
+    'bunny_globalRotation': {'energy': '0x1.8bf135ab97d7ap+11', 'iterations': 312, 'factorizations': 67, 'singular_faces': 4837, 'z_sha': 'b775de7e3a90b93f'},
+    'torus_globalRotation': {'energy': '0x1.b11dab37aeaacp+11', 'iterations': 201, 'factorizations': 42, 'singular_faces': 908, 'z_sha': '02a41fc9be058655'},
 }
 
 

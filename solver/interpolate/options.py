@@ -64,6 +64,10 @@ class ScheduleOptions:
     #: the projected Hessian gives way to the exact one when a step lowers the energy by less
     #: than this (relative): earlier than the authors' 1e-5, CG needs no shift ladder
     switch_rel_decrease: float = 1e-3
+    #: a level also stops after this many exact steps that lowered the energy by less than its
+    #: relative decrease tolerance (``coarse_rel_decrease``, ``last_rel_decrease``) each on
+    #: average, whatever the gradient (a stall: the energy no longer moves; 0: off)
+    stall_iterations: int = 5
     #: saddle escapes of the last level (a coarse level's saddle is left by the next level)
     escape_saddles: int = 3
     #: Newton steps one factorisation serves as CG's preconditioner (a block factorisation
@@ -88,7 +92,7 @@ class ScheduleOptions:
         for name in ("grad_tol", "coarse_rel_decrease", "coarse_max_grad", "last_rel_decrease", "last_max_grad",
                      "switch_rel_decrease", "polish_tol"):
             _check_number(name, getattr(self, name), "a Newton tolerance", 0.0, strict=True)
-        for name in ("escape_saddles", "krylov_reuse"):
+        for name in ("escape_saddles", "krylov_reuse", "stall_iterations"):
             _check_int(name, getattr(self, name), "a count", 0)
         _check_int("polish_max_iter", self.polish_max_iter, "Newton iterations", 1)
         stages = tuple(self.unit_stages)

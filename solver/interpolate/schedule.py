@@ -131,6 +131,8 @@ def _level_options(sched: ScheduleOptions, last: bool, budget: int) -> NewtonOpt
         exact_fallback="pcg",
         krylov_reuse=sched.krylov_reuse,
         krylov_projected=True,
+        stall_iterations=sched.stall_iterations,
+        stall_rel_decrease=sched.last_rel_decrease if last else sched.coarse_rel_decrease,
     )
 
 
