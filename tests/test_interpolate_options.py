@@ -19,8 +19,9 @@ def test_defaults_are_the_public_constants() -> None:
     assert (s.coarsest(True), s.coarsest(False)) == (opts_mod.COARSEST_LOCAL, opts_mod.COARSEST_GLOBAL)
     assert s.grad_tol == opts_mod.GRAD_TOL
     assert s.unit_stages == (0.1,) and s.frame_blocks and s.polish_blocks == "vertex"
-    assert s.stall_iterations == 5
+    assert s.global_unit_stages == (0.01, 0.1) and s.stall_iterations == 5
     assert ScheduleOptions(unit_stages=[0.5, 0.1]).unit_stages == (0.5, 0.1)  # frozen: a tuple
+    assert ScheduleOptions(global_unit_stages=[]).global_unit_stages == ()
 
 
 @pytest.mark.parametrize(
@@ -49,6 +50,8 @@ def test_bad_solve_options_are_refused_by_name(kwargs: dict, name: str) -> None:
         ({"grad_tol": 0.0}, "grad_tol"),
         ({"krylov_reuse": -1}, "krylov_reuse"),
         ({"unit_stages": (0.1, -2.0)}, "unit_stages"),
+        ({"global_unit_stages": (float("inf"),)}, "global_unit_stages"),
+        ({"global_stage_unknowns": -1}, "global_stage_unknowns"),
         ({"stall_iterations": -1}, "stall_iterations"),
         ({"stall_iterations": True}, "stall_iterations"),
         ({"polish_max_iter": 0}, "polish_max_iter"),

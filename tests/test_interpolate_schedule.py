@@ -88,3 +88,30 @@ def test_default_path_is_deterministic_and_local_edits_take_the_cg_path() -> Non
     assert np.array_equal(runs[0].z, runs[1].z) and runs[0].info["energy"] == runs[1].info["energy"]
     info = runs[0].info
     assert info["cg_iterations"] > 0 and info["factorizations"] < info["iterations"]
+
+
+def test_global_unit_stages_start_at_their_problem_size(global_edit, monkeypatch) -> None:
+    """A global edit's first level runs ``global_unit_stages`` only from ``global_stage_unknowns``
+    unknowns (2 x vertices x interior frames) on; with them the solve still converges below the
+    authors' schedule, and the default leaves this small edit without them."""
+    import importlib
+
+    level_mod = importlib.import_module("solver.interpolate.level")
+    seen = []
+    real = level_mod.continue_unit
+
+    def spy(red, solver, y, opts, stages, *a):
+        seen.append(tuple(stages))
+        return real(red, solver, y, opts, stages, *a)
+
+    monkeypatch.setattr(level_mod, "continue_unit", spy)
+    mesh, key0, key1 = global_edit
+    unknowns = 2 * mesh.nV * 5
+    interpolate(mesh, key0, key1, 7)
+    assert seen == [] and unknowns < ScheduleOptions().global_stage_unknowns
+    for at, stages in ((unknowns + 1, []), (unknowns, [(0.01, 0.1)])):
+        seen.clear()
+        out = interpolate(mesh, key0, key1, 7, options=SolveOptions(schedule=ScheduleOptions(global_stage_unknowns=at)))
+        assert seen == stages and out.info["converged"]
+    authors = interpolate(mesh, key0, key1, 7, method="authors")
+    assert out.info["energy"] <= authors.info["energy"] * (1 + 1e-6)

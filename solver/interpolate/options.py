@@ -76,6 +76,15 @@ class ScheduleOptions:
     #: unit-weight continuation of a local edit's first level: the factors of lam_u solved
     #: for before the problem's own (the vortices of the start travel in fewer steps)
     unit_stages: tuple[float, ...] = (0.1,)
+    #: the same for a global edit's first level (a weaker unit term first: the vortices of the
+    #: eigenvector or compatible start travel and annihilate in fewer Newton steps), when the
+    #: whole problem has at least ``global_stage_unknowns`` unknowns (2 x vertices x interior
+    #: frames); measured (docs/tuning.md): 10,242 V x 9 frames (143,388) 592 -> 148 iterations,
+    #: 2,562 V x 25 (117,852) 483 -> 112, 642 V x 50 (61,632) 416 -> 188; on smaller problems
+    #: it costs iterations: 642 V x 9 (8,988) 44 -> 133, 2,562 V x 9 (35,868) 79 -> 93, the
+    #: torus (38,400) 201 -> 216, the bunny (48,192) 312 -> 347
+    global_unit_stages: tuple[float, ...] = (0.01, 0.1)
+    global_stage_unknowns: int = 55_000
     #: precondition the Newton systems by their within-frame blocks, not the whole space-time
     #: factor (no fill across frames)
     frame_blocks: bool = True
@@ -92,13 +101,14 @@ class ScheduleOptions:
         for name in ("grad_tol", "coarse_rel_decrease", "coarse_max_grad", "last_rel_decrease", "last_max_grad",
                      "switch_rel_decrease", "polish_tol"):
             _check_number(name, getattr(self, name), "a Newton tolerance", 0.0, strict=True)
-        for name in ("escape_saddles", "krylov_reuse", "stall_iterations"):
+        for name in ("escape_saddles", "krylov_reuse", "stall_iterations", "global_stage_unknowns"):
             _check_int(name, getattr(self, name), "a count", 0)
         _check_int("polish_max_iter", self.polish_max_iter, "Newton iterations", 1)
-        stages = tuple(self.unit_stages)
-        for s in stages:
-            _check_number("unit_stages", s, "factors of lam_u", 0.0, strict=True)
-        object.__setattr__(self, "unit_stages", stages)
+        for name in ("unit_stages", "global_unit_stages"):
+            stages = tuple(getattr(self, name))
+            for s in stages:
+                _check_number(name, s, "factors of lam_u", 0.0, strict=True)
+            object.__setattr__(self, name, stages)
         if self.polish_blocks not in ("vertex", "frame", None):
             raise ValueError(f"polish_blocks must be 'vertex', 'frame' or None, got {self.polish_blocks!r}")
 

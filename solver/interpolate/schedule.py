@@ -116,6 +116,15 @@ def _level_start(prob: InterpolationProblem, lp: InterpolationProblem, times_pre
     return Xi
 
 
+def _unit_stages(prob: InterpolationProblem, sched: ScheduleOptions) -> tuple[float, ...]:
+    """The unit-weight continuation of the first level (``ScheduleOptions.unit_stages``,
+    ``global_unit_stages`` from ``global_stage_unknowns`` unknowns)."""
+    if prob.local:
+        return sched.unit_stages
+    unknowns = 2 * prob.mesh.nV * (prob.n_frames - 2)
+    return sched.global_unit_stages if unknowns >= sched.global_stage_unknowns else ()
+
+
 def _level_options(sched: ScheduleOptions, last: bool, budget: int) -> NewtonOptions:
     """Newton settings of one level: every system by CG on the current (projected or exact)
     Hessian, preconditioned by a reused factor of the projected one (``exact_fallback="pcg"``)."""
@@ -153,7 +162,7 @@ def _solve_time_level(prob, lp, Xi, newton_opts, opts: SolveOptions, first: bool
                       iteration=0)
         if not compatible:
             start(Xi)
-    stages = sched.unit_stages if compatible and prob.local else ()
+    stages = _unit_stages(prob, sched) if first else ()
     return solve_level(lp, Xi, newton_opts, opts.backend, prob.frozen, prog, cancel, hook, compatible_start=compatible,
                        on_start=start, blocks="frame" if sched.frame_blocks else None, unit_stages=stages)
 
