@@ -6,7 +6,7 @@
 Cases (names for ``--cases``, shell-style patterns, e.g. ``--cases 'ico2562-*'``):
 
 - ``ico<nV>-f<frames>-<edit>``: a unit icosphere (icosahedron Loop-subdivided 3/4/5 times and
-  projected to the unit sphere: 642, 2,562, 10,242 vertices), a plane wave along z of
+  projected to the unit sphere: 642, 2,562, 10,242, 40,962 vertices), a plane wave along z of
   wavelength 0.3 and amplitude 1 as the first keyframe, and as the second either a local
   rotate-90 patch (the faces whose centres lie within 0.65 of (0, -1, 0.2), dilation 2) or a
   global rotate 90; 9 or 25 guide frames.
@@ -56,7 +56,8 @@ GENERATED = [
     (4, 9, "global"),
 ]
 #: generated cases beyond the issue's table (run with ``--cases all`` or by name)
-EXTRA = [(5, 9, "global"), (3, 25, "global"), (4, 25, "global")]
+EXTRA = [(5, 9, "global"), (3, 25, "global"), (4, 25, "global"), (6, 9, "global"), (6, 9, "local"), (5, 25, "local"),
+         (5, 25, "global")]
 SHARED_EXAMPLES = ["bunny_localRotation", "bunny_globalRotation", "torus_globalRotation"]
 
 WAVELENGTH = 0.3
