@@ -1,6 +1,7 @@
 """Fit and check ``pipeline.solve_cost``'s model: one JSON line per case, then the fit.
 
     python bench/solve_cost.py [--cases PATTERN[,PATTERN...]] [--fit]
+    python bench/solve_cost.py --ratio [N]
 
 Each case of ``bench/scale.py`` (default: the 642- and 2,562-vertex ones, 9 and 25 guide frames,
 local and global; ``--cases`` as there) runs in a fresh child process with one BLAS thread: it
@@ -9,7 +10,9 @@ times ``pipeline.solve_cost.probe_seconds`` (this machine's speed), then the edi
 in_probe`` (seconds / probe) and ``predicted_s`` (the model in ``pipeline/solve_cost.py`` as it
 is now) with ``ratio`` (predicted / measured).  ``--fit`` then fits ``log(in_probe) = log C +
 P log(unknowns)`` per kind by least squares and prints the constants for ``MODEL`` and each
-case's ratio under them (the spread the docs quote).
+case's ratio under them.  ``--ratio N`` runs the probe and ``../shared/tools/yardstick.py``
+side by side N times (fresh processes) and prints each ``Y / probe`` and their median: the factor
+that turns a fit in ``Y`` (``bench/scale.py``'s figures) into the model's probe units.
 """
 
 from __future__ import annotations
@@ -43,6 +46,26 @@ def _child(name: str) -> dict:
             "ratio": round(cost.seconds / body["seconds"], 2)}
 
 
+def _ratio(runs: int) -> int:
+    from bench import scale
+
+    code = "import sys; sys.path.insert(0, sys.argv[1]); from pipeline import solve_cost; print(solve_cost.probe_seconds())"
+    pairs = []
+    for _ in range(runs):
+        probe = float(subprocess.run([sys.executable, "-c", code, ROOT], capture_output=True, text=True,
+                                     check=True).stdout.split()[-1])
+        y = scale.yardstick_runs(1)
+        if not y:
+            raise SystemExit("error: --ratio needs ../shared/tools/yardstick.py")
+        pairs.append({"probe_s": round(probe, 4), "Y_s": y[0], "Y_per_probe": round(y[0] / probe, 1)})
+        print(json.dumps(pairs[-1]), flush=True)
+    ratios = sorted(p["Y_per_probe"] for p in pairs)
+    print(json.dumps({"median_Y_per_probe": ratios[len(ratios) // 2] if len(ratios) % 2 else
+                      round((ratios[len(ratios) // 2 - 1] + ratios[len(ratios) // 2]) / 2, 1),
+                      "load_average": [round(x, 2) for x in os.getloadavg()]}))
+    return 0
+
+
 def fit(rows: list[dict]) -> dict:
     """``kind -> (C, P)`` by least squares on ``log(in_probe)`` against ``log(unknowns)``, and the
     ratios predicted / measured under them."""
@@ -64,8 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", default=DEFAULT_CASES, help="case names or patterns of bench/scale.py")
     ap.add_argument("--fit", action="store_true", help="fit the model's constants to the cases")
+    ap.add_argument("--ratio", type=int, nargs="?", const=6, help="measure Y / probe N times (default 6)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.ratio:
+        return _ratio(a.ratio)
     if a.child:
         print(json.dumps(_child(a.child)), flush=True)
         return 0

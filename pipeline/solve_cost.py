@@ -7,19 +7,20 @@ the panel and the command line say what a solve will take before it starts:
 each pair's kind (local or global edit) and the worker processes that solve pairs at once.
 
 The model, per pair: ``seconds = probe * C[kind] * (vertices * (guide_frames - 2)) ** P[kind]``
-(the unknowns the solver moves), fitted by ``bench/solve_cost.py`` on its generated cases (unit
-icospheres of 642 to 10,242 vertices, 9 to 25 guide frames, the plane wave of ``bench/scale.py``
-rotated by 90 degrees in a patch or everywhere).  ``probe`` is :func:`probe_seconds`, a fixed
-sparse factorisation timed once per process on this machine, and the constants are in probe
-units, so the estimate follows the machine's speed.  It is an order of magnitude, not a
-promise: the fit's spread on its own cases is in ``docs/performance.md``; an artist's patch
-frees more or fewer vertices than the benchmark's, and a mesh with many vortices takes longer.
+(the unknowns the solver moves), fitted by least squares on ``bench/scale.py``'s figures in
+yardstick units ``Y`` (the local and global edits of unit icospheres of 642 to 10,242 vertices
+with 9 and 25 guide frames, docs/performance.md; the fit is within 0.76-1.2 of each) and
+converted to probe units by the ratio ``Y / probe`` = 24.6 (the median of twelve paired runs of
+``bench/solve_cost.py --ratio``, 19-62 on a loaded 2-core machine).  ``probe`` is
+:func:`probe_seconds`, a fixed workload timed once per process on this machine, so the estimate
+follows the machine's speed.  It is an order of magnitude, not a promise: the probe alone varies
+by up to 2x on a busy machine, an artist's patch frees more or fewer vertices than the
+benchmark's, and a mesh with many vortices takes longer.
 """
 
 from __future__ import annotations
 
 import math
-import statistics
 import threading
 import time
 from collections.abc import Sequence
@@ -32,30 +33,31 @@ import scipy.sparse.linalg as spla
 __all__ = ["SolveCost", "estimate", "probe_seconds", "measured_probe", "probe_in_background", "describe_seconds",
            "MODEL"]
 
-#: ``kind -> (C, P)`` of the per-pair model above (``bench/solve_cost.py --fit`` prints them)
-MODEL = {"local": (2.0e-3, 1.0), "global": (2.0e-3, 1.0)}
+#: ``kind -> (C, P)`` of the per-pair model above (in probe units: C_Y 1.14e-5 and 8.14e-6 times 24.6)
+MODEL = {"local": (2.80e-4, 1.284), "global": (2.00e-4, 1.47)}
 
 _PROBE: list[float] = []
 
 
 def probe_seconds() -> float:
-    """Seconds of a fixed workload on this machine (the median of three runs, measured once per
-    process and kept): the factorisation and two solves of a 2-D Laplacian of 6,400 unknowns,
-    the kind of work a Newton step of the solver does (a few hundredths of a second)."""
+    """Seconds of a fixed workload on this machine, measured once per process and kept: the
+    sparse LU factorisation of a 3-D Laplacian of 1,728 unknowns and elementwise work on 300,000
+    numbers (the kinds of work a Newton step of the solver does), the fastest of three runs (the
+    fastest is the machine's speed; the others add what other processes took from it).  About
+    0.02 s on a laptop core."""
     if not _PROBE:
-        n = 80
+        n = 12
         lap = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
         eye = sp.identity(n)
-        A = (sp.kron(lap, eye) + sp.kron(eye, lap) + 1e-3 * sp.identity(n * n)).tocsc()
-        b = np.ones(n * n)
+        A = (sp.kron(sp.kron(lap, eye), eye) + sp.kron(sp.kron(eye, lap), eye) + sp.kron(sp.kron(eye, eye), lap)).tocsc()
+        x = np.linspace(0.0, 1.0, 300_000)
         runs = []
         for _ in range(3):
             t0 = time.perf_counter()
-            lu = spla.splu(A)
-            lu.solve(b)
-            lu.solve(b)
+            spla.splu(A, permc_spec="COLAMD")
+            np.sin(x) * np.cos(x) + np.sqrt(x)
             runs.append(time.perf_counter() - t0)
-        _PROBE.append(statistics.median(runs))
+        _PROBE.append(min(runs))
     return _PROBE[0]
 
 
