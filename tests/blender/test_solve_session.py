@@ -535,6 +535,7 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     mod.keyframe_insert("angle", frame=9)
     obj.cwf.deforming = True
     author(bpy, obj, solve=False)
+    bpy.context.scene.frame_set(1)  # Jump to Frame took the playhead to the edited keyframe
     old = SliceSampler.SLICE_S
     SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
     try:

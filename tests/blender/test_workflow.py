@@ -77,7 +77,7 @@ def test_regenerate_replaces_the_keyframe_on_the_frame(bpy_ext):
     ratio = np.median(np.abs(new.omega)) / np.median(np.abs(old.omega))
     assert ratio == pytest.approx(2.0, rel=0.05)  # half the wavelength: twice the phase per edge
     assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
-    with pytest.raises(RuntimeError, match="is an edited keyframe"):
+    with pytest.raises(RuntimeError, match="holds the edited keyframe 'Edit @9', which Generate cannot replace"):
         bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.05, frame=9, replace=True)
 
 
