@@ -457,7 +457,9 @@ def keyframes_from_deformation(
     every = settings.check("keyframe_every", every)
     comp = _compression_settings(threshold, gain, smoothing)
     workers = settings.check("solve_workers", workers)
-    key_frames = _every(obj, frames, every)
+    from . import deform
+
+    key_frames = deform.keyframe_frames(obj, frames, every)
     guide = _guide_frames(obj, guide_frames) if solve else None
     old = _replaced_many(obj, key_frames, replace)
     g = _generate_inputs(obj, "COMPRESSION", wavelength, amplitude, auto_size, mask_group)
@@ -520,25 +522,6 @@ def _lone_empties(frames: list[int], empty: list[bool], existing: dict) -> set[i
         keep = frames[j] if i == 0 else frames[i]
         out.update(f for f in frames[i:j + 1] if f != keep and f not in existing)
         i = j + 1
-    return out
-
-
-def _every(obj: bpy.types.Object, frames, every: int) -> list[int]:
-    """The keyframes' frames: ``first, first + every, ...`` and ``last`` of ``frames`` (default: the
-    simulation's cache range, else the scene's)."""
-    from . import deform
-
-    if frames is None:
-        sc = bpy.context.scene
-        first, last = deform.simulation_range(obj) or (sc.frame_start, sc.frame_end)
-    else:
-        first, last = settings.frame_range(frames)
-    out = list(range(first, last + 1, every))
-    if out[-1] != last:
-        out.append(last)
-    if len(out) < 2:
-        raise SettingError(f"frames {first}..{last} give one keyframe: the keyframes from the deformation need a range "
-                           "of at least two frames (frames=(first, last))")
     return out
 
 

@@ -40,7 +40,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..pipeline.errors import DeformError
+from ..pipeline import settings
+from ..pipeline.errors import DeformError, SettingError
 from . import bridge
 
 #: modifier types that only move vertices (anything else may change the topology)
@@ -293,6 +294,24 @@ def simulation_range(obj: bpy.types.Object) -> tuple[int, int] | None:
         return None
     pc = sims[0].point_cache
     return int(pc.frame_start), int(pc.frame_end)
+
+
+def keyframe_frames(obj: bpy.types.Object, frames: tuple[int, int] | None, every: int) -> list[int]:
+    """The frames of a Keyframes from Cloth run: ``first, first + every, ...`` and ``last`` of
+    ``frames`` (None: :func:`simulation_range`, else the scene's range); ``every`` already checked.
+    A range that gives a single frame raises :class:`SettingError`."""
+    if frames is None:
+        sc = bpy.context.scene
+        first, last = simulation_range(obj) or (sc.frame_start, sc.frame_end)
+    else:
+        first, last = settings.frame_range(frames)
+    out = list(range(first, last + 1, every))
+    if out[-1] != last:
+        out.append(last)
+    if len(out) < 2:
+        raise SettingError(f"frames {first}..{last} give one keyframe: the keyframes from the deformation need a range "
+                           "of at least two frames (frames=(first, last))")
+    return out
 
 
 def check_simulations_baked(obj: bpy.types.Object, times: Iterable[float]) -> None:

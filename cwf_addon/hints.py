@@ -59,3 +59,19 @@ def generate_hints(obj: bpy.types.Object, g) -> tuple[float, float, float] | Non
     if not cwf.hint_key or cwf.hint_key != hint_key(obj, g):
         return None
     return cwf.hint_wavelength, cwf.hint_amplitude, cwf.hint_flat_share
+
+
+def cloth_frames_taken(obj: bpy.types.Object, every: int) -> list[int]:
+    """The frames of a Keyframes from Cloth run (every ``every`` frames over the simulation's range,
+    :func:`deform.keyframe_frames`) that already hold a generated keyframe, e.g. one made with
+    Generate on a frame of the shot: the panel's button then regenerates them (``replace``, their
+    patches kept) instead of a click that can only be refused.  Edited keyframes there are not
+    listed: the operator refuses them, naming them.  Empty when the range is refused (the operator
+    says why).  Cheap enough for ``draw()``: the modifier stack's first cache and the keyframe list."""
+    from . import deform
+
+    try:
+        frames = set(deform.keyframe_frames(obj, None, every))
+    except CWFError:
+        return []
+    return sorted(k.frame for k in obj.cwf.keyframes if k.frame in frames and k.source_uid < 0)

@@ -104,7 +104,12 @@ class CWF_PT_generate(_WrinklesPanel, bpy.types.Panel):
             box = layout.box()
             box.label(text="Keyframes from the cloth", icon="MOD_CLOTH")
             box.prop(g, "keyframe_every", text="Every (frames)")
-            box.operator("cwf.keyframes_from_cloth", icon="KEYFRAME")
+            # generated keyframes already on its frames (Generate tried on one): regenerate them, as
+            # Generate's own button does on its frame, rather than offer a click that is refused
+            taken = hints_mod.cloth_frames_taken(obj, g.keyframe_every)
+            op = box.operator("cwf.keyframes_from_cloth", icon="FILE_REFRESH" if taken else "KEYFRAME",
+                              text="Regenerate from Cloth" if taken else "Keyframes from Cloth")
+            op.replace = bool(taken)
 
 
 def _draw_compression(col: bpy.types.UILayout, context: bpy.types.Context, g) -> None:

@@ -678,7 +678,7 @@ class _Layout:
     def __init__(self, root=None) -> None:
         self.root = root or self
         if root is None:
-            self.props, self.ops = [], []
+            self.props, self.ops, self.calls = [], [], []
 
     def __getattr__(self, name: str):
         if name in ("row", "column", "box", "split"):
@@ -694,11 +694,66 @@ class _Layout:
     def prop_search(self, data, name: str, *a, **_) -> None:
         self.root.props.append(name)
 
-    def operator(self, idname: str, **_):
+    def operator(self, idname: str, **kw):
         self.root.ops.append(idname)
         import types
 
-        return types.SimpleNamespace()
+        props = types.SimpleNamespace()
+        self.root.calls.append((idname, kw, props))
+        return props
+
+
+def test_the_panel_regenerates_from_the_cloth_over_generated_keyframes(cloth_env):
+    """Generate tried on a frame of the shot, then Keyframes from Cloth: the button reads
+    Regenerate from Cloth and replaces that keyframe (a plain click was refused, with a message
+    about ``replace=True`` the panel did not offer: found in the real-UI cloth session); an edited
+    keyframe on one of its frames is not replaced and the click is refused, naming it."""
+    bpy, m, api, state = cloth_env
+    import types
+
+    from complex_wrinkle_fields.ui import panels
+
+    obj = _falling_sheet(bpy, n=10, frames=20)
+    g = bpy.context.scene.cwf_generate
+    g.direction, g.keyframe_every = "COMPRESSION", 10  # frames 1, 11, 20
+    ctx = types.SimpleNamespace(active_object=obj, scene=bpy.context.scene, window_manager=bpy.context.window_manager)
+
+    def button():
+        layout = _Layout()
+        panels.CWF_PT_generate.draw(types.SimpleNamespace(layout=layout), ctx)
+        (call,) = [c for c in layout.calls if c[0] == "cwf.keyframes_from_cloth"]
+        return call[1]["text"], getattr(call[2], "replace", None)
+
+    assert button() == ("Keyframes from Cloth", False)
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.scene.frame_set(11)
+    assert bpy.ops.cwf.generate(direction="COMPRESSION") == {"FINISHED"}
+    uid = obj.cwf.keyframes[0].uid
+    assert button() == ("Regenerate from Cloth", True)
+    g.keyframe_every = 4  # frames 1, 5, 9, 13, 17, 20: the keyframe at 11 is not on them
+    assert button() == ("Keyframes from Cloth", False)
+    g.keyframe_every = 10
+    with pytest.raises(RuntimeError, match="already has keyframes at frames 11"):
+        bpy.ops.cwf.keyframes_from_cloth(solve=False)  # what the old button did
+    assert bpy.ops.cwf.keyframes_from_cloth(solve=False, replace=True) == {"FINISHED"}  # the new one
+    assert sorted((k.frame, k.uid == uid) for k in obj.cwf.keyframes) == [(1, False), (11, True), (20, False)]
+    assert all(k.generated.direction == "COMPRESSION" for k in obj.cwf.keyframes)
+    assert button() == ("Regenerate from Cloth", True)
+    # an edited keyframe on a frame of the run: not listed, and the click is refused, naming it
+    obj.cwf.active_keyframe = next(i for i, k in enumerate(obj.cwf.keyframes) if k.frame == 20)
+    assert bpy.ops.cwf.keyframe_remove() == {"FINISHED"}
+    src = next(i for i, k in enumerate(obj.cwf.keyframes) if k.frame == 11)  # (the one at 1 has no wrinkles)
+    obj.cwf.active_keyframe = src
+    obj.cwf.keyframes[src].edit_freq_scale = 1.5
+    assert bpy.ops.cwf.edit_keyframe(frame=20) == {"FINISHED"}
+    from complex_wrinkle_fields.cwf_addon import hints
+
+    assert [k.frame for k in obj.cwf.keyframes if k.source_uid >= 0] == [20]
+    assert hints.cloth_frames_taken(obj, 10) == [1, 11]
+    before = sorted((k.frame, k.uid) for k in obj.cwf.keyframes)
+    with pytest.raises(RuntimeError, match="The keyframes at frames 20 are edited keyframes"):
+        bpy.ops.cwf.keyframes_from_cloth(solve=False, replace=True)
+    assert sorted((k.frame, k.uid) for k in obj.cwf.keyframes) == before
 
 
 def test_operators_and_the_generate_panel(cloth_env):
