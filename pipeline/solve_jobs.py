@@ -187,7 +187,7 @@ class Job:
         """Block until the job ends (background mode); ``on_progress`` after each poll with news;
         ``cancel()`` returning True cancels it."""
         t_end = None if timeout is None else time.perf_counter() + timeout
-        seen = -1
+        seen = 0  # no report before the solver's first (it would be an empty one: iteration 0, no energy)
         while self.poll() == "running":
             if cancel is not None and cancel():
                 self.cancel()
@@ -200,6 +200,8 @@ class Job:
                 self.error = f"timed out after {timeout} s"
                 break
             time.sleep(interval)
+        if self.state == "done" and on_progress is not None and self.progress.lines != seen:
+            on_progress(self.progress)  # the reports the last poll took with the result
         return self.state
 
     def result(self) -> dict:

@@ -85,7 +85,7 @@ def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys, caplog):
     logged = [r.getMessage() for r in caplog.records if r.name.endswith("operators.solve")]
     # pair 2 joins two identical keyframes: its start is the solution already (0 Newton
     # iterations, so no progress line of its own)
-    assert any(m.startswith("solve pair 1/2 iteration") for m in logged) and "Solved 2 keyframe pair(s)" in printed
+    assert any(m.startswith("solve pair 1/2 iteration") for m in logged) and "Solved 2 keyframe pair(s)" in printed, (logged, printed)
     sol = state.read_solution(obj)
     assert sol.z.shape == (2, 7, snap.mesh.nV) and sol.omega.shape == (2, 7, snap.mesh.nE)
     assert state.solution_is_current(obj)
