@@ -200,8 +200,6 @@ class Job:
                 self.error = f"timed out after {timeout} s"
                 break
             time.sleep(interval)
-        if self.state == "done" and on_progress is not None and self.progress.lines != seen:
-            on_progress(self.progress)  # the reports the last poll took with the result
         return self.state
 
     def result(self) -> dict:

@@ -83,9 +83,12 @@ def test_whole_flow_save_reload(bpy_ext, tmp_path, capsys, caplog):
     timings["solve"] = time.perf_counter() - t
     printed = capsys.readouterr().out
     logged = [r.getMessage() for r in caplog.records if r.name.endswith("operators.solve")]
-    # pair 2 joins two identical keyframes: its start is the solution already (0 Newton
-    # iterations, so no progress line of its own)
-    assert any(m.startswith("solve pair 1/2 iteration") for m in logged) and "Solved 2 keyframe pair(s)" in printed, (logged, printed)
+    # the log: the start and the end, and a line per progress report in between (how many the
+    # polls of the two pairs' workers saw before the end is timing: maybe none on this small
+    # solve), each naming its pair of two (never an empty report before the first: "1/1 ... nan")
+    assert logged[0] == f"solve of '{name}': 2 keyframe pair(s), 7 frames each" and logged[-1].startswith(f"solve of '{name}' done in ")
+    assert all(m.startswith(("solve pair 1/2 iteration", "solve pair 2/2 iteration")) for m in logged[1:-1]), logged
+    assert "Solved 2 keyframe pair(s)" in printed
     sol = state.read_solution(obj)
     assert sol.z.shape == (2, 7, snap.mesh.nV) and sol.omega.shape == (2, 7, snap.mesh.nE)
     assert state.solution_is_current(obj)
