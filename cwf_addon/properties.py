@@ -86,8 +86,8 @@ def auto_size_property(default: bool) -> BoolProperty:
     return BoolProperty(
         name="Size from Mesh",
         description=(
-            "Wavelength of a few of the mesh's edges (workflow.AUTO_EDGES_PER_WAVE) and an amplitude of a tenth of it, "
-            "so the wrinkles fit any model's scale; off: the values below"
+            "Wavelength of four of the mesh's edges and an amplitude of a twentieth of it (folds a tenth of the "
+            "wavelength deep: fabric gathered by 2.5%), so the wrinkles fit any model's scale; off: the values below"
         ),
         default=default,
     )

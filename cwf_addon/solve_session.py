@@ -230,7 +230,13 @@ class SolveSession:
 class SolveTask:
     """:class:`SolveSession` as a ``jobs.Task``: on a deforming base its guide frames are first
     sampled a few per timer tick (``deform.SliceSampler``), then the worker solves; cleans the
-    worker's files when it ends."""
+    worker's files when it ends.
+
+    The solve is prepared (and its input checked) when the task is made, but its worker starts
+    at the first :meth:`step`, once the modal runner has registered the task as the running job:
+    a worker started before would be a running solve the registration itself refuses (every
+    solve of a mesh that does not deform was refused that way, "a wrinkle solve is already
+    running")."""
 
     label = SolveSession.label
     SAMPLE_SHARE = 0.1  # share of the bar for sampling a deforming base
@@ -244,7 +250,7 @@ class SolveTask:
             self.n_frames, times = api.solve_sample_times(obj, n_frames)
             self.sampler = SliceSampler(obj.name, times)
         else:
-            self._start(obj, None)
+            self.s = SolveSession(obj, self.n_frames, self.mode, provisional=True)  # its worker: at step()
 
     def _start(self, obj: bpy.types.Object, sampled) -> None:
         self.s = SolveSession(obj, self.n_frames, self.mode, sampled=sampled, provisional=True)
@@ -271,6 +277,12 @@ class SolveTask:
             return f"Sampling the moving base: {self.sampler.n} of {self.sampler.times.size} frames"
         return self.s.message
 
+    def poll_progress(self) -> None:
+        """Take the worker's reports that arrived since the last step (the bar's estimate), nothing
+        else: the modal runner calls it before a cancel, so the bar shows the last value."""
+        if self.s is not None and self.s.job is not None:
+            self.s.job.poll()
+
     def step(self) -> str:
         if self.s is None:
             try:
@@ -282,6 +294,9 @@ class SolveTask:
             except CWFError as exc:
                 self.error = str(exc)
                 return "error"
+            return "running"
+        if self.s.job is None:  # registered by now: start the worker
+            self.s.start(bpy.context.window_manager)
             return "running"
         st = self.s.step(bpy.context.window_manager)
         self.error = self.s.error

@@ -26,9 +26,10 @@ from . import bridge, state
 
 GENERATE_DIRECTIONS = ("AXIS", "VIEW", "CURVATURE", "PICKED", "COMPRESSION")
 #: "Size from Mesh": a wavelength of this many median edges (the upsampler resolves it well),
-#: and an amplitude of AUTO_AMPLITUDE wavelengths
+#: and an amplitude of AUTO_AMPLITUDE wavelengths (``pipeline.settings.AMPLITUDE_PER_WAVELENGTH``:
+#: why a twentieth)
 AUTO_EDGES_PER_WAVE = 4.0
-AUTO_AMPLITUDE = 0.1
+AUTO_AMPLITUDE = settings.AMPLITUDE_PER_WAVELENGTH
 #: a wave vector shorter than this share of its length (direction nearly along the normal)
 #: gives crests more than 4x the wavelength apart: no visible wrinkles there
 FLAT_SHARE = 0.25

@@ -102,8 +102,13 @@ class ModalJob:
         if task is None:
             return self._end(context, {"CANCELLED"})
         if event.type == "ESC" or wm.cwf_job.cancel_requested:
+            # the worker's reports since the last tick first: the bar and the report show where it was
+            refresh = getattr(task, "poll_progress", None)
+            if refresh is not None:
+                refresh()
+            show_progress(wm, task, True)
             task.cancel()
-            self.report({"WARNING"}, f"{task.label} cancelled; nothing was changed")
+            self.report({"WARNING"}, f"{task.label} cancelled at {100 * task.fraction:.0f}%; nothing was changed")
             return self._end(context, {"CANCELLED"})
         if event.type != "TIMER":
             return {"PASS_THROUGH"}

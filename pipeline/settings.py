@@ -21,10 +21,22 @@ import numpy as np
 from ..solver.upsample import MAX_LEVELS
 from .errors import SettingError
 
-__all__ = ["Setting", "SETTINGS", "check", "default", "domain", "choice_ids", "frame_range", "MAX_FRAME"]
+__all__ = ["Setting", "SETTINGS", "check", "default", "domain", "choice_ids", "frame_range", "MAX_FRAME",
+           "AMPLITUDE_PER_WAVELENGTH"]
 
 #: Blender's scene frame limits (``MINAFRAME``/``MAXFRAME`` in ``DNA_scene_types.h``)
 MAX_FRAME = 1048574
+
+#: The default wrinkle amplitude as a share of the wavelength (Size from Mesh, and the typed
+#: defaults below).  The rule: the wrinkles take up as much extra length as a gently gathered
+#: garment does.  A sine of amplitude ``A`` and wavelength ``L`` is longer than the flat surface
+#: by about ``(pi A / L)**2`` (the first term of its arc length); a share of ``1/20`` makes that
+#: 2.5%, within the few percent of compression at which fabric wrinkles instead of stretching
+#: (the amplitude of a compressed sheet's wrinkles grows as ``sqrt(strain)``: Cerda & Mahadevan,
+#: *Geometry and physics of wrinkling*, PRL 90, 074302, 2003).  The old share, a tenth, gathered
+#: 9.9% (bellows-deep folds on a sleeve: issue 24).  Peak to trough the folds are a tenth of the
+#: wavelength deep.
+AMPLITUDE_PER_WAVELENGTH = 0.05
 
 
 Value = float | int | bool | str | tuple[str, ...]
@@ -146,7 +158,8 @@ _ALL = (
     # generate
     Setting("wavelength", "Wavelength", "Distance between wrinkle crests (scene units)", 0.25,
             lo=0.0, lo_open=True, soft_lo=0.001, soft_hi=10.0, unit="LENGTH"),
-    Setting("amplitude", "Amplitude", "Wrinkle height (scene units)", 0.02, lo=0.0, soft_hi=1.0, unit="LENGTH"),
+    Setting("amplitude", "Amplitude", "Wrinkle height (scene units)", 0.25 * AMPLITUDE_PER_WAVELENGTH, lo=0.0,
+            soft_hi=1.0, unit="LENGTH"),
     # patch and global edit operations
     Setting("rotate_deg", "Rotate", "Rotate the wrinkle direction about the normal (degrees)", 90.0,
             lo=-360.0, hi=360.0),

@@ -172,7 +172,7 @@ def test_regenerate_replaces_the_keyframe_on_the_frame(bpy_ext):
     ratio = np.median(np.abs(new.omega)) / np.median(np.abs(old.omega))
     assert ratio == pytest.approx(2.0, rel=0.05)  # half the wavelength: twice the phase per edge
     assert bpy.ops.cwf.edit_keyframe(frame=9) == {"FINISHED"}
-    with pytest.raises(RuntimeError, match="is an edited keyframe"):
+    with pytest.raises(RuntimeError, match="holds the edited keyframe .Edit @9., which Generate cannot replace"):
         bpy.ops.cwf.generate(wavelength=0.3, amplitude=0.05, frame=9, replace=True)
 
 
@@ -209,7 +209,7 @@ def test_size_from_mesh(bpy_ext):
     snap = bridge.snapshot(grid)
     assert workflow.median_edge_length(snap.mesh) == pytest.approx(0.1)
     wl, amp = workflow.auto_size(snap.mesh, 3.0)
-    assert wl == pytest.approx(workflow.AUTO_EDGES_PER_WAVE * 0.3) and amp == pytest.approx(0.1 * wl)
+    assert wl == pytest.approx(workflow.AUTO_EDGES_PER_WAVE * 0.3) and amp == pytest.approx(0.05 * wl)
     assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), auto_size=True, wavelength=99.0, frame=1) == {"FINISHED"}
     key = state.read_keyframe(grid, snap, 0)
     # along X the phase per (object-space) edge is 2 pi edge / wavelength
@@ -341,12 +341,13 @@ def test_solve_progress_is_steady(bpy_ext):
     assert len(tr) > 5 and tr == sorted(tr) and tr[-1] < 1.0
     assert tr[-1] >= 0.75, f"the bar would jump from {tr[-1]:.2f} to done"
     assert np.diff([0.0, *tr]).max() < 0.3, "no big step on the way"
-    # synthetic: two time levels, the gradient jumping up at the second
+    # synthetic, a local pair: the unit-weight stage (ends near 1e-1), the first time level (1e-2),
+    # the second (to GRAD_TOL), the gradient jumping up at each new phase
     est = SolveProgress(13, [True])
-    seq = [(1, 50.0), (2, 5.0), (3, 1e-3), (4, 1e-7), (5, 40.0), (6, 2.0), (7, 1e-2), (8, 1e-5), (9, 1e-9)]
+    seq = [(1, 50.0), (2, 5.0), (3, 5e-2), (4, 40.0), (5, 2.0), (6, 1e-3), (7, 30.0), (8, 1e-2), (9, 1e-5), (10, 1e-9)]
     vals = [est.update(0, it, g) for it, g in seq]
-    assert vals == sorted(vals) and vals[-1] <= 0.99 and vals[3] < 0.5 < vals[-2]
-    assert est.level == 1
+    assert vals == sorted(vals) and vals[-1] <= 0.99 and vals[5] < 0.5 < vals[-2]
+    assert (est.phase, est.level) == (2, 1)
 
 
 def test_status_bar_and_cancel_operator_registered(bpy_ext):
@@ -387,6 +388,7 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     mod.keyframe_insert("angle", frame=9)
     obj.cwf.deforming = True
     _authored(bpy, obj, solve=False)
+    frame = bpy.context.scene.frame_current  # the new edited keyframe's (Jump to Frame)
     old = SliceSampler.SLICE_S
     SliceSampler.SLICE_S = 0.0  # one chunk per step: several steps
     try:
@@ -403,7 +405,7 @@ def test_deforming_solve_task_samples_in_slices(bpy_ext):
     assert bpy.ops.cwf.solve(frames=5) == {"FINISHED"}
     direct = state.read_solution(obj)
     np.testing.assert_allclose(ui.z, direct.z, atol=1e-8)
-    assert bpy.context.scene.frame_current == 1  # sampling restored the frame
+    assert bpy.context.scene.frame_current == frame  # sampling restored the frame
 
 
 def test_background_bake_task_shape_keys(bpy_ext):

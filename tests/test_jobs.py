@@ -222,14 +222,64 @@ def test_the_modal_runner_refuses_a_second_job_and_cancels_its_task(ball, m):
     runner = type("Op", (m.modal.ModalJob,), {"report": lambda self, kind, msg: reports.append((kind, msg))})()
     job = jobs.start(jobs.JobKind.BAKE, "Other")
     try:
-        task = m.solve_session.SolveTask(obj, 5, "THREAD")  # not deforming: its worker starts at once
-        assert task.s.job.running
+        task = m.solve_session.SolveTask(obj, 5, "THREAD")  # prepared; its worker starts at its first step
+        assert task.s.job is None
         ctx = types.SimpleNamespace(window_manager=bpy.context.window_manager, window=None)
         assert runner.start_job(ctx, jobs.JobKind.SOLVE, task) == {"CANCELLED"}
     finally:
         jobs.end(job)
     assert reports == [({"ERROR"}, "Cannot solve: a wrinkle bake of 'Other' is already running: wait for it or cancel it first")]
+    assert task.s.job is None and jobs.current() is None  # no worker was started
+
+
+def test_a_cancel_shows_and_reports_the_last_reported_progress(ball, m):
+    """Esc or the Cancel button: the worker's reports since the last tick are taken first, so the
+    bar shows where the solve was and the report says it ("cancelled at 57%"), not a stale value."""
+    bpy, obj = ball
+    jobs = m.jobs
+    reports = []
+    runner = type("Op", (m.modal.ModalJob,), {"report": lambda self, kind, msg: reports.append((kind, msg))})()
+    task = m.solve_session.SolveTask(obj, 25, "THREAD")
+    ctx = types.SimpleNamespace(window_manager=bpy.context.window_manager, window=None, workspace=None)
+    # registered as start_job does (it needs a window for its timer): the task and the job
+    runner._task, runner._job = task, jobs.start(jobs.JobKind.SOLVE, task.obj_name, task)
+    m.modal.show_progress(bpy.context.window_manager, task, True)
+    assert task.step() == "running"  # the first tick starts the worker
+    import time
+
+    t_end = time.perf_counter() + 60
+    # reports arrive in the worker's queue; no tick takes them (Job.poll counts them, so not .lines)
+    while task.s.job._queue.qsize() < 3 and time.perf_counter() < t_end:
+        time.sleep(0.01)
+    assert task.s.job._queue.qsize() >= 3 and task.s.job.progress.lines == 0
+    shown_before = bpy.context.window_manager.cwf_job.progress
+    assert runner.modal(ctx, types.SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    last = task.s.fraction
+    assert last > shown_before and bpy.context.window_manager.cwf_job.progress == pytest.approx(last)
+    assert reports == [({"WARNING"}, f"Wrinkle solve cancelled at {100 * last:.0f}%; nothing was changed")]
     assert task.s.job.state == "cancelled" and jobs.current() is None
+
+
+def test_a_ui_solve_of_a_mesh_that_does_not_deform_is_not_refused_by_its_own_worker(ball, m):
+    """The modal runner registers the task before its worker starts (a worker started first was a
+    running solve that the registration refused: every non-deforming UI solve)."""
+    bpy, obj = ball
+    jobs = m.jobs
+    obj.cwf.keyframes[-1].frame = 8  # stale: a solve to do
+    task = m.solve_session.SolveTask(obj, 5, "THREAD")
+    job = jobs.start(jobs.JobKind.SOLVE, task.obj_name, task)  # what ModalJob.start_job does first
+    try:
+        assert task.step() == "running" and task.s.job is not None
+        import time
+
+        t_end = time.perf_counter() + 120
+        while (st := task.step()) == "running" and time.perf_counter() < t_end:
+            time.sleep(0.02)
+        assert st == "done", task.error
+        task.finish()
+    finally:
+        jobs.end(job)
+    assert obj.cwf.solve_current
 
 
 class _Layout:
