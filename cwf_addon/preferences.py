@@ -29,7 +29,8 @@ class CWF_AddonPreferences(bpy.types.AddonPreferences):
         description="Where interactive solves run",
         items=[
             ("PROCESS", "Process", "A separate Python process (safest; can be stopped at once)"),
-            ("THREAD", "Thread", "A numpy-only thread in Blender's process"),
+            ("THREAD", "Thread", "A numpy-only thread in Blender's process: the interface can lag during a solve "
+             "(the solver's Python parts hold the interpreter)"),
         ],
         default="PROCESS",
     )

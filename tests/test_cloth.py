@@ -252,6 +252,7 @@ def test_topology_change_is_refused_naming_the_frame(env):
     _keyframes(bpy, obj)
     _vanishing_nodes(bpy, obj, after=6.5)
     _bend(obj)  # after the nodes: CWF samples them (they keep the topology at the current frame)
+    bpy.context.scene.frame_set(3)  # the first keyframe's (Jump to Frame left the playhead on the last, 11)
     assert deform.stack_split(obj).sampled == ("Vanish", "Bend")
     obj.cwf.deforming = True
     _refused(bpy, obj, state, r"at frame 7 has 0 vertices .* topology must stay fixed .*'Vanish'")

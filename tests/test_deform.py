@@ -104,10 +104,11 @@ def test_armature_then_subdivision_solves_bakes_and_plays(env, tmp_path):
     _author(bpy, obj, (5, 21))
     full_before = _evaluated(bpy, obj).shape
     switches = _switches(obj)
+    frame = bpy.context.scene.frame_current  # the last edited keyframe's (Jump to Frame)
     bpy.ops.ed.undo_push(message="authored")
     assert bpy.ops.cwf.solve() == {"FINISHED"}
     bpy.ops.ed.undo_push(message="solved")
-    assert _switches(obj) == switches and bpy.context.scene.frame_current == frames[0]
+    assert _switches(obj) == switches and bpy.context.scene.frame_current == frame
     assert _evaluated(bpy, obj).shape == full_before  # the artist still sees the subdivided sleeve
     assert obj.data[state.SOLVE_KEY]["deforming"] == 1
     # what CWF sampled is the stack without the Subdivision: the plain sleeve's evaluated mesh
