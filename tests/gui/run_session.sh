@@ -2,6 +2,7 @@
 # Run tests/gui/workflow_session.py in the real Blender 4.3 (Debian trixie chroot, Xvfb).
 #
 #   tests/gui/run_session.sh OUT_DIR [ZIP]
+#   SESSION=rig_session.py tests/gui/run_session.sh OUT_DIR [ZIP]   (the second pass, issue 24)
 #
 # Installs ZIP (default: dist/...-py313-linux_x64.zip, built by
 # `./dev build --platform linux-x64 --python 3.13`) into a fresh Blender user folder with
@@ -21,7 +22,7 @@ export BIND="$REPO:$OUT:$(dirname "$ZIP")"
 "$RUN" --factory-startup --command extension install-file -r user_default -e "$ZIP" >"$OUT/install.txt" 2>&1 \
     || { cat "$OUT/install.txt"; exit 125; }
 GUI=1 TIMEOUT=${TIMEOUT:-1500} "$RUN" --factory-startup --enable-event-simulate --python-exit-code 3 \
-    --addons bl_ext.user_default.complex_wrinkle_fields --python "$HERE/workflow_session.py" -- "$OUT" \
+    --addons bl_ext.user_default.complex_wrinkle_fields --python "$HERE/${SESSION:-workflow_session.py}" -- "$OUT" \
     >"$OUT/log.txt" 2>&1
 rc=$?
 grep -E "CWF_GUI: (FAIL|rc)|Traceback" "$OUT/log.txt" | head -40
