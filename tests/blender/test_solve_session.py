@@ -510,12 +510,13 @@ def test_solve_progress_is_steady(bpy_ext):
     assert len(tr) > 5 and tr == sorted(tr) and tr[-1] < 1.0
     assert tr[-1] >= 0.75, f"the bar would jump from {tr[-1]:.2f} to done"
     assert np.diff([0.0, *tr]).max() < 0.3, "no big step on the way"
-    # synthetic: two time levels, the gradient jumping up at the second
+    # synthetic, a local pair: the unit-weight stage (ends near 1e-1), the first time level (1e-2),
+    # the second (to GRAD_TOL), the gradient jumping up at each new phase
     est = SolveProgress(13, [True])
-    seq = [(1, 50.0), (2, 5.0), (3, 1e-3), (4, 1e-7), (5, 40.0), (6, 2.0), (7, 1e-2), (8, 1e-5), (9, 1e-9)]
+    seq = [(1, 50.0), (2, 5.0), (3, 5e-2), (4, 40.0), (5, 2.0), (6, 1e-3), (7, 30.0), (8, 1e-2), (9, 1e-5), (10, 1e-9)]
     vals = [est.update(0, it, g) for it, g in seq]
-    assert vals == sorted(vals) and vals[-1] <= 0.99 and vals[3] < 0.5 < vals[-2]
-    assert est.level == 1
+    assert vals == sorted(vals) and vals[-1] <= 0.99 and vals[5] < 0.5 < vals[-2]
+    assert (est.phase, est.level) == (2, 1)
 
 
 def test_deforming_solve_task_samples_in_slices(bpy_ext):

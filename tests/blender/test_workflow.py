@@ -46,7 +46,7 @@ def test_size_from_mesh(bpy_ext):
     snap = bridge.snapshot(grid)
     assert workflow.median_edge_length(snap.mesh) == pytest.approx(0.1)
     wl, amp = workflow.auto_size(snap.mesh, 3.0)
-    assert wl == pytest.approx(workflow.AUTO_EDGES_PER_WAVE * 0.3) and amp == pytest.approx(0.1 * wl)
+    assert wl == pytest.approx(workflow.AUTO_EDGES_PER_WAVE * 0.3) and amp == pytest.approx(0.05 * wl)
     assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), auto_size=True, wavelength=99.0, frame=1) == {"FINISHED"}
     key = state.read_keyframe(grid, snap, 0)
     # along X the phase per (object-space) edge is 2 pi edge / wavelength
