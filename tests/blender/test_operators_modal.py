@@ -97,7 +97,9 @@ def test_esc_or_the_cancel_button_cancels_the_task(env, how):
         assert not task.cancelled and ctx.window_manager.cwf_job.cancel_requested
     assert op.modal(ctx, _event("ESC" if how == "ESC" else "TIMER")) == {"CANCELLED"}
     assert task.cancelled and not jobs.busy()
-    assert op.reports == [("WARNING", "Solve cancelled; nothing was changed")]
+    # the report says where it was (the bar drew the task's last value before the cancel)
+    assert op.reports == [("WARNING", f"Solve cancelled at {100 * task.fraction:.0f}%; nothing was changed")]
+    assert task.fraction == 0.25
     with pytest.raises(RuntimeError, match="No wrinkle solve or bake is running"):
         bpy.ops.cwf.job_cancel()
 
