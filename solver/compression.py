@@ -43,7 +43,7 @@ from the compressed faces the field is the smooth (harmonic) extension of theirs
 a keyframe carries there, which the interpolation blends in time where a later keyframe has
 wrinkles, turns smoothly too.  The default length, 0.05 wavelengths (``pipeline.settings``
 ``compression_smoothing``), was measured on Blender cloth (a falling sheet, three bending
-sleeves; ``docs/notes/cloth.md``): the field must follow the compression closely for the crests
+sleeves; ``docs/performance.md``, Compression keyframes): the field must follow the compression closely for the crests
 to run across it face by face, and longer lengths (0.5 wavelengths) lost up to a third of the
 faces on the sleeves while the analytic noise test below still gains a factor four at 0.05.
 The vertex lines ``exp(i arg(y) / 2)`` are then oriented (:func:`orient_line_field`: signs

@@ -12,7 +12,7 @@ The repository root is on ``sys.path`` (``pythonpath`` in pyproject.toml), so ``
 works; bpy is imported lazily, so solver-only tests never pay for it.
 
 The tests live in one folder per layer (``solver/``, ``pipeline/``, ``blender/``, ``e2e/``; see
-``docs/notes/tests.md``); the shared helpers (``workflow_helpers``, ``_bake_helpers``, ``_procedural``,
+``docs/development.md``, Tests); the shared helpers (``workflow_helpers``, ``_bake_helpers``, ``_procedural``,
 ``_fd``, ``_maps_helpers``, ``_cloth_helpers``, ``_rigs``) stay here in ``tests/``, which this file puts
 on ``sys.path`` so ``from _bake_helpers import grid`` works from every folder (pytest's default
 import mode only adds the test file's own folder). ``from tests._procedural import grid`` works too

@@ -26,7 +26,7 @@ renderer), and the per-layout work then leaves a fixed sparse product per map an
 Measured at 2048 x 2048 on the 2,562-vertex icosphere at 3 levels (2.6M covered texels, one run,
 load 6, Y 2.49 s): only the ``cos``/``sin`` and corner sum of the field's extension at the texel
 centres (3 corners each, height only, without the phases, positions or the normal's gradient)
-took 1.50 s, the whole rasterised height and normal images 1.32 s (``docs/notes/maps.md``).
+took 1.50 s, the whole rasterised height and normal images 1.32 s (``docs/performance.md``, Wrinkle maps).
 No bpy.
 """
 
@@ -212,7 +212,7 @@ class MapBaker:
         triangle's linear function continued across the island's border, so a sample on a seam
         reads the surface's value from both sides (measured on the demo's Smart UV ball at
         2048: 4.4% of the amplitude RMS across seams with the plain nearest-texel copy, see
-        ``docs/notes/maps.md``); farther out it copies the nearest texel (Blender's *Extend*).
+        ``docs/performance.md``, Wrinkle maps); farther out it copies the nearest texel (Blender's *Extend*).
         A frame is then one sparse product per map straight into image order (the normal map at
         2048 x 2048, 3.4M covered texels, two runs a minute apart, load 2-5: 0.75 s with row
         gathers (0.40 s), strided normalisation (0.20 s) and a scatter into the image (0.15 s),
@@ -274,7 +274,7 @@ class MapBaker:
         n_v = vertex_normals(disp, self.faces)
         ts_c = to_tangent_space(inv, n_v[self.faces.ravel()]).T.copy()  # (3, nC) float32
         # one contiguous product per component: 2x faster than one (nC, 3) product and the
-        # strided (n, 3) arithmetic after it (measured at 2048 x 2048, docs/notes/maps.md)
+        # strided (n, 3) arithmetic after it (measured at 2048 x 2048, docs/performance.md)
         x, y, z = (self.W_corner @ c for c in ts_c)
         z += self._empty  # the background gets the flat normal (0, 0, 1)
         top = 255.0 if self.spec.normal_depth == 8 else 65535.0

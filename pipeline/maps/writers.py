@@ -6,7 +6,7 @@ Encoders are maintained libraries, never our own: the ASWF ``OpenEXR`` bindings 
 they work where there is no bpy (farm chunks, Dask workers, the bake worker), and inside Blender
 the same bytes come out as anywhere else.  Pillow, which the development venv has, writes 8-bit
 RGB but no 16-bit RGB PNG (it has no 3 x 16-bit mode); measured alternatives are in
-``docs/notes/maps.md``.
+``docs/performance.md``, Wrinkle maps.
 
 Images are handed over bottom row first (Blender's pixel order, ``raster``'s ``iy``) and written
 top row first, as both file formats store them.
@@ -98,7 +98,7 @@ def write_png(path: str | os.PathLike[str], rgb: np.ndarray, *, compression: int
     """Write ``rgb (R, C, 3) uint8 | uint16`` (bottom row first) as an 8- or 16-bit RGB PNG.
 
     zlib level 1: measured on 2048 x 2048 normal maps, level 6 took 2x the time for a 25% smaller
-    8-bit file (``docs/notes/maps.md``).  Rows go to pypng's ``write_packed`` as bytes (16-bit
+    8-bit file (``docs/performance.md``, Wrinkle maps).  Rows go to pypng's ``write_packed`` as bytes (16-bit
     big-endian, PNG's order) so no per-pixel Python runs.
     """
     png = _pypng()

@@ -2,7 +2,7 @@
 second and the viewport's redraws over 4 s each, in an empty scene, with a plain 10,242-vertex
 icosphere, then with the CWF ball and its preview (shown, hidden, the ball solid, the ball
 hidden, nothing selected).  The baseline for the rig session's timer figures
-(docs/notes/artist.md).  Prints ``PROBE:`` lines.
+(docs/performance.md, In the real UI).  Prints ``PROBE:`` lines.
 
     GUI=1 run.sh --factory-startup --enable-event-simulate --python-exit-code 3 \
         --addons bl_ext.user_default.complex_wrinkle_fields --python idle_probe.py
