@@ -44,7 +44,7 @@ modifier placed above it on the baked object (e.g. a Surface Deform bound to the
 Blender's INTEGRATE adds the upstream shape's change from the rest (carried through the
 cache's triangles) but does not turn the offsets with it: the stack is exact without upstream
 motion and good for small upstream changes (shape keys), not for large motion (measured in
-tests/test_cloth.py: a 120 degree twist misplaces 0.03 wrinkles by up to 0.15); bake the full
+tests/blender/test_cloth.py: a 120 degree twist misplaces 0.03 wrinkles by up to 0.15); bake the full
 positions (the default) for those.
 """
 

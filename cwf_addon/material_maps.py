@@ -15,7 +15,7 @@
   *Bump Only* (``BUMP``), *Displacement Only*, or (``NONE``) the node left unlinked.
 
 Which one, measured (mean pixel difference to the PC2 bake's render of the same frame,
-tests/test_cloth.py and tests/test_material_maps.py, docs/notes/maps.md): Cycles, the 14 x 14
+tests/blender/test_cloth.py and tests/blender/test_material_maps.py, docs/performance.md): Cycles, the 14 x 14
 hanging cloth shaded smooth: BOTH 0.21%, BUMP 0.74-0.86% (the same as no displacement at all:
 Cycles' Normal Map node reads the unbumped normal, so nothing is counted twice; true displacement
 also moves the silhouette as the PC2 bake does); the same cloth shaded flat: BOTH 3.3-3.8% (true

@@ -77,7 +77,7 @@ def iter_fine_positions(
 
     One frame at a time.  On a static base an upsampler with ``heights`` (``solver.upsample``'s)
     gives the offsets along the normals in float32 directly (3x faster than float64 ``frame``;
-    within 1e-8 of it relative to the wrinkle amplitude, see ``tests/test_upsample.py``).
+    within 1e-8 of it relative to the wrinkle amplitude, see ``tests/solver/test_upsample.py``).
     ``workers > 1`` uses a process pool: on a static base
     ``bake_pool.iter_positions`` (workers send back float32 ``Re(z)`` only, the parent adds it
     along the fine normals), else ``bake_pool.iter_frames`` (workers send back whole frames);

@@ -11,7 +11,7 @@ are lexicographic again (the fine mesh is just another :class:`TriMesh`).
 
 Why S0 is built here and not with ``igl.loop_matrix``: libigl's Loop uses the same weights as our
 "free" boundary mode (Warren interior weights, boundary 3/4-1/8-1/8 and midpoints; checked in
-``tests/test_upsample.py``), but numbers its edge vertices by first appearance in ``F``, not in
+``tests/solver/test_upsample.py``), but numbers its edge vertices by first appearance in ``F``, not in
 our lexicographic edge order, and has no "fixed" mode.  Building S0 from COO arrays is a few lines
 and gives the supplement §2 order directly.
 """

@@ -18,7 +18,7 @@ phases, a block loop over faces for the sample terms (z in polar form, standard 
 constants), one sparse sum into the fine vertices, ``omega_{l+1} = S1 omega_l`` (skipped at the
 last level).  :meth:`Upsampler.frame` runs it in float64; :meth:`Upsampler.heights` (the bake's
 ``scale * Re z'``) in float32 by default (numpy's float32 cos/sin are vectorised, about 3x faster
-overall; error measured in ``tests/test_upsample.py``).  A deforming base mesh passes ``V`` per
+overall; error measured in ``tests/solver/test_upsample.py``).  A deforming base mesh passes ``V`` per
 frame: positions are pushed through S0 and the transport phases computed step by step from that
 frame's geometry (still vectorised).
 
@@ -122,7 +122,7 @@ class UpsampledFrame:
 # more than half of a level's time), its float32 ones are vectorised (0.6 ns).  A 1024-entry
 # table of exp(2 pi i j / 1024) and a short Taylor series of exp(i delta), |delta| <= pi / 1024,
 # give both in float64 in a quarter of libm's time (12 against 45 ns a value), within 7e-16 of it
-# (|theta| < 1e3; see tests/test_upsample.py).
+# (|theta| < 1e3; see tests/solver/test_upsample.py).
 _TAB_N = 1024
 _TAB_COS = np.cos(np.arange(_TAB_N) * (2.0 * np.pi / _TAB_N))
 _TAB_SIN = np.sin(np.arange(_TAB_N) * (2.0 * np.pi / _TAB_N))
@@ -771,7 +771,7 @@ class Upsampler:
         """``(nV',)`` ``scale * Re z'``, the wrinkle's offset along the fine normals
         (:attr:`normals`; the bake's displacement), computed in ``dtype``.  The default float32
         is about 3x faster than float64 (57 against 174 CPU ms a frame at level 5 on the bunny),
-        within 2e-6 of max |z'| of it (measured 4.6e-7, ``tests/test_upsample.py``).  Static base
+        within 2e-6 of max |z'| of it (measured 4.6e-7, ``tests/solver/test_upsample.py``).  Static base
         mesh only (the rest positions)."""
         omega, z, _ = self._check(omega, z, None)
         scale = float(scale)
