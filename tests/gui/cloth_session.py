@@ -29,6 +29,9 @@ import traceback
 import bpy
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
+from session_kit import Log, ctx, mod, view3d  # noqa: E402
+
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
 N = int(argv[1]) if len(argv) > 1 else 40  # grid subdivisions (N x N quads)
@@ -37,42 +40,13 @@ EVERY = 20
 GENERATE_FRAME = 21  # the artist first tries Generate on one frame of the shot
 EDIT_FROM = 41  # the keyframe edited (a global frequency scale)
 SHOT_FRAMES = (15, 30, 50)  # folds forming, draped, settled
-EXT = "bl_ext.user_default.complex_wrinkle_fields"
 bpy.context.preferences.view.show_splash = False
 S = {"step": "setup", "rc": 0, "cycles": 0, "checks": [], "times": {}, "undo": {}, "messages": {},
      "load": [os.getloadavg()]}
 
 
-def log(*a):
-    print("CWF_CLOTH:", *a, flush=True)
-
-
-def check(cond, what):
-    log(("OK   " if cond else "FAIL ") + what)
-    S["checks"].append([bool(cond), what])
-    if not cond:
-        S["rc"] = 1
-
-
-def mod(name):
-    import importlib
-
-    return importlib.import_module(f"{EXT}.{name}")
-
-
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    for area in win.screen.areas:
-        if area.type == "VIEW_3D":
-            region = next(r for r in area.regions if r.type == "WINDOW")
-            ui = next(r for r in area.regions if r.type == "UI")
-            return win, area, region, ui
-    raise RuntimeError("no 3D viewport")
-
-
-def ctx():
-    win, area, region, _ = view3d()
-    return bpy.context.temp_override(window=win, area=area, region=region)
+_LOG = Log("CWF_CLOTH:", S)
+log, check = _LOG.log, _LOG.check
 
 
 def shot(name):

@@ -26,46 +26,21 @@ import traceback
 import bpy
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
+from session_kit import Log, ctx, mod, view3d  # noqa: E402
+
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, ".."))  # tests/: the rigs of the headless tests
 import _rigs  # noqa: E402
 
-EXT = "bl_ext.user_default.complex_wrinkle_fields"
 bpy.context.preferences.view.show_splash = False
 S = {"step": "tab", "rc": 0, "cycles": 0, "numbers": {"load_start": os.getloadavg()}}
 
 
-def log(*a):
-    print("CWF_GUI:", *a, flush=True)
-
-
-def check(cond, what):
-    log(("OK   " if cond else "FAIL ") + what)
-    if not cond:
-        S["rc"] = 1
-
-
-def mod(name):
-    import importlib
-
-    return importlib.import_module(f"{EXT}.{name}")
-
-
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    for area in win.screen.areas:
-        if area.type == "VIEW_3D":
-            region = next(r for r in area.regions if r.type == "WINDOW")
-            ui = next(r for r in area.regions if r.type == "UI")
-            return win, area, region, ui
-    raise RuntimeError("no 3D viewport")
-
-
-def ctx():
-    win, area, region, _ = view3d()
-    return bpy.context.temp_override(window=win, area=area, region=region)
+_LOG = Log("CWF_GUI:", S)
+log, check = _LOG.log, _LOG.check
 
 
 def shot(name):

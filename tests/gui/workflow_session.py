@@ -26,6 +26,9 @@ import traceback
 import bpy
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
+from session_kit import Log, ctx, mod, view3d  # noqa: E402
+
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
 N = int(argv[1]) if len(argv) > 1 else 32  # grid subdivisions (N x N quads)
@@ -45,38 +48,10 @@ for _kind in DRAWS:
 
 def draws_since(mark):
     return {k: DRAWS[k] - mark[k] for k in DRAWS}
-EXT = "bl_ext.user_default.complex_wrinkle_fields"
 
 
-def log(*a):
-    print("CWF_GUI:", *a, flush=True)
-
-
-def check(cond, what):
-    log(("OK   " if cond else "FAIL ") + what)
-    if not cond:
-        S["rc"] = 1
-
-
-def mod(name):
-    import importlib
-
-    return importlib.import_module(f"{EXT}.{name}")
-
-
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    for area in win.screen.areas:
-        if area.type == "VIEW_3D":
-            region = next(r for r in area.regions if r.type == "WINDOW")
-            ui = next(r for r in area.regions if r.type == "UI")
-            return win, area, region, ui
-    raise RuntimeError("no 3D viewport")
-
-
-def ctx():
-    win, area, region, _ = view3d()
-    return bpy.context.temp_override(window=win, area=area, region=region)
+_LOG = Log("CWF_GUI:", S)
+log, check = _LOG.log, _LOG.check
 
 
 def shot(name):

@@ -1,0 +1,50 @@
+"""What the real-UI sessions share (``workflow_session.py``, ``rig_session.py``,
+``cloth_session.py``; run inside Blender's full UI, see ``run_session.sh``): the extension's
+module name, its modules, the 3D viewport and a context over it, and the log and check lines the
+runners grep (``<PREFIX> OK``, ``<PREFIX> FAIL``)."""
+
+import importlib
+
+import bpy
+
+EXT = "bl_ext.user_default.complex_wrinkle_fields"
+
+
+class Log:
+    """``log(*a)`` prints one ``prefix`` line; ``check(cond, what)`` logs it as OK or FAIL, sets
+    ``S["rc"] = 1`` on a failure and appends ``[cond, what]`` to ``S["checks"]`` when ``S`` has it."""
+
+    def __init__(self, prefix: str, S: dict) -> None:
+        self.prefix, self.S = prefix, S
+
+    def log(self, *a) -> None:
+        print(self.prefix, *a, flush=True)
+
+    def check(self, cond, what: str) -> None:
+        self.log(("OK   " if cond else "FAIL ") + what)
+        if "checks" in self.S:
+            self.S["checks"].append([bool(cond), what])
+        if not cond:
+            self.S["rc"] = 1
+
+
+def mod(name: str):
+    """The installed extension's module ``name`` (``cwf_addon.api``, ...)."""
+    return importlib.import_module(f"{EXT}.{name}")
+
+
+def view3d():
+    """``(window, area, WINDOW region, UI region)`` of the first 3D viewport."""
+    win = bpy.context.window_manager.windows[0]
+    for area in win.screen.areas:
+        if area.type == "VIEW_3D":
+            region = next(r for r in area.regions if r.type == "WINDOW")
+            ui = next(r for r in area.regions if r.type == "UI")
+            return win, area, region, ui
+    raise RuntimeError("no 3D viewport")
+
+
+def ctx():
+    """A context override over the 3D viewport (for operators that need one)."""
+    win, area, region, _ = view3d()
+    return bpy.context.temp_override(window=win, area=area, region=region)
