@@ -468,29 +468,35 @@ def keyframes_from_deformation(
     rest_arg = _rest(obj, rest)
     res = workflow.compression_keyframes(obj, snap, key_frames, rest_arg, wavelength / scale, amplitude / scale,
                                          mask=mask, **comp)
-    if all(isinstance(r, Exception) for r in res):
-        raise DeformError(f"'{obj.name}' is not compressed on any of the frames {key_frames[0]}..{key_frames[-1]} "
-                          f"(every {every}): {res[0]}. No wrinkles to generate: check the rest shape (rest) or "
-                          "lower the Compression Threshold (compression_threshold)") from res[0]
+    _check_compressed(obj, key_frames, every, amplitude, res)
     base = dict(direction="COMPRESSION", wavelength=float(wavelength), amplitude=float(amplitude),
                 auto_size=bool(auto_size), **_rest_record(rest_arg), **comp)
     skipped = _lone_empties(key_frames, [isinstance(r, Exception) for r in res], old)
-    for r in res:
-        if not isinstance(r, Exception):
-            workflow.check_storable(r.key, f"Keyframes from the deformation of '{obj.name}' (amplitude {amplitude:g})")
     uids = [_write_generated(obj, snap, key, f, old.get(f), dict(base, **rec), f"Cloth @{f}")
             for f, key, rec in _cloth_keys(snap, key_frames, res) if f not in skipped]
     obj.cwf.deforming = True  # the keyframes are made for the evaluated shapes of their frames
     state.refresh_flags(obj)
     if info is not None:
-        made_frames = [f for f in key_frames if f not in skipped]
-        info.update(frames=made_frames, skipped=sorted(skipped),
+        info.update(frames=[f for f in key_frames if f not in skipped], skipped=sorted(skipped),
                     empty=[f for f, r in zip(key_frames, res, strict=True) if isinstance(r, Exception) and f not in skipped],
                     max_compression=[obj.cwf.keyframes[_index(obj, u)].generated.max_compression for u in uids],
                     wavelength=wavelength)
     if solve:
         _solve_after(obj, guide_frames=guide, progress=progress, cancel=cancel, workers=workers)
     return [obj.cwf.keyframes[_index(obj, u)] for u in uids]
+
+
+def _check_compressed(obj: bpy.types.Object, key_frames: list[int], every: int, amplitude: float, res: list) -> None:
+    """:func:`keyframes_from_deformation`'s refusals of its results ``res`` (a keyframe or the
+    exception of a frame without compression, per frame): no compression on any frame, or a
+    keyframe whose amplitudes would not fit the mesh's storage."""
+    if all(isinstance(r, Exception) for r in res):
+        raise DeformError(f"'{obj.name}' is not compressed on any of the frames {key_frames[0]}..{key_frames[-1]} "
+                          f"(every {every}): {res[0]}. No wrinkles to generate: check the rest shape (rest) or "
+                          "lower the Compression Threshold (compression_threshold)") from res[0]
+    for r in res:
+        if not isinstance(r, Exception):
+            workflow.check_storable(r.key, f"Keyframes from the deformation of '{obj.name}' (amplitude {amplitude:g})")
 
 
 def _cloth_keys(snap: bridge.MeshSnapshot, frames: list[int], res: list):

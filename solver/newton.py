@@ -108,18 +108,14 @@ class _Mode:
     cg_iterations: int = 0
 
 
-def _newton_run(
-    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
-    hess_data: Callable[[np.ndarray, bool], np.ndarray],
-    solver: SPDSolver,
-    x0: np.ndarray,
-    opts: NewtonOptions | None = None,
-    progress: Callable[[int, float, float], None] | None = None,
-    cancel: Callable[[], bool] | None = None,
-    value: Callable[[np.ndarray], float] | None = None,
-    iterate: Callable[[int, np.ndarray, float], None] | None = None,
-) -> NewtonResult:
-    """One run of the iteration (``newton`` adds the saddle escapes around it)."""
+def _newton_run(fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+                hess_data: Callable[[np.ndarray, bool], np.ndarray], solver: SPDSolver, x0: np.ndarray,
+                opts: NewtonOptions | None = None,
+                progress: Callable[[int, float, float], None] | None = None, cancel: Callable[[], bool] | None = None,
+                value: Callable[[np.ndarray], float] | None = None,
+                iterate: Callable[[int, np.ndarray, float], None] | None = None) -> NewtonResult:
+    """One run of the iteration (``newton`` adds the saddle escapes around it; the arguments are
+    :func:`newton`'s)."""
     opts = opts or NewtonOptions()
     value = value or (lambda y: fun(y)[0])
     t_start = time.perf_counter()
