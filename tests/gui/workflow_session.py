@@ -241,6 +241,10 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
             S["prov"] = {"after_s": task.s.t_first_provisional - S["t_op"], "flagged": state.is_provisional(obj()),
                          "status_bar": job.provisional > 0,
                          "preview_changed": not np.array_equal(preview_co(), S["co_before_solve"])}
+        elif job.running and "prov" in S and not S["prov"]["preview_changed"]:
+            # the preview of a provisional result is computed in a worker thread and written at a
+            # later tick (preview.refresh_in_background / apply_pending): look again while it runs
+            S["prov"]["preview_changed"] = not np.array_equal(preview_co(), S["co_before_solve"])
         if job.running:
             # the provisional preview and the status bar's text
             shot_next_tick("shot_prov", "prov" in S, "workflow_provisional.png", "provisional",
