@@ -33,16 +33,30 @@ def poll_idle(cls, context: bpy.types.Context) -> bool:
     return True
 
 
-class RememberedSettingsOp:
-    """An operator on the active mesh, refused while a job runs, whose invoke (a click, F3) takes
-    the panel's remembered settings (``REMEMBERED``: its name -> the panel's) unless the caller
-    set them (``properties.copy_remembered``)."""
+class MeshStepOp:
+    """A step on the active mesh, refused while a job runs (its own undo step)."""
 
-    REMEMBERED = {}  # no annotation: Blender reads annotations as properties
+    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         return poll_mesh(cls, context) and poll_idle(cls, context)
+
+
+class KeyframeStepOp(MeshStepOp):
+    """A step on the active keyframe of the active mesh, refused while a job runs."""
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return poll_keyframe(cls, context) and poll_idle(cls, context)
+
+
+class RememberedSettingsOp(MeshStepOp):
+    """A :class:`MeshStepOp` whose invoke (a click, F3) takes the panel's remembered settings
+    (``REMEMBERED``: its name -> the panel's) unless the caller set them
+    (``properties.copy_remembered``)."""
+
+    REMEMBERED = {}  # no annotation: Blender reads annotations as properties
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         from ..cwf_addon.properties import copy_remembered

@@ -6,21 +6,16 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api, redraw, state
-from ._common import USER_ERRORS, fail, follow_new_keyframe, object_mode, poll_idle, poll_keyframe
+from ._common import USER_ERRORS, KeyframeStepOp, fail, follow_new_keyframe, object_mode
 
 
-class CWF_OT_edit_keyframe(bpy.types.Operator):
+class CWF_OT_edit_keyframe(KeyframeStepOp, bpy.types.Operator):
     """Create an edited keyframe at a frame: the active keyframe with its patches' edits applied (no patches: the global edit)"""
 
     bl_idname = "cwf.edit_keyframe"
     bl_label = "Create Edited Keyframe"
-    bl_options = {"REGISTER", "UNDO"}
 
     frame: IntProperty(name="Frame", description="Frame of the new keyframe (-1: source frame + the object's frame offset)", default=-1)  # type: ignore[valid-type]
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object

@@ -6,21 +6,23 @@ import bpy
 from bpy.props import IntProperty
 
 from ..cwf_addon import api
-from ._common import active_keyframe, follow_new_keyframe, poll_idle, poll_keyframe, poll_mesh, run_on_active
+from ._common import (
+    KeyframeStepOp,
+    MeshStepOp,
+    active_keyframe,
+    follow_new_keyframe,
+    poll_keyframe,
+    run_on_active,
+)
 
 
-class CWF_OT_keyframe_add(bpy.types.Operator):
+class CWF_OT_keyframe_add(KeyframeStepOp, bpy.types.Operator):
     """Add a keyframe: a copy of the active keyframe at the given frame (edit it afterwards)"""
 
     bl_idname = "cwf.keyframe_add"
     bl_label = "Add Wrinkle Keyframe"
-    bl_options = {"REGISTER", "UNDO"}
 
     frame: IntProperty(name="Frame", description="Timeline frame of the new keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         res = run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
@@ -29,16 +31,11 @@ class CWF_OT_keyframe_add(bpy.types.Operator):
         return res
 
 
-class CWF_OT_keyframe_remove(bpy.types.Operator):
+class CWF_OT_keyframe_remove(KeyframeStepOp, bpy.types.Operator):
     """Remove the active keyframe and its data"""
 
     bl_idname = "cwf.keyframe_remove"
     bl_label = "Remove Wrinkle Keyframe"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.remove_keyframe)
@@ -60,16 +57,11 @@ class CWF_OT_keyframe_jump(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class CWF_OT_clear(bpy.types.Operator):
+class CWF_OT_clear(MeshStepOp, bpy.types.Operator):
     """Remove all wrinkle keyframes, patches and solve results from the object"""
 
     bl_idname = "cwf.clear"
     bl_label = "Clear Wrinkle Data"
-    bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_mesh(cls, context) and poll_idle(cls, context)
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.clear)

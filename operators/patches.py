@@ -8,15 +8,11 @@ from bpy.props import StringProperty
 from ..cwf_addon import api
 from ..cwf_addon.properties import PatchSettings
 from ..pipeline.errors import SelectionError
-from ._common import active_keyframe, poll_idle, poll_keyframe, run_on_active
+from ._common import KeyframeStepOp, active_keyframe, poll_keyframe, run_on_active
 
 
-class _PatchOp(PatchSettings):
+class _PatchOp(KeyframeStepOp, PatchSettings):
     """The patch's operation, with the same definitions and defaults as ``CWF_PG_patch``."""
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return poll_keyframe(cls, context) and poll_idle(cls, context)
 
     def _ops(self) -> dict:
         return {k: getattr(self, k) for k in ("rotate_deg", "freq_scale", "amp_scale", "radius", "interface")}
@@ -27,7 +23,6 @@ class CWF_OT_patch_from_selection(_PatchOp, bpy.types.Operator):
 
     bl_idname = "cwf.patch_from_selection"
     bl_label = "Patch from Selected Faces"
-    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         return run_on_active(self, context, api.add_patch, **self._ops())
@@ -38,7 +33,6 @@ class CWF_OT_patch_from_vertex_group(_PatchOp, bpy.types.Operator):
 
     bl_idname = "cwf.patch_from_vertex_group"
     bl_label = "Patch from Vertex Group"
-    bl_options = {"REGISTER", "UNDO"}
 
     vertex_group: StringProperty(name="Vertex Group", description="Vertex group to use (empty: the active one)")  # type: ignore[valid-type]
 
