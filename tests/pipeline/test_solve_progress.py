@@ -99,7 +99,7 @@ def test_phases_follow_the_gradient_jump(bare):
     sp, ip, tol = bare.progress, bare.interpolate, bare.interpolate.GRAD_TOL
     est = sp.SolveProgress(25, [True])  # local: 7, 13, 25 frames, the first with the unit stage
     w, ph = est.weights[0], est.phases[0]
-    assert len(w) == 3 and len(ph) == 3 + len(ip.UNIT_STAGES) == 4
+    assert len(w) == 3 and len(ph) == 3 + len(ip.ScheduleOptions().unit_stages) == 4
     assert sum(s for s, _ in ph) == pytest.approx(1.0) and ph[0][0] + ph[1][0] == pytest.approx(w[0])
     assert [e for _, e in ph] == [sp.STAGE_GRAD, sp.COARSE_GRAD, sp.COARSE_GRAD, tol]
     for it, g in enumerate([10.0, 1e-1, 5e-2], start=1):  # the stage ends near 1e-1
