@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import sys
 import tempfile
 import threading
@@ -37,6 +38,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+from bench.scale import yardstick_runs  # noqa: E402  (the shared yardstick, as every bench runs it)
 
 
 def _cpu_seconds() -> float:
@@ -192,6 +195,7 @@ def main() -> int:
         if sampler.available:
             sampler.start()
         cpu0 = _cpu_seconds()
+        ys = yardstick_runs(3)  # the machine's speed before and after the bake, outside its clock
         t0 = time.perf_counter()
         folder = {"out": str(out)} if args.mode == "PC2" else {}
         request = bake_scene.BakeRequest(mode=args.mode, levels=args.levels, workers=args.workers, **folder)
@@ -201,6 +205,7 @@ def main() -> int:
         if sampler.available:
             sampler.stop()
         size = sum(Path(f).stat().st_size for f in res.files)
+        ys += yardstick_runs(3)
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux
     child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     print(json.dumps({
@@ -221,6 +226,8 @@ def main() -> int:
         "peak_total_rss_mb": round(sampler.peak_rss / 1024, 1) if sampler.available else None,
         "processes": sampler.max_processes,
         "load_average_before": [round(x, 2) for x in load_before],
+        "Y": round(statistics.median(ys), 3) if ys else None,
+        "in_Y": round(seconds / statistics.median(ys), 1) if ys else None,
     }))
     return 0
 

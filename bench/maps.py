@@ -38,7 +38,6 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-YARDSTICK = REPO.parent / "shared" / "tools" / "yardstick.py"
 
 
 def _package():
@@ -164,8 +163,11 @@ def _loop_per_frame(baker, up, key, args) -> dict:
 
 
 def yardstick() -> float:
-    proc = subprocess.run([sys.executable, str(YARDSTICK)], capture_output=True, text=True, check=True)
-    return float(proc.stdout.strip().splitlines()[-1])
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    from bench.scale import yardstick_runs  # one runner of the shared yardstick for every bench
+
+    return yardstick_runs(1)[0]
 
 
 def main(argv: list[str] | None = None) -> int:

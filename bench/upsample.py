@@ -26,7 +26,6 @@ import json
 import os
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -40,7 +39,6 @@ from solver.io import read_obj, read_omega, read_zvals, write_obj, write_zvals  
 from solver.upsample import Upsampler  # noqa: E402
 
 CPP_SECONDS = {3: 0.26, 4: 1.46, 5: 8.0}  # the authors' C++ per frame, as the README quotes them
-YARDSTICK = REPO.parent / "shared" / "tools" / "yardstick.py"
 
 
 def peak_rss_mb() -> float:
@@ -48,8 +46,9 @@ def peak_rss_mb() -> float:
 
 
 def yardstick() -> float:
-    out = subprocess.run([sys.executable, str(YARDSTICK)], capture_output=True, text=True, check=True)
-    return float(out.stdout.strip())
+    from bench.scale import yardstick_runs  # one runner of the shared yardstick for every bench
+
+    return yardstick_runs(1)[0]
 
 
 def timed(fn, n: int) -> tuple[list[float], list[float]]:

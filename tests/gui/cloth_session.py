@@ -30,7 +30,7 @@ import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
-from session_kit import Log, ctx, mod, view3d  # noqa: E402
+from session_kit import Log, ctx, mod, open_wrinkles_tab, view3d  # noqa: E402
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
@@ -216,15 +216,7 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
         S["step"] = "tab"
         return 0.5
     if st == "tab":
-        if ui.active_panel_category == "Wrinkles" or S["cycles"] > 14:
-            check(ui.active_panel_category == "Wrinkles", "sidebar tab 'Wrinkles'")
-            S["step"] = "generate"
-            return 0.5
-        x, y = ui.x + ui.width - 6, ui.y + ui.height // 2
-        win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-        win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
-        S["cycles"] += 1
-        return 0.3
+        return open_wrinkles_tab(S, check, "generate", 0.5)
     if st == "generate":
         o = obj()
         o.cwf.deforming = True  # 4. Solve's Deforming Base (the panel hints it for the Cloth)

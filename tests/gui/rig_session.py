@@ -27,7 +27,7 @@ import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
-from session_kit import Log, ctx, mod, view3d  # noqa: E402
+from session_kit import Log, ctx, mod, open_wrinkles_tab, view3d  # noqa: E402
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
@@ -130,17 +130,7 @@ def step():
 
 def s_tab():
     """Open the sidebar on the Wrinkles tab (Ctrl+wheel over the tabs, as a user would)."""
-    win, area, region, ui = view3d()
-    area.spaces.active.show_region_ui = True
-    if ui.active_panel_category == "Wrinkles" or S["cycles"] > 14:
-        check(ui.active_panel_category == "Wrinkles", "sidebar tab 'Wrinkles'")
-        S["step"] = "sleeve"
-        return 0.5
-    x, y = ui.x + ui.width - 6, ui.y + ui.height // 2
-    win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-    win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
-    S["cycles"] += 1
-    return 0.3
+    return open_wrinkles_tab(S, check, "sleeve", 0.5)
 
 
 # ---- 1. the sleeve on Armature + Subdivision ---------------------------------------------------

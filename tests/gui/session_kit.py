@@ -48,3 +48,21 @@ def ctx():
     """A context override over the 3D viewport (for operators that need one)."""
     win, area, region, _ = view3d()
     return bpy.context.temp_override(window=win, area=area, region=region)
+
+
+def open_wrinkles_tab(S: dict, check, next_step: str, settle: float) -> float:
+    """One timer tick of opening the sidebar on the Wrinkles tab as a user would (Ctrl+wheel over
+    its tab strip; ``S["cycles"]`` counts the tries, at most 15): when it is open (or the tries are
+    spent) ``check`` says so and ``S["step"]`` becomes ``next_step``.  Returns the delay to the next
+    tick (``settle`` once done)."""
+    win, area, _, ui = view3d()
+    area.spaces.active.show_region_ui = True
+    if ui.active_panel_category == "Wrinkles" or S["cycles"] > 14:
+        check(ui.active_panel_category == "Wrinkles", "sidebar tab 'Wrinkles'")
+        S["step"] = next_step
+        return settle
+    x, y = ui.x + ui.width - 6, ui.y + ui.height // 2
+    win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+    win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
+    S["cycles"] += 1
+    return 0.3
