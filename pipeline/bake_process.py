@@ -109,17 +109,48 @@ def _emit(msg: dict) -> None:
     sys.stdout.flush()
 
 
+_ending = False  # the child is in its last clean-up (main's finally): a SIGTERM now must not cut it short
+
+
+def _stop(*_: object) -> None:
+    """SIGTERM (cancel, or the parent died): unwind through the writers, which delete their files."""
+    if not _ending:
+        raise SystemExit(1)
+
+
+def _remove_leftovers(req: Any, finished: bool) -> None:
+    """What a writer's own clean-up may not have reached: the signal can land inside it (a killed
+    parent closes the child's stdout first, so a progress line's ``BrokenPipeError`` is unwinding
+    through ``PC2Writer.abort`` when the kernel's SIGTERM arrives).  This process's PC2 temporary
+    file (gone once committed) and, for a bake that did not finish, the maps' staging folder."""
+    pc2_path = str(req["pc2_path"]) if "pc2_path" in req.files else ""
+    if pc2_path:
+        pc2.temporary_path(pc2_path).unlink(missing_ok=True)
+    if not finished and "maps_staging" in req.files and str(req["maps_staging"]):
+        shutil.rmtree(str(req["maps_staging"]), ignore_errors=True)
+
+
 def main(argv: list[str]) -> int:
     """Child entry: ``in.npz out_dir``."""
+    global _ending
+    _ending = False
+    signal.signal(signal.SIGTERM, _stop)
+    die_with_parent()  # Blender killed: SIGTERM, which the writer's clean-up survives
+    req = np.load(argv[0], allow_pickle=False)
+    code = 1
+    try:
+        code = _bake(req, argv)
+        return code
+    finally:
+        _ending = True  # first: a plain store, no point at which Python runs a signal handler
+        _remove_leftovers(req, finished=code == 0)
+
+
+def _bake(req: Any, argv: list[str]) -> int:
+    """The child's work on its loaded input ``req``; 0 when every frame was written."""
     from ..solver.upsample import Upsampler
     from .fine_positions import bake_pc2, iter_fine_positions, tick
 
-    def stop(*_: object) -> None:
-        raise SystemExit(1)  # unwinds through the PC2 writer, which deletes its temporary file
-
-    signal.signal(signal.SIGTERM, stop)
-    die_with_parent()  # Blender killed: SIGTERM, which the writer's clean-up survives
-    req = np.load(argv[0], allow_pickle=False)
     out = Path(argv[1])
     try:
         request = BakeRequest.from_json(json.loads(str(req["request"])), where=argv[0])

@@ -56,7 +56,7 @@ def test_a_bug_in_the_child_arrives_with_its_traceback(bp, tmp_path, caplog):
         time.sleep(0.2)  # the reader thread logs after it set the state
     assert proc.error.startswith("KeyError: ") and "\n" not in proc.error  # the UI's one line
     logged = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
-    assert len(logged) == 1 and "Traceback (most recent call last)" in logged[0] and "in main" in logged[0], logged
+    assert len(logged) == 1 and "Traceback (most recent call last)" in logged[0] and "in _bake" in logged[0], logged
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.npz", "work"]  # no cache, no temporary file
 
 
@@ -76,6 +76,58 @@ def test_a_refusal_in_the_child_is_one_line_and_logs_nothing(bp, tmp_path, caplo
         time.sleep(0.2)
     assert "Levels (levels) must be an integer in 0..6, got 9" in proc.error and not proc.error.startswith("BakeSettingError")
     assert not [r for r in caplog.records if r.levelname == "ERROR"]
+
+
+class _ClosedPipe:
+    """The stdout of a child whose parent died: the first line goes, the next breaks the pipe."""
+
+    def __init__(self) -> None:
+        self.lines = 0
+
+    def write(self, text: str) -> int:
+        self.lines += 1
+        if self.lines > 1:
+            raise BrokenPipeError(32, "Broken pipe")
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_sigterm_inside_the_writers_clean_up_still_leaves_no_temporary_file(bp, tmp_path, monkeypatch):
+    """A killed parent closes the child's stdout, then the kernel sends SIGTERM: the SystemExit can
+    land inside ``PC2Writer.abort`` (unwinding the progress line's BrokenPipeError) before its
+    unlink.  The child's own last clean-up removes the file (seen once in CI as a stray .tmp)."""
+    out = tmp_path / "work"
+    out.mkdir()
+    path = _inputs(tmp_path, levels=1, frames=6)
+
+    def cut_short(self):  # the signal's SystemExit between closing and unlinking
+        self._closed = True
+        self._fh.close()
+        raise SystemExit(1)
+
+    monkeypatch.delenv("CWF_PARENT_PID", raising=False)
+    monkeypatch.setattr(bp.pc2.PC2Writer, "abort", cut_short)
+    monkeypatch.setattr(sys, "stdout", _ClosedPipe())
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit):
+            bp.main([str(path), str(out)])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert sys.stdout.lines >= 2  # the pipe did break mid-bake
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.npz", "work"]
+
+
+def test_a_late_sigterm_does_not_cut_the_last_clean_up_short(bp):
+    bp._ending = True
+    try:
+        bp._stop(signal.SIGTERM, None)  # returns: no SystemExit in the middle of the clean-up
+    finally:
+        bp._ending = False
+    with pytest.raises(SystemExit):
+        bp._stop(signal.SIGTERM, None)
 
 
 PARENT = """
