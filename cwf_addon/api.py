@@ -338,7 +338,7 @@ def _generate_inputs(obj: bpy.types.Object, direction: str, wavelength: float, a
     would refuse, a non-uniform scale for a direction found in the mesh's space, and a wavelength
     the mesh cannot show (``workflow.check_wavelength``)."""
     snap = _snapshot(obj)
-    check_mesh(snap.mesh.V, snap.mesh.F, obj.data.name)
+    check_mesh(snap.mesh.V, snap.mesh.F, obj.name)  # the object the user picked, not its mesh data
     M = _linear_part(obj, direction)
     uniform = workflow.is_uniform(M)
     scale = _object_scale(obj)

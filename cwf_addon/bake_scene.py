@@ -545,7 +545,8 @@ def _plan_maps(obj: bpy.types.Object, plan: BakePlan, inputs: MapInputs | None, 
                                      static_frames=not plan.source.deforming)
         except ValueError as exc:  # the mesh's own triangulation (bridge.snapshot)
             raise BakeError(str(exc)) from exc
-    check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}' of '{obj.name}'")
+    check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}' of '{obj.name}'",
+                   resolution=request.resolution)
     plan.maps = inputs
     if target is not None:
         plan.maps_sidecar = Path(target).resolve()

@@ -171,7 +171,7 @@ class MapBaker:
         nF = np.shape(inputs.base_corner_uv)[0]
         if self.faces.shape != (nF * 4 ** int(inputs.levels), 3):
             raise ValueError(f"fine faces {self.faces.shape} do not fit {nF} base faces at {inputs.levels} levels")
-        check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}'")
+        check_uv_range(inputs.base_corner_uv, f"UV map '{inputs.uv_name}'", resolution=spec.resolution)
         fine_uv = fine_corner_uvs(inputs.base_corner_uv, inputs.levels)
         r = self.raster = rasterise(fine_uv, spec.resolution)
         if r.n_covered == 0:

@@ -54,16 +54,20 @@ def fine_corner_uvs(base_corner_uv: np.ndarray, levels: int) -> np.ndarray:
 
 def check_uv_range(base_corner_uv: np.ndarray, uv_name: str = "the UV map", *, resolution: int = 256) -> None:
     """Refuse UVs outside the unit square (UDIM tiles are not supported), naming the share of
-    the UV area outside, in texels of a ``resolution`` grid.
+    the UV area outside, in texels of a ``resolution`` grid (the map's).
 
-    The share is measured by rasterising the base triangles on a grid that covers all of their
-    UVs (coarser for a layout spread over many tiles, so the count stays bounded).
+    UVs less than half a texel of the map beyond the square's edges are on it: no texel centre
+    lies outside, so the map loses nothing (Blender's own unwraps put seams at 1 + 1.2e-7, the
+    float32 rounding, e.g. a cylinder's).  The share is measured by rasterising the base
+    triangles on a grid that covers all of their UVs (coarser for a layout spread over many
+    tiles, so the count stays bounded).
     """
     from .raster import rasterise  # raster imports nothing from here; keeps load light
 
     uv = np.asarray(base_corner_uv, dtype=np.float64)
     lo, hi = uv.min(axis=(0, 1)), uv.max(axis=(0, 1))
-    if lo.min() >= 0.0 and hi.max() <= 1.0:
+    edge = 0.5 / int(resolution)
+    if lo.min() >= -edge and hi.max() <= 1.0 + edge:
         return
     origin = np.floor(lo)
     extent = float(np.max(np.ceil(hi) - origin))  # >= 2 here: the grid spans whole tiles

@@ -253,7 +253,8 @@ def test_generate_refuses_loose_vertices_and_near_degenerate_faces(env):
 
     V, F = grid(8)
     loose = _grid_object(bpy, "Loose", np.vstack([V, [[5.0, 5.0, 0.0]]]), F)
-    with pytest.raises(MeshError, match=r"1 loose vertices .*vertex 64.*Delete Loose"):
+    loose.data.name = "Grid.001"  # the message names the object the user picked, not its mesh data
+    with pytest.raises(MeshError, match=r"^'Loose' has 1 loose vertices .*vertex 64.*Delete Loose"):
         api.generate(loose, frame=1)
     assert len(loose.cwf.keyframes) == 0 and not loose.data.attributes.get("cwf_k0_omega")
     # a sliver: move one vertex onto the opposite edge's line up to float32-like rounding

@@ -158,6 +158,27 @@ def test_quad_sheet_with_hand_made_uvs_matches_its_pc2_bake(registered_extension
         assert st["seam_vertices"] == 0
 
 
+def test_a_subdivided_cylinders_own_uvs_bake(registered_extension, factory_scene, tmp_path):
+    """A cylinder with a Subdivision applied has its UV seam at U = 1 + 1.2e-7 (float32 rounding):
+    on the square's edge, not outside it (it was refused as "UVs outside 0..1 ... 0.0% of its
+    texels")."""
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api
+
+    bpy.ops.mesh.primitive_cylinder_add(vertices=16, depth=2, end_fill_type="NOTHING")
+    tube = bpy.context.active_object
+    tube.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    bpy.ops.object.modifier_apply(modifier="Subdivision")
+    uv = np.empty(len(tube.data.loops) * 2)
+    tube.data.uv_layers.active.data.foreach_get("uv", uv)
+    assert uv.max() > 1.0  # what this test is about
+    api.generate(tube, axis=(0, 0, 1), wavelength=0.5, amplitude=0.02, frame=1)
+    api.edit(tube, frame=3, rotate_deg=45)
+    api.solve(tube, guide_frames=3)
+    res = api.bake(tube, mode="MAPS", levels=1, resolution=128, frames=(1, 3), out=str(tmp_path / "maps"))
+    assert res.n_frames == 3 and (tmp_path / "maps" / "Cylinder_height.0003.exr").is_file()
+
+
 def test_uv_map_by_name_and_corner_uvs_follow_the_triangulation(registered_extension, factory_scene):
     import bpy
     from complex_wrinkle_fields.cwf_addon import bridge, maps

@@ -71,3 +71,19 @@ def test_uvs_outside_the_unit_square_are_refused_naming_the_share(mod):
     assert "UDIM" in str(exc.value) and "'UVMap'" in str(exc.value)
     with pytest.raises(MeshError, match="NaN"):
         mod.fine_corner_uvs(np.full((1, 3, 2), np.nan), 1)
+
+
+def test_uvs_within_half_a_texel_of_the_edge_are_on_it(mod):
+    """Blender's unwraps put seams at 1 + 1.2e-7 (float32): no texel centre lies outside, nothing
+    is refused; half a texel of the map's resolution or more beyond the edge is."""
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    def tri(u):
+        return np.array([[[0.0, 0.0], [u, 0.0], [0.0, 1.0]]])
+
+    mod.check_uv_range(tri(1.0 + 1.2e-7), resolution=16384)
+    mod.check_uv_range(tri(1.0 + 0.49 / 2048), resolution=2048)
+    mod.check_uv_range(tri(1.0) - 0.49 / 2048, resolution=2048)
+    for u, res in ((1.0 + 0.51 / 2048, 2048), (1.0 + 0.49 / 2048, 4096)):
+        with pytest.raises(MeshError, match=r"UVs outside 0\.\.1"):
+            mod.check_uv_range(tri(u), resolution=res)
