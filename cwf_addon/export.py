@@ -97,6 +97,37 @@ def _map_properties(result: bpy.types.Object, source: bpy.types.Object) -> Itera
                 del result[k]
 
 
+def _internal(key: str) -> bool:
+    from .material_maps import TAG
+
+    return key.startswith("_cwf_") or key == TAG
+
+
+@contextlib.contextmanager
+def _internals_hidden(result: bpy.types.Object) -> Iterator[None]:
+    """The add-on's own ID properties (keyframes' inner 1-forms, the solve, fingerprints, the
+    materials' maps records) out of the exported object, mesh and materials while they are
+    exported: both exporters write every custom property, these are of no use outside Blender (the
+    USD exporter warned once per array and frame: 160 lines for 4 keyframes x 40 frames).  They
+    are kept on a hidden Text meanwhile (a copy of an ID property keeps its types exactly) and put
+    back, also on error."""
+    owners = [result, result.data] + [s.material for s in result.material_slots if s.material is not None]
+    hold = bpy.data.texts.new(".cwf_export_hold")
+    moved: list[tuple[bpy.types.ID, str, str]] = []
+    try:
+        for owner in dict.fromkeys(owners):  # a material in two slots once
+            for key in [k for k in owner.keys() if _internal(k)]:
+                slot = f"{len(moved)}"
+                hold[slot] = owner[key]
+                del owner[key]
+                moved.append((owner, key, slot))
+        yield
+    finally:
+        for owner, key, slot in moved:
+            owner[key] = hold[slot]
+        bpy.data.texts.remove(hold)
+
+
 def check_path(path: str | os.PathLike[str]) -> tuple[Path, str]:
     """``(absolute path, 'USD' | 'ALEMBIC')`` of an export to ``path`` ('//' = next to the .blend);
     :class:`SettingError` for another extension."""
@@ -130,7 +161,7 @@ def export(obj: bpy.types.Object, path: str | os.PathLike[str]) -> Path:
     bake_scene.ensure_folder(target.parent)
     tmp = target.with_name(f".{target.stem}.partial{target.suffix}")
     try:
-        with _only_selected(result, frames), _map_properties(result, source):
+        with _only_selected(result, frames), _map_properties(result, source), _internals_hidden(result):
             _run(kind, tmp, frames)
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise BakeError(f"Blender's {kind} exporter wrote nothing to {target}")

@@ -24,7 +24,9 @@ out = {"n_meshes": len(meshes), "path": str(meshes[0].GetPath()), "samples": pts
        "points": {str(f): [list(map(float, p)) for p in pts.Get(f)] for f in map(int, sys.argv[2].split(","))},
        "xform": [list(map(float, r)) for r in UsdGeom.Xformable(meshes[0]).ComputeLocalToWorldTransform(1)],
        "user": {a.GetName(): a.Get() for p in stage.Traverse() for a in p.GetAttributes()
-                if a.GetName().startswith("userProperties:cwf_maps")}}
+                if a.GetName().startswith("userProperties:cwf_maps_")},
+       "internal": sorted({a.GetName() for p in stage.Traverse() for a in p.GetAttributes()
+                           if a.GetName().startswith("userProperties:_cwf_") or a.GetName() == "userProperties:cwf_maps"})}
 print(json.dumps(out))
 """
 
@@ -96,6 +98,10 @@ def test_a_maps_bake_exports_the_object_itself_with_its_maps(baked, tmp_path):
         ev = ball.evaluated_get(bpy.context.evaluated_depsgraph_get())
         played[f] = np.array([v.co[:] for v in ev.data.vertices])
     api.bake(ball, mode="MAPS", resolution=128, levels=1, frames=(1, 9), out="//maps", use_maps=True)
+    owners = [ball, ball.data, *(s.material for s in ball.material_slots)]
+    internals = {(o.name, k): _idprop(o[k]) for o in owners for k in o.keys() if k.startswith("_cwf_") or k == "cwf_maps"}
+    assert {k for _o, k in internals} >= {"_cwf_solve", "_cwf_fingerprint", "cwf_maps", "_cwf_maps_prev"}
+    texts = len(bpy.data.texts)
     path = api.export(ball, str(tmp_path / "base.usdc"))
     proc = subprocess.run([sys.executable, "-c", READ_USD, str(path), ",".join(map(str, FRAMES))],
                           capture_output=True, text=True, timeout=120)
@@ -108,6 +114,19 @@ def test_a_maps_bake_exports_the_object_itself_with_its_maps(baked, tmp_path):
     assert got["user"]["userProperties:cwf_maps_normal"].endswith("maps/Ball_normal.####.png")
     assert got["user"]["userProperties:cwf_maps_sidecar"].endswith("maps/Ball_maps.json")
     assert "cwf_maps_height" not in ball  # the properties were there for the export only
+    assert got["internal"] == []  # the add-on's own properties stay in Blender ...
+    assert {(o.name, k): _idprop(o[k]) for o in owners for k in o.keys()
+            if k.startswith("_cwf_") or k == "cwf_maps"} == internals  # ... exactly as they were
+    assert len(bpy.data.texts) == texts
+
+
+def _idprop(v):
+    """An ID property as plain values with its array types (a copy must keep 'f' arrays 'f')."""
+    if hasattr(v, "to_dict"):
+        return {k: _idprop(v[k]) for k in v.keys()}
+    if hasattr(v, "typecode"):
+        return (v.typecode, tuple(v.to_list()))
+    return v
 
 
 def test_alembic_holds_the_cache_positions_and_shape_keys_export_too(baked, tmp_path):
