@@ -314,9 +314,10 @@ def _keyframes_and_solve(api, guards, np, obj, scene, args: argparse.Namespace, 
     if args.keyframes_every is not None:
         if len(obj.cwf.keyframes):  # as --generate: the keyframes are made anew
             api.clear(obj)
+        made: dict = {}
         kfs = api.keyframes_from_deformation(obj, frames=args.frames, every=args.keyframes_every, solve=False,
-                                             **size, **comp)
-        say(f"{len(kfs)} compression keyframes at frames {', '.join(str(k.frame) for k in kfs)}")
+                                             info=made, **size, **comp)
+        say(f"{len(kfs)} compression keyframes at frames {', '.join(str(k.frame) for k in kfs)}{_empties(made)}")
     if args.edit_rotate is not None:
         if not len(obj.cwf.keyframes):
             raise CLIError(f"'{obj.name}' has no keyframe to edit: add --generate")
@@ -345,6 +346,17 @@ def _keyframes_and_solve(api, guards, np, obj, scene, args: argparse.Namespace, 
         summary["solve_s"] = round(time.perf_counter() - t, 2)
         say(f"solved in {summary['solve_s']} s")
     return summary
+
+
+def _empties(made: dict) -> str:
+    """What the keyframes-from-cloth line adds about the frames without compression (``info``)."""
+    def frames(fs: list[int]) -> str:
+        return f"frame{'s' if len(fs) > 1 else ''} {', '.join(map(str, fs))}"
+
+    out = f"; {frames(made['empty'])} without compression (no wrinkles there)" if made["empty"] else ""
+    if made["skipped"]:
+        out += f"; {frames(made['skipped'])} without compression and without a keyframe (one of a run has one)"
+    return out
 
 
 def _rest(text: str):

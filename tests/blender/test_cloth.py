@@ -830,7 +830,8 @@ def test_command_line_makes_keyframes_from_the_cloth(cloth_env, tmp_path):
     r = run("--object", "Sheet", "--keyframes-every", "10", "--frames", "1-20", "--auto-size", "--guide-frames", "5",
             "--compression-gain", "5", "--mode", "none", "--save", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "cwf: 3 compression keyframes at frames 1, 11, 20" in r.stdout and "cwf: solved in" in r.stdout
+    assert "cwf: 3 compression keyframes at frames 1, 11, 20; frame 1 without compression (no wrinkles there)\n" in r.stdout
+    assert "cwf: solved in" in r.stdout
     bpy.ops.wm.open_mainfile(filepath=str(out))
     obj = bpy.data.objects["Sheet"]
     assert [(k.frame, k.generated.direction, k.generated.gain) for k in obj.cwf.keyframes] == [
