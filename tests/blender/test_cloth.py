@@ -607,7 +607,7 @@ def test_cloth_keyframes_are_ordinary_keyframes_and_keep_their_source(cloth_env,
     api.add_patch(obj, faces=np.arange(10), rotate_deg=45.0, keyframe=i21)
     edited = api.edit(obj, frame=25, keyframe=i21)
     assert edited.source_uid == obj.cwf.keyframes[i21].uid and edited.generated.direction == ""
-    with pytest.raises(api.KeyframeError, match=r"frames 25 are edited keyframes"):
+    with pytest.raises(api.KeyframeError, match=r"^'[^']+': the keyframe at frame 25 is edited \(Create Edited Keyframe\): remove it first"):
         api.keyframes_from_deformation(obj, frames=(5, 25), every=10, replace=True, solve=False)
     api.remove_keyframe(obj, next(i for i, k in enumerate(obj.cwf.keyframes) if k.frame == 25))
     # replaced: the generated ones on those frames keep their patches
@@ -734,7 +734,7 @@ def test_the_panel_regenerates_from_the_cloth_over_generated_keyframes(cloth_env
     g.keyframe_every = 4  # frames 1, 5, 9, 13, 17, 20: the keyframe at 11 is not on them
     assert button() == ("Keyframes from Cloth", False)
     g.keyframe_every = 10
-    with pytest.raises(RuntimeError, match="already has keyframes at frames 11"):
+    with pytest.raises(RuntimeError, match="already has a keyframe at frame 11: remove it, replace it"):
         bpy.ops.cwf.keyframes_from_cloth(solve=False)  # what the old button did
     assert bpy.ops.cwf.keyframes_from_cloth(solve=False, replace=True) == {"FINISHED"}  # the new one
     assert sorted((k.frame, k.uid == uid) for k in obj.cwf.keyframes) == [(1, False), (11, True), (20, False)]
@@ -752,7 +752,7 @@ def test_the_panel_regenerates_from_the_cloth_over_generated_keyframes(cloth_env
     assert [k.frame for k in obj.cwf.keyframes if k.source_uid >= 0] == [20]
     assert hints.cloth_frames_taken(obj, 10) == [1, 11]
     before = sorted((k.frame, k.uid) for k in obj.cwf.keyframes)
-    with pytest.raises(RuntimeError, match="The keyframes at frames 20 are edited keyframes"):
+    with pytest.raises(RuntimeError, match="the keyframe at frame 20 is edited .*: remove it first"):
         bpy.ops.cwf.keyframes_from_cloth(solve=False, replace=True)
     assert sorted((k.frame, k.uid) for k in obj.cwf.keyframes) == before
 
