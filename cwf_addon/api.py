@@ -127,6 +127,15 @@ def _editable(obj: bpy.types.Object | str) -> bpy.types.Object:
         raise CWFError(f"'{obj.name}' is a bake result: work on its source '{obj.cwf_bake.source.name}'")
     if obj.library is not None or obj.data.library is not None:
         raise CWFError(f"'{obj.name}' or its mesh is linked from a library: make it local first")
+    others = sorted(o.name for o in bpy.data.objects if o.data == obj.data and o != obj)
+    if others:  # the keyframes' data and the solve are stored in the mesh, under each object's own ids
+        listed = ", ".join(f"'{n}'" for n in others[:5]) + (f" and {len(others) - 5} more" if len(others) > 5 else "")
+        raise MeshError(
+            f"'{obj.name}' shares its mesh '{obj.data.name}' with {listed} (a linked duplicate): the wrinkles are "
+            "stored in the mesh, so one object's keyframes and solve would overwrite the other's. Give it its own "
+            "mesh first (Object > Relations > Make Single User > Object & Data, or the user count in the Object "
+            "Data properties)"
+        )
     return obj
 
 
@@ -166,9 +175,13 @@ def _keyframe(obj: bpy.types.Object, keyframe: int | None):
     return cwf.keyframes[int(i)]
 
 
-def _free_frame(obj: bpy.types.Object, frame: object) -> int:
-    if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)):
-        raise SettingError(f"Frame must be an integer scene frame, got {frame!r}")
+def _free_frame(obj: bpy.types.Object, frame: object, what: str = "") -> int:
+    """``frame`` checked (an integer in Blender's frame range: a keyframe beyond it could not be
+    baked, one beyond 32 bits not even stored) and free on ``obj``; ``what``: how it was made."""
+    try:
+        frame = settings.check("frame", frame)
+    except SettingError as exc:
+        raise SettingError(f"{exc}{what}") from None
     if any(k.frame == frame for k in obj.cwf.keyframes):
         raise KeyframeError(f"There is already a keyframe at frame {frame} on '{obj.name}': remove it or pick another frame")
     return int(frame)
@@ -342,7 +355,7 @@ def _generate_inputs(obj: bpy.types.Object, direction: str, wavelength: float, a
     M = _linear_part(obj, direction)
     uniform = workflow.is_uniform(M)
     scale = _object_scale(obj)
-    if auto_size:
+    if settings.check("auto_size", auto_size):
         wavelength, amplitude = workflow.auto_size(snap.mesh, scale, None if uniform else M)
     edges = workflow.check_wavelength(snap.mesh, wavelength, M, obj.name)
     mask = bridge.vertex_group_weights(obj, mask_group) if mask_group else None
@@ -652,7 +665,7 @@ def add_patch(
         "amp_scale": settings.check("amp_scale", amp_scale),
         "radius": settings.check("radius", radius),
         "interface": settings.check("interface", interface),
-        "keep_amp_freq": bool(keep_amp_freq),
+        "keep_amp_freq": settings.check("keep_amp_freq", keep_amp_freq),
     }
     kf = _keyframe(obj, keyframe)
     if vertex_group is not None and faces is not None:
@@ -705,7 +718,9 @@ def edit(
             "for a global edit (a keyframe without patches)"
         )
     checked = {k: settings.check("global_rotate_deg" if k == "rotate_deg" else k, v) for k, v in overrides.items()}
-    frame = _free_frame(obj, src.frame + obj.cwf.edit_frame_offset if frame is None else frame)
+    frame = (_free_frame(obj, frame) if frame is not None else
+             _free_frame(obj, src.frame + obj.cwf.edit_frame_offset,
+                         f" (the source keyframe's frame {src.frame} + Frame Offset {obj.cwf.edit_frame_offset})"))
     snap = _snapshot(obj)
     before = {k: getattr(src, f"edit_{k}") for k in checked}
     for k, v in checked.items():

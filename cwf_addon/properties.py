@@ -53,6 +53,7 @@ def setting_property(name: str, **overrides):
     default."""
     s = SETTINGS[name]
     kw: dict = {"name": s.label, "description": s.description, "default": s.default}
+    kw.update({k: overrides.pop(k) for k in ("default",) if k in overrides})  # e.g. a panel's own default
     if s.kind is bool:  # a switch: no range
         return BoolProperty(**kw, **overrides)
     if s.kind is str and s.choices:  # an enum: Blender offers only the choices
@@ -88,14 +89,7 @@ PREVIEW_COLOR_ITEMS = [
 def auto_size_property(default: bool) -> BoolProperty:
     """Generate's "Size from Mesh": on in the panel (fits any model's scale), off for a script
     calling the operator with its own wavelength (the panel's value is copied in by ``invoke``)."""
-    return BoolProperty(
-        name="Size from Mesh",
-        description=(
-            "Wavelength of four of the mesh's edges and an amplitude of a twentieth of it (folds a tenth of the "
-            "wavelength deep: fabric gathered by 2.5%), so the wrinkles fit any model's scale; off: the values below"
-        ),
-        default=default,
-    )
+    return setting_property("auto_size", default=default)
 
 
 def copy_remembered(op: bpy.types.Operator, context: bpy.types.Context, names: dict[str, str]) -> None:
@@ -220,12 +214,7 @@ class CWF_PG_patch(PatchSettings, bpy.types.PropertyGroup):
     n_seed_faces: IntProperty(name="Seed Faces", min=0)  # type: ignore[valid-type]
     # the patch's Rotate as an angle in the UI's rotation unit (the mixin's rotate_deg stores it)
     rotate: _degrees_proxy("rotate_deg", "Rotate", "Turn the wrinkles about the surface normal in this patch")  # type: ignore[valid-type]
-    keep_amp_freq: BoolProperty(  # type: ignore[valid-type]
-        name="Keep Amplitude x Frequency",
-        description="Divide the amplitude by the frequency scale so a*|omega| stays constant",
-        default=False,
-        update=_refresh_preview,
-    )
+    keep_amp_freq: setting_property("keep_amp_freq", update=_refresh_preview)  # type: ignore[valid-type]
 
 
 class CWF_PG_generated(bpy.types.PropertyGroup):

@@ -173,6 +173,10 @@ _ALL = (
             lo=0.0, lo_open=True, soft_lo=0.001, soft_hi=10.0, unit="LENGTH"),
     Setting("amplitude", "Amplitude", "Wrinkle height (scene units)", 0.25 * AMPLITUDE_PER_WAVELENGTH, lo=0.0,
             soft_hi=1.0, unit="LENGTH"),
+    Setting("auto_size", "Size from Mesh",
+            "Wavelength of four of the mesh's edges and an amplitude of a twentieth of it (folds a tenth of the "
+            "wavelength deep: fabric gathered by 2.5%), so the wrinkles fit any model's scale; off: the values below",
+            False, kind=bool),
     # patch and global edit operations
     Setting("rotate_deg", "Rotate", "Rotate the wrinkle direction about the normal (degrees)", 90.0,
             lo=-360.0, hi=360.0),
@@ -181,6 +185,8 @@ _ALL = (
     Setting("freq_scale", "Frequency Scale", "Multiply the wrinkle frequency (1/wavelength)", 1.0,
             lo=0.05, hi=20.0),
     Setting("amp_scale", "Amplitude Scale", "Multiply the wrinkle amplitude", 1.0, lo=0.0, hi=20.0),
+    Setting("keep_amp_freq", "Keep Amplitude x Frequency",
+            "Divide the amplitude by the frequency scale so a*|omega| stays constant", False, kind=bool),
     Setting("radius", "Radius", "Edge-neighbour rings added to the patch's seed faces", 0, kind=int, lo=0, hi=64),
     Setting("interface", "Interface Width", "Rings of faces around the patch where the edit blends into the surroundings",
             2, kind=int, lo=0, hi=64),

@@ -170,8 +170,8 @@ def round_phase_global(
     H = knoppel_hermitian(mesh, omega, amp)
     mA = mesh.vertex_area
     active = amp > 0
-    if not active.any():
-        raise ValueError("cannot round a phase: the amplitude is zero everywhere")
+    if not active.any():  # no wrinkles (an amplitude of 0: wrinkles faded out): z = a e^{i theta} = 0 for any phase
+        return np.zeros(mesh.nV, dtype=np.complex128)
     # Zero-amplitude vertices decouple (their rows of H vanish) and would attract the smallest
     # eigenvector, so the problem is solved on the amplitude's support, per connected piece
     # (each piece has its own free phase).  With a > 0 on a connected mesh this is one solve.

@@ -108,7 +108,7 @@ BAD = [
     ("generate", {"direction": "DIAGONAL"}, "SettingError", "must be one of AXIS, VIEW, CURVATURE, PICKED"),
     ("generate", {"axis": (0, 0, 0)}, "SettingError", "finite non-zero 3-vector"),
     ("generate", {"frame": 1}, "KeyframeError", "already a keyframe at frame 1"),
-    ("generate", {"frame": 2.5}, "SettingError", "integer scene frame"),
+    ("generate", {"frame": 2.5}, "SettingError", r"Frame \(frame\) must be an integer in -1048574\.\.1048574, got 2\.5"),
     ("generate", {"mask_group": "nope"}, "MeshError", "no vertex group 'nope'"),
     ("generate", {"wavelength": 1e-9}, "SettingError", r"Wavelength \(wavelength\) 1e-09 is [0-9.e-]+ edges of 'Sphere' "
      r"\(median edge 0.518\): even the finest bake \(6 levels, 64 fine edges per edge\) cannot show"),
@@ -468,6 +468,97 @@ def test_a_non_uniform_scale_is_refused_for_directions_found_in_the_mesh(env):
                                            r"in the mesh's own space.*Apply > Scale"):
         api.generate(obj, direction="CURVATURE", wavelength=0.5, frame=1)
     assert len(obj.cwf.keyframes) == 0
+
+
+def test_a_linked_duplicate_is_refused_before_it_overwrites_the_others_wrinkles(env):
+    """Alt+D: two objects on one mesh.  The keyframes' data and the solve live in the mesh under
+    each object's own ids, so B's Generate overwrote A's keyframe (seen by an exploratory test):
+    every writing step refuses an object whose mesh another object uses, and changes nothing."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import MeshError
+
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2)
+    a = bpy.context.active_object
+    a.name = "A"
+    api.generate(a, axis=(1, 0, 0), wavelength=0.4, amplitude=0.02, frame=1)
+    b = a.copy()  # a linked duplicate: its own object (with A's keyframe list), A's mesh
+    b.name = "B"
+    bpy.context.collection.objects.link(b)
+    attrs = sorted(at.name for at in a.data.attributes)
+    for step in (lambda o: api.generate(o, axis=(0, 1, 0), wavelength=0.6, frame=5),
+                 lambda o: api.edit(o, frame=20, rotate_deg=90), lambda o: api.add_keyframe(o, 30),
+                 lambda o: api.solve(o, guide_frames=3), lambda o: api.remove_keyframe(o, 0)):
+        for obj, other in ((b, "'A'"), (a, "'B'")):
+            with pytest.raises(MeshError, match=rf"^'{obj.name}' shares its mesh '{a.data.name}' with {other} "
+                                                r"\(a linked duplicate\).*Make Single User"):
+                step(obj)
+    assert sorted(at.name for at in a.data.attributes) == attrs and len(a.cwf.keyframes) == len(b.cwf.keyframes) == 1
+    b.data = a.data.copy()  # Make Single User: both go on, each on its own mesh
+    api.edit(b, frame=20, rotate_deg=90)
+    api.edit(a, frame=20, freq_scale=1.5)
+    assert len(a.cwf.keyframes) == len(b.cwf.keyframes) == 2
+
+
+def test_a_frame_beyond_blenders_range_is_refused_before_anything_changes(env):
+    """A frame of 2**31 raised Blender's own ValueError after the keyframe's data was written (a
+    half-made keyframe on frame 1); 5,000,000 was accepted and refused only at the bake."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2)
+    ball = bpy.context.active_object
+    api.generate(ball, axis=(1, 0, 0), wavelength=0.4, amplitude=0.02, frame=1)
+    attrs = sorted(a.name for a in ball.data.attributes)
+    message = r"^Frame \(frame\) must be an integer in -1048574\.\.1048574, got "
+    for step, got in ((lambda: api.edit(ball, frame=2**31, rotate_deg=30), "2147483648$"),
+                      (lambda: api.edit(ball, frame=5_000_000, rotate_deg=30), "5000000$"),
+                      (lambda: api.add_keyframe(ball, -2_000_000), "-2000000$"),
+                      (lambda: api.generate(ball, axis=(0, 1, 0), wavelength=0.4, frame=10**7), "10000000$"),
+                      (lambda: api.edit(ball, frame=2.5, rotate_deg=30), r"2\.5$")):
+        with pytest.raises(SettingError, match=message + got):
+            step()
+    ball.cwf.edit_frame_offset = 1_100_000
+    with pytest.raises(SettingError, match=message + r"1100001 \(the source keyframe's frame 1 \+ Frame Offset 1100000\)$"):
+        api.edit(ball, rotate_deg=30)
+    assert len(ball.cwf.keyframes) == 1 and sorted(a.name for a in ball.data.attributes) == attrs
+
+
+def test_an_amplitude_of_zero_is_a_keyframe_without_wrinkles(env):
+    """amplitude >= 0 and amp_scale 0..20 are the domains: 0 (wrinkles faded out) was refused with
+    'cannot round a phase: the amplitude is zero everywhere'."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.cwf_addon import bridge
+    from complex_wrinkle_fields.pipeline.errors import SolveError
+
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2)
+    ball = bpy.context.active_object
+    api.generate(ball, axis=(1, 0, 0), wavelength=0.4, amplitude=0.02, frame=1)
+    api.edit(ball, frame=9, amp_scale=0.0)  # a global fade-out
+    api.solve(ball, guide_frames=3)
+    sol = state.read_solution(ball)
+    assert np.abs(sol.z[0][0]).max() > 0.01 and np.abs(sol.z[0][-1]).max() == 0.0
+    api.clear(ball)
+    api.generate(ball, axis=(1, 0, 0), wavelength=0.4, amplitude=0.0, frame=1)
+    assert not state.read_keyframe(ball, bridge.snapshot(ball), ball.cwf.keyframes[0].uid).z.any()
+    api.edit(ball, frame=9, amp_scale=2.0)
+    with pytest.raises(SolveError, match="both keyframes have zero amplitude"):  # nothing to interpolate
+        api.solve(ball, guide_frames=3)
+
+
+def test_switches_take_a_bool_only(env):
+    """'no' was read as on (a non-empty string is truthy): Size from Mesh replaced the typed wavelength."""
+    bpy, api, state = env
+    from complex_wrinkle_fields.pipeline.errors import SettingError
+
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2)
+    ball = bpy.context.active_object
+    with pytest.raises(SettingError, match=r"^Size from Mesh \(auto_size\) must be True or False, got 'no'$"):
+        api.generate(ball, axis=(1, 0, 0), wavelength=0.4, auto_size="no", frame=1)
+    assert len(ball.cwf.keyframes) == 0
+    api.generate(ball, axis=(1, 0, 0), wavelength=0.4, auto_size=np.bool_(False), frame=1)
+    with pytest.raises(SettingError, match=r"^Keep Amplitude x Frequency \(keep_amp_freq\) must be True or False, got 1$"):
+        api.add_patch(ball, faces=[0, 1], keep_amp_freq=1)
+    assert len(ball.cwf.keyframes[0].patches) == 0
 
 
 def test_a_non_manifold_vertex_is_refused_at_generate(env):

@@ -81,8 +81,8 @@ def test_global_rounding_recovers_plane_wave_and_conventions():
     assert np.abs(za - z).max() < 1e-8
     with pytest.raises(ValueError, match="phase_convention"):
         round_phase_global(m, omega, np.abs(z), phase_convention="x")
-    with pytest.raises(ValueError, match="zero everywhere"):
-        round_phase_global(m, omega, np.zeros(m.nV))
+    zero = round_phase_global(m, omega, np.zeros(m.nV))  # no wrinkles: z = 0 whatever the phase
+    assert zero.shape == (m.nV,) and zero.dtype == np.complex128 and not zero.any()
 
 
 def test_global_rounding_zero_amplitude_and_pieces():
