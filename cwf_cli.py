@@ -213,7 +213,7 @@ def _pick_object(bpy, name: str | None):
     if name:
         obj = bpy.data.objects.get(name)
         if obj is None:
-            meshes = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH")[:20]) or "none"
+            meshes = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH" and not o.cwf_bake.is_result)[:20]) or "none"
             raise CLIError(f"no object named '{name}' (mesh objects: {meshes})")
         return obj
     obj = bpy.context.view_layer.objects.active
@@ -422,7 +422,7 @@ def run(args: argparse.Namespace, log: Callable[[str], None] | None = None) -> d
     scene = bpy.context.scene
     obj = _pick_object(bpy, args.object)
     if obj.type != "MESH":
-        raise CLIError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
+        raise CLIError(f"'{obj.name}' is {'an' if obj.type[0] in 'AEIOU' else 'a'} {obj.type.lower()}, not a mesh")
     if obj.cwf_bake.is_result:
         raise CLIError(f"'{obj.name}' is a bake result; pass its source object")
     if args.render != "none" and scene.camera is None and not args.add_camera:

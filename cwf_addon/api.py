@@ -104,13 +104,13 @@ def _object(obj: bpy.types.Object | str) -> bpy.types.Object:
     if isinstance(obj, str):
         found = bpy.data.objects.get(obj)
         if found is None:
-            names = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH")[:20]) or "none"
+            names = ", ".join(sorted(o.name for o in bpy.data.objects if o.type == "MESH" and not o.cwf_bake.is_result)[:20]) or "none"
             raise CWFError(f"No object named '{obj}' in this .blend (mesh objects: {names})")
         obj = found
     if obj is None:
         raise CWFError("No object given")
     if obj.type != "MESH":
-        raise MeshError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
+        raise MeshError(f"'{obj.name}' is {'an' if obj.type[0] in 'AEIOU' else 'a'} {obj.type.lower()}, not a mesh")
     if obj.mode != "OBJECT":
         raise CWFError(
             f"'{obj.name}' is in {obj.mode.replace('_', ' ').title()} Mode: switch it to Object Mode first "

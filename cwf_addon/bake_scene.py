@@ -113,7 +113,8 @@ def _check_topology(obj: bpy.types.Object, fingerprint: str | None) -> None:
     if fingerprint and fingerprint != bridge.topology_fingerprint(obj.data):
         raise BakeError(
             f"The topology of '{obj.name}' changed since the solve (vertices, edges or faces were "
-            "added, removed or reordered): solve again before baking"
+            "added, removed or reordered): the solve and the keyframes no longer fit the mesh. Undo the mesh "
+            "edit, or remove the keyframes and generate new ones"
         )
 
 
@@ -274,7 +275,7 @@ def bake_request(obj: bpy.types.Object, request: BakeRequest | None = None, **va
     if request.mode == "MAPS" and obj is not None and obj.type == "MESH":
         from . import maps
 
-        maps.uv_map_name(obj.data, request.uv_map)  # no UV map, or not that one: refused before any work
+        maps.uv_map_name(obj.data, request.uv_map, obj.name)  # no UV map, or not that one: refused before any work
     return request
 
 

@@ -76,6 +76,8 @@ def check_save_target(target: str | os.PathLike[str] | None = None) -> Path:
     target = target.expanduser().resolve()
     if target.is_dir():
         raise SaveError(f"cannot save to {target}: it is a folder; give the path of a .blend file")
+    if target.suffix.lower() != ".blend":  # Blender would write a .blend under any name: a typo'd path
+        raise SaveError(f"cannot save to {target}: give the path of a .blend file (ending in .blend)")
     if not target.parent.is_dir():
         raise SaveError(f"cannot save {target}: the folder {target.parent} does not exist")
     if not os.access(target.parent, os.W_OK | os.X_OK):

@@ -38,18 +38,20 @@ __all__ = ["uv_map_name", "corner_loops", "corner_uvs", "corner_frames", "map_in
 
 log = logging.getLogger(__name__)
 
-def uv_map_name(me: bpy.types.Mesh, name: str | None = None) -> str:
+def uv_map_name(me: bpy.types.Mesh, name: str | None = None, owner: str = "") -> str:
     """The UV map to bake into: ``name``, or the active one.  Raises :class:`MeshError` for a mesh
-    without UV maps or an unknown name (listing the UV maps there are)."""
+    without UV maps or an unknown name (listing the UV maps there are), naming the object
+    ``owner`` too when its mesh has another name (the object is what the user picked)."""
     layers = me.uv_layers
     names = [u.name for u in layers]
+    what = f"Mesh '{me.name}'" + (f" of '{owner}'" if owner and owner != me.name else "")
     if not names:
-        raise MeshError(f"Mesh '{me.name}' has no UV map: unwrap it first (UV > Unwrap or Smart UV Project)")
+        raise MeshError(f"{what} has no UV map: unwrap it first (UV > Unwrap or Smart UV Project)")
     if name is None:
         active = layers.active
         return active.name if active is not None else names[0]
     if name not in names:
-        raise MeshError(f"Mesh '{me.name}' has no UV map '{name}' (its UV maps: {', '.join(names)})")
+        raise MeshError(f"{what} has no UV map '{name}' (its UV maps: {', '.join(names)})")
     return name
 
 
@@ -190,7 +192,7 @@ def map_inputs(obj: bpy.types.Object, spec: MapSpec, *, levels: int, scale: floa
     ``static_frames=False`` (a deforming base) leaves the tangent frames to each frame.
     """
     me = obj.data
-    uv = uv_map_name(me, spec.uv_map)
+    uv = uv_map_name(me, spec.uv_map, obj.name)
     snap = snap or bridge.snapshot(obj)
     loops = corner_loops(me, snap)
     frames = corner_frames(me, loops, uv) if "normal" in spec.maps and static_frames else None

@@ -111,7 +111,7 @@ def check_fingerprint(obj: bpy.types.Object, snap: MeshSnapshot | None = None) -
     current = snap.fingerprint if snap is not None else topology_fingerprint(me)
     if stored and stored != current:
         raise StaleDataError(
-            f"The mesh '{me.name}' was edited (vertices, edges or faces added, removed or reordered) "
+            f"The mesh of '{obj.name}' was edited (vertices, edges or faces added, removed or reordered) "
             "since its wrinkle keyframes were made: the stored CWF data no longer fits. "
             "Undo the mesh edit, or remove the keyframes and generate new ones"
         )

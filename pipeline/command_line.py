@@ -34,15 +34,18 @@ __all__ = ["PREFIX", "frame_range", "glue_values", "add_verbosity", "log_level",
 #: every line a command prints starts with it
 PREFIX = "cwf"
 _RANGE = re.compile(r"\s*(-?\d+)\s*(?:-|:|\.\.)\s*(-?\d+)\s*")
+_SINGLE = re.compile(r"\s*-?\d+\s*")  # one frame: N is N-N
 _HANDLER_TAG = "_cwf_command_line"
 
 
 def frame_range(text: str) -> tuple[int, int]:
     """argparse type of a frame range ``A-B`` (also ``A:B``, ``A..B``; negative frames allowed:
-    ``-10-20``, ``-5--1``), first <= last."""
+    ``-10-20``, ``-5--1``), first <= last; one frame ``N`` is ``N-N``."""
+    if _SINGLE.fullmatch(text):
+        return int(text), int(text)
     m = _RANGE.fullmatch(text)
     if not m or int(m[2]) < int(m[1]):
-        raise argparse.ArgumentTypeError(f"frame range must look like 1-200 (first <= last), got {text!r}")
+        raise argparse.ArgumentTypeError(f"frame range must look like 1-200 (first <= last) or 5 (one frame), got {text!r}")
     return int(m[1]), int(m[2])
 
 
@@ -55,7 +58,8 @@ def glue_values(argv: Sequence[str], options: Iterable[str]) -> list[str]:
     i = 0
     while i < len(args):
         a = args[i]
-        if a in options and i + 1 < len(args) and args[i + 1].startswith("-") and _RANGE.fullmatch(args[i + 1]):
+        value = args[i + 1] if i + 1 < len(args) else ""
+        if a in options and value.startswith("-") and (_RANGE.fullmatch(value) or _SINGLE.fullmatch(value)):
             out.append(f"{a}={args[i + 1]}")
             i += 2
             continue

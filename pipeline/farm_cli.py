@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import shlex
 import time
 from collections.abc import Callable
 from typing import Any
@@ -147,7 +148,7 @@ def run(args: argparse.Namespace, open_scene: OpenScene, say: Callable[[str], No
         job = farm.prepare_bake(obj, request)
         size = "staged maps" if job.maps else f"{job.header.file_size:,} bytes of cache"
         say(f"prepared {job.path} (frames {job.frame_start}-{job.frame_end}, {job.n_verts:,} fine vertices, "
-            f"{size}); next: bake-chunk --job {job.path} --frames A-B, then bake-finish")
+            f"{size}); next: bake-chunk --job {shlex.quote(str(job.path))} --frames A-B, then bake-finish")
         return {"job": str(job.path), "frames": [job.frame_start, job.frame_end], "n_verts": job.n_verts}
     if cmd == "bake-finish":
         target = scene.check_save(args.save or None)  # a folder, a missing or read-only folder: before any work
@@ -159,7 +160,7 @@ def run(args: argparse.Namespace, open_scene: OpenScene, say: Callable[[str], No
         return {"object": res.object.name, "files": res.files, "saved": saved}
     if cmd == "solve-prepare":
         job = farm.prepare_solve(obj, farm.job_folder_for_solve(obj, args.job), n_frames=args.guide_frames)
-        say(f"prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {job.path} --pair K "
+        say(f"prepared {job.path} ({job.n_pairs} keyframe pairs); next: solve-pair --job {shlex.quote(str(job.path))} --pair K "
             f"for K in 1..{job.n_pairs}, then solve-apply")
         return {"job": str(job.path), "pairs": job.n_pairs}
     assert cmd == "solve-apply"

@@ -150,7 +150,9 @@ def _text(s: Setting, value: object) -> str:
 def _subset(s: Setting, value: object) -> tuple[str, ...]:
     if isinstance(value, str) or not isinstance(value, (tuple, list, set, frozenset)) or not value:
         raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, got {value!r}")
-    picked = {_choice(s, v) for v in value}
+    picked = [_choice(s, v) for v in value]
+    if len(set(picked)) != len(picked):  # a repeated name is refused, not merged (nothing is ignored)
+        raise SettingError(f"{s.label} ({s.name}) must be {s.domain()}, each once, got {value!r}")
     return tuple(i for i in choice_ids(s) if i in picked)
 
 

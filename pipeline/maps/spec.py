@@ -30,10 +30,11 @@ def check_maps(maps: object) -> tuple[str, ...]:
     """The maps asked for, in :data:`MAP_NAMES` order (the ``maps`` setting).
 
     ``maps``: names as a sequence or one comma-separated string (``"height,normal"``, the
-    command line's form).  Refuses (:class:`SettingError`) an unknown name or none at all.
+    command line's form).  Refuses (:class:`SettingError`) an unknown, empty or repeated name, or none
+    at all.
     """
-    if isinstance(maps, str):
-        maps = [m.strip() for m in maps.split(",") if m.strip()]
+    if isinstance(maps, str):  # an empty name ('normal,') is kept, to be refused: nothing is ignored
+        maps = [m.strip() for m in maps.split(",")]
     elif isinstance(maps, Iterable) and not isinstance(maps, (tuple, list, set, frozenset)):
         maps = list(maps)
     return check("maps", maps)

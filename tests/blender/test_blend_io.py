@@ -76,6 +76,9 @@ def test_save_targets_are_checked_before_any_work(blend_io, tmp_path):
         blend_io.check_save_target(tmp_path)
     with pytest.raises(blend_io.SaveError, match="the folder .*missing.* does not exist"):
         blend_io.check_save_target(tmp_path / "missing" / "x.blend")
+    with pytest.raises(blend_io.SaveError, match=r"copy\.txt: give the path of a \.blend file \(ending in \.blend\)"):
+        blend_io.check_save_target(tmp_path / "copy.txt")  # Blender would write a .blend named copy.txt
+    assert blend_io.check_save_target(tmp_path / "X.BLEND").name == "X.BLEND"
     assert blend_io.check_save_target(tmp_path / "x.blend") == (tmp_path / "x.blend").resolve()
     if os.geteuid() != 0:  # root may write into any folder
         ro = tmp_path / "ro"

@@ -20,6 +20,7 @@ def cl():
 
 @pytest.mark.parametrize(("text", "frames"), [
     ("1-200", (1, 200)), ("-10-20", (-10, 20)), ("-5--1", (-5, -1)), ("3:3", (3, 3)), (" -7 .. -2 ", (-7, -2)),
+    ("5", (5, 5)), ("-4", (-4, -4)),  # one frame
 ])
 def test_frame_ranges_parse_with_negative_frames(cl, text, frames):
     assert cl.frame_range(text) == frames
@@ -37,7 +38,7 @@ def test_a_negative_range_after_its_option_is_glued_to_it(cl):
     p.add_argument("--render-frames", type=cl.frame_range)
     p.add_argument("--level", type=int)
     for argv, want in ((["--frames", "-10-20"], (-10, 20)), (["--frames=-10-20"], (-10, 20)),
-                       (["--frames", "-5--1"], (-5, -1))):
+                       (["--frames", "-5--1"], (-5, -1)), (["--frames", "-5"], (-5, -5))):
         assert p.parse_args(cl.glue_values(argv, ("--frames", "--render-frames"))).frames == want
     # only frame ranges after the named options: a negative number stays for argparse, others untouched
     assert cl.glue_values(["--level", "-3", "--frames", "-x"], ("--frames",)) == ["--level", "-3", "--frames", "-x"]

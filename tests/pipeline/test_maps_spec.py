@@ -22,7 +22,7 @@ def test_defaults_and_normalised_fields(spec):
                                                                                "FULL")
     assert s.replace(maps=("normal",)).maps == ("normal",)
     assert s.as_dict()["maps"] == ["height", "normal"]
-    assert spec.MapSpec(maps="height,height", uv_map="").maps == ("height",)  # a set of maps; "": the active UV map
+    assert spec.MapSpec(maps="normal, height", uv_map="").maps == ("height", "normal")  # in order; "": the active UV map
     assert spec.MapSpec(uv_map="").uv_map is None
     # every default is the setting's (pipeline/settings.py: one source)
     from complex_wrinkle_fields.pipeline import settings
@@ -46,7 +46,10 @@ def test_defaults_and_normalised_fields(spec):
         ({"margin": 2.5}, r"map_margin.*got 2\.5"),
         ({"maps": ("height", "roughness")}, r"Maps \(maps\) must be one or more of height, normal, got 'roughness'"),
         ({"maps": ()}, r"Maps \(maps\) must be one or more of height, normal, got \(\)"),
-        ({"maps": ","}, r"Maps \(maps\) must be one or more of height, normal, got \[\]"),
+        ({"maps": ","}, r"Maps \(maps\) must be one or more of height, normal, got ''"),
+        ({"maps": "normal,"}, r"Maps \(maps\) must be one or more of height, normal, got ''"),  # not ignored
+        ({"maps": "height,height"}, r"Maps \(maps\) must be one or more of height, normal, each once, got \['height', 'height'\]"),
+        ({"maps": ("normal", "NORMAL")}, r"maps\) must be one or more of height, normal, each once, got \('normal', 'NORMAL'\)"),
         ({"maps": 3}, r"Maps \(maps\) must be one or more of height, normal, got 3"),
         ({"normal_convention": "VULKAN"}, r"Normal Convention \(normal_convention\) must be one of OPENGL, DIRECTX"),
         ({"normal_depth": 12}, r"normal_depth\) must be one of 8, 16, got 12"),

@@ -53,7 +53,9 @@ def test_choices_texts_and_sets(settings):
             text.check(bad)
     many = S("many", "Many", "", ("A",), kind=tuple, choices=items)
     assert many.domain() == "one or more of A, BB, C"
-    assert many.check(["c", "A", "C"]) == ("A", "C")  # the order of the choices, once each
+    assert many.check(["c", "A"]) == ("A", "C")  # the order of the choices
+    with pytest.raises(settings.SettingError, match=r"each once, got \['c', 'A', 'C'\]"):  # a repeat is refused, not merged
+        many.check(["c", "A", "C"])
     for bad in ((), "A", None, ["A", "E"]):
         with pytest.raises(settings.SettingError, match=r"Many \(many\) must be one or more of A, BB, C, got "):
             many.check(bad)
