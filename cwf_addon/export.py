@@ -105,16 +105,23 @@ def _internal(key: str) -> bool:
 
 @contextlib.contextmanager
 def _internals_hidden(result: bpy.types.Object) -> Iterator[None]:
-    """The add-on's own ID properties (keyframes' inner 1-forms, the solve, fingerprints, the
-    materials' maps records) out of the exported object, mesh and materials while they are
-    exported: both exporters write every custom property, these are of no use outside Blender (the
+    """The add-on's own data out of the export.  Its ID properties (keyframes' inner 1-forms, the
+    solve, fingerprints, the materials' maps records) leave the exported object, mesh and materials
+    while they are exported: both exporters write every custom property, these are of no use outside Blender (the
     USD exporter warned once per array and frame: 160 lines for 4 keyframes x 40 frames).  They
     are kept on a hidden Text meanwhile (a copy of an ID property keeps its types exactly) and put
-    back, also on error."""
+    back, also on error.  The keyframes' mesh attributes (``cwf_k<uid>_omega``, ``_amp``, ``_z``, a
+    patch's faces: USD primvars, time-sampled, three arrays per keyframe) get a leading '.' meanwhile,
+    the mark of an internal attribute that the exporters leave out; the data stays as it is."""
     owners = [result, result.data] + [s.material for s in result.material_slots if s.material is not None]
     hold = bpy.data.texts.new(".cwf_export_hold")
     moved: list[tuple[bpy.types.ID, str, str]] = []
+    renamed: list[str] = []
+    attrs = result.data.attributes
     try:
+        for name in [a.name for a in attrs if a.name.startswith("cwf_") and f".{a.name}" not in attrs]:
+            attrs[name].name = f".{name}"
+            renamed.append(name)
         for owner in dict.fromkeys(owners):  # a material in two slots once
             for key in [k for k in owner.keys() if _internal(k)]:
                 slot = f"{len(moved)}"
@@ -126,6 +133,8 @@ def _internals_hidden(result: bpy.types.Object) -> Iterator[None]:
         for owner, key, slot in moved:
             owner[key] = hold[slot]
         bpy.data.texts.remove(hold)
+        for name in renamed:
+            attrs[f".{name}"].name = name
 
 
 def check_path(path: str | os.PathLike[str]) -> tuple[Path, str]:

@@ -26,7 +26,10 @@ out = {"n_meshes": len(meshes), "path": str(meshes[0].GetPath()), "samples": pts
        "user": {a.GetName(): a.Get() for p in stage.Traverse() for a in p.GetAttributes()
                 if a.GetName().startswith("userProperties:cwf_maps_")},
        "internal": sorted({a.GetName() for p in stage.Traverse() for a in p.GetAttributes()
-                           if a.GetName().startswith("userProperties:_cwf_") or a.GetName() == "userProperties:cwf_maps"})}
+                           if a.GetName().startswith(("userProperties:_cwf_", "primvars:cwf_", "primvars:.cwf_"))
+                           or a.GetName() == "userProperties:cwf_maps"}),
+       "primvars": sorted({a.GetName() for p in stage.Traverse() for a in p.GetAttributes()
+                           if a.GetName().startswith("primvars:")})}
 print(json.dumps(out))
 """
 
@@ -99,6 +102,9 @@ def test_a_maps_bake_exports_the_object_itself_with_its_maps(baked, tmp_path):
         played[f] = np.array([v.co[:] for v in ev.data.vertices])
     api.bake(ball, mode="MAPS", resolution=128, levels=1, frames=(1, 9), out="//maps", use_maps=True)
     owners = [ball, ball.data, *(s.material for s in ball.material_slots)]
+    ball.data.attributes.new("Mine", "FLOAT", "POINT")  # the user's own attribute goes out
+    attrs = {a.name: (a.domain, a.data_type, _values(a)) for a in ball.data.attributes}
+    assert {"cwf_k0_amp", "cwf_k0_z", "cwf_k0_omega"} <= set(attrs)
     internals = {(o.name, k): _idprop(o[k]) for o in owners for k in o.keys() if k.startswith("_cwf_") or k == "cwf_maps"}
     assert {k for _o, k in internals} >= {"_cwf_solve", "_cwf_fingerprint", "cwf_maps", "_cwf_maps_prev"}
     texts = len(bpy.data.texts)
@@ -118,6 +124,20 @@ def test_a_maps_bake_exports_the_object_itself_with_its_maps(baked, tmp_path):
     assert {(o.name, k): _idprop(o[k]) for o in owners for k in o.keys()
             if k.startswith("_cwf_") or k == "cwf_maps"} == internals  # ... exactly as they were
     assert len(bpy.data.texts) == texts
+    assert "primvars:Mine" in got["primvars"]
+    after = {a.name: (a.domain, a.data_type, _values(a)) for a in ball.data.attributes}
+    assert after.keys() == attrs.keys()
+    for name, (domain, dtype, values) in attrs.items():
+        assert after[name][:2] == (domain, dtype) and np.array_equal(after[name][2], values), name
+
+
+def _values(attr):
+    item = attr.data[0]
+    key = next(k for k in ("vector", "color", "value") if k in item.bl_rna.properties)
+    n = max(1, item.bl_rna.properties[key].array_length)
+    out = np.empty(len(attr.data) * n, dtype=np.float64 if item.bl_rna.properties[key].type == "FLOAT" else np.int64)
+    attr.data.foreach_get(key, out)
+    return out
 
 
 def _idprop(v):
