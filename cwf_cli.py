@@ -436,6 +436,8 @@ def run(args: argparse.Namespace, log: Callable[[str], None] | None = None) -> d
     if args.offset_only:
         obj.cwf_bake.offset_only = True
     guards = importlib.import_module(f"{ext.__name__}.pipeline.guards")
+    bake_undo = importlib.import_module(f"{ext.__name__}.cwf_addon.bake_undo")
+    saved_bake = bake_undo.recorded(obj)  # what the .blend on disk plays, if this run is not saved
     summary.update(_keyframes_and_solve(api, guards, np, obj, scene, args, say))
     span = (scene.frame_start, scene.frame_end)
     if request is not None:
@@ -469,7 +471,21 @@ def run(args: argparse.Namespace, log: Callable[[str], None] | None = None) -> d
         say(f"exported the bake of {obj.name} to {summary['exported']}")
     if args.save is not None:
         summary["saved"] = _save(ext, bpy, args.save, say)
+    elif request is not None and saved_bake:
+        _put_back(bake_undo, saved_bake, bpy.path.basename(bpy.data.filepath), summary, say)
     return summary
+
+
+def _put_back(bake_undo, saved_bake: list, blend: str, summary: dict, say) -> None:
+    """A bake not saved (no ``--save``) must not leave the .blend on disk playing files it replaced:
+    the previous bake's files go back where they were (the new ones stay where they differ)."""
+    done, lost = bake_undo.put_back(saved_bake)
+    summary.update(put_back=[str(p) for p in done], not_put_back=[str(p) for p in lost])
+    if done:
+        say(f"not saved (--save): put back {len(done)} file(s) of the bake {blend} plays: {' '.join(map(str, done))}")
+    if lost:
+        log.warning("not saved (--save): %s still names %d file(s) this bake replaced or removed: %s; "
+                    "save with --save, or bake again", blend, len(lost), " ".join(map(str, lost)))
 
 
 def _farm_main(argv: list[str]) -> int:

@@ -33,7 +33,7 @@ from ..pipeline import cache_files
 from ..pipeline.kept_caches import KeptCaches
 from . import bake_files
 
-__all__ = ["KEPT", "keep", "keep_recorded", "watch", "reconcile", "cache_problem", "missing_files", "forget",
+__all__ = ["KEPT", "keep", "keep_recorded", "recorded", "put_back", "watch", "reconcile", "cache_problem", "missing_files", "forget",
            "register", "unregister"]
 
 log = logging.getLogger(__name__)
@@ -130,6 +130,27 @@ def reconcile() -> dict[str, int]:
     if any(counts.values()):
         log.info("bake files after undo/redo: %s", counts)
     return counts
+
+
+def recorded(obj: bpy.types.Object) -> list[tuple[Path, str]]:
+    """``(file, bake id)`` of each file ``obj``'s bake record names (none for shape keys), for a
+    later :func:`put_back`."""
+    rec = obj.cwf_bake
+    return [(p, rec.bake_id) for p in _recorded(rec)] if rec.baked_files and rec.bake_id else []
+
+
+def put_back(files: list[tuple[Path, str]]) -> tuple[list[Path], list[Path]]:
+    """Put the kept generations ``files`` (:func:`recorded` before a re-bake) back where they
+    were: what a .blend that was not saved after the re-bake still plays (the command line
+    without ``--save``).  A file there now that holds another bake is kept aside first.  Returns
+    ``(put back, not kept)``; a file that already holds its bake is neither."""
+    done, lost = [], []
+    for p, bake_id in files:
+        owner = cache_files.read_owner(p)
+        if p.is_file() and owner is not None and owner.bake_id == bake_id:
+            continue
+        (done if KEPT.restore(p, bake_id, limit=_limit()) else lost).append(p)
+    return done, lost
 
 
 def watch(path: Path, bake_id: str) -> None:

@@ -355,3 +355,24 @@ def test_a_signal_during_the_save_stops_it_with_the_file_unchanged(shot, tmp_pat
         "unchanged", r.stderr[-2000:]
     assert "cwf: saved" not in r.stdout and blend.read_bytes() == shot.read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shot.blend"]  # no hidden copy left
+
+
+def test_a_bake_that_is_not_saved_puts_back_the_bake_the_blend_on_disk_plays(shot, tmp_path):
+    """Without --save the .blend on disk still plays the previous bake: a re-bake elsewhere deleted
+    its cache, one in the same folder at other levels overwrote it (found by an exploratory TD
+    run).  The previous files go back at the end; the new ones stay where they differ."""
+    import shutil
+
+    blend = tmp_path / "shot.blend"
+    shutil.copy(shot, blend)
+    r = _run("--blend", str(blend), "--object", "Cloth", "--generate", "--axis", "1,0,0", "--edit-rotate", "45",
+             "--frames", "1-6", "--guide-frames", "3", "--levels", "1", "--save")
+    assert r.returncode == 0, r.stderr[-2000:]
+    cache = cache_of(tmp_path / "cwf_cache")
+    saved, blend_bytes = cache.read_bytes(), blend.read_bytes()
+    for extra in (("--out", str(tmp_path / "other")), ("--levels", "2")):  # elsewhere; the same file, bigger
+        r = _run("--blend", str(blend), "--object", "Cloth", "--frames", "1-6", *("--levels", "1"), *extra)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert f"cwf: not saved (--save): put back 1 file(s) of the bake shot.blend plays: {cache}" in r.stdout
+        assert cache.read_bytes() == saved and blend.read_bytes() == blend_bytes
+    assert cache_of(tmp_path / "other").is_file()  # the unsaved bake's own file stays
