@@ -80,7 +80,7 @@ from ..pipeline.maps import CornerFrames, MapInputs
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bake_files, bake_undo, bridge, state
 from .bake_files import ensure_folder, resolve_output_dir
-from .bake_writers import add_shape_keys, new_mesh
+from .bake_writers import add_shape_keys, copy_surface, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
            "load_solved", "resolve_output_dir", "ensure_folder", "BakePlan", "BakeFrames", "plan_bake",
@@ -745,6 +745,7 @@ def _new_result(
     t_frames = fine.t_frames
     try:
         me = new_mesh(name, fine.rest, fine.faces)
+        copy_surface(obj, me, plan.source.F, plan.request.levels)
         result = bpy.data.objects.new(name, me)
         if plan.request.mode == "SHAPE_KEYS":
             action = add_shape_keys(result, fine.frames or [], plan.timeline.scene_frames, progress=progress, cancel=cancel)

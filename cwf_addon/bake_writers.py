@@ -6,6 +6,7 @@ Each takes arrays (from ``pipeline.fine_positions``) and makes or fills bpy data
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -15,7 +16,9 @@ import numpy as np
 from ..pipeline.errors import BakeError
 from ..pipeline.fine_positions import tick
 
-__all__ = ["new_mesh", "fill_mesh", "read_evaluated_positions", "add_shape_keys"]
+log = logging.getLogger(__name__)
+
+__all__ = ["new_mesh", "fill_mesh", "copy_surface", "read_evaluated_positions", "add_shape_keys"]
 
 
 def new_mesh(name: str, positions: np.ndarray, faces: np.ndarray) -> bpy.types.Mesh:
@@ -50,6 +53,38 @@ def fill_mesh(me: bpy.types.Mesh, positions: np.ndarray, faces: np.ndarray, *, s
         me.shade_smooth()
     else:  # Blender < 4.1
         me.polygons.foreach_set("use_smooth", np.ones(nF, dtype=bool))
+
+
+def copy_surface(source: bpy.types.Object, me: bpy.types.Mesh, base_faces: np.ndarray, levels: int) -> list[str]:
+    """Give the fine mesh ``me`` (a bake's: fine triangle ``f`` lies in base triangle
+    ``f // 4**levels``, ``solver.upsample``'s order) the source's material slot per face and its UV
+    maps, each corner's UV interpolated as the surface is (``pipeline.maps.uv.fine_corner_uvs``):
+    an image-textured material, a UV-based shader and a USD or Alembic export of the result then
+    match the source's.  ``base_faces (nF, 3)``: the solve's triangles.  Returns the UV maps
+    written.  A source whose triangulation is not the solve's any more is left out (logged)."""
+    from ..pipeline.maps.uv import fine_corner_uvs
+    from . import bridge, maps
+
+    src = source.data
+    snap = bridge.snapshot(source)
+    n_fine = base_faces.shape[0] * 4 ** int(levels)
+    if not np.array_equal(snap.mesh.F, base_faces) or len(me.polygons) != n_fine:
+        log.warning("'%s': its triangles are not the solve's: the baked mesh gets no UV maps or material slots",
+                    source.name)
+        return []
+    material = np.empty(len(src.polygons), dtype=np.int32)
+    src.polygons.foreach_get("material_index", material)
+    me.polygons.foreach_set("material_index", np.repeat(material[snap.tri_poly], 4 ** int(levels)))
+    if not len(src.uv_layers):
+        return []
+    loops = maps.corner_loops(src, snap)
+    for layer in src.uv_layers:
+        fine = fine_corner_uvs(maps.corner_uvs(src, loops, layer.name), levels).astype(np.float32)
+        me.uv_layers.new(name=layer.name).data.foreach_set("uv", fine.ravel())
+    me.uv_layers.active_index = src.uv_layers.active_index
+    for layer, own in zip(me.uv_layers, src.uv_layers, strict=True):
+        layer.active_render = own.active_render
+    return [u.name for u in me.uv_layers]
 
 
 def read_evaluated_positions(obj: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None = None) -> np.ndarray:

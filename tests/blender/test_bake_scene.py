@@ -298,3 +298,41 @@ def test_the_memory_budget_refusal_of_a_bake_is_a_bake_error(factory_scene, regi
         m.bake_scene.bake(obj, m.bake_scene.BakeRequest(levels=6, out=str(tmp_path)),
                           source=m.timeline.SolvedSource(V, F, segs))
     assert list(tmp_path.iterdir()) == [] and obj.cwf_bake.result is None
+
+
+@pytest.mark.parametrize("mode", ["PC2", "SHAPE_KEYS"])
+def test_the_baked_mesh_keeps_the_sources_uv_maps_and_material_slots(env, tmp_path, mode):
+    """The result had no UV map (an image-textured material rendered wrong on it and in its USD) and
+    every face on the first material.  Its UVs are the source's, interpolated like the surface: on
+    this flat regular grid the subdivision is linear inside, so each fine corner's UV is the
+    source's affine UV map at its vertex."""
+    from _bake_helpers import grid_uvs
+
+    bpy, m, _pc2 = env
+    obj, src = _coarse(bpy, m, n=7)
+    grid_uvs(obj.data, "Hand")
+    grid_uvs(obj.data, "Second")
+    obj.data.uv_layers.active_index = 0
+    for name in ("Left", "Right"):
+        obj.data.materials.append(bpy.data.materials.new(name))
+    right = np.array([p.center.x > 0 for p in obj.data.polygons])
+    obj.data.polygons.foreach_set("material_index", right.astype(np.int32))
+    up = upsampler_class()(src.V, src.F, LEVELS)
+    out = {"out": str(tmp_path / "cache")} if mode == "PC2" else {}
+    res = m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode=mode, levels=LEVELS, **out), source=src, upsampler=up)
+    me = res.object.data
+    assert [u.name for u in me.uv_layers] == ["Hand", "Second"] and me.uv_layers.active.name == "Hand"
+    uv = np.empty(len(me.loops) * 2)
+    me.uv_layers["Hand"].data.foreach_get("uv", uv)
+    vert = np.empty(len(me.loops), dtype=np.int64)
+    me.loops.foreach_get("vertex_index", vert)
+    co = np.empty(len(me.vertices) * 3)
+    me.vertices.foreach_get("co", co)
+    xy = co.reshape(-1, 3)[vert, :2]
+    inside = (np.abs(xy) < 0.6).all(axis=1)  # away from the corners, which Loop's boundary rule moves
+    assert inside.sum() > 100
+    np.testing.assert_allclose(uv.reshape(-1, 2)[inside], 0.05 + 0.45 * (xy[inside] + 1.0), atol=1e-6)
+    material = np.empty(len(me.polygons), dtype=np.int32)
+    me.polygons.foreach_get("material_index", material)
+    np.testing.assert_array_equal(material, np.repeat(right, 4**LEVELS))
+    assert [s.material.name for s in res.object.material_slots] == ["Left", "Right"]
