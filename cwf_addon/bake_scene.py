@@ -24,6 +24,13 @@ Timeline (``pipeline.timeline``): one coarse state per scene frame, the keyframe
 the solved span.  PC2 frame ``k`` shows at scene frame ``frame_start + k`` (Mesh Cache, FRAME
 time mode, ``frame_start`` = the bake's first frame).
 
+Kept modifiers (``deform.StackSplit.kept``): the source's modifiers from its first topology change
+on that the CWF subdivision does not replace (all but Subdivision Surface and Multiresolution:
+Mirror, Array, Solidify, ...) are copied onto the result above its Mesh Cache or shape keys
+(``bake_writers.copy_modifiers``), so it shows what the source showed; what a copy cannot carry
+(a vertex group the fine mesh lacks) is in ``BakeResult.info['warnings']``.  A MAPS bake makes no
+object: its maps play on the source's own stack.
+
 Every bake is recorded on both objects (``Object.cwf_bake``): the source knows its result
 object, the result knows its source, mode, range and the files it wrote.  Re-baking replaces the
 previous result; :func:`remove_bake` deletes the object, its mesh, shape-key action and files.
@@ -80,7 +87,7 @@ from ..pipeline.maps import CornerFrames, MapInputs
 from ..pipeline.timeline import Segment, SolvedSource, Timeline, guide_frames
 from . import bake_files, bake_undo, bridge, state
 from .bake_files import ensure_folder, resolve_output_dir
-from .bake_writers import add_shape_keys, new_mesh
+from .bake_writers import add_shape_keys, copy_modifiers, new_mesh
 
 __all__ = ["MODES", "BakeResult", "BakeError", "BakeCancelled", "bake", "remove_bake", "find_result",
            "load_solved", "resolve_output_dir", "ensure_folder", "BakePlan", "BakeFrames", "plan_bake",
@@ -666,21 +673,20 @@ def install_bake(
     if plan.request.mode == "MAPS":
         return _install_maps(obj, plan, fine, commit=commit, defer=defer)
     name = f"{obj.name}{RESULT_SUFFIX}"
-    result, action, t_frames = _new_result(obj, plan, fine, name, commit, progress, cancel)
+    result, action, t_frames, kept, warnings = _new_result(obj, plan, fine, name, commit, progress, cancel)
     # the new bake is complete: replace the old one
     if find_result(obj) is not None or obj.cwf_bake.baked_files:
         remove_bake(obj, keep_files=[plan.pc2_abs] if plan.pc2_abs else (), defer=defer)
     _link(obj, result, name)
     files = [plan.pc2_stored] if plan.pc2_abs is not None else []
-    if plan.pc2_abs is not None:
-        _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.request.offset_only)
     _record(obj, result, plan.request, plan.owner, plan.timeline, fine.n_fine, files, action)
     if plan.pc2_abs is not None:
         bake_undo.watch(plan.pc2_abs, plan.owner.bake_id)  # its undo puts the file away (kept), the redo back
     _drop_preview(obj)
     t1 = time.perf_counter()
     info = {"setup_s": fine.t_setup - plan.t0, "frames_s": t_frames - fine.t_setup, "total_s": t1 - plan.t0,
-            "deforming": plan.positions is not None, "offset_only": plan.request.offset_only}
+            "deforming": plan.positions is not None, "offset_only": plan.request.offset_only,
+            "kept_modifiers": list(kept), "warnings": warnings}
     tl = plan.timeline
     return BakeResult(result, plan.request.mode, tl.frame_start, tl.frame_end, fine.n_fine, files, t1 - plan.t0, info)
 
@@ -735,9 +741,13 @@ def _install_maps(
 def _new_result(
     obj: bpy.types.Object, plan: BakePlan, fine: BakeFrames, name: str, commit: Callable[[], object] | None,
     progress: Callable[[int, int], None] | None, cancel: Callable[[], bool] | None,
-) -> tuple[bpy.types.Object, bpy.types.Action | None, float]:
-    """The new result object (not linked yet; shape keys added) with its cache committed, and when
-    its frames were done; on any failure nothing of it is left (see :func:`install_bake`)."""
+) -> tuple[bpy.types.Object, bpy.types.Action | None, float, tuple[str, ...], list[str]]:
+    """The new result object (not linked yet; shape keys or Mesh Cache added, then the copies of
+    the source's kept modifiers above them) with its cache committed, when its frames were done,
+    the kept modifiers' names and the warnings about their copies (``copy_modifiers``); on any
+    failure nothing of it is left (see :func:`install_bake`)."""
+    from .deform import stack_split
+
     me: bpy.types.Mesh | None = None
     result: bpy.types.Object | None = None
     action: bpy.types.Action | None = None
@@ -748,6 +758,12 @@ def _new_result(
         if plan.request.mode == "SHAPE_KEYS":
             action = add_shape_keys(result, fine.frames or [], plan.timeline.scene_frames, progress=progress, cancel=cancel)
             t_frames = time.perf_counter()
+        if plan.pc2_abs is not None:
+            _add_mesh_cache(result, plan.pc2_stored, plan.timeline.frame_start, plan.request.offset_only)
+        # what CWF does not replace of the source's stack (Mirror, Array, Solidify, ...) plays on
+        # the baked object as on the source, after the cache (deform.StackSplit.kept)
+        kept = stack_split(obj).kept
+        warnings = copy_modifiers(obj, result, kept)
         if commit is not None or plan.staged:
             plan.claim()  # before the cache reaches its final path
         if commit is not None:
@@ -762,7 +778,7 @@ def _new_result(
             if plan.pc2_abs is not None and not plan.staged and not _is_recorded(obj, plan.pc2_stored):
                 plan.pc2_abs.unlink(missing_ok=True)  # a new file of a bake that did not happen
         raise
-    return result, action, t_frames
+    return result, action, t_frames, kept, warnings
 
 
 def _is_recorded(obj: bpy.types.Object, stored: str) -> bool:

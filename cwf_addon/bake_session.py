@@ -132,4 +132,9 @@ def bake_report(res: bake_scene.BakeResult, seconds: float) -> str:
         rec = res.object.cwf_bake
         return (f"Baked {res.n_frames} frames of {rec.baked_resolution} x {rec.baked_resolution} wrinkle maps "
                 f"({rec.baked_maps.replace(',', ', ')}) of '{res.object.name}' to {res.files[-1]} in {seconds:.1f} s")
-    return f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {seconds:.1f} s"
+    line = f"Baked {res.n_frames} frames x {res.n_vertices:,} vertices to '{res.object.name}' in {seconds:.1f} s"
+    kept = res.info.get("kept_modifiers") or []
+    if kept:  # the source's modifiers CWF does not replace (Mirror, Array, ...), copied above the bake
+        line += f", with {', '.join(kept)} kept on it"
+    warnings = res.info.get("warnings") or []
+    return line + "".join(f"; warning: {w}" for w in warnings)

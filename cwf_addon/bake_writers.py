@@ -6,6 +6,7 @@ Each takes arrays (from ``pipeline.fine_positions``) and makes or fills bpy data
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -15,7 +16,9 @@ import numpy as np
 from ..pipeline.errors import BakeError
 from ..pipeline.fine_positions import tick
 
-__all__ = ["new_mesh", "fill_mesh", "read_evaluated_positions", "add_shape_keys"]
+__all__ = ["new_mesh", "fill_mesh", "read_evaluated_positions", "add_shape_keys", "copy_modifiers"]
+
+log = logging.getLogger(__name__)
 
 
 def new_mesh(name: str, positions: np.ndarray, faces: np.ndarray) -> bpy.types.Mesh:
@@ -157,3 +160,91 @@ def add_shape_keys(
         fc.update()
     return action
 
+
+
+# --------------------------------------------------------------------------- kept modifiers
+#: RNA properties not copied: identity (``name``/``type`` are given to ``modifiers.new``), the
+#: UI's active modifier (the last copy would take it from the Mesh Cache), and bookkeeping
+_NOT_COPIED = frozenset({"rna_type", "name", "type", "is_active", "persistent_uid", "is_override_data_editable"})
+#: vertex-group names a modifier *writes* (Solidify's shell and rim groups): not inputs to check
+_OUTPUT_GROUPS = frozenset({"shell_vertex_group", "rim_vertex_group"})
+
+
+def _copy_rna(src: Any, dst: Any, what: str, failed: list[str], depth: int = 0) -> None:
+    """Copy every writable RNA property of ``src`` onto ``dst`` (same struct type), and the
+    writable ones of its nested, non-ID structs (e.g. a falloff curve's settings) one level down.
+    ID pointers (a Mirror's mirror object, an Array's offset object, a curve) are assigned, so
+    the copy references the same datablocks.  Collections are not copied (a custom curve's
+    points); a value Blender refuses is named in ``failed``."""
+    for prop in src.bl_rna.properties:
+        ident = prop.identifier
+        if ident in _NOT_COPIED:
+            continue
+        if prop.type == "POINTER" and prop.is_readonly:
+            sub_src, sub_dst = getattr(src, ident, None), getattr(dst, ident, None)
+            if depth < 1 and sub_src is not None and sub_dst is not None and not isinstance(sub_src, bpy.types.ID):
+                _copy_rna(sub_src, sub_dst, f"{what}.{ident}", failed, depth + 1)
+            continue
+        if prop.is_readonly or prop.type == "COLLECTION":
+            continue
+        try:
+            setattr(dst, ident, getattr(src, ident))
+        except (AttributeError, TypeError, ValueError, RuntimeError) as exc:
+            failed.append(f"{what}.{ident} ({exc})")
+
+
+def copy_modifiers(source: bpy.types.Object, target: bpy.types.Object, names: Iterable[str]) -> list[str]:
+    """Append copies of ``source``'s modifiers ``names`` (in that order) to ``target``'s stack,
+    with all their settings and switches (``show_viewport``, ``show_render``, ...); returns the
+    warnings about what a copy could not carry (one sentence each; empty: none).
+
+    A generic copy over the modifiers' RNA properties (``bl_rna.properties``, skipping read-only
+    ones), plus a Geometry Nodes modifier's inputs (its ID properties), rather than Blender's
+    ``object.modifier_copy_to_selected``: that operator needs a view-layer context with the
+    result linked, selected and the source active, changes the selection and pushes its own
+    undo step, none of which a headless farm finish or a bake on an unlinked object can give;
+    ``modifiers.new`` and property writes are the documented data API and work on any object.
+    What it cannot copy is said, never dropped in silence: a vertex group the modifier reads that
+    ``target``'s mesh lacks (a bake makes no vertex groups), a binding (Surface/Mesh/Laplacian
+    Deform: bind again on the baked object), a value Blender refused.
+    """
+    warnings: list[str] = []
+    for name in names:
+        src = source.modifiers[name]
+        dst = target.modifiers.new(src.name, src.type)
+        failed: list[str] = []
+        _copy_rna(src, dst, src.name, failed)
+        if src.type == "NODES":
+            for key in src.keys():  # the node group's inputs (set once node_group is)
+                try:
+                    dst[key] = src[key]
+                except (TypeError, ValueError, KeyError) as exc:
+                    failed.append(f"{src.name}['{key}'] ({exc})")
+        where = f"the copy of modifier '{src.name}' of '{source.name}'"
+        if failed:
+            warnings.append(f"{where} lacks settings Blender refused: {', '.join(failed)}")
+        warnings.extend(_missing_groups(src, target, where))
+        if getattr(src, "is_bound", False) and not getattr(dst, "is_bound", False):
+            warnings.append(f"{where} is not bound (a binding is not copied): bind the copy again")
+    for w in warnings:
+        log.warning("%s", w)
+    return warnings
+
+
+def _missing_groups(mod: bpy.types.Modifier, target: bpy.types.Object, where: str) -> list[str]:
+    """Warnings for the vertex groups ``mod`` reads that ``target``'s mesh does not have."""
+    have = set(target.vertex_groups.keys())
+    out = []
+    for prop in mod.bl_rna.properties:
+        ident = prop.identifier
+        if prop.type != "STRING" or "vertex_group" not in ident or ident in _OUTPUT_GROUPS:
+            continue
+        group = getattr(mod, ident)
+        if group and group not in have:
+            out.append(f"{where} reads vertex group '{group}' ({ident}), which the baked mesh does not have (a bake "
+                       "makes no vertex groups), so it acts without it: remove the group from the modifier on the "
+                       "source, or edit the copy")
+    if mod.type == "ARMATURE" and mod.use_vertex_groups and len(mod.id_data.vertex_groups):
+        out.append(f"{where} deforms by the bones' vertex groups, which the baked mesh does not have (a bake makes "
+                   "no vertex groups)")
+    return out

@@ -7,11 +7,14 @@ frames) and at every baked frame.
 
 Character stacks (issue 24): the stack is sampled *up to the first modifier that changes the
 topology* (Subdivision, Multires, Mirror, ...) or a CWF bake modifier (a Mesh Cache named
-``CWF...``), whichever comes first: that modifier and every one after it are *replaced* (CWF
-subdivides by itself, and the bake result plays in place of the whole stack), so they are
-switched off (``show_viewport``) while sampling and switched back on in a ``finally``, as
-Blender's own Alembic and USD exporters switch a trailing Subdivision off while they export.
-:func:`stack_split` says which modifiers are sampled and which replaced.  A deforming modifier
+``CWF...``), whichever comes first: that modifier and every one after it are switched off
+(``show_viewport``) while sampling and switched back on in a ``finally``, as Blender's own
+Alembic and USD exporters switch a trailing Subdivision off while they export.  Of those, only
+Subdivision Surface and Multiresolution are *replaced* (CWF subdivides by itself); every other
+one (Mirror, Array, Solidify, Bevel, Weld, Geometry Nodes, ...) is *kept*: the bake result
+carries a copy of it above its cache (``bake_writers.copy_modifiers``), so the baked object is
+mirrored, arrayed or thickened as the source was.  :func:`stack_split` says which modifiers are
+sampled, which switched off and which of those the bake keeps.  A deforming modifier
 after a topology change cannot be sampled on the coarse mesh: refused, naming both and the fix.
 Switching a modifier makes Blender discard an unbaked cloth or soft-body cache (only a baked one
 survives): that combination is refused too, asking for the cache to be baked first.
@@ -61,6 +64,8 @@ KEEPS_TOPOLOGY = frozenset({
 DEFORMERS = DEFORM_ONLY | {"DYNAMIC_PAINT", "MESH_SEQUENCE_CACHE"}
 #: physics whose point cache Blender discards (unless baked) when a modifier of the object changes
 POINT_CACHED = frozenset({"CLOTH", "SOFT_BODY"})
+#: topology changes the CWF subdivision replaces (every other one after the cut is kept on the bake)
+SUBDIVIDERS = frozenset({"SUBSURF", "MULTIRES"})
 
 
 def is_cwf_bake_modifier(mod: bpy.types.Modifier) -> bool:
@@ -81,7 +86,10 @@ class StackSplit:
     ``replaced``: the enabled modifiers from the first topology change (or CWF bake modifier)
     on, switched off while sampling (the bake result plays in their place); ``cut``: the first
     of those (None: nothing replaced); ``problem``: why the stack cannot be sampled ('' if it
-    can).  Modifiers switched off in the viewport are in neither list.
+    can).  Modifiers switched off in the viewport are in neither list.  ``kept``: the modifiers
+    from ``cut`` on (in stack order, whatever their switches, up to a CWF bake modifier) that
+    the bake result carries as copies: all but Subdivision Surface and Multiresolution, which
+    the CWF subdivision replaces.
     """
 
     object_name: str
@@ -89,6 +97,7 @@ class StackSplit:
     replaced: tuple[str, ...]
     cut: str | None
     problem: str = ""
+    kept: tuple[str, ...] = ()
 
     def check(self) -> None:
         """Raise :class:`DeformError` with :attr:`problem` if there is one."""
@@ -102,8 +111,25 @@ class StackSplit:
         sampled = ", ".join(self.sampled) if self.sampled else "none (shape keys only)"
         if not self.replaced:
             return f"CWF samples the whole stack: {sampled}"
-        return (f"CWF samples {sampled}; {', '.join(self.replaced)} (from '{self.cut}' on) is replaced by the "
-                "CWF subdivision and the bake")
+        kept = set(self.kept)
+        gone = [n for n in self.replaced if n not in kept]
+        if not self.kept:
+            return (f"CWF samples {sampled}; {', '.join(gone)} (from '{self.cut}' on) is replaced by the "
+                    "CWF subdivision and the bake")
+        keep = f"{', '.join(self.kept)} {'is' if len(self.kept) == 1 else 'are'} kept on the baked object"
+        if not gone:
+            return f"CWF samples {sampled}; {keep} (from '{self.cut}' on), above the bake"
+        return (f"CWF samples {sampled}; from '{self.cut}' on, {', '.join(gone)} {'is' if len(gone) == 1 else 'are'} "
+                f"replaced by the CWF subdivision and {keep}")
+
+
+    def describe_kept(self) -> str:
+        """One line for the panel without Deforming Base (the mesh data is baked): what the baked
+        object keeps of the stack, or '' when nothing."""
+        if not self.kept:
+            return ""
+        return (f"{', '.join(self.kept)} {'is' if len(self.kept) == 1 else 'are'} kept on the baked object (copied "
+                "above the bake)")
 
 
 def _enabled_stack(obj: bpy.types.Object) -> tuple[list[bpy.types.Modifier], list[bpy.types.Modifier]]:
@@ -181,7 +207,22 @@ def stack_split(obj: bpy.types.Object) -> StackSplit:
                 "then solve or bake the wrinkles again"
             )
     return StackSplit(obj.name, tuple(m.name for m in sampled), tuple(m.name for m in replaced),
-                      cut.name if cut is not None else None, problem)
+                      cut.name if cut is not None else None, problem, _kept(obj, cut))
+
+
+def _kept(obj: bpy.types.Object, cut: bpy.types.Modifier | None) -> tuple[str, ...]:
+    """The names of the modifiers from ``cut`` on that the bake result keeps (see :class:`StackSplit`).
+    Switched-off ones count too: the copies carry the switches as they are (a modifier shown only
+    in renders still renders on the baked object)."""
+    if cut is None or is_cwf_bake_modifier(cut):
+        return ()
+    out = []
+    for mod in obj.modifiers[obj.modifiers.find(cut.name):]:
+        if is_cwf_bake_modifier(mod):
+            break  # what plays on a CWF bake cache is that bake's, not this one's
+        if mod.type not in SUBDIVIDERS:
+            out.append(mod.name)
+    return tuple(out)
 
 
 # --------------------------------------------------------------------------- sampling state

@@ -121,7 +121,7 @@ class _BakeOp(BakeSettings, ModalJob):
             wm.progress_end()
         self._remember(obj)
         select_only(context, res.object)
-        self.report({"INFO"}, bake_report(res, res.seconds))
+        self.report({"WARNING"} if res.info.get("warnings") else {"INFO"}, bake_report(res, res.seconds))
         redraw.sidebars()  # what the panels show changed: at once
         return {"FINISHED"}
 

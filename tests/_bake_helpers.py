@@ -241,7 +241,8 @@ def installed_bake(bpy, source_name: str) -> dict:
               "baked_vertices", "baked_action", "source_hidden")
     files = json.loads(src.cwf_bake.baked_files)
     mods = [(m.name, m.type, m.cache_format, key(m.filepath), m.time_mode, m.play_mode, m.frame_start, m.frame_scale,
-             m.interpolation, m.deform_mode) for m in res.modifiers]
+             m.interpolation, m.deform_mode) if m.type == "MESH_CACHE" else (m.name, m.type, m.show_viewport, m.show_render)
+            for m in res.modifiers]  # the cache, then the source's modifiers the bake keeps (a Mirror, ...)
     return {
         "name": res.name, "mesh": res.data.name, "vertices": len(res.data.vertices), "faces": len(res.data.polygons),
         "collections": sorted(c.name for c in res.users_collection), "parent": res.parent,

@@ -235,6 +235,8 @@ class CWF_PT_solve(_StepPanel, bpy.types.Panel):
             box = layout.box() if split.problem else layout
             box.alert = bool(split.problem)
             wrapped_label(box, context, split.describe(), icon="ERROR" if split.problem else "MODIFIER")
+        elif kept := deform.stack_split(obj).describe_kept():  # the mesh data is baked; a Mirror stays on
+            wrapped_label(layout, context, kept, icon="MODIFIER")
         moving = [MOVING[m.type] for m in obj.modifiers if m.type in MOVING and m.show_viewport]
         if obj.data.shape_keys is not None and obj.data.shape_keys.animation_data is not None:
             moving.append("Shape Keys")

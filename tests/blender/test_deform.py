@@ -1,7 +1,8 @@
 """Character stacks on a deforming base (issue 24, item 2), headless bpy: ``cwf_addon.deform``.
 
-CWF samples the modifier stack up to the first modifier that changes the topology and replaces
-the rest (it subdivides by itself): Armature + Subdivision (a sleeve on a two-bone rig) and
+CWF samples the modifier stack up to the first modifier that changes the topology; of the rest it
+replaces Subdivision and Multires (it subdivides by itself) and keeps every other one (Mirror,
+Array, Solidify, ...) as a copy on the baked object: Armature + Subdivision (a sleeve on a two-bone rig) and
 Cloth + Subdivision (its cache baked in the test) solve, bake and play; the sampled positions are
 the stack without the Subdivision; the modifiers' switches, the cloth cache and the undo history
 are left as they were; a topology change before the deformation and an unbaked cloth cache under
@@ -89,6 +90,11 @@ def test_stack_split_says_what_is_sampled_and_replaced(env):
     obj.modifiers.new("Tri", "TRIANGULATE")
     split = deform.stack_split(obj)
     assert split.sampled == ("Weights", "Armature") and split.replaced == ("Subdivision", "Tri")
+    # the CWF subdivision replaces the Subdivision, not the Triangulate; the switched-off Smooth after
+    # it is copied too (switched off, as on the source)
+    assert split.kept == ("Smooth", "Tri")
+    assert split.describe() == ("CWF samples Weights, Armature; from 'Subdivision' on, Subdivision is replaced by the "
+                                "CWF subdivision and Smooth, Tri are kept on the baked object")
     assert vw.show_viewport and not smooth.show_viewport
     # nothing to replace: the whole stack
     for name in ("Subdivision", "Tri"):
@@ -305,3 +311,217 @@ def test_a_bake_of_a_solve_made_before_a_shape_key_was_added_is_refused(env, tmp
     with pytest.raises(DeformError, match=r"without Deforming Base the bake uses the mesh data"):
         api.bake(obj, levels=LEVELS, frames=(1, 9), out=str(tmp_path / "cache"))
     assert obj.cwf_bake.result is None and not (tmp_path / "cache").exists()
+
+
+# --- the topology modifiers CWF does not replace stay on the baked object ----------------------
+def _settings(mod) -> dict:
+    """Every writable RNA setting of ``mod`` (ID pointers by name), to compare a copy and a source."""
+    out = {}
+    for prop in mod.bl_rna.properties:
+        if prop.identifier in ("rna_type", "is_active", "persistent_uid") or prop.type == "COLLECTION":
+            continue
+        if prop.is_readonly and prop.type != "POINTER":
+            continue
+        value = getattr(mod, prop.identifier)
+        if prop.type == "POINTER":
+            if prop.is_readonly:
+                continue
+            value = None if value is None else value.name
+        elif hasattr(value, "__len__") and not isinstance(value, str):
+            value = tuple(value)
+        out[prop.identifier] = value
+    return out
+
+
+def _stack_state(obj) -> list[tuple[str, str, dict]]:
+    return [(m.name, m.type, _settings(m)) for m in obj.modifiers]
+
+
+def _sheet(bpy, name: str, deforming: bool):
+    """A flat 9 x 9 grid over x 0.5..2.5 (off the Mirror plane) and, when ``deforming``, a shape
+    key lifting it along x animated 0 -> 1 over frames 1..9 (the deformation below the stack)."""
+    from _bake_helpers import grid
+
+    V, F = grid(9)
+    V[:, 0] += 1.5
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(V.tolist(), [], F.tolist())
+    me.update()
+    obj = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    if deforming:
+        obj.shape_key_add(name="Basis")
+        key = obj.shape_key_add(name="Lift")
+        lifted = V.copy()
+        lifted[:, 2] = 0.3 * (V[:, 0] - 0.5)
+        key.data.foreach_set("co", lifted.ravel())
+        for f, v in ((1, 0.0), (9, 1.0)):
+            key.value = v
+            key.keyframe_insert("value", frame=f)
+    bpy.context.scene.frame_set(1)
+    return obj
+
+
+def _box(bpy, obj) -> tuple[int, np.ndarray, np.ndarray]:
+    """(evaluated vertex count, world min, world max) at the current frame."""
+    co = _evaluated(bpy, obj) @ np.asarray(obj.matrix_world)[:3, :3].T + np.asarray(obj.matrix_world)[:3, 3]
+    return len(co), co.min(axis=0), co.max(axis=0)
+
+
+def _mirror(m):
+    return None  # X axis about the object's origin
+
+
+def _array3(m):
+    m.count = 3
+
+
+def _solidify(m):
+    m.thickness = 0.3
+
+
+def _subsurf(m):
+    m.levels = 1
+
+
+STACKS = {  # name: ([(type, setup)], copies of the fine mesh the kept modifiers make)
+    "mirror": ([("MIRROR", _mirror)], 2),
+    "array": ([("ARRAY", _array3)], 3),
+    "solidify": ([("SOLIDIFY", _solidify)], 2),
+    "mirror-subdivision": ([("MIRROR", _mirror), ("SUBSURF", _subsurf)], 2),
+    "subdivision-mirror": ([("SUBSURF", _subsurf), ("MIRROR", _mirror)], 2),
+}
+
+
+@pytest.mark.parametrize(("stack", "deforming", "mode"), [
+    ("mirror", False, "PC2"), ("mirror", True, "SHAPE_KEYS"), ("array", False, "SHAPE_KEYS"), ("array", True, "PC2"),
+    ("solidify", False, "PC2"), ("solidify", True, "SHAPE_KEYS"), ("mirror-subdivision", True, "PC2"),
+    ("subdivision-mirror", False, "PC2"), ("subdivision-mirror", True, "SHAPE_KEYS"),
+])
+def test_topology_modifiers_cwf_does_not_replace_stay_on_the_baked_object(env, tmp_path, stack, deforming, mode):
+    """Mirror, Array, Solidify on top of the stack (with a Subdivision under or over them): the
+    baked object carries copies of them above its cache, with all their settings, so it is
+    mirrored, arrayed or thickened as the source is; the Subdivision is replaced by CWF's own.
+    The source's stack is unchanged by the bake and by Remove Bake, which leaves nothing behind."""
+    bpy, m, deform, state = env
+    from complex_wrinkle_fields.cwf_addon import api
+
+    mods, copies = STACKS[stack]
+    obj = _sheet(bpy, f"Sheet-{stack}", deforming)
+    for typ, setup in mods:
+        setup(obj.modifiers.new(typ.title(), typ))
+    obj.cwf.deforming = deforming
+    split = deform.stack_split(obj)
+    kept = tuple(n for n in split.replaced if obj.modifiers[n].type != "SUBSURF")
+    assert split.kept == kept and split.cut == obj.modifiers[0].name and not split.problem
+    if len(mods) == 1:
+        assert split.describe().endswith(f"{kept[0]} is kept on the baked object (from '{kept[0]}' on), above the bake")
+    else:
+        assert split.describe().endswith(f"from '{split.cut}' on, Subsurf is replaced by the CWF subdivision and "
+                                         f"Mirror is kept on the baked object")
+    api.generate(obj, axis=(0, 1, 0), wavelength=0.4, amplitude=0.02, frame=1)
+    api.edit(obj, frame=9, rotate_deg=30)
+    api.solve(obj, guide_frames=3)
+    bpy.context.scene.frame_set(1)
+    n_src, lo_src, hi_src = _box(bpy, obj)
+    before = _stack_state(obj)
+    out = dict(out=str(tmp_path / "cache")) if mode == "PC2" else {}
+    res = api.bake(obj, mode=mode, levels=LEVELS, frames=(1, 9), **out)
+    result = res.object
+    assert _stack_state(obj) == before and obj.hide_viewport
+    assert res.info["kept_modifiers"] == list(kept) and res.info["warnings"] == []
+    from complex_wrinkle_fields.cwf_addon.bake_session import bake_report
+
+    assert f"with {', '.join(kept)} kept on it" in bake_report(res, 1.0)
+    own = ["CWF Cache"] if mode == "PC2" else []
+    assert [x.name for x in result.modifiers] == own + list(kept)  # the copies above the cache, in order
+    for name in kept:
+        assert _settings(result.modifiers[name]) == _settings(obj.modifiers[name])
+    bpy.context.scene.frame_set(1)
+    n_fine = len(result.data.vertices)
+    n, lo, hi = _box(bpy, result)
+    assert n == copies * n_fine  # without the copies: n_fine (the single un-mirrored sheet)
+    np.testing.assert_allclose(lo, lo_src, atol=0.08)  # what the source showed, wrinkles aside
+    np.testing.assert_allclose(hi, hi_src, atol=0.08)
+    if "mirror" in stack:
+        assert abs(lo[0] + hi[0]) < 1e-4 and hi[0] > 2.4  # symmetric: the mirrored half is there
+    elif stack == "array":
+        assert lo[0] < 0.55 and hi[0] > 6.45
+    else:
+        assert hi[2] - lo[2] > 0.3
+    # Remove Bake: the result and its copies go, the source's stack is as it was
+    result_name, mesh_name = result.name, result.data.name
+    api.remove_bake(obj)
+    assert result_name not in bpy.data.objects and mesh_name not in bpy.data.meshes
+    assert _stack_state(obj) == before and not obj.hide_viewport
+    assert not [o.name for o in bpy.data.objects if o.name.endswith("_CWF")]
+
+
+def test_kept_modifiers_keep_their_objects_and_switches_and_say_what_they_miss(env, tmp_path):
+    """An Armature-deformed sleeve with a Mirror about an Empty and a Solidify reading a vertex
+    group on top: the copies reference the same Empty, carry the switches as they are (a Solidify
+    shown only in renders), and the bake warns that the baked mesh has no such vertex group."""
+    bpy, m, deform, state = env
+    from complex_wrinkle_fields.cwf_addon import api
+
+    obj, rig = sleeve(bpy, subdivision=False)
+    empty = bpy.data.objects.new("MirrorAbout", None)
+    bpy.context.scene.collection.objects.link(empty)
+    empty.location = (2.0, 0.0, 0.0)
+    mirror = obj.modifiers.new("Mirror", "MIRROR")
+    mirror.mirror_object = empty
+    solid = obj.modifiers.new("Thick", "SOLIDIFY")
+    solid.vertex_group = "Lower"
+    solid.show_viewport = False
+    sub = obj.modifiers.new("Subdivision", "SUBSURF")
+    split = deform.stack_split(obj)
+    assert split.sampled == ("Armature",) and split.replaced == ("Mirror", "Subdivision")
+    assert split.kept == ("Mirror", "Thick")  # switched off in the viewport, but still rendered
+    assert sub.show_viewport
+    _author(bpy, obj, (5, 21))
+    bpy.context.scene.frame_set(1)
+    api.solve(obj, guide_frames=3)
+    before = _stack_state(obj)
+    res = api.bake(obj, mode="PC2", levels=LEVELS, frames=(1, 25), out=str(tmp_path / "cache"))
+    result = res.object
+    assert _stack_state(obj) == before
+    assert [x.name for x in result.modifiers] == ["CWF Cache", "Mirror", "Thick"]
+    assert result.modifiers["Mirror"].mirror_object == empty
+    thick = result.modifiers["Thick"]
+    assert not thick.show_viewport and thick.show_render
+    assert thick.vertex_group == ""  # Blender keeps only the name of a group the object has
+    (warning,) = res.info["warnings"]
+    assert "'Thick'" in warning and "vertex group 'Lower'" in warning and "does not have" in warning
+    for f in (1, 25):  # the mirror image about the Empty rides on the bent sleeve
+        bpy.context.scene.frame_set(f)
+        n, lo, hi = _box(bpy, result)
+        assert n == 2 * len(result.data.vertices) and abs(lo[0] + hi[0] - 4.0) < 1e-4
+    # the Bake operator (its report a warning now): the re-bake replaces the result, copies again
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "sleeve.blend"))
+    obj = bpy.data.objects["Sleeve"]
+    assert bpy.ops.cwf.bake_pc2(output_dir=str(tmp_path / "again"), levels=LEVELS) == {"FINISHED"}
+    assert [x.name for x in obj.cwf_bake.result.modifiers] == ["CWF Cache", "Mirror", "Thick"]
+    assert _stack_state(obj) == before and len([o for o in bpy.data.objects if o.name.startswith("Sleeve_CWF")]) == 1
+
+
+def test_a_maps_bake_of_a_mirrored_object_makes_no_object_and_keeps_its_stack(env, tmp_path):
+    bpy, m, deform, state = env
+    from _bake_helpers import grid_uvs
+    from complex_wrinkle_fields.cwf_addon import api
+    from mathutils import Matrix
+
+    obj = _sheet(bpy, "Mapped", False)
+    obj.data.transform(Matrix.Translation((-1.5, 0.0, 0.0)))  # grid_uvs maps x -1..1 into the unit square
+    grid_uvs(obj.data)
+    obj.data.transform(Matrix.Translation((1.5, 0.0, 0.0)))
+    obj.modifiers.new("Mirror", "MIRROR")
+    api.generate(obj, axis=(0, 1, 0), wavelength=0.4, amplitude=0.02, frame=1)
+    api.edit(obj, frame=9, rotate_deg=30)
+    api.solve(obj, guide_frames=3)
+    before = _stack_state(obj)
+    n_objects = len(bpy.data.objects)
+    res = api.bake(obj, mode="MAPS", resolution=64, levels=LEVELS, frames=(1, 9), out=str(tmp_path / "maps"))
+    assert res.object == obj and len(bpy.data.objects) == n_objects and _stack_state(obj) == before
+    assert _box(bpy, obj)[0] == 2 * len(obj.data.vertices)  # the maps play on the mirrored object itself

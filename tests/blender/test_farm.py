@@ -176,7 +176,8 @@ def test_discarding_a_bake_moves_its_folder_out_of_a_late_chunks_way(solved, tmp
 
 def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_path, registered_extension):
     """One install path (``bake_scene.install_bake``): the same object, record, Mesh Cache and cache
-    bytes from a one-process bake and from prepare + chunks + finish, the preview removed by both."""
+    bytes from a one-process bake and from prepare + chunks + finish, the preview removed by both;
+    the source's Mirror is kept on the result by both (a copy above the cache)."""
     import bpy
     from _bake_helpers import installed_bake, open_with_preview
     from complex_wrinkle_fields.cwf_addon import api, farm
@@ -184,13 +185,16 @@ def test_a_farm_finish_installs_what_a_one_process_bake_installs(solved, tmp_pat
 
     settings = dict(levels=1, frames=(3, 37), out="//cache", scale=0.8)
     obj = open_with_preview(bpy, solved, tmp_path / "local")
+    obj.modifiers.new("Mirror", "MIRROR").show_render = False
     api.bake(obj, **settings)
     local = installed_bake(bpy, "Cloth")
     assert local["preview"] is None and local["preview_objects"] == [] and local["source_hidden"] == (True, True)
     assert local["modifiers"][0][:4] == ("CWF Cache", "MESH_CACHE", "PC2", "//cache/Cloth-<key>.pc2")
+    assert local["modifiers"][1:] == [("Mirror", "MIRROR", True, False)]
     assert local["owned"] == [True] and local["cache_id"] == (True, True)
 
     obj = open_with_preview(bpy, solved, tmp_path / "farm")
+    obj.modifiers.new("Mirror", "MIRROR").show_render = False
     job = farm.prepare_bake(obj, api.bake_request(obj, **settings))
     for a, b in reversed(chunks.split_frames(3, 37, 10)):
         chunks.bake_chunk(job.path, a, b)

@@ -134,6 +134,14 @@ def test_the_solve_panel_shows_what_deforming_base_samples(env):
     other.cwf.deforming = True
     text = " ".join(draw(panels.CWF_PT_solve, bpy, other).labels)
     assert "move 'Subdivision' below 'Armature' in the modifier stack" in text, text
+    # a Mirror on top is kept on the baked object: said with Deforming Base and without
+    obj.modifiers.new("Mirror", "MIRROR")
+    text = " ".join(draw(panels.CWF_PT_solve, bpy, obj).labels)
+    assert ("CWF samples Armature; from 'Subdivision' on, Subdivision is replaced by the CWF subdivision and Mirror "
+            "is kept on the baked object") in text, text
+    obj.cwf.deforming = False
+    text = " ".join(draw(panels.CWF_PT_solve, bpy, obj).labels)
+    assert "Mirror is kept on the baked object (copied above the bake)" in text and "CWF samples" not in text, text
 
 
 def test_the_preview_panel_shows_its_level_and_vertices(env):

@@ -136,17 +136,23 @@ def test_two_pair_solve_and_bake_on_dask_equal_one_process(cluster, scene, tmp_p
 
 def test_a_cluster_bake_installs_what_a_one_process_bake_installs(cluster, solved, tmp_path, registered_extension):
     """One install path: ``bake_on_cluster`` ends in ``bake_scene.install_bake`` as a one-process
-    bake does (object, record, Mesh Cache, cache bytes; the preview removed)."""
+    bake does (object, record, Mesh Cache, cache bytes; the preview removed; the source's Mirror
+    kept on the result above the cache)."""
     import bpy
     from _bake_helpers import installed_bake, open_with_preview
     from complex_wrinkle_fields.cwf_addon import api
 
+    def mirrored(folder):
+        obj = open_with_preview(bpy, solved, folder)
+        obj.modifiers.new("Mirror", "MIRROR")
+        return obj
+
     settings = dict(levels=1, frames=(3, 37), out="//cache", scale=0.8)
-    api.bake(open_with_preview(bpy, solved, tmp_path / "local"), **settings)
+    api.bake(mirrored(tmp_path / "local"), **settings)
     local = installed_bake(bpy, "Cloth")
     assert local["preview"] is None and local["preview_objects"] == []
-    res = api.bake(open_with_preview(bpy, solved, tmp_path / "dask"), scheduler=cluster.address, chunk_frames=8,
-                   **settings)
+    assert local["modifiers"][1:] == [("Mirror", "MIRROR", True, True)]
+    res = api.bake(mirrored(tmp_path / "dask"), scheduler=cluster.address, chunk_frames=8, **settings)
     assert installed_bake(bpy, "Cloth") == local and res.info["chunked"]
     cache = cache_of(tmp_path / "dask" / "cache")
     assert sorted(p.name for p in cache.parent.iterdir()) == cache_files_of(cache)
