@@ -366,11 +366,26 @@ def _rest(text: str):
     return int(text) if re.fullmatch(r"-?\d+", text.strip()) else text
 
 
+#: a solve's progress line at least every this many percent or seconds (and the first of each pair);
+#: --verbose prints every iteration (a 3-pair solve printed 192 lines)
+PROGRESS_STEP_PERCENT, PROGRESS_STEP_S = 5, 10.0
+
+
 def _solve_progress(say):
+    last = {"percent": -PROGRESS_STEP_PERCENT, "t": time.monotonic(), "pairs": set()}
+
     def progress(p) -> None:
-        if say is not _say or log.isEnabledFor(logging.INFO):
-            say(f"solve pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
-                f"|grad| {p.gnorm:.3e} ({100 * p.fraction:.0f}%)")
+        if say is _say and not log.isEnabledFor(logging.INFO):
+            return
+        percent, now = 100 * p.fraction, time.monotonic()
+        first = p.seg not in last["pairs"]
+        due = percent >= last["percent"] + PROGRESS_STEP_PERCENT or now - last["t"] >= PROGRESS_STEP_S
+        if not (first or due or log.isEnabledFor(logging.DEBUG)):
+            return
+        last["pairs"].add(p.seg)
+        last.update(percent=percent, t=now)
+        say(f"solve pair {p.seg + 1}/{p.n_seg} iteration {p.iteration} energy {p.energy:.6g} "
+            f"|grad| {p.gnorm:.3e} ({percent:.0f}%)")
 
     return progress
 

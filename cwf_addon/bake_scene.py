@@ -230,9 +230,8 @@ def remove_bake(
         if act is not None and act.users == 0:
             bpy.data.actions.remove(act)
     rec = source.cwf_bake
-    if rec.source_hidden:
-        source.hide_viewport = False
-        source.hide_render = False
+    if rec.source_hidden:  # back as it was before the bake (hidden from render by the artist stays so)
+        source.hide_viewport, source.hide_render = bool(rec.hidden_before[0]), bool(rec.hidden_before[1])
         rec.source_hidden = False
     rec.result = None
     rec.baked_files = ""
@@ -359,6 +358,8 @@ def _record(
     result.cwf_bake.source = obj
     obj.cwf_bake.result = result
     if request.hide_source:
+        if not obj.cwf_bake.source_hidden:  # a re-bake keeps what the first bake found
+            obj.cwf_bake.hidden_before = (obj.hide_viewport, obj.hide_render)
         obj.hide_viewport = True
         obj.hide_render = True
         obj.cwf_bake.source_hidden = True

@@ -14,6 +14,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import (
     BoolProperty,
+    BoolVectorProperty,
     CollectionProperty,
     EnumProperty,
     FloatProperty,
@@ -412,6 +413,8 @@ class CWF_PG_bake(BakeSettings, CacheFolderSetting, MapSettings, bpy.types.Prope
     baked_vertices: IntProperty(name="Baked Vertices")  # type: ignore[valid-type]
     baked_action: StringProperty(name="Baked Action")  # type: ignore[valid-type]
     source_hidden: BoolProperty(name="Source Hidden By Bake", default=False)  # type: ignore[valid-type]
+    #: the source's (hide_viewport, hide_render) before the bake hid it: Remove Bake puts them back
+    hidden_before: BoolVectorProperty(name="Hidden Before the Bake", size=2, default=(False, False))  # type: ignore[valid-type]
     # the object the bake was made of, by name (a duplicate's copied record names the original)
     baked_object: StringProperty(name="Baked Object Name")  # type: ignore[valid-type]
     # a MAPS bake: what the maps are (the rest is in their sidecar, the last of baked_files)

@@ -149,6 +149,13 @@ def test_remove_bake_deletes_object_mesh_action_files(env, tmp_path):
     assert action not in bpy.data.actions and f"{obj.name}_CWF" not in bpy.data.objects
     with pytest.raises(m.bake_scene.BakeError, match="has no bake"):
         m.bake_scene.remove_bake(obj)
+    # a source the artist had hidden from render stays so (it was shown again)
+    obj.hide_render = True
+    for mode in ("SHAPE_KEYS", "SHAPE_KEYS"):  # a re-bake keeps what the first bake found
+        m.bake_scene.bake(obj, m.bake_scene.BakeRequest(mode=mode, levels=LEVELS), source=src, upsampler=up)
+        assert obj.hide_viewport and obj.hide_render
+    m.bake_scene.remove_bake(obj)
+    assert not obj.hide_viewport and obj.hide_render
 
 
 def _snapshot_ids(bpy):

@@ -271,6 +271,8 @@ def test_verbose_default_and_quiet_levels(shot):
     assert "cwf: object 'Cloth', bake request None" in ours["--verbose"] and "cwf: generated a keyframe at frame 1" in ours["--verbose"]
     assert "cwf: object 'Cloth', bake request None" not in ours[None] and "cwf: generated a keyframe at frame 1" in ours[None]
     assert ours["--quiet"] == [] and len(ours[None]) < len(ours["--verbose"])
+    solving = {k: [ln for ln in v if ln.startswith("cwf: solve pair ")] for k, v in ours.items()}
+    assert len(solving["--verbose"]) > 22 >= len(solving[None]) >= 1  # every iteration / every 5% (or 10 s)
     r = _run(*base, "--verbose", "--quiet")
     assert r.returncode == 2 and "not allowed with argument" in r.stderr
 
