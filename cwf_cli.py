@@ -355,7 +355,8 @@ def _empties(made: dict) -> str:
 
     out = f"; {frames(made['empty'])} without compression (no wrinkles there)" if made["empty"] else ""
     if made["skipped"]:
-        out += f"; {frames(made['skipped'])} without compression and without a keyframe (one of a run has one)"
+        out += (f"; {frames(made['skipped'])} left out: no compression there either (a run of such frames gets "
+                "one keyframe without wrinkles)")
     return out
 
 
