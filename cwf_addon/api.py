@@ -1119,10 +1119,12 @@ def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None, *,
     is the materials' displacement method meanwhile: ``BOTH`` (default: Displacement and Bump,
     Cycles on a smooth-shaded base), ``BUMP`` (Bump Only: a flat-shaded base, whose faces true
     displacement would pull apart), ``NONE`` (the node not linked: EEVEE, whose bump adds to the
-    normal map) or ``DISPLACEMENT``.  The rest of each node tree is left as it was, and an object without a
-    material gets one.  Re-applying replaces the previous wrinkle-map nodes.  Returns the
-    materials changed.
-    Raises :class:`BakeError` when there are no maps or their files are missing.
+    normal map) or ``DISPLACEMENT``.  The rest of each node tree is left as it was; an object without a
+    material, and every empty slot, gets the wrinkle material ``<object> Wrinkles``.  Re-applying
+    replaces the previous wrinkle-map nodes.  Returns the materials changed.
+    Raises :class:`BakeError`, before anything changes, when there are no maps, a file of the
+    sequence is missing, the UV map they were baked in is gone, or a material (or, for an empty
+    slot, the mesh) is used by another object too (``material_maps.check``).
     """
     from . import maps, material_maps
 
@@ -1138,7 +1140,7 @@ def apply_maps(obj: bpy.types.Object | str, sidecar: str | None = None, *,
 def remove_maps(obj: bpy.types.Object | str) -> list[bpy.types.Material]:
     """Remove Wrinkle Maps: take exactly the nodes :func:`apply_maps` added out of the object's
     materials and restore the links and displacement method they replaced (a material made for
-    the maps is removed).  The map files stay.  Raises :class:`CWFError` when there are none."""
+    the maps leaves the slots it filled or added, and is removed).  The map files stay.  Raises :class:`CWFError` when there are none."""
     from . import material_maps
 
     obj = _object(obj)

@@ -1,6 +1,8 @@
 """The wrinkle maps wired into an object's materials, and taken out again exactly.
 
-:func:`apply` adds to every material of the object (one is made for an object without any):
+:func:`apply` adds to every material of the object (a tagged one, ``<object> Wrinkles``, is made
+for an object without any and put into every empty slot, whose faces would otherwise render
+Blender's default surface without wrinkles):
 
 - a UV Map node naming the maps' UV map, and an Image Texture per map playing its image sequence
   (``source = 'SEQUENCE'``, ``frame_start``/``frame_offset`` so scene frame ``f`` shows the file
@@ -25,8 +27,10 @@ cracks along the UV seams, BUMP 2.1% (EEVEE's bump adds to the normal map), NONE
 Everything else of each node tree is left as it was.  Every node added carries the ID property
 :data:`TAG`; a link it replaced (an existing normal or displacement input) and the previous
 displacement method are kept on the material (:data:`PREV_KEY`), so :func:`remove` takes out
-exactly the tagged nodes and puts those back.  No file is read or written here besides Blender
-loading the images.
+exactly the tagged nodes and puts those back, and empties the slots it filled (:data:`SLOTS_KEY`).
+:func:`check` refuses, before anything changes, a material another object uses (a material holds
+one object's maps), a UV map gone since the bake and a missing file of the sequence.  No file is
+read or written here besides Blender loading the images.
 """
 
 from __future__ import annotations
@@ -39,12 +43,13 @@ import bpy
 
 from ..pipeline.errors import BakeError
 
-__all__ = ["TAG", "PREV_KEY", "apply", "remove", "has_maps", "added_nodes", "applied_displacement"]
+__all__ = ["TAG", "PREV_KEY", "SLOTS_KEY", "apply", "check", "remove", "has_maps", "added_nodes", "applied_displacement"]
 
 log = logging.getLogger(__name__)
 
 TAG = "cwf_maps"  # ID property on every node, image and material the maps added
 PREV_KEY = "_cwf_maps_prev"  # on a material: what apply() replaced (JSON)
+SLOTS_KEY = "_cwf_maps_slots"  # on the wrinkle material apply() made: the slots it added (JSON)
 NODE_NAMES = {"uv": "CWF UV Map", "height": "CWF Height", "normal": "CWF Normal", "normal_map": "CWF Normal Map",
               "displacement": "CWF Displacement", "output": "CWF Material Output"}
 
@@ -173,28 +178,119 @@ def apply(obj: bpy.types.Object, doc: dict, displacement: str = "BOTH") -> list[
 
     ``displacement``: the materials' displacement method while the maps are on (``BOTH``,
     ``BUMP``, ``DISPLACEMENT``) or ``NONE`` (not linked), checked: the ``map_displacement`` setting.
-    Re-applying replaces the previous CWF nodes.  Returns the materials changed.
+    Re-applying replaces the previous CWF nodes.  Returns the materials changed.  Raises
+    :class:`BakeError` (see :func:`check`) before anything is changed.
     """
     from ..pipeline import settings
 
     displacement = settings.check("map_displacement", displacement)
+    check(obj, doc)
     if displacement in ("BOTH", "DISPLACEMENT") and _has_flat_faces(obj.data):
         log.warning("'%s' has flat-shaded faces: true displacement pulls them apart (use displacement='BUMP' or "
                     "shade it smooth)", obj.name)
     remove(obj, keep_material=True)
-    maps = list(doc["maps"])
-    images = {k: _sequence(doc, k) for k in maps}
+    images = {k: _sequence(doc, k) for k in doc["maps"]}
+    _fill_empty_slots(obj)
     mats = _materials(obj)
-    if not mats:
+    for mat in mats:
+        _wire(mat, images, doc, displacement)
+    return mats
+
+
+def check(obj: bpy.types.Object, doc: dict) -> None:
+    """What :func:`apply` refuses (:class:`BakeError`), checked before it changes anything: the
+    UV map the maps were baked in gone from the mesh (renamed or removed), a file of the sequence
+    missing (every map, every frame the textures play), a material or the mesh's material slots
+    used by another object or data-block."""
+    me = obj.data
+    uv = str(doc["uv_map"])
+    if uv not in me.uv_layers:
+        have = ", ".join(u.name for u in me.uv_layers) or "none"
+        raise BakeError(f"Mesh '{me.name}' has no UV map '{uv}', the one the wrinkle maps of '{obj.name}' were "
+                        f"baked in (its UV maps: {have}): rename it back to '{uv}' or bake the maps again")
+    missing, n = _missing_files(doc)
+    if missing:
+        head = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+        raise BakeError(f"{len(missing)} of the {n} wrinkle-map files of '{obj.name}' in {doc['_folder']} "
+                        f"{'is' if len(missing) == 1 else 'are'} missing ({head}): bake the maps again")
+    _check_single_user(obj)
+
+
+def _missing_files(doc: dict) -> tuple[list[str], int]:
+    """The files of the sequence (each map, each frame ``frame_start..frame_end`` its texture
+    plays) not listed in the sidecar or not on disk, and how many files there should be."""
+    folder, stem = Path(doc["_folder"]), _file_stem(doc)
+    frames = range(int(doc["frame_start"]), int(doc["frame_end"]) + 1)
+    missing: list[str] = []
+    for kind in doc["maps"]:
+        listed = {}
+        for name in doc["files"]:
+            head, _, rest = name.partition(".")
+            number = rest.split(".")[0]
+            if head == f"{stem}_{kind}" and number.isdigit():
+                listed[int(number)] = name
+        for f in frames:
+            name = listed.get(f)
+            if name is None or not (folder / name).is_file():
+                missing.append(name or f"{stem}_{kind}.{f:04d}")
+    return missing, len(frames) * len(doc["maps"])
+
+
+def _check_single_user(obj: bpy.types.Object) -> None:
+    """Refuse a material of ``obj`` that anything else uses too, and (when :func:`apply` would
+    add a material to the mesh's slots) a mesh other objects use.
+
+    Why refuse rather than wire anyway: a material holds one set of maps, those of one object's
+    UV map and frames, so the other users would render this object's wrinkles (and a later
+    apply or remove on one of them would replace or take out the other's).  Making a copy for
+    this object behind the artist's back would change which material it uses (and what an
+    edit of "its" material affects): Blender's own Make Single User is the exact, visible way.
+    """
+    me = obj.data
+    others = [o for o in bpy.data.objects if o != obj]
+    via_mesh = [o for o in others if o.data == me]
+    for mat in _materials(obj):
+        objs = [o for o in others if any(s.material == mat for s in o.material_slots)]
+        users = [f"object '{o.name}'" for o in objs]
+        for idb in bpy.data.user_map(subset=[mat]).get(mat, ()):  # other meshes, curves, node groups, ...
+            if idb != me and idb.id_type not in ("OBJECT", "MATERIAL") and all(o.data != idb for o in objs):
+                users.append(f"{idb.id_type.lower().replace('nodetree', 'node group')} '{idb.name}'")
+        if users:
+            how = ("Object > Relations > Make Single User > Object & Data & Materials" if via_mesh else
+                   "the user count next to its name in the Material properties, or Object > Relations > "
+                   "Make Single User > Materials")
+            raise BakeError(f"Material '{mat.name}' of '{obj.name}' is used by {', '.join(users)} too, which would "
+                            f"render the wrinkle maps of '{obj.name}': make it single-user first ({how})")
+    adds_to_mesh = not obj.material_slots or any(s.material is None and s.link == "DATA" for s in obj.material_slots)
+    if via_mesh and adds_to_mesh:
+        names = ", ".join(f"'{o.name}'" for o in via_mesh)
+        raise BakeError(f"Mesh '{me.name}' of '{obj.name}' is used by {names} too, and the wrinkle material would "
+                        f"go into its empty material slots: make it single-user first (Object > Relations > Make "
+                        f"Single User > Object & Data)")
+
+
+def _fill_empty_slots(obj: bpy.types.Object) -> None:
+    """Put the object's wrinkle material (made here, tagged) into every empty material slot, or
+    into a new slot when it has none: the faces of an empty slot render with Blender's default
+    surface, which has no node tree to wire the maps into.  The slots it fills or adds are
+    recorded on the material (:data:`SLOTS_KEY`) for :func:`remove`."""
+    slots = obj.material_slots
+    empty = [i for i, s in enumerate(slots) if s.material is None]
+    if slots and not empty:
+        return
+    mat = next((m for m in _materials(obj) if m.get(TAG)), None)  # a re-apply: the one it made before
+    if mat is None:
         mat = bpy.data.materials.new(f"{obj.name} Wrinkles")
         if mat.node_tree is None:  # Blender < 5.0: no node tree until use_nodes (deprecated in 5.0)
             mat.use_nodes = True
         mat[TAG] = 1
+    record = json.loads(mat.get(SLOTS_KEY, '{"appended": []}'))
+    if not slots:
         obj.data.materials.append(mat)
-        mats = [mat]
-    for mat in mats:
-        _wire(mat, images, doc, displacement)
-    return mats
+        record["appended"].append(len(obj.material_slots) - 1)
+    for i in empty:
+        slots[i].material = mat  # into the mesh's or the object's list, as the slot links
+    mat[SLOTS_KEY] = json.dumps(record)
 
 
 def _wire(mat: bpy.types.Material, images: dict, doc: dict, displacement: str) -> None:
@@ -238,6 +334,30 @@ def _wire(mat: bpy.types.Material, images: dict, doc: dict, displacement: str) -
     mat[PREV_KEY] = json.dumps(prev)
 
 
+def _empty_slots(obj: bpy.types.Object, mat: bpy.types.Material) -> None:
+    """Take the wrinkle material ``mat`` out of the slots :func:`_fill_empty_slots` put it in:
+    a slot it added goes, one it filled is empty again; ``mat`` is removed when nothing else
+    uses it."""
+    appended = set(json.loads(mat.get(SLOTS_KEY, '{"appended": []}'))["appended"])
+    me = obj.data
+    for i in reversed(range(len(obj.material_slots))):
+        slot = obj.material_slots[i]
+        if slot.material != mat:
+            continue
+        if i in appended and slot.link == "DATA" and i == len(me.materials) - 1:
+            me.materials.pop(index=i)
+        else:
+            slot.material = None
+    if len(me.materials) == 0 and len(obj.material_slots):
+        # Mesh.materials.pop of the last one leaves the object an empty slot (bpy 5.0.1, 5.3.1),
+        # which survives save and reload; clear() resizes every object of the mesh
+        me.materials.clear()
+    if mat.users == 0:
+        bpy.data.materials.remove(mat)
+    elif SLOTS_KEY in mat:
+        del mat[SLOTS_KEY]
+
+
 def applied_displacement(obj: bpy.types.Object) -> str | None:
     """The ``displacement`` the maps were applied with to ``obj``'s materials, or None when none
     has them (a re-bake re-applies the maps with it)."""
@@ -276,12 +396,7 @@ def remove(obj: bpy.types.Object, *, keep_material: bool = False) -> list[bpy.ty
         if PREV_KEY in mat:
             del mat[PREV_KEY]
         if mat.get(TAG) and not keep_material:
-            slots = obj.data.materials
-            for i in reversed(range(len(slots))):
-                if slots[i] == mat:
-                    slots.pop(index=i)
-            if mat.users == 0:
-                bpy.data.materials.remove(mat)
+            _empty_slots(obj, mat)
     for img in [i for i in bpy.data.images if i.get(TAG) and i.users == 0]:
         bpy.data.images.remove(img)
     return changed

@@ -117,6 +117,114 @@ def test_an_object_without_material_gets_one_and_loses_it_again(ball):
     assert mat.node_tree.nodes["Principled BSDF"].inputs["Normal"].links
     api.remove_maps(ball)
     assert len(ball.data.materials) == 0 and len(bpy.data.materials) == n_mats
+    assert len(ball.material_slots) == 0  # no empty slot left behind (Mesh.materials.pop leaves one)
+    path = ball.id_data.name
+    bpy.ops.wm.save_mainfile()
+    bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
+    assert len(bpy.data.objects[path].material_slots) == 0
+
+
+def _state(*objs):
+    """Every slot, mesh material list, material (node tree, links, displacement method, its ID
+    properties) and image: what a refusal must leave exactly as it was."""
+    import bpy
+
+    def mat(m):
+        return (_tree(m) if m.node_tree is not None else None, {k: str(m[k]) for k in m.keys()})
+
+    return {"slots": {o.name: [(s.link, s.material.name if s.material else None) for s in o.material_slots]
+                      for o in objs},
+            "mesh": {o.name: [m.name if m else None for m in o.data.materials] for o in objs},
+            "mats": {m.name: mat(m) for m in bpy.data.materials},
+            "images": sorted(i.name for i in bpy.data.images)}
+
+
+def test_a_material_or_mesh_another_object_uses_is_refused(ball):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, material_maps
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+
+    mat = ball.data.materials[0]
+    other = bpy.data.objects.new("Other", ball.data.copy())  # its own mesh, the same material
+    bpy.context.scene.collection.objects.link(other)
+    before = _state(ball, other)
+    with pytest.raises(BakeError, match=rf"Material '{mat.name}' of 'Ball' is used by object 'Other' too, which would "
+                       r"render the wrinkle maps of 'Ball': make it single-user first \(the user count next to its "
+                       r"name in the Material properties, or Object > Relations > Make Single User > Materials\)"):
+        api.apply_maps(ball)
+    assert _state(ball, other) == before
+    twin = bpy.data.objects.new("Twin", ball.data)  # a linked duplicate: the same mesh
+    bpy.context.scene.collection.objects.link(twin)
+    other.data.materials[0] = None
+    with pytest.raises(BakeError, match=r"used by object 'Twin' too.*Make Single User > Object & Data & Materials"):
+        api.apply_maps(ball)
+    ball.data.materials.clear()  # no material: the wrinkle material would go into the shared mesh
+    before = _state(ball, other, twin)
+    with pytest.raises(BakeError, match=rf"Mesh '{ball.data.name}' of 'Ball' is used by 'Twin' too, and the wrinkle "
+                       r"material would go into its empty material slots: make it single-user first"):
+        api.apply_maps(ball)
+    assert _state(ball, other, twin) == before
+    bpy.data.objects.remove(twin)
+    ball.data.materials.append(mat)
+    other.data.materials[0] = mat
+    ball.material_slots[0].material = mat.copy()  # single-user now: wired, the other's untouched
+    (mine,) = api.apply_maps(ball)
+    assert mine != mat and material_maps.added_nodes(mine) and not material_maps.added_nodes(mat)
+
+
+def test_faces_on_an_empty_slot_get_the_wrinkle_material_and_lose_it_again(ball):
+    import bpy
+    from complex_wrinkle_fields.cwf_addon import api, material_maps
+
+    me = ball.data
+    mat = me.materials[0]
+    me.materials.append(None)  # slot 1 empty, on half of the faces
+    z = np.array([p.center.z for p in me.polygons])
+    me.polygons.foreach_set("material_index", (z > 0).astype(np.int32))
+    ball.material_slots[1].link = "OBJECT"  # and an empty object-linked slot ...
+    me.materials.append(None)  # ... and an empty data slot
+    before = _state(ball)
+    changed = api.apply_maps(ball)
+    wrinkles = bpy.data.materials["Ball Wrinkles"]
+    assert set(changed) == {mat, wrinkles} and wrinkles.get(material_maps.TAG) == 1
+    assert [s.material for s in ball.material_slots] == [mat, wrinkles, wrinkles]
+    assert [s.link for s in ball.material_slots] == ["DATA", "OBJECT", "DATA"]
+    assert wrinkles.node_tree.nodes["Principled BSDF"].inputs["Normal"].links
+    api.apply_maps(ball, displacement="BUMP")  # again: the same wrinkle material, no second one
+    assert [s.material for s in ball.material_slots] == [mat, wrinkles, wrinkles]
+    bpy.ops.wm.save_mainfile()
+    bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
+    ball = bpy.data.objects["Ball"]
+    api.remove_maps(ball)
+    assert _state(ball) == before and "Ball Wrinkles" not in bpy.data.materials
+
+
+def test_a_renamed_uv_map_or_a_missing_frame_file_is_refused(ball, tmp_path):
+    from complex_wrinkle_fields.cwf_addon import api
+    from complex_wrinkle_fields.pipeline.errors import BakeError
+
+    doc = json.loads((tmp_path / "shot" / "maps" / "Ball_maps.json").read_text())
+    assert doc["uv_map"] == "UVMap" and doc["frames"] == list(range(1, 10))
+    api.apply_maps(ball)  # maps on already: a refused re-apply keeps them
+    before = _state(ball)
+    ball.data.uv_layers["UVMap"].name = "Renamed"
+    with pytest.raises(BakeError, match=r"Mesh '.*' has no UV map 'UVMap', the one the wrinkle maps of 'Ball' were "
+                       r"baked in \(its UV maps: Renamed\): rename it back to 'UVMap' or bake the maps again"):
+        api.apply_maps(ball)
+    assert _state(ball) == before
+    ball.data.uv_layers["Renamed"].name = "UVMap"
+    folder = tmp_path / "shot" / "maps"
+    (folder / "Ball_normal.0003.png").unlink()
+    with pytest.raises(BakeError, match=r"1 of the 18 wrinkle-map files of 'Ball' in .*maps is missing "
+                       r"\(Ball_normal.0003.png\): bake the maps again"):
+        api.apply_maps(ball)
+    assert _state(ball) == before
+    for f in (1, 5, 9):
+        (folder / f"Ball_height.{f:04d}.exr").unlink()
+    with pytest.raises(BakeError, match=r"4 of the 18 wrinkle-map files .* are missing \(Ball_height.0001.exr, "
+                       r"Ball_height.0005.exr, Ball_height.0009.exr and 1 more\)"):
+        api.apply_maps(ball)
+    assert _state(ball) == before
 
 
 def test_maps_survive_save_and_reload(ball, tmp_path):
