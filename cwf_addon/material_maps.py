@@ -225,8 +225,7 @@ def _missing_files(doc: dict) -> tuple[list[str], int]:
     for kind in doc["maps"]:
         listed = {}
         for name in doc["files"]:
-            head, _, rest = name.partition(".")
-            number = rest.split(".")[0]
+            head, number, _ = (name.rsplit(".", 2) + ["", ""])[:3]  # from the right: 'Ball.001_height.0001.exr'
             if head == f"{stem}_{kind}" and number.isdigit():
                 listed[int(number)] = name
         for f in frames:

@@ -172,6 +172,17 @@ def test_a_material_or_mesh_another_object_uses_is_refused(ball):
     assert mine != mat and material_maps.added_nodes(mine) and not material_maps.added_nodes(mat)
 
 
+def test_missing_files_of_an_object_named_with_a_dot(registered_extension, tmp_path):
+    from complex_wrinkle_fields.cwf_addon import material_maps
+
+    files = [f"Ball.001_{k}.{f:04d}.{e}" for f in (1, 2, 3) for k, e in (("height", "exr"), ("normal", "png"))]
+    for name in files[:-1]:
+        (tmp_path / name).write_bytes(b"")
+    doc = {"_folder": str(tmp_path), "files": [*files[:4], files[5]], "maps": ["height", "normal"],
+           "frame_start": 1, "frame_end": 3}  # frame 3's height not listed, its normal not on disk
+    assert material_maps._missing_files(doc) == (["Ball.001_height.0003", "Ball.001_normal.0003.png"], 6)
+
+
 def test_faces_on_an_empty_slot_get_the_wrinkle_material_and_lose_it_again(ball):
     import bpy
     from complex_wrinkle_fields.cwf_addon import api, material_maps
