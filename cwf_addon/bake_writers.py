@@ -72,15 +72,20 @@ def copy_surface(source: bpy.types.Object, me: bpy.types.Mesh, base_faces: np.nd
         log.warning("'%s': its triangles are not the solve's: the baked mesh gets no UV maps or material slots",
                     source.name)
         return []
+    # through the generic attributes, not Polygon.material_index / MeshUVLoop.uv: their foreach_set
+    # is read item by item (measured at 1.25M faces: 0.93 s and 0.50 s, against 0.001 s and 0.06 s)
     material = np.empty(len(src.polygons), dtype=np.int32)
     src.polygons.foreach_get("material_index", material)
-    me.polygons.foreach_set("material_index", np.repeat(material[snap.tri_poly], 4 ** int(levels)))
+    if material.any():
+        index = me.attributes.get("material_index") or me.attributes.new("material_index", "INT", "FACE")
+        index.data.foreach_set("value", np.repeat(material[snap.tri_poly], 4 ** int(levels)))
     if not len(src.uv_layers):
         return []
     loops = maps.corner_loops(src, snap)
     for layer in src.uv_layers:
         fine = fine_corner_uvs(maps.corner_uvs(src, loops, layer.name), levels).astype(np.float32)
-        me.uv_layers.new(name=layer.name).data.foreach_set("uv", fine.ravel())
+        me.uv_layers.new(name=layer.name)
+        me.attributes[layer.name].data.foreach_set("vector", fine.ravel())
     me.uv_layers.active_index = src.uv_layers.active_index
     for layer, own in zip(me.uv_layers, src.uv_layers, strict=True):
         layer.active_render = own.active_render
