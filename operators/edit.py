@@ -15,13 +15,13 @@ class CWF_OT_edit_keyframe(KeyframeStepOp, bpy.types.Operator):
     bl_idname = "cwf.edit_keyframe"
     bl_label = "Create Edited Keyframe"
 
-    frame: IntProperty(name="Frame", description="Frame of the new keyframe (-1: source frame + the object's frame offset)", default=-1)  # type: ignore[valid-type]
+    frame: IntProperty(name="Frame", description="Frame of the new keyframe (-1: the source frame + the object's frame offset; other negative frames are frames)", default=-1)  # type: ignore[valid-type]
 
     def execute(self, context: bpy.types.Context) -> set[str]:
         obj = context.active_object
         try:
             with object_mode(obj):
-                kf = api.edit(obj, frame=None if self.frame < 0 else self.frame)
+                kf = api.edit(obj, frame=None if self.frame == -1 else self.frame)
                 if obj.cwf.preview_mode == "EDIT":
                     obj.cwf.preview_mode = "TIMELINE"
         except USER_ERRORS as exc:

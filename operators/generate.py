@@ -40,7 +40,7 @@ class CWF_OT_generate(RememberedSettingsOp, GenerateSettings, bpy.types.Operator
     REMEMBERED = REMEMBERED
 
     auto_size: auto_size_property(False)  # type: ignore[valid-type]
-    frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
+    frame: IntProperty(name="Frame", description="Timeline frame of the keyframe (-1: the current frame; other negative frames are frames)", default=-1)  # type: ignore[valid-type]
     replace: BoolProperty(  # type: ignore[valid-type]
         name="Regenerate", description="Replace the generated keyframe on this frame (its patches are kept)", default=False,
     )
@@ -58,7 +58,7 @@ class CWF_OT_generate(RememberedSettingsOp, GenerateSettings, bpy.types.Operator
                 info: dict = {}
                 kf = api.generate(
                     obj, direction=self.direction, axis=axis, wavelength=self.wavelength, amplitude=self.amplitude,
-                    auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame < 0 else self.frame,
+                    auto_size=self.auto_size, mask_group=self.mask_group, frame=None if self.frame == -1 else self.frame,
                     replace=self.replace, info=info, **compression,
                 )
                 preview.refresh_safely(obj, context.scene)  # a shown preview follows (Regenerate too)

@@ -22,10 +22,10 @@ class CWF_OT_keyframe_add(KeyframeStepOp, bpy.types.Operator):
     bl_idname = "cwf.keyframe_add"
     bl_label = "Add Wrinkle Keyframe"
 
-    frame: IntProperty(name="Frame", description="Timeline frame of the new keyframe (-1: current frame)", default=-1)  # type: ignore[valid-type]
+    frame: IntProperty(name="Frame", description="Timeline frame of the new keyframe (-1: the current frame; other negative frames are frames)", default=-1)  # type: ignore[valid-type]
 
     def execute(self, context: bpy.types.Context) -> set[str]:
-        res = run_on_active(self, context, api.add_keyframe, None if self.frame < 0 else self.frame)
+        res = run_on_active(self, context, api.add_keyframe, None if self.frame == -1 else self.frame)
         if res == {"FINISHED"}:
             follow_new_keyframe(context, context.active_object)
         return res

@@ -61,3 +61,15 @@ def test_invoke_takes_the_panels_settings_unless_given(bpy_ext):
     assert set(generate.REMEMBERED) <= set(vars(op)) - {"properties", "execute"}
     for name in generate.REMEMBERED:
         assert hasattr(g, name) and name in bpy.ops.cwf.generate.get_rna_type().properties, name
+
+
+def test_a_negative_frame_is_a_frame_and_minus_one_the_current_one(bpy_ext):
+    """-5 went to the current frame without a word (every negative value meant "current")."""
+    bpy, _ = bpy_ext
+    obj = working_sphere(bpy)
+    bpy.context.scene.frame_set(3)
+    assert bpy.ops.cwf.generate(direction="AXIS", axis=(1, 0, 0), wavelength=0.5, amplitude=0.05, frame=-5) == {"FINISHED"}
+    bpy.context.scene.frame_set(3)  # (the playhead followed the new keyframe)
+    assert bpy.ops.cwf.keyframe_add(frame=-1) == {"FINISHED"}
+    assert bpy.ops.cwf.keyframe_add(frame=-9) == {"FINISHED"}
+    assert sorted(k.frame for k in obj.cwf.keyframes) == [-9, -5, 3]
