@@ -263,6 +263,11 @@ def copy_modifiers(source: bpy.types.Object, target: bpy.types.Object, names: It
         warnings.extend(_missing_groups(src, target, where))
         if getattr(src, "is_bound", False) and not getattr(dst, "is_bound", False):
             warnings.append(f"{where} is not bound (a binding is not copied): bind the copy again")
+        if src.type == "MIRROR" and src.use_mirror_merge:
+            # measured in the real UI (tests/gui/stack_session.py): 2 of 54 seam vertices merged
+            warnings.append(f"{where} merges the seam, but the wrinkles move the seam's vertices along the half "
+                            "mesh's normals, off the mirror plane, so the baked seam may stay open: apply the "
+                            "Mirror before generating the wrinkles (they then run across the seam)")
     for w in warnings:
         log.warning("%s", w)
     return warnings

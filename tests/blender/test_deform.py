@@ -430,7 +430,10 @@ def test_topology_modifiers_cwf_does_not_replace_stay_on_the_baked_object(env, t
     res = api.bake(obj, mode=mode, levels=LEVELS, frames=(1, 9), **out)
     result = res.object
     assert _stack_state(obj) == before and obj.hide_viewport
-    assert res.info["kept_modifiers"] == list(kept) and res.info["warnings"] == []
+    merging = [n for n in kept if obj.modifiers[n].type == "MIRROR" and obj.modifiers[n].use_mirror_merge]
+    assert res.info["kept_modifiers"] == list(kept) and len(res.info["warnings"]) == len(merging)
+    for name, warning in zip(merging, res.info["warnings"], strict=True):  # the seam may open: said, not hidden
+        assert f"modifier '{name}'" in warning and "merges the seam" in warning and "apply the Mirror" in warning
     from complex_wrinkle_fields.cwf_addon.bake_session import bake_report
 
     assert f"with {', '.join(kept)} kept on it" in bake_report(res, 1.0)
@@ -491,7 +494,8 @@ def test_kept_modifiers_keep_their_objects_and_switches_and_say_what_they_miss(e
     thick = result.modifiers["Thick"]
     assert not thick.show_viewport and thick.show_render
     assert thick.vertex_group == ""  # Blender keeps only the name of a group the object has
-    (warning,) = res.info["warnings"]
+    seam, warning = res.info["warnings"]
+    assert "'Mirror'" in seam and "merges the seam" in seam
     assert "'Thick'" in warning and "vertex group 'Lower'" in warning and "does not have" in warning
     for f in (1, 25):  # the mirror image about the Empty rides on the bent sleeve
         bpy.context.scene.frame_set(f)
