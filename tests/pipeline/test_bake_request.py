@@ -81,7 +81,8 @@ BAD = [
     ("resolution", 2048.5, r"Resolution \(resolution\) must be an integer in 64..16384, got 2048.5"),
     ("resolution", "2048", r"Resolution \(resolution\) must be an integer in 64..16384, got '2048'"),
     ("maps", ("height", "roughness"), r"Maps \(maps\) must be one or more of height, normal, got 'roughness'"),
-    ("maps", "", r"Maps \(maps\) must be one or more of height, normal, got \[\]"),
+    ("maps", "", r"Maps \(maps\) must be one or more of height, normal, got ''"),
+    ("maps", "height,height", r"Maps \(maps\) must be one or more of height, normal, each once, got \['height', 'height'\]"),
     ("uv_map", 3, r"UV Map \(uv_map\) must be a UV map's name or None \(the active one\), got 3"),
     ("margin", -1, r"^Margin \(margin\) must be an integer >= 0, got -1$"),
     ("normal_convention", "VULKAN", r"Normal Convention \(normal_convention\) must be one of OPENGL, DIRECTX, got 'VULKAN'"),
@@ -137,7 +138,7 @@ def test_a_field_the_mode_does_not_use_is_refused_unless_left_alone(m):
     assert R(maps=("height", "normal"), uv_map="", margin=16) == R()  # at their defaults: fine
     r = R(mode="maps", maps="normal, HEIGHT", uv_map="", resolution=np.int64(512), normal_depth=16, out="/x")
     assert (r.maps, r.uv_map, r.resolution, r.normal_depth, r.out) == (("height", "normal"), None, 512, 16, "/x")
-    assert R(mode="MAPS", maps=["normal", "normal"]).maps == ("normal",)  # a set: once each
+    assert R(mode="MAPS", maps=["normal", "height"]).maps == ("height", "normal")  # in their order
 
 
 def test_json_round_trip_and_malformed_fields(m):
