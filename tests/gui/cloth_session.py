@@ -24,13 +24,12 @@ import os
 import subprocess
 import sys
 import time
-import traceback
 
 import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
-from session_kit import Log, ctx, mod, open_wrinkles_tab, view3d  # noqa: E402
+from session_kit import Log, ctx, guarded, mod, op, open_wrinkles_tab, view3d  # noqa: E402
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
@@ -64,15 +63,6 @@ def shot(name):
 def obj():
     return bpy.data.objects["Sheet"]
 
-
-def op(fn, *a, **kw):
-    """Call an operator as a click does (``undo=True``: the UI's undo step); an error report raises:
-    return its text instead."""
-    try:
-        with ctx():
-            return fn(*a, **kw)
-    except RuntimeError as exc:
-        return str(exc)
 
 
 def looks():
@@ -162,14 +152,6 @@ def tag_redraw():
     for area in bpy.context.window_manager.windows[0].screen.areas:
         area.tag_redraw()
 
-
-def step():
-    try:
-        return _step()
-    except Exception:
-        traceback.print_exc()
-        sys.stdout.flush()
-        os._exit(3)
 
 
 def _setup():
@@ -451,4 +433,4 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
     return None
 
 
-bpy.app.timers.register(step, first_interval=2.0, persistent=True)
+bpy.app.timers.register(guarded(_step), first_interval=2.0, persistent=True)

@@ -21,13 +21,12 @@ import os
 import subprocess
 import sys
 import time
-import traceback
 
 import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
-from session_kit import Log, ctx, mod, open_wrinkles_tab, view3d  # noqa: E402
+from session_kit import Log, ctx, guarded, mod, op, open_wrinkles_tab, view3d  # noqa: E402
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
@@ -48,14 +47,6 @@ def shot(name):
     p = subprocess.run(["import", "-window", "root", "-resize", "1000x", path], capture_output=True, text=True)
     log("screenshot", path, "rc", p.returncode, p.stderr.strip()[:200])
 
-
-def op(fn, *a, **kw):
-    """Call an operator as the UI does (its undo step pushed); an error report raises: its text."""
-    try:
-        with ctx():
-            return fn(*a, **kw)
-    except RuntimeError as exc:
-        return str(exc)
 
 
 def key(win, region, k, **mods):
@@ -118,14 +109,6 @@ def intervals(ts):
     return {"n": int(d.size), "per_s": float(d.size / (ts[-1] - ts[0])), "mean_s": float(d.mean()),
             "p95_s": float(np.percentile(d, 95)), "max_s": float(d.max())}
 
-
-def step():
-    try:
-        return STEPS[S["step"]]()
-    except Exception:
-        traceback.print_exc()
-        sys.stdout.flush()
-        os._exit(3)
 
 
 def s_tab():
@@ -444,4 +427,4 @@ STEPS = {
     "after_redo": s_after_redo, "suzannes": s_suzannes, "big_shot": s_big_shot, "small_shot": s_small_shot,
     "ball": s_ball, "ball_idle": s_ball_idle, "ball_solving": s_ball_solving, "quit": s_quit,
 }
-bpy.app.timers.register(step, first_interval=2.0, persistent=True)
+bpy.app.timers.register(guarded(lambda: STEPS[S["step"]]()), first_interval=2.0, persistent=True)

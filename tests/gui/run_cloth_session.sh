@@ -3,8 +3,10 @@
 # into a throw-away Blender user folder of the real Blender 4.3 (the chroot of
 # /work/shared/tools/real-blender, needs root) and run tests/gui/cloth_session.py in its full UI
 # under Xvfb.  Usage: tests/gui/run_cloth_session.sh OUT_DIR [N]   (OUT_DIR: absolute, not /tmp itself)
+# SESSION=stack_session.py runs another session of tests/gui/ the same way (run_stack_session.sh).
 # Environment: REAL_BLENDER (the run.sh, default /work/shared/tools/real-blender/run.sh),
-# CWF_WHEELS (wheel download cache, default /tmp/cwf-gui-wheels), TIMEOUT (default 1500 s).
+# CWF_WHEELS (wheel download cache, default /tmp/cwf-gui-wheels), TIMEOUT (default 1500 s),
+# XVFB_SCREEN (default 1600x1300x24).
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 OUT="${1:?usage: run_cloth_session.sh OUT_DIR [N]}"
@@ -25,7 +27,7 @@ start=$(date +%s)
 rc=0
 XVFB_SCREEN="${XVFB_SCREEN:-1600x1300x24}" GUI=1 TIMEOUT="${TIMEOUT:-1500}" "$RUN" --factory-startup --enable-event-simulate --python-exit-code 3 \
     --addons bl_ext.user_default.complex_wrinkle_fields \
-    --python "$REPO/tests/gui/cloth_session.py" -- "$OUT" "$N" || rc=$?
+    --python "$REPO/tests/gui/${SESSION:-cloth_session.py}" -- "$OUT" "$N" || rc=$?
 echo "session: exit $rc after $(( $(date +%s) - start )) s"
 echo "load after: $(cat /proc/loadavg); yardstick Y = $("$REPO/.venv/bin/python" /work/shared/tools/yardstick.py) s"
 rm -rf "$USERDIR"

@@ -1,9 +1,12 @@
 """What the real-UI sessions share (``workflow_session.py``, ``rig_session.py``,
-``cloth_session.py``; run inside Blender's full UI, see ``run_session.sh``): the extension's
+``cloth_session.py``, ``stack_session.py``; run inside Blender's full UI, see ``run_session.sh``): the extension's
 module name, its modules, the 3D viewport and a context over it, and the log and check lines the
 runners grep (``<PREFIX> OK``, ``<PREFIX> FAIL``)."""
 
 import importlib
+import os
+import sys
+import traceback
 
 import bpy
 
@@ -66,3 +69,44 @@ def open_wrinkles_tab(S: dict, check, next_step: str, settle: float) -> float:
     win.event_simulate(type="WHEELDOWNMOUSE", value="PRESS", x=x, y=y, ctrl=True)
     S["cycles"] += 1
     return 0.3
+
+
+def op(fn, *a, **kw):
+    """Call an operator over the 3D viewport as a click or a script does (pass ``"INVOKE_DEFAULT",
+    True`` for the UI's undo step); an error report raises: return its text instead."""
+    try:
+        with ctx():
+            return fn(*a, **kw)
+    except RuntimeError as exc:
+        return str(exc)
+
+
+def grab(path: str, box=None, width: int = 0) -> str:
+    """Screenshot the X screen to ``path`` (ImageMagick ``import``), cropped to ``box`` (a region
+    or an area: its ``x, y, width, height`` in window pixels, y from the bottom), scaled to
+    ``width`` pixels wide if given.  Returns a short status for the log."""
+    import subprocess
+
+    cmd = ["import", "-window", "root"]
+    if box is not None:
+        top = view3d()[0].height - box.y - box.height
+        cmd += ["-crop", f"{box.width}x{box.height}+{box.x}+{top}", "+repage", "-strip"]
+    if width:
+        cmd += ["-resize", f"{width}x"]
+    p = subprocess.run([*cmd, path], capture_output=True, text=True)
+    return f"{path} rc {p.returncode} {p.stderr.strip()[:200]}"
+
+
+def guarded(step):
+    """``step`` as a timer callback that ends Blender with exit code 3 on an exception (a failing
+    session would otherwise leave the UI running until the runner's timeout)."""
+
+    def tick():
+        try:
+            return step()
+        except Exception:
+            traceback.print_exc()
+            sys.stdout.flush()
+            os._exit(3)
+
+    return tick

@@ -21,13 +21,12 @@ import os
 import subprocess
 import sys
 import time
-import traceback
 
 import bpy
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # session_kit beside this file
-from session_kit import Log, ctx, mod, open_wrinkles_tab, view3d  # noqa: E402
+from session_kit import Log, ctx, guarded, mod, op, open_wrinkles_tab, view3d  # noqa: E402
 
 argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 OUT = argv[0] if argv else "/tmp"
@@ -79,14 +78,6 @@ def kf_count():
     return len(obj().cwf.keyframes)
 
 
-def op(fn, *a, **kw):
-    """Call an operator as a script does; an error report raises: return its text instead."""
-    try:
-        with ctx():
-            return fn(*a, **kw)
-    except RuntimeError as exc:
-        return str(exc)
-
 
 def mesh_look(o):
     me = o.data
@@ -107,14 +98,6 @@ def intervals(ts):
     return {"n": int(d.size), "mean_s": float(d.mean()) if d.size else None, "max_s": float(d.max()) if d.size else None,
             "p95_s": float(np.percentile(d, 95)) if d.size else None}
 
-
-def step():
-    try:
-        return _step()
-    except Exception:
-        traceback.print_exc()
-        sys.stdout.flush()
-        os._exit(3)
 
 
 def _setup():
@@ -437,4 +420,4 @@ def _step():  # noqa: C901, PLR0911, PLR0912, PLR0915 (one scripted session, ste
     return None
 
 
-bpy.app.timers.register(step, first_interval=2.0, persistent=True)
+bpy.app.timers.register(guarded(_step), first_interval=2.0, persistent=True)
