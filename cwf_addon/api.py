@@ -545,23 +545,25 @@ def _lone_empties(frames: list[int], empty: list[bool], existing: dict) -> set[i
     return out
 
 
-def _frames_phrase(frames: list[int]) -> tuple[str, str]:
-    """``('a keyframe at frame 21', 'it')`` or ``('keyframes at frames 1, 11', 'them')``."""
+def _keyframes_at(frames: list[int]) -> tuple[str, str, str, str]:
+    """``(article, 'keyframe at frame 21', 'it', 'is')`` for one frame, ``('', 'keyframes at frames
+    1, 11', 'them', 'are')`` for more: the words of a refusal that names them."""
     listed = ", ".join(map(str, frames))
-    return (f"a keyframe at frame {listed}", "it") if len(frames) == 1 else (f"keyframes at frames {listed}", "them")
+    if len(frames) == 1:
+        return "a ", f"keyframe at frame {listed}", "it", "is"
+    return "", f"keyframes at frames {listed}", "them", "are"
 
 
 def _replaced_many(obj: bpy.types.Object, frames: list[int], replace: bool) -> dict[int, int]:
     """``{frame: uid}`` of the generated keyframes on ``frames`` that ``replace`` lets be replaced."""
     there = {k.frame: k for k in obj.cwf.keyframes if k.frame in frames}
     if there and not replace:
-        what, it = _frames_phrase(sorted(there))
-        raise KeyframeError(f"'{obj.name}' already has {what}: remove {it}, replace {it} (replace=True: generated "
+        a, what, it, _ = _keyframes_at(sorted(there))
+        raise KeyframeError(f"'{obj.name}' already has {a}{what}: remove {it}, replace {it} (replace=True: generated "
                             "keyframes only), or pick other frames")
     edited = sorted(f for f, k in there.items() if k.source_uid >= 0)
     if edited:
-        what, it = _frames_phrase(edited)
-        what, verb = (what[2:], "is") if len(edited) == 1 else (what, "are")  # 'keyframe at frame 25 is'
+        _, what, it, verb = _keyframes_at(edited)
         raise KeyframeError(f"'{obj.name}': the {what} {verb} edited (Create Edited Keyframe): remove {it} first "
                             "(replace=True replaces generated keyframes only)")
     return {f: k.uid for f, k in there.items()}
